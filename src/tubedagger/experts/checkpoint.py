@@ -1,0 +1,252 @@
+"""Expert checkpoints: a directory that alone rebuilds a deterministic policy.
+
+Layout of a checkpoint directory:
+
+  expert.json       format tag, network config, metadata (env, backend, sizes,
+                    eval reward, seed, training time, package versions)
+  params.msgpack    flax msgpack of {"normalizer": {mean, std},
+                    "policy": policy MLP params}
+
+msgpack holds arrays only (no code), so a checkpoint is safe to load from
+anywhere; only the policy half of PPO's parameters is kept (the value
+network is not needed to act and is 60x larger). Writing goes through a
+temporary directory renamed into place, so an interrupted save leaves no
+half-written checkpoint and an existing one is only replaced on request.
+
+The paper's experts were published as `brax.io.model` pickles of
+(normalizer_state, policy_params, value_params); `import_brax_pickle` reads
+them (pickles can run code: load trusted files only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+import tubedagger
+from tubedagger.envs.rollout import Policy
+from tubedagger.io_utils import atomic_directory
+
+FORMAT = "tubedagger-expert"
+FORMAT_VERSION = 1
+CONFIG_FILE = "expert.json"
+PARAMS_FILE = "params.msgpack"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, or does not fit the env it is used with."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class NetworkConfig:
+    """What rebuilds Brax's PPO policy network."""
+
+    obs_size: int
+    action_size: int
+    policy_hidden_layer_sizes: tuple[int, ...] = (32, 32, 32, 32)
+    normalize_observations: bool = True
+    activation: str = "swish"
+    """Name of a `jax.nn` activation (Brax's default is swish)."""
+    distribution: str = "tanh_normal"
+    """Brax action distribution; its mode is tanh(mean), inside [-1, 1]."""
+
+    def make_networks(self):
+        """The Brax `PPONetworks` (value net at its default size, unused)."""
+        from brax.training import types
+        from brax.training.acme import running_statistics
+        from brax.training.agents.ppo import networks as ppo_networks
+
+        activation = getattr(jax.nn, self.activation, None)
+        if activation is None:
+            raise CheckpointError(f"unknown activation {self.activation!r} in checkpoint")
+        preprocess = running_statistics.normalize if self.normalize_observations else types.identity_observation_preprocessor
+        return ppo_networks.make_ppo_networks(
+            self.obs_size,
+            self.action_size,
+            preprocess_observations_fn=preprocess,
+            policy_hidden_layer_sizes=tuple(self.policy_hidden_layer_sizes),
+            activation=activation,
+            distribution_type=self.distribution,
+        )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Expert:
+    """A loaded expert: network config, parameters and metadata."""
+
+    network: NetworkConfig
+    normalizer: Any
+    """brax RunningStatisticsState (mean, std: (obs_size,))."""
+    policy_params: Any
+    """flax params of the policy MLP."""
+    metadata: dict
+
+    @property
+    def obs_size(self) -> int:
+        return self.network.obs_size
+
+    @property
+    def action_size(self) -> int:
+        return self.network.action_size
+
+    @property
+    def env_name(self) -> str | None:
+        return self.metadata.get("env")
+
+    def policy(self, deterministic: bool = True) -> Policy:
+        """A jittable policy `(obs (obs_size,), key) -> action (action_size,)`."""
+        from brax.training.agents.ppo import networks as ppo_networks
+
+        make = ppo_networks.make_inference_fn(self.network.make_networks())
+        inference = make((self.normalizer, self.policy_params), deterministic=deterministic)
+        return lambda obs, key: inference(obs, key)[0]
+
+    def check_env(self, env) -> None:
+        """Raise CheckpointError unless the env's obs/action sizes match this expert's."""
+        env_obs, env_act = int(env.observation_size), int(env.action_size)
+        if (env_obs, env_act) != (self.obs_size, self.action_size):
+            raise CheckpointError(
+                f"expert for {self.env_name!r} has obs/action sizes ({self.obs_size}, {self.action_size}) "
+                f"but the env has ({env_obs}, {env_act})"
+            )
+
+
+def _normalizer_dict(normalizer) -> dict:
+    # Acting needs only mean and std; the running count is a Brax UInt64 struct.
+    return {k: np.asarray(getattr(normalizer, k), dtype=np.float32) for k in ("mean", "std")}
+
+
+def _template(network: NetworkConfig):
+    from brax.training import specs
+    from brax.training.acme import running_statistics
+
+    normalizer = running_statistics.init_state(specs.Array((network.obs_size,), jnp.dtype("float32")))
+    policy = network.make_networks().policy_network.init(jax.random.PRNGKey(0))
+    return normalizer, policy
+
+
+def save_expert(expert: Expert, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write `expert` as a checkpoint directory at `path` (atomically)."""
+    path = Path(path)
+    config = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "network": dataclasses.asdict(expert.network),
+        "metadata": expert.metadata,
+    }
+    payload = {"normalizer": _normalizer_dict(expert.normalizer), "policy": jax.device_get(expert.policy_params)}
+    with atomic_directory(path, overwrite=overwrite) as tmp:
+        (tmp / PARAMS_FILE).write_bytes(serialization.to_bytes(payload))
+        (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+    return path
+
+
+def _read_config(path: Path) -> dict:
+    config_path = path / CONFIG_FILE
+    if not config_path.is_file():
+        raise CheckpointError(f"{path} is not an expert checkpoint: {CONFIG_FILE} is missing")
+    try:
+        config = json.loads(config_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"corrupt checkpoint {config_path}: {e}") from None
+    if not isinstance(config, dict) or config.get("format") != FORMAT:
+        raise CheckpointError(f"{config_path} is not a {FORMAT} config (format={config.get('format')!r})")
+    if config.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{config_path} has format_version {config.get('format_version')!r}; this tubedagger reads {FORMAT_VERSION}"
+        )
+    return config
+
+
+def load_expert(path: str | Path, *, env=None, env_name: str | None = None) -> Expert:
+    """Load an expert from a checkpoint directory or a legacy Brax pickle.
+
+    Args:
+      path: a directory written by `save_expert` / `tubedagger train-expert`,
+        or a `brax.io.model` pickle file (then `env_name` is required).
+      env: if given, the expert's obs/action sizes are checked against it.
+      env_name: the env a pickle was trained on (a directory knows its own);
+        for a directory it must match the recorded env.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no expert checkpoint at {path}")
+    if path.is_file():
+        if env_name is None:
+            raise CheckpointError(f"{path} is a file (a Brax pickle?); pass env_name / --env to import it")
+        expert = import_brax_pickle(path, env_name)
+    else:
+        config = _read_config(path)
+        try:
+            network = NetworkConfig(**{**config["network"], "policy_hidden_layer_sizes": tuple(config["network"]["policy_hidden_layer_sizes"])})
+        except (KeyError, TypeError) as e:
+            raise CheckpointError(f"corrupt network config in {path / CONFIG_FILE}: {e}") from None
+        normalizer, policy = _template(network)
+        params_path = path / PARAMS_FILE
+        if not params_path.is_file():
+            raise CheckpointError(f"corrupt checkpoint {path}: {PARAMS_FILE} is missing")
+        target = {"normalizer": _normalizer_dict(normalizer), "policy": policy}
+        try:
+            restored = serialization.from_bytes(target, params_path.read_bytes())
+            _check_shapes(target, restored, params_path)
+        except CheckpointError:
+            raise
+        except Exception as e:  # msgpack raises several unrelated types on bad bytes
+            raise CheckpointError(f"corrupt checkpoint {params_path}: {type(e).__name__}: {e}") from None
+        normalizer = normalizer.replace(**{k: jnp.asarray(v) for k, v in restored["normalizer"].items()})
+        expert = Expert(network=network, normalizer=normalizer, policy_params=restored["policy"], metadata=config["metadata"])
+        if env_name is not None and expert.env_name not in (None, env_name):
+            raise CheckpointError(f"expert at {path} was trained on {expert.env_name!r}, not {env_name!r}")
+    if env is not None:
+        expert.check_env(env)
+    return expert
+
+
+def _check_shapes(target, restored, where) -> None:
+    want = jax.tree_util.tree_map(np.shape, target)
+    got = jax.tree_util.tree_map(np.shape, restored)
+    if want != got:
+        raise CheckpointError(f"corrupt checkpoint {where}: parameter shapes {got} do not match the network config {want}")
+
+
+def import_brax_pickle(path: str | Path, env_name: str) -> Expert:
+    """Read a `brax.io.model.save_params` pickle of PPO params (trusted files only!).
+
+    Sizes and widths are read off the arrays; `env_name` goes into metadata.
+    """
+    from brax.io import model
+
+    from tubedagger.envs.registry import env_spec
+
+    env_spec(env_name)
+    warnings.warn(
+        f"loading pickle {path}: pickles can execute code, load them from trusted files only",
+        stacklevel=2,
+    )
+    try:
+        params = model.load_params(str(path))
+        normalizer, policy = params[0], params[1]
+        layers = policy["params"]
+        names = sorted(layers, key=lambda n: int(n.split("_")[-1]))
+        widths = tuple(int(layers[n]["bias"].shape[0]) for n in names)
+        obs_size = int(np.shape(normalizer.mean)[0])
+    except Exception as e:
+        raise CheckpointError(f"{path} is not a Brax PPO params pickle: {type(e).__name__}: {e}") from None
+    network = NetworkConfig(obs_size=obs_size, action_size=widths[-1] // 2, policy_hidden_layer_sizes=widths[:-1])
+    metadata = {
+        "env": env_name,
+        "backend": "generalized",
+        "obs_size": network.obs_size,
+        "action_size": network.action_size,
+        "source": f"imported from brax pickle {Path(path).name}",
+        "tubedagger_version": tubedagger.__version__,
+    }
+    return Expert(network=network, normalizer=normalizer, policy_params=policy, metadata=metadata)

@@ -1,0 +1,100 @@
+"""PPO presets per environment.
+
+The Brax-task presets are the hyperparameters Brax publishes for its PPO
+(`brax/training/agents/ppo` as used in Brax's training notebook); hopper and
+walker2d have no published PPO preset (Brax's notebook trains them with SAC),
+so theirs follow the closest published ones (halfcheetah-like unrolls). The
+nav2d preset is ours, sized to train on two CPU cores in under a minute.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from tubedagger.envs.registry import env_spec
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PPOPreset:
+    """Arguments of `brax.training.agents.ppo.train` (see its docstring)."""
+
+    num_timesteps: int
+    """Total environment steps."""
+    num_evals: int = 20
+    """Evaluations during training (each one is a progress update)."""
+    reward_scaling: float = 10.0
+    episode_length: int = 1000
+    normalize_observations: bool = True
+    action_repeat: int = 1
+    unroll_length: int = 5
+    num_minibatches: int = 32
+    num_updates_per_batch: int = 4
+    discounting: float = 0.97
+    learning_rate: float = 3e-4
+    entropy_cost: float = 1e-2
+    num_envs: int = 2048
+    batch_size: int = 1024
+    num_eval_envs: int = 128
+    policy_hidden_layer_sizes: tuple[int, ...] = (32, 32, 32, 32)
+    """Policy MLP widths (Brax's default, also the paper's experts)."""
+    value_hidden_layer_sizes: tuple[int, ...] = (256, 256, 256, 256, 256)
+    """Value MLP widths (Brax's default)."""
+    source: str = "Brax's published PPO hyperparameters"
+
+    def ppo_kwargs(self) -> dict:
+        """The keyword arguments that go to `ppo.train` as they are."""
+        skip = {"policy_hidden_layer_sizes", "value_hidden_layer_sizes", "source"}
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip}
+
+
+_OURS = "tubedagger's own choice"
+
+PRESETS: dict[str, PPOPreset] = {
+    "nav2d": PPOPreset(
+        num_timesteps=2_500_000, num_evals=10, reward_scaling=0.1, episode_length=200, unroll_length=20,
+        num_minibatches=8, num_updates_per_batch=4, discounting=0.99, learning_rate=1e-3, entropy_cost=1e-3,
+        num_envs=256, batch_size=256, value_hidden_layer_sizes=(64, 64, 64), source=_OURS,
+    ),
+    "inverted_pendulum": PPOPreset(num_timesteps=2_000_000),
+    "inverted_double_pendulum": PPOPreset(num_timesteps=20_000_000),
+    "ant": PPOPreset(num_timesteps=50_000_000, num_evals=10, num_envs=4096, batch_size=2048),
+    "halfcheetah": PPOPreset(
+        num_timesteps=50_000_000, reward_scaling=1.0, unroll_length=20, num_updates_per_batch=8,
+        discounting=0.95, entropy_cost=1e-3, batch_size=512,
+    ),
+    "humanoid": PPOPreset(
+        num_timesteps=50_000_000, num_evals=10, reward_scaling=0.1, unroll_length=10, num_updates_per_batch=8,
+        entropy_cost=1e-3,
+    ),
+    "humanoidstandup": PPOPreset(
+        num_timesteps=100_000_000, reward_scaling=0.1, unroll_length=15, num_updates_per_batch=8,
+        learning_rate=6e-4,
+    ),
+    "pusher": PPOPreset(
+        num_timesteps=50_000_000, reward_scaling=5.0, unroll_length=30, num_minibatches=16,
+        num_updates_per_batch=8, discounting=0.95, batch_size=512,
+    ),
+    "reacher": PPOPreset(
+        num_timesteps=50_000_000, reward_scaling=5.0, action_repeat=4, unroll_length=50,
+        num_updates_per_batch=8, discounting=0.95, entropy_cost=1e-3, batch_size=256,
+    ),
+    "hopper": PPOPreset(
+        num_timesteps=50_000_000, reward_scaling=1.0, unroll_length=20, num_updates_per_batch=8,
+        discounting=0.99, entropy_cost=1e-3, batch_size=512, source=_OURS + " (no published Brax PPO preset)",
+    ),
+    "walker2d": PPOPreset(
+        num_timesteps=50_000_000, reward_scaling=1.0, unroll_length=20, num_updates_per_batch=8,
+        discounting=0.99, entropy_cost=1e-3, batch_size=512, source=_OURS + " (no published Brax PPO preset)",
+    ),
+}
+
+
+def preset_for(env_name: str, **overrides) -> PPOPreset:
+    """The preset of an env, with fields replaced by `overrides` (None values are ignored)."""
+    env_spec(env_name)
+    preset = PRESETS[env_name]
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    unknown = set(overrides) - {f.name for f in dataclasses.fields(PPOPreset)}
+    if unknown:
+        raise ValueError(f"unknown PPO preset fields {sorted(unknown)}")
+    return dataclasses.replace(preset, **overrides)
