@@ -24,20 +24,25 @@ class EnvSpec:
     solved_reward: float
     """Evaluation return at which a novice counts as having solved the task."""
     solved_source: str
-    """Where the solved threshold comes from."""
+    """Where the solved threshold comes from (a key of `SOLVED_SOURCES`)."""
     episode_length: int
     """Default episode length in steps."""
 
 
-_PAPER = "paper, appendix table of solved thresholds"
-_ANCHOR = "our choice: 80% of the paper authors' expert return (shared/anchor-experts)"
-_ANCHOR_NEG = "our choice: the paper authors' expert return / 0.8 (returns are negative)"
+SOLVED_SOURCES = {
+    "paper": "the paper's appendix table of solved thresholds",
+    "expert80": "our choice: 80% of the return of the paper authors' published expert",
+    "expert/0.8": "our choice: the paper authors' expert return / 0.8 (the returns are negative)",
+    "goal": "our choice: only reachable by reaching the goal (bonus 100 + route progress)",
+    "provisional": "our choice, provisional: no paper threshold and no published expert",
+}
+_PAPER, _ANCHOR, _ANCHOR_NEG = "paper", "expert80", "expert/0.8"
 
 ENV_SPECS: dict[str, EnvSpec] = {
     s.name: s
     for s in [
         EnvSpec(name="nav2d", solved_reward=150.0, episode_length=200,
-                solved_source="our choice: only reachable by reaching the goal (bonus 100 + route progress)"),
+                solved_source="goal"),
         EnvSpec(name="inverted_pendulum", solved_reward=1000.0, solved_source=_PAPER, episode_length=1000),
         EnvSpec(name="inverted_double_pendulum", solved_reward=5000.0, solved_source=_PAPER, episode_length=1000),
         EnvSpec(name="hopper", solved_reward=2500.0, solved_source=_PAPER, episode_length=1000),
@@ -48,7 +53,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         EnvSpec(name="pusher", solved_reward=-340.0, solved_source=_ANCHOR_NEG, episode_length=1000),
         EnvSpec(name="reacher", solved_reward=-11.4, solved_source=_ANCHOR_NEG, episode_length=1000),
         EnvSpec(name="walker2d", solved_reward=3000.0, episode_length=1000,
-                solved_source="our choice, provisional: no paper threshold and no published expert"),
+                solved_source="provisional"),
     ]
 }
 ENV_NAMES: tuple[str, ...] = tuple(ENV_SPECS)

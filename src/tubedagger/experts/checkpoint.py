@@ -125,7 +125,7 @@ def _normalizer_dict(normalizer) -> dict:
 
 
 def _template(network: NetworkConfig):
-    from brax.training import specs
+    from brax.training.acme import specs
     from brax.training.acme import running_statistics
 
     normalizer = running_statistics.init_state(specs.Array((network.obs_size,), jnp.dtype("float32")))

@@ -1,0 +1,170 @@
+"""The `tubedagger` command: one entry point, one subcommand per job.
+
+Built with tyro from typed functions: every option and its help text comes
+from the signature and the docstring of the function behind it.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import tyro
+
+from tubedagger import progress as progress_ui
+
+
+def envs() -> None:
+    """List the environments with observation/action/state sizes, dt, episode length and solved reward."""
+    import jax
+    from rich.console import Console
+    from rich.table import Table
+
+    from tubedagger.envs import ENV_SPECS, env_dt, make_env, state_size
+    from tubedagger.envs.registry import SOLVED_SOURCES
+
+    table = Table(title="tubedagger environments (Brax backend: generalized)")
+    for col in ("name", "obs", "act", "state", "dt [s]", "episode", "solved", "from"):
+        table.add_column(col)
+    for name, spec in ENV_SPECS.items():
+        env = make_env(name, episode_length=None)
+        # Shapes only: tracing reset is much faster than running it.
+        obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+        table.add_row(
+            name, str(obs), str(env.action_size), str(state_size(env)), f"{env_dt(env):.4g}",
+            str(spec.episode_length), f"{spec.solved_reward:g}", spec.solved_source,
+        )
+    console = Console()
+    console.print(table)
+    console.print("state: length of the physical state (q, qd) that tubes start from; solved: eval return threshold")
+    for key, text in SOLVED_SOURCES.items():
+        console.print(f"  {key}: {text}")
+
+
+EnvName = Annotated[str, tyro.conf.arg(metavar="ENV")]
+OutDir = Annotated[Path, tyro.conf.arg(metavar="OUT")]
+
+
+def train_expert(
+    env: EnvName,
+    out: OutDir,
+    /,
+    seed: int = 0,
+    timesteps: Optional[int] = None,
+    num_envs: Optional[int] = None,
+    backend: Optional[str] = None,
+    obs_mask: Optional[str] = None,
+    eval_episodes: int = 16,
+    overwrite: bool = False,
+) -> None:
+    """Train a PPO expert with the env's preset and save a checkpoint directory.
+
+    Args:
+        env: Environment name (see `tubedagger envs`).
+        out: Checkpoint directory to write (refused if it exists, unless --overwrite).
+        seed: PPO seed.
+        timesteps: Override the preset's total environment steps.
+        num_envs: Override the preset's number of parallel envs.
+        backend: Brax backend (default: generalized, the paper's).
+        obs_mask: Observation mask (q, qd, q+qd, first_half, second_half, odd, even, or indices "0,2").
+        eval_episodes: Deterministic evaluation episodes for the recorded eval reward.
+        overwrite: Replace an existing checkpoint directory.
+    """
+    from tubedagger.experts import preset_for
+    from tubedagger.experts import train_expert as train
+    from tubedagger.io_utils import refuse_existing
+
+    refuse_existing(out, overwrite=overwrite)
+    preset = preset_for(env, num_timesteps=timesteps, num_envs=num_envs)
+    with progress_ui.training_progress(f"PPO {env}", preset.num_timesteps) as report:
+        path, expert = train(
+            env, out, preset=preset, seed=seed, backend=backend, obs_mask=obs_mask,
+            eval_episodes=eval_episodes, overwrite=overwrite, progress_fn=report,
+        )
+    r = expert.metadata["eval_reward"]
+    print(
+        f"saved {path}: eval reward {r['mean']:.2f} ± {r['std']:.2f} over {r['episodes']} episodes, "
+        f"trained in {expert.metadata['train_seconds']:.0f} s"
+    )
+
+
+def eval_expert(
+    path: Annotated[Path, tyro.conf.arg(metavar="CHECKPOINT")],
+    /,
+    env: Optional[str] = None,
+    episodes: int = 10,
+    seed: int = 0,
+) -> None:
+    """Print the mean ± std return of an expert's deterministic policy over N episodes.
+
+    Args:
+        path: Checkpoint directory, or a Brax pickle (then --env is required).
+        env: Environment name; required for a pickle, checked against a checkpoint's own.
+        episodes: Number of episodes.
+        seed: Seed of the reset distribution.
+    """
+    import warnings
+
+    from tubedagger.experts import evaluate_expert, expert_env, load_expert
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        expert = load_expert(path, env_name=env)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    start = time.monotonic()
+    returns = evaluate_expert(expert, episodes=episodes, seed=seed, env=expert_env(expert))
+    print(
+        f"{expert.env_name}: return {returns.mean():.2f} ± {returns.std():.2f} over {episodes} episodes "
+        f"(min {returns.min():.2f}, max {returns.max():.2f}; {time.monotonic() - start:.1f} s)"
+    )
+
+
+def import_expert(
+    pickle_path: Annotated[Path, tyro.conf.arg(metavar="PICKLE")],
+    out: OutDir,
+    /,
+    env: str,
+    overwrite: bool = False,
+) -> None:
+    """Convert a `brax.io.model` PPO params pickle (trusted files only) into a safe checkpoint directory.
+
+    Args:
+        pickle_path: The pickle file (e.g. the paper authors' experts).
+        out: Checkpoint directory to write.
+        env: Environment the pickle was trained on.
+        overwrite: Replace an existing checkpoint directory.
+    """
+    from tubedagger.experts import import_brax_pickle, save_expert
+    from tubedagger.io_utils import refuse_existing
+
+    refuse_existing(out, overwrite=overwrite)
+    expert = import_brax_pickle(pickle_path, env)
+    save_expert(expert, out, overwrite=overwrite)
+    print(f"saved {out} ({expert.obs_size} obs, {expert.action_size} actions)")
+
+
+COMMANDS = {
+    "envs": envs,
+    "train-expert": train_expert,
+    "eval-expert": eval_expert,
+    "import-expert": import_expert,
+}
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """Entry point; bad input exits with status 2 and a one-line error."""
+    from tubedagger.experts.checkpoint import CheckpointError
+
+    try:
+        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="tubedagger", args=argv)
+    except (ValueError, FileExistsError, CheckpointError) as e:
+        print(f"tubedagger: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,19 @@
+"""The README's set-up commands and CI stay in step."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def readme_commands() -> list[str]:
+    blocks = re.findall(r"```bash\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    return [line for b in blocks[:2] for line in b.splitlines() if line and not line.startswith("#")]
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    install_and_demo, install_and_test = readme_commands()
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert f"TEST_COMMAND='{install_and_test}'" in ci
+    assert "pytest" in install_and_test and "[test]" in install_and_test
+    assert install_and_demo.startswith("python3 -m venv .venv") and "tubedagger " in install_and_demo
