@@ -1,7 +1,8 @@
 """Benchmark: vmapped env throughput, and PPO wall time to the solved reward.
 
 Usage:  python bench/bench_envs.py [--envs nav2d inverted_pendulum halfcheetah ant]
-                                   [--batch-sizes 256 1024 4096] [--steps 100] [--no-ppo]
+                                   [--batch-sizes 256 1024 4096] [--steps 100]
+                                   [--heavy-steps 10] [--no-ppo]
 
 Throughput: `steps` random-action steps of `batch` envs in one jitted
 fori_loop; the loop carries the sum of all observations out of the jit, so
@@ -22,6 +23,9 @@ import time
 
 import jax
 import jax.numpy as jnp
+
+
+CHEAP_ENVS = ("nav2d", "inverted_pendulum", "inverted_double_pendulum")
 
 
 def throughput(name: str, batch: int, steps: int) -> tuple[float, float]:
@@ -78,7 +82,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["nav2d", "inverted_pendulum", "halfcheetah", "ant"])
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[256, 1024, 4096])
-    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--steps", type=int, default=100, help="steps per timed call (cheap envs)")
+    parser.add_argument("--heavy-steps", type=int, default=10, help="steps per timed call for halfcheetah, ant and other 3-D bodies")
     parser.add_argument("--no-ppo", action="store_true")
     args = parser.parse_args()
 
@@ -88,7 +93,8 @@ def main() -> None:
     base: dict[int, float] = {}
     for name in args.envs:
         for batch in args.batch_sizes:
-            sps, comp = throughput(name, batch, args.steps)
+            steps = args.steps if name in CHEAP_ENVS else args.heavy_steps
+            sps, comp = throughput(name, batch, steps)
             base.setdefault(batch, sps)
             print(f"| {name} | {batch} | {sps:,.0f} | {sps / base[batch]:.4f} | {comp:.1f} |", flush=True)
     if args.no_ppo:
