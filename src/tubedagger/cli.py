@@ -74,9 +74,7 @@ def train_expert(
     """
     from tubedagger.experts import preset_for
     from tubedagger.experts import train_expert as train
-    from tubedagger.io_utils import refuse_existing
 
-    refuse_existing(out, overwrite=overwrite)
     preset = preset_for(env, num_timesteps=timesteps, num_envs=num_envs)
     with progress_ui.training_progress(f"PPO {env}", preset.num_timesteps) as report:
         path, expert = train(
