@@ -144,11 +144,16 @@ def import_expert(
     print(f"saved {out} ({expert.obs_size} obs, {expert.action_size} actions)")
 
 
+def tube() -> None:
+    """Reach-tubes: `tubedagger tube compute|show|plot|certify|check` (see `tubedagger tube --help`)."""
+
+
 COMMANDS = {
     "envs": envs,
     "train-expert": train_expert,
     "eval-expert": eval_expert,
     "import-expert": import_expert,
+    "tube": tube,
 }
 
 
@@ -156,12 +161,19 @@ def main(argv: Optional[list[str]] = None) -> int:
     """Entry point; bad input exits with status 2 and a one-line error."""
     from tubedagger.experts.checkpoint import CheckpointError
 
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="tubedagger", args=argv)
+        if argv[:1] == ["tube"]:  # nested: tubedagger tube <command> ...
+            from tubedagger.cli_tube import TUBE_COMMANDS
+
+            result = tyro.extras.subcommand_cli_from_dict(TUBE_COMMANDS, prog="tubedagger tube", args=argv[1:])
+        else:
+            result = tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="tubedagger", args=argv)
     except (ValueError, FileExistsError, CheckpointError) as e:
         print(f"tubedagger: error: {e}", file=sys.stderr)
         return 2
-    return 0
+    # Commands that decide something (tube certify, tube check) return their exit status.
+    return result if isinstance(result, int) else 0
 
 
 if __name__ == "__main__":

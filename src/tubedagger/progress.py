@@ -44,3 +44,30 @@ def training_progress(description: str, total_steps: int) -> Iterator[Callable[[
 
         yield report
         bar.update(task, completed=total_steps)
+
+
+@contextlib.contextmanager
+def tube_progress(description: str, max_samples: int, target: float) -> Iterator[Callable[[int, dict], None]]:
+    """A live bar of tube samples with the coverage reached (worst step) against its target.
+
+    Yields a `progress_fn(samples, {"coverage", "worst_step", "batches"})` for
+    `tube.gotube.compute_tube`; the bar ends at max_samples or when the
+    coverage reaches the target.
+    """
+    columns = (
+        SpinnerColumn(),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("samples  coverage {task.fields[coverage]} (target {task.fields[target]}) at step {task.fields[step]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, transient=False) as bar:
+        task = bar.add_task(f"{description} (compiling)", total=max_samples, coverage="-", target=f"{target:.4f}",
+                            step="-")
+
+        def report(samples: int, metrics: dict) -> None:
+            bar.update(task, completed=min(int(samples), max_samples), coverage=f"{metrics['coverage']:.4f}",
+                       step=str(metrics["worst_step"]), description=description)
+
+        yield report

@@ -172,3 +172,16 @@ def test_memory_bytes():
         getattr(sample_tube(), name).nbytes for name in ("center", "metric", "radius"))
     with pytest.raises(ValueError, match="must be >= 1"):
         memory_bytes(0, 3)
+
+
+def test_extras_round_trip_and_bad_extras(tmp_path):
+    from tubedagger.tube import load_tube_extras
+
+    tube = ball_tube(np.arange(3.0), np.zeros((3, 2)), 0.5)
+    path = save_tube(tube, tmp_path / "x.npz", {"env": "nav2d"}, extras={"farthest": np.ones((3, 2))})
+    extras = load_tube_extras(path)
+    assert list(extras) == ["farthest"] and extras["farthest"].shape == (3, 2)
+    assert "extra_farthest" not in load_tube(path)[1]
+    with pytest.raises(ValueError, match="leading axis"):
+        save_tube(tube, tmp_path / "y.npz", {}, extras={"farthest": np.ones((4, 2))})
+    assert not (tmp_path / "y.npz").exists()

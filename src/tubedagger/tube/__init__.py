@@ -1,11 +1,23 @@
-"""Reach-tubes: the Tube type and its queries, tube files, exact containment.
+"""Reach-tubes: construction, the Tube type and its queries, files, exact containment.
 
-See `tube.tube` for the data type, `tube.io` for files and `tube.containment` for
-the exact ellipsoid-in-ellipsoid and ellipsoid-meets-box tests.
+See `tube.gotube` for the GoTube construction, `tube.systems` for the closed
+loops it runs on (envs + experts, ODEs), `tube.tube` for the data type,
+`tube.io` for files, `tube.containment` for the exact ellipsoid-in-ellipsoid
+and ellipsoid-meets-box tests and `tube.plot` for figures.
 """
 
 from tubedagger.tube.containment import CertifyReport, boxes_intersect, certify, ellipsoid_contained
-from tubedagger.tube.io import TubeFileError, load_tube, memory_bytes, save_tube
+from tubedagger.tube.gotube import CoverageWarning, GoTubeConfig, TubeReport, compute_tube, tube_metadata
+from tubedagger.tube.systems import (
+    ClosedLoop,
+    env_closed_loop,
+    expert_closed_loop,
+    linear_closed_loop,
+    nn_pendulum,
+    ode_closed_loop,
+    van_der_pol,
+)
+from tubedagger.tube.io import TubeFileError, load_tube, load_tube_extras, memory_bytes, save_tube
 from tubedagger.tube.tube import (
     HORIZON_RULES,
     Tube,
@@ -21,6 +33,18 @@ from tubedagger.tube.tube import (
 __all__ = [
     "HORIZON_RULES",
     "CertifyReport",
+    "ClosedLoop",
+    "CoverageWarning",
+    "GoTubeConfig",
+    "TubeReport",
+    "compute_tube",
+    "env_closed_loop",
+    "expert_closed_loop",
+    "linear_closed_loop",
+    "nn_pendulum",
+    "ode_closed_loop",
+    "tube_metadata",
+    "van_der_pol",
     "Tube",
     "TubeFileError",
     "ball_tube",
@@ -29,6 +53,7 @@ __all__ = [
     "contains",
     "ellipsoid_contained",
     "load_tube",
+    "load_tube_extras",
     "log_volume",
     "memory_bytes",
     "ratio",

@@ -4,6 +4,8 @@ A tube file holds the float32 arrays t (T,), center (T, n), metric (T, n, n)
 and radius (T,), plus a 0-d unicode array `metadata_json`: the caller's
 metadata (for example {"env": "nav2d"}) merged with the format tag
 {"format": "tubedagger-tube", "format_version": 1, "horizon_rule": ...}.
+Optional per-step arrays (say the farthest sample of each step, for plots)
+ride along as `extra_<name>` members, read back by `load_tube_extras`.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ FORMAT = "tubedagger-tube"
 FORMAT_VERSION = 1
 ARRAYS = ("t", "center", "metric", "radius")
 _RESERVED = ("format", "format_version", "horizon_rule")
+_EXTRA = "extra_"
 # What numpy raises on a truncated, corrupt or non-npz file, or on a member
 # that would need pickle.
 _READ_ERRORS = (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile)
@@ -57,8 +60,24 @@ def _metadata_json(tube: Tube, metadata: dict) -> str:
         raise ValueError(f"metadata is not JSON-serialisable: {error}") from error
 
 
-def save_tube(tube: Tube, path: str | os.PathLike, metadata: dict, *, overwrite: bool = False) -> Path:
+def _extra_arrays(tube: Tube, extras: dict | None) -> dict[str, np.ndarray]:
+    arrays = {}
+    for name, value in (extras or {}).items():
+        array = np.asarray(value, np.float32)
+        if not name.isidentifier() or array.ndim < 1 or array.shape[0] != tube.horizon:
+            raise ValueError(f"extra {name!r} has shape {array.shape}; extras need identifier names and a "
+                             f"leading axis of the tube's {tube.horizon} steps")
+        if not np.isfinite(array).all():
+            raise ValueError(f"extra {name!r} has non-finite values")
+        arrays[_EXTRA + name] = array
+    return arrays
+
+
+def save_tube(tube: Tube, path: str | os.PathLike, metadata: dict, *, overwrite: bool = False,
+              extras: dict | None = None) -> Path:
     """Write `tube` and its JSON-serialisable `metadata` to `path` (.npz); return the path.
+
+    `extras` maps names to finite per-step arrays (T, ...) stored alongside.
 
     The file is written to a temporary sibling and renamed into place, so an
     interrupted save leaves nothing behind; an existing file raises
@@ -67,6 +86,7 @@ def save_tube(tube: Tube, path: str | os.PathLike, metadata: dict, *, overwrite:
     validate_tube(tube)
     text = _metadata_json(tube, metadata)
     arrays = {name: np.asarray(getattr(tube, name), np.float32) for name in ARRAYS}
+    arrays.update(_extra_arrays(tube, extras))
     path = Path(path)
     with atomic_output(path, overwrite=overwrite) as tmp:
         # Through a file handle: given a name, numpy.savez appends ".npz".
@@ -147,3 +167,15 @@ def load_tube(path: str | os.PathLike, *, expect_env: str | None = None,
     if expect_dim is not None and tube.dim != expect_dim:
         raise TubeFileError(f"{path} is a tube of state dim {tube.dim}, expected {expect_dim}")
     return tube, metadata
+
+
+def load_tube_extras(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The extra per-step arrays saved with a tube (name -> array), empty if none."""
+    path = Path(path)
+    if not path.is_file():
+        raise TubeFileError(f"no tube file at {path}")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {name[len(_EXTRA):]: npz[name] for name in npz.files if name.startswith(_EXTRA)}
+    except _READ_ERRORS as error:
+        raise TubeFileError(f"cannot read {path} as a tube .npz file: {error}") from error

@@ -4,8 +4,8 @@ A tube is a sequence over time steps s = 0..T-1 of ellipsoids
 
     E_s = { x : ||A_s (x - c_s)||_2 <= r_s }
 
-in the n-dimensional physical state space (see `tubedagger.envs.state`),
-with centre c_s (n,), metric A_s (n, n) and radius r_s > 0. By convention
+in the tube's n-dimensional coordinates (an env's observations, or
+observations + actions, or an ODE's state; see `tube.systems`), with centre c_s (n,), metric A_s (n, n) and radius r_s > 0. By convention
 the metric is stored as a symmetric positive definite matrix (a PCA metric
 A = V diag(1/sigma) V^T is one; any ellipsoid has such a representation,
 since ||A y|| only depends on A^T A). An identity metric makes E_s a ball.

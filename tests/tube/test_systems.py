@@ -1,0 +1,77 @@
+"""Built-in closed-loop systems: dynamics, shapes and derivatives."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from tubedagger.experts import load_shipped_expert, shipped_expert_path
+from tubedagger.tube.systems import (
+    ClosedLoop,
+    checkpoint_hash,
+    env_closed_loop,
+    expert_closed_loop,
+    linear_closed_loop,
+    nn_pendulum,
+    van_der_pol,
+)
+
+
+def test_van_der_pol_matches_scipy():
+    system = van_der_pol(duration=2.0, dt=0.01)
+    assert system.horizon == 201 and system.state_dim == 2
+    ys = np.asarray(jax.jit(system.trajectory)(jnp.asarray(system.center0)))
+    reference = solve_ivp(lambda t, s: [s[1], (s[0] ** 2 - 1) * s[1] - s[0]], (0, 2), [-1.0, -1.0],
+                          t_eval=system.times().astype(float), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(ys, reference.y.T, atol=1e-4)
+
+
+def test_ode_jacobian_matches_finite_differences():
+    system = van_der_pol(duration=1.0, dt=0.05)
+    x0 = jnp.asarray(system.center0)
+    jac = jax.jacfwd(system.trajectory)(x0)[-1]  # (m, n) at the last step
+    eps = 1e-3
+    columns = [(system.trajectory(x0 + eps * e)[-1] - system.trajectory(x0 - eps * e)[-1]) / (2 * eps)
+               for e in jnp.eye(2)]
+    np.testing.assert_allclose(np.asarray(jac), np.stack(columns, axis=1), rtol=2e-2, atol=1e-3)
+
+
+def test_nn_pendulum_controller_stabilises_upright():
+    system = nn_pendulum(duration=3.0, dt=0.05)
+    ys = np.asarray(system.trajectory(jnp.asarray(system.center0)))
+    assert ys[0, 0] == pytest.approx(0.5)
+    assert np.abs(ys[-1]).max() < 0.05  # from 0.5 rad to upright within 3 s
+    # Without the controller the pendulum falls: the controller does the work.
+    assert np.abs(ys[:, 0]).max() < 0.6
+
+
+def test_linear_system_steps():
+    matrix = np.array([[0.0, 1.0], [-1.0, 0.0]])
+    ys = np.asarray(linear_closed_loop(matrix, [1.0, 0.0], horizon=3).trajectory(jnp.asarray([1.0, 0.0])))
+    np.testing.assert_allclose(ys, [[1, 0], [0, -1], [-1, 0]], atol=1e-6)
+
+
+def test_env_system_outputs_observations_and_actions(nav2d):
+    expert = load_shipped_expert("nav2d")
+    plain = env_closed_loop(nav2d, expert.policy(), horizon=7, env_name="nav2d")
+    with_action = env_closed_loop(nav2d, expert.policy(), horizon=7, with_action=True, env_name="nav2d")
+    assert (plain.state_dim, plain.output_dim, with_action.output_dim) == (4, 4, 6)
+    ys = np.asarray(with_action.trajectory(jnp.asarray(plain.center0)))
+    np.testing.assert_allclose(ys[0, :4], plain.center0, atol=1e-6)  # nav2d observes its state
+    obs = jnp.asarray(ys[3, :4])
+    np.testing.assert_allclose(ys[3, 4:], expert.policy()(obs, jax.random.PRNGKey(0)), atol=1e-5)
+
+
+def test_expert_system_records_the_checkpoint_hash():
+    path = shipped_expert_path("inverted_pendulum")
+    system = expert_closed_loop(load_shipped_expert("inverted_pendulum"), horizon=5, checkpoint=path)
+    assert system.env == "inverted_pendulum" and system.horizon == 5 and system.state_dim == 4
+    assert system.metadata["expert_hash"] == checkpoint_hash(path) and len(checkpoint_hash(path)) == 64
+
+
+def test_bad_systems_are_rejected():
+    with pytest.raises(ValueError, match="n >= 2"):
+        ClosedLoop(name="x", center0=np.zeros(1), horizon=3, dt=0.1, trajectory=lambda x: x, coordinates="state")
+    with pytest.raises(ValueError, match="horizon"):
+        ClosedLoop(name="x", center0=np.zeros(2), horizon=0, dt=0.1, trajectory=lambda x: x, coordinates="state")
