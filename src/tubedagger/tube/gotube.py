@@ -37,8 +37,7 @@ step at once) only the union bound follows, 1 - T * gamma, which is vacuous
 for long horizons; tests and `bench/bench_tube.py` measure the fraction of
 fresh trajectories that stay inside at every step instead.
 
-All jitted functions have fixed shapes (batch, horizon, max_samples), so they
-compile once per tube, whatever the horizon or the number of batches
+All jitted functions have fixed shapes (batch, horizon), so they compile once per tube, whatever the horizon or the number of batches
 (`TubeReport.compilations` counts the traces).
 """
 
@@ -119,7 +118,7 @@ class GoTubeConfig:
 
     @property
     def capacity(self) -> int:
-        """max_samples rounded up to whole batches."""
+        """max_samples rounded up to whole batches: the most samples a computation uses."""
         return -(-self.max_samples // self.batch_size) * self.batch_size
 
 
@@ -225,70 +224,63 @@ class _Compiled:
         return jax.jit(traced)
 
 
-def _build(system: ClosedLoop, config: GoTubeConfig, compiled: _Compiled):
-    n = system.state_dim
-    r0 = float(config.radius)
-    c0 = jnp.asarray(system.center0)
+def _distances(center: jax.Array, metric: jax.Array, ys: jax.Array) -> jax.Array:
+    """|A_t (y_t - c_t)| per step: center (T, m), metric (T, m, m), ys (T, m) -> (T,)."""
+    return jnp.linalg.norm(jnp.einsum("tij,tj->ti", metric, ys - center), axis=-1)
+
+
+def _make_shape(system: ClosedLoop, config: GoTubeConfig) -> Callable:
+    """Probe outputs ys (B, T, m), row 0 from c0 -> (center (T, m), metric (T, m, m))."""
+
+    def shape(ys):
+        center = ys[0] if config.center == "nominal" else jnp.mean(ys[1:], axis=0)
+        horizon, m = center.shape
+        if config.metric == "ball":
+            metric = jnp.broadcast_to(jnp.eye(m, dtype=jnp.float32), (horizon, m, m))
+        elif config.metric == "pca":
+            metric = jax.vmap(pca_metric, in_axes=(1, None))(ys[1:] - center[None], config.metric_floor)
+        else:
+            jacobian = jax.jacfwd(system.trajectory)(jnp.asarray(system.center0))  # (T, m, n) at c0
+            metric = jax.vmap(sensitivity_metric, in_axes=(0, None, None))(jacobian, config.radius,
+                                                                             config.metric_floor)
+        return center, metric
+
+    return shape
+
+
+def _make_evaluate(system: ClosedLoop, config: GoTubeConfig) -> Callable:
+    """(center, metric, x0 (B, n)) -> distances (B, T), stretching (B, T), outputs (B, T, m),
+    the batch's largest distance (T,) and largest pair quotient |lam_2k - lam_2k+1| / |x_2k - x_2k+1| (T,)."""
     chunk = min(config.jacobian_chunk, config.batch_size)
 
-    def initial_states(key):
-        return c0 + r0 * sample_sphere(key, config.batch_size, n)
-
-    rollouts = compiled.counted(lambda x0: jax.vmap(system.trajectory)(x0))
-
-    def distances(center, metric, ys):  # ys (T, m) -> (T,)
-        return jnp.linalg.norm(jnp.einsum("tij,tj->ti", metric, ys - center), axis=-1)
-
     def evaluate(center, metric, x0):
-        """x0 (B, n) -> distances (B, T), stretching (B, T), outputs (B, T, m)."""
         if config.bound == "order":
             ys = jax.vmap(system.trajectory)(x0)
-            d = jax.vmap(distances, in_axes=(None, None, 0))(center, metric, ys)
-            return d, jnp.zeros_like(d), ys
+            dist = jax.vmap(_distances, in_axes=(None, None, 0))(center, metric, ys)
+            lam = jnp.zeros_like(dist)
+        else:
+            def one(x):
+                # has_aux returns the trajectory itself along with its Jacobian (T, m, n).
+                jac, ys = jax.jacfwd(lambda z: (system.trajectory(z),) * 2, has_aux=True)(x)
+                return _distances(center, metric, ys), _stretching(metric, jac), ys
 
-        def one(x):
-            # has_aux returns the trajectory itself along with its Jacobian (T, m, n).
-            jac, ys = jax.jacfwd(lambda z: (system.trajectory(z),) * 2, has_aux=True)(x)
-            return distances(center, metric, ys), _stretching(metric, jac), ys
-
-        return jax.lax.map(one, x0, batch_size=chunk)
-
-    def coverage(x0, dist, lam, valid):
-        """Stored samples x0 (S, n), dist/lam (S, T), valid (S,) -> coverage (T,), mbar (T,)."""
-        count = jnp.sum(valid)
-        mbar = jnp.max(jnp.where(valid[:, None], dist, -jnp.inf), axis=0)
-        if config.bound == "order":
-            return jnp.full(dist.shape[1], 1.0) - (1.0 - config.gamma) ** count, mbar
-        # Disjoint pairs (2k, 2k+1): both valid, since batches are even and filled in order.
-        pair_valid = valid[0::2] & valid[1::2]
+            dist, lam, ys = jax.lax.map(one, x0, batch_size=chunk)
         gap = jnp.linalg.norm(x0[0::2] - x0[1::2], axis=-1)
         quotient = jnp.abs(lam[0::2] - lam[1::2]) / jnp.where(gap > 0, gap, jnp.inf)[:, None]
-        dlam = jnp.max(jnp.where(pair_valid[:, None], quotient, 0.0), axis=0)
+        return dist, lam, ys, jnp.max(dist, axis=0), jnp.max(quotient, axis=0)
+
+    return evaluate
+
+
+def _make_log_uncovered(system: ClosedLoop, config: GoTubeConfig) -> Callable:
+    """(dist (B, T), lam (B, T), mbar (T,), dlam (T,)) -> sum over the batch of log(1 - cap) (T,)."""
+    r0, n = float(config.radius), system.state_dim
+
+    def log_uncovered(dist, lam, mbar, dlam):
         radius = cap_radius(config.mu * mbar - dist, lam, dlam, 2.0 * r0)
-        caps = jnp.where(valid[:, None], cap_fraction(radius, r0, n), 0.0)
-        uncovered = jnp.exp(jnp.sum(jnp.log1p(-jnp.minimum(caps, 1.0)), axis=0))
-        return math.sqrt(1.0 - config.gamma) * (1.0 - uncovered), mbar
+        return jnp.sum(jnp.log1p(-jnp.minimum(cap_fraction(radius, r0, n), 1.0)), axis=0)
 
-    return initial_states, rollouts, compiled.counted(evaluate), compiled.counted(coverage)
-
-
-def _center_and_metric(system, config, rollouts, first_x0):
-    c0 = jnp.asarray(system.center0)
-    first = rollouts(first_x0)  # (B, T, m)
-    if config.center == "nominal":
-        center = jax.jit(system.trajectory)(c0)
-    else:
-        center = jnp.mean(first, axis=0)
-    horizon, m = center.shape
-    if config.metric == "ball":
-        metric = jnp.broadcast_to(jnp.eye(m, dtype=jnp.float32), (horizon, m, m))
-    elif config.metric == "pca":
-        metric = jax.jit(jax.vmap(pca_metric, in_axes=(1, None)), static_argnums=1)(
-            first - center[None], config.metric_floor)
-    else:
-        jacobian = jax.jit(jax.jacfwd(system.trajectory))(c0)  # (T, m, n)
-        metric = jax.vmap(sensitivity_metric, in_axes=(0, None, None))(jacobian, config.radius, config.metric_floor)
-    return center, metric
+    return log_uncovered
 
 
 def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key: jax.Array,
@@ -299,46 +291,60 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     "batches": k})` is called on the host after every batch. Emits a
     CoverageWarning (and returns the tube, report.converged False) when
     max_samples runs out first.
+
+    GoTube recomputes every cap after each batch (the largest distance and
+    the stretching bound move). Here each batch's caps are summed by one
+    fixed-shape function, so a round costs one pass over the batches so far
+    and memory grows with the samples used, not with max_samples.
     """
     config = config or GoTubeConfig()
     start = time.perf_counter()
     compiled = _Compiled()
-    initial_states, rollouts, evaluate, coverage = _build(system, config, compiled)
-    capacity, batch = config.capacity, config.batch_size
+    shape = compiled.counted(_make_shape(system, config))
+    evaluate = compiled.counted(_make_evaluate(system, config))
+    log_uncovered = compiled.counted(_make_log_uncovered(system, config))
+    c0, r0, batch = jnp.asarray(system.center0), float(config.radius), config.batch_size
+
+    def initial_states(k):
+        return c0 + r0 * sample_sphere(k, batch, system.state_dim)
+
     key, first_key = jax.random.split(key)
     first_x0 = initial_states(first_key)
-    center, metric = _center_and_metric(system, config, rollouts, first_x0)
-    horizon, m = center.shape
+    # The centre and metric come from a probe of the first batch with c0 in row 0,
+    # run through the same compiled `evaluate` (any centre and metric will do):
+    # one extra batch of rollouts instead of a second compilation of the closed loop.
+    horizon, m = jax.eval_shape(system.trajectory, c0).shape
+    placeholder = (jnp.zeros((horizon, m)), jnp.broadcast_to(jnp.eye(m), (horizon, m, m)))
+    center, metric = shape(evaluate(*placeholder, first_x0.at[0].set(c0))[2])
 
-    x0_all = jnp.zeros((capacity, system.state_dim), jnp.float32)
-    dist_all = jnp.zeros((capacity, horizon), jnp.float32)
-    lam_all = jnp.zeros((capacity, horizon), jnp.float32)
-    farthest = np.zeros((horizon, m), np.float32)
-    best = np.full(horizon, -np.inf)
+    stored = []  # per batch: (dist (B, T), lam (B, T))
+    mbar, dlam = jnp.full(horizon, -jnp.inf), jnp.zeros(horizon)
+    farthest, best = np.zeros((horizon, m), np.float32), np.full(horizon, -np.inf)
     target = 1.0 - config.gamma if config.bound == "lipschitz" else 1.0 - config.delta
-    batches, cover = 0, np.zeros(horizon)
-    while batches * batch < capacity:
-        x0 = first_x0 if batches == 0 else initial_states(jax.random.fold_in(key, batches))
-        dist, lam, ys = evaluate(center, metric, x0)
-        rows = slice(batches * batch, (batches + 1) * batch)
-        x0_all, dist_all, lam_all = x0_all.at[rows].set(x0), dist_all.at[rows].set(dist), lam_all.at[rows].set(lam)
-        batches += 1
-        valid = jnp.arange(capacity) < batches * batch
-        cover_j, _ = coverage(x0_all, dist_all, lam_all, valid)
-        cover = np.asarray(cover_j, np.float64)
-        dist_np = np.asarray(dist)
-        arg = dist_np.argmax(axis=0)
-        better = dist_np[arg, np.arange(horizon)] > best
-        best = np.where(better, dist_np[arg, np.arange(horizon)], best)
-        farthest[better] = np.asarray(ys)[arg[better], np.flatnonzero(better)]
+    cover = np.zeros(horizon)
+    while len(stored) * batch < config.capacity:
+        x0 = first_x0 if not stored else initial_states(jax.random.fold_in(key, len(stored)))
+        dist, lam, ys, batch_max, batch_quotient = evaluate(center, metric, x0)
+        stored.append((dist, lam))
+        mbar, dlam = jnp.maximum(mbar, batch_max), jnp.maximum(dlam, batch_quotient)
+        samples = len(stored) * batch
+        if config.bound == "order":
+            cover = np.full(horizon, 1.0 - (1.0 - config.gamma) ** samples)
+        else:
+            total = sum(log_uncovered(d, lm, mbar, dlam) for d, lm in stored)
+            cover = math.sqrt(1.0 - config.gamma) * (1.0 - np.exp(np.asarray(total, np.float64)))
+        better = np.asarray(batch_max) > best
+        if better.any():
+            rows = np.asarray(jnp.argmax(dist, axis=0))[better]
+            farthest[better] = np.asarray(ys[rows, np.flatnonzero(better)])
+            best = np.where(better, np.asarray(batch_max), best)
         if progress_fn is not None:
-            progress_fn(batches * batch, {"coverage": float(cover.min()), "worst_step": int(cover.argmin()),
-                                          "batches": batches})
+            progress_fn(samples, {"coverage": float(cover.min()), "worst_step": int(cover.argmin()),
+                                  "batches": len(stored)})
         if cover.min() >= target:
             break
 
-    mbar = np.maximum(best, 0.0)
-    radius = np.maximum(config.mu * mbar, 1e-12).astype(np.float32)
+    radius = np.maximum(config.mu * np.maximum(np.asarray(mbar), 0.0), 1e-12).astype(np.float32)
     converged = bool(cover.min() >= target)
     if not converged:
         warnings.warn(
@@ -347,7 +353,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
             f"the probability reached, not 1 - gamma = {1 - config.gamma:.4f}", CoverageWarning, stacklevel=2)
     tube = Tube(t=jnp.asarray(system.times()), center=jnp.asarray(center, jnp.float32),
                 metric=jnp.asarray(metric, jnp.float32), radius=jnp.asarray(radius))
-    report = TubeReport(samples=batches * batch, batches=batches, coverage=cover, converged=converged,
+    report = TubeReport(samples=len(stored) * batch, batches=len(stored), coverage=cover, converged=converged,
                         farthest=farthest, compilations=compiled.traces, seconds=time.perf_counter() - start)
     return tube, report
 
