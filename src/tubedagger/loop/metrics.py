@@ -1,0 +1,114 @@
+"""Metrics of the interactive loop: per iteration, and totals per run.
+
+Per iteration i (arrays with a leading (iterations,) axis in the run's output):
+
+| name | meaning |
+|---|---|
+| eval/reward | mean return of the novice θ_i alone over E episodes |
+| eval/failures | evaluation episodes that ended early by failure |
+| eval/solved | eval/reward ≥ the solved reward |
+| collect/reward | mean return of the combined agent (gate + θ_i + expert) |
+| collect/switches | novice → expert hand-overs, summed over the collection episodes |
+| collect/expert_actions | steps the expert acted (its noisy action executed) |
+| collect/labels | (state, expert action) pairs added to the dataset |
+| collect/novice_fraction | steps the novice acted / steps alive |
+| collect/failures | collection episodes that ended early by failure (a crash, a fall) |
+| collect/steps | steps alive, summed over the collection episodes |
+| collect/score_mean, collect/score_max | the gate's enter score over the finite values of alive steps |
+| train/loss | the novice's last minibatch MSE (mean over members) |
+| data/size | dataset rows after this iteration's collection |
+
+Iteration i trains θ_i on the dataset (demonstrations + collections 0..i−1),
+evaluates it, then collects with it. So the labels that produced θ_i are
+those of collections j < i, and the "until solved" totals sum exactly those:
+
+| name | meaning |
+|---|---|
+| run/solved | some iteration reached the solved reward |
+| run/solved_iteration | first such i; −1 when not solved |
+| run/switches_until_solved | Σ_{j < i*} collect/switches; −1 when not solved (0 is a real value) |
+| run/expert_actions_until_solved | Σ_{j < i*} collect/expert_actions; −1 when not solved |
+| run/labels_until_solved | Σ_{j < i*} collect/labels; −1 when not solved |
+| run/best_eval_reward | max over iterations of eval/reward |
+| run/final_novice_fraction | collect/novice_fraction of the last iteration |
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+NOT_SOLVED = -1
+"""Value of the until-solved totals and of run/solved_iteration when no iteration solved."""
+
+
+def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
+    return jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+
+
+def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.Array, switched: jax.Array,
+                      failed: jax.Array, score: jax.Array, labels: jax.Array, collect: np.ndarray,
+                      solved_reward: float) -> dict[str, jax.Array]:
+    """Metrics of one iteration from its rollouts.
+
+    Args:
+      reward, alive, expert_acts, switched, failed, score, labels: (B, T) per
+        step of the B parallel episodes (masked by `alive` already where it
+        matters: reward, expert_acts, switched, failed, labels).
+      collect: (B,) static bool, which episodes are gated collections (the
+        others evaluate the novice alone).
+      solved_reward: the env's solved threshold.
+    """
+    collect = np.asarray(collect, bool)
+    c, e = jnp.asarray(collect), jnp.asarray(~collect)
+    returns = jnp.sum(reward, axis=1)
+    failures = jnp.sum(failed, axis=1) > 0
+    steps = jnp.sum(alive, axis=1)
+    c_alive = (alive > 0) & c[:, None]
+    finite = c_alive & jnp.isfinite(score)
+    eval_reward = jnp.sum(jnp.where(e, returns, 0.0)) / max(int((~collect).sum()), 1)
+    collect_steps = jnp.sum(jnp.where(c, steps, 0.0))
+    expert_steps = jnp.sum(jnp.where(c[:, None], expert_acts, False))
+    return {
+        "eval/reward": eval_reward,
+        "eval/failures": jnp.sum(failures & e).astype(jnp.int32),
+        "eval/solved": eval_reward >= solved_reward,
+        "collect/reward": jnp.sum(jnp.where(c, returns, 0.0)) / max(int(collect.sum()), 1),
+        "collect/switches": jnp.sum(jnp.where(c[:, None], switched, False)).astype(jnp.int32),
+        "collect/expert_actions": expert_steps.astype(jnp.int32),
+        "collect/labels": jnp.sum(labels).astype(jnp.int32),
+        "collect/novice_fraction": 1.0 - expert_steps / jnp.maximum(collect_steps, 1.0),
+        "collect/failures": jnp.sum(failures & c).astype(jnp.int32),
+        "collect/steps": collect_steps.astype(jnp.int32),
+        "collect/score_mean": _masked_mean(score, finite),
+        "collect/score_max": jnp.max(jnp.where(finite, score, -jnp.inf)),
+    }
+
+
+def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """The run/* totals (see module docstring) from per-iteration metrics with a leading (I,) axis."""
+    solved = per_iteration["eval/solved"]
+    any_solved = jnp.any(solved)
+    first = jnp.where(any_solved, jnp.argmax(solved), NOT_SOLVED).astype(jnp.int32)
+    before = jnp.arange(solved.shape[0]) < first
+
+    def until(name: str) -> jax.Array:
+        total = jnp.sum(jnp.where(before, per_iteration[name], 0)).astype(jnp.int32)
+        return jnp.where(any_solved, total, NOT_SOLVED)
+
+    return {
+        "run/solved": any_solved,
+        "run/solved_iteration": first,
+        "run/switches_until_solved": until("collect/switches"),
+        "run/expert_actions_until_solved": until("collect/expert_actions"),
+        "run/labels_until_solved": until("collect/labels"),
+        "run/best_eval_reward": jnp.max(per_iteration["eval/reward"]),
+        "run/final_novice_fraction": per_iteration["collect/novice_fraction"][-1],
+    }
+
+
+def until_solved_nan(metrics: dict, name: str = "run/switches_until_solved") -> np.ndarray:
+    """An until-solved total as float with NaN where the run did not solve (for means over runs)."""
+    value = np.asarray(metrics[name], dtype=np.float64)
+    return np.where(np.asarray(metrics["run/solved"]), value, np.nan)

@@ -1,0 +1,124 @@
+"""The novice policy π̂_θ: an MLP (or a vmapped ensemble of them) fit to the dataset by MSE.
+
+`Novice` is the static part (sizes, optimiser); `NoviceState` the pytree
+(parameters with a leading member axis K, Adam state, observation
+normaliser). With K = 1 this is the plain novice of Algorithm 1; K > 1 is
+EnsembleDAgger's ensemble, whose mean acts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from tubedagger.loop.buffer import Buffer, sample_indices
+
+
+class MLP(nn.Module):
+    """Dense layers with swish activations and a linear output."""
+
+    hidden_sizes: tuple[int, ...]
+    out_size: int
+
+    @nn.compact
+    def __call__(self, x):
+        for width in self.hidden_sizes:
+            x = nn.swish(nn.Dense(width)(x))
+        return nn.Dense(self.out_size)(x)
+
+
+@struct.dataclass(kw_only=True)
+class NoviceState:
+    """Novice parameters and optimiser state.
+
+    Attributes:
+      params: MLP params, every leaf with a leading (K,) member axis.
+      opt_state: Adam state, same leading axis.
+      obs_mean, obs_std: (obs_size,) input scaling, fixed for the whole run
+        (so retraining from scratch sees the same inputs).
+    """
+
+    params: Any
+    opt_state: Any
+    obs_mean: jax.Array
+    obs_std: jax.Array
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Novice:
+    """Static description of the novice: sizes, members, optimiser."""
+
+    obs_size: int
+    action_size: int
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    members: int = 1
+    """K; > 1 for an ensemble (members differ by initialisation and minibatches)."""
+    learning_rate: float = 1e-3
+
+    @property
+    def network(self) -> MLP:
+        return MLP(hidden_sizes=tuple(self.hidden_sizes), out_size=self.action_size)
+
+    @property
+    def optimizer(self) -> optax.GradientTransformation:
+        return optax.adam(self.learning_rate)
+
+    def init(self, key: jax.Array, *, obs_mean: jax.Array | None = None, obs_std: jax.Array | None = None) -> NoviceState:
+        """Fresh parameters for K members (independent keys) and Adam state."""
+        dummy = jnp.zeros((self.obs_size,), jnp.float32)
+        params = jax.vmap(lambda k: self.network.init(k, dummy))(jax.random.split(key, self.members))
+        mean = jnp.zeros((self.obs_size,)) if obs_mean is None else obs_mean
+        std = jnp.ones((self.obs_size,)) if obs_std is None else obs_std
+        return NoviceState(params=params, opt_state=jax.vmap(self.optimizer.init)(params),
+                           obs_mean=jnp.asarray(mean, jnp.float32), obs_std=jnp.asarray(std, jnp.float32))
+
+    def reinit(self, state: NoviceState, key: jax.Array) -> NoviceState:
+        """Fresh parameters and optimiser, same normaliser (retraining from scratch)."""
+        return self.init(key, obs_mean=state.obs_mean, obs_std=state.obs_std)
+
+    def _member_apply(self, params, state: NoviceState, obs: jax.Array) -> jax.Array:
+        return self.network.apply(params, (obs - state.obs_mean) / state.obs_std)
+
+    def member_actions(self, state: NoviceState, obs: jax.Array) -> jax.Array:
+        """Each member's action for obs (obs_size,): shape (K, action_size), unclipped."""
+        return jax.vmap(lambda p: self._member_apply(p, state, obs))(state.params)
+
+    def action(self, state: NoviceState, obs: jax.Array) -> jax.Array:
+        """The novice's action (action_size,): the member mean, unclipped."""
+        return jnp.mean(self.member_actions(state, obs), axis=0)
+
+    def train(self, state: NoviceState, key: jax.Array, buffer: Buffer, *, steps: int, batch_size: int) -> tuple[NoviceState, jax.Array]:
+        """`steps` Adam steps of MSE on minibatches of the non-holdout rows; returns (state, (K,) last loss).
+
+        Each member draws its own minibatches. Without training rows the state
+        is returned unchanged.
+        """
+
+        def loss_fn(params, obs, target, weight):
+            pred = jax.vmap(lambda o: self._member_apply(params, state, o))(obs)
+            per_row = jnp.sum((pred - target) ** 2, axis=-1)
+            return jnp.sum(weight * per_row) / jnp.maximum(jnp.sum(weight), 1.0)
+
+        def member_step(params, opt_state, step_key):
+            idx = sample_indices(buffer, step_key, batch_size)
+            weight = (buffer.valid()[idx] & ~buffer.holdout[idx]).astype(jnp.float32)
+            loss, grads = jax.value_and_grad(loss_fn)(params, buffer.obs[idx], buffer.action[idx], weight)
+            updates, opt_state = self.optimizer.update(grads, opt_state, params)
+            return optax.apply_updates(params, updates), opt_state, loss
+
+        def body(carry, step_key):
+            params, opt_state = carry
+            keys = jax.random.split(step_key, self.members)
+            params, opt_state, loss = jax.vmap(member_step)(params, opt_state, keys)
+            return (params, opt_state), loss
+
+        (params, opt_state), losses = jax.lax.scan(body, (state.params, state.opt_state), jax.random.split(key, steps))
+        has_rows = jnp.any(buffer.valid() & ~buffer.holdout)
+        new = state.replace(params=params, opt_state=opt_state)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(has_rows, a, b), new, state), losses[-1]
