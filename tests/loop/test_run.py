@@ -1,0 +1,199 @@
+"""The compiled loop on nav2d: reproducibility, vmap, progress, bad input, and end-to-end learning.
+
+Budgets are small (episodes of 110 steps, 4 iterations); compiling a run
+(~5 s on 2 cores) dominates, so runs are built once per module.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tubedagger.envs import Trajectory
+from tubedagger.loop import (
+    NOT_SOLVED,
+    BCGate,
+    DAggerGate,
+    EnsembleGate,
+    HParams,
+    LazyGate,
+    LoopConfig,
+    TubeGate,
+    make_run,
+    run_totals,
+    until_solved_nan,
+    vmap_grid,
+)
+from tubedagger.tube import ball_tube
+
+# No demonstrations: the first novice is untrained, so every label it learns
+# from had to come through the gate.
+CONFIG = LoopConfig(iterations=4, episode_length=110, eval_episodes=4, expert_episodes=0, train_steps=200,
+                    batch_size=128)
+SOLVED = 150.0
+
+
+@pytest.fixture(scope="module")
+def tube_run(nav2d, nav2d_expert, nav2d_tube):
+    calls = []
+    gate = TubeGate(tube=nav2d_tube)
+    run = make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG, progress_fn=lambda i, m: calls.append((i, m)))
+    return jax.jit(run), calls, gate.default_hparams()
+
+
+@pytest.fixture(scope="module")
+def tube_metrics(tube_run):
+    run, calls, hparams = tube_run
+    calls.clear()
+    metrics = jax.device_get(run(jax.random.PRNGKey(0), hparams))
+    return metrics, list(calls)
+
+
+def test_metrics_shapes_and_progress(tube_metrics):
+    metrics, calls = tube_metrics
+    for name in ("eval/reward", "collect/reward", "collect/switches", "collect/expert_actions", "collect/labels",
+                 "collect/novice_fraction", "collect/failures", "collect/score_mean", "train/loss", "data/size"):
+        assert np.shape(metrics[name]) == (4,), name
+    for name in ("run/solved", "run/solved_iteration", "run/switches_until_solved",
+                 "run/expert_actions_until_solved", "run/best_eval_reward", "run/final_novice_fraction"):
+        assert np.shape(metrics[name]) == (), name
+    assert [i for i, _ in calls] == [0, 1, 2, 3]
+    assert calls[1][1]["eval/reward"] == pytest.approx(float(metrics["eval/reward"][1]))
+    # Without demonstrations the dataset holds exactly the collected labels.
+    assert np.asarray(metrics["data/size"]).tolist() == np.cumsum(metrics["collect/labels"]).tolist()
+    assert np.all(np.asarray(metrics["collect/labels"]) == np.asarray(metrics["collect/expert_actions"]))
+    assert np.all(np.isfinite(metrics["eval/reward"]))
+
+
+def test_tube_reaches_the_solved_reward(tube_metrics):
+    metrics, _ = tube_metrics
+    assert metrics["eval/reward"][0] < SOLVED  # the untrained novice crashes
+    assert metrics["collect/expert_actions"][0] > 0  # ... so the tube handed over
+    assert bool(metrics["run/solved"]) and int(metrics["run/solved_iteration"]) >= 1
+    assert int(metrics["run/expert_actions_until_solved"]) == int(
+        np.sum(metrics["collect/expert_actions"][: int(metrics["run/solved_iteration"])]))
+    assert metrics["collect/failures"][0] == 0  # the expert kept the combined agent safe
+
+
+def test_same_key_same_metrics(tube_run, tube_metrics):
+    run, _, hparams = tube_run
+    again = jax.device_get(run(jax.random.PRNGKey(0), hparams))
+    for name, value in tube_metrics[0].items():
+        np.testing.assert_array_equal(np.asarray(again[name]), np.asarray(value), err_msg=name)
+    other = jax.device_get(run(jax.random.PRNGKey(1), hparams))
+    assert not np.array_equal(np.asarray(other["collect/score_mean"]), np.asarray(tube_metrics[0]["collect/score_mean"]))
+
+
+def test_vmapped_grid_equals_separate_runs(tube_run, nav2d, nav2d_expert, nav2d_tube):
+    run, _, _ = tube_run
+    hparams = [HParams(beta_minus=0.5, beta_plus=0.8), HParams(beta_minus=0.2, beta_plus=0.5, sigma=0.0)]
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    grid = vmap_grid(make_run(nav2d, nav2d_expert, gate=TubeGate(tube=nav2d_tube), config=CONFIG))
+    batched = jax.device_get(jax.jit(grid)(keys, HParams.stack(hparams)))
+    assert np.shape(batched["eval/reward"]) == (2, 2, 4) and np.shape(batched["run/solved"]) == (2, 2)
+    for s in range(2):
+        for c in range(2):
+            single = jax.device_get(run(keys[s], hparams[c]))
+            for name, value in single.items():
+                np.testing.assert_allclose(np.asarray(batched[name][s, c]), np.asarray(value), rtol=1e-5, atol=1e-5,
+                                           err_msg=f"{name} seed {s} config {c}")
+
+
+@pytest.mark.parametrize("gate, demos", [
+    (EnsembleGate(), 0),
+    (DAggerGate(), 0),
+    # LazyDAgger's classifier learns from held-out labels: it starts from demonstrations.
+    (LazyGate(), 1),
+], ids=["ensemble", "dagger", "lazy"])
+def test_baselines_reach_the_solved_reward(nav2d, nav2d_expert, gate, demos):
+    config = dataclasses.replace(CONFIG, expert_episodes=demos, label_all=gate.name == "dagger")
+    run = jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=config))
+    metrics = jax.device_get(run(jax.random.PRNGKey(0), gate.default_hparams()))
+    assert bool(metrics["run/solved"]), metrics["eval/reward"]
+    if demos == 0:
+        assert metrics["eval/reward"][0] < SOLVED
+        assert int(metrics["run/expert_actions_until_solved"]) > 0
+    assert int(np.sum(metrics["collect/expert_actions"])) > 0
+
+
+def test_run_totals_hand_worked():
+    per = {
+        "eval/solved": jnp.array([False, False, True, True]),
+        "eval/reward": jnp.array([1.0, 5.0, 160.0, 150.0]),
+        "collect/switches": jnp.array([3, 2, 7, 1]),
+        "collect/expert_actions": jnp.array([30, 20, 70, 10]),
+        "collect/labels": jnp.array([30, 20, 70, 10]),
+        "collect/novice_fraction": jnp.array([0.1, 0.5, 0.8, 0.9]),
+    }
+    totals = jax.device_get(run_totals(per))
+    assert bool(totals["run/solved"]) and int(totals["run/solved_iteration"]) == 2
+    assert int(totals["run/switches_until_solved"]) == 5  # collections 0 and 1 trained the solving novice
+    assert int(totals["run/expert_actions_until_solved"]) == 50
+    assert float(totals["run/best_eval_reward"]) == 160.0 and float(totals["run/final_novice_fraction"]) == pytest.approx(0.9)
+    solved_first = jax.device_get(run_totals({**per, "eval/solved": jnp.array([True, False, False, False])}))
+    assert int(solved_first["run/switches_until_solved"]) == 0 and int(solved_first["run/solved_iteration"]) == 0
+    never = jax.device_get(run_totals({**per, "eval/solved": jnp.zeros(4, bool)}))
+    assert not bool(never["run/solved"])
+    assert int(never["run/switches_until_solved"]) == NOT_SOLVED == -1
+    assert int(never["run/solved_iteration"]) == NOT_SOLVED
+    assert np.isnan(until_solved_nan(never)) and until_solved_nan(solved_first) == 0.0
+
+
+# --- bad input -------------------------------------------------------------
+
+
+def test_beta_minus_above_beta_plus():
+    with pytest.raises(ValueError, match=r"beta_minus = 0.9 > beta_plus = 0.5.*allowed: beta_minus <= beta_plus"):
+        HParams(beta_minus=0.9, beta_plus=0.5)
+    # A grid names the first bad entry.
+    with pytest.raises(ValueError, match=r"beta_minus = 0.9 > beta_plus = 0.5\[1\]"):
+        HParams(beta_minus=jnp.array([0.1, 0.9]), beta_plus=jnp.array([0.5, 0.5]))
+
+
+def test_negative_sigma():
+    with pytest.raises(ValueError, match=r"sigma = -0.1; allowed: sigma >= 0"):
+        HParams(sigma=-0.1)
+    # Inside jit the pytree is rebuilt from tracers: nothing to check, nothing raised.
+    assert float(jax.jit(lambda s: HParams(sigma=s).sigma)(jnp.float32(0.3))) == pytest.approx(0.3)
+
+
+def test_tube_dimension_mismatch(nav2d, nav2d_expert):
+    tube = ball_tube([0.0], [[0.0, 0.0, 0.0]], 1.0)
+    with pytest.raises(ValueError, match=r"tube dimension 3 .*observation size 4.*allowed: 4 or 6"):
+        make_run(nav2d, nav2d_expert, gate=TubeGate(tube=tube), config=CONFIG)
+
+
+def test_expert_for_another_env(nav2d, pendulum_expert):
+    with pytest.raises(ValueError, match=r"expert is for env 'inverted_pendulum' but the env is 'nav2d'"):
+        make_run(nav2d, pendulum_expert, gate=DAggerGate(), config=CONFIG)
+
+
+def test_expert_with_other_sizes(nav2d, pendulum_expert):
+    # An expert that names no env is still checked by its sizes.
+    anonymous = dataclasses.replace(pendulum_expert, metadata={})
+    with pytest.raises(ValueError, match=r"obs/action sizes \(4, 1\) but the env has \(4, 2\)"):
+        make_run(nav2d, anonymous, gate=DAggerGate(), config=dataclasses.replace(CONFIG, solved_reward=1.0))
+
+
+def test_bc_with_empty_dataset(nav2d, nav2d_expert):
+    with pytest.raises(ValueError, match=r"dataset is empty \(expert_episodes = 0\); allowed: expert_episodes >= 1"):
+        make_run(nav2d, nav2d_expert, gate=BCGate(), config=CONFIG)
+
+
+def test_bad_demos(nav2d, nav2d_expert):
+    traj = Trajectory(obs=jnp.zeros((2, 5, 4)), action=jnp.zeros((2, 5, 2)), reward=jnp.zeros((2, 5)),
+                      alive=jnp.ones((2, 5)), final_done=jnp.zeros(2))
+    with pytest.raises(ValueError, match=r"demos.obs has shape \(5, 4\); expected \(N, T, 4\)"):
+        make_run(nav2d, nav2d_expert, gate=BCGate(), config=CONFIG, demos=traj._replace(obs=traj.obs[0]))
+    make_run(nav2d, nav2d_expert, gate=BCGate(), config=CONFIG, demos=traj)  # well-formed: accepted
+
+
+def test_bad_config_values():
+    with pytest.raises(ValueError, match=r"LoopConfig.iterations = 0; must be an int >= 1"):
+        LoopConfig(iterations=0)
+    with pytest.raises(ValueError, match=r"obs_normalizer = 'zscore'; allowed: expert, demos, none"):
+        LoopConfig(obs_normalizer="zscore")
+    with pytest.raises(ValueError, match=r"holdout_fraction = 0.0; allowed: 0 < holdout_fraction < 1"):
+        LazyGate(holdout_fraction=0.0)
