@@ -144,11 +144,94 @@ def import_expert(
     print(f"saved {out} ({expert.obs_size} obs, {expert.action_size} actions)")
 
 
+def _print_summary(run_dir: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from tubedagger.experiments.report import summary_table
+
+    header, body = summary_table(run_dir)
+    table = Table(title=f"{run_dir}: best thresholds per algorithm (median ± std over seeds)")
+    for column in header:
+        table.add_column(column)
+    for row in body:
+        table.add_row(*row)
+    # Piped into a file or a log: no terminal width to respect, keep rows on one line.
+    Console(width=None if sys.stdout.isatty() else 200).print(table)
+
+
+def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = False) -> None:
+    """Run the paper's comparison on nav2d: tube, then TubeDAgger, LazyDAgger, EnsembleDAgger, DAgger, BC over 5 seeds.
+
+    Writes a run folder with the results store, the report (Markdown, LaTeX) and figures, then prints a summary.
+
+    Args:
+        out: Run folder to write (refused if it exists, unless --overwrite).
+        quick: A few-minute smoke version (2 seeds, 2 iterations, small tube budget).
+        overwrite: Replace an existing run folder (only a tubedagger run folder is ever replaced).
+    """
+    from tubedagger.experiments.demo import run_demo
+
+    start = time.monotonic()
+    report = run_demo(out, quick=quick, overwrite=overwrite)
+    _print_summary(out)
+    print(f"done in {time.monotonic() - start:.0f} s: report {report}, figures {report.parent / 'figures'}, "
+          f"results {out / 'results'}, TensorBoard logs {out / 'tensorboard'}")
+
+
+def sweep(
+    config: Annotated[str, tyro.conf.arg(metavar="CONFIG")],
+    out: OutDir,
+    /,
+    expert: Optional[Path] = None,
+    executor: str = "local",
+    address: Optional[str] = None,
+) -> None:
+    """Run a sweep (a .toml/.yaml file or a preset name: an env of the paper) into a run folder; resumes if interrupted.
+
+    Args:
+        config: Sweep config file (.toml, .yaml) or preset name (nav2d, inverted_pendulum, ant, ...).
+        out: Run folder; rerunning with the same config skips the finished cells.
+        expert: Expert checkpoint, overriding the config's (required for envs without a shipped expert).
+        executor: local (this process) or ray (tasks on an existing Ray cluster, pip install -e ".[ray]").
+        address: Ray cluster address for --executor ray (e.g. auto).
+    """
+    import dataclasses
+
+    from tubedagger import progress as progress_ui
+    from tubedagger.experiments import load_sweep_config, run_sweep, write_report
+
+    sweep_config = load_sweep_config(config)
+    if expert is not None:
+        sweep_config = dataclasses.replace(sweep_config, expert=str(expert))
+    with progress_ui.sweep_progress(f"sweep {sweep_config.name}") as progress:
+        store = run_sweep(sweep_config, out, executor=executor, address=address, progress=progress)
+    report = write_report(out)
+    _print_summary(out)
+    print(f"{len(store.cells())} cells in {out / 'results'}; report {report}")
+
+
+def report(run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")], /) -> None:
+    """Regenerate a run folder's report (tables in Markdown and LaTeX, figures) from its results store.
+
+    Args:
+        run_dir: A run folder written by `tubedagger demo` or `tubedagger sweep`.
+    """
+    from tubedagger.experiments import write_report
+
+    path = write_report(run_dir)
+    _print_summary(run_dir)
+    print(f"wrote {path}, {path.parent / 'tables.tex'} and {path.parent / 'figures'}")
+
+
 def tube() -> None:
     """Reach-tubes: `tubedagger tube compute|show|plot|certify|check` (see `tubedagger tube --help`)."""
 
 
 COMMANDS = {
+    "demo": demo,
+    "sweep": sweep,
+    "report": report,
     "envs": envs,
     "train-expert": train_expert,
     "eval-expert": eval_expert,

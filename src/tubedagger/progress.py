@@ -71,3 +71,39 @@ def tube_progress(description: str, max_samples: int, target: float) -> Iterator
                        step=str(metrics["worst_step"]), description=description)
 
         yield report
+
+
+@contextlib.contextmanager
+def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
+    """Live bars for a sweep: the tube's samples, then each group's iterations.
+
+    Yields the `progress(event, info)` callback of `experiments.sweep.run_sweep`.
+    Each stage also logs one line when it starts and ends, so a log file (no
+    terminal) still shows progress.
+    """
+    columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[info]}"), TimeElapsedColumn())
+    with Progress(*columns, transient=False) as bar:
+        tasks: dict[str, int] = {}
+        bar.console.log(f"{description}: started")
+
+        def progress(event: str, info: dict) -> None:
+            if event == "tube":
+                name = f"tube ({info['variant']})"
+                if name not in tasks:
+                    tasks[name] = bar.add_task(name, total=None, info="")
+                bar.update(tasks[name], completed=info["samples"],
+                           info=f"{info['samples']} samples, coverage {info['coverage']:.3f} at step {info['worst_step']}")
+            elif event == "group":
+                tasks[info["label"]] = bar.add_task(f"{info['label']} (compiling)", total=info["total"],
+                                                    info=f"{info['cells']} runs in one vmapped program")
+                bar.console.log(f"{info['label']}: {info['cells']} runs, compiling")
+            elif event == "iteration":
+                task = tasks[info["label"]]
+                bar.update(task, completed=info["done"], description=info["label"])
+                if info["done"] == info["total"]:
+                    bar.console.log(f"{info['label']}: done")
+            elif event == "cell":
+                pass
+
+        yield progress

@@ -1,0 +1,299 @@
+"""Run a sweep into a run folder: tubes once, then every cell, resumable.
+
+Cells that share a compiled program (same algorithm and tube variant) run
+as one `jax.vmap` over their seeds and thresholds; each finished cell is
+written to the results store at once (see `experiments.store`), so an
+interrupted sweep resumes with the cells it lacks. TensorBoard logs go to
+RUN_DIR/tensorboard/<cell label>/.
+
+Run folder:
+
+    config.json         the sweep config (a rerun must use the same one)
+    store.json, results/  the Parquet results store
+    tubes/<variant>.npz the expert's tube per variant, with its figures
+    tensorboard/        one event log per run
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+import warnings
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+import pandas as pd
+
+from tubedagger.experiments.config import THRESHOLD_ALGORITHMS, SweepConfig
+from tubedagger.experiments.store import ResultsStore, StoreError
+from tubedagger.io_utils import atomic_output
+
+SweepProgress = Callable[[str, dict], None]
+"""Called on the host with (event, info): "tube" (variant, samples, coverage),
+"group" (label, cells), "iteration" (label, done, total), "cell" (label)."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Cell:
+    """One run of a sweep."""
+
+    algorithm: str
+    variant: str | None
+    """Tube variant for the tube algorithm, else None."""
+    beta_minus: float | None
+    beta_plus: float | None
+    """None: the gate's defaults."""
+    seed: int
+    cell_id: str
+
+    @property
+    def group(self) -> tuple[str, str | None]:
+        """Cells of one group share a compiled program."""
+        return self.algorithm, self.variant
+
+    @property
+    def label(self) -> str:
+        parts = [self.algorithm + (f"-{self.variant}" if self.variant else "")]
+        if self.beta_plus is not None:
+            parts.append(f"b{self.beta_minus:g}-{self.beta_plus:g}")
+        return "_".join(parts + [f"seed{self.seed}"])
+
+
+def _hash(data: dict) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
+    """Every cell of the sweep, in a stable order.
+
+    A cell id covers what determines the run: env, expert, tube settings,
+    loop and shared hparams, algorithm, variant, thresholds, seed (not the
+    sweep's name nor its other cells, so extending a sweep reuses its cells).
+    """
+    shared = {"env": config.env, "expert": expert_hash, "tube": dataclasses.asdict(config.tube),
+              "loop": config.loop, "hparams": config.hparams}
+    cells = []
+    for algorithm in config.algorithms:
+        variants = config.tube_variants if algorithm == "tube" else (None,)
+        pairs = config.thresholds.get(algorithm, (None,)) if algorithm in THRESHOLD_ALGORITHMS else (None,)
+        for variant in variants:
+            for pair in pairs:
+                for seed in config.seeds:
+                    low, high = (None, None) if pair is None else pair
+                    key = {**shared, "algorithm": algorithm, "variant": variant, "beta_minus": low,
+                           "beta_plus": high, "seed": seed}
+                    cells.append(Cell(algorithm=algorithm, variant=variant, beta_minus=low, beta_plus=high,
+                                      seed=seed, cell_id=_hash(key)))
+    return cells
+
+
+def resolve_expert(config: SweepConfig):
+    """(expert, checkpoint path, sha256) of the sweep's expert; ValueError when an env has none shipped."""
+    from tubedagger.experts import SHIPPED_EXPERTS, load_expert, shipped_expert_path
+    from tubedagger.tube.systems import checkpoint_hash
+
+    if config.expert is None:
+        if config.env not in SHIPPED_EXPERTS:
+            raise ValueError(f"sweep {config.name!r}: env {config.env!r} has no shipped expert; set expert "
+                             f"(a checkpoint path, or --expert PATH); shipped: {', '.join(SHIPPED_EXPERTS)}")
+        path = shipped_expert_path(config.env)
+    else:
+        path = Path(config.expert)
+    expert = load_expert(path, env_name=config.env)
+    if expert.env_name != config.env:
+        raise ValueError(f"expert {path} is for env {expert.env_name!r}, but the sweep is for {config.env!r}")
+    return expert, path, checkpoint_hash(path)
+
+
+def _tube_for(config: SweepConfig, expert, expert_path, variant: str, run_dir: Path, horizon: int,
+              progress: SweepProgress | None):
+    """Load RUN_DIR/tubes/<variant>.npz, or compute and save it (with its figures)."""
+    import jax
+
+    from tubedagger.tube import load_tube, save_tube
+    from tubedagger.tube.gotube import CoverageWarning, GoTubeConfig, compute_tube, tube_metadata
+    from tubedagger.tube.plot import plot_nav2d, plot_tube_3d, plot_volume
+    from tubedagger.tube.systems import expert_closed_loop
+
+    path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
+    if path.is_file():
+        return load_tube(path, expect_env=config.env)[0]
+    settings = config.tube
+    system = expert_closed_loop(expert, horizon=settings.horizon or horizon, with_action=variant == "obs+action",
+                                checkpoint=expert_path)
+    gotube = GoTubeConfig(gamma=settings.gamma, mu=settings.mu, radius=settings.radius,
+                          batch_size=settings.batch_size, max_samples=settings.max_samples,
+                          metric=settings.metric, bound=settings.bound)
+
+    def report(samples, info):
+        if progress is not None:
+            progress("tube", {"variant": variant, "samples": samples, **info})
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CoverageWarning)
+        tube, result = compute_tube(system, gotube, key=jax.random.PRNGKey(0), progress_fn=report)
+    metadata = tube_metadata(system, gotube, result, seed=0)
+    metadata["warnings"] = [str(w.message) for w in caught]
+    save_tube(tube, path, metadata, extras={"farthest": result.farthest, "coverage": result.coverage})
+    plot_tube_3d(tube, path.with_name(f"{path.stem}-3d.png"), metadata=metadata)
+    plot_volume(tube, path.with_name(f"{path.stem}-volume.png"), farthest=result.farthest, metadata=metadata)
+    if config.env == "nav2d":
+        plot_nav2d(tube, path.with_name(f"{path.stem}-nav2d.png"), metadata=metadata)
+    return tube
+
+
+def _gate(algorithm: str, tube):
+    from tubedagger.loop import GATES
+
+    return GATES[algorithm](tube=tube) if algorithm == "tube" else GATES[algorithm]()
+
+
+def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, hparams: dict, seconds: float) -> pd.DataFrame:
+    """The cell's rows: one per iteration, with its full config and the run/* totals."""
+    from tubedagger import __version__
+
+    per_iteration = {k: np.asarray(v[index]) for k, v in metrics.items() if not k.startswith("run/")}
+    totals = {k: np.asarray(v[index]).item() for k, v in metrics.items() if k.startswith("run/")}
+    iterations = len(next(iter(per_iteration.values())))
+    frame = pd.DataFrame({k: v.astype(np.float64) for k, v in per_iteration.items()})
+    frame.insert(0, "iteration", np.arange(iterations))
+    for key, value in totals.items():
+        frame[key] = float(value)
+    meta = {"sweep": config.name, "env": config.env, "algorithm": cell.algorithm, "variant": cell.variant or "",
+            "beta_minus": hparams["beta_minus"], "beta_plus": hparams["beta_plus"],
+            "thresholds_swept": cell.beta_plus is not None, "seed": cell.seed, "cell_id": cell.cell_id,
+            "label": cell.label, "group_seconds": seconds, "package_version": __version__,
+            "config_json": json.dumps({"sweep": config.to_dict(), "cell": dataclasses.asdict(cell), "hparams": hparams},
+                                      sort_keys=True)}
+    for i, (key, value) in enumerate(meta.items()):
+        frame.insert(i, key, value)
+    return frame
+
+
+def _tensorboard(run_dir: Path, rows: pd.DataFrame, label: str) -> None:
+    from tensorboardX import SummaryWriter
+
+    metric_columns = [c for c in rows.columns if "/" in c and not c.startswith("run/")]
+    with SummaryWriter(str(run_dir / "tensorboard" / label)) as writer:
+        for _, row in rows.iterrows():
+            for column in metric_columns:
+                if np.isfinite(row[column]):  # e.g. no gate scores for BC: NaN, which TensorBoard rejects
+                    writer.add_scalar(column, float(row[column]), int(row["iteration"]))
+
+
+def run_group(config: SweepConfig, cells: list[Cell], tube, *, iteration_fn: Callable[[], None] | None = None):
+    """Run one group's cells as one vmapped program; return {cell_id: rows}.
+
+    Pure of the run folder (the Ray executor runs this in workers).
+    """
+    import jax
+
+    from tubedagger.experts.train import expert_env
+    from tubedagger.loop import HParams, make_run
+
+    expert = resolve_expert(config)[0]
+    env = expert_env(expert)
+    algorithm = cells[0].algorithm
+    gate = _gate(algorithm, tube)
+    progress = (lambda i, metrics: iteration_fn()) if iteration_fn is not None else None
+    run = make_run(env, expert, gate=gate, config=config.loop_config(algorithm), progress_fn=progress)
+    settings = []
+    for cell in cells:
+        overrides = dict(config.hparams)
+        if cell.beta_plus is not None:
+            overrides.update(beta_minus=cell.beta_minus, beta_plus=cell.beta_plus)
+        settings.append(gate.default_hparams(**overrides))
+    keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
+    start = time.perf_counter()
+    metrics = jax.jit(jax.vmap(run))(keys, HParams.stack(settings))
+    metrics = jax.tree_util.tree_map(np.asarray, metrics)
+    seconds = time.perf_counter() - start
+    out = {}
+    for index, (cell, hp) in enumerate(zip(cells, settings)):
+        values = {f.name: float(np.asarray(getattr(hp, f.name))) for f in dataclasses.fields(hp)}
+        out[cell.cell_id] = _rows(config, cell, metrics, index, values, seconds)
+    return out
+
+
+def _check_config_file(run_dir: Path, config: SweepConfig) -> None:
+    path = run_dir / "config.json"
+    saved = config.to_dict()
+    if path.is_file():
+        previous = json.loads(path.read_text())
+        if previous != saved:
+            changed = sorted(k for k in set(previous) | set(saved) if previous.get(k) != saved.get(k))
+            raise ValueError(f"{run_dir} holds a sweep with another config (differs in {', '.join(changed)}); "
+                             "use a new folder, or the same config to resume")
+        return
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(json.dumps(saved, indent=2, sort_keys=True))
+
+
+def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "local", address: str | None = None,
+              progress: SweepProgress | None = None, after_cell: Callable[[Cell], None] | None = None) -> ResultsStore:
+    """Run every unfinished cell of `config` into `run_dir`; return its store.
+
+    executor "local" runs the groups one after another in this process;
+    "ray" sends each group to a Ray cluster at `address` (see
+    `experiments.ray_executor`). `after_cell` is called after each cell is
+    stored (tests use it to simulate an interruption).
+    """
+    from tubedagger.envs.registry import env_spec
+
+    if executor not in ("local", "ray"):
+        raise ValueError(f"executor {executor!r}; allowed: local, ray")
+    run_dir = Path(run_dir)
+    expert, expert_path, expert_hash = resolve_expert(config)
+    store = ResultsStore(run_dir, create=True)  # refuses folders that are not run folders
+    _check_config_file(run_dir, config)
+    cells = plan(config, expert_hash)
+    pending = [c for c in cells if not store.has(c.cell_id)]
+    horizon = config.loop_config("tube").episode_length or env_spec(config.env).episode_length
+    tubes = {v: _tube_for(config, expert, expert_path, v, run_dir, horizon, progress)
+             for v in sorted({c.variant for c in pending if c.variant})}
+    groups: dict[tuple, list[Cell]] = {}
+    for cell in pending:
+        groups.setdefault(cell.group, []).append(cell)
+    if executor == "ray":
+        from tubedagger.experiments.ray_executor import run_groups_on_ray
+
+        results = run_groups_on_ray(config, groups, tubes, address=address)
+    else:
+        results = _run_groups_locally(config, groups, tubes, progress)
+    for rows_by_cell, group_cells in results:
+        for cell in group_cells:
+            rows = rows_by_cell[cell.cell_id]
+            store.write(cell.cell_id, rows)
+            _tensorboard(run_dir, rows, cell.label)
+            if progress is not None:
+                progress("cell", {"label": cell.label})
+            if after_cell is not None:
+                after_cell(cell)
+    return store
+
+
+def _run_groups_locally(config, groups, tubes, progress) -> Iterable:
+    for (algorithm, variant), group_cells in groups.items():
+        label = algorithm + (f"-{variant}" if variant else "")
+        total = len(group_cells) * config.loop_config(algorithm).iterations
+        if progress is not None:
+            progress("group", {"label": label, "cells": len(group_cells), "total": total})
+        done = [0]
+
+        def tick():
+            done[0] += 1
+            if progress is not None:
+                progress("iteration", {"label": label, "done": done[0], "total": total})
+
+        yield run_group(config, group_cells, tubes.get(variant), iteration_fn=tick), group_cells
+
+
+def load_results(run_dir: str | Path) -> pd.DataFrame:
+    """All rows of a run folder's store (StoreError when missing or empty)."""
+    return ResultsStore(run_dir).read()
+
+
+__all__ = ["Cell", "StoreError", "load_results", "plan", "run_group", "run_sweep"]

@@ -1,0 +1,88 @@
+"""Sweep configs: parsing (TOML, YAML), validation with errors naming the bad key, presets."""
+
+import pytest
+
+from tubedagger.experiments import PRESETS, load_sweep_config, sweep_from_dict
+from tubedagger.experiments.config import PAPER_DISTANCE_GRID, PAPER_TUBE_GRID
+
+TOML = """
+name = "mine"
+env = "nav2d"
+seeds = [0, 1]
+algorithms = ["tube", "distance", "bc"]
+tube_variants = ["obs", "obs+action"]
+
+[thresholds]
+tube = [[0.5, 0.8]]
+distance = [[0.1, 1.0], [1, 3]]
+
+[tube]
+gamma = 0.1
+bound = "order"
+
+[loop]
+iterations = 3
+
+[hparams]
+sigma = 0.2
+"""
+
+
+def test_toml_and_yaml_give_the_same_config(tmp_path):
+    import yaml
+    import tomllib
+
+    toml_path = tmp_path / "s.toml"
+    toml_path.write_text(TOML)
+    yaml_path = tmp_path / "s.yaml"
+    yaml_path.write_text(yaml.safe_dump(tomllib.loads(TOML)))
+    config = load_sweep_config(toml_path)
+    assert config == load_sweep_config(yaml_path)
+    assert config.thresholds == {"tube": ((0.5, 0.8),), "distance": ((0.1, 1.0), (1.0, 3.0))}
+    assert config.tube.gamma == 0.1 and config.loop == {"iterations": 3} and config.hparams == {"sigma": 0.2}
+    assert config.loop_config("dagger").label_all and not config.loop_config("tube").label_all
+    assert sweep_from_dict(config.to_dict()) == config
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"colour": "red"}, "unknown key 'colour' in the sweep config"),
+    ({"tube": {"gama": 0.1}}, "unknown key 'gama' in tube"),
+    ({"loop": {"iteratons": 3}}, "unknown key 'iteratons' in loop"),
+    ({"hparams": {"beta": 1.0}}, "unknown key 'beta' in hparams"),
+    ({"algorithms": ["tube", "magic"]}, "unknown algorithm 'magic'"),
+    ({"thresholds": {"tube": [[0.9, 0.5]]}}, "beta_minus = 0.9 > beta_plus = 0.5"),
+    ({"thresholds": {"lazy": [[0.1, 0.5]]}}, "thresholds for 'lazy'"),
+    ({"tube_variants": ["actions"]}, "unknown tube variant 'actions'"),
+    ({"env": "moon"}, "moon"),
+    ({"loop": {"iterations": 0}}, "iterations"),
+    ({"seeds": [1, 1]}, "distinct"),
+])
+def test_bad_configs_name_the_bad_value(change, message):
+    import tomllib
+
+    data = {**tomllib.loads(TOML), **change}
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        sweep_from_dict(data)
+
+
+def test_missing_required_keys_and_bad_files(tmp_path):
+    with pytest.raises(ValueError, match="lacks 'env'"):
+        sweep_from_dict({"name": "x"})
+    (tmp_path / "s.json").write_text("{}")
+    with pytest.raises(ValueError, match="suffix"):
+        load_sweep_config(tmp_path / "s.json")
+    (tmp_path / "bad.toml").write_text("name = ")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_sweep_config(tmp_path / "bad.toml")
+    with pytest.raises(ValueError, match="preset"):
+        load_sweep_config(tmp_path / "missing.toml")
+
+
+def test_presets_cover_the_papers_envs_with_its_grids():
+    for env in ("inverted_pendulum", "inverted_double_pendulum", "ant", "halfcheetah", "humanoid",
+                "humanoidstandup", "pusher", "reacher", "hopper", "nav2d"):
+        preset = load_sweep_config(env)
+        assert preset is PRESETS[env] and preset.env == env and len(preset.seeds) == 5
+        assert preset.thresholds["tube"] == PAPER_TUBE_GRID and preset.thresholds["distance"] == PAPER_DISTANCE_GRID
+        assert preset.tube_variants == ("obs", "obs+action")
+        assert (preset.tube.gamma, preset.tube.mu, preset.tube.radius, preset.tube.batch_size) == (0.2, 1.1, 0.1, 512)

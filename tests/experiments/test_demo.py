@@ -1,0 +1,29 @@
+"""`tubedagger demo --quick` end to end, and the sweep/report commands' errors."""
+
+from tubedagger.cli import main
+
+
+def test_quick_demo_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for name in ("TubeDAgger (obs)", "LazyDAgger", "EnsembleDAgger", "DAgger", "BC", "report"):
+        assert name in printed, name
+    report = (out / "report" / "report.md").read_text()
+    assert "Context switches" in report and "Expert actions until solved" in report
+    assert (out / "report" / "figures" / "tube-obs-nav2d.png").is_file()
+    assert (out / "tubes" / "obs.npz").is_file() and any((out / "tensorboard").iterdir())
+    # Rerunning into the same folder is refused without --overwrite; the report regenerates from the store.
+    assert main(["demo", "--quick", "--out", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert main(["report", str(out)]) == 0
+
+
+def test_report_and_sweep_errors(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "no run folder" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nenv = "nav2d"\nalgorithms = ["tube", "magic"]\n')
+    assert main(["sweep", str(bad), str(tmp_path / "run")]) == 2
+    assert "unknown algorithm 'magic'" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

@@ -1,0 +1,78 @@
+"""Reports from a small hand-made store: the expected rows, columns and values."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tubedagger.experiments import ResultsStore, StoreError, write_report
+from tubedagger.experiments.report import latex_table, summary_table, tables
+
+
+def cell_rows(algorithm, variant, low, high, seed, rewards, solved_at=None, switches=(1, 2, 3)):
+    iterations = len(rewards)
+    solved = solved_at is not None
+    return pd.DataFrame({
+        "sweep": "t", "env": "nav2d", "algorithm": algorithm, "variant": variant, "beta_minus": low,
+        "beta_plus": high, "thresholds_swept": algorithm == "tube", "seed": seed,
+        "cell_id": f"{algorithm}{variant}{low}{high}{seed}", "label": "x", "iteration": np.arange(iterations),
+        "eval/reward": rewards, "collect/reward": rewards, "collect/novice_fraction": np.linspace(0.5, 1, iterations),
+        "collect/switches": switches[:iterations],
+        "run/solved": float(solved), "run/switches_until_solved": float(sum(switches[:solved_at]) if solved else -1),
+        "run/expert_actions_until_solved": float(10 * solved_at if solved else -1),
+        "run/final_novice_fraction": 1.0,
+    })
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    store = ResultsStore(tmp_path / "run", create=True)
+    parts = [
+        # tube: (0.5, 0.8) is better (final rewards 190, 180) than (0.2, 0.7) (100, 120)
+        cell_rows("tube", "obs", 0.5, 0.8, 0, [50.0, 150.0, 190.0], solved_at=1),
+        cell_rows("tube", "obs", 0.5, 0.8, 1, [60.0, 100.0, 180.0], solved_at=2),
+        cell_rows("tube", "obs", 0.2, 0.7, 0, [50.0, 80.0, 100.0]),
+        cell_rows("tube", "obs", 0.2, 0.7, 1, [50.0, 90.0, 120.0]),
+        cell_rows("bc", "", 0.5, 0.5, 0, [10.0, 20.0, 30.0]),
+        cell_rows("bc", "", 0.5, 0.5, 1, [10.0, 20.0, 40.0]),
+    ]
+    for part in parts:
+        store.write(part["cell_id"][0], part)
+    return tmp_path / "run"
+
+
+def test_tables_pick_the_best_thresholds_and_keep_not_solved_apart(run_dir):
+    rows = ResultsStore(run_dir).read()
+    by_caption = {caption.split(":")[0]: (header, body) for caption, header, body in tables(rows)}
+    header, body = by_caption["Evaluation reward of the novice alone (last iteration) at the best thresholds"]
+    assert header == ["algorithm", "nav2d"]
+    assert dict(body) == {"BC": "35.0 ± 5.0", "TubeDAgger (obs)": "185.0 ± 5.0"}
+    header, body = by_caption["Context switches (novice → expert hand-overs) until solved, at the best thresholds"]
+    assert dict(body) == {"BC": "not solved", "TubeDAgger (obs)": "2.0 (2/2)"}  # (1 + 3) / 2
+    header, body = by_caption["Evaluation reward of TubeDAgger (obs) per threshold pair (β−, β+)"]
+    assert dict(body) == {"(0.2, 0.7)": "110.0 ± 10.0", "(0.5, 0.8)": "185.0 ± 5.0"}
+    assert summary_table(run_dir)[1][0][0] in ("BC", "TubeDAgger (obs)")
+
+
+def test_report_writes_markdown_latex_and_figures(run_dir):
+    path = write_report(run_dir)
+    text = path.read_text()
+    assert "| TubeDAgger (obs) | 185.0 ± 5.0 |" in text and "not solved" in text
+    latex = (run_dir / "report" / "tables.tex").read_text()
+    assert r"185.0 $\pm$ 5.0" in latex and latex.count(r"\begin{table}") == 5
+    figures = sorted(p.name for p in (run_dir / "report" / "figures").iterdir())
+    assert figures == ["nav2d-curves.png", "nav2d-novice-fraction-boxplots.png", "nav2d-validation-reward-boxplots.png"]
+    write_report(run_dir)  # regenerating replaces the report
+    assert path.read_text() == text
+
+
+def test_report_on_empty_or_missing_folders_leaves_nothing(tmp_path):
+    with pytest.raises(StoreError, match="no run folder"):
+        write_report(tmp_path / "missing")
+    ResultsStore(tmp_path / "empty", create=True)
+    with pytest.raises(StoreError, match="no results yet"):
+        write_report(tmp_path / "empty")
+    assert not (tmp_path / "empty" / "report").exists()
+
+
+def test_latex_escapes():
+    assert r"a\_b & 1 $\pm$ 2 \\" in latex_table(["a_b", "x"], [["a_b", "1 ± 2"]], "50%")

@@ -1,0 +1,86 @@
+"""Sweeps on nav2d: cells, resume after an interruption, bad input, the Ray executor."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tubedagger.experiments import SweepConfig, TubeSettings, load_results, plan, run_sweep
+from tubedagger.experiments.sweep import resolve_expert
+
+# One group of 4 cells (2 threshold pairs x 2 seeds): one compiled program.
+SMALL = SweepConfig(name="small", env="nav2d", seeds=(0, 1), algorithms=("distance",),
+                    thresholds={"distance": ((0.1, 0.5), (0.5, 1.0))}, tube=TubeSettings(bound="order", batch_size=64),
+                    loop={"iterations": 2, "eval_episodes": 2, "train_steps": 30, "expert_episodes": 1})
+VOLATILE = ["group_seconds"]  # wall time differs between runs
+
+
+class Interrupted(Exception):
+    pass
+
+
+def comparable(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.drop(columns=VOLATILE).sort_values(["cell_id", "iteration"], ignore_index=True)
+
+
+def test_plan_ids_are_stable_and_ignore_the_sweep_name():
+    cells = plan(SMALL, "hash")
+    assert len(cells) == 4 and len({c.cell_id for c in cells}) == 4
+    renamed = SweepConfig(**{**SMALL.__dict__, "name": "other"})
+    assert [c.cell_id for c in plan(renamed, "hash")] == [c.cell_id for c in cells]
+    assert [c.cell_id for c in plan(SMALL, "other-expert")] != [c.cell_id for c in cells]
+
+
+def test_resume_after_interruption_gives_the_uninterrupted_store(tmp_path):
+    full = comparable(load_results(run_sweep(SMALL, tmp_path / "full").root))
+    assert len(full) == 4 * 2 and set(full["beta_plus"]) == {0.5, 1.0}
+    assert full["collect/switches"].notna().all() and (full["run/best_eval_reward"] > 0).all()
+
+    def interrupt(cell):
+        raise Interrupted
+
+    with pytest.raises(Interrupted):
+        run_sweep(SMALL, tmp_path / "resumed", after_cell=interrupt)
+    assert len(load_results(tmp_path / "resumed")["cell_id"].unique()) == 1
+    resumed = comparable(load_results(run_sweep(SMALL, tmp_path / "resumed").root))
+    pd.testing.assert_frame_equal(resumed.drop(columns="config_json"), full.drop(columns="config_json"),
+                                  check_exact=False, rtol=1e-4, atol=1e-4)
+    assert (tmp_path / "resumed" / "tensorboard").is_dir()
+
+
+def test_a_folder_with_another_config_is_refused(tmp_path):
+    from tubedagger.experiments import ResultsStore
+    from tubedagger.experiments.sweep import _check_config_file
+
+    ResultsStore(tmp_path / "run", create=True)
+    _check_config_file(tmp_path / "run", SMALL)  # what the first run_sweep writes
+    other = SweepConfig(**{**SMALL.__dict__, "seeds": (5,)})
+    with pytest.raises(ValueError, match="another config .*seeds"):
+        run_sweep(other, tmp_path / "run")
+
+
+def test_an_expert_for_another_env_is_refused():
+    from tubedagger.experts import shipped_expert_path
+
+    config = SweepConfig(**{**SMALL.__dict__, "expert": str(shipped_expert_path("inverted_pendulum"))})
+    with pytest.raises(ValueError, match="inverted_pendulum"):
+        resolve_expert(config)
+    with pytest.raises(ValueError, match="no shipped expert"):
+        resolve_expert(SweepConfig(name="x", env="ant"))
+
+
+def test_ray_executor_on_a_local_instance(tmp_path):
+    ray = pytest.importorskip("ray")  # installed by the test extra; skipped only without it
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        one = SweepConfig(**{**SMALL.__dict__, "thresholds": {"distance": ((0.1, 0.5),)}, "seeds": (0,)})
+        store = run_sweep(one, tmp_path / "ray", executor="ray", address="auto")
+        local = run_sweep(one, tmp_path / "local")
+    finally:
+        ray.shutdown()
+    pd.testing.assert_frame_equal(comparable(store.read()), comparable(local.read()), check_exact=False, rtol=1e-4,
+                                  atol=1e-4)
+
+
+def test_bad_executor():
+    with pytest.raises(ValueError, match="executor 'spark'"):
+        run_sweep(SMALL, "/nonexistent", executor="spark")
