@@ -16,4 +16,4 @@ def test_ci_runs_exactly_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert f"TEST_COMMAND='{install_and_test}'" in ci
     assert "pytest" in install_and_test and "[test]" in install_and_test
-    assert install_and_demo.startswith("python3 -m venv .venv") and "tubedagger " in install_and_demo
+    assert install_and_demo.startswith("python3 -m venv .venv") and install_and_demo.endswith("tubedagger demo")

@@ -185,16 +185,19 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         enter_thr, leave_thr = gate.thresholds(hparams)
 
         def one_episode(episode_key, is_collect):
-            reset_key, step_key = jax.random.split(episode_key)
+            reset_key, gate_key, noise_key = jax.random.split(episode_key, 3)
+            # All of an episode's randomness is drawn up front, batched: threefry
+            # inside the per-step scan would cost more than the env step (nav2d).
+            gate_keys = jax.random.split(gate_key, horizon)
+            unit_noise = jax.random.normal(noise_key, (horizon, action_size))
 
             def step(carry, inputs):
                 state, mode, alive = carry
-                t, k = inputs
-                k_gate, k_noise, k_expert = jax.random.split(k, 3)
+                t, k_gate, noise = inputs
                 obs = state.obs
                 members = novice.member_actions(novice_state, obs)
                 proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
-                expert_action = expert_policy(obs, k_expert)
+                expert_action = expert_policy(obs, k_gate)  # deterministic: the key is unused
                 ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed,
                                   member_actions=members, expert_action=expert_action, key=k_gate)
                 score = gate.score(gate_state, ctx, hparams, spec=spec)
@@ -203,31 +206,38 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
                 # Evaluation episodes (and BC) keep the novice in control throughout.
                 gated = is_collect & gate.interactive
                 expert_acts = out.expert_acts & gated
-                noisy = expert_action + hparams.sigma * jax.random.normal(k_noise, expert_action.shape)
+                noisy = expert_action + hparams.sigma * noise
                 action = jnp.where(expert_acts, jnp.clip(noisy, low, high), proposed)
                 next_state = env.step(state, action)
                 live = alive > 0
-                record = {
-                    "obs": obs,
-                    "expert_action": expert_action,
+                # One packed float row per step: XLA writes each scan output per step,
+                # and eight small outputs cost more than the nav2d physics.
+                record = jnp.concatenate([obs, expert_action, jnp.stack([
                     # where, not alive * reward: a finished nav2d episode can report an
                     # infinite reward (its potential inside a wall), and 0 * inf is NaN.
-                    "reward": jnp.where(live, next_state.reward, 0.0),
-                    "alive": alive,
-                    "expert_acts": expert_acts & live,
-                    "switched": out.switched & gated & live,
-                    "failed": alive * _failed(next_state),
-                    "score": score.enter,
-                }
+                    jnp.where(live, next_state.reward, 0.0),
+                    alive,
+                    (expert_acts & live).astype(jnp.float32),
+                    (out.switched & gated & live).astype(jnp.float32),
+                    alive * _failed(next_state),
+                    jnp.asarray(score.enter, jnp.float32),
+                ])])
                 next_mode = jax.tree_util.tree_map(lambda a, b: jnp.where(gated, a, b), next_mode, mode)
                 return (next_state, next_mode, alive * (1.0 - next_state.done)), record
 
             carry = (env.reset(reset_key), mode_init(), jnp.ones(()))
-            steps = (jnp.arange(horizon, dtype=jnp.int32), jax.random.split(step_key, horizon))
+            steps = (jnp.arange(horizon, dtype=jnp.int32), gate_keys, unit_noise)
             return jax.lax.scan(step, carry, steps)[1]
 
         keys = jax.random.split(key, collect.shape[0])
-        return jax.vmap(one_episode)(keys, jnp.asarray(collect))
+        packed = jax.vmap(one_episode)(keys, jnp.asarray(collect))
+        n, m = obs_size, action_size
+        fields = ("reward", "alive", "expert_acts", "switched", "failed", "score")
+        out = {"obs": packed[..., :n], "expert_action": packed[..., n:n + m]}
+        out.update({name: packed[..., n + m + j] for j, name in enumerate(fields)})
+        for name in ("expert_acts", "switched"):
+            out[name] = out[name] > 0.5
+        return out
 
     def run(key: jax.Array, hparams: HParams) -> dict:
         hparams = hparams.as_arrays()
