@@ -17,3 +17,12 @@ def test_ci_runs_exactly_the_readme_test_command():
     assert f"TEST_COMMAND='{install_and_test}'" in ci
     assert "pytest" in install_and_test and "[test]" in install_and_test
     assert install_and_demo.startswith("python3 -m venv .venv") and install_and_demo.endswith("tubedagger demo")
+
+
+def test_interactive_loop_example_runs(capsys):
+    """The README's loop example (nav2d, a 2-pair grid) runs as printed and prints what it says."""
+    section = (ROOT / "README.md").read_text().split("## The interactive loop")[1]
+    code = re.search(r"```python\n(.*?)```", section, flags=re.S).group(1)
+    exec(compile(code, "README.md (interactive loop)", "exec"), {})
+    printed = capsys.readouterr().out
+    assert printed.startswith("(2, 3) [")

@@ -1,0 +1,209 @@
+"""Benchmark: interactive-loop throughput, and expert effort until solved per gate.
+
+Usage:  python bench/bench_loop.py [--envs nav2d inverted_pendulum] [--seeds 5]
+                                   [--grid 20] [--gates tube lazy ensemble distance]
+                                   [--no-throughput] [--no-until-solved]
+
+Throughput: a whole jitted run (expert demonstrations, then per iteration
+novice training, doubt update, E evaluation + 1 collection episode of T
+steps in one vmapped scan) for one run and for a vmapped grid of `--grid`
+runs (seeds x thresholds), in env steps per second (every executed step of
+every episode, as the raw loop counts them). The reference is raw stepping
+in the same process: `env.step` + the expert's policy, vmapped over the
+same number of parallel episodes (9 for one run, 9 x grid for the grid),
+T steps in a jitted scan that returns the sum of the observations.
+Compilation is excluded (one warm-up call); each figure is the best of 3.
+
+Until solved: for each env, 5 seeds (vmapped, one compile per gate) of the
+tube, lazy, ensemble and distance gates with each gate's documented default
+hyperparameters (`gate.default_hparams()`), the same LoopConfig for all
+gates of an env. Reported: runs solved, and over the solved runs mean ± std
+of context switches and expert actions until solved (summed over the
+collections whose labels trained the first solving novice), plus the best
+evaluation reward. The tube is the expert's GoTube tube over observations
+at the paper's settings (gamma 0.2, mu 1.1, r0 0.1, one batch of 512, PCA
+metric) with the distribution-free order-statistics bound, which one batch
+satisfies (1 - 0.8^512); its construction time is printed and not part of
+the throughput figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tubedagger.envs import make_env
+from tubedagger.experts import load_shipped_expert
+from tubedagger.loop import (
+    DistanceGate,
+    EnsembleGate,
+    HParams,
+    LazyGate,
+    LoopConfig,
+    TubeGate,
+    make_run,
+    until_solved_nan,
+    vmap_grid,
+)
+from tubedagger.tube.gotube import GoTubeConfig, compute_tube
+from tubedagger.tube.systems import expert_closed_loop
+
+# Per env: the loop configuration of the until-solved comparison (and of the
+# throughput runs, with fewer iterations). One nav2d demonstration and few
+# Adam steps, so that behavioural cloning alone does not always solve it.
+CONFIGS = {
+    "nav2d": LoopConfig(iterations=6, episode_length=200, eval_episodes=8, expert_episodes=1, train_steps=100),
+    "inverted_pendulum": LoopConfig(iterations=8, episode_length=1000, eval_episodes=8, expert_episodes=2,
+                                    train_steps=300),
+}
+
+
+_TUBES: dict = {}
+
+
+def expert_tube(env_name: str, expert, horizon: int):
+    """The expert's GoTube tube over observations (see module docstring); prints its cost once."""
+    if (env_name, horizon) in _TUBES:
+        return _TUBES[env_name, horizon]
+    config = GoTubeConfig(gamma=0.2, mu=1.1, radius=0.1, batch_size=512, metric="pca", bound="order")
+    tube, report = compute_tube(expert_closed_loop(expert, horizon=horizon), config, key=jax.random.PRNGKey(7))
+    print(f"# {env_name} tube: {horizon} steps, {report.samples} samples, {report.seconds:.1f} s, "
+          f"coverage bound {float(np.min(report.coverage)):.3f}", flush=True)
+    _TUBES[env_name, horizon] = tube
+    return tube
+
+
+def best_of(fn, *args, repeats: int = 3) -> tuple[float, float]:
+    """(compile + first call seconds, best of `repeats` timed calls in seconds)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return first, best
+
+
+def raw_stepping(env, expert, batch: int, steps: int) -> tuple[float, float]:
+    """(steps/s, compile seconds) of env.step + expert policy, `batch` envs vmapped."""
+    policy = expert.policy()
+
+    @jax.jit
+    def run(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, batch))
+
+        def body(carry, k):
+            state, acc = carry
+            action = jax.vmap(policy)(state.obs, jax.random.split(k, batch))
+            state = jax.vmap(env.step)(state, action)
+            return (state, acc + jnp.sum(state.obs)), None
+
+        return jax.lax.scan(body, (state, jnp.zeros(())), jax.random.split(key, steps))[0][1]
+
+    first, best = best_of(run, jax.random.PRNGKey(0))
+    return batch * steps / best, first
+
+
+def throughput(name: str, grid: int) -> list[str]:
+    env, expert = make_env(name), load_shipped_expert(name)
+    config = CONFIGS[name]
+    config = LoopConfig(**{**config.__dict__, "iterations": 3})
+    horizon = config.episode_length
+    tube = expert_tube(name, expert, horizon)
+    gate = TubeGate(tube=tube)
+    parallel = config.collect_episodes + config.eval_episodes
+    steps_per_run = horizon * (config.expert_episodes + config.iterations * parallel)
+    run = make_run(env, expert, gate=gate, config=config)
+    rows = []
+    single = jax.jit(run)
+    comp, t = best_of(single, jax.random.PRNGKey(0), gate.default_hparams())
+    raw, raw_comp = raw_stepping(env, expert, parallel, horizon)
+    rows.append(f"| {name} | 1 run | {parallel} | {steps_per_run / t:,.0f} | {raw:,.0f} | {steps_per_run / t / raw:.2f} "
+                f"| {comp:.1f} |")
+    # The grid: `grid` runs, thresholds (beta-, beta+) cycling through four of the paper's rows.
+    pairs = [(0.5, 0.8), (0.8, 1.0), (0.7, 0.9), (0.9, 1.0)]
+    hparams = HParams.stack([gate.default_hparams(beta_minus=pairs[i % 4][0], beta_plus=pairs[i % 4][1])
+                             for i in range(grid)])
+    batched = jax.jit(jax.vmap(run))
+    keys = jax.random.split(jax.random.PRNGKey(1), grid)
+    comp, t = best_of(batched, keys, hparams)
+    raw, raw_comp = raw_stepping(env, expert, parallel * grid, horizon)
+    rows.append(f"| {name} | vmapped grid of {grid} | {parallel * grid} | {grid * steps_per_run / t:,.0f} | {raw:,.0f} "
+                f"| {grid * steps_per_run / t / raw:.2f} | {comp:.1f} |")
+    for row in rows:
+        print(row, flush=True)
+    return rows
+
+
+def until_solved(name: str, seeds: int, gates: list[str]) -> list[str]:
+    env, expert = make_env(name), load_shipped_expert(name)
+    config = CONFIGS[name]
+    tube = expert_tube(name, expert, config.episode_length)
+    make = {"tube": lambda: TubeGate(tube=tube), "lazy": LazyGate, "ensemble": EnsembleGate,
+            "distance": DistanceGate}
+    rows = []
+    for gate_name in gates:
+        gate = make[gate_name]()
+        hparams = gate.default_hparams()
+        run = jax.jit(jax.vmap(make_run(env, expert, gate=gate, config=config), in_axes=(0, None)))
+        t0 = time.perf_counter()
+        m = jax.device_get(run(jax.random.split(jax.random.PRNGKey(0), seeds), hparams))
+        seconds = time.perf_counter() - t0
+        solved = np.asarray(m["run/solved"])
+        switches = until_solved_nan(m, "run/switches_until_solved")
+        actions = until_solved_nan(m, "run/expert_actions_until_solved")
+
+        def stat(x):
+            x = x[~np.isnan(x)]
+            return "–" if x.size == 0 else f"{x.mean():.1f} ± {x.std():.1f}"
+
+        thresholds = {"tube": f"({hparams.beta_minus}, {hparams.beta_plus})",
+                      "lazy": f"P > {hparams.beta_plus}, τ_sup {hparams.tau_sup}, τ_auto {hparams.tau_auto}",
+                      "ensemble": f"({hparams.beta_minus}, {hparams.beta_plus}), K = {gate.members if gate_name == 'ensemble' else 1}",
+                      "distance": f"({hparams.beta_minus}, {hparams.beta_plus})"}[gate_name]
+        per_seed = ", ".join("–" if not s else str(int(v)) for s, v in zip(solved, m["run/switches_until_solved"]))
+        row = (f"| {name} | {gate_name} | {thresholds} | {int(solved.sum())}/{seeds} | {stat(switches)} | "
+               f"{stat(actions)} | {per_seed} | {np.mean(m['run/best_eval_reward']):.1f} | "
+               f"{np.mean(m['collect/failures'].sum(-1)):.1f} | {seconds:.0f} |")
+        print(row, flush=True)
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["nav2d", "inverted_pendulum"], choices=sorted(CONFIGS))
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--grid", type=int, default=20)
+    parser.add_argument("--gates", nargs="+", default=["tube", "lazy", "ensemble", "distance"],
+                        choices=["tube", "lazy", "ensemble", "distance"])
+    parser.add_argument("--no-throughput", action="store_true")
+    parser.add_argument("--no-until-solved", action="store_true")
+    args = parser.parse_args()
+
+    print(f"# machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
+          f"{jax.devices()[0].platform} device(s)")
+    for name in args.envs:
+        print(f"# {name}: {CONFIGS[name]}")
+    if not args.no_throughput:
+        print("\n| env | runs | parallel episodes | loop env steps/s | raw env+expert steps/s | ratio | compile + first call [s] |")
+        print("|---|---|---|---|---|---|---|")
+        for name in args.envs:
+            throughput(name, args.grid)
+    if not args.no_until_solved:
+        print("\n| env | gate | thresholds | solved | switches until solved | expert actions until solved "
+              "| switches per seed | best eval reward (mean) | collection failures per run | wall [s] |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for name in args.envs:
+            until_solved(name, args.seeds, args.gates)
+
+
+if __name__ == "__main__":
+    main()
