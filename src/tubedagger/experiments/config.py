@@ -36,6 +36,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from tubedagger.tube.gotube import GoTubeConfig
+
 ALGORITHMS = ("tube", "lazy", "safe", "ensemble", "distance", "dagger", "bc")
 THRESHOLD_ALGORITHMS = ("tube", "distance", "ensemble")
 """Algorithms whose doubt is compared with (beta_minus, beta_plus)."""
@@ -53,25 +55,16 @@ def _fail(message: str) -> None:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class TubeSettings:
-    """How the sweep's tube is computed (see `tubedagger.tube.GoTubeConfig`)."""
+class TubeSettings(GoTubeConfig):
+    """How the sweep's tube is computed: every `GoTubeConfig` field (the paper's
+    gamma 0.2, mu 1.1, r0 0.1, batch 512, PCA metric by default), plus its horizon."""
 
-    gamma: float = 0.2
-    """Allowed probability of a fresh expert trajectory outside a slice (the paper: 0.2)."""
-    mu: float = 1.1
-    """Tightness factor (the paper: 1.1)."""
-    radius: float = 0.1
-    """Radius r0 of the ball of initial states (the paper: 0.1)."""
-    batch_size: int = 512
-    """Samples per batch (the paper: 512)."""
-    max_samples: int = 16384
-    """Sample budget; past it the tube is used with the coverage reached (a warning says which)."""
-    metric: str = "pca"
-    """pca (the paper's), ball or sensitivity."""
-    bound: str = "lipschitz"
-    """lipschitz (GoTube's) or order (distribution-free, one batch)."""
     horizon: int | None = None
     """Tube steps; None: the loop's episode length."""
+
+    def gotube(self) -> GoTubeConfig:
+        """The GoTube settings alone."""
+        return GoTubeConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(GoTubeConfig)})
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

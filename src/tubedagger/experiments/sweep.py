@@ -114,7 +114,7 @@ def _tube_for(config: SweepConfig, expert, expert_path, variant: str, run_dir: P
     import jax
 
     from tubedagger.tube import load_tube, save_tube
-    from tubedagger.tube.gotube import CoverageWarning, GoTubeConfig, compute_tube, tube_metadata
+    from tubedagger.tube.gotube import CoverageWarning, compute_tube, tube_metadata
     from tubedagger.tube.plot import plot_nav2d, plot_tube_3d, plot_volume
     from tubedagger.tube.systems import expert_closed_loop
 
@@ -124,9 +124,7 @@ def _tube_for(config: SweepConfig, expert, expert_path, variant: str, run_dir: P
     settings = config.tube
     system = expert_closed_loop(expert, horizon=settings.horizon or horizon, with_action=variant == "obs+action",
                                 checkpoint=expert_path)
-    gotube = GoTubeConfig(gamma=settings.gamma, mu=settings.mu, radius=settings.radius,
-                          batch_size=settings.batch_size, max_samples=settings.max_samples,
-                          metric=settings.metric, bound=settings.bound)
+    gotube = settings.gotube()
 
     def report(samples, info):
         if progress is not None:
