@@ -1,6 +1,6 @@
 """Benchmark: GoTube tube construction, wall time against the reference tool.
 
-Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 ip halfcheetah ant] [--fresh 1000]
+Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 ip ip-order halfcheetah ant] [--fresh 1000]
                                    [--max-samples 16384] [--anchor-dir ../shared/anchor-experts]
 
 Per case: wall time of `compute_tube` (compilation included, as a user waits
@@ -12,7 +12,8 @@ inside every slice at once.
 
 Settings are the issue's: Van der Pol gamma 0.1, mu 1.1, r0 0.01, dt 0.01
 over 2 s and 40 s; inverted_pendulum with the shipped expert, gamma 0.2,
-mu 1.1, r0 0.1, batch 512, 1000 steps; halfcheetah and ant with the paper
+mu 1.1, r0 0.1, batch 512, 1000 steps (ip-order: the same under the
+distribution-free order-statistics bound); halfcheetah and ant with the paper
 authors' experts from the anchor folder (skipped with a message when it is
 absent). The reference figure for GoTube on this 2-core CPU: Van der Pol at
 these settings, 2 s horizon, 366 s (85 samples); 40 s about 75 minutes.
@@ -51,6 +52,15 @@ def measured_coverage(system, tube, radius, fresh, key):
     return float(flags.mean(axis=0).min()), float(flags.all(axis=1).mean())
 
 
+def _batch_line(name, start):
+    """A line per batch (long cases run for minutes): samples, coverage bound so far, seconds."""
+    def report(samples, info):
+        print(f"  {name}: {samples} samples, coverage bound {info['coverage']:.4f} (worst step "
+              f"{info['worst_step']}), {time.perf_counter() - start:.0f} s", flush=True)
+
+    return report
+
+
 def run_case(name, system, config, fresh):
     from tubedagger.tube import log_volume
     from tubedagger.tube.gotube import CoverageWarning, compute_tube
@@ -59,7 +69,7 @@ def run_case(name, system, config, fresh):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CoverageWarning)
         start = time.perf_counter()
-        tube, report = compute_tube(system, config, key=jax.random.PRNGKey(0))
+        tube, report = compute_tube(system, config, key=jax.random.PRNGKey(0), progress_fn=_batch_line(name, start))
         seconds = time.perf_counter() - start
     per_step, whole = measured_coverage(system, tube, config.radius, fresh, jax.random.PRNGKey(1))
     row = {
@@ -84,10 +94,10 @@ def cases(names, anchor_dir: Path, max_samples: int):
     for name in names:
         if name in ("vdp2", "vdp40"):
             yield name, van_der_pol(duration=2.0 if name == "vdp2" else 40.0, dt=0.01), GoTubeConfig(**vdp)
-        elif name == "ip":
+        elif name in ("ip", "ip-order"):
             system = expert_closed_loop(load_shipped_expert("inverted_pendulum"), horizon=1000,
                                         checkpoint=shipped_expert_path("inverted_pendulum"))
-            yield name, system, GoTubeConfig(**brax)
+            yield name, system, GoTubeConfig(**brax, bound="order" if name == "ip-order" else "lipschitz")
         else:
             path = anchor_dir / "generalized" / f"{name}.ckpt"
             if not path.is_file():
@@ -101,7 +111,7 @@ def cases(names, anchor_dir: Path, max_samples: int):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--cases", nargs="+", default=["vdp2", "vdp40", "ip"])
+    parser.add_argument("--cases", nargs="+", default=["vdp2", "vdp40", "ip-order", "ip"])
     parser.add_argument("--fresh", type=int, default=1000)
     parser.add_argument("--max-samples", type=int, default=16384)
     parser.add_argument("--anchor-dir", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "anchor-experts")

@@ -1,7 +1,12 @@
 """Shared fixtures: the two cheap envs of the default suite, built once per session."""
 
+import os
+
 import jax
 import pytest
+
+# In-process CLI tests must not write JAX's compilation cache into the user's home.
+os.environ["TUBEDAGGER_COMPILATION_CACHE"] = "off"
 
 from tubedagger.envs import make_env
 

@@ -242,10 +242,12 @@ COMMANDS = {
 
 def main(argv: Optional[list[str]] = None) -> int:
     """Entry point; bad input exits with status 2 and a one-line error."""
+    from tubedagger.compile_cache import enable_compilation_cache
     from tubedagger.experts.checkpoint import CheckpointError
 
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
+        enable_compilation_cache()  # see tubedagger.compile_cache: repeated runs skip XLA compiles
         if argv[:1] == ["tube"]:  # nested: tubedagger tube <command> ...
             from tubedagger.cli_tube import TUBE_COMMANDS
 

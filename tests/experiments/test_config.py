@@ -86,3 +86,4 @@ def test_presets_cover_the_papers_envs_with_its_grids():
         assert preset.thresholds["tube"] == PAPER_TUBE_GRID and preset.thresholds["distance"] == PAPER_DISTANCE_GRID
         assert preset.tube_variants == ("obs", "obs+action")
         assert (preset.tube.gamma, preset.tube.mu, preset.tube.radius, preset.tube.batch_size) == (0.2, 1.1, 0.1, 512)
+        assert preset.tube.bound == ("lipschitz" if env == "nav2d" else "order")

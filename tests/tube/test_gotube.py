@@ -96,7 +96,7 @@ def test_vectorised_tube_equals_a_python_loop(key):
     config = GoTubeConfig(metric="ball", batch_size=6, max_samples=6, mu=1.3, radius=0.2)
     with pytest.warns(CoverageWarning):
         tube, _ = compute_tube(system, config, key=key)
-    _, first_key = jax.random.split(key)
+    first_key = jax.random.fold_in(key, 0)  # batch k samples with fold_in(key, k)
     starts = np.asarray([1.0, 2.0]) + 0.2 * np.asarray(sample_sphere(first_key, 6, 2))
     largest = np.zeros(5)
     for x in starts:
@@ -105,6 +105,16 @@ def test_vectorised_tube_equals_a_python_loop(key):
             largest[t] = max(largest[t], np.linalg.norm(x - centre))
             x, centre = MATRIX @ x, MATRIX @ centre
     np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * largest, rtol=1e-5)
+
+
+def test_a_trajectory_of_the_wrong_shape_is_named(key):
+    system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=5)
+    wrong = ClosedLoop(name="short", center0=system.center0, horizon=6, dt=1.0, trajectory=system.trajectory,
+                       coordinates="state")
+    for bound in ("order", "lipschitz"):
+        with pytest.raises(ValueError, match=r"'short': trajectory gives shape \(5, 2\), expected "
+                                             r"\(horizon, output_dim\) = \(6, 2\)"):
+            compute_tube(wrong, GoTubeConfig(bound=bound, batch_size=8), key=key)
 
 
 def test_compilations_do_not_grow_with_horizon_or_batches(key):

@@ -199,6 +199,9 @@ def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepC
         algorithms=("tube", "lazy", "ensemble", "distance", "dagger", "bc"),
         thresholds={"tube": PAPER_TUBE_GRID, "distance": PAPER_DISTANCE_GRID},
         tube_variants=TUBE_VARIANTS, loop=loop,
+        # GoTube's Lipschitz bound stalls on the Brax tasks (inverted_pendulum: coverage
+        # bound 0.014 after 16384 samples, BENCHMARKS.md); the order bound needs one batch.
+        tube=TubeSettings() if env == "nav2d" else TubeSettings(bound="order"),
     )
 
 
@@ -209,5 +212,6 @@ PRESETS: dict[str, SweepConfig] = {
         "inverted_double_pendulum", "ant", "halfcheetah", "humanoid", "humanoidstandup", "pusher", "reacher",
         "hopper")},
 }
-"""The paper's sweeps by env name: its threshold grids, both tube variants, 5 seeds. Envs
+"""The paper's sweeps by env name: its threshold grids, both tube variants, 5 seeds, the
+paper's GoTube settings (Brax tasks with the order-statistics bound). Envs
 without a shipped expert need `expert` (a checkpoint path: `tubedagger sweep ENV --expert PATH`)."""

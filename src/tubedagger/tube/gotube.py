@@ -249,19 +249,35 @@ def _make_shape(system: ClosedLoop, config: GoTubeConfig) -> Callable:
 
 
 def _make_evaluate(system: ClosedLoop, config: GoTubeConfig) -> Callable:
-    """(center, metric, x0 (B, n)) -> distances (B, T), stretching (B, T), outputs (B, T, m),
-    the batch's largest distance (T,) and largest pair quotient |lam_2k - lam_2k+1| / |x_2k - x_2k+1| (T,)."""
-    chunk = min(config.jacobian_chunk, config.batch_size)
+    """(center, metric, key, index, probe) -> distances (B, T), stretching (B, T), outputs (B, T, m),
+    the batch's largest distance (T,) and largest pair quotient |lam_2k - lam_2k+1| / |x_2k - x_2k+1| (T,).
 
-    def evaluate(center, metric, x0):
+    Batch `index` starts from B uniform samples on the sphere |x0 - c0| = r0
+    drawn with fold_in(key, index); `probe` puts c0 itself in row 0. The
+    sampling is inside the compiled function: as eager operations it would
+    compile a handful of small programs of its own.
+    """
+    chunk = min(config.jacobian_chunk, config.batch_size)
+    c0, r0 = jnp.asarray(system.center0), float(config.radius)
+    expected = (system.horizon, system.output_dim)
+
+    def checked(ys):  # runs once, while tracing
+        if ys.shape[-2:] != expected:
+            raise ValueError(f"system {system.name!r}: trajectory gives shape {ys.shape[-2:]}, expected "
+                             f"(horizon, output_dim) = {expected}")
+        return ys
+
+    def evaluate(center, metric, key, index, probe):
+        x0 = c0 + r0 * sample_sphere(jax.random.fold_in(key, index), config.batch_size, system.state_dim)
+        x0 = x0.at[0].set(jnp.where(probe, c0, x0[0]))
         if config.bound == "order":
-            ys = jax.vmap(system.trajectory)(x0)
+            ys = checked(jax.vmap(system.trajectory)(x0))
             dist = jax.vmap(_distances, in_axes=(None, None, 0))(center, metric, ys)
             lam = jnp.zeros_like(dist)
         else:
             def one(x):
                 # has_aux returns the trajectory itself along with its Jacobian (T, m, n).
-                jac, ys = jax.jacfwd(lambda z: (system.trajectory(z),) * 2, has_aux=True)(x)
+                jac, ys = jax.jacfwd(lambda z: (checked(system.trajectory(z)),) * 2, has_aux=True)(x)
                 return _distances(center, metric, ys), _stretching(metric, jac), ys
 
             dist, lam, ys = jax.lax.map(one, x0, batch_size=chunk)
@@ -290,7 +306,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     `progress_fn(samples, {"coverage": min over steps, "worst_step": t,
     "batches": k})` is called on the host after every batch. Emits a
     CoverageWarning (and returns the tube, report.converged False) when
-    max_samples runs out first.
+    max_samples runs out first. Batch k starts from the B samples
+    `c0 + r0 * sample_sphere(fold_in(key, k), B, n)`.
 
     GoTube recomputes every cap after each batch (the largest distance and
     the stretching bound move). Here each batch's caps are summed by one
@@ -303,39 +320,31 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     shape = compiled.counted(_make_shape(system, config))
     evaluate = compiled.counted(_make_evaluate(system, config))
     log_uncovered = compiled.counted(_make_log_uncovered(system, config))
-    c0, r0, batch = jnp.asarray(system.center0), float(config.radius), config.batch_size
-
-    def initial_states(k):
-        return c0 + r0 * sample_sphere(k, batch, system.state_dim)
-
-    key, first_key = jax.random.split(key)
-    first_x0 = initial_states(first_key)
+    batch, horizon, m = config.batch_size, system.horizon, system.output_dim
     # The centre and metric come from a probe of the first batch with c0 in row 0,
     # run through the same compiled `evaluate` (any centre and metric will do):
     # one extra batch of rollouts instead of a second compilation of the closed loop.
-    horizon, m = jax.eval_shape(system.trajectory, c0).shape
-    placeholder = (jnp.zeros((horizon, m)), jnp.broadcast_to(jnp.eye(m), (horizon, m, m)))
-    center, metric = shape(evaluate(*placeholder, first_x0.at[0].set(c0))[2])
+    placeholder = (np.zeros((horizon, m), np.float32), np.broadcast_to(np.eye(m, dtype=np.float32), (horizon, m, m)))
+    center, metric = shape(evaluate(*placeholder, key, 0, True)[2])
 
     stored = []  # per batch: (dist (B, T), lam (B, T))
-    mbar, dlam = jnp.full(horizon, -jnp.inf), jnp.zeros(horizon)
+    mbar, dlam = np.full(horizon, -np.inf, np.float32), np.zeros(horizon, np.float32)  # host side: no eager ops
     farthest, best = np.zeros((horizon, m), np.float32), np.full(horizon, -np.inf)
     target = 1.0 - config.gamma if config.bound == "lipschitz" else 1.0 - config.delta
     cover = np.zeros(horizon)
     while len(stored) * batch < config.capacity:
-        x0 = first_x0 if not stored else initial_states(jax.random.fold_in(key, len(stored)))
-        dist, lam, ys, batch_max, batch_quotient = evaluate(center, metric, x0)
+        dist, lam, ys, batch_max, batch_quotient = evaluate(center, metric, key, len(stored), False)
         stored.append((dist, lam))
-        mbar, dlam = jnp.maximum(mbar, batch_max), jnp.maximum(dlam, batch_quotient)
+        mbar, dlam = np.maximum(mbar, np.asarray(batch_max)), np.maximum(dlam, np.asarray(batch_quotient))
         samples = len(stored) * batch
         if config.bound == "order":
             cover = np.full(horizon, 1.0 - (1.0 - config.gamma) ** samples)
         else:
-            total = sum(log_uncovered(d, lm, mbar, dlam) for d, lm in stored)
-            cover = math.sqrt(1.0 - config.gamma) * (1.0 - np.exp(np.asarray(total, np.float64)))
+            total = np.sum([np.asarray(log_uncovered(d, lm, mbar, dlam), np.float64) for d, lm in stored], axis=0)
+            cover = math.sqrt(1.0 - config.gamma) * (1.0 - np.exp(total))
         better = np.asarray(batch_max) > best
         if better.any():
-            rows = np.asarray(jnp.argmax(dist, axis=0))[better]
+            rows = np.argmax(np.asarray(dist), axis=0)[better]
             farthest[better] = np.asarray(ys[rows, np.flatnonzero(better)])
             best = np.where(better, np.asarray(batch_max), best)
         if progress_fn is not None:

@@ -50,6 +50,8 @@ class ClosedLoop:
     """The env name for env systems (tube files are checked against it)."""
     metadata: dict = dataclasses.field(default_factory=dict)
     """Extra JSON-serialisable facts stored with the tube (expert hash, ...)."""
+    output_size: int | None = None
+    """m, when the builder knows it (no trace of `trajectory` needed); None: from its output shape."""
 
     def __post_init__(self):
         center = np.asarray(self.center0, np.float32)
@@ -70,6 +72,8 @@ class ClosedLoop:
     @property
     def output_dim(self) -> int:
         """m, the dimension of the tube's coordinates."""
+        if self.output_size is not None:
+            return self.output_size
         return int(jax.eval_shape(self.trajectory, jnp.zeros(self.state_dim, jnp.float32)).shape[-1])
 
     def times(self) -> np.ndarray:
@@ -164,7 +168,8 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
         return solution.ys
 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
-                      trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}))
+                      trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}),
+                      output_size=len(center0))
 
 
 def linear_closed_loop(matrix, center0, *, horizon: int, dt: float = 1.0, name: str = "linear") -> ClosedLoop:
@@ -178,7 +183,8 @@ def linear_closed_loop(matrix, center0, *, horizon: int, dt: float = 1.0, name: 
         return jax.lax.scan(step, x0, None, length=horizon)[1]
 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
-                      trajectory=trajectory, coordinates="state")
+                      trajectory=trajectory, coordinates="state",
+                      output_size=len(center0))
 
 
 def van_der_pol(*, duration: float = 2.0, dt: float = 0.01) -> ClosedLoop:

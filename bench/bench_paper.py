@@ -1,0 +1,170 @@
+"""Benchmark: the paper's main tables, with the paper authors' own experts.
+
+Usage:  python bench/bench_paper.py [--envs inverted_pendulum ...] [--budget cpu|paper]
+                                    [--anchors DIR] [--out DIR]
+
+For each env (inverted_pendulum, inverted_double_pendulum, halfcheetah, ant
+by default) this runs a sweep (`tubedagger.experiments.run_sweep`) with the
+expert from the anchor folder (`../shared/anchor-experts/generalized/<env>.ckpt`,
+the Brax pickles the paper's first author trained; an env whose file is
+absent is skipped with a message), then prints, next to the paper's figures:
+
+* evaluation reward of the novice (median ± std over 5 seeds, at the best
+  thresholds: tables "Comparison of evaluation rewards");
+* context switches until solved (mean ± std over the solved runs, with
+  the count solved; the paper's main table "mean number of context switches");
+* expert actions until solved (the appendix table);
+
+and the wall time of each sweep. The paper's "LazyDAgger" column is its
+threshold sweep on the distance to the expert's action (its appendix tables
+say "distance expert"), which is the `distance` gate here; LazyDAgger with
+its doubt classifier (`lazy`, reference defaults) is printed as an extra row.
+
+Budgets. `paper`: the env's preset (the paper's threshold grids, both tube
+variants, 5 seeds; 10 iterations for inverted_pendulum, 20 otherwise).
+`cpu` (the default; what a 2-core machine finishes in about an hour): 5
+seeds, the tube over observations; the full grids on inverted_pendulum
+and inverted_double_pendulum; one threshold pair per algorithm on
+halfcheetah and ant (the paper's best: (0.1, 1) for the distance expert,
+(0.5, 0.8) for the tube), fewer iterations and evaluation episodes there,
+and the distribution-free order bound for the tube (one batch of 512
+rollouts; the Lipschitz bound needs several batches in these dimensions).
+The sweeps are resumable: rerunning with the same --out reuses finished
+cells (wall times then count only the new ones).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tubedagger.experiments import PRESETS, SweepConfig, TubeSettings, run_sweep
+from tubedagger.experiments.config import PAPER_DISTANCE_GRID, PAPER_TUBE_GRID
+from tubedagger.experiments.report import best_thresholds, final_rows
+from tubedagger.experiments.store import ResultsStore
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_ANCHORS = ROOT.parent / "shared" / "anchor-experts" / "generalized"
+ENVS = ("inverted_pendulum", "inverted_double_pendulum", "halfcheetah", "ant")
+
+# The paper's tables (columns LazyDAgger = its distance-expert sweep, EnsembleDAgger, TubeDAgger).
+PAPER_REWARD = {
+    "ant": ("8013.5 ± 103.4", "8065.5 ± 38.7", "7739.5 ± 139.3"),
+    "halfcheetah": ("10197.0 ± 403.7", "10789.8 ± 111.3", "9134.7 ± 732.2"),
+    "inverted_double_pendulum": ("8651.5 ± 615.5", "8665.6 ± 503.9", "9359.6 ± 377.5"),
+    "inverted_pendulum": ("1000.0 ± 0.0", "1000.0 ± 0.0", "1000.0 ± 0.0"),
+}
+PAPER_SWITCHES_MAIN = {
+    "ant": ("242.0 ± 201.0", "219.8 ± 54.9", "186.5 ± 34.9"),
+    "halfcheetah": ("536.2 ± 357.2", "109.2 ± 131.5", "84.0 ± 4.2"),
+    "inverted_double_pendulum": ("2327.2 ± 1214.4", "0.0 ± 0.0", "0.0 ± 0.0"),
+    "inverted_pendulum": ("1426.4 ± 221.4", "283.6 ± 58.0", "31.6 ± 14.5"),
+}
+PAPER_SWITCHES_APPENDIX = {
+    "ant": ("171.5 ± 186.6", "235.0 ± 27.6", "10.0 ± 6.2"),
+    "halfcheetah": ("316.0 ± 151.1", "66.0 ± 34.0", "30.5 ± 7.2"),
+    "inverted_double_pendulum": ("118.0 ± 186.1", "188.0 ± 1.6", "0.0 ± 0.0"),
+    "inverted_pendulum": ("94.0 ± 202.1", "155.0 ± 22.9", "0.0 ± 0.0"),
+}
+PAPER_EXPERT_ACTIONS = {
+    "ant": ("0.0 ± 7.1", "1.0 ± 0.9", "2.0 ± 1.4"),
+    "halfcheetah": ("1.0 ± 5.6", "0.0 ± 0.9", "3.5 ± 4.5"),
+    "inverted_double_pendulum": ("1.0 ± 3.8", "0.0 ± 0.0", "0.0 ± 0.0"),
+    "inverted_pendulum": ("2.0 ± 4.1", "1.0 ± 1.1", "0.0 ± 0.0"),
+}
+PAPER_COLUMN = {"distance": 0, "ensemble": 1, "tube": 2}
+
+LARGE_ENV_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "train_steps": 300}
+
+
+def bench_config(env: str, expert: Path, budget: str) -> SweepConfig:
+    """The sweep of one env at a budget (see module docstring)."""
+    preset = PRESETS[env]
+    if budget == "paper":
+        return dataclasses.replace(preset, name=f"{env}-bench-paper", expert=str(expert))
+    large = env in ("halfcheetah", "ant")
+    thresholds = ({"distance": ((0.1, 1.0),), "tube": ((0.5, 0.8),)} if large
+                  else {"distance": PAPER_DISTANCE_GRID, "tube": PAPER_TUBE_GRID})
+    loop = LARGE_ENV_LOOP if large else {"iterations": 10}
+    return SweepConfig(name=f"{env}-bench-cpu", env=env, expert=str(expert), seeds=(0, 1, 2, 3, 4),
+                       algorithms=("tube", "distance", "ensemble", "lazy"), thresholds=thresholds,
+                       tube_variants=("obs",), tube=TubeSettings(bound="order"), loop=loop)
+
+
+def _stat(values: np.ndarray, *, median: bool = False) -> str:
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return "not solved"
+    centre = np.median(values) if median else values.mean()
+    return f"{centre:.1f} ± {values.std():.1f}"
+
+
+def env_rows(env: str, run_dir: Path, seconds: float) -> list[str]:
+    """Markdown rows: ours next to the paper's, per algorithm, at the best thresholds."""
+    runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
+    rows = []
+    for (algorithm, variant), group in runs.groupby(["algorithm", "variant"], sort=False):
+        solved = group["run/solved"].to_numpy() > 0
+        switches = np.where(solved, group["run/switches_until_solved"], np.nan)
+        actions = np.where(solved, group["run/expert_actions_until_solved"], np.nan)
+        first = group.iloc[0]
+        pair = f"({first['beta_minus']:g}, {first['beta_plus']:g})" if first["thresholds_swept"] else "defaults"
+        column = PAPER_COLUMN.get(algorithm)
+        paper = ("–",) * 4 if column is None else (
+            PAPER_REWARD[env][column], PAPER_SWITCHES_MAIN[env][column], PAPER_SWITCHES_APPENDIX[env][column],
+            PAPER_EXPERT_ACTIONS[env][column])
+        name = algorithm + (f" ({variant})" if variant else "")
+        rows.append(f"| {env} | {name} | {pair} | {_stat(group['eval/reward'].to_numpy(), median=True)} | {paper[0]} "
+                    f"| {int(solved.sum())}/{len(group)} | {_stat(switches)} | {paper[1]} / {paper[2]} "
+                    f"| {_stat(actions)} | {paper[3]} | {seconds:.0f} |")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
+    parser.add_argument("--budget", choices=("cpu", "paper"), default="cpu")
+    parser.add_argument("--anchors", type=Path, default=DEFAULT_ANCHORS)
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench-paper")
+    args = parser.parse_args()
+
+    header = ("| env | algorithm | best (β−, β+) | eval reward (median ± std) | paper | solved "
+              "| switches until solved | paper (main / appendix) | expert actions until solved | paper "
+              "| sweep wall [s] |")
+    table = [header, "|---" * (header.count("|") - 1) + "|"]
+    for env in args.envs:
+        expert = args.anchors / f"{env}.ckpt"
+        if not expert.is_file():
+            print(f"# {env}: skipped, no anchor expert at {expert}", flush=True)
+            continue
+        config = bench_config(env, expert, args.budget)
+        print(f"# {env}: budget {args.budget}, algorithms {config.algorithms}, loop {config.loop}, "
+              f"tube {config.tube}", flush=True)
+        t0 = time.perf_counter()
+        run_dir = args.out / f"{env}-{args.budget}"
+        run_sweep(config, run_dir, progress=_print_progress(env))
+        seconds = time.perf_counter() - t0
+        rows = env_rows(env, run_dir, seconds)
+        print("\n".join([*table, *rows]), flush=True)
+        table.extend(rows)
+    print("\n" + "\n".join(table))
+
+
+def _print_progress(env: str):
+    """Plain-text progress (the bench's output goes to logs): one line per tube and per group."""
+    started = time.perf_counter()
+
+    def report(event: str, info: dict) -> None:
+        if event in ("tube", "group"):
+            print(f"#   {env} {time.perf_counter() - started:6.0f} s  {event}: "
+                  f"{ {k: v for k, v in info.items() if k != 'cells'} }", flush=True)
+
+    return report
+
+
+if __name__ == "__main__":
+    main()
