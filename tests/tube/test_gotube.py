@@ -117,6 +117,14 @@ def test_a_trajectory_of_the_wrong_shape_is_named(key):
             compute_tube(wrong, GoTubeConfig(bound=bound, batch_size=8), key=key)
 
 
+def test_diverging_rollouts_are_an_error_not_a_nan_tube(key):
+    system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=6)
+    blows_up = ClosedLoop(name="blows-up", center0=system.center0, horizon=6, dt=1.0, coordinates="state",
+                          trajectory=lambda x0: system.trajectory(x0).at[4:].multiply(jnp.nan))
+    with pytest.raises(ValueError, match=r"'blows-up': rollouts of batch 0 are not finite from step 4 on"):
+        compute_tube(blows_up, GoTubeConfig(bound="order", batch_size=8), key=key)
+
+
 def test_compilations_do_not_grow_with_horizon_or_batches(key):
     counts = []
     for horizon, gamma in [(5, 0.2), (40, 0.2), (40, 0.02)]:

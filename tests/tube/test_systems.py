@@ -75,3 +75,14 @@ def test_bad_systems_are_rejected():
         ClosedLoop(name="x", center0=np.zeros(1), horizon=3, dt=0.1, trajectory=lambda x: x, coordinates="state")
     with pytest.raises(ValueError, match="horizon"):
         ClosedLoop(name="x", center0=np.zeros(2), horizon=0, dt=0.1, trajectory=lambda x: x, coordinates="state")
+
+
+def test_env_system_holds_the_state_after_an_early_termination(pendulum):
+    """Full push: the pendulum falls, the episode ends, and later outputs repeat the last state (no NaN)."""
+    system = env_closed_loop(pendulum, lambda obs, key: jnp.ones(1), horizon=120, env_name="inverted_pendulum")
+    ys = np.asarray(jax.jit(system.trajectory)(jnp.asarray(system.center0)))
+    moving = np.abs(np.diff(ys, axis=0)).max(axis=1) > 0
+    assert moving[0] and not moving[-1], "expected the pendulum to fall inside 120 steps"
+    ended = int(np.argmin(moving))
+    assert np.isfinite(ys).all() and not moving[ended:].any()
+    np.testing.assert_array_equal(ys[ended + 1:], np.broadcast_to(ys[ended], ys[ended + 1:].shape))

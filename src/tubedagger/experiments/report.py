@@ -151,9 +151,10 @@ def _curves(rows: pd.DataFrame, best: pd.DataFrame, env: str, path: Path) -> Non
     chosen = rows[rows["cell_id"].isin(best[best["env"] == env]["cell_id"])]
     chosen = chosen.assign(entry=[algorithm_label(a, v) for a, v in zip(chosen["algorithm"], chosen["variant"])])
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for column, ax, ylabel in (("eval/reward", axes[0], "return of the novice alone"),
-                               ("collect/reward", axes[1], "return of the combined agent"),
-                               ("collect/novice_fraction", axes[2], "novice acting [%]")):
+    panels = (("eval/reward", axes[0], "return", "the novice alone"),
+              ("collect/reward", axes[1], "return", "the combined agent (collection)"),
+              ("collect/novice_fraction", axes[2], "novice acting [% of steps]", "novice acting"))
+    for column, ax, ylabel, title in panels:
         scale = 100.0 if column == "collect/novice_fraction" else 1.0
         for entry, part in chosen.groupby("entry", sort=False):
             stats = part.groupby("iteration")[column].agg(["mean", "std"]).fillna(0.0) * scale
@@ -161,8 +162,9 @@ def _curves(rows: pd.DataFrame, best: pd.DataFrame, env: str, path: Path) -> Non
             ax.fill_between(stats.index, stats["mean"] - stats["std"], stats["mean"] + stats["std"], alpha=0.15)
         ax.set_xlabel("iteration")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"{env}: {ylabel} (mean ± std over seeds)", fontsize=9)
+        ax.set_title(title, fontsize=10)
     axes[0].legend(fontsize=7)
+    fig.suptitle(f"{env}, best thresholds per algorithm: mean ± std over seeds")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

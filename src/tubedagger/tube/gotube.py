@@ -334,6 +334,11 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     cover = np.zeros(horizon)
     while len(stored) * batch < config.capacity:
         dist, lam, ys, batch_max, batch_quotient = evaluate(center, metric, key, len(stored), False)
+        finite = np.isfinite(np.asarray(batch_max))
+        if not finite.all():
+            raise ValueError(f"system {system.name!r}: rollouts of batch {len(stored)} are not finite from step "
+                             f"{int(np.argmin(finite))} on (the dynamics diverged from the ball of radius "
+                             f"{config.radius}); a tube needs finite trajectories: try a smaller radius")
         stored.append((dist, lam))
         mbar, dlam = np.maximum(mbar, np.asarray(batch_max)), np.maximum(dlam, np.asarray(batch_quotient))
         samples = len(stored) * batch

@@ -88,8 +88,10 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     x0 is the physical state (q, qd) of `envs.state`; the centre is the env's
     nominal initial state. y_t = obs_t (obs_size,), or concat(obs_t, a_t)
     (obs_size + action_size,) with `with_action`, where a_t = policy(obs_t).
-    After an early termination the env keeps stepping as the bare env does
-    (nav2d freezes; Brax physics runs on), so the trajectory keeps its shape.
+    After an early termination (the ant falls, nav2d crashes) the state is
+    held: the episode is over, and Brax physics stepped past it can diverge
+    to NaN (seen with ant), which would poison the slice's metric. The
+    trajectory keeps its shape (T, m) and repeats the last state's output.
     """
     from tubedagger.envs.registry import env_dt
     from tubedagger.envs.state import nominal_state, reset_to
@@ -100,7 +102,9 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
         def step(state, _):
             action = policy(state.obs, key)
             y = jnp.concatenate([state.obs, action]) if with_action else state.obs
-            return env.step(state, action), y
+            stepped = env.step(state, action)
+            ended = state.done > 0
+            return jax.tree_util.tree_map(lambda old, new: jnp.where(ended, old, new), state, stepped), y
 
         _, ys = jax.lax.scan(step, reset_to(env, x0), None, length=horizon)
         return ys
