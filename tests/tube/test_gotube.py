@@ -96,7 +96,7 @@ def test_vectorised_tube_equals_a_python_loop(key):
     config = GoTubeConfig(metric="ball", batch_size=6, max_samples=6, mu=1.3, radius=0.2)
     with pytest.warns(CoverageWarning):
         tube, _ = compute_tube(system, config, key=key)
-    first_key = jax.random.fold_in(key, 0)  # batch k samples with fold_in(key, k)
+    first_key = jax.random.fold_in(key, 1)  # counted batch k samples with fold_in(key, k); 0 is the probe
     starts = np.asarray([1.0, 2.0]) + 0.2 * np.asarray(sample_sphere(first_key, 6, 2))
     largest = np.zeros(5)
     for x in starts:
@@ -121,7 +121,7 @@ def test_diverging_rollouts_are_an_error_not_a_nan_tube(key):
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=6)
     blows_up = ClosedLoop(name="blows-up", center0=system.center0, horizon=6, dt=1.0, coordinates="state",
                           trajectory=lambda x0: system.trajectory(x0).at[4:].multiply(jnp.nan))
-    with pytest.raises(ValueError, match=r"'blows-up': rollouts of batch 0 are not finite from step 4 on"):
+    with pytest.raises(ValueError, match=r"'blows-up': rollouts of batch 1 are not finite from step 4 on"):
         compute_tube(blows_up, GoTubeConfig(bound="order", batch_size=8), key=key)
 
 

@@ -5,9 +5,10 @@ states, and (gamma, mu):
 
 1. Sample the sphere |x0 - c0| = r0 uniformly (normalised Gaussian vectors).
 2. Roll out fixed-size batches (vmapped). Per step t the centre c_t is the
-   nominal trajectory from c0 (or the first batch's mean), the metric A_t is
-   fixed from the first batch (see `metrics`), and the radius is
-   r_t = mu * mbar_t, mbar_t = the largest |A_t (y_t - c_t)| over all samples.
+   nominal trajectory from c0 (or a probe batch's mean), the metric A_t is
+   fixed from a probe batch (see `metrics`), and the radius is
+   r_t = mu * mbar_t, mbar_t = the largest |A_t (y_t - c_t)| over the samples
+   of the counted batches, which are fresh (independent of A_t).
 3. Add batches until the coverage bound reaches 1 - gamma at every step, or
    until `max_samples` (then a warning states the coverage reached).
 
@@ -81,10 +82,10 @@ class GoTubeConfig:
     max_samples: int = 16384
     """Give up (with a CoverageWarning) after this many samples."""
     metric: str = "pca"
-    """"pca" (principal axes of the first batch, scaled to hold it), "ball"
+    """"pca" (principal axes of the probe batch, scaled to hold it), "ball"
     (identity), or "sensitivity" (the centre's linearised image of the ball)."""
     center: str = "nominal"
-    """"nominal" (the trajectory from c0) or "mean" (the first batch's mean)."""
+    """"nominal" (the trajectory from c0) or "mean" (the probe batch's mean)."""
     bound: str = "lipschitz"
     """"lipschitz" (GoTube's caps, needs derivatives) or "order" (distribution-free)."""
     delta: float = 1e-3
@@ -306,8 +307,14 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     `progress_fn(samples, {"coverage": min over steps, "worst_step": t,
     "batches": k})` is called on the host after every batch. Emits a
     CoverageWarning (and returns the tube, report.converged False) when
-    max_samples runs out first. Batch k starts from the B samples
-    `c0 + r0 * sample_sphere(fold_in(key, k), B, n)`.
+    max_samples runs out first.
+
+    The centre and metric come from a probe batch (index 0, c0 in row 0);
+    the radius and the coverage bound from fresh batches k = 1, 2, ...
+    (`c0 + r0 * sample_sphere(fold_in(key, k), B, n)`), so the samples the
+    bounds count are independent of the metric they are measured in (a
+    metric fitted to the very samples that set the radius would make the
+    order-statistics argument fail).
 
     GoTube recomputes every cap after each batch (the largest distance and
     the stretching bound move). Here each batch's caps are summed by one
@@ -321,9 +328,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     evaluate = compiled.counted(_make_evaluate(system, config))
     log_uncovered = compiled.counted(_make_log_uncovered(system, config))
     batch, horizon, m = config.batch_size, system.horizon, system.output_dim
-    # The centre and metric come from a probe of the first batch with c0 in row 0,
-    # run through the same compiled `evaluate` (any centre and metric will do):
-    # one extra batch of rollouts instead of a second compilation of the closed loop.
+    # The probe runs through the same compiled `evaluate` (any centre and metric
+    # will do for its outputs): no second compilation of the closed loop.
     placeholder = (np.zeros((horizon, m), np.float32), np.broadcast_to(np.eye(m, dtype=np.float32), (horizon, m, m)))
     center, metric = shape(evaluate(*placeholder, key, 0, True)[2])
 
@@ -333,10 +339,10 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     target = 1.0 - config.gamma if config.bound == "lipschitz" else 1.0 - config.delta
     cover = np.zeros(horizon)
     while len(stored) * batch < config.capacity:
-        dist, lam, ys, batch_max, batch_quotient = evaluate(center, metric, key, len(stored), False)
+        dist, lam, ys, batch_max, batch_quotient = evaluate(center, metric, key, len(stored) + 1, False)
         finite = np.isfinite(np.asarray(batch_max))
         if not finite.all():
-            raise ValueError(f"system {system.name!r}: rollouts of batch {len(stored)} are not finite from step "
+            raise ValueError(f"system {system.name!r}: rollouts of batch {len(stored) + 1} are not finite from step "
                              f"{int(np.argmin(finite))} on (the dynamics diverged from the ball of radius "
                              f"{config.radius}); a tube needs finite trajectories: try a smaller radius")
         stored.append((dist, lam))
