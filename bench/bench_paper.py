@@ -23,9 +23,9 @@ its doubt classifier (`lazy`, reference defaults) is printed as an extra row.
 Budgets. `paper`: the env's preset (the paper's threshold grids, both tube
 variants, 5 seeds; 10 iterations for inverted_pendulum, 20 otherwise).
 `cpu` (the default; what a 2-core machine finishes in about an hour): 5
-seeds, the tube over observations; the full grids on inverted_pendulum
-and inverted_double_pendulum; one threshold pair per algorithm on
-halfcheetah and ant (the paper's best: (0.1, 1) for the distance expert,
+seeds; on inverted_pendulum and inverted_double_pendulum the full grids,
+both tube variants and 10 iterations; on halfcheetah and ant the tube over
+observations only and one threshold pair per algorithm (the paper's best: (0.1, 1) for the distance expert,
 (0.5, 0.8) for the tube), fewer iterations and evaluation episodes there,
 and the distribution-free order bound for the tube (one batch of 512
 rollouts; the Lipschitz bound needs several batches in these dimensions).
@@ -92,7 +92,8 @@ def bench_config(env: str, expert: Path, budget: str) -> SweepConfig:
     loop = LARGE_ENV_LOOP if large else {"iterations": 10}
     return SweepConfig(name=f"{env}-bench-cpu", env=env, expert=str(expert), seeds=(0, 1, 2, 3, 4),
                        algorithms=("tube", "distance", "ensemble", "lazy"), thresholds=thresholds,
-                       tube_variants=("obs",), tube=TubeSettings(bound="order"), loop=loop)
+                       tube_variants=("obs",) if large else ("obs", "obs+action"), tube=TubeSettings(bound="order"),
+                       loop=loop)
 
 
 def _stat(values: np.ndarray, *, median: bool = False) -> str:

@@ -168,8 +168,12 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
             y0=x0, saveat=diffrax.SaveAt(ts=jnp.asarray(times, jnp.float32)),
             stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
             adjoint=diffrax.ForwardMode(), max_steps=max(4096, 64 * horizon),
+            # No runtime error callback: a host callback keeps XLA from storing the compiled
+            # program in the persistent cache. A failed solve gives NaN outputs instead,
+            # which compute_tube reports as a clear error.
+            throw=False,
         )
-        return solution.ys
+        return jnp.where(solution.result == diffrax.RESULTS.successful, solution.ys, jnp.nan)
 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
                       trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}),
