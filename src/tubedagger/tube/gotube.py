@@ -128,7 +128,7 @@ class TubeReport:
     """What a tube computation did; `metadata()` is stored in the tube file."""
 
     samples: int
-    """Samples used (whole batches)."""
+    """Samples the bounds count (whole batches); the probe batch that fixed the metric comes on top."""
     batches: int
     coverage: np.ndarray
     """(T,) the bound reached per step (see the module docstring)."""
