@@ -23,8 +23,12 @@ bound = "order"
 [loop]
 iterations = 3
 
-[hparams]
+[loop_params]
 sigma = 0.2
+
+[params.bc]
+
+[options.distance]
 """
 
 
@@ -39,7 +43,7 @@ def test_toml_and_yaml_give_the_same_config(tmp_path):
     config = load_sweep_config(toml_path)
     assert config == load_sweep_config(yaml_path)
     assert config.thresholds == {"tube": ((0.5, 0.8),), "distance": ((0.1, 1.0), (1.0, 3.0))}
-    assert config.tube.gamma == 0.1 and config.loop == {"iterations": 3} and config.hparams == {"sigma": 0.2}
+    assert config.tube.gamma == 0.1 and config.loop == {"iterations": 3} and config.loop_params == {"sigma": 0.2}
     assert config.loop_config("dagger").label_all and not config.loop_config("tube").label_all
     assert sweep_from_dict(config.to_dict()) == config
 
@@ -48,10 +52,31 @@ def test_toml_and_yaml_give_the_same_config(tmp_path):
     ({"colour": "red"}, "unknown key 'colour' in the sweep config"),
     ({"tube": {"gama": 0.1}}, "unknown key 'gama' in tube"),
     ({"loop": {"iteratons": 3}}, "unknown key 'iteratons' in loop"),
-    ({"hparams": {"beta": 1.0}}, "unknown key 'beta' in hparams"),
+    ({"hparams": {"sigma": 1.0}}, "unknown key 'hparams' .* sigma in \\[loop_params\\]"),
+    ({"loop_params": {"beta": 1.0}}, "unknown key 'beta' in loop_params"),
+    ({"loop_params": {"sigma": -1.0}}, "sigma = -1; allowed: sigma >= 0"),
+    ({"params": {"distance": {"beta_minus": 0.7}}}, "params.distance.beta_minus and thresholds.distance both set"),
+    ({"params": {"bc": {"beta_minus": 0.7}}}, "algorithm 'bc' has no parameter 'beta_minus'; allowed: none"),
+    ({"params": {"lazy": {"tau_sup": 0.1}}}, "params for 'lazy', which is not in algorithms"),
+    ({"algorithms": ["tube", "dagger"], "thresholds": {"tube": [[0.5, 0.8]]},
+      "params": {"dagger": {"beta0": 2.0}}, "options": {}}, "beta0 = 2; allowed: 0 <= beta0 <= 1"),
+    ({"algorithms": ["tube", "dagger"], "thresholds": {"tube": [[0.5, 0.8]]},
+      "options": {"dagger": {"schedule": "cosine"}}, "params": {}}, "dagger schedule 'cosine'; allowed: exponential, linear"),
+    ({"options": {"distance": {"members": 3}}}, "algorithm 'distance' has no option 'members'; allowed: none"),
+    ({"algorithms": "tube"}, "algorithms = 'tube'; allowed: a list"),
+    ({"seeds": [0.5]}, "seeds entry 0.5; allowed: integers >= 0"),
+    ({"seeds": [True]}, "seeds entry True"),
+    ({"thresholds": {"tube": [[float("nan"), 0.5]]}}, "thresholds.tube entry nan; allowed: a number"),
+    ({"loop": {"iterations": True}}, "LoopConfig.iterations = True"),
+    # Once a config that failed 21 s into the sweep, after writing a cell: now refused when built.
+    ({"algorithms": ["bc", "distance"], "thresholds": {}, "params": {"distance": {"beta_minus": 0.7}}, "options": {}},
+     "beta_minus = 0.7 > beta_plus = 0.5"),
     ({"algorithms": ["tube", "magic"]}, "unknown algorithm 'magic'"),
     ({"thresholds": {"tube": [[0.9, 0.5]]}}, "beta_minus = 0.9 > beta_plus = 0.5"),
-    ({"thresholds": {"lazy": [[0.1, 0.5]]}}, "thresholds for 'lazy'"),
+    ({"thresholds": {"tube": [[0.5, 0.8], [0.5, 0.8]]}}, "lists a pair twice"),
+    ({"thresholds": {"lazy": [[0.1, 0.5]]}}, "thresholds for 'lazy', which is not in algorithms"),
+    ({"algorithms": ["tube", "lazy"], "thresholds": {"lazy": [[0.1, 0.5]]}, "params": {}, "options": {}},
+     "thresholds for 'lazy', which has no \\(beta_minus, beta_plus\\); allowed: tube"),
     ({"tube_variants": ["actions"]}, "unknown tube variant 'actions'"),
     ({"env": "moon"}, "moon"),
     ({"loop": {"iterations": 0}}, "iterations"),
@@ -61,7 +86,7 @@ def test_bad_configs_name_the_bad_value(change, message):
     import tomllib
 
     data = {**tomllib.loads(TOML), **change}
-    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ValueError, match=message):
         sweep_from_dict(data)
 
 

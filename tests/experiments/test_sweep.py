@@ -84,3 +84,59 @@ def test_ray_executor_on_a_local_instance(tmp_path):
 def test_bad_executor():
     with pytest.raises(ValueError, match="executor 'spark'"):
         run_sweep(SMALL, "/nonexistent", executor="spark")
+
+
+# --- adding a gate: one definition in this file is enough --------------------
+
+import dataclasses  # noqa: E402
+from typing import ClassVar  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from flax import struct  # noqa: E402
+
+from tubedagger.loop import Algorithm, Gate, GateScore, Params, register, unregister  # noqa: E402
+
+
+@struct.dataclass(kw_only=True)
+class FarParams(Params):
+    RANGES: ClassVar = {"radius": (0.0, float("inf"))}
+    radius: jax.Array | float = 1.0
+    """Take over when the position is farther than this from the start."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FarGate(Gate):
+    """A toy gate: doubt = distance of the position from (4, 0), relative to a radius; counts its own steps."""
+
+    name: ClassVar[str] = "far"
+    Params: ClassVar[type] = FarParams
+
+    def init_step(self):
+        return jnp.zeros((), jnp.int32)  # per-step state: steps seen in this episode
+
+    def score(self, params, state, step_state, ctx, *, spec):
+        g = jnp.linalg.norm(ctx.obs[:2] - jnp.array([4.0, 0.0])) / params.radius
+        return GateScore(enter=g, leave=g), step_state + 1
+
+    def thresholds(self, params):
+        return jnp.float32(1.0), jnp.float32(0.5)
+
+
+@pytest.fixture
+def far_algorithm():
+    register(Algorithm(name="far", label="FarGate", gate=FarGate, summary="distance from the start"))
+    yield
+    unregister("far")
+
+
+def test_a_gate_defined_in_a_test_runs_in_a_sweep(tmp_path, far_algorithm):
+    config = SweepConfig(name="far", env="nav2d", seeds=(0,), algorithms=("far",), params={"far": {"radius": 0.5}},
+                         loop={"iterations": 1, "eval_episodes": 1, "train_steps": 10, "expert_episodes": 0,
+                               "episode_length": 40})
+    rows = load_results(run_sweep(config, tmp_path / "far").root)
+    assert set(rows["algorithm"]) == {"far"} and len(rows) == 1
+    # An untrained novice drifts from the start: the toy gate hands over to the expert.
+    assert rows["collect/expert_actions"].iloc[0] > 0
+    with pytest.raises(ValueError, match="radius = -1; allowed: radius >= 0"):
+        SweepConfig(name="far", env="nav2d", algorithms=("far",), params={"far": {"radius": -1.0}})

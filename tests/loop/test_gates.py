@@ -11,12 +11,15 @@ from tubedagger.loop import (
     DistanceGate,
     DoubtClassifier,
     EnsembleGate,
-    HParams,
     LazyGate,
+    LoopParams,
     LoopSpec,
     SafeGate,
     StepContext,
     TubeGate,
+    RunParams,
+    decide,
+    episode_start,
     buffer_init,
 )
 from tubedagger.tube import Tube, ball_tube
@@ -41,28 +44,28 @@ def init(gate, spec=SPEC):
 def test_tube_ratio_ball_and_ellipse():
     tube = ball_tube([0.0, 0.1, 0.2], [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [2.0, 2.0, 4.0])
     gate = TubeGate(tube=tube)
-    hp = gate.default_hparams()
+    hp = gate.params()
     # step 1: centre (1, 0), radius 2; x = (1, 1) is at distance 1 -> 0.5.
-    score = gate.score(None, ctx(obs=(1.0, 1.0), step=1), hp, spec=SPEC)
+    score = gate.score(hp, None, None, ctx(obs=(1.0, 1.0), step=1), spec=SPEC)[0]
     assert float(score.enter) == pytest.approx(0.5) and float(score.leave) == pytest.approx(0.5)
     # Past the horizon "hold" reuses the last slice: centre (2, 0), radius 4.
-    assert float(gate.score(None, ctx(obs=(2.0, 3.0), step=9), hp, spec=SPEC).enter) == pytest.approx(0.75)
+    assert float(gate.score(hp, None, None, ctx(obs=(2.0, 3.0), step=9), spec=SPEC)[0].enter) == pytest.approx(0.75)
     assert tuple(map(float, gate.thresholds(hp))) == (0.8, 0.5)
     # An ellipsoid: metric diag(2, 1), radius 1; offset (1, 1) -> ||(2, 1)|| = sqrt(5).
     ellipse = Tube(t=jnp.zeros(1), center=jnp.zeros((1, 2)), metric=jnp.diag(jnp.array([2.0, 1.0]))[None],
                    radius=jnp.ones(1))
-    assert float(TubeGate(tube=ellipse).score(None, ctx(obs=(1.0, 1.0)), hp, spec=SPEC).enter) == pytest.approx(np.sqrt(5))
+    assert float(TubeGate(tube=ellipse).score(hp, None, None, ctx(obs=(1.0, 1.0)), spec=SPEC)[0].enter) == pytest.approx(np.sqrt(5))
 
 
 def test_tube_outside_past_horizon_and_with_action():
     tube = ball_tube([0.0], [[0.0, 0.0]], 1.0, horizon_rule="outside")
     gate = TubeGate(tube=tube)
-    assert np.isinf(float(gate.score(None, ctx(step=1), gate.default_hparams(), spec=SPEC).enter))
+    assert np.isinf(float(gate.score(gate.params(), None, None, ctx(step=1), spec=SPEC)[0].enter))
     # A tube over (obs, action): the novice's proposed action is part of x.
     spec = LoopSpec(obs_size=2, action_size=1)
     with_action = TubeGate(tube=ball_tube([0.0], [[0.0, 0.0, 1.0]], 2.0))
     with_action.check(spec)
-    score = with_action.score(None, ctx(obs=(0.0, 0.0), novice=(-1.0,)), HParams(), spec=spec)
+    score = with_action.score(with_action.params(), None, None, ctx(obs=(0.0, 0.0), novice=(-1.0,)), spec=spec)[0]
     assert float(score.enter) == pytest.approx(1.0)  # ||(0, 0, -1) - (0, 0, 1)|| / 2
 
 
@@ -74,36 +77,35 @@ def test_tube_dimension_mismatch():
 
 def test_distance():
     gate = DistanceGate()
-    score = gate.score(None, ctx(novice=(0.0, 0.0), expert=(0.3, 0.4)), gate.default_hparams(), spec=SPEC)
+    score = gate.score(gate.params(), None, None, ctx(novice=(0.0, 0.0), expert=(0.3, 0.4)), spec=SPEC)[0]
     assert float(score.enter) == pytest.approx(0.5) and float(score.leave) == pytest.approx(0.5)
-    assert tuple(map(float, gate.thresholds(gate.default_hparams()))) == (0.5, 0.1)
+    assert tuple(map(float, gate.thresholds(gate.params()))) == (0.5, 0.1)
 
 
 def test_ensemble_spread_and_distance():
     # Members (0, 0) and (2, 0): per-dimension variance (1, 0) -> spread 1; mean (1, 0).
     c = ctx(novice=(1.0, 0.0), members=[[0.0, 0.0], [2.0, 0.0]], expert=(1.0, 2.0))
-    hp = HParams()
-    assert float(EnsembleGate(doubt="spread").score(None, c, hp, spec=SPEC).enter) == pytest.approx(1.0)
-    assert float(EnsembleGate(doubt="distance").score(None, c, hp, spec=SPEC).enter) == pytest.approx(2.0)
-    assert float(EnsembleGate(doubt="both").score(None, c, hp, spec=SPEC).enter) == pytest.approx(2.0)
+    hp = EnsembleGate().params()
+    assert float(EnsembleGate(doubt="spread").score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(1.0)
+    assert float(EnsembleGate(doubt="distance").score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(2.0)
+    assert float(EnsembleGate(doubt="both").score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(2.0)
     c = ctx(novice=(1.0, 0.0), members=[[0.0, 0.0], [2.0, 0.0]], expert=(1.0, 0.5))
-    assert float(EnsembleGate().score(None, c, hp, spec=SPEC).enter) == pytest.approx(1.0)
-    assert EnsembleGate().members == 5
+    assert float(EnsembleGate().score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(1.0)
+    assert EnsembleGate(doubt="spread").oracle is False and EnsembleGate().oracle is True
     with pytest.raises(ValueError, match="allowed: both, spread, distance"):
         EnsembleGate(doubt="vote")
 
 
 def test_lazy_scores():
     gate = LazyGate()
-    hp = gate.default_hparams()
+    hp = gate.params()
     state = init(gate)
     # beta_H = tau_sup * sum (high - low)^2 = 0.008 * 2 * 2^2 = 0.064; ||(0.16, 0.12)||^2 = 0.04.
-    score = gate.score(state, ctx(obs=(0.3, -0.2), novice=(0.0, 0.0), expert=(0.16, 0.12)), hp, spec=SPEC)
+    score = gate.score(hp, state, None, ctx(obs=(0.3, -0.2), novice=(0.0, 0.0), expert=(0.16, 0.12)), spec=SPEC)[0]
     assert float(score.leave) == pytest.approx(0.04 / 0.064, rel=1e-5)
     prob = DoubtClassifier(obs_size=2).prob(state, jnp.array([0.3, -0.2]))
     assert float(score.enter) == pytest.approx(float(prob))
     assert tuple(map(float, gate.thresholds(hp))) == (0.5, pytest.approx(0.25))
-    assert (hp.tau_sup, hp.tau_auto) == (0.008, 0.25)
 
 
 def test_lazy_update_learns_where_the_novice_deviates():
@@ -113,40 +115,72 @@ def test_lazy_update_learns_where_the_novice_deviates():
     action = jnp.where(obs[:, :1] > 0, 1.0, 0.0) * jnp.ones((1, 2))
     buffer = buffer_init(capacity=200, obs_size=2, action_size=2)
     buffer = buffer.replace(obs=obs, action=action, holdout=jnp.ones(200, bool), size=jnp.int32(200))
-    state = gate.update(init(gate), jax.random.PRNGKey(2), buffer=buffer, novice_fn=lambda o: jnp.zeros(2),
-                        hparams=gate.default_hparams(), spec=SPEC)
-    hp = gate.default_hparams()
-    assert float(gate.score(state, ctx(obs=(0.7, 0.0)), hp, spec=SPEC).enter) > 0.9
-    assert float(gate.score(state, ctx(obs=(-0.7, 0.0)), hp, spec=SPEC).enter) < 0.1
+    state = gate.update(gate.params(), init(gate), jax.random.PRNGKey(2), buffer=buffer,
+                        novice_fn=lambda o: jnp.zeros(2), spec=SPEC)
+    hp = gate.params()
+    assert float(gate.score(hp, state, None, ctx(obs=(0.7, 0.0)), spec=SPEC)[0].enter) > 0.9
+    assert float(gate.score(hp, state, None, ctx(obs=(-0.7, 0.0)), spec=SPEC)[0].enter) < 0.1
 
 
 def test_safe_has_one_threshold():
     gate = SafeGate()
     state = init(gate)
-    score = gate.score(state, ctx(obs=(0.1, 0.2)), gate.default_hparams(), spec=SPEC)
+    score = gate.score(gate.params(), state, None, ctx(obs=(0.1, 0.2)), spec=SPEC)[0]
     assert float(score.enter) == float(score.leave)
-    enter, leave = gate.thresholds(gate.default_hparams())
+    enter, leave = gate.thresholds(gate.params())
     assert float(enter) == 0.5 and np.isinf(float(leave))
 
 
 def test_dagger_beta_schedules_and_frequency():
-    hp = HParams(dagger_beta0=1.0, dagger_decay=0.5)
+    hp = DAggerGate().params(beta0=1.0, decay=0.5)
     assert float(DAggerGate().beta(hp, 2)) == pytest.approx(0.25)
-    linear = HParams(dagger_beta0=1.0, dagger_decay=0.3)
+    linear = DAggerGate().params(beta0=1.0, decay=0.3)
     assert float(DAggerGate(schedule="linear").beta(linear, 2)) == pytest.approx(0.4)
     assert float(DAggerGate(schedule="linear").beta(linear, 5)) == 0.0
     gate = DAggerGate()
     keys = jax.random.split(jax.random.PRNGKey(3), 4000)
-    scores = jax.vmap(lambda k: gate.score(None, ctx(iteration=2).replace(key=k), hp, spec=SPEC).enter)(keys)
+    scores = jax.vmap(lambda k: gate.score(hp, None, None, ctx(iteration=2).replace(key=k), spec=SPEC)[0].enter)(keys)
     # Binomial(4000, 0.25): std 0.0068; 5 sigma.
     assert abs(float(jnp.mean(scores > 0.5)) - 0.25) < 0.035
     with pytest.raises(ValueError, match="allowed: exponential, linear"):
         DAggerGate(schedule="cosine")
 
 
-def test_bc_never_switches():
+def test_bc_never_lets_the_expert_act():
+    # Through the shared step: whatever the state, BC's expert never acts, even in a collection episode.
     gate = BCGate()
-    score = gate.score(None, ctx(), HParams(), spec=SPEC)
-    enter, leave = gate.thresholds(HParams())
-    assert not bool(score.enter > enter)
+    params = RunParams(gate=gate.params(), loop=LoopParams())
+    episode = episode_start(gate)
+    for obs in ((0.0, 0.0), (1e6, -1e6), (jnp.nan, 0.0)):
+        episode, decision = decide(gate, params, None, episode, ctx(obs=obs), spec=SPEC, gated=True)
+        assert not bool(decision.expert_acts) and not bool(decision.switched)
     assert not gate.interactive
+
+
+def test_nan_doubt_hands_over_to_the_expert():
+    # A NaN observation gives a NaN tube ratio: the expert must take over (issue: fail towards the expert).
+    gate = TubeGate(tube=ball_tube([0.0], [[0.0, 0.0]], 1.0))
+    params = RunParams(gate=gate.params(), loop=LoopParams())
+    _, decision = decide(gate, params, None, episode_start(gate), ctx(obs=(jnp.nan, 0.0)), spec=SPEC)
+    assert bool(decision.expert_acts) and bool(decision.switched)
+    _, evaluation = decide(gate, params, None, episode_start(gate), ctx(obs=(jnp.nan, 0.0)), spec=SPEC, gated=False)
+    assert not bool(evaluation.expert_acts)  # evaluation episodes keep the novice in control
+
+
+def test_tube_gate_refuses_a_nan_tube():
+    tube = ball_tube([0.0, 0.1], [[0.0, 0.0], [jnp.nan, 0.0]], 1.0)
+    with pytest.raises(ValueError, match="center"):
+        TubeGate(tube=tube)
+
+
+def test_params_are_validated_and_unknown_names_refused():
+    with pytest.raises(ValueError, match=r"beta_minus = 0.9 > beta_plus = 0.5"):
+        TubeGate(tube=ball_tube([0.0], [[0.0, 0.0]], 1.0)).params(beta_minus=0.9, beta_plus=0.5)
+    with pytest.raises(ValueError, match=r"no parameter 'beta_minus'; allowed: beta_plus, tau_sup, tau_auto"):
+        LazyGate().params(beta_minus=0.1)
+    with pytest.raises(ValueError, match=r"beta0 = 1.5; allowed: 0 <= beta0 <= 1"):
+        DAggerGate().params(beta0=1.5)
+    with pytest.raises(ValueError, match=r"sigma = nan"):
+        LoopParams(sigma=float("nan"))
+    with pytest.raises(ValueError, match=r"beta_plus = True; allowed: a real number"):
+        DistanceGate().params(beta_plus=True)

@@ -80,9 +80,14 @@ def test_infinite_leave_threshold_has_no_memory():
     assert np.asarray(switched).tolist() == [False, True, False, True, False, False]
 
 
-def test_nan_scores_neither_take_over_nor_hand_back():
-    expert, _ = scanned(jnp.array([jnp.nan, 0.9, jnp.nan]), jnp.array([jnp.nan, 0.9, jnp.nan]), 0.5, 0.2)
-    assert np.asarray(expert).tolist() == [False, True, True]
+def test_nan_scores_are_maximal_doubt():
+    # A NaN enter score takes over; a NaN leave score never hands back.
+    expert, switched = scanned(jnp.array([jnp.nan, 0.1, 0.1]), jnp.array([jnp.nan, jnp.nan, 0.1]), 0.5, 0.2)
+    assert np.asarray(expert).tolist() == [True, True, True]
+    assert np.asarray(switched).tolist() == [True, False, False]
+    # A finite leave score below β− hands back after a NaN take-over.
+    expert, _ = scanned(jnp.array([jnp.nan, 0.1]), jnp.array([0.1, 0.1]), 0.5, 0.2)
+    assert np.asarray(expert).tolist() == [True, False]
 
 
 def test_vmaps_over_episodes():

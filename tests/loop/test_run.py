@@ -17,12 +17,14 @@ from tubedagger.loop import (
     BCGate,
     DAggerGate,
     EnsembleGate,
-    HParams,
     LazyGate,
     LoopConfig,
+    LoopParams,
+    RunParams,
     TubeGate,
     make_run,
     run_totals,
+    stack,
     until_solved_nan,
     vmap_grid,
 )
@@ -40,7 +42,7 @@ def tube_run(nav2d, nav2d_expert, nav2d_tube):
     calls = []
     gate = TubeGate(tube=nav2d_tube)
     run = make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG, progress_fn=lambda i, m: calls.append((i, m)))
-    return jax.jit(run), calls, gate.default_hparams()
+    return jax.jit(run), calls, RunParams(gate=gate.params())
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +66,8 @@ def test_metrics_shapes_and_progress(tube_metrics):
     # Without demonstrations the dataset holds exactly the collected labels.
     assert np.asarray(metrics["data/size"]).tolist() == np.cumsum(metrics["collect/labels"]).tolist()
     assert np.all(np.asarray(metrics["collect/labels"]) == np.asarray(metrics["collect/expert_actions"]))
+    # The tube gate asks the expert only when it acts.
+    np.testing.assert_array_equal(metrics["collect/expert_queries"], metrics["collect/expert_actions"])
     assert np.all(np.isfinite(metrics["eval/reward"]))
 
 
@@ -88,10 +92,12 @@ def test_same_key_same_metrics(tube_run, tube_metrics):
 
 def test_vmapped_grid_equals_separate_runs(tube_run, nav2d, nav2d_expert, nav2d_tube):
     run, _, _ = tube_run
-    hparams = [HParams(beta_minus=0.5, beta_plus=0.8), HParams(beta_minus=0.2, beta_plus=0.5, sigma=0.0)]
+    gate = TubeGate(tube=nav2d_tube)
+    hparams = [RunParams(gate=gate.params(beta_minus=0.5, beta_plus=0.8)),
+               RunParams(gate=gate.params(beta_minus=0.2, beta_plus=0.5), loop=LoopParams(sigma=0.0))]
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    grid = vmap_grid(make_run(nav2d, nav2d_expert, gate=TubeGate(tube=nav2d_tube), config=CONFIG))
-    batched = jax.device_get(jax.jit(grid)(keys, HParams.stack(hparams)))
+    grid = vmap_grid(make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG))
+    batched = jax.device_get(jax.jit(grid)(keys, stack(hparams)))
     assert np.shape(batched["eval/reward"]) == (2, 2, 4) and np.shape(batched["run/solved"]) == (2, 2)
     for s in range(2):
         for c in range(2):
@@ -110,12 +116,15 @@ def test_vmapped_grid_equals_separate_runs(tube_run, nav2d, nav2d_expert, nav2d_
 def test_baselines_reach_the_solved_reward(nav2d, nav2d_expert, gate, demos):
     config = dataclasses.replace(CONFIG, expert_episodes=demos, label_all=gate.name == "dagger")
     run = jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=config))
-    metrics = jax.device_get(run(jax.random.PRNGKey(0), gate.default_hparams()))
+    metrics = jax.device_get(run(jax.random.PRNGKey(0), RunParams(gate=gate.params())))
     assert bool(metrics["run/solved"]), metrics["eval/reward"]
     if demos == 0:
         assert metrics["eval/reward"][0] < SOLVED
         assert int(metrics["run/expert_actions_until_solved"]) > 0
     assert int(np.sum(metrics["collect/expert_actions"])) > 0
+    # Oracle gates (the ensemble's distance) and label-all DAgger ask the expert at every step; lazy only when it acts.
+    asked = metrics["collect/steps"] if gate.name in ("ensemble", "dagger") else metrics["collect/expert_actions"]
+    np.testing.assert_array_equal(metrics["collect/expert_queries"], asked)
 
 
 def test_run_totals_hand_worked():
@@ -125,12 +134,14 @@ def test_run_totals_hand_worked():
         "collect/switches": jnp.array([3, 2, 7, 1]),
         "collect/expert_actions": jnp.array([30, 20, 70, 10]),
         "collect/labels": jnp.array([30, 20, 70, 10]),
+        "collect/expert_queries": jnp.array([40, 25, 90, 10]),
         "collect/novice_fraction": jnp.array([0.1, 0.5, 0.8, 0.9]),
     }
     totals = jax.device_get(run_totals(per))
     assert bool(totals["run/solved"]) and int(totals["run/solved_iteration"]) == 2
     assert int(totals["run/switches_until_solved"]) == 5  # collections 0 and 1 trained the solving novice
     assert int(totals["run/expert_actions_until_solved"]) == 50
+    assert int(totals["run/expert_queries_until_solved"]) == 65
     assert float(totals["run/best_eval_reward"]) == 160.0 and float(totals["run/final_novice_fraction"]) == pytest.approx(0.9)
     solved_first = jax.device_get(run_totals({**per, "eval/solved": jnp.array([True, False, False, False])}))
     assert int(solved_first["run/switches_until_solved"]) == 0 and int(solved_first["run/solved_iteration"]) == 0
@@ -144,19 +155,26 @@ def test_run_totals_hand_worked():
 # --- bad input -------------------------------------------------------------
 
 
-def test_beta_minus_above_beta_plus():
+def test_beta_minus_above_beta_plus(nav2d_tube):
+    gate = TubeGate(tube=nav2d_tube)
     with pytest.raises(ValueError, match=r"beta_minus = 0.9 > beta_plus = 0.5.*allowed: beta_minus <= beta_plus"):
-        HParams(beta_minus=0.9, beta_plus=0.5)
+        gate.params(beta_minus=0.9, beta_plus=0.5)
     # A grid names the first bad entry.
     with pytest.raises(ValueError, match=r"beta_minus = 0.9 > beta_plus = 0.5\[1\]"):
-        HParams(beta_minus=jnp.array([0.1, 0.9]), beta_plus=jnp.array([0.5, 0.5]))
+        gate.params(beta_minus=jnp.array([0.1, 0.9]), beta_plus=jnp.array([0.5, 0.5]))
 
 
 def test_negative_sigma():
     with pytest.raises(ValueError, match=r"sigma = -0.1; allowed: sigma >= 0"):
-        HParams(sigma=-0.1)
+        LoopParams(sigma=-0.1)
     # Inside jit the pytree is rebuilt from tracers: nothing to check, nothing raised.
-    assert float(jax.jit(lambda s: HParams(sigma=s).sigma)(jnp.float32(0.3))) == pytest.approx(0.3)
+    assert float(jax.jit(lambda s: LoopParams(sigma=s).sigma)(jnp.float32(0.3))) == pytest.approx(0.3)
+
+
+def test_run_refuses_bare_gate_params(tube_run):
+    run, _, params = tube_run
+    with pytest.raises(TypeError, match="RunParams"):
+        run(jax.random.PRNGKey(0), params.gate)
 
 
 def test_tube_dimension_mismatch(nav2d, nav2d_expert):

@@ -18,6 +18,7 @@ from tubedagger.loop import (
     EnsembleGate,
     LazyGate,
     LoopConfig,
+    RunParams,
     SafeGate,
     TubeGate,
     make_run,
@@ -38,7 +39,7 @@ def pendulum_tube(pendulum, pendulum_expert):
 
 def _solve(env, expert, gate, config, seeds=SEEDS):
     run = jax.jit(jax.vmap(make_run(env, expert, gate=gate, config=config), in_axes=(0, None)))
-    return jax.device_get(run(jax.random.split(jax.random.PRNGKey(0), seeds), gate.default_hparams()))
+    return jax.device_get(run(jax.random.split(jax.random.PRNGKey(0), seeds), RunParams(gate=gate.params())))
 
 
 @pytest.mark.parametrize("name", ["tube", "lazy", "ensemble", "dagger"])

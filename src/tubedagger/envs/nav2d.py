@@ -134,7 +134,7 @@ class Nav2D(Env):
         self._walls = jnp.asarray(np.array(c.walls, dtype=np.float32).reshape(-1, 4))
         nodes, to_goal = _route_graph(c)
         self._nodes, self._to_goal = jnp.asarray(nodes), jnp.asarray(to_goal)
-        self.nominal_state = jnp.array([*c.start, 0.0, 0.0], dtype=jnp.float32)
+        self._nominal = jnp.array([*c.start, 0.0, 0.0], dtype=jnp.float32)
 
     # --- Brax Env API -----------------------------------------------------
     @property
@@ -155,10 +155,26 @@ class Nav2D(Env):
 
     def reset(self, rng: jax.Array) -> State:
         noise = jax.random.uniform(rng, (4,), minval=-1.0, maxval=1.0) * self.config.reset_noise
-        return self.reset_to(self.nominal_state + noise)
+        return self.reset_to(self._nominal + noise)
 
-    def reset_to(self, x: jax.Array) -> State:
-        """Start an episode from the physical state x = (px, py, vx, vy)."""
+    # --- the env protocol (tubedagger.envs.protocol) ------------------------
+    def state_sizes(self) -> tuple[int, int]:
+        return 2, 2
+
+    def physical_parts(self, pipeline_state: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(position, velocity) of the pipeline state (px, py, vx, vy)."""
+        return pipeline_state[:2], pipeline_state[2:]
+
+    def nominal_state(self) -> jax.Array:
+        """(4,): the start position at rest, the centre of the reset noise."""
+        return self._nominal
+
+    def success(self, state: State) -> jax.Array:
+        """1.0 once the goal was reached."""
+        return state.metrics["reached_goal"]
+
+    def reset_to(self, x: jax.Array, key: jax.Array | None = None) -> State:
+        """Start an episode from the physical state x = (px, py, vx, vy); `key` is unused (no noise)."""
         x = jnp.asarray(x, jnp.float32)
         zero = jnp.zeros((), jnp.float32)
         metrics = {"crashed": zero, "reached_goal": zero}

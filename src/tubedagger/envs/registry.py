@@ -111,6 +111,34 @@ def make_env(
     return env
 
 
+BRAX_CLASSES = {
+    "inverted_pendulum": ("brax.envs.inverted_pendulum", "InvertedPendulum"),
+    "inverted_double_pendulum": ("brax.envs.inverted_double_pendulum", "InvertedDoublePendulum"),
+    "hopper": ("brax.envs.hopper", "Hopper"),
+    "halfcheetah": ("brax.envs.half_cheetah", "Halfcheetah"),
+    "ant": ("brax.envs.ant", "Ant"),
+    "humanoid": ("brax.envs.humanoid", "Humanoid"),
+    "humanoidstandup": ("brax.envs.humanoidstandup", "HumanoidStandup"),
+    "pusher": ("brax.envs.pusher", "Pusher"),
+    "reacher": ("brax.envs.reacher", "Reacher"),
+    "walker2d": ("brax.envs.walker2d", "Walker2d"),
+}
+"""Registry name -> (module, class) of the Brax task behind it (public Brax modules)."""
+
+
+def env_name_of(env: Env) -> str | None:
+    """The registry name of an env's innermost class (nav2d or a Brax task), or None if unknown."""
+    import importlib
+
+    base = type(env.unwrapped)
+    if base is Nav2D:
+        return "nav2d"
+    for name, (module, cls) in BRAX_CLASSES.items():
+        if base.__name__ == cls and base is getattr(importlib.import_module(module), cls, None):
+            return name
+    return None
+
+
 def env_dt(env: Env) -> float:
     """Control time step of an env in seconds (Brax: sys.opt.timestep * n_frames)."""
     return float(env.unwrapped.dt)

@@ -1,10 +1,12 @@
-"""Sweep configuration: which env, expert, tube, algorithms, thresholds, seeds and budget.
+"""Sweep configuration: which env, expert, tube, algorithms, their parameters, seeds and budget.
 
 A sweep file is TOML (`.toml`) or YAML (`.yaml`/`.yml`) with the fields of
-`SweepConfig`; the tables `tube`, `loop` and `hparams` map onto
-`TubeSettings`, `tubedagger.loop.LoopConfig` and `tubedagger.loop.HParams`.
-Every key is checked: an unknown one is an error naming it and the allowed
-keys. Example (the nav2d preset, abridged):
+`SweepConfig`. Every algorithm comes from the registry
+(`tubedagger.loop.algorithms`): its static options and its traced
+parameters are the registry's, so a new gate is sweepable without touching
+this module. Every key and every cell's parameters are checked when the
+config is built, before anything runs: an unknown key or a bad value is an
+error naming it and what is allowed. Example (the nav2d preset, abridged):
 
     name = "nav2d"
     env = "nav2d"
@@ -12,35 +14,41 @@ keys. Example (the nav2d preset, abridged):
     algorithms = ["tube", "lazy", "ensemble", "dagger", "bc"]
     tube_variants = ["obs"]
 
-    [thresholds]
+    [thresholds]            # (beta_minus, beta_plus) grids, one cell per pair
     tube = [[0.9, 1.0], [0.5, 0.8], [0.8, 1.0], [0.7, 0.9]]
+
+    [params.lazy]           # an algorithm's traced parameters, over its defaults
+    tau_sup = 0.01
+
+    [options.ensemble]      # an algorithm's static options (they change the program)
+    members = 5
+
+    [loop_params]           # the loop's own floats
+    sigma = 0.1
 
     [tube]
     gamma = 0.2
-    mu = 1.1
-    radius = 0.1
 
     [loop]
     iterations = 10
 
-Thresholds are (beta_minus, beta_plus) pairs for the algorithms with
-hysteresis on a score (tube, distance, ensemble); an algorithm without an
-entry runs once with its gate's documented defaults.
+An algorithm with a threshold grid runs one cell per pair; one without runs
+once with its parameters. β− and β+ are set by one route only: a grid in
+`thresholds`, or fixed values in `params`, never both.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import numbers
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from tubedagger.tube.gotube import GoTubeConfig
 
-ALGORITHMS = ("tube", "lazy", "safe", "ensemble", "distance", "dagger", "bc")
-THRESHOLD_ALGORITHMS = ("tube", "distance", "ensemble")
-"""Algorithms whose doubt is compared with (beta_minus, beta_plus)."""
 TUBE_VARIANTS = ("obs", "obs+action")
 """Tube over observations, or over observations + the novice's proposed action (the paper's two variants)."""
 
@@ -48,6 +56,7 @@ TUBE_VARIANTS = ("obs", "obs+action")
 # thresholds the action distance to the expert, which is the `distance` gate here.
 PAPER_DISTANCE_GRID = ((0.1, 1.0), (0.1, 0.5), (0.5, 1.0), (1.0, 3.0), (2.0, 5.0))
 PAPER_TUBE_GRID = ((0.9, 1.0), (0.5, 0.8), (0.8, 1.0), (0.7, 0.9))
+THRESHOLD_NAMES = ("beta_minus", "beta_plus")
 
 
 def _fail(message: str) -> None:
@@ -69,7 +78,7 @@ class TubeSettings(GoTubeConfig):
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SweepConfig:
-    """One sweep: every (algorithm, tube variant, thresholds) cell over every seed."""
+    """One sweep: every (algorithm, tube variant, parameter setting) cell over every seed."""
 
     name: str
     """Name of the sweep (a label in the results)."""
@@ -80,70 +89,149 @@ class SweepConfig:
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """Seeds of the runs (the paper: 5)."""
     algorithms: tuple[str, ...] = ("tube", "lazy", "ensemble", "dagger", "bc")
-    """Algorithms to run; see ALGORITHMS."""
+    """Algorithms to run: names in the registry (`tubedagger.loop.ALGORITHMS`)."""
     thresholds: dict = dataclasses.field(default_factory=dict)
-    """algorithm -> ((beta_minus, beta_plus), ...) for THRESHOLD_ALGORITHMS."""
+    """algorithm -> ((beta_minus, beta_plus), ...): a grid, for algorithms whose parameters include both."""
+    params: dict = dataclasses.field(default_factory=dict)
+    """algorithm -> {parameter: value}: fixed traced parameters over the gate's defaults."""
+    options: dict = dataclasses.field(default_factory=dict)
+    """algorithm -> {option: value}: static gate options (e.g. ensemble members, DAgger schedule)."""
     tube_variants: tuple[str, ...] = ("obs",)
-    """Tube variants for the tube algorithm; see TUBE_VARIANTS."""
+    """Tube variants for algorithms built from a tube; see TUBE_VARIANTS."""
     tube: TubeSettings = TubeSettings()
     """Tube settings."""
     loop: dict = dataclasses.field(default_factory=dict)
     """LoopConfig fields (iterations, episode_length, eval_episodes, train_steps, ...)."""
-    hparams: dict = dataclasses.field(default_factory=dict)
-    """HParams defaults shared by every cell (sigma, tau_sup, tau_auto, dagger_beta0, dagger_decay)."""
+    loop_params: dict = dataclasses.field(default_factory=dict)
+    """LoopParams fields shared by every cell (sigma)."""
 
     def __post_init__(self):
         from tubedagger.envs.registry import env_spec
-        from tubedagger.loop import HParams, LoopConfig
+        from tubedagger.loop import LoopConfig, LoopParams, get_algorithm
 
+        for name in ("name", "env"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                _fail(f"{name} = {getattr(self, name)!r}; allowed: a non-empty string")
         env_spec(self.env)  # unknown env: ValueError naming the valid ones
-        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
-        object.__setattr__(self, "algorithms", tuple(self.algorithms))
-        object.__setattr__(self, "tube_variants", tuple(self.tube_variants))
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            _fail(f"seeds = {list(self.seeds)}; expected distinct integers, at least one")
-        if not self.algorithms:
-            _fail(f"algorithms is empty; allowed: {', '.join(ALGORITHMS)}")
-        for algorithm in self.algorithms:
-            if algorithm not in ALGORITHMS:
-                _fail(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
-        for variant in self.tube_variants:
+        if self.expert is not None and not isinstance(self.expert, str):
+            _fail(f"expert = {self.expert!r}; allowed: a checkpoint path (a string) or none")
+        seeds = _sequence("seeds", self.seeds)
+        for seed in seeds:
+            if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
+                _fail(f"seeds entry {seed!r}; allowed: integers >= 0")
+        if not seeds or len(set(seeds)) != len(seeds):
+            _fail(f"seeds = {list(seeds)}; expected distinct integers, at least one")
+        algorithms = _sequence("algorithms", self.algorithms)
+        if not algorithms:
+            _fail("algorithms is empty; give at least one registered algorithm")
+        for algorithm in algorithms:
+            get_algorithm(algorithm)  # unknown: ValueError listing the registered ones
+        if len(set(algorithms)) != len(algorithms):
+            _fail(f"algorithms = {list(algorithms)} lists one twice")
+        variants = _sequence("tube_variants", self.tube_variants)
+        for variant in variants:
             if variant not in TUBE_VARIANTS:
                 _fail(f"unknown tube variant {variant!r}; allowed: {', '.join(TUBE_VARIANTS)}")
+        if not variants:
+            _fail(f"tube_variants is empty; allowed: {', '.join(TUBE_VARIANTS)}")
+        for name, value in (("seeds", seeds), ("algorithms", algorithms), ("tube_variants", variants)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "thresholds", self._grids(algorithms))
+        object.__setattr__(self, "params", self._per_algorithm("params", algorithms))
+        object.__setattr__(self, "options", self._per_algorithm("options", algorithms))
+        if not isinstance(self.tube, TubeSettings):
+            _fail(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
+        _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
+        _check_keys("loop_params", self.loop_params, LoopParams.field_names())
+        LoopConfig(**self.loop)  # validates the values
+        LoopParams(**self.loop_params)
+        for algorithm in algorithms:  # every cell's parameters and options, before anything runs
+            entry = get_algorithm(algorithm)
+            entry.check_options(self.options.get(algorithm))
+            if not entry.needs_tube:
+                entry.make_gate(self.options.get(algorithm))
+            for setting in self.settings(algorithm):
+                entry.params(**setting)
+
+    def _grids(self, algorithms: tuple[str, ...]) -> dict:
+        from tubedagger.loop import get_algorithm
+
+        if not isinstance(self.thresholds, dict):
+            _fail(f"thresholds must be a table algorithm -> [[beta_minus, beta_plus], ...], got {self.thresholds!r}")
         grids = {}
-        for algorithm, grid in dict(self.thresholds).items():
-            if algorithm not in THRESHOLD_ALGORITHMS:
-                _fail(f"thresholds for {algorithm!r}; only {', '.join(THRESHOLD_ALGORITHMS)} take (beta_minus, beta_plus)")
+        for algorithm, grid in self.thresholds.items():
+            if algorithm not in algorithms:
+                _fail(f"thresholds for {algorithm!r}, which is not in algorithms {list(algorithms)}")
+            if not get_algorithm(algorithm).thresholds:
+                takes = [a for a in algorithms if get_algorithm(a).thresholds]
+                _fail(f"thresholds for {algorithm!r}, which has no (beta_minus, beta_plus); "
+                      f"allowed: {', '.join(takes) or 'none of the chosen algorithms'}")
             pairs = []
-            for pair in grid:
-                if len(pair) != 2:
-                    _fail(f"thresholds.{algorithm} entry {list(pair)}; expected [beta_minus, beta_plus]")
-                low, high = float(pair[0]), float(pair[1])
+            for pair in _sequence(f"thresholds.{algorithm}", grid):
+                if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+                    _fail(f"thresholds.{algorithm} entry {pair!r}; expected [beta_minus, beta_plus]")
+                low, high = (_real(f"thresholds.{algorithm} entry", v) for v in pair)
                 if low > high:
                     _fail(f"thresholds.{algorithm} has beta_minus = {low:g} > beta_plus = {high:g}; "
                           "allowed: beta_minus <= beta_plus")
                 pairs.append((low, high))
             if not pairs:
                 _fail(f"thresholds.{algorithm} is empty; give at least one [beta_minus, beta_plus]")
+            if len(set(pairs)) != len(pairs):
+                _fail(f"thresholds.{algorithm} lists a pair twice: {[list(p) for p in pairs]}")
             grids[algorithm] = tuple(pairs)
-        object.__setattr__(self, "thresholds", grids)
-        _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
-        _check_keys("hparams", self.hparams, [f.name for f in dataclasses.fields(HParams)])
-        LoopConfig(**self.loop)  # validates the values
-        HParams(**self.hparams)
+        return grids
+
+    def _per_algorithm(self, what: str, algorithms: tuple[str, ...]) -> dict:
+        table = getattr(self, what)
+        if not isinstance(table, dict):
+            _fail(f"{what} must be a table algorithm -> {{name: value}}, got {table!r}")
+        out = {}
+        for algorithm, values in table.items():
+            if algorithm not in algorithms:
+                _fail(f"{what} for {algorithm!r}, which is not in algorithms {list(algorithms)}")
+            if not isinstance(values, dict):
+                _fail(f"{what}.{algorithm} must be a table of name = value, got {values!r}")
+            out[algorithm] = dict(values)
+        for algorithm, values in out.items():
+            if what == "params" and algorithm in self.thresholds:
+                both = sorted(set(values) & set(THRESHOLD_NAMES))
+                if both:
+                    _fail(f"params.{algorithm}.{both[0]} and thresholds.{algorithm} both set β; "
+                          "use one route: the grid in thresholds, or fixed values in params")
+        return out
+
+    def settings(self, algorithm: str) -> list[dict[str, float]]:
+        """The parameter settings of an algorithm's cells: its fixed params, with each grid pair if it has a grid."""
+        fixed = dict(self.params.get(algorithm, {}))
+        grid = self.thresholds.get(algorithm)
+        if grid is None:
+            return [fixed]
+        return [{**fixed, "beta_minus": low, "beta_plus": high} for low, high in grid]
 
     def loop_config(self, algorithm: str):
-        """The LoopConfig of one algorithm (DAgger labels every visited state, as in Ross et al.)."""
-        from tubedagger.loop import LoopConfig
+        """The LoopConfig of one algorithm, with the registry's requirements (DAgger labels every visited state)."""
+        from tubedagger.loop import LoopConfig, get_algorithm
 
-        extra = {"label_all": True} if algorithm == "dagger" else {}
-        return LoopConfig(**{**self.loop, **extra})
+        return get_algorithm(algorithm).loop_config(LoopConfig(**self.loop))
 
     def to_dict(self) -> dict:
         """A JSON-serialisable dict that `sweep_from_dict` turns back into this config."""
         out = dataclasses.asdict(self)
         out["thresholds"] = {k: [list(p) for p in v] for k, v in self.thresholds.items()}
         return json.loads(json.dumps(out))
+
+
+def _sequence(where: str, value) -> tuple:
+    if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple)):
+        _fail(f"{where} = {value!r}; allowed: a list")
+    return tuple(value)
+
+
+def _real(where: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or math.isnan(value):
+        _fail(f"{where} {value!r}; allowed: a number")
+    return float(value)
 
 
 def _check_keys(where: str, given: dict, allowed) -> None:
@@ -159,6 +247,9 @@ def sweep_from_dict(data: dict) -> SweepConfig:
     if not isinstance(data, dict):
         _fail(f"a sweep config is a table of keys, got {type(data).__name__}")
     top = [f.name for f in dataclasses.fields(SweepConfig)]
+    if "hparams" in data:
+        _fail("unknown key 'hparams' in the sweep config: the β grid goes in [thresholds], an algorithm's "
+              "parameters in [params.<algorithm>], sigma in [loop_params]")
     _check_keys("the sweep config", data, top)
     for required in ("name", "env"):
         if required not in data:

@@ -26,13 +26,15 @@ import pandas as pd
 from tubedagger.experiments.store import ResultsStore, StoreError
 from tubedagger.io_utils import atomic_directory
 
-NAMES = {"tube": "TubeDAgger", "lazy": "LazyDAgger", "safe": "SafeDAgger", "ensemble": "EnsembleDAgger",
-         "distance": "LazyDAgger (distance expert)", "dagger": "DAgger", "bc": "BC"}
-
-
 def algorithm_label(algorithm: str, variant: str) -> str:
-    """Display name: 'TubeDAgger (obs+action)', 'EnsembleDAgger', ..."""
-    name = NAMES.get(algorithm, algorithm)
+    """Display name from the registry: 'TubeDAgger (obs+action)', 'EnsembleDAgger', ...
+
+    An algorithm no longer registered (results of a toy gate) shows its name.
+    """
+    from tubedagger.loop import ALGORITHMS
+
+    entry = ALGORITHMS.get(algorithm)
+    name = entry.label if entry is not None else algorithm
     return f"{name} ({variant})" if variant else name
 
 
@@ -44,8 +46,11 @@ def final_rows(rows: pd.DataFrame) -> pd.DataFrame:
 
 
 def best_thresholds(runs: pd.DataFrame) -> pd.DataFrame:
-    """The runs of each (env, entry) at its best thresholds (highest median final eval reward)."""
-    keys = ["env", "entry", "beta_minus", "beta_plus"]
+    """The runs of each (env, entry) at its best setting (highest median final eval reward).
+
+    A setting is a swept (β−, β+) pair, or '' for an algorithm run with fixed parameters.
+    """
+    keys = ["env", "entry", "setting"]
     medians = runs.groupby(keys)["eval/reward"].median().reset_index()
     best = medians.loc[medians.groupby(["env", "entry"])["eval/reward"].idxmax(), keys]
     return runs.merge(best, on=keys)
@@ -108,10 +113,9 @@ def tables(rows: pd.DataFrame) -> list[tuple[str, list[str], list[list[str]]]]:
          *_pivot(best.assign(pct=100 * best["run/final_novice_fraction"]), "entry",
                  lambda g: _median_std(g["pct"]))),
     ]
-    swept = runs[runs["thresholds_swept"]]
+    swept = runs[runs["thresholds_swept"].astype(bool)]
     for entry in dict.fromkeys(swept["entry"]):
-        part = swept[swept["entry"] == entry].assign(
-            thresholds=lambda f: [f"({lo:g}, {hi:g})" for lo, hi in zip(f["beta_minus"], f["beta_plus"])])
+        part = swept[swept["entry"] == entry].assign(thresholds=lambda f: f["setting"])
         out.append((f"Evaluation reward of {entry} per threshold pair (β−, β+): median ± std over seeds.",
                     *_pivot(part, "thresholds", lambda g: _median_std(g["eval/reward"]))))
     return out
@@ -132,12 +136,11 @@ def _boxplots(runs: pd.DataFrame, column: str, ylabel: str, title: str, path: Pa
     fig, axes = plt.subplots(1, len(entries), figsize=(3.2 * len(entries), 3.6), squeeze=False, sharey=True)
     for ax, entry in zip(axes[0], entries):
         part = runs[runs["entry"] == entry]
-        pairs = sorted({(lo, hi) for lo, hi in zip(part["beta_minus"], part["beta_plus"])})
-        data = [scale * part[(part["beta_minus"] == lo) & (part["beta_plus"] == hi)][column].to_numpy()
-                for lo, hi in pairs]
-        ax.boxplot(data, tick_labels=[f"({lo:g}, {hi:g})" for lo, hi in pairs])
+        settings = list(dict.fromkeys(part.sort_values(["beta_minus", "beta_plus"])["setting"]))
+        data = [scale * part[part["setting"] == setting][column].to_numpy() for setting in settings]
+        ax.boxplot(data, tick_labels=[setting or "its parameters" for setting in settings])
         ax.set_title(entry, fontsize=9)
-        ax.set_xlabel("(β−, β+)")
+        ax.set_xlabel("(β−, β+)" if any(settings) else "")
         ax.tick_params(axis="x", rotation=45, labelsize=7)
     axes[0][0].set_ylabel(ylabel)
     fig.suptitle(title)

@@ -27,7 +27,7 @@ from typing import Callable, Iterable
 import numpy as np
 import pandas as pd
 
-from tubedagger.experiments.config import THRESHOLD_ALGORITHMS, SweepConfig
+from tubedagger.experiments.config import SweepConfig
 from tubedagger.experiments.store import ResultsStore, StoreError
 from tubedagger.io_utils import atomic_output
 
@@ -42,10 +42,11 @@ class Cell:
 
     algorithm: str
     variant: str | None
-    """Tube variant for the tube algorithm, else None."""
-    beta_minus: float | None
-    beta_plus: float | None
-    """None: the gate's defaults."""
+    """Tube variant for algorithms built from a tube, else None."""
+    params: dict
+    """The gate's traced parameters, every field resolved ({name: float})."""
+    swept: bool
+    """The (β−, β+) pair comes from the sweep's threshold grid."""
     seed: int
     cell_id: str
 
@@ -55,10 +56,15 @@ class Cell:
         return self.algorithm, self.variant
 
     @property
+    def setting(self) -> str:
+        """'(β−, β+)' of a swept cell, else '' (the algorithm's fixed parameters)."""
+        return f"({self.params['beta_minus']:g}, {self.params['beta_plus']:g})" if self.swept else ""
+
+    @property
     def label(self) -> str:
         parts = [self.algorithm + (f"-{self.variant}" if self.variant else "")]
-        if self.beta_plus is not None:
-            parts.append(f"b{self.beta_minus:g}-{self.beta_plus:g}")
+        if self.swept:
+            parts.append(f"b{self.params['beta_minus']:g}-{self.params['beta_plus']:g}")
         return "_".join(parts + [f"seed{self.seed}"])
 
 
@@ -69,43 +75,42 @@ def _hash(data: dict) -> str:
 def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
     """Every cell of the sweep, in a stable order.
 
-    A cell id covers what determines the run: env, expert, tube settings,
-    loop and shared hparams, algorithm, variant, thresholds, seed (not the
-    sweep's name nor its other cells, so extending a sweep reuses its cells).
+    A cell id covers what determines the run: env, expert, the tube
+    settings (for algorithms built from a tube), the algorithm's resolved
+    LoopConfig, the loop parameters, the algorithm, its options, the tube
+    variant, its resolved parameters and the seed. It does not cover the
+    sweep's name nor its other cells, so cells shared by two configs have
+    the same id.
     """
-    shared = {"env": config.env, "expert": expert_hash, "tube": dataclasses.asdict(config.tube),
-              "loop": config.loop, "hparams": config.hparams}
+    from tubedagger.loop import LoopParams, get_algorithm
+
+    loop_params = LoopParams(**config.loop_params).to_dict()
     cells = []
     for algorithm in config.algorithms:
-        variants = config.tube_variants if algorithm == "tube" else (None,)
-        pairs = config.thresholds.get(algorithm, (None,)) if algorithm in THRESHOLD_ALGORITHMS else (None,)
-        for variant in variants:
-            for pair in pairs:
+        entry = get_algorithm(algorithm)
+        shared = {"env": config.env, "expert": expert_hash, "loop": dataclasses.asdict(config.loop_config(algorithm)),
+                  "loop_params": loop_params, "algorithm": algorithm, "options": config.options.get(algorithm, {})}
+        if entry.needs_tube:
+            shared["tube"] = dataclasses.asdict(config.tube)
+        for variant in config.tube_variants if entry.needs_tube else (None,):
+            for setting in config.settings(algorithm):
+                params = entry.params(**setting).to_dict()
                 for seed in config.seeds:
-                    low, high = (None, None) if pair is None else pair
-                    key = {**shared, "algorithm": algorithm, "variant": variant, "beta_minus": low,
-                           "beta_plus": high, "seed": seed}
-                    cells.append(Cell(algorithm=algorithm, variant=variant, beta_minus=low, beta_plus=high,
-                                      seed=seed, cell_id=_hash(key)))
+                    key = {**shared, "variant": variant, "params": params, "seed": seed}
+                    cells.append(Cell(algorithm=algorithm, variant=variant, params=params,
+                                      swept=algorithm in config.thresholds, seed=seed, cell_id=_hash(key)))
     return cells
 
 
 def resolve_expert(config: SweepConfig):
-    """(expert, checkpoint path, sha256) of the sweep's expert; ValueError when an env has none shipped."""
-    from tubedagger.experts import SHIPPED_EXPERTS, load_expert, shipped_expert_path
-    from tubedagger.tube.systems import checkpoint_hash
+    """(expert, checkpoint path, sha256) of the sweep's expert, loaded and hashed once.
 
-    if config.expert is None:
-        if config.env not in SHIPPED_EXPERTS:
-            raise ValueError(f"sweep {config.name!r}: env {config.env!r} has no shipped expert; set expert "
-                             f"(a checkpoint path, or --expert PATH); shipped: {', '.join(SHIPPED_EXPERTS)}")
-        path = shipped_expert_path(config.env)
-    else:
-        path = Path(config.expert)
-    expert = load_expert(path, env_name=config.env)
-    if expert.env_name != config.env:
-        raise ValueError(f"expert {path} is for env {expert.env_name!r}, but the sweep is for {config.env!r}")
-    return expert, path, checkpoint_hash(path)
+    ValueError when the env has no shipped expert or the expert is for another env.
+    """
+    from tubedagger.experiments.expert_tube import resolve_expert as resolve
+
+    resolved = resolve(config.env, config.expert)
+    return resolved.expert, resolved.path, resolved.sha256
 
 
 def _tube_for(config: SweepConfig, expert, expert_path, variant: str, run_dir: Path, horizon: int,
@@ -143,13 +148,7 @@ def _tube_for(config: SweepConfig, expert, expert_path, variant: str, run_dir: P
     return tube
 
 
-def _gate(algorithm: str, tube):
-    from tubedagger.loop import GATES
-
-    return GATES[algorithm](tube=tube) if algorithm == "tube" else GATES[algorithm]()
-
-
-def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, hparams: dict, seconds: float) -> pd.DataFrame:
+def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: float) -> pd.DataFrame:
     """The cell's rows: one per iteration, with its full config and the run/* totals."""
     from tubedagger import __version__
 
@@ -161,11 +160,10 @@ def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, hparams: d
     for key, value in totals.items():
         frame[key] = float(value)
     meta = {"sweep": config.name, "env": config.env, "algorithm": cell.algorithm, "variant": cell.variant or "",
-            "beta_minus": hparams["beta_minus"], "beta_plus": hparams["beta_plus"],
-            "thresholds_swept": cell.beta_plus is not None, "seed": cell.seed, "cell_id": cell.cell_id,
+            "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
+            "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
             "label": cell.label, "group_seconds": seconds, "package_version": __version__,
-            "config_json": json.dumps({"sweep": config.to_dict(), "cell": dataclasses.asdict(cell), "hparams": hparams},
-                                      sort_keys=True)}
+            "config_json": json.dumps({"sweep": config.to_dict(), "cell": dataclasses.asdict(cell)}, sort_keys=True)}
     for i, (key, value) in enumerate(meta.items()):
         frame.insert(i, key, value)
     return frame
@@ -182,38 +180,33 @@ def _tensorboard(run_dir: Path, rows: pd.DataFrame, label: str) -> None:
                     writer.add_scalar(column, float(row[column]), int(row["iteration"]))
 
 
-def run_group(config: SweepConfig, cells: list[Cell], tube, *, iteration_fn: Callable[[], None] | None = None):
+def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
+              iteration_fn: Callable[[], None] | None = None):
     """Run one group's cells as one vmapped program; return {cell_id: rows}.
 
-    Pure of the run folder (the Ray executor runs this in workers).
+    Pure of the run folder (the Ray executor runs this in workers). `expert`
+    is the sweep's loaded expert; None loads it (a Ray worker).
     """
     import jax
 
     from tubedagger.experts.train import expert_env
-    from tubedagger.loop import HParams, make_run
+    from tubedagger.loop import LoopParams, RunParams, get_algorithm, make_run, stack
 
-    expert = resolve_expert(config)[0]
+    expert = expert if expert is not None else resolve_expert(config)[0]
     env = expert_env(expert)
     algorithm = cells[0].algorithm
-    gate = _gate(algorithm, tube)
+    entry = get_algorithm(algorithm)
+    gate = entry.make_gate(config.options.get(algorithm), tube=tube)
     progress = (lambda i, metrics: iteration_fn()) if iteration_fn is not None else None
     run = make_run(env, expert, gate=gate, config=config.loop_config(algorithm), progress_fn=progress)
-    settings = []
-    for cell in cells:
-        overrides = dict(config.hparams)
-        if cell.beta_plus is not None:
-            overrides.update(beta_minus=cell.beta_minus, beta_plus=cell.beta_plus)
-        settings.append(gate.default_hparams(**overrides))
+    loop_params = LoopParams(**config.loop_params)
+    params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
     start = time.perf_counter()
-    metrics = jax.jit(jax.vmap(run))(keys, HParams.stack(settings))
+    metrics = jax.jit(jax.vmap(run))(keys, params)
     metrics = jax.tree_util.tree_map(np.asarray, metrics)
     seconds = time.perf_counter() - start
-    out = {}
-    for index, (cell, hp) in enumerate(zip(cells, settings)):
-        values = {f.name: float(np.asarray(getattr(hp, f.name))) for f in dataclasses.fields(hp)}
-        out[cell.cell_id] = _rows(config, cell, metrics, index, values, seconds)
-    return out
+    return {cell.cell_id: _rows(config, cell, metrics, index, seconds) for index, cell in enumerate(cells)}
 
 
 def _check_config_file(run_dir: Path, config: SweepConfig) -> None:
@@ -249,7 +242,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     _check_config_file(run_dir, config)
     cells = plan(config, expert_hash)
     pending = [c for c in cells if not store.has(c.cell_id)]
-    horizon = config.loop_config("tube").episode_length or env_spec(config.env).episode_length
+    horizon = config.loop.get("episode_length") or env_spec(config.env).episode_length
     tubes = {v: _tube_for(config, expert, expert_path, v, run_dir, horizon, progress)
              for v in sorted({c.variant for c in pending if c.variant})}
     groups: dict[tuple, list[Cell]] = {}
@@ -260,7 +253,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
 
         results = run_groups_on_ray(config, groups, tubes, address=address)
     else:
-        results = _run_groups_locally(config, groups, tubes, progress)
+        results = _run_groups_locally(config, groups, tubes, progress, expert)
     for rows_by_cell, group_cells in results:
         for cell in group_cells:
             rows = rows_by_cell[cell.cell_id]
@@ -273,7 +266,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     return store
 
 
-def _run_groups_locally(config, groups, tubes, progress) -> Iterable:
+def _run_groups_locally(config, groups, tubes, progress, expert) -> Iterable:
     for (algorithm, variant), group_cells in groups.items():
         label = algorithm + (f"-{variant}" if variant else "")
         total = len(group_cells) * config.loop_config(algorithm).iterations
@@ -286,7 +279,7 @@ def _run_groups_locally(config, groups, tubes, progress) -> Iterable:
             if progress is not None:
                 progress("iteration", {"label": label, "done": done[0], "total": total})
 
-        yield run_group(config, group_cells, tubes.get(variant), iteration_fn=tick), group_cells
+        yield run_group(config, group_cells, tubes.get(variant), expert=expert, iteration_fn=tick), group_cells
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:

@@ -1,25 +1,34 @@
 """Gates: who acts at each step. Every algorithm is the same loop with a different gate.
 
-A gate is a small component in the style of Optax's transformations:
+A gate is a small component in the style of Optax's transformations. It
+owns its traced parameters (a `Params` pytree: vmappable floats such as
+β±), its static options (the gate dataclass's own fields: sizes, schedules,
+variants), a per-iteration state (a doubt classifier) and an optional
+per-step state carried through an episode (an aligner's):
 
-    state = gate.init(key, spec=spec, buffer=buffer, obs_mean=m, obs_std=s)  # before the first iteration
-    score = gate.score(state, ctx, hparams, spec=spec)         # per step: GateScore(enter, leave)
-    enter_thr, leave_thr = gate.thresholds(hparams)            # fed to `mode_step`
-    state = gate.update(state, key, buffer=..., novice_fn=..., hparams=..., spec=...)  # per iteration
+    params = gate.params(beta_plus=0.9)                          # validated; defaults for the rest
+    state = gate.init(key, spec=spec, buffer=buffer, obs_mean=m, obs_std=s)   # before the first iteration
+    step_state = gate.init_step()                                # at each episode start
+    score, step_state = gate.score(params, state, step_state, ctx, spec=spec)  # per step: GateScore(enter, leave)
+    enter_thr, leave_thr = gate.thresholds(params)               # fed to `hysteresis.mode_step`
+    state = gate.update(params, state, key, buffer=..., novice_fn=..., spec=...)  # per iteration
 
-`score` and `thresholds` are pure and jittable; the loop hands both to
-`hysteresis.mode_step`, so a host-side Python loop can drive a gate step by
-step the same way. Bigger scores mean more doubt.
+`score` and `thresholds` are pure and jittable; the loop's step function
+(`loop.step`) hands both to `hysteresis.mode_step`, so a host-side driver
+steps a gate the same way. Bigger scores mean more doubt.
 
-| gate | enter score (vs threshold) | leave score (vs threshold) |
-|---|---|---|
-| TubeGate | ||A_s (x − c_s)|| / r_s  (β+) | same (β−) |
-| LazyGate | classifier P(deviate)  (β+) | ||π̂ − π*||² / (τ_sup Σ(high − low)²)  (τ_auto) |
-| SafeGate | classifier P(deviate)  (β+) | none: hands back after every step |
-| EnsembleGate | member spread and/or ||mean − π*||  (β+) | same (β−) |
-| DistanceGate | ||π̂ − π*||₂  (β+) | same (β−) |
-| DAggerGate | 1 with probability β_i, else 0  (0.5) | none |
-| BCGate | never | never |
+| gate | params | enter score (vs threshold) | leave score (vs threshold) |
+|---|---|---|---|
+| TubeGate | β−, β+ | ||A_s (x − c_s)|| / r_s  (β+) | same (β−) |
+| LazyGate | β+, τ_sup, τ_auto | classifier P(deviate)  (β+) | ||π̂ − π*||² / (τ_sup Σ(high − low)²)  (τ_auto) |
+| SafeGate | β+, τ_sup | classifier P(deviate)  (β+) | none: hands back after every step |
+| EnsembleGate | β−, β+ | member spread and/or ||mean − π*||  (β+) | same (β−) |
+| DistanceGate | β−, β+ | ||π̂ − π*||₂  (β+) | same (β−) |
+| DAggerGate | β_0, decay | 1 with probability β_i, else 0  (0.5) | none |
+| BCGate | none | never | never |
+
+A gate whose score reads π*(s) on steps where the expert does not act is
+an oracle (`gate.oracle`): it needs the expert queried at every step.
 """
 
 from __future__ import annotations
@@ -32,11 +41,10 @@ import jax.numpy as jnp
 from flax import struct
 
 from tubedagger.loop.buffer import Buffer
-from tubedagger.loop.config import HParams
 from tubedagger.loop.doubt import DoubtClassifier, DoubtState
-from tubedagger.tube.tube import Tube, ratio
-
-INF = float("inf")
+from tubedagger.loop.params import INF, EmptyParams, Params
+from tubedagger.tube.align import StepAligner
+from tubedagger.tube.tube import Tube, ratio, validate_tube
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -95,44 +103,76 @@ NoviceFn = Callable[[jax.Array], jax.Array]
 """The current novice, obs (obs_size,) -> clipped action (action_size,)."""
 
 
+@struct.dataclass(kw_only=True)
+class HysteresisParams(Params):
+    """(β−, β+) of a gate whose one score is compared with both (Algorithm 1's hysteresis)."""
+
+    RANGES: ClassVar = {"beta_minus": (0.0, INF), "beta_plus": (0.0, INF)}
+    ORDERED: ClassVar = (("beta_minus", "beta_plus"),)
+    beta_minus: jax.Array | float = 0.5
+    """β−: hand back to the novice when the score falls below it (β− ≤ β+)."""
+    beta_plus: jax.Array | float = 0.8
+    """β+: hand over to the expert when the score exceeds it."""
+
+
 class Gate:
-    """Base of the gates: the defaults of a stateless gate (see the module docstring)."""
+    """Base of the gates: the defaults of a stateless gate (see the module docstring).
+
+    Subclasses are frozen keyword-only dataclasses: their fields are the
+    gate's static options. `Params` is the type of their traced parameters.
+    """
 
     name: ClassVar[str] = "gate"
+    Params: ClassVar[type] = EmptyParams
     members: int = 1
     """Novice ensemble size K the gate needs."""
     holdout_fraction: float = 0.0
     """Fraction of new dataset rows kept out of novice training (for the doubt classifier)."""
-    interactive: bool = True
+    interactive: ClassVar[bool] = True
     """False: the expert never acts during collection (behavioural cloning)."""
+
+    @property
+    def oracle(self) -> bool:
+        """Whether `score` reads π*(s) on steps where the expert does not act (an always-queried expert)."""
+        return False
+
+    def params(self, **values) -> Any:
+        """This gate's `Params` with its documented defaults, updated by `values` (validated)."""
+        allowed = self.Params.field_names()
+        unknown = sorted(set(values) - set(allowed))
+        if unknown:
+            raise ValueError(f"{self.name} gate has no parameter {unknown[0]!r}; allowed: "
+                             f"{', '.join(allowed) if allowed else 'none'}")
+        return self.Params(**values)
 
     def check(self, spec: LoopSpec) -> None:
         """Raise ValueError when the gate cannot work with these sizes."""
-
-    def default_hparams(self, **overrides) -> HParams:
-        """HParams with this gate's documented defaults, updated by `overrides`."""
-        return HParams(**overrides)
 
     def init(self, key: jax.Array, *, spec: LoopSpec, buffer: Buffer, obs_mean: jax.Array,
              obs_std: jax.Array) -> Any:
         """Gate state before the first iteration; obs_mean, obs_std (obs_size,) are the loop's input scaling."""
         return NoState()
 
-    def score(self, state, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
+    def init_step(self) -> Any:
+        """Per-step state at an episode start (carried through the episode's steps)."""
+        return NoState()
+
+    def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec) -> tuple[GateScore, Any]:
+        """(GateScore of this step, next per-step state)."""
         raise NotImplementedError
 
-    def thresholds(self, hparams: HParams) -> tuple[jax.Array, jax.Array]:
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
         """(enter threshold, leave threshold): Algorithm 1's (β+, β−) by default."""
-        return hparams.beta_plus, hparams.beta_minus
+        return params.beta_plus, params.beta_minus
 
-    def update(self, state, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn, hparams: HParams,
+    def update(self, params, state, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn,
                spec: LoopSpec) -> Any:
         return state
 
 
-def step_aligner(tube: Tube, step: jax.Array, x: jax.Array) -> jax.Array:
-    """The paper's time alignment: compare with the slice of the episode step."""
-    return step
+@struct.dataclass(kw_only=True)
+class TubeParams(HysteresisParams):
+    """TubeDAgger's (β−, β+) on the tube ratio; default (0.5, 0.8), a row of the paper's threshold tables."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -141,16 +181,19 @@ class TubeGate(Gate):
 
     x_t is the observation when the tube has the observation's dimension, or
     concat(observation, the novice's proposed action) for a tube built with
-    actions. The slice s comes from `aligner(tube, step, x)` (default: the
-    episode step); past the horizon the tube's own `horizon_rule` applies
-    ("hold": last slice, "outside": ratio +inf, the expert takes over).
-    Reads hparams beta_plus, beta_minus; defaults (β−, β+) = (0.5, 0.8),
-    a row of the paper's threshold tables.
+    actions. The slice s comes from the aligner (default: the episode step,
+    `tube.align.StepAligner`), whose state is the gate's per-step state;
+    past the horizon the tube's own `horizon_rule` applies ("hold": last
+    slice, "outside": ratio +inf, the expert takes over).
     """
 
     name: ClassVar[str] = "tube"
+    Params: ClassVar[type] = TubeParams
     tube: Tube
-    aligner: Callable[[Tube, jax.Array, jax.Array], jax.Array] = step_aligner
+    aligner: Any = StepAligner()
+
+    def __post_init__(self):
+        validate_tube(self.tube)  # finite, positive radii, SPD metrics: ValueError naming the slice
 
     def check(self, spec: LoopSpec) -> None:
         allowed = (spec.obs_size, spec.obs_size + spec.action_size)
@@ -159,22 +202,36 @@ class TubeGate(Gate):
                 f"tube dimension {self.tube.dim} matches neither the observation size {spec.obs_size} "
                 f"nor observation + action size {allowed[1]}; allowed: {allowed[0]} or {allowed[1]}")
 
-    def default_hparams(self, **overrides) -> HParams:
-        return HParams(**{"beta_minus": 0.5, "beta_plus": 0.8, **overrides})
-
     def with_action(self, spec: LoopSpec) -> bool:
         """Whether the tube lives in observation + action space."""
         return self.tube.dim == spec.obs_size + spec.action_size
 
-    def score(self, state, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
+    def init_step(self):
+        return self.aligner.init()
+
+    def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         x = jnp.concatenate([ctx.obs, ctx.novice_action]) if self.with_action(spec) else ctx.obs
-        g = ratio(self.tube, self.aligner(self.tube, ctx.step, x), x)
-        return GateScore(enter=g, leave=g)
+        slice_index, step_state = self.aligner.align(self.tube, step_state, ctx.step, x)
+        g = ratio(self.tube, slice_index, x)
+        return GateScore(enter=g, leave=g), step_state
 
 
 def discrepancy(novice_action: jax.Array, expert_action: jax.Array) -> jax.Array:
     """||π̂(s) − π*(s)||₂², shape (...) for actions (..., action_size)."""
     return jnp.sum((novice_action - expert_action) ** 2, axis=-1)
+
+
+@struct.dataclass(kw_only=True)
+class LazyParams(Params):
+    """LazyDAgger's thresholds (Hoque et al. 2021): classifier β+, and their τ_sup, τ_auto."""
+
+    RANGES: ClassVar = {"beta_plus": (0.0, 1.0), "tau_sup": (0.0, INF), "tau_auto": (0.0, INF)}
+    beta_plus: jax.Array | float = 0.5
+    """Take over when the classifier's P(deviate) exceeds it (0.5: its decision boundary)."""
+    tau_sup: jax.Array | float = 0.008
+    """'Novice deviates' means ||π̂ − π*||² > τ_sup Σ(high − low)² (their β_H)."""
+    tau_auto: jax.Array | float = 0.25
+    """Hand back when the measured discrepancy < τ_auto τ_sup Σ(high − low)² (their β_R = τ_auto β_H)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -193,14 +250,13 @@ class LazyGate(Gate):
     training rows nearly every label would be "no deviation"), with labels
     from the freshly trained novice.
 
-    Reads hparams beta_plus, tau_sup, tau_auto (beta_minus is unused).
-    Defaults: β+ = 0.5 (the classifier's decision boundary) and the
-    reference values τ_sup = 0.008, τ_auto = 0.25 of Hoque et al., "LazyDAgger:
-    Reducing Context Switching in Interactive Imitation Learning", IEEE CASE
-    2021 (their β_H and β_R = τ_auto β_H).
+    Defaults: the reference values τ_sup = 0.008, τ_auto = 0.25 of Hoque et
+    al., "LazyDAgger: Reducing Context Switching in Interactive Imitation
+    Learning", IEEE CASE 2021.
     """
 
     name: ClassVar[str] = "lazy"
+    Params: ClassVar[type] = LazyParams
     hidden_sizes: tuple[int, ...] = (64, 64)
     train_steps: int = 200
     batch_size: int = 256
@@ -210,9 +266,10 @@ class LazyGate(Gate):
     def __post_init__(self):
         if not 0.0 < self.holdout_fraction < 1.0:
             raise ValueError(f"holdout_fraction = {self.holdout_fraction}; allowed: 0 < holdout_fraction < 1")
-
-    def default_hparams(self, **overrides) -> HParams:
-        return HParams(**{"beta_minus": 0.5, "beta_plus": 0.5, "tau_sup": 0.008, "tau_auto": 0.25, **overrides})
+        for name in ("train_steps", "batch_size"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"{self.name} gate {name} = {value!r}; allowed: an int >= 1")
 
     def classifier(self, spec: LoopSpec) -> DoubtClassifier:
         return DoubtClassifier(obs_size=spec.obs_size, hidden_sizes=self.hidden_sizes, learning_rate=self.learning_rate)
@@ -221,25 +278,34 @@ class LazyGate(Gate):
              obs_std: jax.Array) -> DoubtState:
         return self.classifier(spec).init(key, obs_mean=obs_mean, obs_std=obs_std)
 
-    def deviation_threshold(self, hparams: HParams, spec: LoopSpec) -> jax.Array:
+    def deviation_threshold(self, params, spec: LoopSpec) -> jax.Array:
         """β_H = τ_sup Σ(high − low)²."""
-        return hparams.tau_sup * spec.action_range_sq
+        return params.tau_sup * spec.action_range_sq
 
-    def score(self, state: DoubtState, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
+    def score(self, params, state: DoubtState, step_state, ctx: StepContext, *, spec: LoopSpec):
         prob = self.classifier(spec).prob(state, ctx.obs)
-        measured = discrepancy(ctx.novice_action, ctx.expert_action) / self.deviation_threshold(hparams, spec)
-        return GateScore(enter=prob, leave=measured)
+        measured = discrepancy(ctx.novice_action, ctx.expert_action) / self.deviation_threshold(params, spec)
+        return GateScore(enter=prob, leave=measured), step_state
 
-    def thresholds(self, hparams: HParams) -> tuple[jax.Array, jax.Array]:
-        return hparams.beta_plus, hparams.tau_auto
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
+        return params.beta_plus, params.tau_auto
 
-    def update(self, state: DoubtState, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn,
-               hparams: HParams, spec: LoopSpec) -> DoubtState:
-        label = discrepancy(jax.vmap(novice_fn)(buffer.obs), buffer.action) > self.deviation_threshold(hparams, spec)
+    def update(self, params, state: DoubtState, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn,
+               spec: LoopSpec) -> DoubtState:
+        label = discrepancy(jax.vmap(novice_fn)(buffer.obs), buffer.action) > self.deviation_threshold(params, spec)
         weight = (buffer.valid() & buffer.holdout).astype(jnp.float32)
         state, _ = self.classifier(spec).train(state, key, buffer.obs, label, weight,
                                                steps=self.train_steps, batch_size=self.batch_size)
         return state
+
+
+@struct.dataclass(kw_only=True)
+class SafeParams(Params):
+    """SafeDAgger's one classifier threshold β+ and the deviation label's τ_sup (as LazyDAgger's)."""
+
+    RANGES: ClassVar = {"beta_plus": (0.0, 1.0), "tau_sup": (0.0, INF)}
+    beta_plus: jax.Array | float = 0.5
+    tau_sup: jax.Array | float = 0.008
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -247,21 +313,29 @@ class SafeGate(LazyGate):
     """SafeDAgger (Zhang & Cho 2017): LazyGate's classifier with one threshold and no hysteresis.
 
     The expert acts exactly on the steps with P(deviate) > β+ (default 0.5).
-    Reads hparams beta_plus and tau_sup (the deviation label, as LazyGate).
     """
 
     name: ClassVar[str] = "safe"
+    Params: ClassVar[type] = SafeParams
 
-    def score(self, state: DoubtState, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
+    def score(self, params, state: DoubtState, step_state, ctx: StepContext, *, spec: LoopSpec):
         prob = self.classifier(spec).prob(state, ctx.obs)
-        return GateScore(enter=prob, leave=prob)
+        return GateScore(enter=prob, leave=prob), step_state
 
-    def thresholds(self, hparams: HParams) -> tuple[jax.Array, jax.Array]:
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
         # A leave threshold of +inf hands back after every step: the mode has no memory.
-        return hparams.beta_plus, jnp.asarray(INF, jnp.float32)
+        return params.beta_plus, jnp.asarray(INF, jnp.float32)
 
 
 ENSEMBLE_DOUBTS = ("both", "spread", "distance")
+
+
+@struct.dataclass(kw_only=True)
+class EnsembleParams(HysteresisParams):
+    """EnsembleDAgger's (β−, β+); default (0.1, 0.5)."""
+
+    beta_minus: jax.Array | float = 0.1
+    beta_plus: jax.Array | float = 0.5
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -274,48 +348,66 @@ class EnsembleGate(Gate):
     al., where the expert is always queried). `doubt` = "spread",
     "distance" or "both" (the larger of the two: Menda's rule "novice acts
     iff distance ≤ τ and variance ≤ χ" with τ = β and χ = β²).
-    Reads hparams beta_plus, beta_minus; defaults (β−, β+) = (0.1, 0.5).
     """
 
     name: ClassVar[str] = "ensemble"
+    Params: ClassVar[type] = EnsembleParams
     members: int = 5
     doubt: str = "both"
 
     def __post_init__(self):
         if self.doubt not in ENSEMBLE_DOUBTS:
             raise ValueError(f"ensemble doubt {self.doubt!r}; allowed: {', '.join(ENSEMBLE_DOUBTS)}")
-        if not (isinstance(self.members, int) and self.members >= 2):
+        if not (isinstance(self.members, int) and not isinstance(self.members, bool) and self.members >= 2):
             raise ValueError(f"ensemble members = {self.members!r}; allowed: an int >= 2")
 
-    def default_hparams(self, **overrides) -> HParams:
-        return HParams(**{"beta_minus": 0.1, "beta_plus": 0.5, **overrides})
+    @property
+    def oracle(self) -> bool:
+        return self.doubt != "spread"
 
-    def score(self, state, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
+    def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         spread = jnp.sqrt(jnp.sum(jnp.var(ctx.member_actions, axis=0)))
         distance = jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action))
         g = {"spread": spread, "distance": distance, "both": jnp.maximum(spread, distance)}[self.doubt]
-        return GateScore(enter=g, leave=g)
+        return GateScore(enter=g, leave=g), step_state
+
+
+@struct.dataclass(kw_only=True)
+class DistanceParams(HysteresisParams):
+    """The distance oracle's (β−, β+); default (0.1, 0.5), a row of the paper's LazyDAgger table."""
+
+    beta_minus: jax.Array | float = 0.1
+    beta_plus: jax.Array | float = 0.5
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DistanceGate(Gate):
-    """The oracle: doubt = the true ||π̂(s) − π*(s)||₂ (the paper's "distance expert" sweep).
-
-    Reads hparams beta_plus, beta_minus; defaults (β−, β+) = (0.1, 0.5), a
-    row of the paper's LazyDAgger threshold table.
-    """
+    """The oracle: doubt = the true ||π̂(s) − π*(s)||₂ (the paper's "distance expert" sweep)."""
 
     name: ClassVar[str] = "distance"
+    Params: ClassVar[type] = DistanceParams
 
-    def default_hparams(self, **overrides) -> HParams:
-        return HParams(**{"beta_minus": 0.1, "beta_plus": 0.5, **overrides})
+    @property
+    def oracle(self) -> bool:
+        return True
 
-    def score(self, state, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
+    def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         g = jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action))
-        return GateScore(enter=g, leave=g)
+        return GateScore(enter=g, leave=g), step_state
 
 
 DAGGER_SCHEDULES = ("exponential", "linear")
+
+
+@struct.dataclass(kw_only=True)
+class DAggerParams(Params):
+    """DAgger's mixing schedule: β_0 and its decay."""
+
+    RANGES: ClassVar = {"beta0": (0.0, 1.0), "decay": (0.0, INF)}
+    beta0: jax.Array | float = 1.0
+    """Expert probability β_0 at iteration 0."""
+    decay: jax.Array | float = 0.5
+    """β_i = β_0 decay^i (exponential) or max(0, β_0 − decay i) (linear)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -324,29 +416,29 @@ class DAggerGate(Gate):
 
     β_i = β_0 decay^i ("exponential", Ross et al.'s β_i = p^(i−1) with
     β_0 = 1) or max(0, β_0 − decay i) ("linear"). Classic DAgger labels
-    every visited state: run it with `LoopConfig(label_all=True)`.
-    Reads hparams dagger_beta0, dagger_decay.
+    every visited state: its registry entry sets `label_all`.
     """
 
     name: ClassVar[str] = "dagger"
+    Params: ClassVar[type] = DAggerParams
     schedule: str = "exponential"
 
     def __post_init__(self):
         if self.schedule not in DAGGER_SCHEDULES:
             raise ValueError(f"dagger schedule {self.schedule!r}; allowed: {', '.join(DAGGER_SCHEDULES)}")
 
-    def beta(self, hparams: HParams, iteration: jax.Array) -> jax.Array:
+    def beta(self, params, iteration: jax.Array) -> jax.Array:
         """β_i, shape ()."""
         i = jnp.asarray(iteration, jnp.float32)
         if self.schedule == "exponential":
-            return hparams.dagger_beta0 * hparams.dagger_decay ** i
-        return jnp.maximum(hparams.dagger_beta0 - hparams.dagger_decay * i, 0.0)
+            return params.beta0 * params.decay ** i
+        return jnp.maximum(params.beta0 - params.decay * i, 0.0)
 
-    def score(self, state, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
-        g = (jax.random.uniform(ctx.key) < self.beta(hparams, ctx.iteration)).astype(jnp.float32)
-        return GateScore(enter=g, leave=g)
+    def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
+        g = (jax.random.uniform(ctx.key) < self.beta(params, ctx.iteration)).astype(jnp.float32)
+        return GateScore(enter=g, leave=g), step_state
 
-    def thresholds(self, hparams: HParams) -> tuple[jax.Array, jax.Array]:
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
         return jnp.asarray(0.5, jnp.float32), jnp.asarray(INF, jnp.float32)
 
 
@@ -361,15 +453,9 @@ class BCGate(Gate):
     name: ClassVar[str] = "bc"
     interactive: ClassVar[bool] = False
 
-    def score(self, state, ctx: StepContext, hparams: HParams, *, spec: LoopSpec) -> GateScore:
+    def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         never = jnp.asarray(-INF, jnp.float32)
-        return GateScore(enter=never, leave=never)
+        return GateScore(enter=never, leave=never), step_state
 
-    def thresholds(self, hparams: HParams) -> tuple[jax.Array, jax.Array]:
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
         return jnp.asarray(INF, jnp.float32), jnp.asarray(INF, jnp.float32)
-
-
-GATES: dict[str, type[Gate]] = {
-    g.name: g for g in (TubeGate, LazyGate, SafeGate, EnsembleGate, DistanceGate, DAggerGate, BCGate)
-}
-"""Gate classes by name (TubeGate needs a tube: `GATES["tube"](tube=tube)`)."""

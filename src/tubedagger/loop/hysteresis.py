@@ -56,10 +56,12 @@ def mode_step(state: ModeState, enter: jax.Array, leave: jax.Array, *,
               enter_threshold: jax.Array, leave_threshold: jax.Array) -> tuple[ModeState, ModeOutput]:
     """One step of Algorithm 1's mode logic (see module docstring); returns (next state, output).
 
-    Comparisons are strict (enter > threshold, leave < threshold), so a NaN
-    score neither takes over nor hands back.
+    A NaN score is maximal doubt: a NaN enter score takes over (written as
+    not(enter <= threshold), which is true for NaN) and a NaN leave score
+    never hands back (leave < threshold is false for NaN). A gate must fail
+    towards the expert.
     """
-    expert_acts = state.supervised | (enter > enter_threshold)
+    expert_acts = state.supervised | ~(enter <= enter_threshold)
     next_supervised = expert_acts & ~(leave < leave_threshold)
     switched = expert_acts & ~state.expert_acted
     return (ModeState(supervised=next_supervised, expert_acted=expert_acts),

@@ -11,6 +11,7 @@ Per iteration i (arrays with a leading (iterations,) axis in the run's output):
 | collect/switches | novice → expert hand-overs, summed over the collection episodes |
 | collect/expert_actions | steps the expert acted (its noisy action executed) |
 | collect/labels | (state, expert action) pairs added to the dataset |
+| collect/expert_queries | steps at which the expert had to be asked: every alive step for oracle gates and for DAgger's label-all, else the steps it acted |
 | collect/novice_fraction | steps the novice acted / steps alive |
 | collect/failures | collection episodes that ended early by failure (a crash, a fall) |
 | collect/steps | steps alive, summed over the collection episodes |
@@ -29,6 +30,7 @@ those of collections j < i, and the "until solved" totals sum exactly those:
 | run/switches_until_solved | Σ_{j < i*} collect/switches; −1 when not solved (0 is a real value) |
 | run/expert_actions_until_solved | Σ_{j < i*} collect/expert_actions; −1 when not solved |
 | run/labels_until_solved | Σ_{j < i*} collect/labels; −1 when not solved |
+| run/expert_queries_until_solved | Σ_{j < i*} collect/expert_queries; −1 when not solved |
 | run/best_eval_reward | max over iterations of eval/reward |
 | run/final_novice_fraction | collect/novice_fraction of the last iteration |
 """
@@ -49,7 +51,7 @@ def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
 
 def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.Array, switched: jax.Array,
                       failed: jax.Array, score: jax.Array, labels: jax.Array, collect: np.ndarray,
-                      solved_reward: float) -> dict[str, jax.Array]:
+                      solved_reward: float, queries_every_step: bool = False) -> dict[str, jax.Array]:
     """Metrics of one iteration from its rollouts.
 
     Args:
@@ -59,6 +61,8 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
       collect: (B,) static bool, which episodes are gated collections (the
         others evaluate the novice alone).
       solved_reward: the env's solved threshold.
+      queries_every_step: static; the expert is asked at every alive
+        collection step (an oracle gate, or every visited state labelled).
     """
     collect = np.asarray(collect, bool)
     c, e = jnp.asarray(collect), jnp.asarray(~collect)
@@ -78,6 +82,7 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
         "collect/switches": jnp.sum(jnp.where(c[:, None], switched, False)).astype(jnp.int32),
         "collect/expert_actions": expert_steps.astype(jnp.int32),
         "collect/labels": jnp.sum(labels).astype(jnp.int32),
+        "collect/expert_queries": (collect_steps if queries_every_step else expert_steps).astype(jnp.int32),
         "collect/novice_fraction": 1.0 - expert_steps / jnp.maximum(collect_steps, 1.0),
         "collect/failures": jnp.sum(failures & c).astype(jnp.int32),
         "collect/steps": collect_steps.astype(jnp.int32),
@@ -103,6 +108,7 @@ def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
         "run/switches_until_solved": until("collect/switches"),
         "run/expert_actions_until_solved": until("collect/expert_actions"),
         "run/labels_until_solved": until("collect/labels"),
+        "run/expert_queries_until_solved": until("collect/expert_queries"),
         "run/best_eval_reward": jnp.max(per_iteration["eval/reward"]),
         "run/final_novice_fraction": per_iteration["collect/novice_fraction"][-1],
     }

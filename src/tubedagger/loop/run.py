@@ -1,8 +1,9 @@
-"""The interactive loop of Algorithm 1 as one pure function `run(key, hparams) -> metrics`.
+"""The interactive loop of Algorithm 1 as one pure function `run(key, params) -> metrics`.
 
-    run = make_run(env, expert, gate=TubeGate(tube=tube), config=LoopConfig(iterations=10))
-    metrics = jax.jit(run)(key, gate.default_hparams())
-    grid = jax.jit(jax.vmap(run))(keys, HParams.stack([...]))      # seeds x thresholds at once
+    gate = TubeGate(tube=tube)
+    run = make_run(env, expert, gate=gate, config=LoopConfig(iterations=10))
+    metrics = jax.jit(run)(key, RunParams(gate=gate.params()))
+    grid = jax.jit(jax.vmap(run))(keys, stack([...]))         # seeds x thresholds at once
 
 One `jax.jit` of `run` covers everything: the expert demonstrations that
 seed the dataset, and for each iteration i (a `lax.scan`):
@@ -10,56 +11,62 @@ seed the dataset, and for each iteration i (a `lax.scan`):
   1. train the novice θ_i on the dataset (MSE, Adam; warm start or from scratch);
   2. update the gate (LazyDAgger/SafeDAgger: retrain the doubt classifier);
   3. roll out, in one vmapped `lax.scan` over T steps, E evaluation episodes
-     of θ_i alone and the gated collection episodes of Algorithm 1;
+     of θ_i alone and the gated collection episodes of Algorithm 1, each
+     step through `loop.step` (the gate, the mode logic, the executed action);
   4. add the collection's expert labels to the dataset;
   5. report the iteration's metrics to `progress_fn` (outside jit).
 
-Per step of a collection episode: the gate scores the state, `mode_step`
-decides who acts; the expert's action a* is labelled and ã ~ N(a*, σ²I),
-clipped to the action bounds, is executed; otherwise the novice's (clipped)
-action is. An episode ends at the first `done`; a done that is neither a
-truncation (`info["truncation"]`) nor a success (`metrics["reached_goal"]`,
-as nav2d reports it) counts as a failure.
+An episode ends at the first `done`; the env protocol
+(`envs.protocol.failure`) tells a failure from a truncation or a success.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import dataclasses
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env
+from jax.flatten_util import ravel_pytree
 
-from tubedagger.envs.registry import env_spec
-from tubedagger.envs.rollout import Trajectory, episode
+from tubedagger.envs.protocol import failure
+from tubedagger.envs.registry import env_name_of, env_spec
+from tubedagger.envs.rollout import Policy, Trajectory, episode
 from tubedagger.experts.checkpoint import Expert
-from tubedagger.loop.buffer import buffer_add, buffer_init
-from tubedagger.loop.config import HParams, LoopConfig
+from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
+from tubedagger.loop.config import LoopConfig
 from tubedagger.loop.gates import Gate, LoopSpec, StepContext
-from tubedagger.loop.hysteresis import mode_init, mode_step
 from tubedagger.loop.metrics import iteration_metrics, run_totals
-from tubedagger.loop.novice import Novice
+from tubedagger.loop.novice import Novice, NoviceState
+from tubedagger.loop.params import RunParams
+from tubedagger.loop.step import StepRecord, decide, episode_start, executed_action
 
 ProgressFn = Callable[[int, dict], None]
 """Called outside jit as progress_fn(iteration, {name: float}) after each iteration (once per run of a vmap)."""
 
-Run = Callable[[jax.Array, HParams], dict]
+Run = Callable[[jax.Array, RunParams], dict]
 
 
-def env_name_of(env: Env) -> str | None:
-    """The registry name of an env's innermost class (nav2d or a Brax task), or None if unknown."""
-    from brax import envs as brax_envs
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Setup:
+    """The static pieces of one run, checked once by `make_run`."""
 
-    from tubedagger.envs.nav2d import Nav2D
-
-    base = env.unwrapped
-    if isinstance(base, Nav2D):
-        return "nav2d"
-    for name, cls in getattr(brax_envs, "_envs", {}).items():
-        if type(base) is cls:
-            return name
-    return None
+    env: Env
+    expert: Expert
+    expert_policy: Policy
+    gate: Gate
+    config: LoopConfig
+    spec: LoopSpec
+    novice: Novice
+    horizon: int
+    solved_reward: float
+    demos: Trajectory | None
+    demo_rows: int
+    capacity: int
+    collect: np.ndarray
+    """(B,) bool: the first `collect_episodes` episodes of a rollout are gated, the rest evaluate."""
 
 
 def _check_expert(env: Env, expert: Expert) -> None:
@@ -96,43 +103,13 @@ def _check_demos(demos: Trajectory, obs_size: int, action_size: int) -> None:
         raise ValueError(f"demos.alive has shape {demos.alive.shape}; expected {demos.obs.shape[:2]}")
 
 
-def _failed(state) -> jax.Array:
-    """1.0 where a done state is a failure: not a truncation and not a success."""
-    truncation = state.info.get("truncation", jnp.zeros_like(state.done))
-    success = state.metrics.get("reached_goal", jnp.zeros_like(state.done))
-    return state.done * (1.0 - truncation) * (1.0 - success)
-
-
-def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
-             demos: Trajectory | None = None, progress_fn: ProgressFn | None = None) -> Run:
-    """Build `run(key, hparams) -> metrics` for one env, expert and gate.
-
-    Args:
-      env: a Brax `Env` (e.g. `make_env(name)`), stepped without auto-reset.
-      expert: its expert; its deterministic policy labels and supervises.
-      gate: a `Gate` (TubeGate, LazyGate, SafeGate, EnsembleGate, DistanceGate, DAggerGate, BCGate).
-      config: static shapes and counts.
-      demos: expert trajectories (N, T', ...) that seed the dataset (e.g.
-        those the tube was built from); None draws `config.expert_episodes`
-        fresh deterministic expert episodes inside `run`.
-      progress_fn: called outside jit after every iteration.
-
-    Returns:
-      run(key, hparams) -> {name: array}: per-iteration metrics with a
-      leading (iterations,) axis and run/* totals (see `tubedagger.loop.metrics`).
-      Pure: jit it, vmap it over keys and/or hparams.
-
-    Raises:
-      ValueError: an expert for another env or with other sizes, a tube of
-        the wrong dimension, bad demos, or an empty dataset for BC.
-    """
+def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Trajectory | None) -> _Setup:
     _check_expert(env, expert)
     obs_size, action_size = int(env.observation_size), int(env.action_size)
     spec = LoopSpec(obs_size=obs_size, action_size=action_size, action_low=config.action_low,
                     action_high=config.action_high)
     gate.check(spec)
     horizon = _episode_length(env, config)
-    solved_reward = _solved_reward(expert, config)
     if demos is not None:
         _check_demos(demos, obs_size, action_size)
         demo_rows = int(np.prod(demos.obs.shape[:2]))
@@ -142,150 +119,193 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         raise ValueError(f"gate {gate.name!r} learns from the expert demonstrations only, but the dataset is empty "
                          f"(expert_episodes = {config.expert_episodes}); allowed: expert_episodes >= 1 or non-empty demos")
     label_rows = config.iterations * config.collect_episodes * horizon if gate.interactive else 0
-    capacity = config.buffer_capacity or max(demo_rows + label_rows, 1)
+    return _Setup(
+        env=env, expert=expert, expert_policy=expert.policy(deterministic=True), gate=gate, config=config, spec=spec,
+        novice=Novice(obs_size=obs_size, action_size=action_size, hidden_sizes=config.hidden_sizes,
+                      members=gate.members, learning_rate=config.learning_rate),
+        horizon=horizon, solved_reward=_solved_reward(expert, config), demos=demos, demo_rows=demo_rows,
+        capacity=config.buffer_capacity or max(demo_rows + label_rows, 1),
+        collect=np.arange(config.collect_episodes + config.eval_episodes) < config.collect_episodes,
+    )
 
-    expert_policy = expert.policy(deterministic=True)
-    novice = Novice(obs_size=obs_size, action_size=action_size, hidden_sizes=config.hidden_sizes,
-                    members=gate.members, learning_rate=config.learning_rate)
-    # First the collection episodes, then the evaluation episodes, in one batch.
-    collect = np.arange(config.collect_episodes + config.eval_episodes) < config.collect_episodes
-    low, high = config.action_low, config.action_high
 
-    def seed_buffer(key):
-        buffer = buffer_init(capacity=capacity, obs_size=obs_size, action_size=action_size)
-        if demos is not None:
-            trajs = demos
-        elif config.expert_episodes > 0:
-            keys = jax.random.split(key, config.expert_episodes)
-            trajs = jax.vmap(lambda k: episode(env, expert_policy, k, horizon))(keys)
-        else:
-            return buffer
-        obs = trajs.obs.reshape(-1, obs_size)
-        mask = trajs.alive.reshape(-1) > 0
-        holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), gate.holdout_fraction, mask.shape)
-        # The demonstrations are labelled with the (deterministic) expert's own actions.
-        labels = jax.vmap(lambda o: expert_policy(o, key))(obs)
-        return buffer_add(buffer, obs, labels, mask, holdout)
+def _seed_buffer(s: _Setup, key: jax.Array) -> Buffer:
+    """The dataset before the first iteration: the demonstrations, labelled by the (deterministic) expert."""
+    buffer = buffer_init(capacity=s.capacity, obs_size=s.spec.obs_size, action_size=s.spec.action_size)
+    if s.demos is not None:
+        trajs = s.demos
+    elif s.config.expert_episodes > 0:
+        keys = jax.random.split(key, s.config.expert_episodes)
+        trajs = jax.vmap(lambda k: episode(s.env, s.expert_policy, k, s.horizon))(keys)
+    else:
+        return buffer
+    obs = trajs.obs.reshape(-1, s.spec.obs_size)
+    mask = trajs.alive.reshape(-1) > 0
+    holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), s.gate.holdout_fraction, mask.shape)
+    labels = jax.vmap(lambda o: s.expert_policy(o, key))(obs)
+    return buffer_add(buffer, obs, labels, mask, holdout)
 
-    def input_scaling(buffer):
-        """(obs_mean, obs_std), (obs_size,) each, per `config.obs_normalizer`."""
-        if config.obs_normalizer == "expert":
-            return (jnp.asarray(expert.normalizer.mean, jnp.float32),
-                    jnp.maximum(jnp.asarray(expert.normalizer.std, jnp.float32), 1e-3))
-        if config.obs_normalizer == "none" or demo_rows == 0:
-            return jnp.zeros(obs_size), jnp.ones(obs_size)
-        valid = buffer.valid()[:, None]
-        count = jnp.maximum(jnp.sum(valid), 1)
-        mean = jnp.sum(jnp.where(valid, buffer.obs, 0.0), 0) / count
-        std = jnp.sqrt(jnp.sum(jnp.where(valid, (buffer.obs - mean) ** 2, 0.0), 0) / count)
-        return mean, jnp.maximum(std, 1e-3)
 
-    def rollout(key, novice_state, gate_state, hparams, iteration):
-        """B parallel episodes of T steps; every output has a leading (B, T) shape."""
-        enter_thr, leave_thr = gate.thresholds(hparams)
+def _input_scaling(s: _Setup, buffer: Buffer) -> tuple[jax.Array, jax.Array]:
+    """(obs_mean, obs_std), (obs_size,) each, per `config.obs_normalizer`."""
+    n = s.spec.obs_size
+    if s.config.obs_normalizer == "expert":
+        return (jnp.asarray(s.expert.normalizer.mean, jnp.float32),
+                jnp.maximum(jnp.asarray(s.expert.normalizer.std, jnp.float32), 1e-3))
+    if s.config.obs_normalizer == "none" or s.demo_rows == 0:
+        return jnp.zeros(n), jnp.ones(n)
+    valid = buffer.valid()[:, None]
+    count = jnp.maximum(jnp.sum(valid), 1)
+    mean = jnp.sum(jnp.where(valid, buffer.obs, 0.0), 0) / count
+    std = jnp.sqrt(jnp.sum(jnp.where(valid, (buffer.obs - mean) ** 2, 0.0), 0) / count)
+    return mean, jnp.maximum(std, 1e-3)
 
-        def one_episode(episode_key, is_collect):
-            reset_key, gate_key, noise_key = jax.random.split(episode_key, 3)
-            # All of an episode's randomness is drawn up front, batched: threefry
-            # inside the per-step scan would cost more than the env step (nav2d).
-            gate_keys = jax.random.split(gate_key, horizon)
-            unit_noise = jax.random.normal(noise_key, (horizon, action_size))
 
-            def step(carry, inputs):
-                state, mode, alive = carry
-                t, k_gate, noise = inputs
-                obs = state.obs
-                members = novice.member_actions(novice_state, obs)
-                proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
-                expert_action = expert_policy(obs, k_gate)  # deterministic: the key is unused
-                ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed,
-                                  member_actions=members, expert_action=expert_action, key=k_gate)
-                score = gate.score(gate_state, ctx, hparams, spec=spec)
-                next_mode, out = mode_step(mode, score.enter, score.leave,
-                                           enter_threshold=enter_thr, leave_threshold=leave_thr)
-                # Evaluation episodes (and BC) keep the novice in control throughout.
-                gated = is_collect & gate.interactive
-                expert_acts = out.expert_acts & gated
-                noisy = expert_action + hparams.sigma * noise
-                action = jnp.where(expert_acts, jnp.clip(noisy, low, high), proposed)
-                next_state = env.step(state, action)
-                live = alive > 0
-                # One packed float row per step: XLA writes each scan output per step,
-                # and eight small outputs cost more than the nav2d physics.
-                record = jnp.concatenate([obs, expert_action, jnp.stack([
-                    # where, not alive * reward: a finished nav2d episode can report an
-                    # infinite reward (its potential inside a wall), and 0 * inf is NaN.
-                    jnp.where(live, next_state.reward, 0.0),
-                    alive,
-                    (expert_acts & live).astype(jnp.float32),
-                    (out.switched & gated & live).astype(jnp.float32),
-                    alive * _failed(next_state),
-                    jnp.asarray(score.enter, jnp.float32),
-                ])])
-                next_mode = jax.tree_util.tree_map(lambda a, b: jnp.where(gated, a, b), next_mode, mode)
-                return (next_state, next_mode, alive * (1.0 - next_state.done)), record
+def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunParams, iteration: jax.Array,
+             episode_key: jax.Array, is_collect: jax.Array) -> StepRecord:
+    """One episode of T steps (gated when `is_collect`); a StepRecord with a leading (T,) axis."""
+    low, high = s.config.action_low, s.config.action_high
+    reset_key, gate_key, noise_key = jax.random.split(episode_key, 3)
+    # All of an episode's randomness is drawn up front, batched: threefry
+    # inside the per-step scan would cost more than the env step (nav2d).
+    gate_keys = jax.random.split(gate_key, s.horizon)
+    unit_noise = jax.random.normal(noise_key, (s.horizon, s.spec.action_size))
 
-            carry = (env.reset(reset_key), mode_init(), jnp.ones(()))
-            steps = (jnp.arange(horizon, dtype=jnp.int32), gate_keys, unit_noise)
-            return jax.lax.scan(step, carry, steps)[1]
+    def step(carry, inputs):
+        env_state, episode_state, alive = carry
+        t, k_gate, noise = inputs
+        obs = env_state.obs
+        members = s.novice.member_actions(novice_state, obs)
+        proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
+        expert_action = s.expert_policy(obs, k_gate)  # deterministic: the key is unused
+        ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
+                          expert_action=expert_action, key=k_gate)
+        episode_state, decision = decide(s.gate, params, gate_state, episode_state, ctx, spec=s.spec, gated=is_collect)
+        action = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=noise,
+                                 sigma=params.loop.sigma, low=low, high=high)
+        next_state = s.env.step(env_state, action)
+        live = alive > 0
+        record = StepRecord(
+            obs=obs, expert_action=expert_action,
+            # where, not alive * reward: a finished nav2d episode can report an
+            # infinite reward (its potential inside a wall), and 0 * inf is NaN.
+            reward=jnp.where(live, next_state.reward, 0.0), alive=alive,
+            expert_acts=decision.expert_acts & live, switched=decision.switched & live,
+            failed=alive * failure(s.env, next_state), score=decision.score)
+        # One packed float row per step: XLA writes each scan output per step,
+        # and eight small outputs cost more than the nav2d physics.
+        return (next_state, episode_state, alive * (1.0 - next_state.done)), _pack(record)[0]
 
-        keys = jax.random.split(key, collect.shape[0])
-        packed = jax.vmap(one_episode)(keys, jnp.asarray(collect))
-        n, m = obs_size, action_size
-        fields = ("reward", "alive", "expert_acts", "switched", "failed", "score")
-        out = {"obs": packed[..., :n], "expert_action": packed[..., n:n + m]}
-        out.update({name: packed[..., n + m + j] for j, name in enumerate(fields)})
-        for name in ("expert_acts", "switched"):
-            out[name] = out[name] > 0.5
-        return out
+    carry = (s.env.reset(reset_key), episode_start(s.gate), jnp.ones(()))
+    steps = (jnp.arange(s.horizon, dtype=jnp.int32), gate_keys, unit_noise)
+    packed = jax.lax.scan(step, carry, steps)[1]
+    return jax.vmap(_unpack_like(s))(packed)
 
-    def run(key: jax.Array, hparams: HParams) -> dict:
-        hparams = hparams.as_arrays()
+
+def _record_example(s: _Setup) -> StepRecord:
+    zero, no = jnp.zeros((), jnp.float32), jnp.zeros((), bool)
+    return StepRecord(obs=jnp.zeros(s.spec.obs_size), expert_action=jnp.zeros(s.spec.action_size), reward=zero,
+                      alive=zero, expert_acts=no, switched=no, failed=zero, score=zero)
+
+
+def _pack(record: StepRecord) -> tuple[jax.Array, Callable]:
+    """(one float32 row, the function that turns a row back into a StepRecord)."""
+    row, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), record))
+    return row, unravel
+
+
+def _unpack_like(s: _Setup) -> Callable[[jax.Array], StepRecord]:
+    unravel = _pack(_record_example(s))[1]
+
+    def unpack(row: jax.Array) -> StepRecord:
+        record = unravel(row)
+        return record.replace(expert_acts=record.expert_acts > 0.5, switched=record.switched > 0.5)
+
+    return unpack
+
+
+def _rollout(s: _Setup, key, novice_state, gate_state, params: RunParams, iteration) -> StepRecord:
+    """All B episodes of an iteration in parallel; every field with a leading (B, T) shape."""
+    keys = jax.random.split(key, s.collect.shape[0])
+    return jax.vmap(lambda k, c: _episode(s, novice_state, gate_state, params, iteration, k, c))(
+        keys, jnp.asarray(s.collect))
+
+
+def _iteration(s: _Setup, params: RunParams, carry, inputs, progress_fn: ProgressFn | None):
+    """One iteration of Algorithm 1 (see the module docstring); a `lax.scan` body."""
+    novice_state, gate_state, buffer = carry
+    i, k = inputs
+    k_init, k_train, k_gate, k_roll, k_hold = jax.random.split(k, 5)
+    low, high = s.config.action_low, s.config.action_high
+    if not s.config.warm_start:
+        novice_state = s.novice.reinit(novice_state, k_init)
+    novice_state, loss = s.novice.train(novice_state, k_train, buffer, steps=s.config.train_steps,
+                                        batch_size=s.config.batch_size)
+    novice_fn = lambda o: jnp.clip(s.novice.action(novice_state, o), low, high)  # noqa: E731
+    gate_state = s.gate.update(params.gate, gate_state, k_gate, buffer=buffer, novice_fn=novice_fn, spec=s.spec)
+    out = _rollout(s, k_roll, novice_state, gate_state, params, i)
+    labels = out.alive > 0
+    labels &= jnp.asarray(s.collect)[:, None]
+    labels &= (out.expert_acts | s.config.label_all) if s.gate.interactive else False
+    holdout = jax.random.bernoulli(k_hold, s.gate.holdout_fraction, labels.shape)
+    buffer = buffer_add(buffer, out.obs.reshape(-1, s.spec.obs_size), out.expert_action.reshape(-1, s.spec.action_size),
+                        labels.reshape(-1), holdout.reshape(-1))
+    metrics = iteration_metrics(reward=out.reward, alive=out.alive, expert_acts=out.expert_acts,
+                                switched=out.switched, failed=out.failed, score=out.score, labels=labels,
+                                collect=s.collect, solved_reward=s.solved_reward,
+                                queries_every_step=s.gate.interactive and (s.gate.oracle or s.config.label_all))
+    metrics["train/loss"] = jnp.mean(loss)
+    metrics["data/size"] = buffer.size
+    if progress_fn is not None:
+        jax.debug.callback(lambda i, m: progress_fn(int(i), {n: float(np.asarray(v)) for n, v in m.items()}),
+                           i, metrics)
+    return (novice_state, gate_state, buffer), metrics
+
+
+def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
+             demos: Trajectory | None = None, progress_fn: ProgressFn | None = None) -> Run:
+    """Build `run(key, params) -> metrics` for one env, expert and gate.
+
+    Args:
+      env: a Brax `Env` (e.g. `make_env(name)`), stepped without auto-reset;
+        early dones are classified through the env protocol.
+      expert: its expert; its deterministic policy labels and supervises.
+      gate: a `Gate` (see `loop.algorithms` for the registered ones).
+      config: static shapes and counts.
+      demos: expert trajectories (N, T', ...) that seed the dataset (e.g.
+        those the tube was built from); None draws `config.expert_episodes`
+        fresh deterministic expert episodes inside `run`.
+      progress_fn: called outside jit after every iteration.
+
+    Returns:
+      run(key, params: RunParams) -> {name: array}: per-iteration metrics
+      with a leading (iterations,) axis and run/* totals (see
+      `tubedagger.loop.metrics`). Pure: jit it, vmap it over keys and/or params.
+
+    Raises:
+      ValueError: an expert for another env or with other sizes, a tube of
+        the wrong dimension, bad demos, or an empty dataset for BC.
+    """
+    s = _setup(env, expert, gate, config, demos)
+
+    def run(key: jax.Array, params: RunParams) -> dict:
+        if not isinstance(params, RunParams):
+            raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
+        params = params.as_arrays()
         demo_key, novice_key, gate_key, loop_key = jax.random.split(key, 4)
-        buffer = seed_buffer(demo_key)
-        obs_mean, obs_std = input_scaling(buffer)
-        novice_state = novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
-        gate_state = gate.init(gate_key, spec=spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
-
-        def iteration_body(carry, inputs):
-            novice_state, gate_state, buffer = carry
-            i, k = inputs
-            k_init, k_train, k_gate, k_roll, k_hold = jax.random.split(k, 5)
-            if not config.warm_start:
-                novice_state = novice.reinit(novice_state, k_init)
-            novice_state, loss = novice.train(novice_state, k_train, buffer,
-                                              steps=config.train_steps, batch_size=config.batch_size)
-            novice_fn = lambda o: jnp.clip(novice.action(novice_state, o), low, high)  # noqa: E731
-            gate_state = gate.update(gate_state, k_gate, buffer=buffer, novice_fn=novice_fn,
-                                     hparams=hparams, spec=spec)
-            out = rollout(k_roll, novice_state, gate_state, hparams, i)
-            labels = out["alive"] > 0
-            labels &= jnp.asarray(collect)[:, None]
-            labels &= (out["expert_acts"] | config.label_all) if gate.interactive else False
-            holdout = jax.random.bernoulli(k_hold, gate.holdout_fraction, labels.shape)
-            buffer = buffer_add(buffer, out["obs"].reshape(-1, obs_size),
-                                out["expert_action"].reshape(-1, action_size),
-                                labels.reshape(-1), holdout.reshape(-1))
-            metrics = iteration_metrics(reward=out["reward"], alive=out["alive"], expert_acts=out["expert_acts"],
-                                        switched=out["switched"], failed=out["failed"], score=out["score"],
-                                        labels=labels, collect=collect, solved_reward=solved_reward)
-            metrics["train/loss"] = jnp.mean(loss)
-            metrics["data/size"] = buffer.size
-            if progress_fn is not None:
-                jax.debug.callback(_report, i, metrics)
-            return (novice_state, gate_state, buffer), metrics
-
+        buffer = _seed_buffer(s, demo_key)
+        obs_mean, obs_std = _input_scaling(s, buffer)
+        novice_state = s.novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
+        gate_state = s.gate.init(gate_key, spec=s.spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
         iters = jnp.arange(config.iterations, dtype=jnp.int32)
-        _, per_iteration = jax.lax.scan(iteration_body, (novice_state, gate_state, buffer),
+        body = lambda carry, inputs: _iteration(s, params, carry, inputs, progress_fn)  # noqa: E731
+        _, per_iteration = jax.lax.scan(body, (novice_state, gate_state, buffer),
                                         (iters, jax.random.split(loop_key, config.iterations)))
         return {**per_iteration, **run_totals(per_iteration)}
-
-    def _report(i, metrics):
-        progress_fn(int(i), {name: float(np.asarray(value)) for name, value in metrics.items()})
 
     return run
 
 
-def vmap_grid(run: Run) -> Callable[[jax.Array, HParams], dict]:
-    """grid(keys (S, 2), hparams with (C,) leaves) -> metrics with a leading (S, C) shape."""
+def vmap_grid(run: Run) -> Callable[[jax.Array, RunParams], dict]:
+    """grid(keys (S, 2), params with (C,) leaves) -> metrics with a leading (S, C) shape."""
     return jax.vmap(jax.vmap(run, in_axes=(None, 0)), in_axes=(0, None))

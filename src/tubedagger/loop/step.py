@@ -1,0 +1,103 @@
+"""One step of Algorithm 1, shared by the compiled loop and host-side drivers.
+
+Per step t of an episode, given what the gate may look at (`StepContext`):
+
+    episode, decision = decide(gate, params, gate_state, episode, ctx, spec=spec, gated=True)
+    action = executed_action(decision, proposed=ctx.novice_action, expert_action=ctx.expert_action,
+                             unit_noise=z, sigma=params.loop.sigma, low=-1.0, high=1.0)
+
+`decide` scores the state with the gate and runs the mode logic
+(`hysteresis.mode_step`); `executed_action` picks the novice's proposal or
+the expert's action with Gaussian noise, ã = clip(a* + σ z). Both are pure
+and jittable: the compiled loop (`loop.run`) calls them inside its
+`lax.scan`, and a driver for an env that is not traced calls a jitted
+`decide` once per env step. Neither knows the env.
+
+`StepRecord` names what the compiled loop keeps of each step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from tubedagger.loop.gates import Gate, LoopSpec, StepContext
+from tubedagger.loop.hysteresis import ModeState, mode_init, mode_step
+from tubedagger.loop.params import RunParams
+
+
+@struct.dataclass(kw_only=True)
+class EpisodeState:
+    """What the step logic carries from one step of an episode to the next."""
+
+    mode: ModeState
+    """Autonomous or supervised, and who acted last."""
+    gate: Any
+    """The gate's per-step state (`gate.init_step()`: e.g. an aligner's)."""
+
+
+def episode_start(gate: Gate) -> EpisodeState:
+    """The state at an episode start: autonomous, the gate's fresh per-step state."""
+    return EpisodeState(mode=mode_init(), gate=gate.init_step())
+
+
+@struct.dataclass(kw_only=True)
+class Decision:
+    """Who acts at one step (all () arrays)."""
+
+    expert_acts: jax.Array
+    """bool: the expert acts (its noisy action is executed, its action labelled)."""
+    switched: jax.Array
+    """bool: a novice → expert hand-over happens at this step."""
+    score: jax.Array
+    """float32: the gate's enter score (its doubt)."""
+
+
+def decide(gate: Gate, params: RunParams, gate_state, episode: EpisodeState, ctx: StepContext, *,
+           spec: LoopSpec, gated: jax.Array | bool = True) -> tuple[EpisodeState, Decision]:
+    """Score the state and run the mode logic; returns (next episode state, decision).
+
+    `gated` False (evaluation episodes) keeps the novice in control and the
+    mode unchanged; a gate that is not interactive (BC) is never gated.
+    """
+    score, gate_step = gate.score(params.gate, gate_state, episode.gate, ctx, spec=spec)
+    enter_threshold, leave_threshold = gate.thresholds(params.gate)
+    next_mode, out = mode_step(episode.mode, score.enter, score.leave,
+                               enter_threshold=enter_threshold, leave_threshold=leave_threshold)
+    gated = jnp.asarray(gated) & gate.interactive
+    next_mode = jax.tree_util.tree_map(lambda a, b: jnp.where(gated, a, b), next_mode, episode.mode)
+    decision = Decision(expert_acts=out.expert_acts & gated, switched=out.switched & gated,
+                        score=jnp.asarray(score.enter, jnp.float32))
+    return EpisodeState(mode=next_mode, gate=gate_step), decision
+
+
+def executed_action(decision: Decision, *, proposed: jax.Array, expert_action: jax.Array, unit_noise: jax.Array,
+                    sigma: jax.Array, low: float, high: float) -> jax.Array:
+    """The action sent to the env, (action_size,): clip(a* + σ z) when the expert acts, else the proposal."""
+    noisy = jnp.clip(expert_action + sigma * unit_noise, low, high)
+    return jnp.where(decision.expert_acts, noisy, proposed)
+
+
+@struct.dataclass(kw_only=True)
+class StepRecord:
+    """What the compiled loop keeps of one step (one env); alive-masked where it matters."""
+
+    obs: jax.Array
+    """(obs_size,) s_t."""
+    expert_action: jax.Array
+    """(action_size,) π*(s_t), the label."""
+    reward: jax.Array
+    """() reward of the step, 0 once the episode is over."""
+    alive: jax.Array
+    """() 1.0 while the episode runs (before its first done)."""
+    expert_acts: jax.Array
+    """() bool, the expert acted at a live step."""
+    switched: jax.Array
+    """() bool, a hand-over at a live step."""
+    failed: jax.Array
+    """() 1.0 at the live step whose done is a failure."""
+    score: jax.Array
+    """() the gate's enter score."""
