@@ -1,104 +1,129 @@
-"""`tubedagger tube ...`: compute, inspect, plot and check reach-tubes."""
+"""`tubedagger tube ...`: compute, inspect, diagnose, plot and check reach-tubes.
+
+`compute` and `diagnose` take their settings straight from the config
+dataclasses (`tube.gotube.GoTubeConfig`, `experiments.expert_tube.DiagnoseSettings`):
+every field is an option, with its default and docstring, and the
+dataclass validates the values (a ValueError: exit 2 with one line).
+Env tubes go through `experiments.expert_tube`, the one path from an
+expert checkpoint to a tube (shared with sweeps).
+"""
 
 from __future__ import annotations
 
 import json
+import sys
 import warnings
 from pathlib import Path
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Optional
 
 import tyro
 
 from tubedagger import progress as progress_ui
+from tubedagger.experiments.expert_tube import DiagnoseSettings
+from tubedagger.tube.gotube import GoTubeConfig
 
 TubePath = Annotated[Path, tyro.conf.arg(metavar="TUBE")]
+Settings = Annotated[GoTubeConfig, tyro.conf.arg(name="")]
+"""The GoTubeConfig fields as top-level options (--gamma, --bound, --initial-set, ...)."""
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """Refuse a bad output location before any work."""
+    from tubedagger.io_utils import refuse_existing
+
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; give a file path ending in .npz")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise ValueError(f"--out {out}: its parent {out.parent} is not a folder")
+    refuse_existing(out, overwrite=overwrite)
 
 
 def compute(
     out: Path,
+    settings: Settings = GoTubeConfig(),
     env: Optional[str] = None,
     expert: Optional[Path] = None,
-    system: Optional[Literal["van_der_pol", "nn_pendulum"]] = None,
-    gamma: float = 0.2,
-    mu: float = 1.1,
-    radius: float = 0.1,
-    batch_size: int = 512,
-    max_samples: int = 16384,
-    metric: Literal["pca", "ball", "sensitivity"] = "pca",
-    center: Literal["nominal", "mean"] = "nominal",
-    bound: Literal["lipschitz", "order"] = "lipschitz",
+    system: Optional[str] = None,
     horizon: Optional[int] = None,
     with_action: bool = False,
     duration: Optional[float] = None,
     dt: Optional[float] = None,
     seed: int = 0,
     overwrite: bool = False,
-) -> None:
-    """Compute a stochastic reach-tube (GoTube) and save it as .npz.
+    allow_unconverged: bool = False,
+) -> int:
+    """Compute a stochastic reach-tube and save it as .npz; exit 1 (nothing saved) if it does not converge.
 
     Either --env (a Brax/nav2d env driven by --expert) or --system (a built-in ODE system).
+    The default is a whole-trajectory (joint) tube under the distribution-free order bound,
+    from the env's reset distribution (envs) or the sphere (ODE systems).
 
     Args:
         out: Tube file to write (refused if it exists, unless --overwrite).
+        settings: GoTube settings.
         env: Environment name; the tube is over its observations.
-        expert: Expert checkpoint directory (default: the shipped expert for nav2d and inverted_pendulum).
-        system: Built-in continuous-time system instead of an env.
-        gamma: Allowed probability of a fresh trajectory outside a slice, in (0, 1).
-        mu: Tightness factor > 1 (radius = mu * largest sample distance).
-        radius: Radius r0 of the ball of initial states.
-        batch_size: Samples per batch (even).
-        max_samples: Stop with a warning after this many samples.
-        metric: Ellipsoid metric: pca, ball, or sensitivity.
-        center: Tube centre: nominal (trajectory from the ball's centre) or mean (of the first batch).
-        bound: Coverage bound: lipschitz (GoTube's caps) or order (distribution-free, no derivatives).
+        expert: Expert checkpoint (default: the shipped expert for nav2d and inverted_pendulum).
+        system: Built-in continuous-time system instead of an env: van_der_pol or nn_pendulum.
         horizon: Steps (env: default its episode length).
         with_action: Tube over observation + expert action (env only).
         duration: Seconds to integrate (ODE systems; default 2 for van_der_pol, 3 for nn_pendulum).
         dt: Seconds between steps (ODE systems; default 0.01 / 0.05).
         seed: Sampling seed.
         overwrite: Replace an existing tube file.
+        allow_unconverged: Save a tube whose bound did not reach its target (its file says so).
     """
     import jax
 
-    from tubedagger.io_utils import refuse_existing
     from tubedagger.tube import save_tube
-    from tubedagger.tube.gotube import GoTubeConfig, compute_tube, tube_metadata
+    from tubedagger.tube.gotube import compute_tube, tube_metadata
 
-    refuse_existing(out, overwrite=overwrite)
-    config = GoTubeConfig(gamma=gamma, mu=mu, radius=radius, batch_size=batch_size, max_samples=max_samples,
-                          metric=metric, center=center, bound=bound)
-    closed_loop = _closed_loop(env, expert, system, horizon, with_action, duration, dt)
-    target = 1 - gamma if bound == "lipschitz" else 1 - config.delta
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        with progress_ui.tube_progress(f"tube {closed_loop.name}", config.capacity, target) as report:
-            tube, result = compute_tube(closed_loop, config, key=jax.random.PRNGKey(seed), progress_fn=report)
-    for warning in caught:
-        print(f"warning: {warning.message}")
-    save_tube(tube, out, tube_metadata(closed_loop, config, result, seed=seed), overwrite=overwrite,
-              extras={"farthest": result.farthest, "coverage": result.coverage})
-    print(f"saved {out}: {tube.horizon} steps, dim {tube.dim}, {result.samples} samples, "
-          f"coverage {result.min_coverage:.4f} (target {target:.4f}), {result.seconds:.1f} s")
-
-
-def _closed_loop(env, expert, system, horizon, with_action, duration, dt):
-    from tubedagger.tube.systems import ODE_SYSTEMS, expert_closed_loop
-
+    _check_out(out, overwrite)
     if (env is None) == (system is None):
         raise ValueError(f"give exactly one of --env (got {env!r}) and --system (got {system!r})")
-    if system is not None:
-        if with_action or expert is not None:
-            raise ValueError("--with-action and --expert apply to --env only")
-        kwargs = {k: v for k, v in (("duration", duration), ("dt", dt)) if v is not None}
-        return ODE_SYSTEMS[system](**kwargs)
-    from tubedagger.experts import SHIPPED_EXPERTS, load_expert, shipped_expert_path
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        if system is not None:
+            closed_loop = _ode_system(system, duration, dt, with_action, expert, horizon)
+            settings.initial_set_for(closed_loop)  # a bad initial set or bound: fail before the bar starts
+            with progress_ui.tube_progress(f"tube {closed_loop.name}", settings.capacity, settings.target) as bar:
+                tube, result = compute_tube(closed_loop, settings, key=jax.random.PRNGKey(seed), progress_fn=bar)
+            metadata = tube_metadata(closed_loop, settings, result, seed=seed)
+        else:
+            from tubedagger.experiments.expert_tube import build_tube, resolve_expert
 
-    if expert is None:
-        if env not in SHIPPED_EXPERTS:
-            raise ValueError(f"--expert is required for env {env!r}; shipped experts exist for {list(SHIPPED_EXPERTS)}")
-        expert = shipped_expert_path(env)
-    loaded = load_expert(expert, env_name=env)
-    return expert_closed_loop(loaded, horizon=horizon, with_action=with_action, checkpoint=expert)
+            if duration is not None or dt is not None:
+                raise ValueError("--duration and --dt apply to --system only (an env has its own dt)")
+            resolved = resolve_expert(env, expert)
+            with progress_ui.tube_progress(f"tube {env}", settings.capacity, settings.target) as bar:
+                tube, result, metadata = build_tube(resolved, settings, with_action=with_action, horizon=horizon,
+                                                    seed=seed, progress_fn=bar)
+    for warning in caught:
+        print(f"warning: {warning.message}", file=sys.stderr)
+    if not result.converged and not allow_unconverged:
+        from tubedagger.experiments.expert_tube import not_converged_message
+
+        print(f"tubedagger: error: {not_converged_message(metadata)}; nothing saved", file=sys.stderr)
+        return 1
+    save_tube(tube, out, metadata, overwrite=overwrite,
+              extras={"farthest": result.farthest, "coverage": result.coverage, "scale": result.scale})
+    print(f"saved {out}: {tube.horizon} steps, dim {tube.dim}, {result.samples} samples, "
+          f"bound {result.min_coverage:.4f} (target {result.target:.4f}), {result.seconds:.1f} s")
+    print(f"claim: {result.claim()}")
+    return 0
+
+
+def _ode_system(system, duration, dt, with_action, expert, horizon):
+    from tubedagger.tube.systems import ODE_SYSTEMS
+
+    if system not in ODE_SYSTEMS:
+        raise ValueError(f"--system {system!r}; allowed: {', '.join(ODE_SYSTEMS)}")
+    if with_action or expert is not None or horizon is not None:
+        raise ValueError("--with-action, --expert and --horizon apply to --env only (ODE systems: --duration, --dt)")
+    kwargs = {k: v for k, v in (("duration", duration), ("dt", dt)) if v is not None}
+    for name, value in kwargs.items():
+        if not value > 0:
+            raise ValueError(f"--{name} {value}; it must be > 0")
+    return ODE_SYSTEMS[system](**kwargs)
 
 
 def _load(path: Path):
@@ -107,8 +132,22 @@ def _load(path: Path):
     return load_tube(path)
 
 
+def _statement(meta: dict) -> str:
+    """One line: what the tube claims, from its metadata."""
+    if "statement" not in meta:
+        return "statement: none recorded (not built by compute_tube)"
+    line = f"statement: {meta['statement']}, initial set {meta['initial_set']}"
+    if meta.get("legacy_format"):
+        return line + (" (a format-1 file: built before initial sets and joint bounds existed, so from the sphere, "
+                       "per step; rebuild it with `tubedagger tube compute` for a joint tube)")
+    line += f", bound {meta.get('bound')}"
+    if meta.get("bound_status"):
+        line += f" ({meta['bound_status']})"
+    return line
+
+
 def show(path: TubePath, /, steps: int = 6) -> None:
-    """Print a tube's summary: horizon, dims, settings, samples, radius and volume over time.
+    """Print a tube's summary: what it claims, horizon, dims, settings, samples, radius and volume over time.
 
     Args:
         path: Tube file.
@@ -120,54 +159,119 @@ def show(path: TubePath, /, steps: int = 6) -> None:
 
     from tubedagger.tube import log_volume
 
+    if steps < 1:
+        raise ValueError(f"--steps {steps}; it must be >= 1")
     tube, meta = _load(path)
     console = Console()
-    settings = ", ".join(f"{k} {meta[k]:.4g}" if isinstance(meta[k], float) else f"{k} {meta[k]}" for k in ("gamma", "mu", "r0", "metric_type", "bound", "samples",
-                                                    "min_coverage", "seed") if k in meta)
+    keys = ("gamma", "mu", "r0", "delta", "metric_type", "samples", "min_coverage", "target", "converged",
+            "order_confidence", "seed")
+    settings = ", ".join(f"{k} {meta[k]:.4g}" if isinstance(meta[k], float) else f"{k} {meta[k]}"
+                         for k in keys if meta.get(k) is not None)
     console.print(f"[bold]{path}[/bold]: {meta.get('system', '?')} (env {meta.get('env')}), "
                   f"{meta.get('coordinates', 'state')} coordinates")
     console.print(f"horizon {tube.horizon} steps ({float(tube.t[-1]):.3g} s), dim {tube.dim}, "
                   f"past the horizon: {tube.horizon_rule}")
+    console.print(_statement(meta))
+    if meta.get("claim"):
+        console.print(f"claim: {meta['claim']}")
     console.print(settings)
     logs = np.asarray(log_volume(tube), np.float64)
     table = Table()
     for col in ("step", "t [s]", "radius", "log volume", "(V_t/V_0)^(1/n)"):
         table.add_column(col, justify="right")
-    for s in np.unique(np.linspace(0, tube.horizon - 1, max(1, steps)).round().astype(int)):
+    for s in np.unique(np.linspace(0, tube.horizon - 1, steps).round().astype(int)):
         table.add_row(str(s), f"{float(tube.t[s]):.3g}", f"{float(tube.radius[s]):.4g}", f"{logs[s]:.4g}",
                       f"{np.exp((logs[s] - logs[0]) / tube.dim):.4g}")
     console.print(table)
 
 
+def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.arg(name="")] = DiagnoseSettings(),
+             expert: Optional[Path] = None) -> None:
+    """How an env tube meets the loop's start states and the noisy expert's own episodes.
+
+    Prints the fraction of the env's reset states inside slice 0 (ratio <= beta_plus and <= 1) and,
+    along noisy expert episodes (executed action a* + sigma N(0, I), as in the loop's supervisor mode),
+    how often the noisy expert alone would trigger a take-over, and how often it could then never hand
+    back at beta_minus. The env and expert come from the tube's metadata (checked against its sha256).
+
+    Args:
+        path: Tube file (an env tube).
+        settings: What to probe.
+        expert: Expert checkpoint, if the tube's recorded one has moved (its sha256 must match).
+    """
+    from tubedagger.experiments.expert_tube import diagnose as run_diagnosis
+    from tubedagger.experiments.expert_tube import resolve_for_tube
+
+    tube, meta = _load(path)
+    resolved = resolve_for_tube(meta, expert)
+    result = run_diagnosis(tube, meta, resolved, settings).summary()
+    print(f"{path}: {_statement(meta)}")
+    gamma = meta.get("gamma")
+    print(f"reset states inside slice 0: {result['diagnose/reset_inside']:.1%} at ratio <= 1, "
+          f"{result['diagnose/reset_inside_beta_plus']:.1%} at ratio <= beta_plus = {settings.beta_plus:g} "
+          f"(median ratio {result['diagnose/reset_ratio_median']:.3g}, max {result['diagnose/reset_ratio_max']:.3g}; "
+          f"{settings.resets} resets)")
+    if gamma is not None and 1 - result["diagnose/reset_inside"] > gamma:
+        print(f"warning: slice 0 misses more than gamma = {gamma:g} of the resets: episodes start with a take-over")
+    if settings.episodes:
+        print(f"noisy expert (sigma {settings.sigma:g}, {settings.episodes} episodes): a take-over (ratio > "
+              f"{settings.beta_plus:g}) in {result['diagnose/noisy_takeover_episodes']:.1%} of episodes, never "
+              f"back below {settings.beta_minus:g} afterwards in {result['diagnose/noisy_never_hand_back_episodes']:.1%}; "
+              f"{result['diagnose/noisy_steps_above_beta_plus']:.1%} of steps above beta_plus, "
+              f"{result['diagnose/noisy_steps_outside']:.1%} outside the tube; ratio median "
+              f"{result['diagnose/noisy_ratio_median']:.3g}, max {result['diagnose/noisy_ratio_max']:.3g}")
+
+
 def plot(path: TubePath, /, out_dir: Optional[Path] = None, dims: tuple[int, int] = (0, 1),
-         betas: tuple[float, ...] = (0.7, 0.2)) -> None:
+         rings: Optional[tuple[float, ...]] = None) -> None:
     """Write PNG figures of a tube: 3-D view over time, volume and dims over time, nav2d top-down.
 
     Args:
         path: Tube file.
         out_dir: Folder for the figures (default: beside the tube file).
         dims: The two dimensions to draw.
-        betas: TubeDAgger boundaries to draw in the nav2d view.
+        rings: Scaled boundaries beta * r_t to draw in the nav2d view (default: TubeDAgger's 0.7 and 0.2, the paper's figure).
     """
+    from tubedagger.experiments.expert_tube import NAV2D_RINGS, write_figures
     from tubedagger.tube import load_tube_extras
-    from tubedagger.tube.plot import plot_nav2d, plot_tube_3d, plot_volume
 
     tube, meta = _load(path)
-    out_dir = out_dir or path.parent
-    out_dir.mkdir(parents=True, exist_ok=True)
-    stem = path.stem
-    written = [plot_tube_3d(tube, out_dir / f"{stem}-3d.png", dims=dims, metadata=meta),
-               plot_volume(tube, out_dir / f"{stem}-volume.png", dims=dims, metadata=meta,
-                           farthest=load_tube_extras(path).get("farthest"))]
-    if meta.get("env") == "nav2d":
-        written.append(plot_nav2d(tube, out_dir / f"{stem}-nav2d.png", betas=betas, metadata=meta))
+    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"--out-dir {out_dir} is a file; give a folder")
+    for scale in rings or ():
+        if not scale > 0:
+            raise ValueError(f"--rings {scale}; every ring must be > 0")
+    written = write_figures(tube, path, meta, farthest=load_tube_extras(path).get("farthest"), out_dir=out_dir,
+                            dims=tuple(dims), rings=NAV2D_RINGS if rings is None else tuple(rings))
     for figure in written:
         print(f"wrote {figure}")
+
+
+def _certificate(meta: dict, horizon: int) -> str:
+    """The probability the imitator tube's statement gives a containment certificate (paper, appendix)."""
+    if "statement" not in meta:
+        return "the imitator tube records no statement, so the certificate carries no probability"
+    gamma = float(meta["gamma"])
+    if meta.get("bound") == "lipschitz":
+        return ("the imitator tube's bound is GoTube's heuristic Lipschitz coverage, so the certificate carries no "
+                "stated probability")
+    start = {"sphere": "the sphere", "ball": "the ball", "reset": "the reset distribution"}[meta["initial_set"]]
+    confidence = meta.get("order_confidence")
+    at = f" at confidence {confidence:.6g}" if confidence is not None else ""
+    if meta["statement"] == "joint":
+        return (f"a fresh imitator trajectory from {start} lies in every expert slice with joint probability "
+                f">= {1 - gamma:.4g}{at}")
+    return (f"the imitator tube is per-step: each step lies in the expert slice with probability >= {1 - gamma:.4g}"
+            f"{at}; jointly only the union bound max(0, 1 - T gamma) = {max(0.0, 1 - horizon * gamma):.4g} "
+            f"(T = {horizon}); build it with --statement joint")
 
 
 def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
             expert: Annotated[Path, tyro.conf.arg(metavar="EXPERT_TUBE")], /, per_step: bool = False) -> int:
     """Exactly decide, per step, whether the imitator's tube lies inside the expert's; exit 0 only if all do.
+
+    Also states the probability the certificate carries: with every slice contained, the imitator
+    tube's own statement (joint: at every step at once) carries over to the expert tube.
 
     Args:
         imitator: The imitator's tube file.
@@ -176,7 +280,7 @@ def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
     """
     from tubedagger.tube import certify as certify_tubes
 
-    inner, _ = _load(imitator)
+    inner, inner_meta = _load(imitator)
     outer, _ = _load(expert)
     report = certify_tubes(inner, outer)
     if per_step:
@@ -185,6 +289,8 @@ def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
     status = "contained" if report.all_contained else f"NOT contained, first violation at step {report.first_violation}"
     print(f"{report.steps_checked} steps checked: {int(report.contained.sum())} contained; {status}; "
           f"smallest margin {report.margin.min():+.4g} at step {int(report.margin.argmin())}")
+    verdict = "certificate" if report.all_contained else "no certificate (not contained); had it held"
+    print(f"{verdict}: {_certificate(inner_meta, inner.horizon)}")
     return 0 if report.all_contained else 1
 
 
@@ -231,4 +337,5 @@ def check(path: TubePath, /, unsafe: str) -> int:
     return 1
 
 
-TUBE_COMMANDS = {"compute": compute, "show": show, "plot": plot, "certify": certify, "check": check}
+TUBE_COMMANDS = {"compute": compute, "show": show, "diagnose": diagnose, "plot": plot, "certify": certify,
+                 "check": check}

@@ -1,4 +1,4 @@
-"""The GoTube engine: sampler, caps, exact radii of linear systems, fixed shapes, warnings."""
+"""The GoTube engine: samplers, caps, exact radii of linear systems, joint and per-step radii, fixed shapes, warnings."""
 
 import math
 
@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.stats
 
 from tubedagger.tube import ratio, validate_tube
 from tubedagger.tube.gotube import (
@@ -15,9 +16,13 @@ from tubedagger.tube.gotube import (
     cap_radius,
     compute_tube,
     pca_metric,
+    sample_ball,
     sample_sphere,
 )
-from tubedagger.tube.systems import ClosedLoop, linear_closed_loop
+from tubedagger.tube.systems import ClosedLoop, env_closed_loop, linear_closed_loop
+
+LIPSCHITZ = dict(bound="lipschitz", statement="per-step", initial_set="sphere")
+"""GoTube's own setting: sphere starts, Lipschitz caps, one statement per step."""
 
 ROTATION = 0.3
 MATRIX = 0.95 * np.array([[math.cos(ROTATION), -math.sin(ROTATION)],
@@ -41,6 +46,16 @@ def test_sampler_is_uniform_on_the_sphere(key):
     off_diagonal = (x.T @ x / num)[~np.eye(n, dtype=bool)]
     assert np.abs(off_diagonal).max() < 5 / math.sqrt(n * (n + 2) * num)
     assert np.abs(x.mean(axis=0)).max() < 5 / math.sqrt(n * num)
+
+
+def test_ball_sampler_is_uniform_in_the_volume(key):
+    """|u|^n is uniform on (0, 1) for u uniform in the unit ball of R^n; directions stay uniform."""
+    n, num = 5, 20000
+    x = np.asarray(sample_ball(key, num, n), np.float64)
+    radius = np.linalg.norm(x, axis=1)
+    assert radius.max() <= 1.0 + 1e-6
+    assert scipy.stats.kstest(radius**n, "uniform").pvalue > 1e-3
+    assert np.abs(x.mean(axis=0)).max() < 5 * math.sqrt(1 / (n + 2) / num)  # E x_k^2 = 1/(n+2)
 
 
 def test_cap_fraction_matches_closed_forms():
@@ -67,7 +82,7 @@ def test_cap_radius_stable_form():
 
 def test_linear_system_terminates_with_the_analytic_radius(key):
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=20)
-    config = GoTubeConfig(metric="ball", batch_size=64, radius=0.1, mu=1.1)
+    config = GoTubeConfig(metric="ball", batch_size=64, radius=0.1, mu=1.1, **LIPSCHITZ)
     tube, report = compute_tube(system, config, key=key)
     assert report.converged and report.min_coverage >= 1 - config.gamma
     exact = analytic_radius(MATRIX, 20, 0.1, 1.1)
@@ -85,15 +100,19 @@ def test_sensitivity_metric_is_exact_for_linear_systems(key):
 
 def test_farthest_sample_sits_at_one_over_mu(key):
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=8)
-    tube, report = compute_tube(system, GoTubeConfig(metric="pca", batch_size=32), key=key)
+    tube, report = compute_tube(system, GoTubeConfig(metric="pca", batch_size=32, statement="per-step"), key=key)
     ratios = jax.vmap(lambda t, y: ratio(tube, t, y))(jnp.arange(8), jnp.asarray(report.farthest))
     np.testing.assert_allclose(np.asarray(ratios), 1 / 1.1, rtol=1e-4)
+    # Joint: one score per trajectory, so only the step where the largest score is reached touches 1 / mu.
+    tube, report = compute_tube(system, GoTubeConfig(metric="pca", batch_size=32), key=key)
+    ratios = np.asarray(jax.vmap(lambda t, y: ratio(tube, t, y))(jnp.arange(8), jnp.asarray(report.farthest)))
+    assert ratios.max() == pytest.approx(1 / 1.1, rel=1e-4) and (ratios <= 1 / 1.1 + 1e-5).all()
 
 
 def test_vectorised_tube_equals_a_python_loop(key):
     """One batch of 6 samples; radii and centres recomputed sample by sample, step by step."""
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=5)
-    config = GoTubeConfig(metric="ball", batch_size=6, max_samples=6, mu=1.3, radius=0.2)
+    config = GoTubeConfig(metric="ball", batch_size=6, max_samples=6, mu=1.3, radius=0.2, statement="per-step")
     with pytest.warns(CoverageWarning):
         tube, _ = compute_tube(system, config, key=key)
     first_key = jax.random.fold_in(key, 1)  # counted batch k samples with fold_in(key, k); 0 is the probe
@@ -107,21 +126,56 @@ def test_vectorised_tube_equals_a_python_loop(key):
     np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * largest, rtol=1e-5)
 
 
+def test_joint_tube_equals_a_python_loop(key):
+    """The joint radius: mu * max over samples of max over steps of d_t / s_t, times s_t (s_t from the probe)."""
+    system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=5)
+    config = GoTubeConfig(metric="ball", batch_size=6, max_samples=6, mu=1.3, radius=0.2)
+    with pytest.warns(CoverageWarning):
+        tube, report = compute_tube(system, config, key=key)
+
+    def distances(starts):
+        out = np.zeros((len(starts), 5))
+        for i, x in enumerate(starts):
+            centre = np.array([1.0, 2.0])
+            for t in range(5):
+                out[i, t] = np.linalg.norm(x - centre)
+                x, centre = MATRIX @ x, MATRIX @ centre
+        return out
+
+    probe = np.asarray([1.0, 2.0]) + 0.2 * np.asarray(sample_sphere(jax.random.fold_in(key, 0), 6, 2))
+    probe[0] = [1.0, 2.0]  # the probe's row 0 is c0 itself
+    scale = distances(probe).max(axis=0)
+    counted = np.asarray([1.0, 2.0]) + 0.2 * np.asarray(sample_sphere(jax.random.fold_in(key, 1), 6, 2))
+    joint = (distances(counted) / scale).max()
+    np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * joint * scale, rtol=1e-5)
+    assert report.joint_quantile == pytest.approx(joint, rel=1e-5)
+
+
+def test_joint_radii_hold_the_per_step_radii(key):
+    """Same samples: the joint tube contains the per-step tube at every step (it bounds every step at once)."""
+    system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=12)
+    radii = {}
+    for statement in ("joint", "per-step"):
+        tube, _ = compute_tube(system, GoTubeConfig(metric="pca", batch_size=64, statement=statement), key=key)
+        radii[statement] = np.asarray(tube.radius)
+    assert (radii["joint"] >= radii["per-step"] * (1 - 1e-6)).all() and (radii["joint"] > radii["per-step"]).any()
+
+
 def test_a_trajectory_of_the_wrong_shape_is_named(key):
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=5)
     wrong = ClosedLoop(name="short", center0=system.center0, horizon=6, dt=1.0, trajectory=system.trajectory,
-                       coordinates="state")
+                       coordinates="state", flow=True)
     for bound in ("order", "lipschitz"):
         with pytest.raises(ValueError, match=r"'short': trajectory gives shape \(5, 2\), expected "
                                              r"\(horizon, output_dim\) = \(6, 2\)"):
-            compute_tube(wrong, GoTubeConfig(bound=bound, batch_size=8), key=key)
+            compute_tube(wrong, GoTubeConfig(bound=bound, batch_size=8, initial_set="sphere"), key=key)
 
 
 def test_diverging_rollouts_are_an_error_not_a_nan_tube(key):
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=6)
     blows_up = ClosedLoop(name="blows-up", center0=system.center0, horizon=6, dt=1.0, coordinates="state",
                           trajectory=lambda x0: system.trajectory(x0).at[4:].multiply(jnp.nan))
-    with pytest.raises(ValueError, match=r"'blows-up': rollouts of batch 1 are not finite from step 4 on"):
+    with pytest.raises(ValueError, match=r"'blows-up': rollouts of the probe batch are not finite from step 4 on"):
         compute_tube(blows_up, GoTubeConfig(bound="order", batch_size=8), key=key)
 
 
@@ -129,10 +183,10 @@ def test_compilations_do_not_grow_with_horizon_or_batches(key):
     counts = []
     for horizon, gamma in [(5, 0.2), (40, 0.2), (40, 0.02)]:
         system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=horizon)
-        tube, report = compute_tube(system, GoTubeConfig(metric="ball", batch_size=8, max_samples=4096, gamma=gamma),
-                                    key=key)
+        config = GoTubeConfig(metric="ball", batch_size=8, max_samples=4096, gamma=gamma, **LIPSCHITZ)
+        tube, report = compute_tube(system, config, key=key)
         counts.append((report.compilations, report.batches))
-    assert {c for c, _ in counts} == {3}, counts  # rollouts, evaluate, coverage: once each
+    assert {c for c, _ in counts} == {2}, counts  # sampling and rollouts, once each (caps: on the host)
     assert counts[2][1] > 1, "the strict gamma should need several batches"
 
 
@@ -147,7 +201,8 @@ def test_order_bound_uses_the_order_statistics_sample_size(key):
 def test_max_samples_ends_with_a_warning_stating_the_coverage(key):
     system = linear_closed_loop(np.eye(4) * 1.01, np.ones(4), horizon=3)
     with pytest.warns(CoverageWarning, match=r"coverage 0\.\d+ at step"):
-        _, report = compute_tube(system, GoTubeConfig(batch_size=16, max_samples=32, metric="ball"), key=key)
+        _, report = compute_tube(system, GoTubeConfig(batch_size=16, max_samples=32, metric="ball", **LIPSCHITZ),
+                                 key=key)
     assert not report.converged and report.samples == 32
 
 
@@ -171,8 +226,51 @@ def test_pca_metric_puts_all_offsets_in_the_unit_ball(key):
     assert float(norms.max()) == pytest.approx(1.0, rel=1e-5)
 
 
-@pytest.mark.parametrize("field, value", [("gamma", 1.0), ("mu", 1.0), ("radius", 0.0), ("batch_size", 7),
-                                          ("metric", "box"), ("bound", "hoeffding"), ("center", "median")])
+@pytest.mark.parametrize("field, value", [
+    ("gamma", 1.0), ("gamma", 0.0), ("gamma", float("nan")), ("mu", 1.0), ("radius", 0.0), ("batch_size", 7),
+    ("batch_size", 64.0), ("batch_size", True), ("metric", "box"), ("bound", "hoeffding"), ("center", "median"),
+    ("delta", 0.0), ("delta", 1.0), ("initial_set", "cube"), ("statement", "union")])
 def test_bad_settings_name_the_value(field, value):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=rf"^{field} = .*; it must be "):
         GoTubeConfig(**{field: value})
+
+
+def test_initial_sets_the_system_cannot_have_are_refused(key, nav2d):
+    linear = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=4)
+    assert linear.initial_sets == ("sphere", "ball") and linear.default_initial_set == "sphere"
+    with pytest.raises(ValueError, match=r"initial_set = 'reset': system 'linear' has no reset distribution; "
+                                         r"allowed for it: sphere, ball"):
+        compute_tube(linear, GoTubeConfig(initial_set="reset", batch_size=8), key=key)
+    with pytest.raises(ValueError, match="initial_set = 'ball' is not a sphere"):
+        compute_tube(linear, GoTubeConfig(bound="lipschitz", initial_set="ball", batch_size=8), key=key)
+    env_system = env_closed_loop(nav2d, lambda obs, k: jnp.zeros(2), horizon=3, env_name="nav2d")
+    assert env_system.default_initial_set == "reset" and not env_system.flow
+    with pytest.raises(ValueError, match="bound = 'lipschitz' needs a flow .* use bound = 'order'"):
+        compute_tube(env_system, GoTubeConfig(bound="lipschitz", initial_set="sphere", batch_size=8), key=key)
+
+
+def test_lipschitz_joint_coverage_is_below_per_step(key):
+    """Joint caps are the smallest cap over a sample's steps, so they cover no more than any step's."""
+    system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=10)
+    bounds = {}
+    for statement in ("joint", "per-step"):
+        config = GoTubeConfig(metric="ball", batch_size=16, max_samples=16, bound="lipschitz", statement=statement)
+        with pytest.warns(CoverageWarning) if statement == "joint" else warnings_allowed():
+            _, report = compute_tube(system, config, key=key)
+        bounds[statement] = report.coverage
+    assert np.ptp(bounds["joint"]) == 0 and bounds["joint"][0] <= bounds["per-step"].min() + 1e-12
+
+
+def warnings_allowed():
+    import contextlib
+    import warnings
+
+    context = warnings.catch_warnings()
+
+    @contextlib.contextmanager
+    def allow():
+        with context:
+            warnings.simplefilter("ignore", CoverageWarning)
+            yield
+
+    return allow()

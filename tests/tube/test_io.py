@@ -50,7 +50,7 @@ def test_file_is_plain_npz_without_pickle(tmp_path):
     with np.load(path, allow_pickle=False) as npz:
         assert sorted(npz.files) == ["center", "metadata_json", "metric", "radius", "t"]
         header = json.loads(str(npz["metadata_json"]))
-    assert header["format"] == "tubedagger-tube" and header["format_version"] == 1 and header["env"] == "nav2d"
+    assert header["format"] == "tubedagger-tube" and header["format_version"] == 2 and header["env"] == "nav2d"
 
 
 def test_existing_file_is_refused_and_kept(tmp_path):
@@ -121,8 +121,8 @@ def test_wrong_format_and_version(tmp_path):
     tube = sample_tube()
     with pytest.raises(TubeFileError, match="has format 'other'; expected 'tubedagger-tube'"):
         load_tube(write_npz(tmp_path / "a.npz", **tube_arrays(tube, format="other")))
-    with pytest.raises(TubeFileError, match="format_version 2; this version reads 1"):
-        load_tube(write_npz(tmp_path / "b.npz", **tube_arrays(tube, format_version=2)))
+    with pytest.raises(TubeFileError, match="format_version 3; this version reads 1, 2"):
+        load_tube(write_npz(tmp_path / "b.npz", **tube_arrays(tube, format_version=3)))
     arrays = tube_arrays(tube)
     del arrays["metadata_json"]
     with pytest.raises(TubeFileError, match="no metadata_json"):
@@ -185,3 +185,20 @@ def test_extras_round_trip_and_bad_extras(tmp_path):
     with pytest.raises(ValueError, match="leading axis"):
         save_tube(tube, tmp_path / "y.npz", {}, extras={"farthest": np.ones((4, 2))})
     assert not (tmp_path / "y.npz").exists()
+
+
+def test_format_1_tubes_from_compute_tube_read_as_per_step_sphere(tmp_path):
+    """Every format-1 tube that compute_tube wrote sampled the sphere and bounded each step alone."""
+    tube = sample_tube()
+    computed = write_npz(tmp_path / "old.npz", **tube_arrays(tube, bound="order", gamma=0.2, samples=512))
+    _, metadata = load_tube(computed)
+    assert (metadata["statement"], metadata["initial_set"], metadata["legacy_format"]) == ("per-step", "sphere", 1)
+    # A format-1 file that no GoTube run wrote gets no statement: nothing is guessed.
+    _, metadata = load_tube(write_npz(tmp_path / "hand.npz", **tube_arrays(tube, env="nav2d")))
+    assert "statement" not in metadata and "initial_set" not in metadata
+
+
+def test_format_2_keeps_the_statement_it_was_given(tmp_path):
+    path = save_tube(sample_tube(), tmp_path / "new.npz", {"statement": "joint", "initial_set": "reset", "bound": "order"})
+    _, metadata = load_tube(path)
+    assert (metadata["statement"], metadata["initial_set"]) == ("joint", "reset") and "legacy_format" not in metadata

@@ -1,21 +1,16 @@
 """Built-in closed-loop systems: dynamics, shapes and derivatives."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from tubedagger.experts import load_shipped_expert, shipped_expert_path
-from tubedagger.tube.systems import (
-    ClosedLoop,
-    checkpoint_hash,
-    env_closed_loop,
-    expert_closed_loop,
-    linear_closed_loop,
-    nn_pendulum,
-    van_der_pol,
-)
+from tubedagger.envs.state import physical_state
+from tubedagger.experts import load_shipped_expert
+from tubedagger.tube.systems import ClosedLoop, env_closed_loop, linear_closed_loop, nn_pendulum, van_der_pol
 
 
 def test_van_der_pol_matches_scipy():
@@ -28,13 +23,15 @@ def test_van_der_pol_matches_scipy():
 
 
 def test_ode_jacobian_matches_finite_differences():
+    """The variational equations give dx(t)/dx0 at every step, and the same trajectory as the plain solve."""
     system = van_der_pol(duration=1.0, dt=0.05)
     x0 = jnp.asarray(system.center0)
-    jac = jax.jacfwd(system.trajectory)(x0)[-1]  # (m, n) at the last step
+    ys, jac = jax.jit(system.trajectory_and_jacobian)(x0)  # (T, m), (T, m, n)
+    np.testing.assert_allclose(np.asarray(ys), np.asarray(system.trajectory(x0)), atol=1e-5)
     eps = 1e-3
-    columns = [(system.trajectory(x0 + eps * e)[-1] - system.trajectory(x0 - eps * e)[-1]) / (2 * eps)
-               for e in jnp.eye(2)]
-    np.testing.assert_allclose(np.asarray(jac), np.stack(columns, axis=1), rtol=2e-2, atol=1e-3)
+    columns = [(system.trajectory(x0 + eps * e) - system.trajectory(x0 - eps * e)) / (2 * eps) for e in jnp.eye(2)]
+    np.testing.assert_allclose(np.asarray(jac), np.stack(columns, axis=-1), rtol=2e-2, atol=1e-3)
+    assert system.flow and system.initial_sets == ("sphere", "ball")
 
 
 def test_nn_pendulum_controller_stabilises_upright():
@@ -63,11 +60,18 @@ def test_env_system_outputs_observations_and_actions(nav2d):
     np.testing.assert_allclose(ys[3, 4:], expert.policy()(obs, jax.random.PRNGKey(0)), atol=1e-5)
 
 
-def test_expert_system_records_the_checkpoint_hash():
-    path = shipped_expert_path("inverted_pendulum")
-    system = expert_closed_loop(load_shipped_expert("inverted_pendulum"), horizon=5, checkpoint=path)
-    assert system.env == "inverted_pendulum" and system.horizon == 5 and system.state_dim == 4
-    assert system.metadata["expert_hash"] == checkpoint_hash(path) and len(checkpoint_hash(path)) == 64
+def test_env_system_draws_resets_from_the_env(nav2d):
+    """The reset sampler is the env's own reset, as physical states: nav2d's nominal state +- 0.05 uniform."""
+    system = env_closed_loop(nav2d, lambda obs, key: jnp.zeros(2), horizon=3, env_name="nav2d")
+    assert system.initial_sets == ("sphere", "ball", "reset") and not system.flow
+    key = jax.random.PRNGKey(5)
+    x0 = np.asarray(jax.jit(system.sample_reset, static_argnums=1)(key, 4000))
+    expected = np.asarray(physical_state(nav2d, nav2d.reset(jax.random.split(key, 4000)[7])))
+    np.testing.assert_allclose(x0[7], expected, atol=1e-6)
+    offsets = x0 - system.center0
+    assert np.abs(offsets).max() <= 0.05 + 1e-6 and np.abs(offsets).max() > 0.049
+    # Uniform on [-0.05, 0.05] per entry: variance 0.05^2 / 3, within 5 standard errors.
+    np.testing.assert_allclose(offsets.var(axis=0), 0.05**2 / 3, rtol=5 * math.sqrt(0.8 / 4000))
 
 
 def test_bad_systems_are_rejected():

@@ -1,17 +1,30 @@
 """Reach-tubes: construction, the Tube type and its queries, files, exact containment.
 
-See `tube.gotube` for the GoTube construction, `tube.systems` for the closed
-loops it runs on (envs + experts, ODEs), `tube.tube` for the data type,
+See `tube.gotube` for the GoTube construction (initial sets, joint and
+per-step statements, order and Lipschitz bounds), `tube.systems` for the
+closed loops it runs on (an env + a policy, ODEs), `tube.tube` for the data type,
 `tube.io` for files, `tube.containment` for the exact ellipsoid-in-ellipsoid
 and ellipsoid-meets-box tests and `tube.plot` for figures.
+
+This package imports nothing of the loop, the experts or the experiments:
+turning an expert checkpoint into a tube is `tubedagger.experiments.expert_tube`.
 """
 
 from tubedagger.tube.containment import CertifyReport, boxes_intersect, certify, ellipsoid_contained
-from tubedagger.tube.gotube import CoverageWarning, GoTubeConfig, TubeReport, compute_tube, tube_metadata
+from tubedagger.tube.gotube import (
+    BOUNDS,
+    STATEMENTS,
+    CoverageWarning,
+    GoTubeConfig,
+    TubeReport,
+    compute_tube,
+    initial_states,
+    tube_metadata,
+)
 from tubedagger.tube.systems import (
+    INITIAL_SETS,
     ClosedLoop,
     env_closed_loop,
-    expert_closed_loop,
     linear_closed_loop,
     nn_pendulum,
     ode_closed_loop,
@@ -31,7 +44,10 @@ from tubedagger.tube.tube import (
 )
 
 __all__ = [
+    "BOUNDS",
     "HORIZON_RULES",
+    "INITIAL_SETS",
+    "STATEMENTS",
     "CertifyReport",
     "ClosedLoop",
     "CoverageWarning",
@@ -39,7 +55,7 @@ __all__ = [
     "TubeReport",
     "compute_tube",
     "env_closed_loop",
-    "expert_closed_loop",
+    "initial_states",
     "linear_closed_loop",
     "nn_pendulum",
     "ode_closed_loop",

@@ -1,51 +1,80 @@
 """GoTube-style stochastic reach-tube construction (Gruenbacher et al. 2022).
 
-Given a `ClosedLoop` x0 (n,) -> y (T, m), the ball B(c0, r0) of initial
-states, and (gamma, mu):
+Given a `ClosedLoop` x0 (n,) -> y (T, m), an initial set and (gamma, mu):
 
-1. Sample the sphere |x0 - c0| = r0 uniformly (normalised Gaussian vectors).
-2. Roll out fixed-size batches (vmapped). Per step t the centre c_t is the
-   nominal trajectory from c0 (or a probe batch's mean), the metric A_t is
-   fixed from a probe batch (see `metrics`), and the radius is
-   r_t = mu * mbar_t, mbar_t = the largest |A_t (y_t - c_t)| over the samples
-   of the counted batches, which are fresh (independent of A_t).
-3. Add batches until the coverage bound reaches 1 - gamma at every step, or
-   until `max_samples` (then a warning states the coverage reached).
+1. Draw initial states from the initial set (`GoTubeConfig.initial_set`):
+   "sphere" |x0 - c0| = r0 uniformly (normalised Gaussian vectors, GoTube's
+   set), "ball" |x0 - c0| <= r0 uniformly in its volume, or "reset": i.i.d.
+   draws from the system's own reset distribution (an env's `reset`, the
+   start states the interactive loop meets).
+2. A probe batch (c0 itself in row 0) fixes, per step t, the centre c_t
+   (the nominal trajectory from c0, or the probe's mean), the metric A_t
+   (see `METRICS`) and a scale s_t (the probe's largest |A_t (y_t - c_t)|,
+   which is 1 for the PCA metric by construction). Then fixed-size batches
+   of fresh draws are rolled out (vmapped) and counted; they are
+   independent of c_t, A_t and s_t, which the order-statistics argument
+   needs.
+3. Batches are added until the bound reaches its target, or until
+   `max_samples` (then a CoverageWarning states the bound reached).
 
-Bounds (`GoTubeConfig.bound`), both per time step:
+Statements (`GoTubeConfig.statement`):
 
-* "lipschitz" (GoTube's): around each sample x a stochastic Lipschitz cap of
-  radius r_x on the sphere, inside which |A_t(y_t - c_t)| <= mu * mbar_t:
-  r_x = 2 (mu mbar - d) / (lam + sqrt(lam^2 + 4 dlam (mu mbar - d))), the
-  numerically stable form of the root of dlam r^2 + lam r = mu mbar - d
-  (the textbook form cancels to 0/0 for linear systems, dlam = 0, and never
-  terminates; this one gives r = (mu mbar - d) / lam there). lam is the
-  local stretching sigma_max(A_t dy_t/dx0), exact from forward-mode
-  Jacobians through the closed loop; dlam the largest difference quotient
-  |lam_i - lam_j| / |x_i - x_j| over disjoint random sample pairs (GoTube
-  fits an extreme-value quantile to the same quotients). A cap covers the
+* "joint" (default): a fresh trajectory lies inside every slice at once.
+  Each counted sample i gets one score S_i = max_t d_t(x_i) / s_t, its
+  largest distance over the whole trajectory, each step's distance
+  normalised by the probe's scale (conformal prediction over time series
+  does the same). With S* = max_i S_i over N samples, the radii are r_t =
+  mu * S* * s_t, so {S <= S*} is exactly "inside every slice".
+* "per-step": a fresh trajectory's y_t lies in slice t, for each t on its
+  own: r_t = mu * max_i d_t(x_i). For all steps at once only the union bound
+  1 - T gamma follows, vacuous at long horizons.
+
+Bounds (`GoTubeConfig.bound`):
+
+* "order" (default; distribution-free): the N counted scores are i.i.d.
+  draws from the initial set pushed through the closed loop, so the
+  probability that a fresh score exceeds their maximum is > gamma with
+  probability at most (1 - gamma)^N (the N draws all fall below the
+  (1 - gamma)-quantile). The tube then holds a fresh trajectory from the
+  same initial set (at every step, or at step t) with probability
+  >= 1 - gamma, at confidence 1 - (1 - gamma)^N; N is the smallest whole
+  number of batches with (1 - gamma)^N <= delta. It needs no derivatives
+  and holds for any initial set, any system (terminations, contact).
+* "lipschitz" (GoTube's; HEURISTIC, see below): around each sample x a
+  stochastic Lipschitz cap of radius r_x on the sphere, inside which
+  |A_t(y_t - c_t)| <= mu * mbar_t: r_x = 2 (mu mbar - d) / (lam + sqrt(lam^2
+  + 4 dlam (mu mbar - d))), the numerically stable form of the root of
+  dlam r^2 + lam r = mu mbar - d (the textbook form cancels to 0/0 for
+  linear systems, dlam = 0, and never terminates). lam is the local
+  stretching sigma_max(A_t dy_t/dx0) (exact, from forward-mode or
+  variational Jacobians), dlam the largest difference quotient |lam_i -
+  lam_j| / |x_i - x_j| over disjoint random sample pairs. A cap covers the
   fraction I_{sin^2 theta}((n-1)/2, 1/2) / 2 of the sphere (theta its
   angular radius, the regularised incomplete beta function), and the
-  coverage bound is sqrt(1 - gamma) * (1 - prod_x (1 - cap_x)) as in GoTube.
-* "order": distribution-free. mbar_t is the largest of N i.i.d. samples, so
-  P(a fresh sample's distance exceeds mbar_t) > gamma has probability at
-  most (1 - gamma)^N; the bound reached is 1 - (1 - gamma)^N, the confidence
-  that slice t holds a fresh trajectory's y_t with probability >= 1 - gamma.
-  It needs no derivatives (for systems that are not differentiable).
+  coverage bound is sqrt(1 - gamma) * (1 - prod_x (1 - cap_x)) as in GoTube;
+  for the joint statement each sample's cap is the smallest over its steps.
+  It is offered only where its assumptions can hold: sphere starts of a
+  flow (an ODE, `ClosedLoop.flow`), whose images of the sphere bound the
+  images of the ball. It is a heuristic even there: dlam is the largest
+  observed quotient, a lower estimate of the true Lipschitz constant of
+  lam with no stated confidence (GoTube fits an extreme-value quantile with
+  a KS margin instead), so the coverage it reports carries no probability
+  statement. Its samples are i.i.d. on the sphere all the same, so the
+  order argument gives its per-step tube the confidence 1 - (1 - gamma)^N
+  for sphere starts (`TubeReport.order_confidence`).
 
-Both statements hold for each step on its own. For the whole tube (every
-step at once) only the union bound follows, 1 - T * gamma, which is vacuous
-for long horizons; tests and `bench/bench_tube.py` measure the fraction of
-fresh trajectories that stay inside at every step instead.
-
-All jitted functions have fixed shapes (batch, horizon), so they compile once per tube, whatever the horizon or the number of batches
-(`TubeReport.compilations` counts the traces).
+All jitted functions have fixed shapes (batch, horizon), so they compile
+once per tube, whatever the horizon or the number of batches
+(`TubeReport.compilations` counts the traces); the metric, the caps and the
+bounds are computed on the host in float64 (numpy/scipy), which costs less
+than compiling them.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import time
 import warnings
 from typing import Callable
@@ -53,65 +82,83 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import betainc
+import scipy.special
 
-from tubedagger.tube.systems import ClosedLoop
+from tubedagger.tube.systems import INITIAL_SETS, ClosedLoop
 from tubedagger.tube.tube import Tube
 
 METRICS = ("pca", "ball", "sensitivity")
 CENTERS = ("nominal", "mean")
-BOUNDS = ("lipschitz", "order")
+BOUNDS = ("order", "lipschitz")
+STATEMENTS = ("joint", "per-step")
 
 
 class CoverageWarning(UserWarning):
-    """The sample budget ran out before the coverage bound reached 1 - gamma."""
+    """The sample budget ran out before the bound reached its target."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class GoTubeConfig:
-    """Settings of a tube computation (defaults: the paper's gamma 0.2, mu 1.1, r0 0.1, batch 512)."""
+    """Settings of a tube computation (the paper's gamma 0.2, mu 1.1, r0 0.1, batch 512).
+
+    Defaults give a whole-trajectory ("joint") tube under the
+    distribution-free order bound, from the system's reset distribution
+    where it has one (env closed loops) and from the sphere otherwise (ODEs).
+    """
 
     gamma: float = 0.2
-    """Allowed probability of a fresh sample outside a slice, in (0, 1)."""
+    """Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step), in (0, 1)."""
     mu: float = 1.1
-    """Tightness factor > 1: r_t = mu * largest sample distance."""
+    """Tightness factor > 1: radius = mu * the largest sample distance."""
     radius: float = 0.1
-    """r0, the radius of the ball of initial states."""
+    """r0, the radius of the sphere/ball of initial states (unused for initial_set "reset")."""
+    initial_set: str | None = None
+    """Where initial states are drawn: "sphere" (|x0 - c0| = r0, GoTube's), "ball"
+    (uniform in |x0 - c0| <= r0) or "reset" (the env's reset distribution);
+    None: "reset" for systems that have one (envs), "sphere" otherwise (ODEs)."""
+    statement: str = "joint"
+    """"joint" (a fresh trajectory inside every slice at once) or "per-step" (each slice on its own)."""
+    bound: str = "order"
+    """"order" (distribution-free order statistics) or "lipschitz" (GoTube's caps,
+    heuristic, only for sphere starts of ODE systems)."""
+    delta: float = 1e-3
+    """Bound "order": stop once the confidence 1 - (1 - gamma)^N >= 1 - delta, in (0, 1)."""
     batch_size: int = 512
     """Samples per batch (the fixed vmapped shape)."""
     max_samples: int = 16384
-    """Give up (with a CoverageWarning) after this many samples."""
+    """Give up (with a CoverageWarning) after this many counted samples."""
     metric: str = "pca"
     """"pca" (principal axes of the probe batch, scaled to hold it), "ball"
-    (identity), or "sensitivity" (the centre's linearised image of the ball)."""
+    (identity), or "sensitivity" (the centre's linearised image of the r0-ball)."""
     center: str = "nominal"
     """"nominal" (the trajectory from c0) or "mean" (the probe batch's mean)."""
-    bound: str = "lipschitz"
-    """"lipschitz" (GoTube's caps, needs derivatives) or "order" (distribution-free)."""
-    delta: float = 1e-3
-    """For bound "order": stop once (1 - gamma)^N <= delta."""
     metric_floor: float = 2e-3
     """Smallest axis of a PCA or sensitivity ellipsoid, relative to its largest.
     Degenerate directions (constant observation dims, more outputs than
     initial dims) get this width instead of zero, so metrics stay positive
     definite with condition number <= 1 / metric_floor^2 = 2.5e5."""
     jacobian_chunk: int = 64
-    """Samples per vmapped Jacobian evaluation (bounds the memory of
-    chunk * T * m * n floats)."""
+    """Bound "lipschitz": samples per vmapped Jacobian evaluation (bounds the
+    memory of chunk * T * m * n floats)."""
 
     def __post_init__(self):
         checks = [
-            ("gamma", 0.0 < self.gamma < 1.0, "in (0, 1)"),
-            ("mu", self.mu > 1.0, "> 1"),
-            ("radius", self.radius > 0.0, "> 0"),
-            ("batch_size", self.batch_size >= 2 and self.batch_size % 2 == 0, "an even integer >= 2"),
-            ("max_samples", self.max_samples >= self.batch_size, f">= batch_size ({self.batch_size})"),
+            ("gamma", _number(self.gamma) and 0.0 < self.gamma < 1.0, "a number in (0, 1)"),
+            ("mu", _number(self.mu) and self.mu > 1.0, "a number > 1"),
+            ("radius", _number(self.radius) and 0.0 < self.radius < math.inf, "a finite number > 0"),
+            ("initial_set", self.initial_set is None or self.initial_set in INITIAL_SETS,
+             f"None or one of {INITIAL_SETS}"),
+            ("statement", self.statement in STATEMENTS, f"one of {STATEMENTS}"),
+            ("bound", self.bound in BOUNDS, f"one of {BOUNDS}"),
+            ("delta", _number(self.delta) and 0.0 < self.delta < 1.0, "a number in (0, 1)"),
+            ("batch_size", _integer(self.batch_size) and self.batch_size >= 2 and self.batch_size % 2 == 0,
+             "an even integer >= 2"),
+            ("max_samples", _integer(self.max_samples) and self.max_samples >= self.batch_size,
+             f"an integer >= batch_size ({self.batch_size})"),
             ("metric", self.metric in METRICS, f"one of {METRICS}"),
             ("center", self.center in CENTERS, f"one of {CENTERS}"),
-            ("bound", self.bound in BOUNDS, f"one of {BOUNDS}"),
-            ("delta", 0.0 < self.delta < 1.0, "in (0, 1)"),
-            ("metric_floor", 0.0 < self.metric_floor <= 1.0, "in (0, 1]"),
-            ("jacobian_chunk", self.jacobian_chunk >= 1, ">= 1"),
+            ("metric_floor", _number(self.metric_floor) and 0.0 < self.metric_floor <= 1.0, "a number in (0, 1]"),
+            ("jacobian_chunk", _integer(self.jacobian_chunk) and self.jacobian_chunk >= 1, "an integer >= 1"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -119,21 +166,74 @@ class GoTubeConfig:
 
     @property
     def capacity(self) -> int:
-        """max_samples rounded up to whole batches: the most samples a computation uses."""
+        """max_samples rounded up to whole batches: the most counted samples a computation uses."""
         return -(-self.max_samples // self.batch_size) * self.batch_size
+
+    @property
+    def target(self) -> float:
+        """What the bound must reach: 1 - gamma (Lipschitz coverage) or 1 - delta (order confidence)."""
+        return 1.0 - self.gamma if self.bound == "lipschitz" else 1.0 - self.delta
+
+    @property
+    def order_samples(self) -> int:
+        """The fewest samples N with (1 - gamma)^N <= delta: what the order bound needs."""
+        return math.ceil(math.log(self.delta) / math.log1p(-self.gamma))
+
+    def initial_set_for(self, system: ClosedLoop) -> str:
+        """The initial-set kind used for `system`; ValueError when it cannot start from it,
+        or when the bound's assumptions do not hold for it."""
+        kind = self.initial_set or system.default_initial_set
+        if kind not in system.initial_sets:
+            raise ValueError(f"initial_set = {kind!r}: system {system.name!r} has no reset distribution; "
+                             f"allowed for it: {', '.join(system.initial_sets)}")
+        if self.bound == "lipschitz":
+            if not system.flow:
+                raise ValueError(
+                    f"bound = 'lipschitz' needs a flow (an ODE system): system {system.name!r} is a discrete "
+                    "closed loop (episodes terminate and hold, contact), so the images of the sphere need not "
+                    "bound the images of the ball; use bound = 'order'")
+            if kind != "sphere":
+                raise ValueError(f"bound = 'lipschitz' covers the sphere of initial states with caps; "
+                                 f"initial_set = {kind!r} is not a sphere; use initial_set = 'sphere' or "
+                                 "bound = 'order'")
+        return kind
+
+
+def _number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _integer(value) -> bool:
+    # A float (64.0) or a bool is refused: a batch of 64.0 samples is a typo, not a size.
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TubeReport:
-    """What a tube computation did; `metadata()` is stored in the tube file."""
+    """What a tube computation did; `tube_metadata` stores it in the tube file."""
 
     samples: int
     """Samples the bounds count (whole batches); the probe batch that fixed the metric comes on top."""
     batches: int
     coverage: np.ndarray
-    """(T,) the bound reached per step (see the module docstring)."""
+    """(T,) the bound reached per step: the order confidence 1 - (1 - gamma)^N, or
+    GoTube's Lipschitz coverage (one value for every step under the joint statement)."""
     converged: bool
-    """True when coverage >= 1 - gamma at every step."""
+    """True when the bound reached `GoTubeConfig.target` at every step."""
+    target: float
+    """The value the bound had to reach."""
+    statement: str
+    """"joint" or "per-step"."""
+    initial_set: str
+    """The initial-set kind the samples were drawn from."""
+    bound: str
+    order_confidence: float
+    """1 - (1 - gamma)^N: the confidence of the order-statistics claim the tube supports
+    (for a Lipschitz tube: of its per-step claim from the sphere)."""
+    joint_quantile: float | None
+    """Joint statement: S*, the largest normalised score (radius_t = mu * S* * scale_t)."""
+    scale: np.ndarray
+    """(T,) the probe's per-step scale s_t that normalises the joint scores."""
     farthest: np.ndarray
     """(T, m) the sample output farthest from the centre (in the metric) per step."""
     compilations: int
@@ -144,6 +244,26 @@ class TubeReport:
     def min_coverage(self) -> float:
         return float(np.min(self.coverage))
 
+    gamma: float
+    """The allowed miss probability of the statement."""
+
+    @property
+    def probability(self) -> float:
+        """1 - gamma, the probability the tube's statement is about."""
+        return 1.0 - self.gamma
+
+    def claim(self) -> str:
+        """One sentence: what this tube can honestly claim."""
+        where = {"sphere": "the sphere |x0 - c0| = r0", "ball": "the ball |x0 - c0| <= r0",
+                 "reset": "the reset distribution"}[self.initial_set]
+        inside = "inside every slice" if self.statement == "joint" else "inside slice t (each step on its own)"
+        if self.bound == "order":
+            return (f"P(a fresh trajectory from {where} lies {inside}) >= {self.probability:.4g} at confidence "
+                    f"{self.order_confidence:.6g} (order statistics over {self.samples} samples)")
+        return (f"heuristic: GoTube's Lipschitz coverage {self.min_coverage:.4g} (target {self.target:.4g}) "
+                f"for trajectories from {where} {inside}, with no stated confidence; order statistics give "
+                f"the per-step claim P >= {self.probability:.4g} at confidence {self.order_confidence:.6g}")
+
 
 def sample_sphere(key: jax.Array, num: int, dim: int) -> jax.Array:
     """(num, dim) points uniform on the unit sphere in R^dim (normalised Gaussians)."""
@@ -151,57 +271,86 @@ def sample_sphere(key: jax.Array, num: int, dim: int) -> jax.Array:
     return g / jnp.linalg.norm(g, axis=-1, keepdims=True)
 
 
-def _axes_metric(axes: jax.Array, widths: jax.Array, floor: float) -> jax.Array:
-    """A = V diag(1 / w) V^T for orthonormal columns V (m, m) and widths (m,), floored."""
-    largest = jnp.max(widths)
-    widths = jnp.maximum(widths, jnp.maximum(floor * largest, 1e-12))
-    return (axes / widths) @ axes.T
+def sample_ball(key: jax.Array, num: int, dim: int) -> jax.Array:
+    """(num, dim) points uniform in the unit ball of R^dim: sphere points at radius U^(1/dim)."""
+    direction_key, radius_key = jax.random.split(key)
+    radius = jax.random.uniform(radius_key, (num, 1)) ** (1.0 / dim)
+    return radius * sample_sphere(direction_key, num, dim)
 
 
-def pca_metric(offsets: jax.Array, floor: float) -> jax.Array:
-    """Offsets y - c (B, m) -> A (m, m): the paper's PCA ellipsoid.
+def initial_states(system: ClosedLoop, kind: str, radius: float, key: jax.Array, num: int) -> jax.Array:
+    """(num, n) i.i.d. initial states of `system` from the initial set `kind` (jittable, static num)."""
+    c0 = jnp.asarray(system.center0)
+    if kind == "sphere":
+        return c0 + radius * sample_sphere(key, num, system.state_dim)
+    if kind == "ball":
+        return c0 + radius * sample_ball(key, num, system.state_dim)
+    if kind == "reset" and system.sample_reset is not None:
+        return system.sample_reset(key, num)
+    raise ValueError(f"initial set {kind!r}; allowed for system {system.name!r}: {', '.join(system.initial_sets)}")
+
+
+def _axes_metric(axes: np.ndarray, widths: np.ndarray, floor: float) -> np.ndarray:
+    """A = V diag(1 / w) V^T for orthonormal columns V (..., m, m) and widths (..., m), floored."""
+    largest = np.max(widths, axis=-1, keepdims=True)
+    widths = np.maximum(widths, np.maximum(floor * largest, 1e-12))
+    return np.einsum("...ij,...kj->...ik", axes / widths[..., None, :], axes)
+
+
+def pca_metric(offsets, floor: float) -> np.ndarray:
+    """Offsets y - c (B, m) or per step (T, B, m) -> A (m, m) or (T, m, m): the paper's PCA ellipsoid.
 
     Rotate to the principal axes of the offsets, scale each axis by the
     largest |projection| (floored), then scale so that every offset lies in
-    the unit ball.
+    the unit ball. float64.
     """
-    _, axes = jnp.linalg.eigh(offsets.T @ offsets)
-    widths = jnp.max(jnp.abs(offsets @ axes), axis=0)
+    offsets = np.asarray(offsets, np.float64)
+    _, axes = np.linalg.eigh(np.einsum("...bi,...bj->...ij", offsets, offsets))
+    widths = np.max(np.abs(offsets @ axes), axis=-2)
     metric = _axes_metric(axes, widths, floor)
-    spread = jnp.max(jnp.linalg.norm(offsets @ metric, axis=-1))
-    return metric / jnp.where(spread > 0, spread, 1.0)
+    spread = np.max(np.linalg.norm(offsets @ metric, axis=-1), axis=-1)
+    return metric / np.where(spread > 0, spread, 1.0)[..., None, None]
 
 
-def sensitivity_metric(jacobian: jax.Array, radius: float, floor: float) -> jax.Array:
-    """The centre's sensitivity dy_t/dx0 (m, n) -> A (m, m) of its image of the r0-ball.
+def sensitivity_metric(jacobian, radius: float, floor: float) -> np.ndarray:
+    """The centre's sensitivity dy_t/dx0 (..., m, n) -> A (..., m, m) of its image of the r0-ball.
 
     Through the SVD J = U S V^T (full U, stable at long horizons, where
     inverting J J^T loses definiteness): axes U, widths r0 * S (zero past
     rank n, then floored).
     """
-    m, n = jacobian.shape
-    u, s, _ = jnp.linalg.svd(jacobian, full_matrices=True)
-    widths = jnp.zeros(m).at[: min(m, n)].set(radius * s[: min(m, n)])
+    jacobian = np.asarray(jacobian, np.float64)
+    m, n = jacobian.shape[-2:]
+    u, s, _ = np.linalg.svd(jacobian, full_matrices=True)
+    widths = np.zeros(jacobian.shape[:-2] + (m,))
+    widths[..., : min(m, n)] = radius * s[..., : min(m, n)]
     return _axes_metric(u, widths, floor)
 
 
-def cap_radius(slack: jax.Array, lam: jax.Array, dlam: jax.Array, limit: float) -> jax.Array:
+def cap_radius(slack, lam, dlam, limit: float) -> np.ndarray:
     """Stochastic Lipschitz cap radius, stable form, clipped to [0, limit].
 
     slack = mu * mbar - d >= 0, lam the local stretching, dlam its Lipschitz
-    bound; the root r of dlam r^2 + lam r = slack.
+    estimate; the root r of dlam r^2 + lam r = slack. float64.
     """
-    slack = jnp.maximum(slack, 0.0)
-    denominator = lam + jnp.sqrt(lam * lam + 4.0 * dlam * slack)
-    radius = jnp.where(denominator > 0, 2.0 * slack / jnp.where(denominator > 0, denominator, 1.0), limit)
-    return jnp.clip(radius, 0.0, limit)
+    slack = np.maximum(np.asarray(slack, np.float64), 0.0)
+    lam, dlam = np.asarray(lam, np.float64), np.asarray(dlam, np.float64)
+    denominator = lam + np.sqrt(lam * lam + 4.0 * dlam * slack)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        radius = np.where(denominator > 0, 2.0 * slack / np.where(denominator > 0, denominator, 1.0), limit)
+    return np.clip(radius, 0.0, limit)
 
 
-def cap_fraction(radius: jax.Array, sphere_radius: float, dim: int) -> jax.Array:
+def cap_fraction(radius, sphere_radius: float, dim: int) -> np.ndarray:
     """Fraction of the sphere (radius R in R^dim) within Euclidean distance `radius` of a point on it."""
-    angle = 2.0 * jnp.arcsin(jnp.clip(radius / (2.0 * sphere_radius), 0.0, 1.0))
-    small = 0.5 * betainc(0.5 * (dim - 1), 0.5, jnp.sin(angle) ** 2)
-    return jnp.where(angle > 0.5 * jnp.pi, 1.0 - small, small)
+    angle = 2.0 * np.arcsin(np.clip(np.asarray(radius, np.float64) / (2.0 * sphere_radius), 0.0, 1.0))
+    small = 0.5 * scipy.special.betainc(0.5 * (dim - 1), 0.5, np.sin(angle) ** 2)
+    return np.where(angle > 0.5 * np.pi, 1.0 - small, small)
+
+
+def _distances(center: jax.Array, metric: jax.Array, ys: jax.Array) -> jax.Array:
+    """|A_t (y_t - c_t)| per step: center (T, m), metric (T, m, m), ys (T, m) -> (T,)."""
+    return jnp.linalg.norm(jnp.einsum("tij,tj->ti", metric, ys - center), axis=-1)
 
 
 def _stretching(metric: jax.Array, jacobian: jax.Array) -> jax.Array:
@@ -225,41 +374,33 @@ class _Compiled:
         return jax.jit(traced)
 
 
-def _distances(center: jax.Array, metric: jax.Array, ys: jax.Array) -> jax.Array:
-    """|A_t (y_t - c_t)| per step: center (T, m), metric (T, m, m), ys (T, m) -> (T,)."""
-    return jnp.linalg.norm(jnp.einsum("tij,tj->ti", metric, ys - center), axis=-1)
+def _chunk(config: GoTubeConfig) -> int:
+    """The largest divisor of batch_size <= jacobian_chunk: lax.map then traces one chunk, no remainder."""
+    chunk = min(config.jacobian_chunk, config.batch_size)
+    while config.batch_size % chunk:
+        chunk -= 1
+    return chunk
 
 
-def _make_shape(system: ClosedLoop, config: GoTubeConfig) -> Callable:
-    """Probe outputs ys (B, T, m), row 0 from c0 -> (center (T, m), metric (T, m, m))."""
+def _make_sample(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Callable:
+    """(key, index, probe) -> x0 (B, n): batch `index` of i.i.d. initial states, drawn with fold_in(key, index);
+    `probe` puts c0 itself in row 0.
 
-    def shape(ys):
-        center = ys[0] if config.center == "nominal" else jnp.mean(ys[1:], axis=0)
-        horizon, m = center.shape
-        if config.metric == "ball":
-            metric = jnp.broadcast_to(jnp.eye(m, dtype=jnp.float32), (horizon, m, m))
-        elif config.metric == "pca":
-            metric = jax.vmap(pca_metric, in_axes=(1, None))(ys[1:] - center[None], config.metric_floor)
-        else:
-            jacobian = jax.jacfwd(system.trajectory)(jnp.asarray(system.center0))  # (T, m, n) at c0
-            metric = jax.vmap(sensitivity_metric, in_axes=(0, None, None))(jacobian, config.radius,
-                                                                             config.metric_floor)
-        return center, metric
+    Compiled on its own: inside the rollout program the random bits cost XLA
+    more compile time (~0.9 s on Van der Pol) than this separate program (~0.3 s).
+    """
+    c0 = jnp.asarray(system.center0)
 
-    return shape
+    def sample(key, index, probe):
+        x0 = initial_states(system, kind, config.radius, jax.random.fold_in(key, index), config.batch_size)
+        return x0.at[0].set(jnp.where(probe, c0, x0[0]))
+
+    return sample
 
 
 def _make_evaluate(system: ClosedLoop, config: GoTubeConfig) -> Callable:
-    """(center, metric, key, index, probe) -> distances (B, T), stretching (B, T), outputs (B, T, m),
-    the batch's largest distance (T,) and largest pair quotient |lam_2k - lam_2k+1| / |x_2k - x_2k+1| (T,).
-
-    Batch `index` starts from B uniform samples on the sphere |x0 - c0| = r0
-    drawn with fold_in(key, index); `probe` puts c0 itself in row 0. The
-    sampling is inside the compiled function: as eager operations it would
-    compile a handful of small programs of its own.
-    """
-    chunk = min(config.jacobian_chunk, config.batch_size)
-    c0, r0 = jnp.asarray(system.center0), float(config.radius)
+    """(center, metric, x0 (B, n)) -> distances (B, T), stretching (B, T) or None, outputs (B, T, m),
+    and the batch's largest pair quotient |lam_2k - lam_2k+1| / |x_2k - x_2k+1| (T,) or None."""
     expected = (system.horizon, system.output_dim)
 
     def checked(ys):  # runs once, while tracing
@@ -268,36 +409,56 @@ def _make_evaluate(system: ClosedLoop, config: GoTubeConfig) -> Callable:
                              f"(horizon, output_dim) = {expected}")
         return ys
 
-    def evaluate(center, metric, key, index, probe):
-        x0 = c0 + r0 * sample_sphere(jax.random.fold_in(key, index), config.batch_size, system.state_dim)
-        x0 = x0.at[0].set(jnp.where(probe, c0, x0[0]))
+    def evaluate(center, metric, x0):
         if config.bound == "order":
             ys = checked(jax.vmap(system.trajectory)(x0))
-            dist = jax.vmap(_distances, in_axes=(None, None, 0))(center, metric, ys)
-            lam = jnp.zeros_like(dist)
-        else:
-            def one(x):
-                # has_aux returns the trajectory itself along with its Jacobian (T, m, n).
-                jac, ys = jax.jacfwd(lambda z: (checked(system.trajectory(z)),) * 2, has_aux=True)(x)
-                return _distances(center, metric, ys), _stretching(metric, jac), ys
+            return jax.vmap(_distances, in_axes=(None, None, 0))(center, metric, ys), None, ys, None
 
-            dist, lam, ys = jax.lax.map(one, x0, batch_size=chunk)
+        def one(x):
+            ys, jac = system.trajectory_and_jacobian(x)
+            return _distances(center, metric, checked(ys)), _stretching(metric, jac), ys
+
+        chunk = _chunk(config)
+        # One chunk: a plain vmap (lax.map would wrap it in a scan that costs compile time).
+        run = jax.vmap(one) if chunk == config.batch_size else lambda xs: jax.lax.map(one, xs, batch_size=chunk)
+        dist, lam, ys = run(x0)
         gap = jnp.linalg.norm(x0[0::2] - x0[1::2], axis=-1)
         quotient = jnp.abs(lam[0::2] - lam[1::2]) / jnp.where(gap > 0, gap, jnp.inf)[:, None]
-        return dist, lam, ys, jnp.max(dist, axis=0), jnp.max(quotient, axis=0)
+        return dist, lam, ys, jnp.max(quotient, axis=0)
 
     return evaluate
 
 
-def _make_log_uncovered(system: ClosedLoop, config: GoTubeConfig) -> Callable:
-    """(dist (B, T), lam (B, T), mbar (T,), dlam (T,)) -> sum over the batch of log(1 - cap) (T,)."""
-    r0, n = float(config.radius), system.state_dim
+def _shape(system: ClosedLoop, config: GoTubeConfig, probe_ys: np.ndarray,
+           jacobian_at_c0: Callable[[], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Probe outputs (B, T, m), row 0 from c0 -> (center (T, m), metric (T, m, m)), float32, on the host."""
+    probe_ys = np.asarray(probe_ys, np.float64)
+    center = probe_ys[0] if config.center == "nominal" else probe_ys[1:].mean(axis=0)
+    horizon, m = center.shape
+    if config.metric == "ball":
+        metric = np.broadcast_to(np.eye(m), (horizon, m, m))
+    elif config.metric == "pca":
+        metric = pca_metric(np.swapaxes(probe_ys[1:] - center[None], 0, 1), config.metric_floor)
+    else:
+        metric = sensitivity_metric(jacobian_at_c0(), config.radius, config.metric_floor)
+    # Symmetrise after rounding to float32, so the stored metric is exactly symmetric.
+    metric = metric.astype(np.float32)
+    return center.astype(np.float32), 0.5 * (metric + np.swapaxes(metric, 1, 2))
 
-    def log_uncovered(dist, lam, mbar, dlam):
-        radius = cap_radius(config.mu * mbar - dist, lam, dlam, 2.0 * r0)
-        return jnp.sum(jnp.log1p(-jnp.minimum(cap_fraction(radius, r0, n), 1.0)), axis=0)
 
-    return log_uncovered
+def _host_distances(center: np.ndarray, metric: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """|A_t (y_t - c_t)| for ys (B, T, m) -> (B, T), float64 on the host."""
+    offsets = np.swapaxes(np.asarray(ys, np.float64) - center, 0, 1)  # (T, B, m)
+    return np.linalg.norm(offsets @ np.swapaxes(metric.astype(np.float64), 1, 2), axis=-1).T
+
+
+def _log_uncovered(dist: np.ndarray, lam: np.ndarray, mbar: np.ndarray, dlam: np.ndarray, *,
+                   config: GoTubeConfig, dim: int) -> np.ndarray:
+    """Sum over samples of log(1 - cap): dist, lam (N, T) -> (T,) per step, or (1,) for the joint statement."""
+    radius = cap_radius(config.mu * mbar - dist, lam, dlam, 2.0 * config.radius)
+    if config.statement == "joint":
+        radius = radius.min(axis=1, keepdims=True)  # the cap where every step holds
+    return np.sum(np.log1p(-np.minimum(cap_fraction(radius, config.radius, dim), 1.0)), axis=0)
 
 
 def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key: jax.Array,
@@ -307,79 +468,103 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     `progress_fn(samples, {"coverage": min over steps, "worst_step": t,
     "batches": k})` is called on the host after every batch. Emits a
     CoverageWarning (and returns the tube, report.converged False) when
-    max_samples runs out first.
+    max_samples runs out first. Raises ValueError when the initial set or
+    the bound does not fit the system (see `GoTubeConfig.initial_set_for`).
 
-    The centre and metric come from a probe batch (index 0, c0 in row 0);
-    the radius and the coverage bound from fresh batches k = 1, 2, ...
-    (`c0 + r0 * sample_sphere(fold_in(key, k), B, n)`), so the samples the
-    bounds count are independent of the metric they are measured in (a
-    metric fitted to the very samples that set the radius would make the
-    order-statistics argument fail).
-
-    GoTube recomputes every cap after each batch (the largest distance and
-    the stretching bound move). Here each batch's caps are summed by one
-    fixed-shape function, so a round costs one pass over the batches so far
-    and memory grows with the samples used, not with max_samples.
+    The centre, metric and scale come from a probe batch (index 0, c0 in
+    row 0); the radius and the bound from fresh batches k = 1, 2, ...
+    (`initial_states(..., fold_in(key, k), B)`), so the samples the bounds
+    count are independent of what they are measured in (a metric fitted to
+    the very samples that set the radius would break the order argument).
     """
     config = config or GoTubeConfig()
+    kind = config.initial_set_for(system)
     start = time.perf_counter()
     compiled = _Compiled()
-    shape = compiled.counted(_make_shape(system, config))
+    sample = compiled.counted(_make_sample(system, config, kind))
     evaluate = compiled.counted(_make_evaluate(system, config))
-    log_uncovered = compiled.counted(_make_log_uncovered(system, config))
     batch, horizon, m = config.batch_size, system.horizon, system.output_dim
+
+    def jacobian_at_c0():
+        return np.asarray(compiled.counted(lambda x: system.trajectory_and_jacobian(x)[1])(
+            jnp.asarray(system.center0)))
+
     # The probe runs through the same compiled `evaluate` (any centre and metric
     # will do for its outputs): no second compilation of the closed loop.
     placeholder = (np.zeros((horizon, m), np.float32), np.broadcast_to(np.eye(m, dtype=np.float32), (horizon, m, m)))
-    center, metric = shape(evaluate(*placeholder, key, 0, True)[2])
+    probe_ys = np.asarray(evaluate(*placeholder, sample(key, 0, True))[2])
+    _check_finite(system, config, probe_ys.max(axis=(0, 2)), "the probe batch")
+    center, metric = _shape(system, config, probe_ys, jacobian_at_c0)
+    scale = _host_distances(center, metric, probe_ys).max(axis=0)
+    # A step where the probe does not spread (every output at the centre) keeps a
+    # tiny scale rather than 0, so the joint scores stay finite.
+    scale = np.maximum(scale, max(1e-6 * float(scale.max()), 1e-12))
 
-    stored = []  # per batch: (dist (B, T), lam (B, T))
-    mbar, dlam = np.full(horizon, -np.inf, np.float32), np.zeros(horizon, np.float32)  # host side: no eager ops
+    dists, lams = [], []
+    mbar, dlam = np.full(horizon, -np.inf), np.zeros(horizon)
+    joint = -np.inf
     farthest, best = np.zeros((horizon, m), np.float32), np.full(horizon, -np.inf)
-    target = 1.0 - config.gamma if config.bound == "lipschitz" else 1.0 - config.delta
     cover = np.zeros(horizon)
-    while len(stored) * batch < config.capacity:
-        dist, lam, ys, batch_max, batch_quotient = evaluate(center, metric, key, len(stored) + 1, False)
-        finite = np.isfinite(np.asarray(batch_max))
-        if not finite.all():
-            raise ValueError(f"system {system.name!r}: rollouts of batch {len(stored) + 1} are not finite from step "
-                             f"{int(np.argmin(finite))} on (the dynamics diverged from the ball of radius "
-                             f"{config.radius}); a tube needs finite trajectories: try a smaller radius")
-        stored.append((dist, lam))
-        mbar, dlam = np.maximum(mbar, np.asarray(batch_max)), np.maximum(dlam, np.asarray(batch_quotient))
-        samples = len(stored) * batch
+    while len(dists) * batch < config.capacity:
+        dist, lam, ys, quotient = evaluate(center, metric, sample(key, len(dists) + 1, False))
+        dist = np.asarray(dist, np.float64)
+        _check_finite(system, config, dist.max(axis=0), f"batch {len(dists) + 1}")
+        dists.append(dist)
+        mbar = np.maximum(mbar, dist.max(axis=0))
+        joint = max(joint, float((dist / scale).max()))
+        samples = len(dists) * batch
         if config.bound == "order":
-            cover = np.full(horizon, 1.0 - (1.0 - config.gamma) ** samples)
+            cover = np.full(horizon, -math.expm1(samples * math.log1p(-config.gamma)))
         else:
-            total = np.sum([np.asarray(log_uncovered(d, lm, mbar, dlam), np.float64) for d, lm in stored], axis=0)
-            cover = math.sqrt(1.0 - config.gamma) * (1.0 - np.exp(total))
-        better = np.asarray(batch_max) > best
+            lams.append(np.asarray(lam, np.float64))
+            dlam = np.maximum(dlam, np.asarray(quotient, np.float64))
+            logs = _log_uncovered(np.concatenate(dists), np.concatenate(lams), mbar, dlam, config=config,
+                                  dim=system.state_dim)
+            cover = np.broadcast_to(math.sqrt(1.0 - config.gamma) * -np.expm1(logs), (horizon,)).copy()
+        better = dist.max(axis=0) > best
         if better.any():
-            rows = np.argmax(np.asarray(dist), axis=0)[better]
-            farthest[better] = np.asarray(ys[rows, np.flatnonzero(better)])
-            best = np.where(better, np.asarray(batch_max), best)
+            rows = np.argmax(dist, axis=0)[better]
+            farthest[better] = np.asarray(ys)[rows, np.flatnonzero(better)]
+            best = np.where(better, dist.max(axis=0), best)
         if progress_fn is not None:
             progress_fn(samples, {"coverage": float(cover.min()), "worst_step": int(cover.argmin()),
-                                  "batches": len(stored)})
-        if cover.min() >= target:
+                                  "batches": len(dists)})
+        if cover.min() >= config.target:
             break
 
-    radius = np.maximum(config.mu * np.maximum(np.asarray(mbar), 0.0), 1e-12).astype(np.float32)
-    converged = bool(cover.min() >= target)
+    if config.statement == "joint" and config.bound == "order":
+        largest = joint * scale
+    else:
+        largest = mbar
+    radius = np.maximum(config.mu * np.maximum(largest, 0.0), 1e-12).astype(np.float32)
+    converged = bool(cover.min() >= config.target)
+    samples = len(dists) * batch
     if not converged:
         warnings.warn(
             f"max_samples = {config.max_samples} reached with coverage {cover.min():.4f} at step "
-            f"{int(cover.argmin())} (target {target:.4f}); the tube holds each fresh trajectory with "
+            f"{int(cover.argmin())} (target {config.target:.4f}); the tube holds each fresh trajectory with "
             f"the probability reached, not 1 - gamma = {1 - config.gamma:.4f}", CoverageWarning, stacklevel=2)
-    tube = Tube(t=jnp.asarray(system.times()), center=jnp.asarray(center, jnp.float32),
-                metric=jnp.asarray(metric, jnp.float32), radius=jnp.asarray(radius))
-    report = TubeReport(samples=len(stored) * batch, batches=len(stored), coverage=cover, converged=converged,
-                        farthest=farthest, compilations=compiled.traces, seconds=time.perf_counter() - start)
+    tube = Tube(t=jnp.asarray(system.times()), center=jnp.asarray(center), metric=jnp.asarray(metric),
+                radius=jnp.asarray(radius))
+    report = TubeReport(
+        samples=samples, batches=len(dists), coverage=cover, converged=converged, target=config.target,
+        statement=config.statement, initial_set=kind, bound=config.bound,
+        order_confidence=-math.expm1(samples * math.log1p(-config.gamma)),
+        joint_quantile=joint if config.statement == "joint" else None, scale=scale.astype(np.float32),
+        farthest=farthest, compilations=compiled.traces, seconds=time.perf_counter() - start, gamma=config.gamma)
     return tube, report
 
 
+def _check_finite(system: ClosedLoop, config: GoTubeConfig, per_step: np.ndarray, what: str) -> None:
+    finite = np.isfinite(per_step)
+    if not finite.all():
+        raise ValueError(f"system {system.name!r}: rollouts of {what} are not finite from step "
+                         f"{int(np.argmin(finite))} on (the dynamics diverged from the initial set, radius "
+                         f"{config.radius}); a tube needs finite trajectories: try a smaller radius")
+
+
 def tube_metadata(system: ClosedLoop, config: GoTubeConfig, report: TubeReport, *, seed: int) -> dict:
-    """The JSON metadata stored with a computed tube."""
+    """The JSON metadata stored with a computed tube (see `tube.io` for the keys every reader relies on)."""
     from tubedagger import __version__
 
     return {
@@ -390,10 +575,18 @@ def tube_metadata(system: ClosedLoop, config: GoTubeConfig, report: TubeReport, 
         "state_dim": system.state_dim,
         "center0": [float(v) for v in system.center0],
         "dt": float(system.dt),
-        "gamma": config.gamma, "mu": config.mu, "r0": config.radius,
-        "batch_size": config.batch_size, "max_samples": config.max_samples,
-        "metric_type": config.metric, "center_type": config.center, "bound": config.bound,
+        "statement": report.statement, "initial_set": report.initial_set, "bound": config.bound,
+        "bound_status": "distribution-free (order statistics)" if config.bound == "order"
+        else "heuristic (GoTube's Lipschitz caps; dlam has no stated confidence)",
+        "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu,
+        "r0": config.radius if report.initial_set != "reset" else None,
         "delta": config.delta if config.bound == "order" else None,
-        "samples": report.samples, "min_coverage": report.min_coverage, "converged": report.converged,
+        "order_confidence": report.order_confidence,
+        "joint_quantile": report.joint_quantile,
+        "claim": report.claim(),
+        "batch_size": config.batch_size, "max_samples": config.max_samples,
+        "metric_type": config.metric, "center_type": config.center,
+        "samples": report.samples, "min_coverage": report.min_coverage, "target": report.target,
+        "converged": report.converged,
         "seconds": round(report.seconds, 3), "seed": int(seed), "package_version": __version__,
     }

@@ -3,9 +3,19 @@
 A tube file holds the float32 arrays t (T,), center (T, n), metric (T, n, n)
 and radius (T,), plus a 0-d unicode array `metadata_json`: the caller's
 metadata (for example {"env": "nav2d"}) merged with the format tag
-{"format": "tubedagger-tube", "format_version": 1, "horizon_rule": ...}.
+{"format": "tubedagger-tube", "format_version": 2, "horizon_rule": ...}.
 Optional per-step arrays (say the farthest sample of each step, for plots)
 ride along as `extra_<name>` members, read back by `load_tube_extras`.
+
+Metadata of a computed tube (`tube.gotube.tube_metadata`) names what the
+tube claims: "statement" ("joint" | "per-step"), "initial_set" ("sphere" |
+"ball" | "reset"), "bound", "samples", "gamma", "delta", "order_confidence",
+"claim" (one sentence) and "converged". Version 1 files (written before
+initial sets and joint statements existed) still load: every version-1 tube
+that `compute_tube` wrote sampled the sphere and bounded each step on its
+own, so a version-1 file with a "bound" key reads as statement "per-step",
+initial set "sphere" (and "legacy_format": 1). A version-1 file without one
+was not computed by GoTube and gets no statement.
 """
 
 from __future__ import annotations
@@ -22,7 +32,8 @@ from tubedagger.io_utils import atomic_output
 from tubedagger.tube.tube import Tube, validate_tube
 
 FORMAT = "tubedagger-tube"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 ARRAYS = ("t", "center", "metric", "radius")
 _RESERVED = ("format", "format_version", "horizon_rule")
 _EXTRA = "extra_"
@@ -108,9 +119,12 @@ def _read_metadata(npz, path: Path) -> dict:
     if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
         found = metadata.get("format") if isinstance(metadata, dict) else type(metadata).__name__
         raise TubeFileError(f"{path} has format {found!r}; expected {FORMAT!r}")
-    if metadata.get("format_version") != FORMAT_VERSION:
+    if metadata.get("format_version") not in READABLE_VERSIONS:
         raise TubeFileError(f"{path} has format_version {metadata.get('format_version')!r}; "
-                            f"this version reads {FORMAT_VERSION}")
+                            f"this version reads {', '.join(map(str, READABLE_VERSIONS))}")
+    if metadata["format_version"] == 1 and "bound" in metadata:
+        # What every version-1 compute_tube did: sphere starts, per-step bounds (see the module docstring).
+        metadata.update(statement="per-step", initial_set="sphere", legacy_format=1)
     return metadata
 
 

@@ -5,8 +5,10 @@
 * `plot_volume`: the normalised volume over time next to the first two
   dimensions (the tube's projected extent) with the farthest sample of
   each step marked, like GoTube's own plot (paper appendix).
-* `plot_nav2d`: top-down view of the nav2d arena with the tube and the
-  TubeDAgger boundaries beta * r_t (the paper's figure uses 0.7 and 0.2).
+* `plot_top_down`: the tube's slices projected on two dims, filled, with
+  optional scaled boundaries s * r_t (`rings`) and a background drawn by
+  the caller (the experiments layer draws the nav2d arena and TubeDAgger's
+  beta boundaries with it).
 
 All figures are written atomically; the functions return the path.
 """
@@ -36,7 +38,7 @@ def projected_shapes(tube: Tube, dims: tuple[int, int] = (0, 1)) -> np.ndarray:
     return shape[:, dims][:, :, dims]
 
 
-def rings(tube: Tube, dims: tuple[int, int] = (0, 1), *, scale: float = 1.0, points: int = 64) -> np.ndarray:
+def rings_of(tube: Tube, dims: tuple[int, int] = (0, 1), *, scale: float = 1.0, points: int = 64) -> np.ndarray:
     """(T, points, 2) boundary of each projected slice, its radius scaled by `scale`."""
     angles = np.linspace(0.0, 2.0 * np.pi, points)
     circle = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (points, 2)
@@ -78,7 +80,7 @@ def plot_tube_3d(tube: Tube, path, *, dims=(0, 1), metadata: dict | None = None,
     """The paper's 3-D tube figure: dims[0] and dims[1] against time."""
     plt = _figure()
     every = max(1, tube.horizon // max_rings)
-    boundary = rings(tube, dims)[::every]
+    boundary = rings_of(tube, dims)[::every]
     times = np.asarray(tube.t)[::every]
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
@@ -125,25 +127,34 @@ def plot_volume(tube: Tube, path, *, dims=(0, 1), farthest: np.ndarray | None = 
     return _save(fig, plt, path)
 
 
-def plot_nav2d(tube: Tube, path, *, betas=(0.7, 0.2), metadata: dict | None = None) -> Path:
-    """Top-down nav2d figure: walls, the tube (purple) and the beta * r_t boundaries."""
-    from tubedagger.envs.nav2d import Nav2DConfig
-    from tubedagger.envs.nav2d_plot import draw_arena
+def plot_top_down(tube: Tube, path, *, dims=(0, 1), rings: tuple[float, ...] = (),
+                  ring_labels: tuple[str, ...] | None = None, background=None, title: str | None = None,
+                  metadata: dict | None = None) -> Path:
+    """The slices projected on `dims` (filled, purple), their boundaries scaled by each of `rings`, the centre.
 
+    `ring_labels` (one per ring, default "x0.7"...) name the scaled
+    boundaries in the legend; `background(ax)` draws under the tube (an
+    arena, obstacles).
+    """
     plt = _figure()
     fig, ax = plt.subplots(figsize=(9, 5.5))
-    draw_arena(ax, Nav2DConfig())
+    if background is not None:
+        background(ax)
+    labels = ring_labels or tuple(f"{scale:g} r_t" for scale in rings)
+    if len(labels) != len(rings):
+        raise ValueError(f"ring_labels has {len(labels)} entries for {len(rings)} rings; give one per ring")
+    for i, ring in enumerate(rings_of(tube, dims)):
+        ax.fill(ring[:, 0], ring[:, 1], color="tab:purple", alpha=0.15, lw=0, zorder=1,
+                label="tube" if i == 0 else None)
     colours = ["gold", "tab:green", "tab:orange", "tab:cyan"]
-    for scale, colour, label in [(1.0, "tab:purple", "tube")] + [
-            (b, colours[i % len(colours)], rf"$\beta = {b:g}$") for i, b in enumerate(betas)]:
-        for i, ring in enumerate(rings(tube, (0, 1), scale=scale)):
-            if scale == 1.0:
-                ax.fill(ring[:, 0], ring[:, 1], color=colour, alpha=0.15, lw=0, zorder=1,
-                        label=label if i == 0 else None)
-            else:
-                ax.plot(ring[:, 0], ring[:, 1], color=colour, lw=0.5, alpha=0.6, zorder=3,
-                        label=label if i == 0 else None)
-    ax.plot(*np.asarray(tube.center)[:, :2].T, color="black", lw=1, zorder=4, label="centre")
-    ax.set_title(f"nav2d reach-tube ({tube.horizon} steps) and TubeDAgger boundaries")
+    for k, (scale, label) in enumerate(zip(rings, labels)):
+        for i, ring in enumerate(rings_of(tube, dims, scale=scale)):
+            ax.plot(ring[:, 0], ring[:, 1], color=colours[k % len(colours)], lw=0.5, alpha=0.6, zorder=3,
+                    label=label if i == 0 else None)
+    ax.plot(*np.asarray(tube.center)[:, list(dims)].T, color="black", lw=1, zorder=4, label="centre")
+    x_label, y_label = _labels(metadata, dims)
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(y_label)
+    ax.set_title(title or f"reach-tube of {(metadata or {}).get('system', 'system')} ({tube.horizon} steps), top-down")
     ax.legend(loc="upper left", fontsize=8)
     return _save(fig, plt, path)

@@ -1,20 +1,37 @@
 """Closed-loop systems a reach-tube can be built for.
 
 A `ClosedLoop` is a deterministic map from an initial state x0 (n,) to the
-trajectory of the tube's coordinates y_0..y_{T-1}, shape (T, m). The tube
-engine (`tube.gotube`) samples x0 on a sphere around `center0`, so the
-trajectory function must be jittable, vmappable and differentiable in x0
-(forward mode) when the Lipschitz bound is used.
+trajectory of the tube's coordinates y_0..y_{T-1}, shape (T, m), plus what
+the tube engine (`tube.gotube`) needs to know about its initial states:
+
+  * which initial sets it can start from (`ClosedLoop.initial_sets`):
+    "sphere" and "ball" around `center0` always, "reset" when the system has
+    a reset distribution of its own (`sample_reset`, an env's `reset`);
+  * whether it is a flow (`flow`): a smooth ODE (or another diffeomorphism
+    of x0), the assumption under which GoTube's Lipschitz bound argues from
+    the sphere alone. Env closed loops are not flows: episodes terminate
+    and their state is then held, nav2d freezes at the goal, and Brax has
+    contact, so the images of the sphere need not bound the images of the
+    ball (measured on inverted_pendulum, BENCHMARKS.md).
+
+The trajectory function must be jittable and vmappable; the Lipschitz bound
+also needs dy_t/dx0 (`trajectory_and_jacobian`: forward-mode through the
+trajectory by default, the variational equations for ODE systems).
 
 Built in:
-  * `env_closed_loop`: a Brax/nav2d env driven by a policy, in discrete time
-    at the env's dt; x0 is the physical state (q, qd) set through
-    `envs.state.reset_to`, y_t the observation (or observation + action).
+  * `env_closed_loop`: a Brax/nav2d env driven by a policy `(obs, key) ->
+    action`, in discrete time at the env's dt; x0 is the physical state (q,
+    qd) set through `envs.state.reset_to`, y_t the observation (or
+    observation + action); the reset distribution is the env's own `reset`.
   * `ode_closed_loop`: dx/dt = f(x) integrated with diffrax (Tsit5, adaptive
     steps), saved every dt; y_t = x(t).
   * `linear_closed_loop`: x_{t+1} = M x_t, whose tube radius is known exactly.
   * `van_der_pol` (GoTube's benchmark) and `nn_pendulum` (a pendulum under
     a small tanh-MLP controller whose weights this module fits itself).
+
+This module knows nothing of experts or checkpoints: the experiments layer
+(`tubedagger.experiments.expert_tube`) turns an expert into an env and a
+policy and calls `env_closed_loop`.
 """
 
 from __future__ import annotations
@@ -28,6 +45,14 @@ import numpy as np
 
 Trajectory = Callable[[jax.Array], jax.Array]
 """x0 (n,) -> y (T, m): the tube coordinates at steps 0..T-1."""
+ResetSampler = Callable[[jax.Array, int], jax.Array]
+"""(key, num) -> (num, n) i.i.d. initial states from the system's reset distribution; jittable for a static num."""
+WithJacobian = Callable[[jax.Array], tuple[jax.Array, jax.Array]]
+"""x0 (n,) -> (y (T, m), dy/dx0 (T, m, n))."""
+
+INITIAL_SETS = ("sphere", "ball", "reset")
+"""Initial-set kinds: the sphere |x0 - c0| = r0 (GoTube), the ball |x0 - c0| <= r0
+(uniform in its volume), or the system's reset distribution."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -37,7 +62,7 @@ class ClosedLoop:
     name: str
     """Shown in summaries and stored in tube metadata."""
     center0: np.ndarray
-    """(n,) float32, the centre of the ball of initial states."""
+    """(n,) float32, the centre of the sphere/ball of initial states (an env's nominal state)."""
     horizon: int
     """T, the number of time steps (tube slices), step 0 included."""
     dt: float
@@ -52,6 +77,14 @@ class ClosedLoop:
     """Extra JSON-serialisable facts stored with the tube (expert hash, ...)."""
     output_size: int | None = None
     """m, when the builder knows it (no trace of `trajectory` needed); None: from its output shape."""
+    flow: bool = False
+    """True for the flow of a smooth ODE (or another diffeomorphism of x0): the
+    assumption of the Lipschitz bound. False for env closed loops."""
+    sample_reset: ResetSampler | None = None
+    """The system's own distribution of initial states (an env's reset); None: it has none."""
+    jacobian: WithJacobian | None = None
+    """x0 -> (y, dy/dx0) when the builder has a cheaper way than forward mode
+    through `trajectory` (ODEs: the variational equations); None: jax.jacfwd."""
 
     def __post_init__(self):
         center = np.asarray(self.center0, np.float32)
@@ -76,6 +109,24 @@ class ClosedLoop:
             return self.output_size
         return int(jax.eval_shape(self.trajectory, jnp.zeros(self.state_dim, jnp.float32)).shape[-1])
 
+    @property
+    def initial_sets(self) -> tuple[str, ...]:
+        """The initial-set kinds this system can start from (see INITIAL_SETS)."""
+        return ("sphere", "ball") + (("reset",) if self.sample_reset is not None else ())
+
+    @property
+    def default_initial_set(self) -> str:
+        """"reset" where the system has a reset distribution (the starts its users meet), else "sphere"."""
+        return "reset" if self.sample_reset is not None else "sphere"
+
+    def trajectory_and_jacobian(self, x0: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(y (T, m), dy/dx0 (T, m, n)) at x0 (n,)."""
+        if self.jacobian is not None:
+            return self.jacobian(x0)
+        # has_aux returns the trajectory itself along with its Jacobian.
+        jac, ys = jax.jacfwd(lambda z: (self.trajectory(z),) * 2, has_aux=True)(x0)
+        return ys, jac
+
     def times(self) -> np.ndarray:
         """(T,) float32 seconds of each step."""
         return (np.arange(self.horizon) * self.dt).astype(np.float32)
@@ -86,15 +137,17 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     """An env under a deterministic policy `(obs, key) -> action` for `horizon` steps.
 
     x0 is the physical state (q, qd) of `envs.state`; the centre is the env's
-    nominal initial state. y_t = obs_t (obs_size,), or concat(obs_t, a_t)
-    (obs_size + action_size,) with `with_action`, where a_t = policy(obs_t).
-    After an early termination (the ant falls, nav2d crashes) the state is
-    held: the episode is over, and Brax physics stepped past it can diverge
-    to NaN (seen with ant), which would poison the slice's metric. The
-    trajectory keeps its shape (T, m) and repeats the last state's output.
+    nominal initial state, the reset distribution the env's own `reset`
+    (mapped to physical states). y_t = obs_t (obs_size,), or concat(obs_t,
+    a_t) (obs_size + action_size,) with `with_action`, where a_t =
+    policy(obs_t). After an early termination (the ant falls, nav2d
+    crashes) the state is held: the episode is over, and Brax physics
+    stepped past it can diverge to NaN (seen with ant), which would poison
+    the slice's metric. The trajectory keeps its shape (T, m) and repeats
+    the last state's output.
     """
     from tubedagger.envs.registry import env_dt
-    from tubedagger.envs.state import nominal_state, reset_to
+    from tubedagger.envs.state import nominal_state, physical_state, reset_to
 
     key = jax.random.PRNGKey(0)  # a deterministic policy ignores it
 
@@ -109,79 +162,68 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
         _, ys = jax.lax.scan(step, reset_to(env, x0), None, length=horizon)
         return ys
 
+    def sample_reset(key, num):
+        return jax.vmap(lambda k: physical_state(env, env.reset(k)))(jax.random.split(key, num))
+
     coordinates = "observation+action" if with_action else "observation"
     return ClosedLoop(name=name or env_name or type(env).__name__, center0=np.asarray(nominal_state(env)),
                       horizon=horizon, dt=env_dt(env), trajectory=trajectory, coordinates=coordinates,
-                      env=env_name, metadata=dict(metadata or {}))
-
-
-def checkpoint_hash(path) -> str:
-    """sha256 of an expert checkpoint (a directory: every file's name and bytes, sorted; or one file)."""
-    import hashlib
-    from pathlib import Path
-
-    path, digest = Path(path), hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for file in files:
-        digest.update(file.relative_to(path).as_posix().encode() if path.is_dir() else b"")
-        digest.update(file.read_bytes())
-    return digest.hexdigest()
-
-
-def expert_closed_loop(expert, *, horizon: int | None = None, with_action: bool = False,
-                       checkpoint=None) -> ClosedLoop:
-    """The env an `Expert` was trained on (rebuilt from its metadata) under its deterministic policy.
-
-    `horizon` defaults to the env's episode length; `checkpoint` (the path the
-    expert was loaded from) adds its sha256 to the tube's metadata.
-    """
-    from tubedagger.envs.registry import env_spec
-    from tubedagger.experts.train import expert_env
-
-    env_name = expert.env_name
-    env = expert_env(expert, episode_length=None)
-    horizon = int(horizon or env_spec(env_name).episode_length)
-    metadata = {"system": env_name, "obs_mask": expert.metadata.get("obs_mask")}
-    if checkpoint is not None:
-        metadata["expert_hash"] = checkpoint_hash(checkpoint)
-    return env_closed_loop(env, expert.policy(deterministic=True), horizon=horizon, with_action=with_action,
-                           env_name=env_name, metadata=metadata)
+                      env=env_name, metadata=dict(metadata or {}), sample_reset=sample_reset)
 
 
 def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, horizon: int, dt: float,
                     name: str, rtol: float = 1e-6, atol: float = 1e-8, metadata: dict | None = None) -> ClosedLoop:
     """dx/dt = vector_field(x) (n,) -> (n,), solved by diffrax and saved at t = 0, dt, ..., (T-1) dt.
 
-    Tsit5 with a PID step-size controller at (rtol, atol); forward-mode
-    differentiable (diffrax.ForwardMode), which the Lipschitz bound needs.
+    Tsit5 with a PID step-size controller at (rtol, atol). The Jacobian
+    dx(t)/dx0 comes from the variational equations dJ/dt = Df(x) J, J(0) =
+    I, solved alongside x in one diffrax solve (`ClosedLoop.jacobian`): the
+    same derivative as forward mode through the solver (to the solver's
+    tolerance), at a fraction of its tracing and compile time (forward mode
+    through diffrax's adaptive loop traced and compiled for ~8 s on Van der
+    Pol, the variational solve for ~2 s; BENCHMARKS.md).
     """
     import diffrax
 
     if horizon < 2:
         raise ValueError(f"horizon = {horizon}; an ODE system needs >= 2 steps")
     times = np.arange(horizon) * dt
-    term = diffrax.ODETerm(lambda t, x, args: vector_field(x))
+    saveat = diffrax.SaveAt(ts=jnp.asarray(times, jnp.float32))
 
-    def trajectory(x0):
+    def solve(field, y0):
         solution = diffrax.diffeqsolve(
-            term, diffrax.Tsit5(), t0=0.0, t1=float(times[-1]), dt0=min(dt, 0.01),
-            y0=x0, saveat=diffrax.SaveAt(ts=jnp.asarray(times, jnp.float32)),
-            stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-            adjoint=diffrax.ForwardMode(), max_steps=max(4096, 64 * horizon),
+            diffrax.ODETerm(field), diffrax.Tsit5(), t0=0.0, t1=float(times[-1]), dt0=min(dt, 0.01),
+            y0=y0, saveat=saveat, stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+            max_steps=max(4096, 64 * horizon),
             # No runtime error callback: a host callback keeps XLA from storing the compiled
             # program in the persistent cache. A failed solve gives NaN outputs instead,
             # which compute_tube reports as a clear error.
             throw=False,
         )
-        return jnp.where(solution.result == diffrax.RESULTS.successful, solution.ys, jnp.nan)
+        ok = solution.result == diffrax.RESULTS.successful
+        return jax.tree_util.tree_map(lambda y: jnp.where(ok, y, jnp.nan), solution.ys)
+
+    def trajectory(x0):
+        return solve(lambda t, x, args: vector_field(x), x0)
+
+    def variational(t, state, args):
+        x, jac = state
+        return vector_field(x), jax.jacfwd(vector_field)(x) @ jac
+
+    def with_jacobian(x0):
+        return solve(variational, (x0, jnp.eye(x0.shape[0], dtype=x0.dtype)))
 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
                       trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}),
-                      output_size=len(center0))
+                      output_size=len(center0), flow=True, jacobian=with_jacobian)
 
 
 def linear_closed_loop(matrix, center0, *, horizon: int, dt: float = 1.0, name: str = "linear") -> ClosedLoop:
-    """x_{t+1} = M x_t with M (n, n); the slice at step t is M^t applied to the initial ball."""
+    """x_{t+1} = M x_t with M (n, n); the slice at step t is M^t applied to the initial ball.
+
+    Counts as a flow for the Lipschitz bound: a distance |A (M^t x - M^t c0)| is convex in x, so its
+    largest value over the ball lies on the sphere, for any M.
+    """
     matrix = jnp.asarray(matrix, jnp.float32)
 
     def trajectory(x0):
@@ -191,8 +233,7 @@ def linear_closed_loop(matrix, center0, *, horizon: int, dt: float = 1.0, name: 
         return jax.lax.scan(step, x0, None, length=horizon)[1]
 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
-                      trajectory=trajectory, coordinates="state",
-                      output_size=len(center0))
+                      trajectory=trajectory, coordinates="state", output_size=len(center0), flow=True)
 
 
 def van_der_pol(*, duration: float = 2.0, dt: float = 0.01) -> ClosedLoop:
