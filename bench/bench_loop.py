@@ -16,7 +16,7 @@ Compilation is excluded (one warm-up call); each figure is the best of 3.
 
 Until solved: for each env, 5 seeds (vmapped, one compile per gate) of the
 tube, lazy, ensemble and distance gates with each gate's documented default
-hyperparameters (`gate.default_hparams()`), the same LoopConfig for all
+parameters (`gate.params()`), the same LoopConfig for all
 gates of an env. Reported: runs solved, and over the solved runs mean ± std
 of context switches and expert actions until solved (summed over the
 collections whose labels trained the first solving novice), plus the best
@@ -42,11 +42,12 @@ from tubedagger.experts import load_shipped_expert
 from tubedagger.loop import (
     DistanceGate,
     EnsembleGate,
-    HParams,
     LazyGate,
     LoopConfig,
+    RunParams,
     TubeGate,
     make_run,
+    stack,
     until_solved_nan,
     vmap_grid,
 )
@@ -123,14 +124,14 @@ def throughput(name: str, grid: int) -> list[str]:
     run = make_run(env, expert, gate=gate, config=config)
     rows = []
     single = jax.jit(run)
-    comp, t = best_of(single, jax.random.PRNGKey(0), gate.default_hparams())
+    comp, t = best_of(single, jax.random.PRNGKey(0), RunParams(gate=gate.params()))
     raw, raw_comp = raw_stepping(env, expert, parallel, horizon)
     rows.append(f"| {name} | 1 run | {parallel} | {steps_per_run / t:,.0f} | {raw:,.0f} | {steps_per_run / t / raw:.2f} "
                 f"| {comp:.1f} |")
     # The grid: `grid` runs, thresholds (beta-, beta+) cycling through four of the paper's rows.
     pairs = [(0.5, 0.8), (0.8, 1.0), (0.7, 0.9), (0.9, 1.0)]
-    hparams = HParams.stack([gate.default_hparams(beta_minus=pairs[i % 4][0], beta_plus=pairs[i % 4][1])
-                             for i in range(grid)])
+    hparams = stack([RunParams(gate=gate.params(beta_minus=pairs[i % 4][0], beta_plus=pairs[i % 4][1]))
+                     for i in range(grid)])
     batched = jax.jit(jax.vmap(run))
     keys = jax.random.split(jax.random.PRNGKey(1), grid)
     comp, t = best_of(batched, keys, hparams)
@@ -151,10 +152,10 @@ def until_solved(name: str, seeds: int, gates: list[str]) -> list[str]:
     rows = []
     for gate_name in gates:
         gate = make[gate_name]()
-        hparams = gate.default_hparams()
+        hparams = gate.params()
         run = jax.jit(jax.vmap(make_run(env, expert, gate=gate, config=config), in_axes=(0, None)))
         t0 = time.perf_counter()
-        m = jax.device_get(run(jax.random.split(jax.random.PRNGKey(0), seeds), hparams))
+        m = jax.device_get(run(jax.random.split(jax.random.PRNGKey(0), seeds), RunParams(gate=hparams)))
         seconds = time.perf_counter() - t0
         solved = np.asarray(m["run/solved"])
         switches = until_solved_nan(m, "run/switches_until_solved")

@@ -67,3 +67,31 @@ def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False) -> Ite
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+
+
+PACKAGE_VERSION_KEY = "package_version"
+"""The one metadata key under which every file records the tubedagger version that wrote it."""
+
+
+def file_header(format_name: str, version: int) -> dict:
+    """The header every tubedagger file starts its metadata with: format, format_version, package_version."""
+    from tubedagger import __version__
+
+    return {"format": format_name, "format_version": version, PACKAGE_VERSION_KEY: __version__}
+
+
+def check_file_header(meta, *, where: str | os.PathLike, format_name: str, versions, error: type[Exception]) -> int:
+    """Raise `error` unless `meta` is a dict with this format and a readable format_version; return that version.
+
+    `where` names the file in the message; `versions` are the format versions this code reads.
+    """
+    if not isinstance(meta, dict) or meta.get("format") != format_name:
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise error(f"{where} is not a {format_name} file (format {found!r})")
+    version = meta.get("format_version")
+    if version not in tuple(versions):
+        written_by = meta.get(PACKAGE_VERSION_KEY)
+        by = f" (written by tubedagger {written_by})" if written_by else ""
+        raise error(f"{where} has format_version {version!r}{by}; this tubedagger reads "
+                    f"{', '.join(map(str, versions))}")
+    return version

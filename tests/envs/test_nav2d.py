@@ -113,7 +113,20 @@ def test_render_writes_a_png(tmp_path, nav2d, key):
     assert not (tmp_path / "bad.png").exists()
 
 
-def test_config_is_validated():
-    with pytest.raises(ValueError, match="Nav2DConfig"):
+@pytest.mark.parametrize("change, message", [
+    ({"dt": 0.0}, r"Nav2DConfig.dt = 0.0; allowed: dt > 0"),
+    ({"drag": -1.0}, r"Nav2DConfig.drag = -1.0; allowed: a finite number >= 0"),
+    ({"arena": (1.0, 0.0, -1.0, 2.0)}, r"Nav2DConfig.arena = .*x_min < x_max"),
+    ({"walls": ((0.0, 0.0, 0.0, 1.0),)}, r"Nav2DConfig.walls\[0\]"),
+    ({"start": (1.5, 0.0)}, r"Nav2DConfig.start = \(1.5, 0.0\); allowed: a point .* outside every wall"),
+    ({"goal": (9.0, 0.0)}, r"Nav2DConfig.goal = .* inside the arena"),
+])
+def test_config_is_validated(change, message):
+    with pytest.raises(ValueError, match=message):
+        Nav2DConfig(**change)
+    with pytest.raises(ValueError, match="takes no keyword arguments"):
         Nav2D(walls=())
+
+
+def test_config_defaults_and_overrides_are_accepted():
     assert make_env("nav2d", config=Nav2DConfig(goal_radius=1.0)).unwrapped.config.goal_radius == 1.0

@@ -46,3 +46,89 @@ def test_nominal_state_is_the_centre_of_the_reset_noise(nav2d, pendulum, key):
 def test_wrong_state_shape_names_both(nav2d):
     with pytest.raises(ValueError, match=r"shape \(3,\); expected \(4,\)"):
         reset_to(nav2d, jnp.zeros(3))
+
+
+# --- the env protocol -----------------------------------------------------------
+
+from brax.envs.base import Env, State  # noqa: E402
+
+from tubedagger.envs.protocol import BraxPipelineEnv, failure, physical_env  # noqa: E402
+
+
+class Point(Env):
+    """A user's env that is no Brax PipelineEnv: a 1-D point x' = x + a, implementing the protocol."""
+
+    observation_size = 2
+    action_size = 1
+    backend = "point"
+
+    def reset(self, rng):
+        return self.reset_to(jnp.array([jax.random.uniform(rng), 0.0]), rng)
+
+    def step(self, state, action):
+        x = state.pipeline_state + jnp.array([action[0], 0.0])
+        done = (x[0] > 1.0).astype(jnp.float32)
+        return state.replace(pipeline_state=x, obs=x, done=done, metrics={"goal": done})
+
+    def state_sizes(self):
+        return 1, 1
+
+    def physical_parts(self, pipeline_state):
+        return pipeline_state[:1], pipeline_state[1:]
+
+    def nominal_state(self):
+        return jnp.array([0.5, 0.0])
+
+    def reset_to(self, x, key=None):
+        zero = jnp.zeros(())
+        return State(pipeline_state=x, obs=x, reward=zero, done=zero, metrics={"goal": zero}, info={})
+
+    def success(self, state):
+        return state.metrics["goal"]
+
+
+def test_a_user_env_implementing_the_protocol_gets_states_and_outcomes():
+    point = Point()
+    assert physical_env(point) is point and state_size(point) == 2
+    state = reset_to(point, jnp.array([0.2, 0.0]))
+    np.testing.assert_allclose(physical_state(point, state), [0.2, 0.0], rtol=1e-6)
+    reached = point.step(state, jnp.array([1.0]))
+    assert float(reached.done) == 1.0 and float(failure(point, reached)) == 0.0  # a success, not a failure
+
+
+def test_an_env_without_the_protocol_is_refused_with_the_methods_to_write():
+    class Bare(Env):
+        observation_size, action_size, backend = 1, 1, "bare"
+
+        def reset(self, rng):
+            raise NotImplementedError
+
+        def step(self, state, action):
+            raise NotImplementedError
+
+    with pytest.raises(TypeError, match=r"Bare has no physical state.*state_sizes, physical_parts, nominal_state"):
+        state_size(Bare())
+
+
+def test_nav2d_crash_is_a_failure_and_the_goal_is_not(nav2d):
+    crash = nav2d.step(reset_to(nav2d, jnp.array([1.80, 0.0, -3.0, 0.0])), jnp.zeros(2))
+    assert float(crash.done) == 1.0 and float(failure(nav2d, crash)) == 1.0
+    gx, gy = nav2d.unwrapped.config.goal
+    goal = nav2d.step(reset_to(nav2d, jnp.array([gx + 0.42, gy, -1.0, 0.0])), jnp.zeros(2))
+    assert float(goal.done) == 1.0 and float(failure(nav2d, goal)) == 0.0
+
+
+def test_free_joint_quaternions_are_normalised_on_ant():
+    # ant's torso is a free joint: q[3:7] is its orientation quaternion.
+    from brax import envs as brax_envs
+
+    ant = BraxPipelineEnv(brax_envs.get_environment("ant", backend="generalized"))
+    q = jnp.asarray(ant.env.sys.init_q).at[3:7].add(jnp.array([0.3, -0.2, 0.1, 0.4]))
+    fixed = ant.normalise_quaternions(q)
+    assert float(jnp.linalg.norm(fixed[3:7])) == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(fixed[3:7], q[3:7] / jnp.linalg.norm(q[3:7]), rtol=1e-6)
+    np.testing.assert_array_equal(fixed[:3], q[:3])
+    np.testing.assert_array_equal(fixed[7:], q[7:])  # hinge joints untouched
+    pendulum = BraxPipelineEnv(brax_envs.get_environment("inverted_pendulum", backend="generalized"))
+    q = jnp.array([0.3, -0.2])
+    np.testing.assert_array_equal(pendulum.normalise_quaternions(q), q)  # no free or ball joint

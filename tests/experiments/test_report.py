@@ -13,7 +13,8 @@ def cell_rows(algorithm, variant, low, high, seed, rewards, solved_at=None, swit
     solved = solved_at is not None
     return pd.DataFrame({
         "sweep": "t", "env": "nav2d", "algorithm": algorithm, "variant": variant, "beta_minus": low,
-        "beta_plus": high, "thresholds_swept": algorithm == "tube", "seed": seed,
+        "beta_plus": high, "thresholds_swept": algorithm == "tube",
+        "setting": f"({low:g}, {high:g})" if algorithm == "tube" else "", "seed": seed,
         "cell_id": f"{algorithm}{variant}{low}{high}{seed}", "label": "x", "iteration": np.arange(iterations),
         "eval/reward": rewards, "collect/reward": rewards, "collect/novice_fraction": np.linspace(0.5, 1, iterations),
         "collect/switches": switches[:iterations],
@@ -32,8 +33,8 @@ def run_dir(tmp_path):
         cell_rows("tube", "obs", 0.5, 0.8, 1, [60.0, 100.0, 180.0], solved_at=2),
         cell_rows("tube", "obs", 0.2, 0.7, 0, [50.0, 80.0, 100.0]),
         cell_rows("tube", "obs", 0.2, 0.7, 1, [50.0, 90.0, 120.0]),
-        cell_rows("bc", "", 0.5, 0.5, 0, [10.0, 20.0, 30.0]),
-        cell_rows("bc", "", 0.5, 0.5, 1, [10.0, 20.0, 40.0]),
+        cell_rows("bc", "", np.nan, np.nan, 0, [10.0, 20.0, 30.0]),
+        cell_rows("bc", "", np.nan, np.nan, 1, [10.0, 20.0, 40.0]),
     ]
     for part in parts:
         store.write(part["cell_id"][0], part)

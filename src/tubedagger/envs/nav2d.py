@@ -68,6 +68,41 @@ class Nav2DConfig:
     crash_penalty: float = 50.0
     """Penalty for touching a wall or leaving the arena."""
 
+    def __post_init__(self):
+        def bad(name: str, allowed: str) -> ValueError:
+            return ValueError(f"Nav2DConfig.{name} = {getattr(self, name)!r}; allowed: {allowed}")
+
+        for name in ("dt", "max_accel", "goal_radius"):
+            if not _positive(getattr(self, name)):
+                raise bad(name, f"{name} > 0")
+        for name in ("drag", "reset_noise", "route_margin", "progress_scale", "goal_bonus", "crash_penalty"):
+            if not _positive(getattr(self, name), strict=False):
+                raise bad(name, "a finite number >= 0")
+        if not _box(self.arena):
+            raise bad("arena", "(x_min, y_min, x_max, y_max) with x_min < x_max and y_min < y_max")
+        for i, wall in enumerate(self.walls):
+            if not _box(wall):
+                raise ValueError(f"Nav2DConfig.walls[{i}] = {wall!r}; allowed: (x_min, y_min, x_max, y_max) "
+                                 "with x_min < x_max and y_min < y_max")
+        for name in ("start", "goal"):
+            point = getattr(self, name)
+            if not (len(point) == 2 and _inside(point, self.arena) and not any(_inside(point, w) for w in self.walls)):
+                raise bad(name, "a point (x, y) inside the arena and outside every wall")
+
+
+def _positive(value, *, strict: bool = True) -> bool:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        return False
+    return value > 0 if strict else value >= 0
+
+
+def _box(box) -> bool:
+    return len(box) == 4 and all(_positive(abs(v), strict=False) for v in box) and box[0] < box[2] and box[1] < box[3]
+
+
+def _inside(point, box) -> bool:
+    return box[0] <= point[0] <= box[2] and box[1] <= point[1] <= box[3]
+
 
 def segments_hit_boxes(p: jax.Array, q: jax.Array, boxes: jax.Array) -> jax.Array:
     """Whether segments p->q, shapes (..., 2), cross any box of boxes (B, 4); shape (...).

@@ -39,11 +39,9 @@ def draw_nav2d(
     title: str | None = None,
 ) -> str:
     """Save a PNG of the arena with trajectories, each (T, >=2) with x, y first."""
-    import matplotlib
+    from tubedagger.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     trajs = [np.asarray(t) for t in trajectories] if not isinstance(trajectories, np.ndarray) else list(trajectories)
     fig, ax = plt.subplots(figsize=(8, 5))
     draw_arena(ax, config)

@@ -59,10 +59,6 @@ PAPER_TUBE_GRID = ((0.9, 1.0), (0.5, 0.8), (0.8, 1.0), (0.7, 0.9))
 THRESHOLD_NAMES = ("beta_minus", "beta_plus")
 
 
-def _fail(message: str) -> None:
-    raise ValueError(message)
-
-
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TubeSettings(GoTubeConfig):
     """How the sweep's tube is computed: every `GoTubeConfig` field (the paper's
@@ -111,36 +107,36 @@ class SweepConfig:
 
         for name in ("name", "env"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
-                _fail(f"{name} = {getattr(self, name)!r}; allowed: a non-empty string")
+                raise ValueError(f"{name} = {getattr(self, name)!r}; allowed: a non-empty string")
         env_spec(self.env)  # unknown env: ValueError naming the valid ones
         if self.expert is not None and not isinstance(self.expert, str):
-            _fail(f"expert = {self.expert!r}; allowed: a checkpoint path (a string) or none")
+            raise ValueError(f"expert = {self.expert!r}; allowed: a checkpoint path (a string) or none")
         seeds = _sequence("seeds", self.seeds)
         for seed in seeds:
             if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
-                _fail(f"seeds entry {seed!r}; allowed: integers >= 0")
+                raise ValueError(f"seeds entry {seed!r}; allowed: integers >= 0")
         if not seeds or len(set(seeds)) != len(seeds):
-            _fail(f"seeds = {list(seeds)}; expected distinct integers, at least one")
+            raise ValueError(f"seeds = {list(seeds)}; expected distinct integers, at least one")
         algorithms = _sequence("algorithms", self.algorithms)
         if not algorithms:
-            _fail("algorithms is empty; give at least one registered algorithm")
+            raise ValueError("algorithms is empty; give at least one registered algorithm")
         for algorithm in algorithms:
             get_algorithm(algorithm)  # unknown: ValueError listing the registered ones
         if len(set(algorithms)) != len(algorithms):
-            _fail(f"algorithms = {list(algorithms)} lists one twice")
+            raise ValueError(f"algorithms = {list(algorithms)} lists one twice")
         variants = _sequence("tube_variants", self.tube_variants)
         for variant in variants:
             if variant not in TUBE_VARIANTS:
-                _fail(f"unknown tube variant {variant!r}; allowed: {', '.join(TUBE_VARIANTS)}")
+                raise ValueError(f"unknown tube variant {variant!r}; allowed: {', '.join(TUBE_VARIANTS)}")
         if not variants:
-            _fail(f"tube_variants is empty; allowed: {', '.join(TUBE_VARIANTS)}")
+            raise ValueError(f"tube_variants is empty; allowed: {', '.join(TUBE_VARIANTS)}")
         for name, value in (("seeds", seeds), ("algorithms", algorithms), ("tube_variants", variants)):
             object.__setattr__(self, name, value)
         object.__setattr__(self, "thresholds", self._grids(algorithms))
         object.__setattr__(self, "params", self._per_algorithm("params", algorithms))
         object.__setattr__(self, "options", self._per_algorithm("options", algorithms))
         if not isinstance(self.tube, TubeSettings):
-            _fail(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
+            raise ValueError(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
         _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
         _check_keys("loop_params", self.loop_params, LoopParams.field_names())
         LoopConfig(**self.loop)  # validates the values
@@ -157,47 +153,47 @@ class SweepConfig:
         from tubedagger.loop import get_algorithm
 
         if not isinstance(self.thresholds, dict):
-            _fail(f"thresholds must be a table algorithm -> [[beta_minus, beta_plus], ...], got {self.thresholds!r}")
+            raise ValueError(f"thresholds must be a table algorithm -> [[beta_minus, beta_plus], ...], got {self.thresholds!r}")
         grids = {}
         for algorithm, grid in self.thresholds.items():
             if algorithm not in algorithms:
-                _fail(f"thresholds for {algorithm!r}, which is not in algorithms {list(algorithms)}")
+                raise ValueError(f"thresholds for {algorithm!r}, which is not in algorithms {list(algorithms)}")
             if not get_algorithm(algorithm).thresholds:
                 takes = [a for a in algorithms if get_algorithm(a).thresholds]
-                _fail(f"thresholds for {algorithm!r}, which has no (beta_minus, beta_plus); "
+                raise ValueError(f"thresholds for {algorithm!r}, which has no (beta_minus, beta_plus); "
                       f"allowed: {', '.join(takes) or 'none of the chosen algorithms'}")
             pairs = []
             for pair in _sequence(f"thresholds.{algorithm}", grid):
                 if not isinstance(pair, (list, tuple)) or len(pair) != 2:
-                    _fail(f"thresholds.{algorithm} entry {pair!r}; expected [beta_minus, beta_plus]")
+                    raise ValueError(f"thresholds.{algorithm} entry {pair!r}; expected [beta_minus, beta_plus]")
                 low, high = (_real(f"thresholds.{algorithm} entry", v) for v in pair)
                 if low > high:
-                    _fail(f"thresholds.{algorithm} has beta_minus = {low:g} > beta_plus = {high:g}; "
+                    raise ValueError(f"thresholds.{algorithm} has beta_minus = {low:g} > beta_plus = {high:g}; "
                           "allowed: beta_minus <= beta_plus")
                 pairs.append((low, high))
             if not pairs:
-                _fail(f"thresholds.{algorithm} is empty; give at least one [beta_minus, beta_plus]")
+                raise ValueError(f"thresholds.{algorithm} is empty; give at least one [beta_minus, beta_plus]")
             if len(set(pairs)) != len(pairs):
-                _fail(f"thresholds.{algorithm} lists a pair twice: {[list(p) for p in pairs]}")
+                raise ValueError(f"thresholds.{algorithm} lists a pair twice: {[list(p) for p in pairs]}")
             grids[algorithm] = tuple(pairs)
         return grids
 
     def _per_algorithm(self, what: str, algorithms: tuple[str, ...]) -> dict:
         table = getattr(self, what)
         if not isinstance(table, dict):
-            _fail(f"{what} must be a table algorithm -> {{name: value}}, got {table!r}")
+            raise ValueError(f"{what} must be a table algorithm -> {{name: value}}, got {table!r}")
         out = {}
         for algorithm, values in table.items():
             if algorithm not in algorithms:
-                _fail(f"{what} for {algorithm!r}, which is not in algorithms {list(algorithms)}")
+                raise ValueError(f"{what} for {algorithm!r}, which is not in algorithms {list(algorithms)}")
             if not isinstance(values, dict):
-                _fail(f"{what}.{algorithm} must be a table of name = value, got {values!r}")
+                raise ValueError(f"{what}.{algorithm} must be a table of name = value, got {values!r}")
             out[algorithm] = dict(values)
         for algorithm, values in out.items():
             if what == "params" and algorithm in self.thresholds:
                 both = sorted(set(values) & set(THRESHOLD_NAMES))
                 if both:
-                    _fail(f"params.{algorithm}.{both[0]} and thresholds.{algorithm} both set β; "
+                    raise ValueError(f"params.{algorithm}.{both[0]} and thresholds.{algorithm} both set β; "
                           "use one route: the grid in thresholds, or fixed values in params")
         return out
 
@@ -224,36 +220,36 @@ class SweepConfig:
 
 def _sequence(where: str, value) -> tuple:
     if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple)):
-        _fail(f"{where} = {value!r}; allowed: a list")
+        raise ValueError(f"{where} = {value!r}; allowed: a list")
     return tuple(value)
 
 
 def _real(where: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or math.isnan(value):
-        _fail(f"{where} {value!r}; allowed: a number")
+        raise ValueError(f"{where} {value!r}; allowed: a number")
     return float(value)
 
 
 def _check_keys(where: str, given: dict, allowed) -> None:
     if not isinstance(given, dict):
-        _fail(f"{where} must be a table of keys, got {type(given).__name__}")
+        raise ValueError(f"{where} must be a table of keys, got {type(given).__name__}")
     unknown = sorted(set(given) - set(allowed))
     if unknown:
-        _fail(f"unknown key {unknown[0]!r} in {where}; allowed: {', '.join(sorted(allowed))}")
+        raise ValueError(f"unknown key {unknown[0]!r} in {where}; allowed: {', '.join(sorted(allowed))}")
 
 
 def sweep_from_dict(data: dict) -> SweepConfig:
     """Build a SweepConfig from parsed TOML/YAML, checking every key."""
     if not isinstance(data, dict):
-        _fail(f"a sweep config is a table of keys, got {type(data).__name__}")
+        raise ValueError(f"a sweep config is a table of keys, got {type(data).__name__}")
     top = [f.name for f in dataclasses.fields(SweepConfig)]
     if "hparams" in data:
-        _fail("unknown key 'hparams' in the sweep config: the β grid goes in [thresholds], an algorithm's "
+        raise ValueError("unknown key 'hparams' in the sweep config: the β grid goes in [thresholds], an algorithm's "
               "parameters in [params.<algorithm>], sigma in [loop_params]")
     _check_keys("the sweep config", data, top)
     for required in ("name", "env"):
         if required not in data:
-            _fail(f"the sweep config lacks {required!r}; required keys: name, env")
+            raise ValueError(f"the sweep config lacks {required!r}; required keys: name, env")
     tube = data.get("tube", {})
     _check_keys("tube", tube, [f.name for f in dataclasses.fields(TubeSettings)])
     return SweepConfig(**{**data, "tube": TubeSettings(**tube)})
@@ -265,22 +261,22 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
         return PRESETS[str(path)]
     path = Path(path)
     if not path.is_file():
-        _fail(f"no sweep config at {path}; give a .toml/.yaml file or a preset: {', '.join(PRESETS)}")
+        raise ValueError(f"no sweep config at {path}; give a .toml/.yaml file or a preset: {', '.join(PRESETS)}")
     text = path.read_text()
     if path.suffix == ".toml":
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as error:
-            _fail(f"{path} is not valid TOML: {error}")
+            raise ValueError(f"{path} is not valid TOML: {error}")
     elif path.suffix in (".yaml", ".yml"):
         import yaml
 
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as error:
-            _fail(f"{path} is not valid YAML: {error}")
+            raise ValueError(f"{path} is not valid YAML: {error}")
     else:
-        _fail(f"{path} has suffix {path.suffix!r}; allowed: .toml, .yaml, .yml")
+        raise ValueError(f"{path} has suffix {path.suffix!r}; allowed: .toml, .yaml, .yml")
     return sweep_from_dict(data)
 
 

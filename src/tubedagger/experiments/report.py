@@ -25,6 +25,7 @@ import pandas as pd
 
 from tubedagger.experiments.store import ResultsStore, StoreError
 from tubedagger.io_utils import atomic_directory
+from tubedagger.plotting import pyplot
 
 def algorithm_label(algorithm: str, variant: str) -> str:
     """Display name from the registry: 'TubeDAgger (obs+action)', 'EnsembleDAgger', ...
@@ -121,17 +122,8 @@ def tables(rows: pd.DataFrame) -> list[tuple[str, list[str], list[list[str]]]]:
     return out
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _boxplots(runs: pd.DataFrame, column: str, ylabel: str, title: str, path: Path, scale: float = 1.0) -> None:
-    plt = _plt()
+    plt = pyplot()
     entries = list(dict.fromkeys(runs["entry"]))
     fig, axes = plt.subplots(1, len(entries), figsize=(3.2 * len(entries), 3.6), squeeze=False, sharey=True)
     for ax, entry in zip(axes[0], entries):
@@ -150,7 +142,7 @@ def _boxplots(runs: pd.DataFrame, column: str, ylabel: str, title: str, path: Pa
 
 
 def _curves(rows: pd.DataFrame, best: pd.DataFrame, env: str, path: Path) -> None:
-    plt = _plt()
+    plt = pyplot()
     chosen = rows[rows["cell_id"].isin(best[best["env"] == env]["cell_id"])]
     chosen = chosen.assign(entry=[algorithm_label(a, v) for a, v in zip(chosen["algorithm"], chosen["variant"])])
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from tubedagger.io_utils import atomic_output
+from tubedagger.io_utils import atomic_output, check_file_header, file_header
 
 FORMAT = "tubedagger-results"
 FORMAT_VERSION = 1
@@ -38,15 +38,12 @@ class ResultsStore:
         if header.is_file():
             self._check_header(header)
         elif create:
-            from tubedagger import __version__
-
             if self.root.is_dir() and any(self.root.iterdir()):
                 raise StoreError(f"{self.root} exists and is not a tubedagger run folder (no store.json); "
                                  "choose a new folder")
             self.results.mkdir(parents=True, exist_ok=True)
             with atomic_output(header) as tmp:
-                Path(tmp).write_text(json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION,
-                                                 "package_version": __version__}))
+                Path(tmp).write_text(json.dumps(file_header(FORMAT, FORMAT_VERSION)))
         elif not self.root.is_dir():
             raise StoreError(f"no run folder at {self.root}")
         else:
@@ -58,11 +55,7 @@ class ResultsStore:
             meta = json.loads(header.read_text())
         except (OSError, json.JSONDecodeError) as error:
             raise StoreError(f"cannot read {header}: {error}") from error
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise StoreError(f"{header} is not a {FORMAT} store")
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise StoreError(f"{header} has format_version {meta.get('format_version')!r} (written by tubedagger "
-                             f"{meta.get('package_version')}); this version reads {FORMAT_VERSION}")
+        check_file_header(meta, where=header, format_name=FORMAT, versions=(FORMAT_VERSION,), error=StoreError)
 
     def _path(self, cell_id: str) -> Path:
         return self.results / f"{cell_id}.parquet"

@@ -33,7 +33,7 @@ from flax import serialization
 
 import tubedagger
 from tubedagger.envs.rollout import Policy
-from tubedagger.io_utils import atomic_directory
+from tubedagger.io_utils import PACKAGE_VERSION_KEY, atomic_directory, check_file_header, file_header
 
 FORMAT = "tubedagger-expert"
 FORMAT_VERSION = 1
@@ -137,8 +137,7 @@ def save_expert(expert: Expert, path: str | Path, *, overwrite: bool = False) ->
     """Write `expert` as a checkpoint directory at `path` (atomically)."""
     path = Path(path)
     config = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        **file_header(FORMAT, FORMAT_VERSION),
         "network": dataclasses.asdict(expert.network),
         "metadata": expert.metadata,
     }
@@ -157,12 +156,7 @@ def _read_config(path: Path) -> dict:
         config = json.loads(config_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckpointError(f"corrupt checkpoint {config_path}: {e}") from None
-    if not isinstance(config, dict) or config.get("format") != FORMAT:
-        raise CheckpointError(f"{config_path} is not a {FORMAT} config (format={config.get('format')!r})")
-    if config.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{config_path} has format_version {config.get('format_version')!r}; this tubedagger reads {FORMAT_VERSION}"
-        )
+    check_file_header(config, where=config_path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=CheckpointError)
     return config
 
 
@@ -247,6 +241,6 @@ def import_brax_pickle(path: str | Path, env_name: str) -> Expert:
         "obs_size": network.obs_size,
         "action_size": network.action_size,
         "source": f"imported from brax pickle {Path(path).name}",
-        "tubedagger_version": tubedagger.__version__,
+        PACKAGE_VERSION_KEY: tubedagger.__version__,
     }
     return Expert(network=network, normalizer=normalizer, policy_params=policy, metadata=metadata)

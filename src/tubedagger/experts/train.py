@@ -13,7 +13,6 @@ from typing import Callable
 import jax
 import numpy as np
 
-import tubedagger
 from tubedagger.envs.registry import env_spec, make_env
 from tubedagger.envs.rollout import episode_returns
 from tubedagger.experts.checkpoint import Expert, NetworkConfig, save_expert
@@ -49,7 +48,6 @@ def _versions() -> dict:
     import flax
 
     return {
-        "tubedagger": tubedagger.__version__,
         "jax": jax.__version__,
         "brax": brax.__version__,
         "flax": flax.__version__,

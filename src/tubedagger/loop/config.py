@@ -14,10 +14,6 @@ import dataclasses
 OBS_NORMALIZERS = ("expert", "demos", "none")
 
 
-def _fail(message: str) -> None:
-    raise ValueError(message)
-
-
 def _is_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
@@ -66,18 +62,18 @@ class LoopConfig:
         for name in ("iterations", "collect_episodes", "eval_episodes", "train_steps", "batch_size"):
             value = getattr(self, name)
             if not (_is_int(value) and value >= 1):
-                _fail(f"LoopConfig.{name} = {value!r}; must be an int >= 1")
+                raise ValueError(f"LoopConfig.{name} = {value!r}; must be an int >= 1")
         if not (_is_int(self.expert_episodes) and self.expert_episodes >= 0):
-            _fail(f"LoopConfig.expert_episodes = {self.expert_episodes!r}; must be an int >= 0")
+            raise ValueError(f"LoopConfig.expert_episodes = {self.expert_episodes!r}; must be an int >= 0")
         for name in ("episode_length", "buffer_capacity"):
             value = getattr(self, name)
             if value is not None and not (_is_int(value) and value >= 1):
-                _fail(f"LoopConfig.{name} = {value!r}; must be None or an int >= 1")
+                raise ValueError(f"LoopConfig.{name} = {value!r}; must be None or an int >= 1")
         if self.obs_normalizer not in OBS_NORMALIZERS:
-            _fail(f"LoopConfig.obs_normalizer = {self.obs_normalizer!r}; allowed: {', '.join(OBS_NORMALIZERS)}")
+            raise ValueError(f"LoopConfig.obs_normalizer = {self.obs_normalizer!r}; allowed: {', '.join(OBS_NORMALIZERS)}")
         if not self.action_low < self.action_high:
-            _fail(f"LoopConfig.action_low = {self.action_low} must be < action_high = {self.action_high}")
+            raise ValueError(f"LoopConfig.action_low = {self.action_low} must be < action_high = {self.action_high}")
         if not self.learning_rate > 0:
-            _fail(f"LoopConfig.learning_rate = {self.learning_rate}; must be > 0")
+            raise ValueError(f"LoopConfig.learning_rate = {self.learning_rate}; must be > 0")
         if not all(_is_int(h) and h >= 1 for h in self.hidden_sizes):
-            _fail(f"LoopConfig.hidden_sizes = {self.hidden_sizes!r}; must be ints >= 1")
+            raise ValueError(f"LoopConfig.hidden_sizes = {self.hidden_sizes!r}; must be ints >= 1")

@@ -7,24 +7,16 @@ the novice deviates from the expert at s; P(deviate) = sigmoid(f(s)).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
-from flax import struct
 
-from tubedagger.loop.novice import MLP
+from tubedagger.loop.novice import MLP, NetState
 
 
-@struct.dataclass(kw_only=True)
-class DoubtState:
-    """Classifier parameters, Adam state and input normaliser (obs_mean, obs_std: (obs_size,))."""
-
-    params: Any
-    opt_state: Any
-    obs_mean: jax.Array
-    obs_std: jax.Array
+DoubtState = NetState
+"""The classifier's parameters, Adam state and input normaliser (a `NetState`)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

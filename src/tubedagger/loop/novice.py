@@ -1,6 +1,6 @@
 """The novice policy π̂_θ: an MLP (or a vmapped ensemble of them) fit to the dataset by MSE.
 
-`Novice` is the static part (sizes, optimiser); `NoviceState` the pytree
+`Novice` is the static part (sizes, optimiser); `NetState` the pytree
 (parameters with a leading member axis K, Adam state, observation
 normaliser). With K = 1 this is the plain novice of Algorithm 1; K > 1 is
 EnsembleDAgger's ensemble, whose mean acts.
@@ -34,12 +34,12 @@ class MLP(nn.Module):
 
 
 @struct.dataclass(kw_only=True)
-class NoviceState:
-    """Novice parameters and optimiser state.
+class NetState:
+    """A trained MLP's state: the novice (or its ensemble) and the doubt classifier share this type.
 
     Attributes:
-      params: MLP params, every leaf with a leading (K,) member axis.
-      opt_state: Adam state, same leading axis.
+      params: MLP params (the novice's: every leaf with a leading (K,) member axis).
+      opt_state: Adam state, same structure.
       obs_mean, obs_std: (obs_size,) input scaling, fixed for the whole run
         (so retraining from scratch sees the same inputs).
     """
@@ -48,6 +48,10 @@ class NoviceState:
     opt_state: Any
     obs_mean: jax.Array
     obs_std: jax.Array
+
+
+NoviceState = NetState
+"""The novice's NetState (params with a leading (K,) member axis)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
