@@ -11,12 +11,12 @@ from __future__ import annotations
 from typing import Iterable
 
 
-def _group_task(config, cells, tube_leaves):
+def _group_task(config, cells, tube_leaves, tube_scalars):
     from tubedagger.experiments.sweep import run_group
     from tubedagger.tube import Tube
 
     tube = None if tube_leaves is None else Tube(**tube_leaves[0], horizon_rule=tube_leaves[1])
-    return run_group(config, cells, tube)
+    return run_group(config, cells, tube, tube_scalars=tube_scalars)
 
 
 def _leaves(tube):
@@ -28,7 +28,7 @@ def _leaves(tube):
     return arrays, tube.horizon_rule
 
 
-def run_groups_on_ray(config, groups: dict, tubes: dict, *, address: str | None) -> Iterable:
+def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, address: str | None) -> Iterable:
     """Submit every group at once; yield (rows by cell id, cells) as they finish, in submission order."""
     try:
         import ray
@@ -38,7 +38,7 @@ def run_groups_on_ray(config, groups: dict, tubes: dict, *, address: str | None)
         raise ValueError("--executor ray needs --address (e.g. 'auto' or 'ray://host:10001' of a running cluster)")
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     task = ray.remote(_group_task)
-    futures = [(task.remote(config, cells, _leaves(tubes.get(variant))), cells)
+    futures = [(task.remote(config, cells, _leaves(tubes.get(variant)), tube_scalars.get(variant)), cells)
                for (algorithm, variant), cells in groups.items()]
     for future, cells in futures:
         yield ray.get(future), cells

@@ -113,43 +113,37 @@ def resolve_expert(config: SweepConfig):
     return resolved.expert, resolved.path, resolved.sha256
 
 
-def _tube_for(config: SweepConfig, expert, expert_path, variant: str, run_dir: Path, horizon: int,
+def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizon: int,
               progress: SweepProgress | None):
-    """Load RUN_DIR/tubes/<variant>.npz, or compute and save it (with its figures)."""
-    import jax
+    """(tube, TubeInfo) of RUN_DIR/tubes/<variant>.npz: verified if stored, else computed and saved with figures.
 
-    from tubedagger.tube import load_tube, save_tube
-    from tubedagger.tube.gotube import CoverageWarning, compute_tube, tube_metadata
-    from tubedagger.tube.plot import plot_nav2d, plot_tube_3d, plot_volume
-    from tubedagger.tube.systems import expert_closed_loop
-
-    path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
-    if path.is_file():
-        return load_tube(path, expect_env=config.env)[0]
-    settings = config.tube
-    system = expert_closed_loop(expert, horizon=settings.horizon or horizon, with_action=variant == "obs+action",
-                                checkpoint=expert_path)
-    gotube = settings.gotube()
+    The one expert-to-tube path (`experiments.expert_tube.ensure_tube`): a
+    stored tube must match the env, dimension, variant and settings; an
+    unconverged tube is refused; slice 0 is checked against the env's resets.
+    """
+    from tubedagger.experiments.expert_tube import ensure_tube
 
     def report(samples, info):
         if progress is not None:
             progress("tube", {"variant": variant, "samples": samples, **info})
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", CoverageWarning)
-        tube, result = compute_tube(system, gotube, key=jax.random.PRNGKey(0), progress_fn=report)
-    metadata = tube_metadata(system, gotube, result, seed=0)
-    metadata["warnings"] = [str(w.message) for w in caught]
-    save_tube(tube, path, metadata, extras={"farthest": result.farthest, "coverage": result.coverage})
-    plot_tube_3d(tube, path.with_name(f"{path.stem}-3d.png"), metadata=metadata)
-    plot_volume(tube, path.with_name(f"{path.stem}-volume.png"), farthest=result.farthest, metadata=metadata)
-    if config.env == "nav2d":
-        plot_nav2d(tube, path.with_name(f"{path.stem}-nav2d.png"), metadata=metadata)
-    return tube
+    path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
+    tube, info = ensure_tube(path, resolved, config.tube, with_action=variant == "obs+action",
+                             horizon=config.tube.horizon or horizon, progress_fn=report)
+    for warning in info.warnings:
+        warnings.warn(f"tube {variant}: {warning}", TubeWarning, stacklevel=2)
+        if progress is not None:
+            progress("warning", {"variant": variant, "message": warning})
+    return tube, info
 
 
-def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: float) -> pd.DataFrame:
-    """The cell's rows: one per iteration, with its full config and the run/* totals."""
+class TubeWarning(UserWarning):
+    """A sweep's tube has a caveat (unconverged, slice 0 misses resets): also recorded in its results."""
+
+
+def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: float,
+          tube_scalars: dict | None = None) -> pd.DataFrame:
+    """The cell's rows: one per iteration, with its full config, the run/* totals and its tube's tube/* facts."""
     from tubedagger import __version__
 
     per_iteration = {k: np.asarray(v[index]) for k, v in metrics.items() if not k.startswith("run/")}
@@ -159,6 +153,8 @@ def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: f
     frame.insert(0, "iteration", np.arange(iterations))
     for key, value in totals.items():
         frame[key] = float(value)
+    for key, value in (tube_scalars or {}).items():
+        frame[key] = value
     meta = {"sweep": config.name, "env": config.env, "algorithm": cell.algorithm, "variant": cell.variant or "",
             "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
             "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
@@ -172,7 +168,9 @@ def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: f
 def _tensorboard(run_dir: Path, rows: pd.DataFrame, label: str) -> None:
     from tensorboardX import SummaryWriter
 
-    metric_columns = [c for c in rows.columns if "/" in c and not c.startswith("run/")]
+    # Per-iteration metrics only: run/* totals and the tube's tube/* facts are constant per cell.
+    metric_columns = [c for c in rows.columns if "/" in c and not c.startswith(("run/", "tube/"))
+                      and pd.api.types.is_numeric_dtype(rows[c])]
     with SummaryWriter(str(run_dir / "tensorboard" / label)) as writer:
         for _, row in rows.iterrows():
             for column in metric_columns:
@@ -180,12 +178,13 @@ def _tensorboard(run_dir: Path, rows: pd.DataFrame, label: str) -> None:
                     writer.add_scalar(column, float(row[column]), int(row["iteration"]))
 
 
-def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
+def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube_scalars: dict | None = None,
               iteration_fn: Callable[[], None] | None = None):
     """Run one group's cells as one vmapped program; return {cell_id: rows}.
 
     Pure of the run folder (the Ray executor runs this in workers). `expert`
     is the sweep's loaded expert; None loads it (a Ray worker).
+    `tube_scalars` (the tube's tube/* facts) go into every row.
     """
     import jax
 
@@ -206,7 +205,8 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
     metrics = jax.jit(jax.vmap(run))(keys, params)
     metrics = jax.tree_util.tree_map(np.asarray, metrics)
     seconds = time.perf_counter() - start
-    return {cell.cell_id: _rows(config, cell, metrics, index, seconds) for index, cell in enumerate(cells)}
+    return {cell.cell_id: _rows(config, cell, metrics, index, seconds, tube_scalars)
+            for index, cell in enumerate(cells)}
 
 
 def _check_config_file(run_dir: Path, config: SweepConfig) -> None:
@@ -234,26 +234,33 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     """
     from tubedagger.envs.registry import env_spec
 
+    from tubedagger.experiments.expert_tube import resolve_expert as resolve
+
     if executor not in ("local", "ray"):
         raise ValueError(f"executor {executor!r}; allowed: local, ray")
+    if executor == "ray" and not address:
+        raise ValueError("--executor ray needs --address (e.g. 'auto' or 'ray://host:10001' of a running cluster)")
     run_dir = Path(run_dir)
-    expert, expert_path, expert_hash = resolve_expert(config)
+    resolved = resolve(config.env, config.expert)  # loaded and hashed once for the whole sweep
+    expert = resolved.expert
     store = ResultsStore(run_dir, create=True)  # refuses folders that are not run folders
     _check_config_file(run_dir, config)
-    cells = plan(config, expert_hash)
+    cells = plan(config, resolved.sha256)
     pending = [c for c in cells if not store.has(c.cell_id)]
     horizon = config.loop.get("episode_length") or env_spec(config.env).episode_length
-    tubes = {v: _tube_for(config, expert, expert_path, v, run_dir, horizon, progress)
+    built = {v: _tube_for(config, resolved, v, run_dir, horizon, progress)
              for v in sorted({c.variant for c in pending if c.variant})}
+    tubes = {v: tube for v, (tube, _) in built.items()}
+    tube_scalars = {v: info.scalars for v, (_, info) in built.items()}
     groups: dict[tuple, list[Cell]] = {}
     for cell in pending:
         groups.setdefault(cell.group, []).append(cell)
     if executor == "ray":
         from tubedagger.experiments.ray_executor import run_groups_on_ray
 
-        results = run_groups_on_ray(config, groups, tubes, address=address)
+        results = run_groups_on_ray(config, groups, tubes, tube_scalars, address=address)
     else:
-        results = _run_groups_locally(config, groups, tubes, progress, expert)
+        results = _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert)
     for rows_by_cell, group_cells in results:
         for cell in group_cells:
             rows = rows_by_cell[cell.cell_id]
@@ -266,7 +273,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     return store
 
 
-def _run_groups_locally(config, groups, tubes, progress, expert) -> Iterable:
+def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert) -> Iterable:
     for (algorithm, variant), group_cells in groups.items():
         label = algorithm + (f"-{variant}" if variant else "")
         total = len(group_cells) * config.loop_config(algorithm).iterations
@@ -279,7 +286,8 @@ def _run_groups_locally(config, groups, tubes, progress, expert) -> Iterable:
             if progress is not None:
                 progress("iteration", {"label": label, "done": done[0], "total": total})
 
-        yield run_group(config, group_cells, tubes.get(variant), expert=expert, iteration_fn=tick), group_cells
+        yield run_group(config, group_cells, tubes.get(variant), expert=expert, tube_scalars=tube_scalars.get(variant),
+                        iteration_fn=tick), group_cells
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:
