@@ -1,0 +1,123 @@
+"""`experiments.expert_tube`: the one path from an expert checkpoint to a tube (CLI and sweeps)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tubedagger.experiments import expert_tube
+from tubedagger.experiments.expert_tube import (
+    DiagnoseSettings,
+    TubeNotConverged,
+    checkpoint_hash,
+    diagnose,
+    ensure_tube,
+    resolve_expert,
+    settings_hash,
+    settings_record,
+)
+from tubedagger.experts import shipped_expert_path
+from tubedagger.tube import TubeFileError, load_tube
+from tubedagger.tube.gotube import GoTubeConfig
+
+SMALL = GoTubeConfig(batch_size=64)
+
+
+@pytest.fixture(scope="module")
+def nav():
+    return resolve_expert("nav2d", None)
+
+
+def test_resolve_loads_and_hashes_once(monkeypatch):
+    calls = []
+    original = expert_tube.checkpoint_hash
+    monkeypatch.setattr(expert_tube, "checkpoint_hash", lambda path: calls.append(path) or original(path))
+    resolved = resolve_expert("inverted_pendulum", None)
+    assert calls == [shipped_expert_path("inverted_pendulum")]
+    assert resolved.sha256 == checkpoint_hash(shipped_expert_path("inverted_pendulum")) and len(resolved.sha256) == 64
+    assert resolved.env_name == "inverted_pendulum" and resolved.expert.obs_size == 4
+
+
+def test_resolve_errors_name_the_env():
+    with pytest.raises(ValueError, match="unknown environment 'nav3d'; valid names: nav2d"):
+        resolve_expert("nav3d", None)
+    with pytest.raises(ValueError, match="env 'ant' has no shipped expert; .*experts ship for nav2d, inverted_pendulum"):
+        resolve_expert("ant", None)
+    with pytest.raises(ValueError, match="was trained on 'nav2d', not 'inverted_pendulum'"):
+        resolve_expert("inverted_pendulum", shipped_expert_path("nav2d"))
+
+
+def test_settings_record_covers_what_determines_a_tube(nav):
+    base = settings_record(nav, SMALL, with_action=False, horizon=20)
+    assert base["gotube"]["initial_set"] == "reset"  # None is recorded as what it resolves to
+    changed = [settings_record(nav, dataclasses.replace(SMALL, gamma=0.1), with_action=False, horizon=20),
+               settings_record(nav, SMALL, with_action=True, horizon=20),
+               settings_record(nav, SMALL, with_action=False, horizon=21),
+               settings_record(nav, SMALL, with_action=False, horizon=20, seed=1)]
+    assert len({settings_hash(r) for r in [base, *changed]}) == 5
+
+
+def test_ensure_tube_computes_saves_with_figures_then_loads(tmp_path, nav):
+    path = tmp_path / "tubes" / "obs.npz"
+    tube, info = ensure_tube(path, nav, SMALL, with_action=False, horizon=20, resets=200)
+    assert path.is_file() and (tmp_path / "tubes" / "obs-nav2d.png").is_file()
+    assert (tmp_path / "tubes" / "obs-3d.png").is_file() and (tmp_path / "tubes" / "obs-volume.png").is_file()
+    scalars = info.scalars
+    assert (scalars["tube/statement"], scalars["tube/initial_set"], scalars["tube/bound"]) == ("joint", "reset", "order")
+    assert scalars["tube/converged"] and scalars["tube/samples"] == 64 and scalars["tube/reset_inside"] == 1.0
+    assert scalars["tube/warnings"] == "" and info.warnings == ()
+    assert 0 < info.reset_inside(0.8) <= 1.0 and info.reset_ratios.shape == (200,)
+    _, meta = load_tube(path)
+    assert meta["expert_hash"] == nav.sha256 and meta["variant"] == "obs"
+    mtime = path.stat().st_mtime_ns
+    again, info_again = ensure_tube(path, nav, SMALL, with_action=False, horizon=20, resets=200)
+    assert path.stat().st_mtime_ns == mtime  # loaded, not recomputed
+    np.testing.assert_array_equal(np.asarray(again.radius), np.asarray(tube.radius))
+    assert info_again.scalars["tube/settings_hash"] == scalars["tube/settings_hash"]
+
+
+def test_a_stored_tube_of_another_variant_or_settings_is_refused(tmp_path, nav):
+    path = tmp_path / "obs.npz"
+    ensure_tube(path, nav, SMALL, with_action=False, horizon=20, check_resets=False)
+    with pytest.raises(TubeFileError, match=r"state dim 4, expected 6"):
+        ensure_tube(path, nav, SMALL, with_action=True, horizon=20, check_resets=False)
+    with pytest.raises(TubeFileError, match=r"other settings \(gamma 0.2 -> 0.1\); delete .* to rebuild it"):
+        ensure_tube(path, nav, dataclasses.replace(SMALL, gamma=0.1), with_action=False, horizon=20)
+    with pytest.raises(TubeFileError, match=r"other settings \(horizon 20 -> 21\)"):
+        ensure_tube(path, nav, SMALL, with_action=False, horizon=21)
+
+
+def test_unconverged_tubes_are_refused_unless_allowed(tmp_path, nav):
+    tight = GoTubeConfig(batch_size=16, max_samples=16, delta=1e-6)  # 1 - 0.8^16 = 0.97 < 1 - 1e-6
+    path = tmp_path / "u.npz"
+    with pytest.raises(TubeNotConverged, match="did not converge"):
+        ensure_tube(path, nav, tight, with_action=False, horizon=10)
+    assert not path.exists()
+    _, info = ensure_tube(path, nav, tight, with_action=False, horizon=10, allow_unconverged=True, check_resets=False)
+    assert info.scalars["tube/converged"] is False and "did not converge" in info.scalars["tube/warnings"]
+    with pytest.raises(TubeNotConverged):
+        ensure_tube(path, nav, tight, with_action=False, horizon=10)  # stored, still refused
+
+
+def test_a_slice_0_that_misses_the_resets_is_a_warning(tmp_path, nav):
+    """A tube from a tiny sphere (r0 0.001) around the nominal state misses nav2d's resets (+-0.05)."""
+    config = GoTubeConfig(batch_size=64, initial_set="sphere", radius=1e-3)
+    _, info = ensure_tube(tmp_path / "s.npz", nav, config, with_action=False, horizon=10, resets=200)
+    assert info.scalars["tube/reset_inside"] < 0.8 and info.scalars["tube/reset_miss_exceeds_gamma"] == 1.0
+    assert any("slice 0 misses" in w for w in info.warnings)
+
+
+def test_diagnose_counts_takeovers_of_the_noisy_expert(tmp_path, nav):
+    tube, info = ensure_tube(tmp_path / "d.npz", nav, SMALL, with_action=False, horizon=30, check_resets=False)
+    quiet = diagnose(tube, info.metadata, nav, DiagnoseSettings(resets=100, episodes=16, sigma=0.0)).summary()
+    # sigma 0: the expert's own deterministic episodes from resets, which the joint tube holds.
+    assert quiet["diagnose/noisy_steps_outside"] <= 0.2 and quiet["diagnose/reset_inside"] == 1.0
+    noisy = diagnose(tube, info.metadata, nav, DiagnoseSettings(resets=100, episodes=16, sigma=0.5)).summary()
+    assert noisy["diagnose/noisy_ratio_median"] > quiet["diagnose/noisy_ratio_median"]
+    assert noisy["diagnose/noisy_takeover_episodes"] >= quiet["diagnose/noisy_takeover_episodes"]
+
+
+@pytest.mark.parametrize("field, value", [("sigma", -0.1), ("beta_minus", 0.9), ("episodes", -1), ("resets", 0)])
+def test_bad_diagnose_settings_name_the_value(field, value):
+    with pytest.raises(ValueError, match=rf"^{field} = "):
+        DiagnoseSettings(**{field: value})
