@@ -26,3 +26,23 @@ def test_interactive_loop_example_runs(capsys):
     exec(compile(code, "README.md (interactive loop)", "exec"), {})
     printed = capsys.readouterr().out
     assert printed.startswith("(2, 3) [")
+
+
+def test_sweep_toml_example_is_a_valid_config():
+    """The README's sweep file parses and validates as printed."""
+    import tomllib
+
+    from tubedagger.experiments import sweep_from_dict
+
+    section = (ROOT / "README.md").read_text().split("## Experiments")[1]
+    text = re.search(r"```toml\n(.*?)```", section, flags=re.S).group(1)
+    config = sweep_from_dict(tomllib.loads(text))
+    assert config.options["dagger"] == {"schedule": "linear"} and config.params["lazy"] == {"tau_sup": 0.01}
+
+
+def test_architecture_names_only_modules_that_exist():
+    """Every `path.py` or `folder/` ARCHITECTURE.md names is in the package."""
+    text = (ROOT / "ARCHITECTURE.md").read_text()
+    package = ROOT / "src" / "tubedagger"
+    for name in set(re.findall(r"`((?:[a-z_]+/)*[a-z_]+\.py)`", text)):
+        assert (package / name).is_file() or (ROOT / name).is_file(), name
