@@ -1,28 +1,45 @@
-"""Benchmark: GoTube tube construction, wall time against the reference tool.
+"""Benchmark: reach-tube construction (wall time, against GoTube) and what tubes hold on fresh starts.
 
-Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 ip ip-order halfcheetah ant] [--fresh 1000]
-                                   [--max-samples 16384] [--anchor-dir ../shared/anchor-experts]
+Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli ip-before ip-after halfcheetah ant]
+                                   [--fresh 1000] [--vdp-batch 100] [--brax-horizon 100]
+                                   [--anchor-dir ../shared/anchor-experts]
 
-Per case: wall time of `compute_tube` (compilation included, as a user waits
-for it), samples used, compilations (traces), the coverage bound reached,
-the mean tube volume (as (V_t/V_0)^(1/n) averaged over steps, and the mean
-log-volume), and the measured coverage: the fraction of `--fresh` new
-uniform samples whose trajectory lies inside each slice (worst step) and
-inside every slice at once.
+Cases:
 
-Settings are the issue's: Van der Pol gamma 0.1, mu 1.1, r0 0.01, dt 0.01
-over 2 s and 40 s; inverted_pendulum with the shipped expert, gamma 0.2,
-mu 1.1, r0 0.1, batch 512, 1000 steps (ip-order: the same under the
-distribution-free order-statistics bound); halfcheetah and ant with the paper
-authors' experts from the anchor folder (skipped with a message when it is
-absent). The reference figure for GoTube on this 2-core CPU: Van der Pol at
-these settings, 2 s horizon, 366 s (85 samples); 40 s about 75 minutes.
+* vdp2, vdp40: Van der Pol at GoTube's settings (gamma 0.1, mu 1.1, r0 0.01,
+  dt 0.01, T = 2 s / 40 s, batch `--vdp-batch`), with GoTube's own bound
+  (Lipschitz caps, per step, sphere starts) and with the new default (order
+  bound, joint, sphere). Wall time is `compute_tube` in-process, compilation
+  included, no compilation cache; "inside" is measured on `--fresh` new
+  sphere samples.
+* vdp2-cli: the whole `tubedagger tube compute --system van_der_pol ...`
+  process at the vdp2 GoTube settings, compilation cache off.
+* ip-before / ip-after: the shipped inverted_pendulum expert over 1000 steps,
+  batch 512: before = the sweeps' old setting (sphere r0 0.1, order bound,
+  per step), after = the new default (reset starts, order bound, joint).
+  Measured on `--fresh` new starts from the ball's interior (r0 0.1) and
+  from the env's reset distribution: the fraction of trajectories inside
+  every slice, and the worst step's fraction.
+* halfcheetah, ant: the paper authors' experts (`--anchor-dir`; skipped when
+  absent), tubes over `--brax-horizon` steps: the fraction of `--fresh` env
+  reset states inside slice 0, before (sphere r0 0.1, per step) and after
+  (reset starts, joint). Slice 0 of a per-step tube does not depend on the
+  horizon; a joint tube's slice 0 only grows with it, so the "after" figure
+  is a lower bound for the full 1000-step tube.
+
+The reference figures for GoTube on this 2-core CPU (measured back to back
+with this project): Van der Pol at the vdp2 settings, batch 100, 214 s for
+the whole process.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
+import shutil
+import subprocess
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -31,102 +48,134 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-GOTUBE_SECONDS = {"vdp2": 366.0, "vdp40": 75 * 60.0}
+GOTUBE_WHOLE_PROCESS_SECONDS = 214.0  # Van der Pol, 2 s, batch 100, measured back to back on this machine
+GOTUBE_SETTING = dict(bound="lipschitz", statement="per-step", initial_set="sphere")
 
 
-def measured_coverage(system, tube, radius, fresh, key):
-    """(worst per-step fraction inside, fraction inside at every step) over `fresh` new samples."""
+def fresh_flags(system, tube, kind, radius, fresh, key, chunk=250):
+    """(fresh, T) bool: new trajectories from the initial set `kind` inside each slice."""
     from tubedagger.tube import ratio
-    from tubedagger.tube.gotube import sample_sphere
+    from tubedagger.tube.gotube import initial_states
 
     steps = jnp.arange(system.horizon)
 
     @jax.jit
-    def inside(x0):
-        ys = jax.vmap(system.trajectory)(x0)
+    def inside(k):
+        ys = jax.vmap(system.trajectory)(initial_states(system, kind, radius, k, chunk))
         return jax.vmap(lambda y: jax.vmap(lambda t, yt: ratio(tube, t, yt))(steps, y))(ys) <= 1.0
 
-    chunks = [np.asarray(inside(jnp.asarray(system.center0) + radius * sample_sphere(k, 250, system.state_dim)))
-              for k in jax.random.split(key, max(1, fresh // 250))]
-    flags = np.concatenate(chunks)
-    return float(flags.mean(axis=0).min()), float(flags.all(axis=1).mean())
+    return np.concatenate([np.asarray(inside(k)) for k in jax.random.split(key, max(1, fresh // chunk))])
 
 
-def _batch_line(name, start):
-    """A line per batch (long cases run for minutes): samples, coverage bound so far, seconds."""
-    def report(samples, info):
-        print(f"  {name}: {samples} samples, coverage bound {info['coverage']:.4f} (worst step "
-              f"{info['worst_step']}), {time.perf_counter() - start:.0f} s", flush=True)
-
-    return report
-
-
-def run_case(name, system, config, fresh):
-    from tubedagger.tube import log_volume
+def build(system, config):
     from tubedagger.tube.gotube import CoverageWarning, compute_tube
-    from tubedagger.tube.plot import normalised_volume
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CoverageWarning)
         start = time.perf_counter()
-        tube, report = compute_tube(system, config, key=jax.random.PRNGKey(0), progress_fn=_batch_line(name, start))
+        tube, report = compute_tube(system, config, key=jax.random.PRNGKey(0))
         seconds = time.perf_counter() - start
-    per_step, whole = measured_coverage(system, tube, config.radius, fresh, jax.random.PRNGKey(1))
-    row = {
-        "case": name, "steps": system.horizon, "dim": tube.dim, "seconds": seconds, "samples": report.samples,
-        "compilations": report.compilations, "bound": report.min_coverage, "converged": report.converged,
-        "mean_norm_volume": float(normalised_volume(tube).mean()),
-        "mean_log_volume": float(np.asarray(log_volume(tube)).mean()),
-        "inside_worst_step": per_step, "inside_all_steps": whole,
-    }
-    if caught:
-        row["warning"] = str(caught[0].message)
-    return row
+    return tube, report, seconds, [str(w.message) for w in caught]
 
 
-def cases(names, anchor_dir: Path, max_samples: int):
-    from tubedagger.experts import load_expert, load_shipped_expert, shipped_expert_path
+def vdp_case(name, args):
     from tubedagger.tube.gotube import GoTubeConfig
-    from tubedagger.tube.systems import expert_closed_loop, van_der_pol
+    from tubedagger.tube.plot import normalised_volume
+    from tubedagger.tube.systems import van_der_pol
 
-    vdp = dict(gamma=0.1, mu=1.1, radius=0.01, batch_size=512, max_samples=max_samples)
-    brax = dict(gamma=0.2, mu=1.1, radius=0.1, batch_size=512, max_samples=max_samples)
-    for name in names:
-        if name in ("vdp2", "vdp40"):
-            yield name, van_der_pol(duration=2.0 if name == "vdp2" else 40.0, dt=0.01), GoTubeConfig(**vdp)
-        elif name in ("ip", "ip-order"):
-            system = expert_closed_loop(load_shipped_expert("inverted_pendulum"), horizon=1000,
-                                        checkpoint=shipped_expert_path("inverted_pendulum"))
-            yield name, system, GoTubeConfig(**brax, bound="order" if name == "ip-order" else "lipschitz")
-        else:
-            path = anchor_dir / "generalized" / f"{name}.ckpt"
-            if not path.is_file():
-                print(f"{name}: skipped, no anchor expert at {path}")
-                continue
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                expert = load_expert(path, env_name=name)
-            yield name, expert_closed_loop(expert, horizon=1000), GoTubeConfig(**brax)
+    system = van_der_pol(duration=2.0 if name == "vdp2" else 40.0, dt=0.01)
+    base = dict(gamma=0.1, mu=1.1, radius=0.01, batch_size=args.vdp_batch)
+    for label, extra in (("GoTube's (lipschitz, per-step, sphere)", GOTUBE_SETTING),
+                         ("default (order, joint, sphere)", dict(initial_set="sphere"))):
+        config = GoTubeConfig(**base, **extra)
+        tube, report, seconds, caught = build(system, config)
+        flags = fresh_flags(system, tube, "sphere", config.radius, args.fresh, jax.random.PRNGKey(1))
+        print(f"| Van der Pol {name[3:]} s, {label} | {system.horizon} | {seconds:.2f} | {report.samples} | "
+              f"{report.compilations} | {report.min_coverage:.4f} ({report.target:.4g}) | "
+              f"{normalised_volume(tube).mean():.4g} | {flags.mean(axis=0).min():.3f} | {flags.all(axis=1).mean():.3f} |",
+              flush=True)
+        for message in caught:
+            print(f"  warning: {message}")
+
+
+def vdp_cli_case(args):
+    executable = shutil.which("tubedagger")
+    command = ([executable] if executable else [sys.executable, "-m", "tubedagger.cli"]) + [
+        "tube", "compute", "--system", "van_der_pol", "--radius", "0.01", "--gamma", "0.1", "--mu", "1.1",
+        "--batch-size", str(args.vdp_batch), "--bound", "lipschitz", "--statement", "per-step",
+        "--initial-set", "sphere", "--out", "/tmp/bench-vdp2.npz", "--overwrite"]
+    env = {**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"}
+    times = []
+    for _ in range(3):
+        start = time.perf_counter()
+        subprocess.run(command, check=True, env=env, capture_output=True)
+        times.append(time.perf_counter() - start)
+    print(f"vdp2-cli: whole `tubedagger tube compute` process, cache off, 3 runs: "
+          f"{', '.join(f'{t:.2f}' for t in times)} s; GoTube {GOTUBE_WHOLE_PROCESS_SECONDS:.0f} s: "
+          f"{GOTUBE_WHOLE_PROCESS_SECONDS / min(times):.0f}-{GOTUBE_WHOLE_PROCESS_SECONDS / max(times):.0f}x", flush=True)
+
+
+def ip_case(name, args):
+    from tubedagger.experiments.expert_tube import expert_closed_loop, resolve_expert
+    from tubedagger.tube.gotube import GoTubeConfig
+
+    system = expert_closed_loop(resolve_expert("inverted_pendulum", None), horizon=1000)
+    if name == "ip-before":
+        config = GoTubeConfig(initial_set="sphere", statement="per-step", radius=0.1)
+    else:
+        config = GoTubeConfig(initial_set="reset", statement="joint")
+    tube, report, seconds, caught = build(system, config)
+    cells = []
+    for kind in ("ball", "reset"):
+        flags = fresh_flags(system, tube, kind, 0.1, args.fresh, jax.random.PRNGKey(1))
+        cells.append(f"{flags.all(axis=1).mean():.4f} / {flags.mean(axis=0).min():.4f}")
+    print(f"| inverted_pendulum, {name[3:]} ({report.initial_set}, {report.statement}) | {seconds:.1f} | "
+          f"{report.samples} | {' | '.join(cells)} |", flush=True)
+    for message in caught:
+        print(f"  warning: {message}")
+
+
+def anchor_case(name, args):
+    from tubedagger.experiments.expert_tube import diagnose, expert_closed_loop, resolve_expert
+    from tubedagger.tube.gotube import GoTubeConfig, tube_metadata
+    from tubedagger.experiments.expert_tube import DiagnoseSettings
+
+    path = args.anchor_dir / "generalized" / f"{name}.ckpt"
+    if not path.is_file():
+        print(f"{name}: skipped, no anchor expert at {path}")
+        return
+    resolved = resolve_expert(name, path)
+    system = expert_closed_loop(resolved, horizon=args.brax_horizon)
+    for label, config in (("before (sphere r0 0.1, per-step)", GoTubeConfig(initial_set="sphere", statement="per-step")),
+                          ("after (reset, joint)", GoTubeConfig(initial_set="reset", statement="joint"))):
+        tube, report, seconds, _ = build(system, config)
+        metadata = tube_metadata(system, config, report, seed=0)
+        ratios = diagnose(tube, metadata, resolved, DiagnoseSettings(resets=args.fresh, episodes=0)).reset_ratios
+        print(f"| {name}, {label} | {args.brax_horizon} | {seconds:.0f} | {np.mean(ratios <= 1.0):.3f} | "
+              f"{np.mean(ratios <= 0.8):.3f} | {np.median(ratios):.3g} |", flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--cases", nargs="+", default=["vdp2", "vdp40", "ip-order", "ip"])
+    parser.add_argument("--cases", nargs="+", default=["vdp2", "vdp40", "vdp2-cli", "ip-before", "ip-after"])
     parser.add_argument("--fresh", type=int, default=1000)
-    parser.add_argument("--max-samples", type=int, default=16384)
+    parser.add_argument("--vdp-batch", type=int, default=100)
+    parser.add_argument("--brax-horizon", type=int, default=100)
     parser.add_argument("--anchor-dir", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "anchor-experts")
     args = parser.parse_args()
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {platform.processor() or platform.machine()}")
-    for name, system, config in cases(args.cases, args.anchor_dir, args.max_samples):
-        row = run_case(name, system, config, args.fresh)
-        speedup = f", {GOTUBE_SECONDS[name] / row['seconds']:.0f}x faster than GoTube" if name in GOTUBE_SECONDS else ""
-        print(f"{name}: {row['steps']} steps, dim {row['dim']}: {row['seconds']:.1f} s{speedup}; "
-              f"{row['samples']} samples, {row['compilations']} compilations, bound {row['bound']:.4f} "
-              f"(converged {row['converged']}); mean (V_t/V_0)^(1/n) {row['mean_norm_volume']:.4g}, "
-              f"mean log V {row['mean_log_volume']:.4g}; fresh samples inside: worst step "
-              f"{row['inside_worst_step']:.4f}, all steps {row['inside_all_steps']:.4f}", flush=True)
-        if "warning" in row:
-            print(f"  warning: {row['warning']}", flush=True)
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores")
+    for name in args.cases:
+        if name in ("vdp2", "vdp40"):
+            vdp_case(name, args)
+        elif name == "vdp2-cli":
+            vdp_cli_case(args)
+        elif name in ("ip-before", "ip-after"):
+            ip_case(name, args)
+        elif name in ("halfcheetah", "ant"):
+            anchor_case(name, args)
+        else:
+            raise SystemExit(f"unknown case {name!r}")
 
 
 if __name__ == "__main__":

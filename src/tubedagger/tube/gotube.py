@@ -458,7 +458,8 @@ def _log_uncovered(dist: np.ndarray, lam: np.ndarray, mbar: np.ndarray, dlam: np
     radius = cap_radius(config.mu * mbar - dist, lam, dlam, 2.0 * config.radius)
     if config.statement == "joint":
         radius = radius.min(axis=1, keepdims=True)  # the cap where every step holds
-    return np.sum(np.log1p(-np.minimum(cap_fraction(radius, config.radius, dim), 1.0)), axis=0)
+    with np.errstate(divide="ignore"):  # a cap of the whole sphere: log(0) = -inf, the sphere is covered
+        return np.sum(np.log1p(-np.minimum(cap_fraction(radius, config.radius, dim), 1.0)), axis=0)
 
 
 def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key: jax.Array,

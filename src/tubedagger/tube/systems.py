@@ -184,6 +184,7 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     Pol, the variational solve for ~2 s; BENCHMARKS.md).
     """
     import diffrax
+    import optimistix
 
     if horizon < 2:
         raise ValueError(f"horizon = {horizon}; an ODE system needs >= 2 steps")
@@ -191,9 +192,15 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     saveat = diffrax.SaveAt(ts=jnp.asarray(times, jnp.float32))
 
     def solve(field, y0):
+        # The step-size controller judges x alone (the first leaf): the variational solve then
+        # takes the very steps of the plain solve, so both give the same trajectory. (Controlling
+        # the error of J too changes the steps, and over 40 s of Van der Pol the phase drifts apart
+        # far enough to put the plain solve's trajectories outside a tube built from the other.)
+        controller = diffrax.PIDController(rtol=rtol, atol=atol,
+                                           norm=lambda y: optimistix.rms_norm(jax.tree_util.tree_leaves(y)[0]))
         solution = diffrax.diffeqsolve(
             diffrax.ODETerm(field), diffrax.Tsit5(), t0=0.0, t1=float(times[-1]), dt0=min(dt, 0.01),
-            y0=y0, saveat=saveat, stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+            y0=y0, saveat=saveat, stepsize_controller=controller,
             max_steps=max(4096, 64 * horizon),
             # No runtime error callback: a host callback keeps XLA from storing the compiled
             # program in the persistent cache. A failed solve gives NaN outputs instead,
