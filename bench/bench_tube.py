@@ -55,13 +55,13 @@ GOTUBE_SETTING = dict(bound="lipschitz", statement="per-step", initial_set="sphe
 def fresh_flags(system, tube, kind, radius, fresh, key, chunk=250):
     """(fresh, T) bool: new trajectories from the initial set `kind` inside each slice."""
     from tubedagger.tube import ratio
-    from tubedagger.tube.gotube import initial_states
+    from tubedagger.tube.gotube import initial_trajectories
 
     steps = jnp.arange(system.horizon)
 
     @jax.jit
     def inside(k):
-        ys = jax.vmap(system.trajectory)(initial_states(system, kind, radius, k, chunk))
+        ys = initial_trajectories(system, kind, radius, k, chunk)
         return jax.vmap(lambda y: jax.vmap(lambda t, yt: ratio(tube, t, yt))(steps, y))(ys) <= 1.0
 
     return np.concatenate([np.asarray(inside(k)) for k in jax.random.split(key, max(1, fresh // chunk))])

@@ -25,7 +25,7 @@ import pytest
 
 from tubedagger.experiments.expert_tube import expert_closed_loop, resolve_expert
 from tubedagger.tube import ratio
-from tubedagger.tube.gotube import CoverageWarning, GoTubeConfig, compute_tube, initial_states
+from tubedagger.tube.gotube import CoverageWarning, GoTubeConfig, compute_tube, initial_trajectories
 from tubedagger.tube.systems import van_der_pol
 
 FRESH = 1000
@@ -37,7 +37,7 @@ def inside(system, tube, kind, radius, key, num=FRESH):
 
     @jax.jit
     def flags(k):
-        ys = jax.vmap(system.trajectory)(initial_states(system, kind, radius, k, num))
+        ys = initial_trajectories(system, kind, radius, k, num)
         return jax.vmap(lambda y: jax.vmap(lambda t, yt: ratio(tube, t, yt))(steps, y))(ys) <= 1.0
 
     return np.asarray(flags(key))

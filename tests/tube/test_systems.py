@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from tubedagger.envs.state import physical_state
 from tubedagger.experts import load_shipped_expert
 from tubedagger.tube.systems import ClosedLoop, env_closed_loop, linear_closed_loop, nn_pendulum, van_der_pol
 
@@ -60,18 +59,30 @@ def test_env_system_outputs_observations_and_actions(nav2d):
     np.testing.assert_allclose(ys[3, 4:], expert.policy()(obs, jax.random.PRNGKey(0)), atol=1e-5)
 
 
-def test_env_system_draws_resets_from_the_env(nav2d):
-    """The reset sampler is the env's own reset, as physical states: nav2d's nominal state +- 0.05 uniform."""
+def test_env_system_rolls_out_from_the_env_reset(nav2d):
+    """Reset starts are the env's own reset states (nominal +- 0.05 uniform on nav2d), or c0 when asked."""
     system = env_closed_loop(nav2d, lambda obs, key: jnp.zeros(2), horizon=3, env_name="nav2d")
     assert system.initial_sets == ("sphere", "ball", "reset") and not system.flow
-    key = jax.random.PRNGKey(5)
-    x0 = np.asarray(jax.jit(system.sample_reset, static_argnums=1)(key, 4000))
-    expected = np.asarray(physical_state(nav2d, nav2d.reset(jax.random.split(key, 4000)[7])))
-    np.testing.assert_allclose(x0[7], expected, atol=1e-6)
-    offsets = x0 - system.center0
+    keys = jax.random.split(jax.random.PRNGKey(5), 4000)
+    ys = np.asarray(jax.jit(jax.vmap(system.reset_trajectory, in_axes=(0, None)))(keys, False))
+    np.testing.assert_allclose(ys[7, 0], np.asarray(nav2d.reset(keys[7]).obs), atol=1e-6)
+    offsets = ys[:, 0] - system.center0
     assert np.abs(offsets).max() <= 0.05 + 1e-6 and np.abs(offsets).max() > 0.049
     # Uniform on [-0.05, 0.05] per entry: variance 0.05^2 / 3, within 5 standard errors.
     np.testing.assert_allclose(offsets.var(axis=0), 0.05**2 / 3, rtol=5 * math.sqrt(0.8 / 4000))
+    nominal = np.asarray(jax.jit(system.reset_trajectory)(keys[7], True))
+    np.testing.assert_allclose(nominal, np.asarray(system.trajectory(jnp.asarray(system.center0))), atol=1e-6)
+
+
+def test_ant_reset_starts_are_the_env_reset_not_a_reconstruction():
+    """Brax's ant reset leaves its quaternion unnormalised; the reset rollout keeps that state exactly."""
+    from tubedagger.envs import make_env
+
+    env = make_env("ant", episode_length=None)
+    system = env_closed_loop(env, lambda obs, key: jnp.zeros(env.action_size), horizon=1, env_name="ant")
+    key = jax.random.PRNGKey(3)
+    first = np.asarray(jax.jit(system.reset_trajectory)(key, False))[0]
+    np.testing.assert_allclose(first, np.asarray(jax.jit(env.reset)(key).obs), atol=1e-6)
 
 
 def test_bad_systems_are_rejected():

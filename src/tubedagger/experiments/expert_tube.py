@@ -396,6 +396,11 @@ class TubeInfo:
         return float("nan") if self.reset_ratios is None else float(np.mean(self.reset_ratios <= beta))
 
 
+def _float(value) -> float:
+    """A metadata number as a float; NaN where it is absent (None), so results columns stay numeric."""
+    return float("nan") if value is None else float(value)
+
+
 def tube_info(metadata: dict, *, reset_ratios: np.ndarray | None = None, extra_warnings=()) -> TubeInfo:
     """The scalars and warnings of a tube from its metadata and (optionally) its reset ratios."""
     gamma = float(metadata.get("gamma", float("nan")))
@@ -406,9 +411,9 @@ def tube_info(metadata: dict, *, reset_ratios: np.ndarray | None = None, extra_w
         "tube/statement": metadata.get("statement"), "tube/initial_set": metadata.get("initial_set"),
         "tube/bound": metadata.get("bound"), "tube/converged": bool(metadata.get("converged", False)),
         "tube/coverage": float(metadata.get("min_coverage", float("nan"))),
-        "tube/order_confidence": float(metadata.get("order_confidence") or float("nan")),
+        "tube/order_confidence": _float(metadata.get("order_confidence")),
         "tube/samples": int(metadata.get("samples", 0)), "tube/gamma": gamma,
-        "tube/delta": float(metadata.get("delta") or float("nan")),
+        "tube/delta": _float(metadata.get("delta")),
         "tube/settings_hash": metadata.get("settings_hash", ""), "tube/claim": metadata.get("claim", ""),
     }
     if reset_ratios is not None:

@@ -19,6 +19,7 @@ from tubedagger.tube.gotube import (
     TubeReport,
     compute_tube,
     initial_states,
+    initial_trajectories,
     tube_metadata,
 )
 from tubedagger.tube.systems import (
@@ -56,6 +57,7 @@ __all__ = [
     "compute_tube",
     "env_closed_loop",
     "initial_states",
+    "initial_trajectories",
     "linear_closed_loop",
     "nn_pendulum",
     "ode_closed_loop",

@@ -279,15 +279,27 @@ def sample_ball(key: jax.Array, num: int, dim: int) -> jax.Array:
 
 
 def initial_states(system: ClosedLoop, kind: str, radius: float, key: jax.Array, num: int) -> jax.Array:
-    """(num, n) i.i.d. initial states of `system` from the initial set `kind` (jittable, static num)."""
+    """(num, n) i.i.d. initial states of `system` on the "sphere" or in the "ball" (jittable, static num).
+
+    Reset starts are not states but draws of the system's own reset (see
+    `initial_trajectories`).
+    """
     c0 = jnp.asarray(system.center0)
     if kind == "sphere":
         return c0 + radius * sample_sphere(key, num, system.state_dim)
     if kind == "ball":
         return c0 + radius * sample_ball(key, num, system.state_dim)
-    if kind == "reset" and system.sample_reset is not None:
-        return system.sample_reset(key, num)
-    raise ValueError(f"initial set {kind!r}; allowed for system {system.name!r}: {', '.join(system.initial_sets)}")
+    raise ValueError(f"initial set {kind!r} has no state sampler; allowed: sphere, ball")
+
+
+def initial_trajectories(system: ClosedLoop, kind: str, radius: float, key: jax.Array, num: int) -> jax.Array:
+    """(num, T, m) trajectories of `num` i.i.d. starts from the initial set `kind` (jittable, static num)."""
+    if kind == "reset":
+        if system.reset_trajectory is None:
+            raise ValueError(f"initial set 'reset': system {system.name!r} has no reset distribution; "
+                             f"allowed for it: {', '.join(system.initial_sets)}")
+        return jax.vmap(system.reset_trajectory, in_axes=(0, None))(jax.random.split(key, num), False)
+    return jax.vmap(system.trajectory)(initial_states(system, kind, radius, key, num))
 
 
 def _axes_metric(axes: np.ndarray, widths: np.ndarray, floor: float) -> np.ndarray:
@@ -383,8 +395,10 @@ def _chunk(config: GoTubeConfig) -> int:
 
 
 def _make_sample(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Callable:
-    """(key, index, probe) -> x0 (B, n): batch `index` of i.i.d. initial states, drawn with fold_in(key, index);
-    `probe` puts c0 itself in row 0.
+    """(key, index, probe) -> starts: batch `index` of i.i.d. starts, drawn with fold_in(key, index).
+
+    Sphere and ball: initial states x0 (B, n), `probe` puts c0 itself in row 0.
+    Reset: B reset keys (B, 2) (the rollout program starts row 0 of the probe from c0).
 
     Compiled on its own: inside the rollout program the random bits cost XLA
     more compile time (~0.9 s on Van der Pol) than this separate program (~0.3 s).
@@ -392,14 +406,17 @@ def _make_sample(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Callabl
     c0 = jnp.asarray(system.center0)
 
     def sample(key, index, probe):
-        x0 = initial_states(system, kind, config.radius, jax.random.fold_in(key, index), config.batch_size)
+        key = jax.random.fold_in(key, index)
+        if kind == "reset":
+            return jax.random.split(key, config.batch_size)
+        x0 = initial_states(system, kind, config.radius, key, config.batch_size)
         return x0.at[0].set(jnp.where(probe, c0, x0[0]))
 
     return sample
 
 
-def _make_evaluate(system: ClosedLoop, config: GoTubeConfig) -> Callable:
-    """(center, metric, x0 (B, n)) -> distances (B, T), stretching (B, T) or None, outputs (B, T, m),
+def _make_evaluate(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Callable:
+    """(center, metric, starts, probe) -> distances (B, T), stretching (B, T) or None, outputs (B, T, m),
     and the batch's largest pair quotient |lam_2k - lam_2k+1| / |x_2k - x_2k+1| (T,) or None."""
     expected = (system.horizon, system.output_dim)
 
@@ -409,9 +426,13 @@ def _make_evaluate(system: ClosedLoop, config: GoTubeConfig) -> Callable:
                              f"(horizon, output_dim) = {expected}")
         return ys
 
-    def evaluate(center, metric, x0):
+    def evaluate(center, metric, x0, probe):
         if config.bound == "order":
-            ys = checked(jax.vmap(system.trajectory)(x0))
+            if kind == "reset":
+                nominal = (jnp.arange(config.batch_size) == 0) & probe
+                ys = checked(jax.vmap(system.reset_trajectory)(x0, nominal))
+            else:
+                ys = checked(jax.vmap(system.trajectory)(x0))
             return jax.vmap(_distances, in_axes=(None, None, 0))(center, metric, ys), None, ys, None
 
         def one(x):
@@ -473,8 +494,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     the bound does not fit the system (see `GoTubeConfig.initial_set_for`).
 
     The centre, metric and scale come from a probe batch (index 0, c0 in
-    row 0); the radius and the bound from fresh batches k = 1, 2, ...
-    (`initial_states(..., fold_in(key, k), B)`), so the samples the bounds
+    row 0; reset starts: the nominal trajectory); the radius and the bound
+    from fresh batches k = 1, 2, ... drawn with fold_in(key, k), so the samples the bounds
     count are independent of what they are measured in (a metric fitted to
     the very samples that set the radius would break the order argument).
     """
@@ -483,7 +504,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     start = time.perf_counter()
     compiled = _Compiled()
     sample = compiled.counted(_make_sample(system, config, kind))
-    evaluate = compiled.counted(_make_evaluate(system, config))
+    evaluate = compiled.counted(_make_evaluate(system, config, kind))
     batch, horizon, m = config.batch_size, system.horizon, system.output_dim
 
     def jacobian_at_c0():
@@ -493,7 +514,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     # The probe runs through the same compiled `evaluate` (any centre and metric
     # will do for its outputs): no second compilation of the closed loop.
     placeholder = (np.zeros((horizon, m), np.float32), np.broadcast_to(np.eye(m, dtype=np.float32), (horizon, m, m)))
-    probe_ys = np.asarray(evaluate(*placeholder, sample(key, 0, True))[2])
+    probe_ys = np.asarray(evaluate(*placeholder, sample(key, 0, True), True)[2])
     _check_finite(system, config, probe_ys.max(axis=(0, 2)), "the probe batch")
     center, metric = _shape(system, config, probe_ys, jacobian_at_c0)
     scale = _host_distances(center, metric, probe_ys).max(axis=0)
@@ -507,7 +528,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     farthest, best = np.zeros((horizon, m), np.float32), np.full(horizon, -np.inf)
     cover = np.zeros(horizon)
     while len(dists) * batch < config.capacity:
-        dist, lam, ys, quotient = evaluate(center, metric, sample(key, len(dists) + 1, False))
+        dist, lam, ys, quotient = evaluate(center, metric, sample(key, len(dists) + 1, False), False)
         dist = np.asarray(dist, np.float64)
         _check_finite(system, config, dist.max(axis=0), f"batch {len(dists) + 1}")
         dists.append(dist)

@@ -6,7 +6,9 @@ the tube engine (`tube.gotube`) needs to know about its initial states:
 
   * which initial sets it can start from (`ClosedLoop.initial_sets`):
     "sphere" and "ball" around `center0` always, "reset" when the system has
-    a reset distribution of its own (`sample_reset`, an env's `reset`);
+    a reset distribution of its own (`reset_trajectory`: a rollout from the
+    env's own `reset(key)` state, so a reset tube's samples are exactly the
+    episode starts the loop meets);
   * whether it is a flow (`flow`): a smooth ODE (or another diffeomorphism
     of x0), the assumption under which GoTube's Lipschitz bound argues from
     the sphere alone. Env closed loops are not flows: episodes terminate
@@ -22,7 +24,7 @@ Built in:
   * `env_closed_loop`: a Brax/nav2d env driven by a policy `(obs, key) ->
     action`, in discrete time at the env's dt; x0 is the physical state (q,
     qd) set through `envs.state.reset_to`, y_t the observation (or
-    observation + action); the reset distribution is the env's own `reset`.
+    observation + action); reset starts roll out from the env's own `reset`.
   * `ode_closed_loop`: dx/dt = f(x) integrated with diffrax (Tsit5, adaptive
     steps), saved every dt; y_t = x(t).
   * `linear_closed_loop`: x_{t+1} = M x_t, whose tube radius is known exactly.
@@ -45,8 +47,9 @@ import numpy as np
 
 Trajectory = Callable[[jax.Array], jax.Array]
 """x0 (n,) -> y (T, m): the tube coordinates at steps 0..T-1."""
-ResetSampler = Callable[[jax.Array, int], jax.Array]
-"""(key, num) -> (num, n) i.i.d. initial states from the system's reset distribution; jittable for a static num."""
+ResetTrajectory = Callable[[jax.Array, jax.Array], jax.Array]
+"""(key, nominal) -> y (T, m): the rollout from the system's reset(key) state, or from center0 where the
+bool () `nominal` is true; jittable and vmappable."""
 WithJacobian = Callable[[jax.Array], tuple[jax.Array, jax.Array]]
 """x0 (n,) -> (y (T, m), dy/dx0 (T, m, n))."""
 
@@ -80,8 +83,8 @@ class ClosedLoop:
     flow: bool = False
     """True for the flow of a smooth ODE (or another diffeomorphism of x0): the
     assumption of the Lipschitz bound. False for env closed loops."""
-    sample_reset: ResetSampler | None = None
-    """The system's own distribution of initial states (an env's reset); None: it has none."""
+    reset_trajectory: ResetTrajectory | None = None
+    """Rollouts from the system's own reset distribution (an env's reset); None: it has none."""
     jacobian: WithJacobian | None = None
     """x0 -> (y, dy/dx0) when the builder has a cheaper way than forward mode
     through `trajectory` (ODEs: the variational equations); None: jax.jacfwd."""
@@ -112,12 +115,12 @@ class ClosedLoop:
     @property
     def initial_sets(self) -> tuple[str, ...]:
         """The initial-set kinds this system can start from (see INITIAL_SETS)."""
-        return ("sphere", "ball") + (("reset",) if self.sample_reset is not None else ())
+        return ("sphere", "ball") + (("reset",) if self.reset_trajectory is not None else ())
 
     @property
     def default_initial_set(self) -> str:
         """"reset" where the system has a reset distribution (the starts its users meet), else "sphere"."""
-        return "reset" if self.sample_reset is not None else "sphere"
+        return "reset" if self.reset_trajectory is not None else "sphere"
 
     def trajectory_and_jacobian(self, x0: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(y (T, m), dy/dx0 (T, m, n)) at x0 (n,)."""
@@ -137,21 +140,23 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     """An env under a deterministic policy `(obs, key) -> action` for `horizon` steps.
 
     x0 is the physical state (q, qd) of `envs.state`; the centre is the env's
-    nominal initial state, the reset distribution the env's own `reset`
-    (mapped to physical states). y_t = obs_t (obs_size,), or concat(obs_t,
-    a_t) (obs_size + action_size,) with `with_action`, where a_t =
-    policy(obs_t). After an early termination (the ant falls, nav2d
+    nominal initial state. Reset starts (`reset_trajectory`) roll out from
+    the env's own `reset(key)` state, not from its physical state set again
+    through `reset_to` (which normalises free-joint quaternions that Brax's
+    reset noise leaves unnormalised: 0.03 apart in ant's observation).
+    y_t = obs_t (obs_size,), or concat(obs_t, a_t) (obs_size + action_size,)
+    with `with_action`, where a_t = policy(obs_t). After an early termination (the ant falls, nav2d
     crashes) the state is held: the episode is over, and Brax physics
     stepped past it can diverge to NaN (seen with ant), which would poison
     the slice's metric. The trajectory keeps its shape (T, m) and repeats
     the last state's output.
     """
     from tubedagger.envs.registry import env_dt
-    from tubedagger.envs.state import nominal_state, physical_state, reset_to
+    from tubedagger.envs.state import nominal_state, reset_to
 
     key = jax.random.PRNGKey(0)  # a deterministic policy ignores it
 
-    def trajectory(x0):
+    def rollout(start):
         def step(state, _):
             action = policy(state.obs, key)
             y = jnp.concatenate([state.obs, action]) if with_action else state.obs
@@ -159,16 +164,22 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
             ended = state.done > 0
             return jax.tree_util.tree_map(lambda old, new: jnp.where(ended, old, new), state, stepped), y
 
-        _, ys = jax.lax.scan(step, reset_to(env, x0), None, length=horizon)
-        return ys
+        return jax.lax.scan(step, start, None, length=horizon)[1]
 
-    def sample_reset(key, num):
-        return jax.vmap(lambda k: physical_state(env, env.reset(k)))(jax.random.split(key, num))
+    def trajectory(x0):
+        return rollout(reset_to(env, x0))
+
+    center0 = np.asarray(nominal_state(env))
+
+    def reset_trajectory(reset_key, nominal):
+        # One rollout program for both starts: the state is chosen before the scan.
+        drawn, fixed = env.reset(reset_key), reset_to(env, jnp.asarray(center0), reset_key)
+        return rollout(jax.tree_util.tree_map(lambda a, b: jnp.where(nominal, a, b), fixed, drawn))
 
     coordinates = "observation+action" if with_action else "observation"
-    return ClosedLoop(name=name or env_name or type(env).__name__, center0=np.asarray(nominal_state(env)),
+    return ClosedLoop(name=name or env_name or type(env).__name__, center0=center0,
                       horizon=horizon, dt=env_dt(env), trajectory=trajectory, coordinates=coordinates,
-                      env=env_name, metadata=dict(metadata or {}), sample_reset=sample_reset)
+                      env=env_name, metadata=dict(metadata or {}), reset_trajectory=reset_trajectory)
 
 
 def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, horizon: int, dt: float,
