@@ -17,8 +17,19 @@ def test_help_lists_every_subcommand(capsys):
         main(["--help"])
     assert exit_.value.code == 0
     out = capsys.readouterr().out
-    for command in ("envs", "train-expert", "eval-expert", "import-expert"):
-        assert command in out
+    from tubedagger.cli import COMMANDS
+
+    assert len(COMMANDS) == 8
+    for command in COMMANDS:
+        assert command in out, command
+    from tubedagger.cli_tube import TUBE_COMMANDS
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["tube", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for command in TUBE_COMMANDS:
+        assert command in out, command
 
 
 def test_train_expert_help_documents_every_option(capsys):
@@ -71,3 +82,14 @@ def test_import_expert_converts_a_pickle(capsys, tmp_path):
     assert code == 0 and (tmp_path / "conv" / "expert.json").exists()
     code, out, _ = run(capsys, "eval-expert", str(tmp_path / "conv"), "--episodes", "2")
     assert code == 0 and "nav2d: return 19" in out  # the shipped expert returns ~192
+
+
+def test_sweep_executor_choices_are_the_sweeps_own():
+    import inspect
+    import typing
+
+    from tubedagger.cli import sweep
+    from tubedagger.experiments.sweep import EXECUTORS
+
+    annotation = inspect.signature(sweep).parameters["executor"].annotation
+    assert typing.get_args(eval(annotation, vars(__import__("tubedagger.cli").cli))) == EXECUTORS

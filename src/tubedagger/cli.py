@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import tyro
 
@@ -184,7 +184,7 @@ def sweep(
     out: OutDir,
     /,
     expert: Optional[Path] = None,
-    executor: str = "local",
+    executor: Literal["local", "ray"] = "local",
     address: Optional[str] = None,
 ) -> None:
     """Run a sweep (a .toml/.yaml file or a preset name: an env of the paper) into a run folder; resumes if interrupted.

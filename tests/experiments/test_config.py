@@ -61,13 +61,14 @@ def test_toml_and_yaml_give_the_same_config(tmp_path):
     ({"algorithms": ["tube", "dagger"], "thresholds": {"tube": [[0.5, 0.8]]},
       "params": {"dagger": {"beta0": 2.0}}, "options": {}}, "beta0 = 2; allowed: 0 <= beta0 <= 1"),
     ({"algorithms": ["tube", "dagger"], "thresholds": {"tube": [[0.5, 0.8]]},
-      "options": {"dagger": {"schedule": "cosine"}}, "params": {}}, "dagger schedule 'cosine'; allowed: exponential, linear"),
+      "options": {"dagger": {"schedule": "cosine"}}, "params": {}}, "dagger schedule 'cosine'; allowed: linear, exponential"),
     ({"options": {"distance": {"members": 3}}}, "algorithm 'distance' has no option 'members'; allowed: none"),
     ({"algorithms": "tube"}, "algorithms = 'tube'; allowed: a list"),
     ({"seeds": [0.5]}, "seeds entry 0.5; allowed: integers >= 0"),
     ({"seeds": [True]}, "seeds entry True"),
     ({"thresholds": {"tube": [[float("nan"), 0.5]]}}, "thresholds.tube entry nan; allowed: a number"),
     ({"loop": {"iterations": True}}, "LoopConfig.iterations = True"),
+    ({"loop": {"expert_episodes": 0}}, "algorithm 'bc' learns from the expert demonstrations only"),
     # Once a config that failed 21 s into the sweep, after writing a cell: now refused when built.
     ({"algorithms": ["bc", "distance"], "thresholds": {}, "params": {"distance": {"beta_minus": 0.7}}, "options": {}},
      "beta_minus = 0.7 > beta_plus = 0.5"),
@@ -108,7 +109,8 @@ def test_presets_cover_the_papers_envs_with_its_grids():
                 "humanoidstandup", "pusher", "reacher", "hopper", "nav2d"):
         preset = load_sweep_config(env)
         assert preset is PRESETS[env] and preset.env == env and len(preset.seeds) == 5
-        assert preset.thresholds["tube"] == PAPER_TUBE_GRID and preset.thresholds["distance"] == PAPER_DISTANCE_GRID
+        tube_grid = PAPER_TUBE_GRID + (((0.2, 0.7),) if env == "nav2d" else ())
+        assert preset.thresholds["tube"] == tube_grid and preset.thresholds["distance"] == PAPER_DISTANCE_GRID
         assert preset.tube_variants == ("obs", "obs+action")
         assert (preset.tube.gamma, preset.tube.mu, preset.tube.radius, preset.tube.batch_size) == (0.2, 1.1, 0.1, 512)
-        assert preset.tube.bound == ("lipschitz" if env == "nav2d" else "order")
+        assert (preset.tube.bound, preset.tube.statement, preset.tube.initial_set) == ("order", "joint", None)

@@ -18,7 +18,8 @@ def cell_rows(algorithm, variant, low, high, seed, rewards, solved_at=None, swit
         "cell_id": f"{algorithm}{variant}{low}{high}{seed}", "label": "x", "iteration": np.arange(iterations),
         "eval/reward": rewards, "collect/reward": rewards, "collect/novice_fraction": np.linspace(0.5, 1, iterations),
         "collect/switches": switches[:iterations],
-        "run/solved": float(solved), "run/switches_until_solved": float(sum(switches[:solved_at]) if solved else -1),
+        "run/solved": float(solved), "run/solved_iteration": float(solved_at if solved else -1),
+        "run/switches_until_solved": float(sum(switches[:solved_at]) if solved else -1),
         "run/expert_actions_until_solved": float(10 * solved_at if solved else -1),
         "run/final_novice_fraction": 1.0,
     })
@@ -30,7 +31,7 @@ def run_dir(tmp_path):
     parts = [
         # tube: (0.5, 0.8) is better (final rewards 190, 180) than (0.2, 0.7) (100, 120)
         cell_rows("tube", "obs", 0.5, 0.8, 0, [50.0, 150.0, 190.0], solved_at=1),
-        cell_rows("tube", "obs", 0.5, 0.8, 1, [60.0, 100.0, 180.0], solved_at=2),
+        cell_rows("tube", "obs", 0.5, 0.8, 1, [60.0, 185.0, 180.0], solved_at=2),  # best 185, final 180
         cell_rows("tube", "obs", 0.2, 0.7, 0, [50.0, 80.0, 100.0]),
         cell_rows("tube", "obs", 0.2, 0.7, 1, [50.0, 90.0, 120.0]),
         cell_rows("bc", "", np.nan, np.nan, 0, [10.0, 20.0, 30.0]),
@@ -44,22 +45,28 @@ def run_dir(tmp_path):
 def test_tables_pick_the_best_thresholds_and_keep_not_solved_apart(run_dir):
     rows = ResultsStore(run_dir).read()
     by_caption = {caption.split(":")[0]: (header, body) for caption, header, body in tables(rows)}
-    header, body = by_caption["Evaluation reward of the novice alone (last iteration) at the best thresholds"]
+    best = "Best evaluation reward over training of the novice alone (the paper's measure), at the best setting"
+    header, body = by_caption[best]
     assert header == ["algorithm", "nav2d"]
-    assert dict(body) == {"BC": "35.0 ± 5.0", "TubeDAgger (obs)": "185.0 ± 5.0"}
-    header, body = by_caption["Context switches (novice → expert hand-overs) until solved, at the best thresholds"]
-    assert dict(body) == {"BC": "not solved", "TubeDAgger (obs)": "2.0 (2/2)"}  # (1 + 3) / 2
-    header, body = by_caption["Evaluation reward of TubeDAgger (obs) per threshold pair (β−, β+)"]
-    assert dict(body) == {"(0.2, 0.7)": "110.0 ± 10.0", "(0.5, 0.8)": "185.0 ± 5.0"}
-    assert summary_table(run_dir)[1][0][0] in ("BC", "TubeDAgger (obs)")
+    # best rewards (190, 185): median 187.5, std (ddof 1) 3.5; BC (30, 40): 35 ± 7.1
+    assert body == [["TubeDAgger (obs)", "187.5 ± 3.5"], ["BC", "35.0 ± 7.1"]]  # registry order
+    header, body = by_caption["Final evaluation reward (last active iteration) at the best setting"]
+    assert dict(body)["TubeDAgger (obs)"] == "185.0 ± 7.1"  # (190, 180)
+    header, body = by_caption["Context switches (novice → expert hand-overs) until solved, at the best setting"]
+    assert dict(body) == {"BC": "not solved", "TubeDAgger (obs)": "2.0 (median 2; 2/2)"}  # (1 + 3) / 2
+    iterations = [c for c in by_caption if c.startswith("Iterations until solved")][0]
+    assert dict(by_caption[iterations][1])["TubeDAgger (obs)"] == "1.5 (median 1.5; 2/2)"
+    header, body = by_caption["Best evaluation reward of TubeDAgger (obs) per threshold pair (β−, β+)"]
+    assert dict(body) == {"(0.2, 0.7)": "110.0 ± 14.1", "(0.5, 0.8)": "187.5 ± 3.5"}
+    assert [row[0] for row in summary_table(run_dir)[1]] == ["TubeDAgger (obs)", "BC"]
 
 
 def test_report_writes_markdown_latex_and_figures(run_dir):
     path = write_report(run_dir)
     text = path.read_text()
-    assert "| TubeDAgger (obs) | 185.0 ± 5.0 |" in text and "not solved" in text
+    assert "| TubeDAgger (obs) | 187.5 ± 3.5 |" in text and "not solved" in text
     latex = (run_dir / "report" / "tables.tex").read_text()
-    assert r"185.0 $\pm$ 5.0" in latex and latex.count(r"\begin{table}") == 5
+    assert r"187.5 $\pm$ 3.5" in latex and latex.count(r"\begin{table}") == 8
     figures = sorted(p.name for p in (run_dir / "report" / "figures").iterdir())
     assert figures == ["nav2d-curves.png", "nav2d-novice-fraction-boxplots.png", "nav2d-validation-reward-boxplots.png"]
     write_report(run_dir)  # regenerating replaces the report

@@ -11,6 +11,7 @@ from tubedagger.loop import (
     DistanceGate,
     DoubtClassifier,
     EnsembleGate,
+    EnsembleHysteresisGate,
     LazyGate,
     LoopParams,
     LoopSpec,
@@ -82,18 +83,36 @@ def test_distance():
     assert tuple(map(float, gate.thresholds(gate.params()))) == (0.5, 0.1)
 
 
-def test_ensemble_spread_and_distance():
-    # Members (0, 0) and (2, 0): per-dimension variance (1, 0) -> spread 1; mean (1, 0).
-    c = ctx(novice=(1.0, 0.0), members=[[0.0, 0.0], [2.0, 0.0]], expert=(1.0, 2.0))
-    hp = EnsembleGate().params()
-    assert float(EnsembleGate(doubt="spread").score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(1.0)
-    assert float(EnsembleGate(doubt="distance").score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(2.0)
-    assert float(EnsembleGate(doubt="both").score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(2.0)
-    c = ctx(novice=(1.0, 0.0), members=[[0.0, 0.0], [2.0, 0.0]], expert=(1.0, 0.5))
-    assert float(EnsembleGate().score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(1.0)
+def test_ensemble_menda_rule_has_independent_thresholds():
+    # Members (0, 0) and (2, 0): per-dimension variance (1, 0) -> summed variance 1; mean (1, 0).
+    c = ctx(novice=(1.0, 0.0), members=[[0.0, 0.0], [2.0, 0.0]], expert=(1.0, 2.0))  # distance 2
+    gate = EnsembleGate()
+    params = gate.params(tau=4.0, chi=0.5)
+    assert float(gate.score(params, None, None, c, spec=SPEC)[0].enter) == pytest.approx(2.0)  # variance 1 / χ 0.5
+    assert float(EnsembleGate(doubt="distance").score(params, None, None, c, spec=SPEC)[0].enter) == pytest.approx(0.5)
+    assert float(EnsembleGate(doubt="spread").score(params, None, None, c, spec=SPEC)[0].enter) == pytest.approx(2.0)
+    # The novice acts iff distance <= τ and variance <= χ: both thresholds matter, independently.
+    run = RunParams(gate=gate.params(tau=2.5, chi=1.5), loop=LoopParams())
+    assert not bool(decide(gate, run, None, episode_start(gate), c, spec=SPEC)[1].expert_acts)
+    for tight in (gate.params(tau=1.5, chi=1.5), gate.params(tau=2.5, chi=0.9)):
+        decision = decide(gate, RunParams(gate=tight, loop=LoopParams()), None, episode_start(gate), c, spec=SPEC)[1]
+        assert bool(decision.expert_acts)
+    enter, leave = gate.thresholds(params)
+    assert float(enter) == 1.0 and np.isinf(float(leave))  # no hysteresis: checked afresh every step
     assert EnsembleGate(doubt="spread").oracle is False and EnsembleGate().oracle is True
     with pytest.raises(ValueError, match="allowed: both, spread, distance"):
         EnsembleGate(doubt="vote")
+
+
+def test_ensemble_hysteresis_variant_couples_spread_and_distance():
+    c = ctx(novice=(1.0, 0.0), members=[[0.0, 0.0], [2.0, 0.0]], expert=(1.0, 2.0))
+    gate = EnsembleHysteresisGate()
+    hp = gate.params()
+    assert float(EnsembleHysteresisGate(doubt="spread").score(hp, None, None, c, spec=SPEC)[0].enter) == 1.0
+    assert float(gate.score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(2.0)
+    c = ctx(novice=(1.0, 0.0), members=[[0.0, 0.0], [2.0, 0.0]], expert=(1.0, 0.5))
+    assert float(gate.score(hp, None, None, c, spec=SPEC)[0].enter) == pytest.approx(1.0)
+    assert tuple(map(float, gate.thresholds(hp))) == (0.5, 0.1)
 
 
 def test_lazy_scores():
@@ -133,16 +152,17 @@ def test_safe_has_one_threshold():
 
 def test_dagger_beta_schedules_and_frequency():
     hp = DAggerGate().params(beta0=1.0, decay=0.5)
-    assert float(DAggerGate().beta(hp, 2)) == pytest.approx(0.25)
-    linear = DAggerGate().params(beta0=1.0, decay=0.3)
-    assert float(DAggerGate(schedule="linear").beta(linear, 2)) == pytest.approx(0.4)
-    assert float(DAggerGate(schedule="linear").beta(linear, 5)) == 0.0
-    gate = DAggerGate()
+    assert float(DAggerGate(schedule="exponential").beta(hp, 2)) == pytest.approx(0.25)
+    linear = DAggerGate().params(beta0=1.0, step=0.3)
+    assert DAggerGate().schedule == "linear"  # the paper's "increases linearly"
+    assert float(DAggerGate().beta(linear, 2)) == pytest.approx(0.4)
+    assert float(DAggerGate().beta(linear, 5)) == 0.0
+    gate = DAggerGate(schedule="exponential")
     keys = jax.random.split(jax.random.PRNGKey(3), 4000)
     scores = jax.vmap(lambda k: gate.score(hp, None, None, ctx(iteration=2).replace(key=k), spec=SPEC)[0].enter)(keys)
     # Binomial(4000, 0.25): std 0.0068; 5 sigma.
     assert abs(float(jnp.mean(scores > 0.5)) - 0.25) < 0.035
-    with pytest.raises(ValueError, match="allowed: exponential, linear"):
+    with pytest.raises(ValueError, match="allowed: linear, exponential"):
         DAggerGate(schedule="cosine")
 
 

@@ -32,10 +32,22 @@ def short_tube(nav2d, nav2d_expert):
     return rollout_tube(nav2d, nav2d_expert, jax.random.PRNGKey(7), horizon=60)
 
 
-@pytest.mark.parametrize("name", ["tube", "lazy", "safe", "ensemble", "distance", "dagger", "bc"])
+# The golden run's settings where a default changed on purpose since (issue 11: DAgger's linear schedule,
+# Menda et al.'s independent ensemble thresholds): golden name -> (algorithm, options).
+SETUPS = {"ensemble": ("ensemble-hysteresis", {}), "dagger": ("dagger", {"schedule": "exponential"})}
+
+
+# Each gate is its own compiled program (~15 s here): three in the default suite, the rest with -m slow.
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("name", ["tube", "lazy", "dagger", pytest.param("safe", marks=SLOW),
+                                  pytest.param("ensemble", marks=SLOW), pytest.param("distance", marks=SLOW),
+                                  pytest.param("bc", marks=SLOW)])
 def test_metrics_match_the_golden_run(name, golden, nav2d, nav2d_expert, short_tube):
-    algorithm = get_algorithm(name)
-    gate = algorithm.make_gate(tube=short_tube if algorithm.needs_tube else None)
+    algorithm_name, options = SETUPS.get(name, (name, {}))
+    algorithm = get_algorithm(algorithm_name)
+    gate = algorithm.make_gate(options, tube=short_tube if algorithm.needs_tube else None)
     run = jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=algorithm.loop_config(CONFIG)))
     metrics = jax.device_get(run(jax.random.PRNGKey(3), RunParams(gate=algorithm.default_params())))
     expected = {key.split("|", 1)[1]: value for key, value in golden.items() if key.startswith(f"{name}|")}

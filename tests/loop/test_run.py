@@ -215,3 +215,27 @@ def test_bad_config_values():
         LoopConfig(obs_normalizer="zscore")
     with pytest.raises(ValueError, match=r"holdout_fraction = 0.0; allowed: 0 < holdout_fraction < 1"):
         LazyGate(holdout_fraction=0.0)
+
+
+def test_stop_rule_masks_the_iterations_after_the_run_is_solved(nav2d, nav2d_expert, nav2d_tube, tube_metrics):
+    full, _ = tube_metrics  # CONFIG keeps the default stop rule: 3 solved evaluations in a row, out of 4 iterations
+    gate = TubeGate(tube=nav2d_tube)
+    config = dataclasses.replace(CONFIG, stop_after_solved=1)
+    stopped = jax.device_get(jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=config))(
+        jax.random.PRNGKey(0), RunParams(gate=gate.params())))
+    first = int(stopped["run/solved_iteration"])
+    assert 0 <= first < 3, stopped["eval/reward"]
+    active = np.asarray(stopped["iteration/active"])
+    assert active.tolist() == [True] * (first + 1) + [False] * (3 - first)
+    assert int(stopped["run/iterations_used"]) == first + 1
+    # Masked iterations repeat the last active one: no training, no collection.
+    for name in ("eval/reward", "data/size", "collect/expert_actions"):
+        assert np.all(np.asarray(stopped[name])[first:] == np.asarray(stopped[name])[first]), name
+    # Up to the stop, the run is the unstopped one, and the until-solved totals do not depend on the budget.
+    for name in ("eval/reward", "collect/switches", "data/size"):
+        np.testing.assert_allclose(stopped[name][: first + 1], full[name][: first + 1], rtol=1e-5, err_msg=name)
+    for name in ("run/switches_until_solved", "run/expert_actions_until_solved", "run/solved_iteration"):
+        assert int(stopped[name]) == int(full[name]), name
+    assert float(stopped["run/final_eval_reward"]) == float(stopped["eval/reward"][first])
+    with pytest.raises(ValueError, match="stop_after_solved = 0"):
+        LoopConfig(stop_after_solved=0)

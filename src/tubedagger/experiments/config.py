@@ -144,6 +144,9 @@ class SweepConfig:
         for algorithm in algorithms:  # every cell's parameters and options, before anything runs
             entry = get_algorithm(algorithm)
             entry.check_options(self.options.get(algorithm))
+            if not entry.gate.interactive and LoopConfig(**self.loop).expert_episodes == 0:
+                raise ValueError(f"algorithm {algorithm!r} learns from the expert demonstrations only, but "
+                                 "loop.expert_episodes = 0; allowed: expert_episodes >= 1")
             if not entry.needs_tube:
                 entry.make_gate(self.options.get(algorithm))
             for setting in self.settings(algorithm):
@@ -280,15 +283,20 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
     return sweep_from_dict(data)
 
 
+NAV2D_FIGURE_PAIR = (0.2, 0.7)
+"""The (β−, β+) boundaries of the paper's nav2d figure."""
+
+
 def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepConfig:
+    tube_grid = PAPER_TUBE_GRID + ((NAV2D_FIGURE_PAIR,) if env == "nav2d" else ())
     return SweepConfig(
         name=f"{env}-paper", env=env, expert=expert,
         algorithms=("tube", "lazy", "ensemble", "distance", "dagger", "bc"),
-        thresholds={"tube": PAPER_TUBE_GRID, "distance": PAPER_DISTANCE_GRID},
+        thresholds={"tube": tube_grid, "distance": PAPER_DISTANCE_GRID},
         tube_variants=TUBE_VARIANTS, loop=loop,
-        # GoTube's Lipschitz bound stalls on the Brax tasks (inverted_pendulum: coverage
-        # bound 0.014 after 16384 samples, BENCHMARKS.md); the order bound needs one batch.
-        tube=TubeSettings() if env == "nav2d" else TubeSettings(bound="order"),
+        # The GoTube defaults: starts from the env's reset distribution, the joint
+        # (whole-trajectory) order-statistics bound (see tubedagger.tube.gotube).
+        tube=TubeSettings(),
     )
 
 
@@ -299,6 +307,7 @@ PRESETS: dict[str, SweepConfig] = {
         "inverted_double_pendulum", "ant", "halfcheetah", "humanoid", "humanoidstandup", "pusher", "reacher",
         "hopper")},
 }
-"""The paper's sweeps by env name: its threshold grids, both tube variants, 5 seeds, the
-paper's GoTube settings (Brax tasks with the order-statistics bound). Envs
+"""The paper's sweeps by env name: its threshold grids (nav2d also its figure's (0.2, 0.7)),
+both tube variants, 5 seeds, the paper's gamma, mu and batch, with tubes from the
+reset distribution under the joint order-statistics bound. Envs
 without a shipped expert need `expert` (a checkpoint path: `tubedagger sweep ENV --expert PATH`)."""

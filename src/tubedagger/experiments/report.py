@@ -1,14 +1,27 @@
 """`tubedagger report RUN_DIR`: the paper's tables and figures, from the results store alone.
 
-Conventions (the paper's, where it states them):
+Conventions (the paper's where it states them, and which reading we chose where it is ambiguous):
 
-* A run's evaluation reward is eval/reward of its last iteration (the
-  novice alone, mean over E episodes).
-* The best thresholds of an (env, algorithm, variant) are the (beta_minus,
-  beta_plus) pair with the highest median of that reward over seeds; the
-  main tables report median +- std over seeds at those thresholds.
-* "Until solved" totals are means over the runs that solved, with the count
-  of solved runs ("3/5"); a cell where no run solved reads "not solved".
+* A run's evaluation reward is eval/reward (the novice alone, mean over E
+  episodes). The paper's tables and boxplots are of the *best* evaluation
+  reward over training (its figures are `boxplot_best_eval_reward_*`): that
+  is our main reward column; the *final* reward (last active iteration,
+  after the stop rule) has its own table.
+* The novice-acting share is the paper's *highest* share over training
+  (`highest_acting_percent`); the final one has its own column.
+* The best setting of an (env, algorithm, variant) is the (β−, β+) pair (or
+  the algorithm's fixed parameters) with the highest median best reward
+  over seeds; tables report median ± std over seeds (pandas' std, ddof = 1,
+  as the paper's pandas tables).
+* Context switches are novice → expert hand-overs. "Until solved" totals
+  sum the collections before the first solved evaluation (the labels that
+  trained the solving novice), without the initial demonstrations; they are
+  given as mean and median over the runs that solved, with the count of
+  solved runs ("3/5"); a cell where no run solved reads "not solved".
+* The paper's "expert actions until solved" (values 0 to 3.5, next to
+  hundreds of switches) cannot be env steps; we read it as iterations
+  (episodes) until solved and put `run/solved_iteration` in the column that
+  faces it. Our env-step count of expert actions is a separate table.
 
 Writes RUN_DIR/report/: report.md, tables.tex and figures/*.png (built in a
 temporary folder and swapped in whole, so a failed report leaves the
@@ -40,37 +53,54 @@ def algorithm_label(algorithm: str, variant: str) -> str:
 
 
 def final_rows(rows: pd.DataFrame) -> pd.DataFrame:
-    """One row per run: its last iteration (with the run/* totals), plus an `entry` label."""
-    last = rows.loc[rows.groupby("cell_id")["iteration"].idxmax()].copy()
+    """One row per run: its last active iteration, with the run's best/final/highest measures and an `entry` label.
+
+    Computed from the per-iteration rows (iteration/active when present,
+    else every iteration), so stores from before the stop rule read the same.
+    """
+    rows = rows.copy()
+    active = rows["iteration/active"] > 0 if "iteration/active" in rows else pd.Series(True, index=rows.index)
+    rows = rows[active]
+    grouped = rows.groupby("cell_id")
+    last = rows.loc[grouped["iteration"].idxmax()].copy().set_index("cell_id")
+    last["best_eval_reward"] = grouped["eval/reward"].max()
+    last["final_eval_reward"] = last["eval/reward"]
+    last["highest_novice_pct"] = 100 * grouped["collect/novice_fraction"].max()
+    last["final_novice_pct"] = 100 * last["collect/novice_fraction"]
+    last["iterations_used"] = grouped["iteration"].count()
+    last = last.reset_index()
     last["entry"] = [algorithm_label(a, v) for a, v in zip(last["algorithm"], last["variant"])]
-    return last.reset_index(drop=True)
+    return last
 
 
 def best_thresholds(runs: pd.DataFrame) -> pd.DataFrame:
-    """The runs of each (env, entry) at its best setting (highest median final eval reward).
+    """The runs of each (env, entry) at its best setting (highest median best eval reward over seeds).
 
     A setting is a swept (β−, β+) pair, or '' for an algorithm run with fixed parameters.
+    A group whose reward is NaN for every run (a run that went NaN) is never the best.
     """
     keys = ["env", "entry", "setting"]
-    medians = runs.groupby(keys)["eval/reward"].median().reset_index()
-    best = medians.loc[medians.groupby(["env", "entry"])["eval/reward"].idxmax(), keys]
+    medians = runs.groupby(keys)["best_eval_reward"].median().reset_index()
+    medians["rank"] = medians["best_eval_reward"].fillna(-np.inf)
+    best = medians.loc[medians.groupby(["env", "entry"])["rank"].idxmax(), keys]
     return runs.merge(best, on=keys)
 
 
 def _median_std(values: pd.Series) -> str:
-    return f"{values.median():.1f} ± {values.std(ddof=0):.1f}"
+    std = values.std(ddof=1) if len(values) > 1 else float("nan")
+    return f"{values.median():.1f} ± {std:.1f}" if np.isfinite(std) else f"{values.median():.1f}"
 
 
 def _until_solved(group: pd.DataFrame, column: str) -> str:
     solved = group[group["run/solved"] > 0]
     if solved.empty:
         return "not solved"
-    return f"{solved[column].mean():.1f} ({len(solved)}/{len(group)})"
+    return f"{solved[column].mean():.1f} (median {solved[column].median():g}; {len(solved)}/{len(group)})"
 
 
 def _pivot(runs: pd.DataFrame, index: str, cell) -> tuple[list[str], list[list[str]]]:
     envs = sorted(runs["env"].unique())
-    entries = list(dict.fromkeys(runs.sort_values(index)[index]))
+    entries = _entry_order(runs) if index == "entry" else list(dict.fromkeys(runs.sort_values(index)[index]))
     body = []
     for entry in entries:
         row = [str(entry)]
@@ -103,22 +133,37 @@ def tables(rows: pd.DataFrame) -> list[tuple[str, list[str], list[list[str]]]]:
     """(caption, header, body) of every table of the report."""
     runs = final_rows(rows)
     best = best_thresholds(runs)
+
+    def until(column):
+        return lambda g: _until_solved(g, column)
+
     out = [
-        ("Evaluation reward of the novice alone (last iteration) at the best thresholds: median ± std over seeds.",
-         *_pivot(best, "entry", lambda g: _median_std(g["eval/reward"]))),
-        ("Context switches (novice → expert hand-overs) until solved, at the best thresholds: mean over solved "
-         "runs (solved/total).", *_pivot(best, "entry", lambda g: _until_solved(g, "run/switches_until_solved"))),
-        ("Expert actions until solved, at the best thresholds: mean over solved runs (solved/total).",
-         *_pivot(best, "entry", lambda g: _until_solved(g, "run/expert_actions_until_solved"))),
-        ("Final novice-acting percentage at the best thresholds: median ± std over seeds.",
-         *_pivot(best.assign(pct=100 * best["run/final_novice_fraction"]), "entry",
-                 lambda g: _median_std(g["pct"]))),
+        ("Best evaluation reward over training of the novice alone (the paper's measure), at the best setting: "
+         "median ± std over seeds.", *_pivot(best, "entry", lambda g: _median_std(g["best_eval_reward"]))),
+        ("Final evaluation reward (last active iteration) at the best setting: median ± std over seeds.",
+         *_pivot(best, "entry", lambda g: _median_std(g["final_eval_reward"]))),
+        ("Context switches (novice → expert hand-overs) until solved, at the best setting: mean (median) over "
+         "solved runs (solved/total).", *_pivot(best, "entry", until("run/switches_until_solved"))),
+        ("Iterations until solved (our reading of the paper's 'expert actions until solved'), at the best "
+         "setting: mean (median) over solved runs (solved/total).",
+         *_pivot(best, "entry", until("run/solved_iteration"))),
+        ("Expert actions until solved, in env steps (ours; without the initial demonstrations), at the best "
+         "setting: mean (median) over solved runs (solved/total).",
+         *_pivot(best, "entry", until("run/expert_actions_until_solved"))),
+        ("Highest novice-acting percentage over training (the paper's measure) at the best setting: median ± "
+         "std over seeds.", *_pivot(best, "entry", lambda g: _median_std(g["highest_novice_pct"]))),
+        ("Final novice-acting percentage at the best setting: median ± std over seeds.",
+         *_pivot(best, "entry", lambda g: _median_std(g["final_novice_pct"]))),
     ]
+    if "run/expert_queries_until_solved" in best:
+        out.insert(5, ("Expert queries until solved, in env steps (ours: steps at which the expert had to be "
+                       "asked; every step for oracle gates), at the best setting: mean (median) over solved runs.",
+                       *_pivot(best, "entry", until("run/expert_queries_until_solved"))))
     swept = runs[runs["thresholds_swept"].astype(bool)]
     for entry in dict.fromkeys(swept["entry"]):
         part = swept[swept["entry"] == entry].assign(thresholds=lambda f: f["setting"])
-        out.append((f"Evaluation reward of {entry} per threshold pair (β−, β+): median ± std over seeds.",
-                    *_pivot(part, "thresholds", lambda g: _median_std(g["eval/reward"]))))
+        out.append((f"Best evaluation reward of {entry} per threshold pair (β−, β+): median ± std over seeds.",
+                    *_pivot(part, "thresholds", lambda g: _median_std(g["best_eval_reward"]))))
     return out
 
 
@@ -169,9 +214,9 @@ def _figures(rows: pd.DataFrame, runs: pd.DataFrame, best: pd.DataFrame, folder:
     written = []
     for env in sorted(runs["env"].unique()):
         env_runs = runs[runs["env"] == env]
-        for column, ylabel, stem, scale in (("eval/reward", "validation reward", "validation-reward", 1.0),
-                                            ("run/final_novice_fraction", "final novice acting [%]",
-                                             "novice-fraction", 100.0)):
+        for column, ylabel, stem, scale in (("best_eval_reward", "best validation reward", "validation-reward", 1.0),
+                                            ("highest_novice_pct", "highest novice acting [%]",
+                                             "novice-fraction", 1.0)):
             path = folder / f"{env}-{stem}-boxplots.png"
             _boxplots(env_runs, column, ylabel, f"{env}: {ylabel} per threshold pair", path, scale)
             written.append(path)
@@ -210,15 +255,28 @@ def write_report(run_dir: str | Path) -> Path:
 
 
 def summary_table(run_dir: str | Path) -> tuple[list[str], list[list[str]]]:
-    """(header, body) of a short per-algorithm summary for the terminal."""
+    """(header, body) of a short per-algorithm summary for the terminal, in registry order."""
     runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
-    header = ["algorithm", "eval reward", "switches until solved", "expert actions until solved", "novice acting %"]
+    header = ["algorithm", "best eval reward", "switches until solved", "iterations until solved",
+              "expert actions until solved", "highest novice acting %"]
     body = []
-    for entry, group in runs.groupby("entry", sort=False):
-        body.append([entry, _median_std(group["eval/reward"]), _until_solved(group, "run/switches_until_solved"),
+    for entry in _entry_order(runs):
+        group = runs[runs["entry"] == entry]
+        body.append([entry, _median_std(group["best_eval_reward"]), _until_solved(group, "run/switches_until_solved"),
+                     _until_solved(group, "run/solved_iteration"),
                      _until_solved(group, "run/expert_actions_until_solved"),
-                     f"{100 * group['run/final_novice_fraction'].median():.0f}"])
+                     f"{group['highest_novice_pct'].median():.0f}"])
     return header, body
+
+
+def _entry_order(runs: pd.DataFrame) -> list[str]:
+    """Entries in registry order (then variant), the same on every run."""
+    from tubedagger.loop import ALGORITHMS
+
+    order = {name: i for i, name in enumerate(ALGORITHMS)}
+    keyed = runs.drop_duplicates("entry")
+    keyed = keyed.assign(_order=[order.get(a, len(order)) for a in keyed["algorithm"]])
+    return list(keyed.sort_values(["_order", "variant", "entry"])["entry"])
 
 
 __all__ = ["StoreError", "best_thresholds", "final_rows", "latex_table", "markdown_table", "summary_table",

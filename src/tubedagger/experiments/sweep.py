@@ -31,6 +31,9 @@ from tubedagger.experiments.config import SweepConfig
 from tubedagger.experiments.store import ResultsStore, StoreError
 from tubedagger.io_utils import atomic_output
 
+EXECUTORS = ("local", "ray")
+"""Where a sweep's groups run: this process, or tasks on a Ray cluster."""
+
 SweepProgress = Callable[[str, dict], None]
 """Called on the host with (event, info): "tube" (variant, samples, coverage),
 "group" (label, cells), "iteration" (label, done, total), "cell" (label)."""
@@ -236,8 +239,8 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
 
     from tubedagger.experiments.expert_tube import resolve_expert as resolve
 
-    if executor not in ("local", "ray"):
-        raise ValueError(f"executor {executor!r}; allowed: local, ray")
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
     if executor == "ray" and not address:
         raise ValueError("--executor ray needs --address (e.g. 'auto' or 'ray://host:10001' of a running cluster)")
     run_dir = Path(run_dir)

@@ -26,6 +26,8 @@ from tubedagger.loop.gates import (
     DistanceGate,
     DistanceParams,
     EnsembleGate,
+    EnsembleHysteresisGate,
+    EnsembleHysteresisParams,
     EnsembleParams,
     Gate,
     GateScore,
@@ -40,6 +42,7 @@ from tubedagger.loop.gates import (
     TubeGate,
     TubeParams,
     discrepancy,
+    member_spread,
 )
 from tubedagger.loop.hysteresis import ModeOutput, ModeState, mode_init, mode_step
 from tubedagger.loop.metrics import NOT_SOLVED, iteration_metrics, run_totals, until_solved_nan
@@ -49,13 +52,13 @@ from tubedagger.loop.run import ProgressFn, make_run, vmap_grid
 from tubedagger.loop.step import Decision, EpisodeState, StepRecord, decide, episode_start, executed_action
 
 __all__ = [
-    "ALGORITHMS", "Algorithm", "BCGate", "Buffer", "DAGGER_SCHEDULES", "DAggerGate", "DAggerParams", "Decision",
-    "DistanceGate", "DistanceParams", "DoubtClassifier", "DoubtState", "ENSEMBLE_DOUBTS", "EmptyParams",
-    "EnsembleGate", "EnsembleParams", "EpisodeState", "Gate", "GateScore", "HysteresisParams", "LazyGate",
-    "LazyParams", "LoopConfig", "LoopParams", "LoopSpec", "MLP", "ModeOutput", "ModeState", "NOT_SOLVED",
-    "NoState", "Novice", "NoviceState", "Params", "ProgressFn", "RunParams", "SafeGate", "SafeParams",
-    "StepContext", "StepRecord", "TubeGate", "TubeParams", "buffer_add", "buffer_init", "decide", "discrepancy",
-    "episode_start", "executed_action", "get_algorithm", "iteration_metrics", "make_run", "mode_init",
-    "mode_step", "register", "run_totals", "sample_indices", "stack", "unregister", "until_solved_nan",
-    "vmap_grid",
+    "Algorithm", "ALGORITHMS", "BCGate", "Buffer", "buffer_add", "buffer_init", "DAGGER_SCHEDULES", "DAggerGate",
+    "DAggerParams", "decide", "Decision", "discrepancy", "DistanceGate", "DistanceParams", "DoubtClassifier",
+    "DoubtState", "EmptyParams", "ENSEMBLE_DOUBTS", "EnsembleGate", "EnsembleHysteresisGate",
+    "EnsembleHysteresisParams", "EnsembleParams", "episode_start", "EpisodeState", "executed_action", "Gate",
+    "GateScore", "get_algorithm", "HysteresisParams", "iteration_metrics", "LazyGate", "LazyParams", "LoopConfig",
+    "LoopParams", "LoopSpec", "make_run", "member_spread", "MLP", "mode_init", "mode_step", "ModeOutput",
+    "ModeState", "NoState", "NOT_SOLVED", "Novice", "NoviceState", "Params", "ProgressFn", "register",
+    "run_totals", "RunParams", "SafeGate", "SafeParams", "sample_indices", "stack", "StepContext", "StepRecord",
+    "TubeGate", "TubeParams", "unregister", "until_solved_nan", "vmap_grid",
 ]

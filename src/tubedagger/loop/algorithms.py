@@ -18,7 +18,17 @@ import dataclasses
 from typing import Any, Mapping
 
 from tubedagger.loop.config import LoopConfig
-from tubedagger.loop.gates import BCGate, DAggerGate, DistanceGate, EnsembleGate, Gate, LazyGate, SafeGate, TubeGate
+from tubedagger.loop.gates import (
+    BCGate,
+    DAggerGate,
+    DistanceGate,
+    EnsembleGate,
+    EnsembleHysteresisGate,
+    Gate,
+    LazyGate,
+    SafeGate,
+    TubeGate,
+)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -121,11 +131,15 @@ for _entry in (
     Algorithm(name="safe", label="SafeDAgger", gate=SafeGate,
               summary="a learned doubt classifier with one threshold (Zhang & Cho 2017)"),
     Algorithm(name="ensemble", label="EnsembleDAgger", gate=EnsembleGate,
-              summary="the spread of an ensemble of novices and its distance to the expert (Menda et al. 2019)"),
+              summary="Menda et al. 2019: the novice acts iff its distance to the expert <= τ and the ensemble "
+                      "variance <= χ"),
+    Algorithm(name="ensemble-hysteresis", label="EnsembleDAgger (hysteresis)", gate=EnsembleHysteresisGate,
+              summary="the ensemble's spread and distance coupled into one score with (β−, β+) hysteresis"),
     Algorithm(name="distance", label="LazyDAgger (distance expert)", gate=DistanceGate,
               summary="the true action distance ||π̂ - π*|| (an oracle; the paper's LazyDAgger sweep)"),
     Algorithm(name="dagger", label="DAgger", gate=DAggerGate, label_all=True,
-              summary="the expert acts with probability β_i (Ross et al. 2011), every visited state labelled"),
+              summary="the expert acts with probability β_i, linear decay by default (Ross et al. 2011), every "
+                      "visited state labelled"),
     Algorithm(name="bc", label="BC", gate=BCGate, summary="behavioural cloning from the demonstrations alone"),
 ):
     register(_entry)

@@ -23,7 +23,11 @@ class LoopConfig:
     """Static configuration of one interactive-imitation run (see `make_run`)."""
 
     iterations: int = 10
-    """Iterations of Algorithm 1; each trains the novice, evaluates it, then collects."""
+    """Iteration budget of Algorithm 1; each trains the novice, evaluates it, then collects."""
+    stop_after_solved: int | None = 3
+    """Algorithm 1's "while not converged": stop once the novice alone has reached the solved reward in this
+    many consecutive evaluations (later iterations are masked inside the compiled program); None runs the
+    whole budget. 3, so that one lucky evaluation does not end a run."""
     episode_length: int | None = None
     """T, steps per collection and evaluation episode; None takes `env.episode_length`."""
     collect_episodes: int = 1
@@ -65,7 +69,7 @@ class LoopConfig:
                 raise ValueError(f"LoopConfig.{name} = {value!r}; must be an int >= 1")
         if not (_is_int(self.expert_episodes) and self.expert_episodes >= 0):
             raise ValueError(f"LoopConfig.expert_episodes = {self.expert_episodes!r}; must be an int >= 0")
-        for name in ("episode_length", "buffer_capacity"):
+        for name in ("episode_length", "buffer_capacity", "stop_after_solved"):
             value = getattr(self, name)
             if value is not None and not (_is_int(value) and value >= 1):
                 raise ValueError(f"LoopConfig.{name} = {value!r}; must be None or an int >= 1")

@@ -22,9 +22,10 @@ steps a gate the same way. Bigger scores mean more doubt.
 | TubeGate | β−, β+ | ||A_s (x − c_s)|| / r_s  (β+) | same (β−) |
 | LazyGate | β+, τ_sup, τ_auto | classifier P(deviate)  (β+) | ||π̂ − π*||² / (τ_sup Σ(high − low)²)  (τ_auto) |
 | SafeGate | β+, τ_sup | classifier P(deviate)  (β+) | none: hands back after every step |
-| EnsembleGate | β−, β+ | member spread and/or ||mean − π*||  (β+) | same (β−) |
+| EnsembleGate | τ, χ | max(||mean − π*|| / τ, Σ Var_k / χ)  (1) | none: checked afresh every step |
+| EnsembleHysteresisGate | β−, β+ | member spread and/or ||mean − π*||  (β+) | same (β−) |
 | DistanceGate | β−, β+ | ||π̂ − π*||₂  (β+) | same (β−) |
-| DAggerGate | β_0, decay | 1 with probability β_i, else 0  (0.5) | none |
+| DAggerGate | β_0, step, decay | 1 with probability β_i, else 0  (0.5) | none |
 | BCGate | none | never | never |
 
 A gate whose score reads π*(s) on steps where the expert does not act is
@@ -330,24 +331,32 @@ class SafeGate(LazyGate):
 ENSEMBLE_DOUBTS = ("both", "spread", "distance")
 
 
-@struct.dataclass(kw_only=True)
-class EnsembleParams(HysteresisParams):
-    """EnsembleDAgger's (β−, β+); default (0.1, 0.5)."""
+def member_spread(member_actions: jax.Array) -> jax.Array:
+    """sqrt(Σ_i Var_k(π̂_k(s)_i)) of (K, action_size) member actions, shape (): their RMS distance from the mean."""
+    return jnp.sqrt(jnp.sum(jnp.var(member_actions, axis=0)))
 
-    beta_minus: jax.Array | float = 0.1
-    beta_plus: jax.Array | float = 0.5
+
+@struct.dataclass(kw_only=True)
+class EnsembleParams(Params):
+    """Menda et al.'s two independent thresholds: the novice acts iff distance ≤ τ and variance ≤ χ."""
+
+    RANGES: ClassVar = {"tau": (0.0, INF), "chi": (0.0, INF)}
+    tau: jax.Array | float = 0.5
+    """τ: largest ||mean novice action − π*(s)||₂ at which the novice may act (action units)."""
+    chi: jax.Array | float = 0.25
+    """χ: largest summed member variance Σ_i Var_k(π̂_k(s)_i) at which the novice may act (action units²)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class EnsembleGate(Gate):
-    """EnsembleDAgger (Menda et al. 2019): K novices, their mean acts; doubt from their disagreement.
+    """EnsembleDAgger (Menda et al. 2019): K novices, their mean acts; the expert acts unless both tests pass.
 
-    spread = sqrt(Σ_i Var_k(π̂_k(s)_i)), the RMS distance of the members from
-    their mean (the square root of the summed member variance, so it is in
-    action units); distance = ||mean − π*(s)||₂ (an oracle, as in Menda et
-    al., where the expert is always queried). `doubt` = "spread",
-    "distance" or "both" (the larger of the two: Menda's rule "novice acts
-    iff distance ≤ τ and variance ≤ χ" with τ = β and χ = β²).
+    Menda et al.'s rule, step by step and without memory: the novice acts iff
+    ||mean − π*(s)||₂ ≤ τ (the distance test, an oracle: the expert is
+    queried at every step) and Σ_i Var_k(π̂_k(s)_i) ≤ χ (the doubt test on
+    the ensemble's variance). The score is max(distance / τ, variance / χ),
+    compared with 1; `doubt` = "spread" or "distance" keeps one test only.
+    Defaults τ = 0.5, χ = 0.25 (= τ²: a spread of 0.5 action units).
     """
 
     name: ClassVar[str] = "ensemble"
@@ -365,11 +374,51 @@ class EnsembleGate(Gate):
     def oracle(self) -> bool:
         return self.doubt != "spread"
 
+    def tests(self, params, ctx: StepContext) -> tuple[jax.Array, jax.Array]:
+        """(distance test, variance test) as ratios to their thresholds, both (); the novice passes a test at <= 1."""
+        distance = jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action))
+        variance = member_spread(ctx.member_actions) ** 2
+        return distance / params.tau, variance / params.chi
+
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
-        spread = jnp.sqrt(jnp.sum(jnp.var(ctx.member_actions, axis=0)))
+        distance, variance = self.tests(params, ctx)
+        g = {"spread": variance, "distance": distance, "both": jnp.maximum(distance, variance)}[self.doubt]
+        return GateScore(enter=g, leave=g), step_state
+
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
+        # Leave threshold +inf: no memory, the rule is checked afresh at every step.
+        return jnp.asarray(1.0, jnp.float32), jnp.asarray(INF, jnp.float32)
+
+
+@struct.dataclass(kw_only=True)
+class EnsembleHysteresisParams(HysteresisParams):
+    """(β−, β+) of the coupled ensemble rule; default (0.1, 0.5)."""
+
+    beta_minus: jax.Array | float = 0.1
+    beta_plus: jax.Array | float = 0.5
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EnsembleHysteresisGate(EnsembleGate):
+    """A variant of EnsembleDAgger with LazyDAgger's hysteresis: one score, two thresholds.
+
+    Score = max(spread, distance) (or one of them, `doubt`), with spread =
+    sqrt(Σ_i Var_k(π̂_k(s)_i)), compared with β+ to take over and β− to hand
+    back: Menda's two tests coupled as τ = β and χ = β². Not Menda et al.'s
+    rule (that is `EnsembleGate`); kept to compare with LazyDAgger-style gates.
+    """
+
+    name: ClassVar[str] = "ensemble-hysteresis"
+    Params: ClassVar[type] = EnsembleHysteresisParams
+
+    def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
+        spread = member_spread(ctx.member_actions)
         distance = jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action))
         g = {"spread": spread, "distance": distance, "both": jnp.maximum(spread, distance)}[self.doubt]
         return GateScore(enter=g, leave=g), step_state
+
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
+        return params.beta_plus, params.beta_minus
 
 
 @struct.dataclass(kw_only=True)
@@ -396,32 +445,38 @@ class DistanceGate(Gate):
         return GateScore(enter=g, leave=g), step_state
 
 
-DAGGER_SCHEDULES = ("exponential", "linear")
+DAGGER_SCHEDULES = ("linear", "exponential")
 
 
 @struct.dataclass(kw_only=True)
 class DAggerParams(Params):
-    """DAgger's mixing schedule: β_0 and its decay."""
+    """DAgger's mixing schedule: β_0 and the per-iteration decrease (linear) or factor (exponential)."""
 
-    RANGES: ClassVar = {"beta0": (0.0, 1.0), "decay": (0.0, INF)}
+    RANGES: ClassVar = {"beta0": (0.0, 1.0), "step": (0.0, 1.0), "decay": (0.0, 1.0)}
     beta0: jax.Array | float = 1.0
     """Expert probability β_0 at iteration 0."""
+    step: jax.Array | float = 0.1
+    """Linear schedule: β_i = max(0, β_0 − step · i) (the novice's share grows by `step` per iteration)."""
     decay: jax.Array | float = 0.5
-    """β_i = β_0 decay^i (exponential) or max(0, β_0 − decay i) (linear)."""
+    """Exponential schedule: β_i = β_0 decay^i (Ross et al.'s β_i = p^(i−1))."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DAggerGate(Gate):
     """DAgger (Ross et al. 2011): the expert acts with probability β_i at every step of iteration i.
 
-    β_i = β_0 decay^i ("exponential", Ross et al.'s β_i = p^(i−1) with
-    β_0 = 1) or max(0, β_0 − decay i) ("linear"). Classic DAgger labels
-    every visited state: its registry entry sets `label_all`.
+    `schedule` "linear" (the default: the paper, §2.1, describes DAgger's
+    novice probability as increasing linearly) gives β_i = max(0, β_0 −
+    step · i); "exponential" gives β_i = β_0 decay^i, Ross et al.'s
+    β_i = p^(i−1). Classic DAgger labels every visited state: its registry
+    entry sets `label_all`. As in every algorithm of this loop, an expert
+    action that is executed carries the loop's noise σ (`LoopParams.sigma`;
+    Ross et al. execute the expert's action unperturbed: set σ = 0 for that).
     """
 
     name: ClassVar[str] = "dagger"
     Params: ClassVar[type] = DAggerParams
-    schedule: str = "exponential"
+    schedule: str = "linear"
 
     def __post_init__(self):
         if self.schedule not in DAGGER_SCHEDULES:
@@ -432,7 +487,7 @@ class DAggerGate(Gate):
         i = jnp.asarray(iteration, jnp.float32)
         if self.schedule == "exponential":
             return params.beta0 * params.decay ** i
-        return jnp.maximum(params.beta0 - params.decay * i, 0.0)
+        return jnp.maximum(params.beta0 - params.step * i, 0.0)
 
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         g = (jax.random.uniform(ctx.key) < self.beta(params, ctx.iteration)).astype(jnp.float32)

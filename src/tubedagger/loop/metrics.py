@@ -18,6 +18,7 @@ Per iteration i (arrays with a leading (iterations,) axis in the run's output):
 | collect/score_mean, collect/score_max | the gate's enter score over the finite values of alive steps |
 | train/loss | the novice's last minibatch MSE (mean over members) |
 | data/size | dataset rows after this iteration's collection |
+| iteration/active | 1 while the run runs; 0 for the iterations masked by the stop rule, which repeat the last active iteration's metrics |
 
 Iteration i trains θ_i on the dataset (demonstrations + collections 0..i−1),
 evaluates it, then collects with it. So the labels that produced θ_i are
@@ -31,8 +32,14 @@ those of collections j < i, and the "until solved" totals sum exactly those:
 | run/expert_actions_until_solved | Σ_{j < i*} collect/expert_actions; −1 when not solved |
 | run/labels_until_solved | Σ_{j < i*} collect/labels; −1 when not solved |
 | run/expert_queries_until_solved | Σ_{j < i*} collect/expert_queries; −1 when not solved |
-| run/best_eval_reward | max over iterations of eval/reward |
-| run/final_novice_fraction | collect/novice_fraction of the last iteration |
+| run/best_eval_reward | max over active iterations of eval/reward (the paper's boxplots: `best_eval_reward`) |
+| run/final_eval_reward | eval/reward of the last active iteration |
+| run/highest_novice_fraction | max over active iterations of collect/novice_fraction (the paper's `highest_acting_percent`) |
+| run/final_novice_fraction | collect/novice_fraction of the last active iteration |
+| run/iterations_used | active iterations (the stop rule ends a run early) |
+
+The until-solved totals sum iterations before the first solved one, so they
+do not depend on the budget or the stop rule.
 """
 
 from __future__ import annotations
@@ -94,6 +101,8 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
 def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
     """The run/* totals (see module docstring) from per-iteration metrics with a leading (I,) axis."""
     solved = per_iteration["eval/solved"]
+    active = per_iteration.get("iteration/active", jnp.ones(solved.shape, bool))
+    last = jnp.maximum(jnp.sum(active) - 1, 0)  # active iterations come first
     any_solved = jnp.any(solved)
     first = jnp.where(any_solved, jnp.argmax(solved), NOT_SOLVED).astype(jnp.int32)
     before = jnp.arange(solved.shape[0]) < first
@@ -109,8 +118,11 @@ def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
         "run/expert_actions_until_solved": until("collect/expert_actions"),
         "run/labels_until_solved": until("collect/labels"),
         "run/expert_queries_until_solved": until("collect/expert_queries"),
-        "run/best_eval_reward": jnp.max(per_iteration["eval/reward"]),
-        "run/final_novice_fraction": per_iteration["collect/novice_fraction"][-1],
+        "run/best_eval_reward": jnp.max(jnp.where(active, per_iteration["eval/reward"], -jnp.inf)),
+        "run/final_eval_reward": per_iteration["eval/reward"][last],
+        "run/highest_novice_fraction": jnp.max(jnp.where(active, per_iteration["collect/novice_fraction"], -jnp.inf)),
+        "run/final_novice_fraction": per_iteration["collect/novice_fraction"][last],
+        "run/iterations_used": jnp.sum(active).astype(jnp.int32),
     }
 
 

@@ -16,6 +16,10 @@ seed the dataset, and for each iteration i (a `lax.scan`):
   4. add the collection's expert labels to the dataset;
   5. report the iteration's metrics to `progress_fn` (outside jit).
 
+The run stops (Algorithm 1's "while not converged") once the novice has
+been solved in `LoopConfig.stop_after_solved` consecutive evaluations: the
+remaining iterations of the budget are masked (iteration/active = 0).
+
 An episode ends at the first `done`; the env protocol
 (`envs.protocol.failure`) tells a failure from a truncation or a success.
 """
@@ -256,10 +260,28 @@ def _iteration(s: _Setup, params: RunParams, carry, inputs, progress_fn: Progres
                                 queries_every_step=s.gate.interactive and (s.gate.oracle or s.config.label_all))
     metrics["train/loss"] = jnp.mean(loss)
     metrics["data/size"] = buffer.size
+    return (novice_state, gate_state, buffer), metrics
+
+
+def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs, progress_fn: ProgressFn | None):
+    """An iteration, or, once the run has been solved `stop_after_solved` times in a row, a masked one.
+
+    A masked iteration trains nothing and collects nothing: it repeats the
+    last active iteration's metrics (its novice is the run's final one) with
+    iteration/active = 0. Under vmap `lax.cond` computes both branches; the
+    results are the same.
+    """
+    state, last, streak = carry
+    patience = s.config.stop_after_solved
+    active = jnp.asarray(True) if patience is None else streak < patience
+    state, metrics = jax.lax.cond(active, lambda: _iteration(s, params, state, inputs, progress_fn),
+                                  lambda: (state, last))
+    streak = jnp.where(active, jnp.where(metrics["eval/solved"], streak + 1, 0), streak)
+    out = {**metrics, "iteration/active": active}
     if progress_fn is not None:
         jax.debug.callback(lambda i, m: progress_fn(int(i), {n: float(np.asarray(v)) for n, v in m.items()}),
-                           i, metrics)
-    return (novice_state, gate_state, buffer), metrics
+                           inputs[0], out)
+    return (state, metrics, streak), out
 
 
 def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
@@ -298,9 +320,13 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         novice_state = s.novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
         gate_state = s.gate.init(gate_key, spec=s.spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
         iters = jnp.arange(config.iterations, dtype=jnp.int32)
-        body = lambda carry, inputs: _iteration(s, params, carry, inputs, progress_fn)  # noqa: E731
-        _, per_iteration = jax.lax.scan(body, (novice_state, gate_state, buffer),
-                                        (iters, jax.random.split(loop_key, config.iterations)))
+        keys = jax.random.split(loop_key, config.iterations)
+        state = (novice_state, gate_state, buffer)
+        # The metrics' structure, for the carry of the last active iteration's metrics.
+        shapes = jax.eval_shape(lambda: _iteration(s, params, state, (iters[0], keys[0]), None)[1])
+        last = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+        body = lambda carry, inputs: _iteration_or_stopped(s, params, carry, inputs, progress_fn)  # noqa: E731
+        _, per_iteration = jax.lax.scan(body, (state, last, jnp.zeros((), jnp.int32)), (iters, keys))
         return {**per_iteration, **run_totals(per_iteration)}
 
     return run
