@@ -34,7 +34,8 @@ VDP2_COMPUTE = (
     "from tubedagger.tube.gotube import GoTubeConfig, compute_tube\n"
     "from tubedagger.tube.systems import van_der_pol\n"
     "start = time.perf_counter()\n"
-    "compute_tube(van_der_pol(duration=2.0, dt=0.01), GoTubeConfig(gamma=0.1, mu=1.1, radius=0.01),"
+    "compute_tube(van_der_pol(duration=2.0, dt=0.01), GoTubeConfig(gamma=0.1, mu=1.1, radius=0.01, "
+    "bound='lipschitz', statement='per-step', initial_set='sphere'),"
     " key=jax.random.PRNGKey(0))\n"
     "print(time.perf_counter() - start)\n"
 )
@@ -42,7 +43,8 @@ VDP2_COMPUTE = (
 CASES = {
     "vdp2-compute": None,
     "vdp2": ["tube", "compute", "--system", "van_der_pol", "--gamma", "0.1", "--mu", "1.1", "--radius", "0.01",
-             "--dt", "0.01", "--duration", "2"],
+             "--dt", "0.01", "--duration", "2", "--bound", "lipschitz", "--statement", "per-step",
+             "--initial-set", "sphere"],
     "ip-order": ["tube", "compute", "--env", "inverted_pendulum", "--bound", "order"],
 }
 

@@ -22,8 +22,8 @@ of context switches and expert actions until solved (summed over the
 collections whose labels trained the first solving novice), plus the best
 evaluation reward. The tube is the expert's GoTube tube over observations
 at the paper's settings (gamma 0.2, mu 1.1, r0 0.1, one batch of 512, PCA
-metric) with the distribution-free order-statistics bound, which one batch
-satisfies (1 - 0.8^512); its construction time is printed and not part of
+metric) from the env's reset distribution with the joint (whole-trajectory)
+order-statistics bound; its construction time is printed and not part of
 the throughput figures.
 """
 
@@ -51,8 +51,8 @@ from tubedagger.loop import (
     until_solved_nan,
     vmap_grid,
 )
-from tubedagger.tube.gotube import GoTubeConfig, compute_tube
-from tubedagger.tube.systems import expert_closed_loop
+from tubedagger.experiments.expert_tube import build_tube, resolve_expert
+from tubedagger.tube.gotube import GoTubeConfig
 
 # Per env: the loop configuration of the until-solved comparison (and of the
 # throughput runs, with fewer iterations). One nav2d demonstration and few
@@ -71,8 +71,8 @@ def expert_tube(env_name: str, expert, horizon: int):
     """The expert's GoTube tube over observations (see module docstring); prints its cost once."""
     if (env_name, horizon) in _TUBES:
         return _TUBES[env_name, horizon]
-    config = GoTubeConfig(gamma=0.2, mu=1.1, radius=0.1, batch_size=512, metric="pca", bound="order")
-    tube, report = compute_tube(expert_closed_loop(expert, horizon=horizon), config, key=jax.random.PRNGKey(7))
+    config = GoTubeConfig(gamma=0.2, mu=1.1, batch_size=512, metric="pca")  # reset starts, joint order bound
+    tube, report, _ = build_tube(resolve_expert(env_name), config, with_action=False, horizon=horizon, seed=7)
     print(f"# {env_name} tube: {horizon} steps, {report.samples} samples, {report.seconds:.1f} s, "
           f"coverage bound {float(np.min(report.coverage)):.3f}", flush=True)
     _TUBES[env_name, horizon] = tube

@@ -93,3 +93,20 @@ def test_sweep_executor_choices_are_the_sweeps_own():
 
     annotation = inspect.signature(sweep).parameters["executor"].annotation
     assert typing.get_args(eval(annotation, vars(__import__("tubedagger.cli").cli))) == EXECUTORS
+
+
+def test_a_failed_operation_exits_1_with_the_file_and_ctrl_c_exits_130(capsys, tmp_path, monkeypatch):
+    import tubedagger.cli as cli
+
+    def denied():
+        raise PermissionError(13, "Permission denied", str(tmp_path / "x"))
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    for command, code, message in ((denied, 1, f"{tmp_path / 'x'}: Permission denied"),
+                                   (interrupted, 130, "interrupted")):
+        monkeypatch.setitem(cli.COMMANDS, "envs", command)
+        assert main(["envs"]) == code
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

@@ -161,20 +161,30 @@ def _print_summary(run_dir: Path) -> None:
 
 
 def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = False) -> None:
-    """Run the paper's comparison on nav2d: tube, then TubeDAgger, LazyDAgger, EnsembleDAgger, DAgger, BC over 5 seeds.
+    """Show what TubeDAgger is for: inverted_pendulum, TubeDAgger against LazyDAgger, the distance oracle,
+    EnsembleDAgger, DAgger and BC over 5 seeds; ends with a summary and, in words, where TubeDAgger helped and
+    where not.
 
-    Writes a run folder with the results store, the report (Markdown, LaTeX) and figures, then prints a summary.
+    Writes a run folder with the results store, the tube, the report (Markdown, LaTeX) and figures.
 
     Args:
         out: Run folder to write (refused if it exists, unless --overwrite).
-        quick: A few-minute smoke version (2 seeds, 2 iterations, small tube budget).
-        overwrite: Replace an existing run folder (only a tubedagger run folder is ever replaced).
+        quick: A smoke version for tests (2 seeds, 2 short iterations, 4 algorithms, small tube budget).
+        overwrite: Replace an existing run folder, only once the new one is complete (only a tubedagger run
+            folder is ever replaced).
     """
     from tubedagger.experiments.demo import run_demo
+
+    from tubedagger.experiments.report import best_thresholds, final_rows
+    from tubedagger.experiments.store import ResultsStore
+    from tubedagger.experiments.verdict import verdict
 
     start = time.monotonic()
     report = run_demo(out, quick=quick, overwrite=overwrite)
     _print_summary(out)
+    print("\nWhat this run shows:")
+    for line in verdict(best_thresholds(final_rows(ResultsStore(out).read()))):
+        print(line)
     print(f"done in {time.monotonic() - start:.0f} s: report {report}, figures {report.parent / 'figures'}, "
           f"results {out / 'results'}, TensorBoard logs {out / 'tensorboard'}")
 
@@ -241,9 +251,9 @@ COMMANDS = {
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    """Entry point; bad input exits with status 2 and a one-line error."""
+    """Entry point: the one error path. Bad input exits 2, a failed operation (OSError) 1, Ctrl-C 130, each
+    with a one-line message."""
     from tubedagger.compile_cache import enable_compilation_cache
-    from tubedagger.experts.checkpoint import CheckpointError
 
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
@@ -254,9 +264,16 @@ def main(argv: Optional[list[str]] = None) -> int:
             result = tyro.extras.subcommand_cli_from_dict(TUBE_COMMANDS, prog="tubedagger tube", args=argv[1:])
         else:
             result = tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="tubedagger", args=argv)
-    except (ValueError, FileExistsError, CheckpointError) as e:
+    except KeyboardInterrupt:
+        print("tubedagger: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileExistsError) as e:  # bad input (CheckpointError, StoreError, ... are ValueErrors)
         print(f"tubedagger: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a failed operation: permission denied, a full disk, a folder where a file belongs
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"tubedagger: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
     # Commands that decide something (tube certify, tube check) return their exit status.
     return result if isinstance(result, int) else 0
 

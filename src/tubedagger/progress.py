@@ -103,6 +103,15 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
                 bar.update(task, completed=info["done"], description=info["label"])
                 if info["done"] == info["total"]:
                     bar.console.log(f"{info['label']}: done")
+            elif event == "tube done":  # a stored tube reports no samples: the bar still ends
+                name = f"tube ({info['variant']})"
+                if name not in tasks:
+                    tasks[name] = bar.add_task(name, total=None, info="loaded")
+                done = max(info["samples"], 1)
+                bar.update(tasks[name], total=done, completed=done)
+                bar.stop_task(tasks[name])
+            elif event == "warning":
+                bar.console.log(f"warning: tube {info['variant']}: {info['message']}")
             elif event == "cell":
                 pass
 

@@ -7,10 +7,12 @@ def test_quick_demo_end_to_end(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    for name in ("TubeDAgger (obs)", "LazyDAgger", "EnsembleDAgger", "DAgger", "BC", "report"):
+    for name in ("TubeDAgger (obs)", "LazyDAgger", "EnsembleDAgger", "DAgger", "BC", "report",
+                 "What this run shows:", "nav2d: TubeDAgger (obs)"):
         assert name in printed, name
     report = (out / "report" / "report.md").read_text()
     assert "Context switches" in report and "Expert actions until solved" in report
+    assert "## What this run shows" in report and "vs LazyDAgger" in report
     assert (out / "report" / "figures" / "tube-obs-nav2d.png").is_file()
     assert (out / "tubes" / "obs.npz").is_file() and any((out / "tensorboard").iterdir())
     # Rerunning into the same folder is refused without --overwrite; the report regenerates from the store.
@@ -27,3 +29,25 @@ def test_report_and_sweep_errors(tmp_path, capsys):
     assert main(["sweep", str(bad), str(tmp_path / "run")]) == 2
     assert "unknown algorithm 'magic'" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_an_interrupted_overwrite_keeps_the_previous_run(tmp_path, monkeypatch):
+    from tubedagger.experiments import demo, sweep
+
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "store.json").write_text("{}")
+    (out / "mine.txt").write_text("the previous run")
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "run_sweep", killed)
+    try:
+        demo.run_demo(out, quick=True, overwrite=True)
+    except KeyboardInterrupt:
+        pass
+    else:
+        raise AssertionError("the interruption did not propagate")
+    assert (out / "mine.txt").read_text() == "the previous run"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]  # no half-made run left beside it

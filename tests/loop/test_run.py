@@ -239,3 +239,35 @@ def test_stop_rule_masks_the_iterations_after_the_run_is_solved(nav2d, nav2d_exp
     assert float(stopped["run/final_eval_reward"]) == float(stopped["eval/reward"][first])
     with pytest.raises(ValueError, match="stop_after_solved = 0"):
         LoopConfig(stop_after_solved=0)
+
+
+class NaNObservationAt(__import__("brax").envs.base.Wrapper):
+    """Observations of the steps in `steps` (episode step counter) are NaN: a broken sensor."""
+
+    def __init__(self, env, steps):
+        super().__init__(env)
+        self.bad = jnp.asarray(steps)
+
+    def step(self, state, action):
+        state = self.env.step(state, action)
+        broken = jnp.any(state.info["steps"] == self.bad)
+        return state.replace(obs=jnp.where(broken, jnp.nan, state.obs))
+
+
+def test_nan_observations_hand_over_to_the_expert_and_are_counted(nav2d, nav2d_expert, nav2d_tube):
+    env = NaNObservationAt(nav2d, steps=[5, 6])
+    gate = TubeGate(tube=nav2d_tube)
+    config = dataclasses.replace(CONFIG, iterations=1, expert_episodes=1)
+    m = jax.device_get(jax.jit(make_run(env, nav2d_expert, gate=gate, config=config))(
+        jax.random.PRNGKey(0), RunParams(gate=gate.params())))
+    # Both broken steps of the one collection episode: NaN doubt, the expert takes over, its NaN action is not executed.
+    assert int(m["collect/nonfinite_obs"][0]) == 2 and int(m["collect/nonfinite_scores"][0]) == 2
+    assert int(m["collect/nonfinite_actions"][0]) == 2 and int(m["collect/expert_actions"][0]) >= 2
+    assert int(m["eval/nonfinite_obs"][0]) == 2 * CONFIG.eval_episodes
+    assert bool(m["run/nonfinite"])
+    # The demonstration's broken rows never reached the dataset: one would have made the novice (and its loss) NaN.
+    assert np.isfinite(m["train/loss"]).all()
+    assert np.isfinite(m["collect/reward"]).all() and np.isfinite(m["eval/reward"]).all()  # no NaN reached the physics
+    clean = jax.device_get(jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=config))(
+        jax.random.PRNGKey(0), RunParams(gate=gate.params())))
+    assert not bool(clean["run/nonfinite"]) and int(clean["collect/nonfinite_obs"][0]) == 0

@@ -1,17 +1,21 @@
-"""`tubedagger demo`: the paper's comparison on nav2d, end to end, in minutes on a CPU.
+"""`tubedagger demo`: what TubeDAgger is for, measured, in minutes on a CPU.
 
-Why nav2d: it is the paper's 2-D navigation toy example, its expert ships
-with the package, its episodes are 200 steps of cheap JAX dynamics (Brax
-envs compile for 15-65 s each on a CPU and inverted_pendulum's episodes are
-1000 steps), and its top-down tube figure with the walls reads at a glance.
+Why inverted_pendulum: its expert ships with the package, it compiles in
+about a second, and it is the task where the paper's claim can be checked
+on two cores: every algorithm reaches the solved return (1000), so what
+differs is the expert's effort until then. On nav2d every gate solves from
+the demonstrations within 0-1 iterations, which shows nothing.
 
-The demo builds the expert's tube (GoTube, the paper's gamma 0.2, mu 1.1,
-r0 0.1, batch 512), then runs TubeDAgger, LazyDAgger, EnsembleDAgger, DAgger
-and BC over 5 seeds (each algorithm one vmapped program), and writes a run
-folder (results store, tubes, TensorBoard logs) with the Markdown report and
-figures. TubeDAgger uses (beta_minus, beta_plus) = (0.2, 0.7), the
-boundaries of the paper's nav2d figure; the baselines use their gates'
-documented defaults.
+The demo builds the expert's reach-tube (from the env's reset
+distribution, the joint whole-trajectory order bound, γ 0.2), then runs
+TubeDAgger (β−, β+) = (0.5, 0.8), a row of the paper's threshold table,
+next to LazyDAgger (its doubt classifier), the paper's "LazyDAgger" sweep
+(the action-distance oracle, `distance`), EnsembleDAgger (Menda et al.),
+DAgger and BC, over 5 seeds, each algorithm one vmapped program. The run
+stops once solved in 3 consecutive evaluations. It writes a run folder
+(results store, tube, TensorBoard logs, report with figures) and ends with
+`experiments.verdict`: sentences with numbers that say where TubeDAgger helped and
+where it did not, and whether that agrees with the paper.
 """
 
 from __future__ import annotations
@@ -20,38 +24,47 @@ from pathlib import Path
 
 from tubedagger.experiments.config import SweepConfig, TubeSettings
 
+DEMO_ENV = "inverted_pendulum"
+DEMO_ALGORITHMS = ("tube", "lazy", "distance", "ensemble", "dagger", "bc")
+DEMO_PAIR = (0.5, 0.8)
 
 def demo_config(*, quick: bool = False) -> SweepConfig:
-    """The demo's sweep; `quick` (for tests) shrinks seeds, iterations and the tube budget."""
+    """The demo's sweep; `quick` is a smoke test of the same pipeline for tests, on nav2d (whose programs
+    compile several times faster than inverted_pendulum's), with 2 seeds, 2 iterations and a small tube."""
     if quick:
         return SweepConfig(
             name="demo-quick", env="nav2d", seeds=(0, 1), algorithms=("tube", "lazy", "ensemble", "dagger", "bc"),
-            thresholds={"tube": ((0.2, 0.7),)}, tube=TubeSettings(batch_size=64, bound="order"),
+            thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(batch_size=64),
             loop={"iterations": 2, "eval_episodes": 2, "train_steps": 50, "expert_episodes": 2},
         )
     return SweepConfig(
-        name="demo", env="nav2d", seeds=(0, 1, 2, 3, 4), algorithms=("tube", "lazy", "ensemble", "dagger", "bc"),
-        thresholds={"tube": ((0.2, 0.7),)}, tube=TubeSettings(),
-        loop={"iterations": 8, "eval_episodes": 8, "train_steps": 200, "expert_episodes": 4},
+        name="demo", env=DEMO_ENV, seeds=(0, 1, 2, 3, 4), algorithms=DEMO_ALGORITHMS,
+        thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(),
+        loop={"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2},
     )
 
 
 def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False) -> Path:
-    """Run the demo into `out` (refused if it exists, unless overwrite); return the report's path."""
-    import shutil
+    """Run the demo into `out` (refused if it exists, unless overwrite); return the report's path.
 
+    With overwrite, the new run is written beside the old one and swapped in
+    only when it is complete: an interrupted demo leaves the old run intact.
+    """
     from tubedagger import progress as progress_ui
     from tubedagger.experiments.report import write_report
     from tubedagger.experiments.sweep import run_sweep
-    from tubedagger.io_utils import refuse_existing
+    from tubedagger.io_utils import atomic_directory, refuse_existing
 
     out = Path(out)
     refuse_existing(out, overwrite=overwrite)
-    if out.exists():
-        if not (out / "store.json").is_file():
-            raise ValueError(f"{out} is not a tubedagger run folder; refusing to replace it")
-        shutil.rmtree(out)
+    if out.exists() and not (out / "store.json").is_file():
+        raise ValueError(f"{out} is not a tubedagger run folder; refusing to replace it")
     config = demo_config(quick=quick)
-    with progress_ui.sweep_progress(f"demo ({config.env}, {len(config.seeds)} seeds)") as progress:
-        run_sweep(config, out, progress=progress)
+    with atomic_directory(out, overwrite=overwrite) as tmp:
+        run_dir = tmp / "run"  # run_sweep wants a new folder; moved into place below
+        with progress_ui.sweep_progress(f"demo ({config.env}, {len(config.seeds)} seeds)") as progress:
+            run_sweep(config, run_dir, progress=progress)
+        for item in run_dir.iterdir():
+            item.rename(tmp / item.name)
+        run_dir.rmdir()
     return write_report(out)

@@ -246,6 +246,9 @@ def write_report(run_dir: str | Path) -> Path:
                  f"{len(runs)} runs ({rows['cell_id'].nunique()} cells), seeds {seeds}, "
                  f"{int(rows['iteration'].max()) + 1} iterations; envs: {', '.join(sorted(runs['env'].unique()))}.",
                  "", "Conventions: see `tubedagger.experiments.report`.", ""]
+        from tubedagger.experiments.verdict import verdict
+
+        lines += ["## What this run shows", ""] + [line.strip() and f"- {line.strip()}" for line in verdict(best)] + [""]
         for caption, header, body in all_tables:
             lines += [f"**{caption}**", "", markdown_table(header, body), ""]
         lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in written] + [""]

@@ -35,7 +35,8 @@ EXECUTORS = ("local", "ray")
 """Where a sweep's groups run: this process, or tasks on a Ray cluster."""
 
 SweepProgress = Callable[[str, dict], None]
-"""Called on the host with (event, info): "tube" (variant, samples, coverage),
+"""Called on the host with (event, info): "tube" (variant, samples, coverage), "tube done" (variant,
+samples), "warning" (variant, message),
 "group" (label, cells), "iteration" (label, done, total), "cell" (label)."""
 
 
@@ -133,6 +134,8 @@ def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizo
     path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
     tube, info = ensure_tube(path, resolved, config.tube, with_action=variant == "obs+action",
                              horizon=config.tube.horizon or horizon, progress_fn=report)
+    if progress is not None:
+        progress("tube done", {"variant": variant, "samples": int(info.scalars.get("tube/samples", 0))})
     for warning in info.warnings:
         warnings.warn(f"tube {variant}: {warning}", TubeWarning, stacklevel=2)
         if progress is not None:

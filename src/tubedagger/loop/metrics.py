@@ -16,6 +16,8 @@ Per iteration i (arrays with a leading (iterations,) axis in the run's output):
 | collect/failures | collection episodes that ended early by failure (a crash, a fall) |
 | collect/steps | steps alive, summed over the collection episodes |
 | collect/score_mean, collect/score_max | the gate's enter score over the finite values of alive steps |
+| collect/nonfinite_obs, collect/nonfinite_scores, collect/nonfinite_actions | alive collection steps with a NaN/inf observation, a NaN doubt score (the expert took over), a non-finite chosen action (not executed: a fallback was) |
+| eval/nonfinite_obs, eval/nonfinite_actions | the same over the evaluation episodes |
 | train/loss | the novice's last minibatch MSE (mean over members) |
 | data/size | dataset rows after this iteration's collection |
 | iteration/active | 1 while the run runs; 0 for the iterations masked by the stop rule, which repeat the last active iteration's metrics |
@@ -37,6 +39,7 @@ those of collections j < i, and the "until solved" totals sum exactly those:
 | run/highest_novice_fraction | max over active iterations of collect/novice_fraction (the paper's `highest_acting_percent`) |
 | run/final_novice_fraction | collect/novice_fraction of the last active iteration |
 | run/iterations_used | active iterations (the stop rule ends a run early) |
+| run/nonfinite | 1 when any step of the run saw a non-finite observation, score or action, or a reward went NaN |
 
 The until-solved totals sum iterations before the first solved one, so they
 do not depend on the budget or the stop rule.
@@ -58,7 +61,8 @@ def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
 
 def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.Array, switched: jax.Array,
                       failed: jax.Array, score: jax.Array, labels: jax.Array, collect: np.ndarray,
-                      solved_reward: float, queries_every_step: bool = False) -> dict[str, jax.Array]:
+                      solved_reward: float, queries_every_step: bool = False,
+                      nonfinite: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:
     """Metrics of one iteration from its rollouts.
 
     Args:
@@ -70,6 +74,7 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
       solved_reward: the env's solved threshold.
       queries_every_step: static; the expert is asked at every alive
         collection step (an oracle gate, or every visited state labelled).
+      nonfinite: {"obs", "scores", "actions"} -> (B, T) bool flags of alive steps.
     """
     collect = np.asarray(collect, bool)
     c, e = jnp.asarray(collect), jnp.asarray(~collect)
@@ -79,6 +84,11 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
     c_alive = (alive > 0) & c[:, None]
     finite = c_alive & jnp.isfinite(score)
     eval_reward = jnp.sum(jnp.where(e, returns, 0.0)) / max(int((~collect).sum()), 1)
+    flags = {}
+    for name, flag in (nonfinite or {}).items():
+        flags[f"collect/nonfinite_{name}"] = jnp.sum(flag & c[:, None]).astype(jnp.int32)
+        if name != "scores":
+            flags[f"eval/nonfinite_{name}"] = jnp.sum(flag & e[:, None]).astype(jnp.int32)
     collect_steps = jnp.sum(jnp.where(c, steps, 0.0))
     expert_steps = jnp.sum(jnp.where(c[:, None], expert_acts, False))
     return {
@@ -95,6 +105,7 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
         "collect/steps": collect_steps.astype(jnp.int32),
         "collect/score_mean": _masked_mean(score, finite),
         "collect/score_max": jnp.max(jnp.where(finite, score, -jnp.inf)),
+        **flags,
     }
 
 
@@ -123,7 +134,14 @@ def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
         "run/highest_novice_fraction": jnp.max(jnp.where(active, per_iteration["collect/novice_fraction"], -jnp.inf)),
         "run/final_novice_fraction": per_iteration["collect/novice_fraction"][last],
         "run/iterations_used": jnp.sum(active).astype(jnp.int32),
+        "run/nonfinite": _any_nonfinite(per_iteration),
     }
+
+
+def _any_nonfinite(per_iteration: dict[str, jax.Array]) -> jax.Array:
+    counts = [jnp.sum(v) > 0 for k, v in per_iteration.items() if "/nonfinite_" in k]
+    rewards = [~jnp.all(jnp.isfinite(per_iteration[k])) for k in ("eval/reward", "collect/reward") if k in per_iteration]
+    return jnp.any(jnp.stack(counts + rewards)) if counts or rewards else jnp.asarray(False)
 
 
 def until_solved_nan(metrics: dict, name: str = "run/switches_until_solved") -> np.ndarray:

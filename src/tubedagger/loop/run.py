@@ -144,10 +144,16 @@ def _seed_buffer(s: _Setup, key: jax.Array) -> Buffer:
     else:
         return buffer
     obs = trajs.obs.reshape(-1, s.spec.obs_size)
-    mask = trajs.alive.reshape(-1) > 0
-    holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), s.gate.holdout_fraction, mask.shape)
     labels = jax.vmap(lambda o: s.expert_policy(o, key))(obs)
+    mask = (trajs.alive.reshape(-1) > 0) & _finite_rows(obs, labels)
+    holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), s.gate.holdout_fraction, mask.shape)
     return buffer_add(buffer, obs, labels, mask, holdout)
+
+
+def _finite_rows(obs: jax.Array, actions: jax.Array) -> jax.Array:
+    """(N,) bool: rows whose observation and action are finite. A NaN row must never reach the dataset:
+    one would turn the novice's parameters into NaN at its first gradient step."""
+    return jnp.all(jnp.isfinite(obs), axis=-1) & jnp.all(jnp.isfinite(actions), axis=-1)
 
 
 def _input_scaling(s: _Setup, buffer: Buffer) -> tuple[jax.Array, jax.Array]:
@@ -185,8 +191,8 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
         ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
                           expert_action=expert_action, key=k_gate)
         episode_state, decision = decide(s.gate, params, gate_state, episode_state, ctx, spec=s.spec, gated=is_collect)
-        action = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=noise,
-                                 sigma=params.loop.sigma, low=low, high=high)
+        action, bad_action = executed_action(decision, proposed=proposed, expert_action=expert_action,
+                                             unit_noise=noise, sigma=params.loop.sigma, low=low, high=high)
         next_state = s.env.step(env_state, action)
         live = alive > 0
         record = StepRecord(
@@ -195,7 +201,9 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
             # infinite reward (its potential inside a wall), and 0 * inf is NaN.
             reward=jnp.where(live, next_state.reward, 0.0), alive=alive,
             expert_acts=decision.expert_acts & live, switched=decision.switched & live,
-            failed=alive * failure(s.env, next_state), score=decision.score)
+            failed=alive * failure(s.env, next_state), score=decision.score,
+            nonfinite_obs=~jnp.all(jnp.isfinite(obs)) & live, nonfinite_score=decision.nonfinite_score & live,
+            nonfinite_action=bad_action & live)
         # One packed float row per step: XLA writes each scan output per step,
         # and eight small outputs cost more than the nav2d physics.
         return (next_state, episode_state, alive * (1.0 - next_state.done)), _pack(record)[0]
@@ -209,7 +217,8 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
 def _record_example(s: _Setup) -> StepRecord:
     zero, no = jnp.zeros((), jnp.float32), jnp.zeros((), bool)
     return StepRecord(obs=jnp.zeros(s.spec.obs_size), expert_action=jnp.zeros(s.spec.action_size), reward=zero,
-                      alive=zero, expert_acts=no, switched=no, failed=zero, score=zero)
+                      alive=zero, expert_acts=no, switched=no, failed=zero, score=zero, nonfinite_obs=no,
+                      nonfinite_score=no, nonfinite_action=no)
 
 
 def _pack(record: StepRecord) -> tuple[jax.Array, Callable]:
@@ -223,7 +232,8 @@ def _unpack_like(s: _Setup) -> Callable[[jax.Array], StepRecord]:
 
     def unpack(row: jax.Array) -> StepRecord:
         record = unravel(row)
-        return record.replace(expert_acts=record.expert_acts > 0.5, switched=record.switched > 0.5)
+        flags = ("expert_acts", "switched", "nonfinite_obs", "nonfinite_score", "nonfinite_action")
+        return record.replace(**{name: getattr(record, name) > 0.5 for name in flags})
 
     return unpack
 
@@ -251,13 +261,16 @@ def _iteration(s: _Setup, params: RunParams, carry, inputs, progress_fn: Progres
     labels = out.alive > 0
     labels &= jnp.asarray(s.collect)[:, None]
     labels &= (out.expert_acts | s.config.label_all) if s.gate.interactive else False
+    labels &= _finite_rows(out.obs, out.expert_action)
     holdout = jax.random.bernoulli(k_hold, s.gate.holdout_fraction, labels.shape)
     buffer = buffer_add(buffer, out.obs.reshape(-1, s.spec.obs_size), out.expert_action.reshape(-1, s.spec.action_size),
                         labels.reshape(-1), holdout.reshape(-1))
     metrics = iteration_metrics(reward=out.reward, alive=out.alive, expert_acts=out.expert_acts,
                                 switched=out.switched, failed=out.failed, score=out.score, labels=labels,
                                 collect=s.collect, solved_reward=s.solved_reward,
-                                queries_every_step=s.gate.interactive and (s.gate.oracle or s.config.label_all))
+                                queries_every_step=s.gate.interactive and (s.gate.oracle or s.config.label_all),
+                                nonfinite={"obs": out.nonfinite_obs, "scores": out.nonfinite_score,
+                                           "actions": out.nonfinite_action})
     metrics["train/loss"] = jnp.mean(loss)
     metrics["data/size"] = buffer.size
     return (novice_state, gate_state, buffer), metrics

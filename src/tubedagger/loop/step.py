@@ -3,8 +3,8 @@
 Per step t of an episode, given what the gate may look at (`StepContext`):
 
     episode, decision = decide(gate, params, gate_state, episode, ctx, spec=spec, gated=True)
-    action = executed_action(decision, proposed=ctx.novice_action, expert_action=ctx.expert_action,
-                             unit_noise=z, sigma=params.loop.sigma, low=-1.0, high=1.0)
+    action, not_finite = executed_action(decision, proposed=ctx.novice_action, expert_action=ctx.expert_action,
+                                         unit_noise=z, sigma=params.loop.sigma, low=-1.0, high=1.0)
 
 `decide` scores the state with the gate and runs the mode logic
 (`hysteresis.mode_step`); `executed_action` picks the novice's proposal or
@@ -54,6 +54,8 @@ class Decision:
     """bool: a novice → expert hand-over happens at this step."""
     score: jax.Array
     """float32: the gate's enter score (its doubt)."""
+    nonfinite_score: jax.Array
+    """bool: the score was NaN or ±inf-undefined (NaN): treated as maximal doubt, the expert takes over."""
 
 
 def decide(gate: Gate, params: RunParams, gate_state, episode: EpisodeState, ctx: StepContext, *,
@@ -70,15 +72,24 @@ def decide(gate: Gate, params: RunParams, gate_state, episode: EpisodeState, ctx
     gated = jnp.asarray(gated) & gate.interactive
     next_mode = jax.tree_util.tree_map(lambda a, b: jnp.where(gated, a, b), next_mode, episode.mode)
     decision = Decision(expert_acts=out.expert_acts & gated, switched=out.switched & gated,
-                        score=jnp.asarray(score.enter, jnp.float32))
+                        score=jnp.asarray(score.enter, jnp.float32), nonfinite_score=jnp.isnan(score.enter))
     return EpisodeState(mode=next_mode, gate=gate_step), decision
 
 
 def executed_action(decision: Decision, *, proposed: jax.Array, expert_action: jax.Array, unit_noise: jax.Array,
-                    sigma: jax.Array, low: float, high: float) -> jax.Array:
-    """The action sent to the env, (action_size,): clip(a* + σ z) when the expert acts, else the proposal."""
+                    sigma: jax.Array, low: float, high: float) -> tuple[jax.Array, jax.Array]:
+    """(the action sent to the env (action_size,), bool () whether the chosen action was not finite).
+
+    clip(a* + σ z) when the expert acts, else the proposal. A chosen action
+    with a NaN or inf entry is never executed: a non-finite expert action
+    falls back to the novice's proposal if that is finite, and otherwise
+    (a non-finite observation) the zero action, the middle of the box.
+    """
     noisy = jnp.clip(expert_action + sigma * unit_noise, low, high)
-    return jnp.where(decision.expert_acts, noisy, proposed)
+    chosen = jnp.where(decision.expert_acts, noisy, proposed)
+    bad = ~jnp.all(jnp.isfinite(chosen))
+    fallback = jnp.where(jnp.all(jnp.isfinite(proposed)), proposed, jnp.zeros_like(proposed))
+    return jnp.where(bad, fallback, chosen), bad
 
 
 @struct.dataclass(kw_only=True)
@@ -101,3 +112,9 @@ class StepRecord:
     """() 1.0 at the live step whose done is a failure."""
     score: jax.Array
     """() the gate's enter score."""
+    nonfinite_obs: jax.Array
+    """() bool, a live step whose observation had a NaN or inf entry."""
+    nonfinite_score: jax.Array
+    """() bool, a live step whose doubt score was NaN (the expert took over)."""
+    nonfinite_action: jax.Array
+    """() bool, a live step whose chosen action was not finite (a fallback was executed instead)."""
