@@ -1,11 +1,15 @@
-"""The command line's persistent compilation cache: where it lives, how to switch it off, that it is used."""
+"""The command line's persistent compilation cache: where it lives, how to switch it off, that it is used,
+that it is keyed by the CPU, and that a warm cache is quiet."""
 
 import os
 import subprocess
 import sys
 from pathlib import Path
 
-from tubedagger.compile_cache import ENV_VAR, cache_dir
+from tubedagger.compile_cache import ENV_VAR, LOG_LEVEL_VAR, cache_dir, cpu_fingerprint
+
+X86 = ("processor\t: 0\nmodel name\t: Intel(R) Xeon(R) Processor\nflags\t\t: fpu sse2 avx2 avx512f\n\n"
+       "processor\t: 1\nmodel name\t: Intel(R) Xeon(R) Processor\nflags\t\t: fpu sse2 avx2 avx512f\n")
 
 
 def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
@@ -19,43 +23,86 @@ def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     assert cache_dir() == tmp_path / "xdg" / "tubedagger" / "jax"
 
 
-def test_compiled_programs_land_in_the_folder_and_are_reused(tmp_path):
-    """Two fresh processes compile the same function: the first writes an entry, the second only reads."""
-    script = (
-        "import jax, jax.numpy as jnp\n"
-        "from tubedagger.compile_cache import enable_compilation_cache\n"
-        "hits = []\n"
-        "jax.monitoring.register_event_listener("
-        "lambda name, **kw: hits.append(name) if name.endswith('compilation_cache/cache_hits') else None)\n"
-        f"enable_compilation_cache({str(tmp_path / 'cache')!r}, min_compile_seconds=0.0)\n"
-        "f = jax.jit(lambda x: jnp.sin(x) @ jnp.cos(x).T + 1.0)\n"
-        "print(float(f(jnp.ones((8, 8))).sum()), 'hits', len(hits))\n"
-    )
-    env = {k: v for k, v in os.environ.items() if k != ENV_VAR}
-    outputs = []
+def test_the_cpu_fingerprint_names_the_instruction_set():
+    same = X86.replace("fpu sse2 avx2 avx512f", "avx512f avx2 fpu sse2")  # order does not matter
+    without_avx512 = X86.replace(" avx512f", "")
+    other_model = X86.replace("Intel(R) Xeon(R) Processor", "AMD EPYC 9V74")
+    assert cpu_fingerprint(X86) == cpu_fingerprint(same)
+    assert len({cpu_fingerprint(X86), cpu_fingerprint(without_avx512), cpu_fingerprint(other_model)}) == 3
+    assert cpu_fingerprint() == cpu_fingerprint()  # this machine's, stable
+
+
+WARM = (  # the cache is switched on before jax is imported, as the command line does
+    "from tubedagger.compile_cache import enable_compilation_cache\n"
+    "folder = enable_compilation_cache({folder!r}, min_compile_seconds=0.0)\n"
+    "import jax, jax.numpy as jnp\n"
+    "hits = []\n"
+    "jax.monitoring.register_event_listener("
+    "lambda name, **kw: hits.append(name) if name.endswith('compilation_cache/cache_hits') else None)\n"
+    "f = jax.jit(lambda x: jnp.sin(x) @ jnp.cos(x).T + 1.0)\n"
+    "print(float(f(jnp.ones((8, 8))).sum()), 'hits', len(hits), folder)\n"
+)
+
+
+def _clean_env(**extra):
+    env = {k: v for k, v in os.environ.items() if k not in (ENV_VAR, LOG_LEVEL_VAR)}
+    return {**env, **extra}
+
+
+def test_compiled_programs_land_in_the_cpu_folder_are_reused_and_a_warm_cache_is_quiet(tmp_path):
+    """Two fresh processes compile the same function: the first writes an entry, the second only reads, and
+    neither prints XLA's loader messages (on an AVX-512 host the second printed ~1.8 KB per entry before)."""
+    script = WARM.format(folder=str(tmp_path / "cache"))
+    results = []
     for _ in range(2):
-        result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+        result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_clean_env(),
+                                timeout=120)
         assert result.returncode == 0, result.stderr
-        outputs.append(result.stdout)
-        if len(outputs) == 1:
+        results.append(result)
+        if len(results) == 1:
             first = sorted(p.name for p in (tmp_path / "cache").rglob("*") if p.is_file())
     assert first, "the first run wrote no cache entry"
     second = sorted(p.name for p in (tmp_path / "cache").rglob("*") if p.is_file())
-    value, _, first_hits = outputs[0].split()
-    second_value, _, second_hits = outputs[1].split()
+    value, _, first_hits, folder = results[0].stdout.split()
+    second_value, _, second_hits, _ = results[1].stdout.split()
+    assert Path(folder) == tmp_path / "cache" / f"cpu-{cpu_fingerprint()}"
+    assert [p.parent for p in (tmp_path / "cache").rglob("*") if p.is_file()][0].is_relative_to(folder)
     # min_compile_seconds 0 caches the eager ops too: the second run reads f and them.
     assert first_hits == "0" and second_value == value and int(second_hits) >= 1
     assert [n for n in second if n not in first and not n.endswith("-atime")] == []
+    for result in results:
+        assert "cpu_aot_loader" not in result.stderr and "SIGILL" not in result.stderr, result.stderr[:500]
+
+
+def test_a_log_level_the_user_set_is_kept(tmp_path):
+    code = ("import os\nfrom tubedagger.compile_cache import enable_compilation_cache\n"
+            f"enable_compilation_cache({str(tmp_path / 'c')!r})\nprint(os.environ['{LOG_LEVEL_VAR}'])\n")
+    for given, expected in ((None, "3"), ("0", "0")):
+        env = _clean_env(**({LOG_LEVEL_VAR: given} if given else {}))
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+        assert result.returncode == 0 and result.stdout.split()[-1] == expected, result.stderr
+
+
+def test_an_unwritable_cache_folder_turns_the_cache_off_with_one_line(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code = ("from tubedagger.compile_cache import enable_compilation_cache\n"
+            f"print('FOLDER', enable_compilation_cache({str(blocker / 'cache')!r}))\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_clean_env(),
+                            timeout=120)
+    assert result.returncode == 0 and "FOLDER None" in result.stdout
+    assert result.stderr.count("\n") == 1 and "compilation cache off" in result.stderr and str(blocker) in result.stderr
 
 
 def test_cli_turns_it_on(tmp_path):
-    """`tubedagger` (here: `tubedagger --help`) points jax's cache at the folder the environment names."""
+    """`tubedagger` (here: `tubedagger --help`) points jax's cache at the CPU's folder in the one the
+    environment names."""
     folder = tmp_path / "cli-cache"
     code = ("import jax\n"
             "from tubedagger.cli import main\n"
             "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
             "print('CACHE', jax.config.jax_compilation_cache_dir)\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            env={**os.environ, ENV_VAR: str(folder)}, timeout=120)
+                            env=_clean_env(**{ENV_VAR: str(folder)}), timeout=120)
     assert result.returncode == 0, result.stderr
-    assert f"CACHE {folder}" in result.stdout and folder.is_dir()
+    assert f"CACHE {folder / ('cpu-' + cpu_fingerprint())}" in result.stdout and folder.is_dir()

@@ -6,22 +6,79 @@ on every run of a command. The command line therefore keeps XLA's compiled
 executables on disk (jax's own persistent cache) and reuses them when the
 program, the jax version and the machine are the same.
 
-Programs with host callbacks are never stored, so before equinox (diffrax)
-is imported this also sets EQX_ON_ERROR=nan (unless already set): solver
-failures then give NaN outputs, which `compute_tube` turns into an error.
+Programs with host callbacks are never stored (XLA bakes the callback into
+the executable), so before equinox (diffrax) is imported this also sets
+EQX_ON_ERROR=nan (unless already set): solver failures then give NaN
+outputs, which `compute_tube` turns into an error. The compiled DAgger loop
+carries a `jax.debug.callback` when it is given a progress function (every
+`tubedagger sweep` and `demo` group: the per-iteration progress bar), so
+those programs are compiled afresh by every command (bench/bench_cache.py
+measures it); tubes, env resets and expert evaluations are cached.
+
+One folder per CPU. JAX keys its entries by program, jax version and XLA
+flags, but not by the host CPU's instruction set (the "platform version" of
+the CPU backend is just "cpu"), and XLA:CPU's entries are native code for
+the CPU that compiled them: a cache shared between machines (a home folder on
+NFS) could hand an AVX-512 program to a CPU without AVX-512, which is what
+XLA's loader warns about ("could lead to execution errors such as SIGILL").
+Entries therefore go into a subfolder named by a hash of this CPU's model
+and feature flags (`cpu_fingerprint`), so a program is only ever loaded on
+the kind of CPU that compiled it.
+
+Quiet. On a CPU with AVX-512, XLA records two LLVM *tuning* flags
+(+prefer-no-gather, +prefer-no-scatter) among the compiled program's target
+features, and its loader compares them with the host's *ISA* features, which
+never include tuning flags; so every load from the cache logs 1-2 errors of
+~1.8 KB each ending "could lead to execution errors such as SIGILL", even on
+the machine that wrote the entry (jax-ml/jax#38445, openxla/xla#44565). The
+program is loaded and runs correctly. With the per-CPU folder the check can
+only ever fire falsely, so while the cache is on this sets
+TF_CPP_MIN_LOG_LEVEL=3 (XLA's C++ log then shows only fatal messages; errors
+still reach Python as exceptions) unless TF_CPP_MIN_LOG_LEVEL is already set:
+set it yourself (e.g. 0) to see XLA's C++ log.
 
 Where: $TUBEDAGGER_COMPILATION_CACHE, else $XDG_CACHE_HOME/tubedagger/jax, else
-~/.cache/tubedagger/jax. `TUBEDAGGER_COMPILATION_CACHE=off` disables it. The
-library itself never turns it on: call `enable_compilation_cache()` yourself.
+~/.cache/tubedagger/jax; then cpu-<fingerprint>/ inside it.
+`TUBEDAGGER_COMPILATION_CACHE=off` disables it. The library itself never
+turns it on: call `enable_compilation_cache()` yourself, before `import jax`
+for the log level to take effect (XLA reads it when jaxlib loads; the
+`tubedagger` command does so first thing).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import platform
 import sys
 from pathlib import Path
 
 ENV_VAR = "TUBEDAGGER_COMPILATION_CACHE"
+LOG_LEVEL_VAR = "TF_CPP_MIN_LOG_LEVEL"
+
+
+def cpu_fingerprint(cpuinfo: str | None = None) -> str:
+    """12 hex digits naming this CPU's kind: its architecture, model and instruction-set flags.
+
+    Read from /proc/cpuinfo (the first processor's "model name" and "flags" on
+    x86, "CPU implementer", "CPU part" and "Features" on ARM); elsewhere from
+    `platform.processor()`. Two machines share a fingerprint only when
+    compiled code of one runs on the other.
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    wanted = ("model name", "flags", "cpu implementer", "cpu part", "features", "isa")
+    seen: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip().lower()
+        if key in wanted and key not in seen:
+            seen[key] = " ".join(sorted(value.split())) if key in ("flags", "features", "isa") else value.strip()
+    identity = [platform.machine()] + ([f"{k}={seen[k]}" for k in sorted(seen)] or [platform.processor()])
+    return hashlib.sha256("\n".join(identity).encode()).hexdigest()[:12]
 
 
 def cache_dir() -> Path | None:
@@ -36,14 +93,13 @@ def cache_dir() -> Path | None:
 
 
 def enable_compilation_cache(path: str | Path | None = None, *, min_compile_seconds: float = 0.5) -> Path | None:
-    """Keep compiled XLA programs in `path` (default: `cache_dir()`); return the folder used, or None.
+    """Keep compiled XLA programs in `path` (default: `cache_dir()`)/cpu-<fingerprint>; return that folder, or None.
 
     Only programs that took at least `min_compile_seconds` to compile are
     stored, so the folder holds the expensive ones (envs, loops, tubes), not
-    every small eager operation.
+    every small eager operation. A folder that cannot be created turns the
+    cache off with a one-line warning on stderr (None is returned).
     """
-    import jax
-
     folder = Path(path).expanduser() if path is not None else cache_dir()
     if folder is None:
         return None
@@ -53,7 +109,18 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_seco
         # told to return NaN instead; tube construction reports NaN rollouts as an
         # error naming the system. Equinox reads this once, when it is imported.
         os.environ.setdefault("EQX_ON_ERROR", "nan")
-    folder.mkdir(parents=True, exist_ok=True)
+    # The loader's feature check is redundant in a per-CPU folder and always fires on AVX-512 hosts
+    # (see the module docstring). XLA reads the level once, when jaxlib's extension loads (import jax).
+    os.environ.setdefault(LOG_LEVEL_VAR, "3")
+    folder = folder / f"cpu-{cpu_fingerprint()}"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:  # a read-only home must not stop a command: it only runs slower
+        print(f"tubedagger: warning: compilation cache off, cannot create {folder}: {error.strerror or error}",
+              file=sys.stderr)
+        return None
+    import jax
+
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
