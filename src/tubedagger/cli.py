@@ -185,6 +185,11 @@ def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = F
     print("\nWhat this run shows:")
     for line in verdict(best_thresholds(final_rows(ResultsStore(out).read()))):
         print(line)
+    if not quick:
+        from tubedagger.experiments.demo import tube_diagnosis
+
+        for line in tube_diagnosis(out):
+            print(line)
     print(f"done in {time.monotonic() - start:.0f} s: report {report}, figures {report.parent / 'figures'}, "
           f"results {out / 'results'}, TensorBoard logs {out / 'tensorboard'}")
 

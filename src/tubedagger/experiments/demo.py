@@ -68,3 +68,36 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False) -
             item.rename(tmp / item.name)
         run_dir.rmdir()
     return write_report(out)
+
+
+def tube_diagnosis(out: str | Path, *, episodes: int = 32) -> list[str]:
+    """Sentences on how the demo's tube meets the states the loop visits (`expert_tube.diagnose`).
+
+    The tube bounds the deterministic expert's trajectories from the reset
+    distribution; the loop's supervisor mode executes the expert's action
+    with noise σ. This measures both: resets inside slice 0, and how often
+    the noisy expert alone leaves the tube or never gets back below β−.
+    """
+    from tubedagger.experiments.expert_tube import DiagnoseSettings, diagnose, resolve_for_tube
+    from tubedagger.loop import LoopParams, get_algorithm
+    from tubedagger.tube.io import load_tube
+
+    out = Path(out)
+    config = demo_config()
+    lines = []
+    for path in sorted((out / "tubes").glob("*.npz")):
+        tube, metadata = load_tube(path)
+        params = get_algorithm("tube").params(**config.settings("tube")[0])
+        sigma = LoopParams(**config.loop_params).sigma
+        settings = DiagnoseSettings(episodes=episodes, sigma=float(sigma), beta_plus=float(params.beta_plus),
+                                    beta_minus=float(params.beta_minus))
+        s = diagnose(tube, metadata, resolve_for_tube(metadata), settings).summary()
+        lines.append(
+            f"Tube {path.stem} ({metadata.get('statement')}, from the {metadata.get('initial_set')} set): "
+            f"{100 * s['diagnose/reset_inside']:.0f}% of reset states inside slice 0; the noisy expert alone "
+            f"(σ {settings.sigma:g}) is outside the tube on {100 * s['diagnose/noisy_steps_outside']:.0f}% of its "
+            f"steps (median ratio {s['diagnose/noisy_ratio_median']:.3g}) and never gets back below β− "
+            f"{settings.beta_minus:g} in {100 * s['diagnose/noisy_never_hand_back_episodes']:.0f}% of episodes. "
+            "The tube bounds the deterministic expert from the resets; it says nothing about the noise the loop "
+            "adds to the expert's actions.")
+    return lines

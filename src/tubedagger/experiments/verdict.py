@@ -58,8 +58,11 @@ def _env_verdict(env: str, part: pd.DataFrame, tube: pd.DataFrame) -> list[str]:
         lines = [f"{env}: {entry} solved {t_solved}/{len(tube)} runs, best reward {t_reward:.1f} (median), "
                  f"{t_switch:.1f} context switches and {t_actions:.0f} expert actions until solved "
                  "(means over solved runs)."]
+    from tubedagger.loop import ALGORITHMS
+
     fewer_switches, more_actions = [], []
-    for algorithm in dict.fromkeys(part["algorithm"]):
+    order = list(ALGORITHMS)
+    for algorithm in sorted(dict.fromkeys(part["algorithm"]), key=lambda a: order.index(a) if a in order else 99):
         if algorithm in ("tube", "bc"):
             continue
         other = part[part["algorithm"] == algorithm]
@@ -79,9 +82,18 @@ def _env_verdict(env: str, part: pd.DataFrame, tube: pd.DataFrame) -> list[str]:
         lines.append(f"  vs {name}: TubeDAgger needed " + ", ".join(words) + ".")
         (fewer_switches if t_switch < switch else []).append(name)
         (more_actions if t_actions > actions else []).append(name)
-    if fewer_switches:
-        lines.append(f"  Where it helps: fewer hand-overs to the expert than {', '.join(fewer_switches)}: the tube "
-                     "keeps the expert away while the state stays near the expert's own trajectories.")
+    share = float(tube["highest_novice_pct"].median())
+    others = part[~part["algorithm"].isin(["tube", "bc"])]
+    other_share = float(others["highest_novice_pct"].median()) if len(others) else float("nan")
+    if fewer_switches and share < 50:
+        lines.append(f"  Read with care: TubeDAgger's novice acted on at most {share:.0f}% of the collection steps "
+                     f"(median of the highest share over training; the baselines: {other_share:.0f}%). Its few "
+                     "hand-overs come from an expert that seldom hands back: the noisy expert's states (σ on its "
+                     "actions) rarely fall back below β− in this tube (`tubedagger tube diagnose` measures it).")
+    elif fewer_switches:
+        lines.append(f"  Where it helps: fewer hand-overs to the expert than {', '.join(fewer_switches)}, with the "
+                     f"novice acting on up to {share:.0f}% of the collection steps: the tube keeps the expert away "
+                     "while the state stays near the expert's own trajectories.")
     if more_actions:
         lines.append(f"  Where it does not: more expert actions than {', '.join(more_actions)}: each take-over "
                      "lasts until the state is back deep inside the tube (below β−), so the expert acts for long "
@@ -102,11 +114,11 @@ def _paper_check(env: str, part: pd.DataFrame, paper: dict, t_switch: float) -> 
     if len(ours) < 2 or "tube" not in ours:
         return f"  Paper ({env}): comparing its switch counts needs TubeDAgger and a baseline that both solved."
     paper_order = sorted(ours, key=lambda a: paper[a])
-    our_order = sorted(ours, key=lambda a: ours[a] if np.isfinite(ours[a]) else np.inf)
+    our_order = sorted(ours, key=lambda a: ours[a])
     shown = ", ".join(f"{a} {paper[a]:g}" for a in paper_order)
-    if paper_order == our_order:
-        return (f"  Paper ({env}, switches until solved: {shown}): this run agrees on the order "
-                f"({', '.join(f'{a} {ours[a]:.1f}' for a in our_order)}); the counts themselves differ "
-                "(other budgets, experts and tubes).")
-    return (f"  Paper ({env}, switches until solved: {shown}): this run DISAGREES on the order "
-            f"({', '.join(f'{a} {ours[a]:.1f}' for a in our_order)}).")
+    measured = ", ".join(f"{a} {ours[a]:.1f}" for a in our_order)
+    fewest = "agrees" if our_order[0] == paper_order[0] == "tube" else "DISAGREES"
+    order = "and on the whole order" if paper_order == our_order else "but not on the order of the others"
+    return (f"  Paper ({env}, mean switches until solved, its LazyDAgger column = our distance oracle: {shown}): "
+            f"this run ({measured}) {fewest} that TubeDAgger switches least, {order}; the counts themselves "
+            "are not comparable (other budgets, experts and tubes).")
