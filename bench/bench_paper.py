@@ -26,9 +26,11 @@ variants, 5 seeds; 10 iterations for inverted_pendulum, 20 otherwise).
 seeds; on inverted_pendulum and inverted_double_pendulum the full grids,
 both tube variants and 10 iterations; on halfcheetah and ant the tube over
 observations only and one threshold pair per algorithm (the paper's best: (0.1, 1) for the distance expert,
-(0.5, 0.8) for the tube), fewer iterations and evaluation episodes there,
-and the distribution-free order bound for the tube (one batch of 512
-rollouts; the Lipschitz bound needs several batches in these dimensions).
+(0.5, 0.8) for the tube), fewer iterations and evaluation episodes there.
+Tubes use the GoTube defaults (reset distribution, joint order bound).
+Columns follow the paper's quantities: the best evaluation reward over
+training, and iterations until solved facing the paper's "expert actions
+until solved" (our env-step count in its own column).
 The sweeps are resumable: rerunning with the same --out reuses finished
 cells (wall times then count only the new ones).
 """
@@ -92,7 +94,7 @@ def bench_config(env: str, expert: Path, budget: str) -> SweepConfig:
     loop = LARGE_ENV_LOOP if large else {"iterations": 10}
     return SweepConfig(name=f"{env}-bench-cpu", env=env, expert=str(expert), seeds=(0, 1, 2, 3, 4),
                        algorithms=("tube", "distance", "ensemble", "lazy"), thresholds=thresholds,
-                       tube_variants=("obs",) if large else ("obs", "obs+action"), tube=TubeSettings(bound="order"),
+                       tube_variants=("obs",) if large else ("obs", "obs+action"), tube=TubeSettings(),
                        loop=loop)
 
 
@@ -101,7 +103,8 @@ def _stat(values: np.ndarray, *, median: bool = False) -> str:
     if values.size == 0:
         return "not solved"
     centre = np.median(values) if median else values.mean()
-    return f"{centre:.1f} ± {values.std():.1f}"
+    spread = values.std(ddof=1) if values.size > 1 else 0.0  # pandas' std, as the paper's tables
+    return f"{centre:.1f} ± {spread:.1f}"
 
 
 def env_rows(env: str, run_dir: Path, seconds: float) -> list[str]:
@@ -112,6 +115,8 @@ def env_rows(env: str, run_dir: Path, seconds: float) -> list[str]:
         solved = group["run/solved"].to_numpy() > 0
         switches = np.where(solved, group["run/switches_until_solved"], np.nan)
         actions = np.where(solved, group["run/expert_actions_until_solved"], np.nan)
+        # The paper's "expert actions until solved" (0-3.5) reads as iterations until solved.
+        iterations = np.where(solved, group["run/solved_iteration"], np.nan)
         first = group.iloc[0]
         pair = f"({first['beta_minus']:g}, {first['beta_plus']:g})" if first["thresholds_swept"] else "defaults"
         column = PAPER_COLUMN.get(algorithm)
@@ -119,9 +124,9 @@ def env_rows(env: str, run_dir: Path, seconds: float) -> list[str]:
             PAPER_REWARD[env][column], PAPER_SWITCHES_MAIN[env][column], PAPER_SWITCHES_APPENDIX[env][column],
             PAPER_EXPERT_ACTIONS[env][column])
         name = algorithm + (f" ({variant})" if variant else "")
-        rows.append(f"| {env} | {name} | {pair} | {_stat(group['eval/reward'].to_numpy(), median=True)} | {paper[0]} "
-                    f"| {int(solved.sum())}/{len(group)} | {_stat(switches)} | {paper[1]} / {paper[2]} "
-                    f"| {_stat(actions)} | {paper[3]} | {seconds:.0f} |")
+        rows.append(f"| {env} | {name} | {pair} | {_stat(group['best_eval_reward'].to_numpy(), median=True)} "
+                    f"| {paper[0]} | {int(solved.sum())}/{len(group)} | {_stat(switches)} | {paper[1]} / {paper[2]} "
+                    f"| {_stat(iterations)} | {paper[3]} | {_stat(actions)} | {seconds:.0f} |")
     return rows
 
 
@@ -133,8 +138,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench-paper")
     args = parser.parse_args()
 
-    header = ("| env | algorithm | best (β−, β+) | eval reward (median ± std) | paper | solved "
-              "| switches until solved | paper (main / appendix) | expert actions until solved | paper "
+    header = ("| env | algorithm | best (β−, β+) | best eval reward (median ± std) | paper | solved "
+              "| switches until solved | paper (main / appendix) | iterations until solved "
+              "| paper's 'expert actions until solved' | expert actions until solved [env steps, ours] "
               "| sweep wall [s] |")
     table = [header, "|---" * (header.count("|") - 1) + "|"]
     for env in args.envs:
