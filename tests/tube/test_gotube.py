@@ -274,3 +274,11 @@ def warnings_allowed():
             yield
 
     return allow()
+
+
+def test_mu_one_is_accepted_for_the_order_bound_only():
+    assert GoTubeConfig(mu=1.0).mu == 1.0  # the paper's appendix table
+    with pytest.raises(ValueError, match=r"mu = 1.0.*> 1 for bound 'lipschitz'"):
+        GoTubeConfig(mu=1.0, bound="lipschitz", statement="per-step", initial_set="sphere")
+    with pytest.raises(ValueError, match=r"mu = 0.9"):
+        GoTubeConfig(mu=0.9)

@@ -374,11 +374,14 @@ class EnsembleGate(Gate):
     def oracle(self) -> bool:
         return self.doubt != "spread"
 
+    def measures(self, ctx: StepContext) -> tuple[jax.Array, jax.Array]:
+        """(||mean − π*(s)||₂, member spread sqrt(Σ_i Var_k)), both (): what both ensemble rules compare."""
+        return jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action)), member_spread(ctx.member_actions)
+
     def tests(self, params, ctx: StepContext) -> tuple[jax.Array, jax.Array]:
         """(distance test, variance test) as ratios to their thresholds, both (); the novice passes a test at <= 1."""
-        distance = jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action))
-        variance = member_spread(ctx.member_actions) ** 2
-        return distance / params.tau, variance / params.chi
+        distance, spread = self.measures(ctx)
+        return distance / params.tau, spread ** 2 / params.chi
 
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         distance, variance = self.tests(params, ctx)
@@ -391,11 +394,16 @@ class EnsembleGate(Gate):
 
 
 @struct.dataclass(kw_only=True)
-class EnsembleHysteresisParams(HysteresisParams):
-    """(β−, β+) of the coupled ensemble rule; default (0.1, 0.5)."""
+class DistanceParams(HysteresisParams):
+    """The distance oracle's (β−, β+); default (0.1, 0.5), a row of the paper's LazyDAgger table."""
 
     beta_minus: jax.Array | float = 0.1
     beta_plus: jax.Array | float = 0.5
+
+
+@struct.dataclass(kw_only=True)
+class EnsembleHysteresisParams(DistanceParams):
+    """(β−, β+) of the coupled ensemble rule: the distance oracle's defaults (0.1, 0.5)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -412,21 +420,12 @@ class EnsembleHysteresisGate(EnsembleGate):
     Params: ClassVar[type] = EnsembleHysteresisParams
 
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
-        spread = member_spread(ctx.member_actions)
-        distance = jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action))
+        distance, spread = self.measures(ctx)
         g = {"spread": spread, "distance": distance, "both": jnp.maximum(spread, distance)}[self.doubt]
         return GateScore(enter=g, leave=g), step_state
 
     def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
         return params.beta_plus, params.beta_minus
-
-
-@struct.dataclass(kw_only=True)
-class DistanceParams(HysteresisParams):
-    """The distance oracle's (β−, β+); default (0.1, 0.5), a row of the paper's LazyDAgger table."""
-
-    beta_minus: jax.Array | float = 0.1
-    beta_plus: jax.Array | float = 0.5
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

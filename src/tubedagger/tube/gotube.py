@@ -109,7 +109,8 @@ class GoTubeConfig:
     gamma: float = 0.2
     """Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step), in (0, 1)."""
     mu: float = 1.1
-    """Tightness factor > 1: radius = mu * the largest sample distance."""
+    """Tightness factor: radius = mu * the largest sample distance; >= 1 (the paper's appendix uses 1.0, its
+    text 1.1), > 1 for the Lipschitz bound."""
     radius: float = 0.1
     """r0, the radius of the sphere/ball of initial states (unused for initial_set "reset")."""
     initial_set: str | None = None
@@ -144,7 +145,10 @@ class GoTubeConfig:
     def __post_init__(self):
         checks = [
             ("gamma", _number(self.gamma) and 0.0 < self.gamma < 1.0, "a number in (0, 1)"),
-            ("mu", _number(self.mu) and self.mu > 1.0, "a number > 1"),
+            # mu = 1 (the paper's appendix table) is the plain largest distance, which the order
+            # bound covers; GoTube's Lipschitz caps need mu > 1 for a cap of positive radius.
+            ("mu", _number(self.mu) and (self.mu > 1.0 if self.bound == "lipschitz" else self.mu >= 1.0),
+             "a number > 1 for bound 'lipschitz', >= 1 otherwise"),
             ("radius", _number(self.radius) and 0.0 < self.radius < math.inf, "a finite number > 0"),
             ("initial_set", self.initial_set is None or self.initial_set in INITIAL_SETS,
              f"None or one of {INITIAL_SETS}"),
