@@ -51,6 +51,8 @@ def test_toml_and_yaml_give_the_same_config(tmp_path):
 @pytest.mark.parametrize("change, message", [
     ({"colour": "red"}, "unknown key 'colour' in the sweep config"),
     ({"tube": {"gama": 0.1}}, "unknown key 'gama' in tube"),
+    ({"tube": {"action_noise": -1.0}}, "tube.action_noise = -1.0; allowed: a finite number >= 0"),
+    ({"tube": {"horizon": 0}}, "tube.horizon = 0; allowed: an int >= 1"),
     ({"loop": {"iteratons": 3}}, "unknown key 'iteratons' in loop"),
     ({"hparams": {"sigma": 1.0}}, "unknown key 'hparams' .* sigma in \\[loop_params\\]"),
     ({"loop_params": {"beta": 1.0}}, "unknown key 'beta' in loop_params"),

@@ -121,3 +121,24 @@ def test_diagnose_counts_takeovers_of_the_noisy_expert(tmp_path, nav):
 def test_bad_diagnose_settings_name_the_value(field, value):
     with pytest.raises(ValueError, match=rf"^{field} = "):
         DiagnoseSettings(**{field: value})
+
+
+def test_a_tube_of_the_noisy_expert_holds_the_noisy_experts_fresh_episodes(nav):
+    """The loop's supervisor mode executes a* + σz: a tube built with that noise bounds those states, a tube of
+    the deterministic expert does not. Fresh noisy episodes come from `diagnose` (its own rollouts and key)."""
+    from tubedagger.experiments.expert_tube import build_tube
+
+    config = GoTubeConfig(batch_size=256, gamma=0.2)
+    probe = DiagnoseSettings(resets=64, episodes=200, sigma=0.1, seed=11)
+    outside = {}
+    for sigma in (0.0, 0.1):
+        tube, _, metadata = build_tube(nav, config, with_action=False, horizon=60, seed=3, action_noise=sigma)
+        assert metadata["action_noise"] == sigma
+        ratios = diagnose(tube, metadata, nav, probe).episode_ratios  # (episodes, T), NaN after an episode ends
+        outside[sigma] = float(np.mean(np.nanmax(ratios, axis=1) > 1.0))  # episodes leaving some slice
+    # Joint claim: P(a fresh noisy episode leaves some slice) <= γ = 0.2; 200 episodes: 3 standard errors ~0.085.
+    assert outside[0.1] <= 0.2 + 0.085, outside
+    assert outside[0.0] > 0.5, outside  # the deterministic expert's tube misses the noisy expert's episodes
+    with pytest.raises(ValueError, match="action_noise = 0.1 needs initial_set 'reset'"):
+        build_tube(nav, GoTubeConfig(batch_size=64, initial_set="ball"), with_action=False, horizon=10,
+                   action_noise=0.1)

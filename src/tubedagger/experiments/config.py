@@ -66,6 +66,19 @@ class TubeSettings(GoTubeConfig):
 
     horizon: int | None = None
     """Tube steps; None: the loop's episode length."""
+    action_noise: float = 0.0
+    """σ of Gaussian noise on the expert's executed actions in the tube's rollouts (reset starts only). The
+    loop's supervisor mode executes a* + σz: set it to the loop's sigma for a tube that bounds the states the
+    noisy expert visits; 0 (the paper's) bounds the deterministic expert only."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        noise = self.action_noise
+        if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not math.isfinite(noise) or noise < 0:
+            raise ValueError(f"tube.action_noise = {noise!r}; allowed: a finite number >= 0")
+        if self.horizon is not None and (isinstance(self.horizon, bool) or not isinstance(self.horizon, int)
+                                         or self.horizon < 1):
+            raise ValueError(f"tube.horizon = {self.horizon!r}; allowed: an int >= 1, or none (the episode length)")
 
     def gotube(self) -> GoTubeConfig:
         """The GoTube settings alone."""

@@ -7,7 +7,9 @@ differs is the expert's effort until then. On nav2d every gate solves from
 the demonstrations within 0-1 iterations, which shows nothing.
 
 The demo builds the expert's reach-tube (from the env's reset
-distribution, the joint whole-trajectory order bound, γ 0.2), then runs
+distribution, the joint whole-trajectory order bound, γ 0.2, of the expert
+whose executed actions carry the loop's noise σ = 0.1: the states the
+supervisor mode visits), then runs
 TubeDAgger (β−, β+) = (0.5, 0.8), a row of the paper's threshold table,
 next to LazyDAgger (its doubt classifier), the paper's "LazyDAgger" sweep
 (the action-distance oracle, `distance`), EnsembleDAgger (Menda et al.),
@@ -27,6 +29,9 @@ from tubedagger.experiments.config import SweepConfig, TubeSettings
 DEMO_ENV = "inverted_pendulum"
 DEMO_ALGORITHMS = ("tube", "lazy", "distance", "ensemble", "dagger", "bc")
 DEMO_PAIR = (0.5, 0.8)
+DEMO_SIGMA = 0.1
+"""σ of the noise on the expert's executed actions: the loop's, and the tube's rollouts' (so that the tube
+bounds the states the noisy expert visits in supervisor mode)."""
 
 def demo_config(*, quick: bool = False) -> SweepConfig:
     """The demo's sweep; `quick` is a smoke test of the same pipeline for tests, on nav2d (whose programs
@@ -39,8 +44,9 @@ def demo_config(*, quick: bool = False) -> SweepConfig:
         )
     return SweepConfig(
         name="demo", env=DEMO_ENV, seeds=(0, 1, 2, 3, 4), algorithms=DEMO_ALGORITHMS,
-        thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(),
+        thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(action_noise=DEMO_SIGMA),
         loop={"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2},
+        loop_params={"sigma": DEMO_SIGMA},
     )
 
 
@@ -98,6 +104,7 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32) -> list[str]:
             f"(σ {settings.sigma:g}) is outside the tube on {100 * s['diagnose/noisy_steps_outside']:.0f}% of its "
             f"steps (median ratio {s['diagnose/noisy_ratio_median']:.3g}) and never gets back below β− "
             f"{settings.beta_minus:g} in {100 * s['diagnose/noisy_never_hand_back_episodes']:.0f}% of episodes. "
-            "The tube bounds the deterministic expert from the resets; it says nothing about the noise the loop "
-            "adds to the expert's actions.")
+            + ("The tube was built with that noise on the expert's actions."
+               if metadata.get("action_noise") else "The tube bounds the deterministic expert from the resets; it "
+               "says nothing about the noise the loop adds to the expert's actions."))
     return lines

@@ -135,15 +135,20 @@ def _horizon(resolved: ResolvedExpert, horizon: int | None) -> int:
     return horizon
 
 
-def expert_closed_loop(resolved: ResolvedExpert, *, horizon: int | None = None, with_action: bool = False):
-    """The expert's env under its deterministic policy as a `ClosedLoop` (horizon None: the episode length)."""
+def expert_closed_loop(resolved: ResolvedExpert, *, horizon: int | None = None, with_action: bool = False,
+                       action_noise: float = 0.0):
+    """The expert's env under its deterministic policy as a `ClosedLoop` (horizon None: the episode length).
+
+    `action_noise` σ > 0: the expert's executed action carries N(0, σ²I) noise, clipped to [-1, 1], as in
+    the interactive loop's supervisor mode (reset starts only).
+    """
     from tubedagger.tube.systems import env_closed_loop
 
     metadata = {"system": resolved.env_name, "obs_mask": resolved.expert.metadata.get("obs_mask"),
                 "expert_path": str(resolved.path), "expert_hash": resolved.sha256}
     return env_closed_loop(_env(resolved), resolved.expert.policy(deterministic=True),
                            horizon=_horizon(resolved, horizon), with_action=with_action,
-                           env_name=resolved.env_name, metadata=metadata)
+                           env_name=resolved.env_name, metadata=metadata, action_noise=action_noise)
 
 
 def gotube_config(settings: GoTubeConfig) -> GoTubeConfig:
@@ -154,7 +159,7 @@ def gotube_config(settings: GoTubeConfig) -> GoTubeConfig:
 
 
 def settings_record(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool, horizon: int | None,
-                    seed: int = 0) -> dict:
+                    seed: int = 0, action_noise: float = 0.0) -> dict:
     """What determines a tube: env, expert hash, variant, horizon, seed and every GoTube setting.
 
     The initial set is recorded as resolved (None means "reset" for an env),
@@ -163,8 +168,14 @@ def settings_record(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_ac
     config = gotube_config(settings)
     gotube = dataclasses.asdict(config)
     gotube["initial_set"] = config.initial_set or "reset"
-    return {"env": resolved.env_name, "expert_hash": resolved.sha256, "variant": VARIANTS[bool(with_action)],
-            "horizon": _horizon(resolved, horizon), "seed": int(seed), "gotube": gotube}
+    record = {"env": resolved.env_name, "expert_hash": resolved.sha256, "variant": VARIANTS[bool(with_action)],
+              "horizon": _horizon(resolved, horizon), "seed": int(seed), "gotube": gotube}
+    if action_noise:  # recorded only when used, so noise-free tubes keep their hash
+        if gotube["initial_set"] != "reset":
+            raise ValueError(f"action_noise = {action_noise!r} needs initial_set 'reset' (noisy rollouts draw their "
+                             f"noise from the reset key); got initial_set {gotube['initial_set']!r}")
+        record["action_noise"] = float(action_noise)
+    return record
 
 
 def settings_hash(record: dict) -> str:
@@ -173,18 +184,27 @@ def settings_hash(record: dict) -> str:
 
 
 def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool, horizon: int | None,
-               seed: int = 0, progress_fn: Callable[[int, dict], None] | None = None):
-    """Compute the expert's tube; return (tube, report, metadata). Emits CoverageWarning when unconverged."""
+               seed: int = 0, progress_fn: Callable[[int, dict], None] | None = None, action_noise: float = 0.0):
+    """Compute the expert's tube; return (tube, report, metadata). Emits CoverageWarning when unconverged.
+
+    `action_noise` σ > 0 builds the tube of the noisy expert (see `expert_closed_loop`): the states the
+    loop's supervisor mode visits, which a tube of the deterministic expert does not bound.
+    """
     import jax
 
     from tubedagger.tube.gotube import compute_tube, tube_metadata
 
     config = gotube_config(settings)
-    record = settings_record(resolved, config, with_action=with_action, horizon=horizon, seed=seed)
-    system = expert_closed_loop(resolved, horizon=record["horizon"], with_action=with_action)
+    record = settings_record(resolved, config, with_action=with_action, horizon=horizon, seed=seed,
+                             action_noise=action_noise)
+    system = expert_closed_loop(resolved, horizon=record["horizon"], with_action=with_action,
+                                action_noise=action_noise)
     tube, report = compute_tube(system, config, key=jax.random.PRNGKey(seed), progress_fn=progress_fn)
     metadata = tube_metadata(system, config, report, seed=seed)
     metadata.update(variant=record["variant"], settings=record, settings_hash=settings_hash(record))
+    if action_noise:
+        metadata["claim"] = (f"{metadata.get('claim', '')} (trajectories of the expert whose executed actions carry "
+                             f"N(0, {action_noise:g}^2) noise, clipped)")
     return tube, report, metadata
 
 
@@ -415,6 +435,7 @@ def tube_info(metadata: dict, *, reset_ratios: np.ndarray | None = None, extra_w
         "tube/samples": int(metadata.get("samples", 0)), "tube/gamma": gamma,
         "tube/delta": _float(metadata.get("delta")),
         "tube/settings_hash": metadata.get("settings_hash", ""), "tube/claim": metadata.get("claim", ""),
+        "tube/action_noise": float(metadata.get("action_noise") or 0.0),
     }
     if reset_ratios is not None:
         inside = float(np.mean(reset_ratios <= 1.0))
@@ -448,7 +469,8 @@ def check_stored(path: Path, metadata: dict, record: dict) -> None:
 
 def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool,
                 horizon: int | None, seed: int = 0, progress_fn: Callable[[int, dict], None] | None = None,
-                allow_unconverged: bool = False, check_resets: bool = True, resets: int = 1000):
+                allow_unconverged: bool = False, check_resets: bool = True, resets: int = 1000,
+                action_noise: float = 0.0):
     """The tube at `path`, verified, or computed and saved there with its figures; return (tube, TubeInfo).
 
     A stored tube must match env, dimension, variant and settings hash
@@ -464,7 +486,8 @@ def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_
     path = Path(path)
     expert = resolved.expert
     dim = expert.obs_size + (expert.action_size if with_action else 0)
-    record = settings_record(resolved, settings, with_action=with_action, horizon=horizon, seed=seed)
+    record = settings_record(resolved, settings, with_action=with_action, horizon=horizon, seed=seed,
+                             action_noise=action_noise)
     if path.exists():
         tube, metadata = load_tube(path, expect_env=resolved.env_name, expect_dim=dim)
         check_stored(path, metadata, record)  # env and dimension: load_tube checked them
@@ -474,7 +497,7 @@ def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", CoverageWarning)
             tube, report, metadata = build_tube(resolved, settings, with_action=with_action, horizon=horizon,
-                                                seed=seed, progress_fn=progress_fn)
+                                                seed=seed, progress_fn=progress_fn, action_noise=action_noise)
         if not report.converged and not allow_unconverged:
             raise TubeNotConverged(not_converged_message(metadata))
         metadata["warnings"] = [str(w.message) for w in caught if issubclass(w.category, CoverageWarning)]

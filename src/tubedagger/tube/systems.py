@@ -136,7 +136,8 @@ class ClosedLoop:
 
 
 def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, name: str | None = None,
-                    env_name: str | None = None, metadata: dict | None = None) -> ClosedLoop:
+                    env_name: str | None = None, metadata: dict | None = None, action_noise: float = 0.0,
+                    action_low: float = -1.0, action_high: float = 1.0) -> ClosedLoop:
     """An env under a deterministic policy `(obs, key) -> action` for `horizon` steps.
 
     x0 is the physical state (q, qd) of `envs.state`; the centre is the env's
@@ -150,21 +151,34 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     stepped past it can diverge to NaN (seen with ant), which would poison
     the slice's metric. The trajectory keeps its shape (T, m) and repeats
     the last state's output.
+
+    `action_noise` σ > 0 executes clip(a_t + σ z_t, action_low, action_high)
+    with z_t ~ N(0, I) drawn from the start's key (reset starts only; the
+    nominal centre trajectory stays noise-free): the closed loop of the
+    interactive loop's supervisor mode, which executes the expert's action
+    with noise σ. y_t keeps the policy's own action a_t.
     """
     from tubedagger.envs.registry import env_dt
     from tubedagger.envs.state import nominal_state, reset_to
 
+    if not (isinstance(action_noise, (int, float)) and not isinstance(action_noise, bool)
+            and np.isfinite(action_noise) and action_noise >= 0):
+        raise ValueError(f"action_noise = {action_noise!r}; allowed: a finite number >= 0")
     key = jax.random.PRNGKey(0)  # a deterministic policy ignores it
 
-    def rollout(start):
-        def step(state, _):
+    def rollout(start, noise_key=key, noisy=False):
+        noise = action_noise * jax.random.normal(noise_key, (horizon, int(env.action_size)))
+        noise = jnp.where(noisy, noise, 0.0)
+
+        def step(state, z):
             action = policy(state.obs, key)
             y = jnp.concatenate([state.obs, action]) if with_action else state.obs
-            stepped = env.step(state, action)
+            executed = jnp.clip(action + z, action_low, action_high) if action_noise > 0 else action
+            stepped = env.step(state, executed)
             ended = state.done > 0
             return jax.tree_util.tree_map(lambda old, new: jnp.where(ended, old, new), state, stepped), y
 
-        return jax.lax.scan(step, start, None, length=horizon)[1]
+        return jax.lax.scan(step, start, noise)[1]
 
     def trajectory(x0):
         return rollout(reset_to(env, x0))
@@ -174,12 +188,14 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     def reset_trajectory(reset_key, nominal):
         # One rollout program for both starts: the state is chosen before the scan.
         drawn, fixed = env.reset(reset_key), reset_to(env, jnp.asarray(center0), reset_key)
-        return rollout(jax.tree_util.tree_map(lambda a, b: jnp.where(nominal, a, b), fixed, drawn))
+        start = jax.tree_util.tree_map(lambda a, b: jnp.where(nominal, a, b), fixed, drawn)
+        return rollout(start, jax.random.fold_in(reset_key, 1), ~jnp.asarray(nominal))
 
     coordinates = "observation+action" if with_action else "observation"
     return ClosedLoop(name=name or env_name or type(env).__name__, center0=center0,
                       horizon=horizon, dt=env_dt(env), trajectory=trajectory, coordinates=coordinates,
-                      env=env_name, metadata=dict(metadata or {}), reset_trajectory=reset_trajectory)
+                      env=env_name, metadata={**(metadata or {}), "action_noise": float(action_noise)},
+                      reset_trajectory=reset_trajectory)
 
 
 def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, horizon: int, dt: float,
