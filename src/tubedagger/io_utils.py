@@ -1,23 +1,32 @@
-"""Safe file output: write to a temporary sibling, then rename into place.
+"""Safe file output: write to a temporary sibling, flush it to disk, then rename into place.
 
-An interrupted write therefore never leaves a half-written file or directory
-under the final name, and nothing existing is replaced unless asked.
+An interrupted write (or a power cut) therefore never leaves a half-written
+file or directory under the final name, and nothing existing is replaced
+unless asked. `check_output` refuses a bad output location (exists, a folder
+where a file belongs, a missing or unwritable parent) before any work.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Literal
 
 
-def _umask() -> int:
+def umask() -> int:
+    """The process's umask (read without changing it)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+class MissingParentError(ValueError):
+    """An output path whose folder does not exist (a typo must not build a new tree)."""
 
 
 def refuse_existing(path: str | os.PathLike, *, overwrite: bool) -> None:
@@ -26,44 +35,180 @@ def refuse_existing(path: str | os.PathLike, *, overwrite: bool) -> None:
         raise FileExistsError(f"{path} already exists; pass --overwrite (overwrite=True) to replace it")
 
 
-@contextlib.contextmanager
-def atomic_output(path: str | os.PathLike, *, overwrite: bool = True) -> Iterator[str]:
-    """Yield a temporary file path; on success it is renamed to `path`."""
+def _first_missing(folder: Path) -> Path | None:
+    """The outermost missing folder on the way to `folder` (None when it exists)."""
+    missing = None
+    for candidate in (folder, *folder.parents):
+        if candidate.exists():
+            break
+        missing = candidate
+    return missing
+
+
+def check_output(path: str | os.PathLike, *, kind: Literal["file", "folder"], overwrite: bool = False,
+                 parents: bool = False, what: str = "output") -> Path:
+    """Refuse a bad output location before any work is done; return `path` as a Path.
+
+    - it exists and `overwrite` is not set: FileExistsError;
+    - it is a folder where a file belongs, or a file where a folder belongs: ValueError;
+    - its parent folder is missing and `parents` is not set (MissingParentError, naming the missing
+      folder), or a file stands where a parent folder belongs: ValueError;
+    - the nearest existing folder is not writable: PermissionError (an OSError naming it).
+
+    `what` names the location in messages (e.g. "--out").
+    """
     path = Path(path)
+    if kind == "file" and path.is_dir():
+        raise ValueError(f"{what} {path} is a folder; give a file path")
+    if kind == "folder" and path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} is a file, not a folder")
     refuse_existing(path, overwrite=overwrite)
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{what} {path}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise PermissionError(errno.EACCES, "folder is not writable", str(parent))
+            break
+    missing = _first_missing(path.parent)
+    if missing is not None and not parents:
+        raise MissingParentError(f"{what} {path}: folder {missing} does not exist; create it first "
+                                 f"(mkdir -p {path.parent})")
+    return path
+
+
+def _prepare_parent(path: Path, parents: bool) -> None:
+    if path.parent.is_dir():
+        return
+    if not parents:
+        check_output(path, kind="file", overwrite=True)  # raises, naming what is missing or in the way
     path.parent.mkdir(parents=True, exist_ok=True)
+
+
+def fsync_path(path: str | os.PathLike) -> None:
+    """Flush a file's or a folder's contents (its entries) to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError as error:  # some filesystems cannot fsync a folder; the data itself was flushed
+        if error.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)
+
+
+def fsync_tree(root: str | os.PathLike) -> None:
+    """fsync every file and folder under `root` (and `root`)."""
+    for folder, _, files in os.walk(root):
+        for name in files:
+            fsync_path(os.path.join(folder, name))
+        fsync_path(folder)
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike, *, overwrite: bool = True, parents: bool = True) -> Iterator[str]:
+    """Yield a temporary file path; on success it is flushed to disk (fsync) and renamed to `path`.
+
+    A missing parent folder is created only with `parents` (the default, for
+    files inside folders the caller owns, e.g. a run folder's `tubes/`);
+    `parents=False` raises MissingParentError naming it. A user-given output
+    location should be checked with `check_output` before any work.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder; give a file path")
+    refuse_existing(path, overwrite=overwrite)
+    _prepare_parent(path, parents)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
+    os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; give the usual permissions
     try:
         yield tmp
-        os.replace(tmp, path)
+        fsync_path(tmp)
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            _link_no_clobber(tmp, path)
+        fsync_path(path.parent)  # the rename itself
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
 
 
+def _link_no_clobber(tmp: str, path: Path) -> None:
+    """Put `tmp` at `path` unless something is there by now (a hard link fails atomically if so)."""
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise FileExistsError(f"{path} already exists; pass --overwrite (overwrite=True) to replace it") from None
+    except OSError:  # a filesystem without hard links: check, then rename
+        refuse_existing(path, overwrite=False)
+        os.replace(tmp, path)
+    else:
+        os.remove(tmp)
+
+
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def exchange_paths(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Swap two existing paths in one atomic step (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False  # an old kernel or a filesystem without it
+    raise OSError(code, os.strerror(code), str(b))
+
+
 @contextlib.contextmanager
-def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
-    """Yield a temporary directory; on success it replaces `path`.
+def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False, parents: bool = True) -> Iterator[Path]:
+    """Yield a temporary directory; on success it is flushed to disk and replaces `path`.
 
     An existing `path` is kept until the new directory is complete, and is
-    only replaced when `overwrite` is set.
+    only replaced when `overwrite` is set. The replacement is one atomic swap
+    (renameat2 RENAME_EXCHANGE) where the OS offers it, so `path` always names
+    either the old or the new directory; elsewhere the old one is first
+    renamed to a hidden sibling `.<name>.<random>.old` and the new one renamed
+    into place right after (two renames: between them `path` does not exist,
+    and an interruption there leaves the old directory under that sibling
+    name, never deleted). `parents` as in `atomic_output`.
     """
     path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{path} is a file, not a folder")
     refuse_existing(path, overwrite=overwrite)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _prepare_parent(path, parents)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the usual permissions
+    os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; give the usual permissions
     try:
         yield tmp
+        fsync_tree(tmp)
         if path.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
-            os.replace(path, old / path.name)
-            os.replace(tmp, path)
-            shutil.rmtree(old)
+            if not overwrite:
+                refuse_existing(path, overwrite=False)
+            if exchange_paths(tmp, path):
+                fsync_path(path.parent)
+                shutil.rmtree(tmp)  # now the old directory
+            else:
+                old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+                os.replace(path, old / path.name)
+                try:
+                    os.replace(tmp, path)
+                except BaseException:
+                    os.replace(old / path.name, path)  # put the old one back
+                    raise
+                fsync_path(path.parent)
+                shutil.rmtree(old)
         else:
             os.replace(tmp, path)
+            fsync_path(path.parent)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)

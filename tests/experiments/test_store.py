@@ -43,3 +43,40 @@ def test_errors_for_missing_empty_foreign_and_incompatible_folders(tmp_path):
                                                             "package_version": "9.9"}))
     with pytest.raises(StoreError, match="format_version 99"):
         ResultsStore(tmp_path / "run")
+
+
+def test_a_corrupt_cell_is_not_stored_and_is_moved_aside_never_deleted(tmp_path):
+    store = ResultsStore(tmp_path / "run", create=True)
+    path = store.write("a", rows("a"))
+    store.write("b", rows("b"))
+    good = path.read_bytes()
+    cases = {"cut short": good[: len(good) // 2], "empty": b"", "not parquet": b"PAR1 nonsense"}
+    for name, data in cases.items():
+        path.write_bytes(data)
+        assert not store.has("a") and "unreadable" in store.problem("a"), name
+        with pytest.raises(StoreError, match="a.parquet is unreadable"):
+            store.read()
+    rows("other").to_parquet(path, index=False)  # whole, but another cell's rows
+    assert store.problem("a").startswith("holds rows of another cell")
+    pd.DataFrame({"x": [1.0]}).to_parquet(path, index=False)
+    assert store.problem("a") == "has no column cell_id, iteration"
+    assert store.quarantine("b") is None  # whole: stays
+    moved = store.quarantine("a")
+    assert moved.name == "a.parquet.corrupt" and not path.exists() and store.problem("a") == "missing"
+    path.write_bytes(b"again")
+    assert store.quarantine("a").name == "a.parquet.corrupt.1"
+    store.write("a", rows("a"))
+    assert store.has("a") and list(store.read()["cell_id"].unique()) == ["a", "b"]
+
+
+def test_a_new_store_needs_its_parent_unless_asked(tmp_path):
+    from tubedagger.io_utils import MissingParentError
+
+    with pytest.raises(MissingParentError, match=f"folder {tmp_path / 'typo'} does not exist"):
+        ResultsStore(tmp_path / "typo" / "run", create=True)
+    assert list(tmp_path.iterdir()) == []
+    ResultsStore(tmp_path / "made" / "run", create=True, parents=True)
+    assert (tmp_path / "made" / "run" / "store.json").is_file()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        ResultsStore(tmp_path / "file", create=True)

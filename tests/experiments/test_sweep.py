@@ -1,11 +1,14 @@
 """Sweeps on nav2d: cells, resume after an interruption, bad input, the Ray executor."""
 
+import shutil
+
 import numpy as np
 import pandas as pd
 import pytest
 
-from tubedagger.experiments import SweepConfig, TubeSettings, load_results, plan, run_sweep
-from tubedagger.experiments.sweep import resolve_expert
+from tubedagger.experiments import SweepConfig, StoreError, TubeSettings, load_results, plan, run_sweep
+from tubedagger.experiments.sweep import StoreWarning, resolve_expert
+from tubedagger.io_utils import MissingParentError
 
 # One group of 4 cells (2 threshold pairs x 2 seeds): one compiled program.
 SMALL = SweepConfig(name="small", env="nav2d", seeds=(0, 1), algorithms=("distance",),
@@ -30,21 +33,68 @@ def test_plan_ids_are_stable_and_ignore_the_sweep_name():
     assert [c.cell_id for c in plan(SMALL, "other-expert")] != [c.cell_id for c in cells]
 
 
-def test_resume_after_interruption_gives_the_uninterrupted_store(tmp_path):
-    full = comparable(load_results(run_sweep(SMALL, tmp_path / "full").root))
+def tensorboard_logs(run_dir):
+    folder = run_dir / "tensorboard"
+    return sorted(p.name for p in folder.iterdir() if any(f.name.startswith("events.") for f in p.iterdir()))
+
+
+def test_resume_after_interruption_gives_the_uninterrupted_store_bit_for_bit(tmp_path):
+    """Killed after its first cell, resumed: the same rows exactly, every stored cell with its one log; a
+    corrupt cell file is moved aside and computed again, a missing log written again, identically."""
+    full_store = run_sweep(SMALL, tmp_path / "full")
+    full = comparable(load_results(full_store.root))
     assert len(full) == 4 * 2 and set(full["beta_plus"]) == {0.5, 1.0}
     assert full["collect/switches"].notna().all() and (full["run/best_eval_reward"] > 0).all()
+    labels = sorted(full["label"].unique())
+    assert tensorboard_logs(tmp_path / "full") == labels
 
     def interrupt(cell):
         raise Interrupted
 
     with pytest.raises(Interrupted):
         run_sweep(SMALL, tmp_path / "resumed", after_cell=interrupt)
-    assert len(load_results(tmp_path / "resumed")["cell_id"].unique()) == 1
-    resumed = comparable(load_results(run_sweep(SMALL, tmp_path / "resumed").root))
-    pd.testing.assert_frame_equal(resumed.drop(columns="config_json"), full.drop(columns="config_json"),
-                                  check_exact=False, rtol=1e-4, atol=1e-4)
-    assert (tmp_path / "resumed" / "tensorboard").is_dir()
+    stored = load_results(tmp_path / "resumed")
+    assert len(stored["cell_id"].unique()) == 1
+    assert tensorboard_logs(tmp_path / "resumed") == list(stored["label"].unique())  # the log before the cell
+    resumed_store = run_sweep(SMALL, tmp_path / "resumed")
+    pd.testing.assert_frame_equal(comparable(load_results(resumed_store.root)), full, check_exact=True)
+    assert tensorboard_logs(tmp_path / "resumed") == labels
+
+    # A cell file cut short and a lost log: the rerun recomputes that cell (its whole group), the same.
+    victim = sorted((tmp_path / "resumed" / "results").glob("*.parquet"))[0]
+    victim.write_bytes(victim.read_bytes()[:100])
+    assert not resumed_store.has(victim.stem)
+    with pytest.raises(StoreError, match=f"{victim.name} is unreadable"):
+        load_results(tmp_path / "resumed")
+    shutil.rmtree(tmp_path / "resumed" / "tensorboard" / labels[-1])
+    with pytest.warns(StoreWarning, match="unreadable"):
+        run_sweep(SMALL, tmp_path / "resumed")
+    assert (victim.parent / (victim.name + ".corrupt")).is_file()
+    pd.testing.assert_frame_equal(comparable(load_results(tmp_path / "resumed")), full, check_exact=True)
+    assert tensorboard_logs(tmp_path / "resumed") == labels
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folders left
+
+
+def test_a_failed_start_leaves_no_run_folder(tmp_path, monkeypatch):
+    """A failure before the cells run (here: building the tube) leaves neither the folder nor a hidden one, so
+    the corrected config can use the same folder; a missing parent is refused before any work."""
+    from tubedagger.experiments import sweep as sweep_module
+
+    def broken_tube(*args, **kwargs):
+        raise ValueError("tube did not converge")
+
+    monkeypatch.setattr(sweep_module, "_tube_for", broken_tube)
+    config = SweepConfig(**{**SMALL.__dict__, "algorithms": ("tube",), "thresholds": {}})
+    with pytest.raises(ValueError, match="did not converge"):
+        run_sweep(config, tmp_path / "run")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(MissingParentError, match=f"folder {tmp_path / 'typo'} does not exist"):
+        run_sweep(SMALL, tmp_path / "typo" / "run")
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "file").write_text("mine")
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        run_sweep(SMALL, tmp_path / "file")
+    assert (tmp_path / "file").read_text() == "mine"
 
 
 def test_a_folder_with_another_config_is_refused(tmp_path):

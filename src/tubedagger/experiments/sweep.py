@@ -4,7 +4,19 @@ Cells that share a compiled program (same algorithm and tube variant) run
 as one `jax.vmap` over their seeds and thresholds; each finished cell is
 written to the results store at once (see `experiments.store`), so an
 interrupted sweep resumes with the cells it lacks. TensorBoard logs go to
-RUN_DIR/tensorboard/<cell label>/.
+RUN_DIR/tensorboard/<cell label>/, each written whole (to a temporary folder,
+renamed into place) before its cell is stored.
+
+Resuming gives the uninterrupted run's results bit for bit: a group with any
+cell missing is run again whole, with all its planned cells, and only the
+missing cells are stored. (A vmapped program of another width is another XLA
+program: a cell run in a group of 1 differs from the same cell in a group of
+2 by ~1e-6, so running only the missing cells would not reproduce them.) The
+price is recomputing a partly stored group's stored cells.
+
+A new run folder is born under a hidden sibling name (.<name>.<random>.new)
+and renamed into place once everything before the cells (expert, plan,
+tubes) has succeeded, so a failed start leaves no run folder behind.
 
 Run folder:
 
@@ -19,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import shutil
 import time
 import warnings
 from pathlib import Path
@@ -133,7 +146,8 @@ def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizo
 
     path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
     tube, info = ensure_tube(path, resolved, config.tube, with_action=variant == "obs+action",
-                             horizon=config.tube.horizon or horizon, progress_fn=report)
+                             horizon=config.tube.horizon or horizon, progress_fn=report,
+                             action_noise=config.tube.action_noise)
     if progress is not None:
         progress("tube done", {"variant": variant, "samples": int(info.scalars.get("tube/samples", 0))})
     for warning in info.warnings:
@@ -171,17 +185,30 @@ def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: f
     return frame
 
 
-def _tensorboard(run_dir: Path, rows: pd.DataFrame, label: str) -> None:
+def _tensorboard(run_dir: Path, rows: pd.DataFrame, label: str) -> Path:
+    """Write the cell's TensorBoard log to RUN_DIR/tensorboard/<label>/, whole: built in a temporary folder and
+    swapped in, so a killed sweep leaves either no log or a complete one, and a cell computed again replaces
+    its log instead of appending a second copy of its events."""
     from tensorboardX import SummaryWriter
+
+    from tubedagger.io_utils import atomic_directory
 
     # Per-iteration metrics only: run/* totals and the tube's tube/* facts are constant per cell.
     metric_columns = [c for c in rows.columns if "/" in c and not c.startswith(("run/", "tube/"))
                       and pd.api.types.is_numeric_dtype(rows[c])]
-    with SummaryWriter(str(run_dir / "tensorboard" / label)) as writer:
-        for _, row in rows.iterrows():
-            for column in metric_columns:
-                if np.isfinite(row[column]):  # e.g. no gate scores for BC: NaN, which TensorBoard rejects
-                    writer.add_scalar(column, float(row[column]), int(row["iteration"]))
+    target = run_dir / "tensorboard" / label
+    with atomic_directory(target, overwrite=True, parents=True) as tmp:
+        with SummaryWriter(str(tmp)) as writer:
+            for _, row in rows.iterrows():
+                for column in metric_columns:
+                    if np.isfinite(row[column]):  # e.g. no gate scores for BC: NaN, which TensorBoard rejects
+                        writer.add_scalar(column, float(row[column]), int(row["iteration"]))
+    return target
+
+
+def _has_tensorboard(run_dir: Path, label: str) -> bool:
+    folder = run_dir / "tensorboard" / label
+    return folder.is_dir() and any(p.name.startswith("events.") for p in folder.iterdir())
 
 
 def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube_scalars: dict | None = None,
@@ -215,68 +242,150 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
             for index, cell in enumerate(cells)}
 
 
-def _check_config_file(run_dir: Path, config: SweepConfig) -> None:
+def _check_config_file(run_dir: Path, config: SweepConfig, *, write: bool = True) -> None:
+    """Refuse a run folder that holds another sweep's config.json; write it when missing (and `write`)."""
     path = run_dir / "config.json"
     saved = config.to_dict()
     if path.is_file():
-        previous = json.loads(path.read_text())
+        try:
+            previous = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise StoreError(f"cannot read {path}: {error}; restore it, or use a new folder") from None
         if previous != saved:
-            changed = sorted(k for k in set(previous) | set(saved) if previous.get(k) != saved.get(k))
+            changed = sorted(k for k in set(previous) | set(saved)
+                             if not isinstance(previous, dict) or previous.get(k) != saved.get(k))
             raise ValueError(f"{run_dir} holds a sweep with another config (differs in {', '.join(changed)}); "
                              "use a new folder, or the same config to resume")
         return
-    with atomic_output(path) as tmp:
-        Path(tmp).write_text(json.dumps(saved, indent=2, sort_keys=True))
+    if write:
+        with atomic_output(path) as tmp:
+            Path(tmp).write_text(json.dumps(saved, indent=2, sort_keys=True))
 
 
 def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "local", address: str | None = None,
-              progress: SweepProgress | None = None, after_cell: Callable[[Cell], None] | None = None) -> ResultsStore:
+              progress: SweepProgress | None = None, after_cell: Callable[[Cell], None] | None = None,
+              parents: bool = False) -> ResultsStore:
     """Run every unfinished cell of `config` into `run_dir`; return its store.
 
     executor "local" runs the groups one after another in this process;
     "ray" sends each group to a Ray cluster at `address` (see
     `experiments.ray_executor`). `after_cell` is called after each cell is
-    stored (tests use it to simulate an interruption).
+    stored (tests use it to simulate an interruption). The parent folder of
+    a new `run_dir` must exist unless `parents`.
+
+    Everything is checked before the run folder is made (executor, expert,
+    every cell's parameters, the folder itself and its config.json); a new
+    folder appears only once its tubes are built, so a failure before that
+    (a tube that does not converge, Ctrl-C) leaves no folder behind.
+    A cell file that is there but unreadable is moved aside
+    (`ResultsStore.quarantine`) and computed again; a stored cell without
+    its TensorBoard log gets it written from its rows.
     """
     from tubedagger.envs.registry import env_spec
-
     from tubedagger.experiments.expert_tube import resolve_expert as resolve
+    from tubedagger.io_utils import fsync_tree
 
     if executor not in EXECUTORS:
         raise ValueError(f"executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
     if executor == "ray" and not address:
         raise ValueError("--executor ray needs --address (e.g. 'auto' or 'ray://host:10001' of a running cluster)")
     run_dir = Path(run_dir)
+    ResultsStore.check_new(run_dir, parents=parents)  # a file, a foreign folder, a missing parent: before any work
+    existing = (run_dir / "store.json").is_file()
+    if existing:
+        ResultsStore(run_dir)  # its header: format and version
+        _check_config_file(run_dir, config, write=False)
     resolved = resolve(config.env, config.expert)  # loaded and hashed once for the whole sweep
     expert = resolved.expert
-    store = ResultsStore(run_dir, create=True)  # refuses folders that are not run folders
-    _check_config_file(run_dir, config)
-    cells = plan(config, resolved.sha256)
-    pending = [c for c in cells if not store.has(c.cell_id)]
+    cells = plan(config, resolved.sha256)  # every cell's parameters validated
     horizon = config.loop.get("episode_length") or env_spec(config.env).episode_length
-    built = {v: _tube_for(config, resolved, v, run_dir, horizon, progress)
-             for v in sorted({c.variant for c in pending if c.variant})}
+
+    if existing:
+        store = ResultsStore(run_dir)
+        _check_config_file(run_dir, config)
+        for cell in cells:
+            moved = store.quarantine(cell.cell_id)
+            if moved is not None:
+                message = f"cell {cell.label}: {store._path(cell.cell_id).name} was unreadable; moved to " \
+                          f"{moved.name}, computing it again"
+                warnings.warn(message, StoreWarning, stacklevel=2)
+                if progress is not None:
+                    progress("warning", {"variant": cell.variant or "", "message": message})
+        folder = run_dir
+    else:
+        if parents:
+            run_dir.parent.mkdir(parents=True, exist_ok=True)  # asked for
+        folder = _new_folder(run_dir)
+    try:
+        pending = [c for c in cells if not store.has(c.cell_id)] if existing else list(cells)
+        built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
+                 for v in sorted({c.variant for c in pending if c.variant})}
+        if not existing:
+            ResultsStore(folder, create=True)
+            _check_config_file(folder, config)
+            fsync_tree(folder)
+            _place(folder, run_dir)
+    except BaseException:
+        if not existing:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+    store = ResultsStore(run_dir)
+    for cell in cells:  # stored before a kill that came between the store and the log (older versions)
+        if store.has(cell.cell_id) and not _has_tensorboard(run_dir, cell.label):
+            _tensorboard(run_dir, store.read_cell(cell.cell_id), cell.label)
     tubes = {v: tube for v, (tube, _) in built.items()}
     tube_scalars = {v: info.scalars for v, (_, info) in built.items()}
+    # A group with any cell missing runs whole (see the module docstring: bit-identical resumes).
+    missing_groups = {c.group for c in pending}
     groups: dict[tuple, list[Cell]] = {}
-    for cell in pending:
-        groups.setdefault(cell.group, []).append(cell)
+    for cell in cells:
+        if cell.group in missing_groups:
+            groups.setdefault(cell.group, []).append(cell)
     if executor == "ray":
         from tubedagger.experiments.ray_executor import run_groups_on_ray
 
         results = run_groups_on_ray(config, groups, tubes, tube_scalars, address=address)
     else:
         results = _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert)
+    pending_ids = {c.cell_id for c in pending}
     for rows_by_cell, group_cells in results:
         for cell in group_cells:
+            if cell.cell_id not in pending_ids:
+                continue  # stored before; recomputed only so that the group keeps its width
             rows = rows_by_cell[cell.cell_id]
+            _tensorboard(run_dir, rows, cell.label)  # first: a cell in the store always has its log
             store.write(cell.cell_id, rows)
-            _tensorboard(run_dir, rows, cell.label)
             if progress is not None:
                 progress("cell", {"label": cell.label})
             if after_cell is not None:
                 after_cell(cell)
     return store
+
+
+class StoreWarning(UserWarning):
+    """A run folder held an unreadable cell file: it was moved aside and the cell computed again."""
+
+
+def _new_folder(run_dir: Path) -> Path:
+    """A hidden sibling of `run_dir` in which a new run folder is born (see `_place`)."""
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix=f".{run_dir.name}.", suffix=".new", dir=run_dir.parent))
+
+
+def _place(folder: Path, run_dir: Path) -> None:
+    """Rename the finished new `folder` to `run_dir` (missing, or an empty folder: rename replaces it)."""
+    import os
+
+    from tubedagger.io_utils import fsync_path, umask
+
+    os.chmod(folder, 0o777 & ~umask())  # mkdtemp makes 0700
+    try:
+        os.replace(folder, run_dir)
+    except OSError as error:  # run_dir appeared meanwhile and is not empty
+        raise StoreError(f"{run_dir} appeared while the sweep was starting ({error.strerror}); "
+                         "choose a new folder") from None
+    fsync_path(run_dir.parent)
 
 
 def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert) -> Iterable:
