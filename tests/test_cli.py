@@ -1,4 +1,9 @@
-"""CLI smoke tests, run in-process (a subprocess would re-import JAX each time)."""
+"""CLI smoke tests, run in-process (a subprocess would re-import JAX each time; two tests need a fresh one)."""
+
+import io
+import subprocess
+import sys
+import warnings
 
 import pytest
 
@@ -40,16 +45,49 @@ def test_train_expert_help_documents_every_option(capsys):
         assert option in out
 
 
-def test_envs_lists_sizes_and_thresholds(capsys):
+def test_envs_lists_static_facts_without_building_an_env(capsys, monkeypatch):
+    import tubedagger.envs.registry as registry
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("tubedagger envs built an env")
+
+    monkeypatch.setattr(registry, "make_env", no_build)
+    monkeypatch.setattr(registry.brax_envs, "get_environment", no_build)
     code, out, _ = run(capsys, "envs")
     assert code == 0
-    assert "nav2d" in out and "inverted_pendu" in out  # rich may shorten long names to the terminal width
+    lines = out.splitlines()
+    header = next(line for line in lines if "name" in line and "obs" in line)
+    assert "dt [s]" in header and "expert" in header  # markup brackets print literally
+    # Piped (capsys is no terminal): full names, one line per env, with the spec's facts.
+    pendulum = next(line for line in lines if "inverted_double_pendulum" in line).split("│")
+    assert [c.strip() for c in pendulum[2:6]] == ["8", "1", "6", "0.02"]
+    nav = next(line for line in lines if " nav2d " in line)
+    assert "shipped" in nav and "shipped" in next(line for line in lines if " inverted_pendulum " in line)
+    assert "shipped" not in next(line for line in lines if " ant " in line)
     assert "7000" in out and "244" in out  # ant's solved reward, humanoid's observation size
 
 
-def test_eval_expert_prints_mean_and_std(capsys):
-    code, out, _ = run(capsys, "eval-expert", str(shipped_expert_path("nav2d")), "--episodes", "4")
+def test_tables_never_cut_names_and_print_brackets_literally():
+    from rich.console import Console
+
+    from tubedagger.cli import print_table
+
+    for width in (30, 200):
+        file = io.StringIO()
+        narrow = Console(file=file, width=width, force_terminal=True, color_system=None)
+        print_table(("name [unit]", "value [s]"), [("inverted_double_pendulum", "[bold]0.02"), ("x", "1")],
+                    title="t [s]", out=narrow)
+        text = file.getvalue()
+        assert "inverted_double_pendulum" in text and "[bold]0.02" in text and "value [s]" in text, text
+        assert "…" not in text
+
+
+def test_eval_expert_takes_a_shipped_name(capsys):
+    code, out, _ = run(capsys, "eval-expert", "nav2d", "--episodes", "4")
     assert code == 0 and "nav2d: return" in out and "±" in out and "over 4 episodes" in out
+    code, _, err = run(capsys, "eval-expert", "navv")
+    assert code == 2 and "'navv' is neither a checkpoint path nor a shipped expert; shipped: nav2d" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_unknown_env_exits_2_with_the_valid_names(capsys, tmp_path):
@@ -110,3 +148,112 @@ def test_a_failed_operation_exits_1_with_the_file_and_ctrl_c_exits_130(capsys, t
         assert main(["envs"]) == code
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def _fresh_python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env={**__import__("os").environ, "TUBEDAGGER_COMPILATION_CACHE": "off"})
+
+
+def test_help_imports_neither_jax_nor_brax_and_has_readable_metavars():
+    code = """
+import sys
+from tubedagger.cli import main
+for argv in (["--help"], ["train-expert", "--help"], ["eval-expert", "--help"], ["sweep", "--help"],
+             ["demo", "--help"], ["envs", "--help"], ["report", "--help"], ["import-expert", "--help"]):
+    try:
+        main(argv)
+    except SystemExit as exit_:
+        assert exit_.code == 0, argv
+heavy = sorted(m for m in ("jax", "brax", "mujoco", "pandas", "matplotlib") if m in sys.modules)
+print("HEAVY", heavy)
+"""
+    done = _fresh_python(code)
+    assert done.returncode == 0, done.stderr
+    assert "HEAVY []" in done.stdout
+    assert "{None}" not in done.stdout
+    assert "[--expert NAME|PATH]" in done.stdout and "NAME|CHECKPOINT" in done.stdout
+    assert "--timesteps STEPS" in done.stdout and "--obs-mask MASK" in done.stdout
+
+
+def test_third_party_noise_is_silenced_at_the_cli_edge_only():
+    # A fresh process: mujoco.mjx's "Failed to import warp" lines are printed on its first import.
+    done = _fresh_python("from tubedagger.cli import main; import sys; sys.exit(main(['envs']))")
+    assert done.returncode == 0, done.stderr
+    assert "Failed to import" not in done.stdout + done.stderr
+    assert "inverted_double_pendulum" in done.stdout
+    assert "not actively being maintained" not in done.stderr and "Traceback" not in done.stderr
+
+
+def test_known_warnings_are_dropped_and_ours_kept(capfd):
+    import mujoco
+
+    from tubedagger.cli import collected_warnings, quiet_third_party
+
+    quiet_third_party()
+    with collected_warnings() as caught:
+        warnings.warn("Brax System, piplines and environments are not actively being maintained. Please see MJX",
+                      UserWarning)
+        warnings.warn("JAXopt is no longer maintained. See https://docs.jax.dev", DeprecationWarning)
+        warnings.warn("our own: the tube did not converge", UserWarning)
+        warnings.warn("Brax System, piplines ... but as a RuntimeWarning", RuntimeWarning)
+    assert [str(w.message) for w in caught] == ["our own: the tube did not converge",
+                                                 "Brax System, piplines ... but as a RuntimeWarning"]
+    # MuJoCo's compiler warning about Brax's halfcheetah XML is dropped; any other MuJoCo warning is shown.
+    mujoco.MjModel.from_xml_string('<mujoco><compiler settotalmass="2"/><worldbody><body><joint/>'
+                                   '<geom size="0.1"/></body></worldbody></mujoco>')
+    mujoco.get_mju_user_warning()("Nan, Inf or huge value in QACC at DOF 0")
+    out, err = capfd.readouterr()
+    assert "settotalmass" not in out + err
+    assert "MuJoCo warning: Nan, Inf or huge value in QACC at DOF 0" in err
+
+
+def test_sweep_refused_while_validated_prints_only_its_error(capsys, tmp_path):
+    code, out, err = run(capsys, "sweep", "ant", str(tmp_path / "x"))
+    assert code == 2 and "has no shipped expert" in err and len(err.strip().splitlines()) == 1
+    assert "started" not in out and out.strip() == ""
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_sweep_with_nothing_left_says_all_cells_done(capsys, tmp_path, monkeypatch):
+    import tubedagger.experiments as experiments
+    from tubedagger.experiments import ResultsStore
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent / "experiments"))
+    try:
+        from test_report import cell_rows
+    finally:
+        sys.path.pop(0)
+    calls = []
+
+    def finished_sweep(config, out, *, progress, **kwargs):
+        # As run_sweep on a complete run folder: every cell stored, so no event at all.
+        calls.append(config.name)
+        store = ResultsStore(out, create=True)
+        if not store.cells():
+            for seed in (0, 1):
+                rows = cell_rows("bc", "", float("nan"), float("nan"), seed, [10.0, 20.0])
+                store.write(rows["cell_id"][0], rows)
+        return store
+
+    monkeypatch.setattr(experiments, "run_sweep", finished_sweep)
+    code, out, _ = run(capsys, "sweep", "nav2d", str(tmp_path / "run"))
+    assert code == 0 and calls == ["nav2d-paper"]  # the preset
+    assert "all 2 cells done: nothing left to run" in out and "started" not in out
+    assert "2 cells in" in out and "(0 run now)" in out
+
+
+def test_certify_says_what_the_margin_and_tolerance_are(capsys, tmp_path):
+    import numpy as np
+
+    from tubedagger.tube import ball_tube, save_tube
+
+    centers = np.zeros((3, 2))
+    inner = save_tube(ball_tube(np.arange(3.0), centers, 0.5), tmp_path / "in.npz", {})
+    outer = save_tube(ball_tube(np.arange(3.0), centers, 1.0), tmp_path / "out.npz", {})
+    code, out, _ = run(capsys, "tube", "certify", str(inner), str(outer), "--tol", "1e-6")
+    assert code == 0
+    assert "smallest margin +0.5 at step 0" in out  # a ball of radius 0.5 in one of 1: half the radius to spare
+    assert "a fraction of the expert slice's radius, unitless" in out and ">= -1e-06 (the tolerance --tol" in out
+    code, _, err = run(capsys, "tube", "certify", str(inner), str(outer), "--tol", "-1")
+    assert code == 2 and "--tol -1.0; it must be in [0, 1)" in err

@@ -2,49 +2,204 @@
 
 Built with tyro from typed functions: every option and its help text comes
 from the signature and the docstring of the function behind it.
+
+Nothing heavy is imported at module level: `--help` and bad arguments never
+import jax or brax. Before a command runs, `prepare` switches on the
+compilation cache and silences known-harmless third-party messages (see
+`quiet_third_party`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import io
+import re
 import sys
 import time
+import warnings
 from pathlib import Path
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Callable, Iterator, Literal, Optional, Sequence
 
 import tyro
 
 from tubedagger import progress as progress_ui
 
+# -- third-party noise -----------------------------------------------------------------------------------------
 
-def envs() -> None:
-    """List the environments with observation/action/state sizes, dt, episode length and solved reward."""
-    import jax
+NOISY_WARNINGS: tuple[tuple[type[Warning], str], ...] = (
+    # brax.io.mjcf, on every Brax env built: Brax's own notice about its maintenance.
+    (UserWarning, r"Brax System, piplines and environments are not actively being maintained"),
+    # jaxopt (imported by brax) on import.
+    (DeprecationWarning, r"JAXopt is no longer maintained"),
+)
+"""(category, message regex) of third-party warnings that say nothing about a tubedagger job."""
+
+NOISY_STDOUT = re.compile(r"^Failed to import (mujoco_)?warp: ")
+"""mujoco.mjx.warp prints this on stdout when the optional `warp` package is absent (MJX's GPU backend)."""
+
+NOISY_MUJOCO = ("compiler attribute 'settotalmass' is deprecated",)
+"""MuJoCo compiler warnings about Brax's own model files (halfcheetah's XML sets settotalmass)."""
+
+_mujoco_quiet = False
+
+
+def ignore_noise() -> None:
+    """Add warning filters (in front) for `NOISY_WARNINGS`; every other warning keeps its own filter."""
+    for category, message in NOISY_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, category=category)
+
+
+def _mujoco_warning(message: str) -> None:
+    if not any(noise in message for noise in NOISY_MUJOCO):
+        print(f"MuJoCo warning: {message.strip()}", file=sys.stderr)
+
+
+def quiet_third_party() -> None:
+    """Silence the known-harmless messages of our dependencies, and only those.
+
+    - `NOISY_WARNINGS` (filters matched on category and message);
+    - the "Failed to import warp" lines: mujoco.mjx is imported here with
+      stdout captured, and every other captured line is printed again;
+    - MuJoCo's C-level warnings go through a handler that drops
+      `NOISY_MUJOCO` and prints the rest to stderr (this also stops MuJoCo's
+      default handler writing MUJOCO_LOG.TXT into the working folder).
+    """
+    global _mujoco_quiet
+    ignore_noise()
+    if _mujoco_quiet:
+        return
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        import mujoco
+        import mujoco.mjx  # noqa: F401  (imports mujoco.mjx.warp, which prints on a missing warp)
+    for line in captured.getvalue().splitlines():
+        if not NOISY_STDOUT.match(line):
+            print(line)
+    mujoco.set_mju_user_warning(_mujoco_warning)
+    _mujoco_quiet = True
+
+
+@contextlib.contextmanager
+def collected_warnings() -> Iterator[list[warnings.WarningMessage]]:
+    """Record every warning of the block (each occurrence) except third-party noise, for printing afterwards.
+
+    Deprecation warnings are recorded only when a tubedagger module raised them.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        warnings.filterwarnings("always", category=DeprecationWarning, module=r"tubedagger")
+        ignore_noise()
+        yield caught
+
+
+def print_warnings(caught: Sequence[warnings.WarningMessage]) -> None:
+    for warning in caught:
+        print(f"warning: {warning.message}", file=sys.stderr)
+
+
+def prepare(command: Callable) -> Callable:
+    """`command` behind the compilation cache and the quieted dependencies (tyro still reads its signature)."""
+
+    @functools.wraps(command)
+    def prepared(*args, **kwargs):
+        from tubedagger.compile_cache import enable_compilation_cache
+
+        enable_compilation_cache()  # see tubedagger.compile_cache: repeated runs skip XLA compiles
+        quiet_third_party()
+        return command(*args, **kwargs)
+
+    return prepared
+
+
+# -- tables ----------------------------------------------------------------------------------------------------
+
+
+def console(**kwargs):
+    """A rich console; piped (no terminal) it has no width to respect, so lines are never cut or wrapped."""
     from rich.console import Console
+
+    return Console(width=None if sys.stdout.isatty() else 100_000, **kwargs)
+
+
+def print_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, title: str | None = None,
+                keep: Sequence[int] = (0,), justify: str = "left", out=None) -> None:
+    """Print a table with every header and cell taken literally (no rich markup: `dt [s]` stays `dt [s]`).
+
+    The columns in `keep` (names) are never shortened or wrapped: they are as wide as their longest
+    entry, and on a narrow terminal the other columns give way.
+    """
+    from rich.markup import escape
+    from rich.measure import Measurement
     from rich.table import Table
 
-    from tubedagger.envs import ENV_SPECS, env_dt, make_env, state_size
-    from tubedagger.envs.registry import SOLVED_SOURCES
+    table = Table(title=escape(title) if title else None)
+    for i, column in enumerate(header):
+        if i in keep:
+            width = max([len(column)] + [len(str(row[i])) for row in rows])
+            table.add_column(escape(column), justify=justify, no_wrap=True, min_width=width)
+        else:
+            table.add_column(escape(column), justify=justify)
+    for row in rows:
+        table.add_row(*(escape(str(cell)) for cell in row))
+    out = out or console()
+    # A terminal narrower than the table: print it at its own width (the terminal wraps the lines) rather than
+    # let rich squeeze the columns, which cuts names and numbers.
+    width = Measurement.get(out, out.options.update_width(100_000), table).maximum
+    if width > out.width:
+        from rich.console import Console
 
-    table = Table(title="tubedagger environments (Brax backend: generalized)")
-    for col in ("name", "obs", "act", "state", "dt [s]", "episode", "solved", "from"):
-        table.add_column(col)
-    for name, spec in ENV_SPECS.items():
-        env = make_env(name, episode_length=None)
-        # Shapes only: tracing reset is much faster than running it.
-        obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]
-        table.add_row(
-            name, str(obs), str(env.action_size), str(state_size(env)), f"{env_dt(env):.4g}",
-            str(spec.episode_length), f"{spec.solved_reward:g}", spec.solved_source,
-        )
-    console = Console()
-    console.print(table)
-    console.print("state: length of the physical state (q, qd) that tubes start from; solved: eval return threshold")
+        out = Console(file=out.file, width=width, highlight=False, force_terminal=out.is_terminal)
+    out.print(table)
+
+
+# -- commands --------------------------------------------------------------------------------------------------
+
+
+def envs() -> None:
+    """List the environments with observation/action/state sizes, dt, episode length, solved reward and shipped
+    expert (static facts: nothing is built)."""
+    from tubedagger.envs.registry import ENV_SPECS, SOLVED_SOURCES
+    from tubedagger.experts import SHIPPED_EXPERTS
+
+    rows = [(name, str(spec.obs_size), str(spec.action_size), str(spec.state_size), f"{spec.dt:.4g}",
+             str(spec.episode_length), f"{spec.solved_reward:g}", spec.solved_source,
+             "shipped" if name in SHIPPED_EXPERTS else "-")
+            for name, spec in ENV_SPECS.items()]
+    out = console(highlight=False)
+    print_table(("name", "obs", "act", "state", "dt [s]", "episode", "solved", "from", "expert"), rows,
+                title="tubedagger environments (Brax backend: generalized)", out=out)
+    out.print("state: length of the physical state (q, qd) that tubes start from; solved: eval return threshold; "
+              "expert: shipped = a trained expert comes with the package (`tubedagger eval-expert NAME`)",
+              markup=False)
     for key, text in SOLVED_SOURCES.items():
-        console.print(f"  {key}: {text}")
+        out.print(f"  {key}: {text}", markup=False)
 
 
 EnvName = Annotated[str, tyro.conf.arg(metavar="ENV")]
 OutDir = Annotated[Path, tyro.conf.arg(metavar="OUT")]
+ExpertRef = Annotated[Optional[str], tyro.conf.arg(metavar="NAME|PATH")]
+"""A shipped expert's name (an env name, see `tubedagger envs`) or a checkpoint path."""
+
+
+def expert_path(value: str | Path) -> Path:
+    """The checkpoint behind `value`: an existing path as it is, else the shipped expert of that name.
+
+    A bare name (no folder, no suffix) that is neither raises a ValueError naming the shipped experts;
+    any other path is left for the checkpoint loader to refuse.
+    """
+    path = Path(value)
+    if path.exists():
+        return path
+    from tubedagger.experts import SHIPPED_EXPERTS, shipped_expert_path
+
+    if str(value) in SHIPPED_EXPERTS:
+        return shipped_expert_path(str(value))
+    if len(path.parts) == 1 and not path.suffix:
+        raise ValueError(f"expert {str(value)!r} is neither a checkpoint path nor a shipped expert; "
+                         f"shipped: {', '.join(SHIPPED_EXPERTS)}")
+    return path
 
 
 def train_expert(
@@ -52,10 +207,10 @@ def train_expert(
     out: OutDir,
     /,
     seed: int = 0,
-    timesteps: Optional[int] = None,
-    num_envs: Optional[int] = None,
-    backend: Optional[str] = None,
-    obs_mask: Optional[str] = None,
+    timesteps: Annotated[Optional[int], tyro.conf.arg(metavar="STEPS")] = None,
+    num_envs: Annotated[Optional[int], tyro.conf.arg(metavar="N")] = None,
+    backend: Annotated[Optional[str], tyro.conf.arg(metavar="BACKEND")] = None,
+    obs_mask: Annotated[Optional[str], tyro.conf.arg(metavar="MASK")] = None,
     eval_episodes: int = 16,
     overwrite: bool = False,
 ) -> None:
@@ -67,7 +222,7 @@ def train_expert(
         seed: PPO seed.
         timesteps: Override the preset's total environment steps.
         num_envs: Override the preset's number of parallel envs.
-        backend: Brax backend (default: generalized, the paper's).
+        backend: Brax backend: generalized (default, the paper's), positional, spring or mjx.
         obs_mask: Observation mask (q, qd, q+qd, first_half, second_half, odd, even, or indices "0,2").
         eval_episodes: Deterministic evaluation episodes for the recorded eval reward.
         overwrite: Replace an existing checkpoint directory.
@@ -89,29 +244,28 @@ def train_expert(
 
 
 def eval_expert(
-    path: Annotated[Path, tyro.conf.arg(metavar="CHECKPOINT")],
+    path: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT")],
     /,
-    env: Optional[str] = None,
+    env: Annotated[Optional[str], tyro.conf.arg(metavar="ENV")] = None,
     episodes: int = 10,
     seed: int = 0,
 ) -> None:
     """Print the mean ± std return of an expert's deterministic policy over N episodes.
 
     Args:
-        path: Checkpoint directory, or a Brax pickle (then --env is required).
+        path: A shipped expert's name (nav2d, inverted_pendulum), a checkpoint directory, or a Brax pickle
+            (then --env is required).
         env: Environment name; required for a pickle, checked against a checkpoint's own.
         episodes: Number of episodes.
         seed: Seed of the reset distribution.
     """
-    import warnings
-
     from tubedagger.experts import evaluate_expert, expert_env, load_expert
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        expert = load_expert(path, env_name=env)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    if episodes < 1:
+        raise ValueError(f"--episodes {episodes}; it must be >= 1")
+    with collected_warnings() as caught:
+        expert = load_expert(expert_path(path), env_name=env)
+    print_warnings(caught)
     start = time.monotonic()
     returns = evaluate_expert(expert, episodes=episodes, seed=seed, env=expert_env(expert))
     print(
@@ -145,19 +299,10 @@ def import_expert(
 
 
 def _print_summary(run_dir: Path) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     from tubedagger.experiments.report import summary_table
 
     header, body = summary_table(run_dir)
-    table = Table(title=f"{run_dir}: best thresholds per algorithm (median ± std over seeds)")
-    for column in header:
-        table.add_column(column)
-    for row in body:
-        table.add_row(*row)
-    # Piped into a file or a log: no terminal width to respect, keep rows on one line.
-    Console(width=None if sys.stdout.isatty() else 200).print(table)
+    print_table(header, body, title=f"{run_dir}: best thresholds per algorithm (median ± std over seeds)")
 
 
 def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = False) -> None:
@@ -198,32 +343,41 @@ def sweep(
     config: Annotated[str, tyro.conf.arg(metavar="CONFIG")],
     out: OutDir,
     /,
-    expert: Optional[Path] = None,
+    expert: ExpertRef = None,
     executor: Literal["local", "ray"] = "local",
-    address: Optional[str] = None,
+    address: Annotated[Optional[str], tyro.conf.arg(metavar="ADDRESS")] = None,
 ) -> None:
     """Run a sweep (a .toml/.yaml file or a preset name: an env of the paper) into a run folder; resumes if interrupted.
 
     Args:
         config: Sweep config file (.toml, .yaml) or preset name (nav2d, inverted_pendulum, ant, ...).
         out: Run folder; rerunning with the same config skips the finished cells.
-        expert: Expert checkpoint, overriding the config's (required for envs without a shipped expert).
+        expert: Expert checkpoint or shipped expert's name, overriding the config's (required for envs without a
+            shipped expert).
         executor: local (this process) or ray (tasks on an existing Ray cluster, pip install -e ".[ray]").
         address: Ray cluster address for --executor ray (e.g. auto).
     """
     import dataclasses
 
-    from tubedagger import progress as progress_ui
     from tubedagger.experiments import load_sweep_config, run_sweep, write_report
 
     sweep_config = load_sweep_config(config)
     if expert is not None:
-        sweep_config = dataclasses.replace(sweep_config, expert=str(expert))
+        sweep_config = dataclasses.replace(sweep_config, expert=str(expert_path(expert)))
+    ran = [0]
+    # The bars (and their "started" line) open at run_sweep's first event, after it has validated everything.
     with progress_ui.sweep_progress(f"sweep {sweep_config.name}") as progress:
-        store = run_sweep(sweep_config, out, executor=executor, address=address, progress=progress)
+        def counting(event: str, info: dict) -> None:
+            ran[0] += event == "cell"
+            progress(event, info)
+
+        store = run_sweep(sweep_config, out, executor=executor, address=address, progress=counting)
+    cells = len(store.cells())
+    if ran[0] == 0:
+        print(f"all {cells} cells done: nothing left to run in {out}")
     report = write_report(out)
     _print_summary(out)
-    print(f"{len(store.cells())} cells in {out / 'results'}; report {report}")
+    print(f"{cells} cells in {out / 'results'} ({ran[0]} run now); report {report}")
 
 
 def report(run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")], /) -> None:
@@ -258,17 +412,16 @@ COMMANDS = {
 def main(argv: Optional[list[str]] = None) -> int:
     """Entry point: the one error path. Bad input exits 2, a failed operation (OSError) 1, Ctrl-C 130, each
     with a one-line message."""
-    from tubedagger.compile_cache import enable_compilation_cache
-
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        enable_compilation_cache()  # see tubedagger.compile_cache: repeated runs skip XLA compiles
         if argv[:1] == ["tube"]:  # nested: tubedagger tube <command> ...
             from tubedagger.cli_tube import TUBE_COMMANDS
 
-            result = tyro.extras.subcommand_cli_from_dict(TUBE_COMMANDS, prog="tubedagger tube", args=argv[1:])
+            commands, prog, args = TUBE_COMMANDS, "tubedagger tube", argv[1:]
         else:
-            result = tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="tubedagger", args=argv)
+            commands, prog, args = COMMANDS, "tubedagger", argv
+        prepared = {name: prepare(command) for name, command in commands.items()}
+        result = tyro.extras.subcommand_cli_from_dict(prepared, prog=prog, args=args)
     except KeyboardInterrupt:
         print("tubedagger: interrupted", file=sys.stderr)
         return 130

@@ -12,17 +12,19 @@ from __future__ import annotations
 
 import json
 import sys
-import warnings
 from pathlib import Path
 from typing import Annotated, Optional
 
 import tyro
 
 from tubedagger import progress as progress_ui
+from tubedagger.cli import ExpertRef, collected_warnings, console, expert_path, print_table, print_warnings
 from tubedagger.experiments.expert_tube import DiagnoseSettings
 from tubedagger.tube.gotube import GoTubeConfig
 
 TubePath = Annotated[Path, tyro.conf.arg(metavar="TUBE")]
+Int = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
+Seconds = Annotated[Optional[float], tyro.conf.arg(metavar="SECONDS")]
 Settings = Annotated[GoTubeConfig, tyro.conf.arg(name="")]
 """The GoTubeConfig fields as top-level options (--gamma, --bound, --initial-set, ...)."""
 
@@ -39,15 +41,15 @@ def _check_out(out: Path, overwrite: bool) -> None:
 
 
 def compute(
-    out: Path,
+    out: Annotated[Path, tyro.conf.arg(metavar="TUBE.npz")],
     settings: Settings = GoTubeConfig(),
-    env: Optional[str] = None,
-    expert: Optional[Path] = None,
-    system: Optional[str] = None,
-    horizon: Optional[int] = None,
+    env: Annotated[Optional[str], tyro.conf.arg(metavar="ENV")] = None,
+    expert: ExpertRef = None,
+    system: Annotated[Optional[str], tyro.conf.arg(metavar="SYSTEM")] = None,
+    horizon: Int = None,
     with_action: bool = False,
-    duration: Optional[float] = None,
-    dt: Optional[float] = None,
+    duration: Seconds = None,
+    dt: Seconds = None,
     seed: int = 0,
     overwrite: bool = False,
     allow_unconverged: bool = False,
@@ -62,7 +64,8 @@ def compute(
         out: Tube file to write (refused if it exists, unless --overwrite).
         settings: GoTube settings.
         env: Environment name; the tube is over its observations.
-        expert: Expert checkpoint (default: the shipped expert for nav2d and inverted_pendulum).
+        expert: Expert checkpoint, or a shipped expert's name (default: the shipped expert of --env: nav2d and
+            inverted_pendulum have one).
         system: Built-in continuous-time system instead of an env: van_der_pol or nn_pendulum.
         horizon: Steps (env: default its episode length).
         with_action: Tube over observation + expert action (env only).
@@ -80,8 +83,7 @@ def compute(
     _check_out(out, overwrite)
     if (env is None) == (system is None):
         raise ValueError(f"give exactly one of --env (got {env!r}) and --system (got {system!r})")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with collected_warnings() as caught:
         if system is not None:
             closed_loop = _ode_system(system, duration, dt, with_action, expert, horizon)
             settings.initial_set_for(closed_loop)  # a bad initial set or bound: fail before the bar starts
@@ -93,12 +95,11 @@ def compute(
 
             if duration is not None or dt is not None:
                 raise ValueError("--duration and --dt apply to --system only (an env has its own dt)")
-            resolved = resolve_expert(env, expert)
+            resolved = resolve_expert(env, None if expert is None else expert_path(expert))
             with progress_ui.tube_progress(f"tube {env}", settings.capacity, settings.target) as bar:
                 tube, result, metadata = build_tube(resolved, settings, with_action=with_action, horizon=horizon,
                                                     seed=seed, progress_fn=bar)
-    for warning in caught:
-        print(f"warning: {warning.message}", file=sys.stderr)
+    print_warnings(caught)
     if not result.converged and not allow_unconverged:
         from tubedagger.experiments.expert_tube import not_converged_message
 
@@ -154,39 +155,38 @@ def show(path: TubePath, /, steps: int = 6) -> None:
         steps: How many evenly spaced steps to list.
     """
     import numpy as np
-    from rich.console import Console
-    from rich.table import Table
 
     from tubedagger.tube import log_volume
 
     if steps < 1:
         raise ValueError(f"--steps {steps}; it must be >= 1")
     tube, meta = _load(path)
-    console = Console()
+    out = console(highlight=False)
+
+    def say(text: str) -> None:
+        out.print(text, markup=False)
+
     keys = ("gamma", "mu", "r0", "delta", "metric_type", "samples", "min_coverage", "target", "converged",
             "order_confidence", "seed")
     settings = ", ".join(f"{k} {meta[k]:.4g}" if isinstance(meta[k], float) else f"{k} {meta[k]}"
                          for k in keys if meta.get(k) is not None)
-    console.print(f"[bold]{path}[/bold]: {meta.get('system', '?')} (env {meta.get('env')}), "
-                  f"{meta.get('coordinates', 'state')} coordinates")
-    console.print(f"horizon {tube.horizon} steps ({float(tube.t[-1]):.3g} s), dim {tube.dim}, "
-                  f"past the horizon: {tube.horizon_rule}")
-    console.print(_statement(meta))
+    say(f"{path}: {meta.get('system', '?')} (env {meta.get('env')}), {meta.get('coordinates', 'state')} coordinates")
+    say(f"horizon {tube.horizon} steps ({float(tube.t[-1]):.3g} s), dim {tube.dim}, "
+        f"past the horizon: {tube.horizon_rule}")
+    say(_statement(meta))
     if meta.get("claim"):
-        console.print(f"claim: {meta['claim']}")
-    console.print(settings)
+        say(f"claim: {meta['claim']}")
+    say(settings)
     logs = np.asarray(log_volume(tube), np.float64)
-    table = Table()
-    for col in ("step", "t [s]", "radius", "log volume", "(V_t/V_0)^(1/n)"):
-        table.add_column(col, justify="right")
-    for s in np.unique(np.linspace(0, tube.horizon - 1, steps).round().astype(int)):
-        table.add_row(str(s), f"{float(tube.t[s]):.3g}", f"{float(tube.radius[s]):.4g}", f"{logs[s]:.4g}",
-                      f"{np.exp((logs[s] - logs[0]) / tube.dim):.4g}")
-    console.print(table)
+    rows = [(str(s), f"{float(tube.t[s]):.3g}", f"{float(tube.radius[s]):.4g}", f"{logs[s]:.4g}",
+             f"{np.exp((logs[s] - logs[0]) / tube.dim):.4g}")
+            for s in np.unique(np.linspace(0, tube.horizon - 1, steps).round().astype(int))]
+    print_table(("step", "t [s]", "radius", "log volume", "(V_t/V_0)^(1/n)"), rows, justify="right", keep=(),
+                out=out)
 
 
 def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.arg(name="")] = DiagnoseSettings(),
-             expert: Optional[Path] = None) -> None:
+             expert: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH")] = None) -> None:
     """How an env tube meets the loop's start states and the noisy expert's own episodes.
 
     Prints the fraction of the env's reset states inside slice 0 (ratio <= beta_plus and <= 1) and,
@@ -222,8 +222,9 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
               f"{result['diagnose/noisy_ratio_median']:.3g}, max {result['diagnose/noisy_ratio_max']:.3g}")
 
 
-def plot(path: TubePath, /, out_dir: Optional[Path] = None, dims: tuple[int, int] = (0, 1),
-         rings: Optional[tuple[float, ...]] = None) -> None:
+def plot(path: TubePath, /, out_dir: Annotated[Optional[Path], tyro.conf.arg(metavar="DIR")] = None,
+         dims: tuple[int, int] = (0, 1),
+         rings: Annotated[Optional[tuple[float, ...]], tyro.conf.arg(metavar="SCALE ...")] = None) -> None:
     """Write PNG figures of a tube: 3-D view over time, volume and dims over time, nav2d top-down.
 
     Args:
@@ -266,8 +267,13 @@ def _certificate(meta: dict, horizon: int) -> str:
             f"(T = {horizon}); build it with --statement joint")
 
 
+MARGIN_IN_WORDS = ("margin = 1 - max over the imitator slice of |A_t (x - c_t)| / r_t of the expert slice: a "
+                   "fraction of the expert slice's radius, unitless (> 0 strictly inside, 0 touching, < 0 crossing)")
+
+
 def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
-            expert: Annotated[Path, tyro.conf.arg(metavar="EXPERT_TUBE")], /, per_step: bool = False) -> int:
+            expert: Annotated[Path, tyro.conf.arg(metavar="EXPERT_TUBE")], /, per_step: bool = False,
+            tol: float = 1e-9) -> int:
     """Exactly decide, per step, whether the imitator's tube lies inside the expert's; exit 0 only if all do.
 
     Also states the probability the certificate carries: with every slice contained, the imitator
@@ -277,18 +283,26 @@ def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
         imitator: The imitator's tube file.
         expert: The expert's tube file (same horizon and dimension).
         per_step: Print the margin of every step.
+        tol: A step counts as contained when its margin is >= -tol (round-off allowance; the margin is a
+            fraction of the expert slice's radius), in [0, 1).
     """
+    import math
+
     from tubedagger.tube import certify as certify_tubes
 
+    if not (math.isfinite(tol) and 0 <= tol < 1):
+        raise ValueError(f"--tol {tol}; it must be in [0, 1)")
     inner, inner_meta = _load(imitator)
     outer, _ = _load(expert)
-    report = certify_tubes(inner, outer)
+    report = certify_tubes(inner, outer, tol=tol)
     if per_step:
         for s, (ok, margin) in enumerate(zip(report.contained, report.margin)):
             print(f"step {s}: {'inside' if ok else 'NOT inside'} (margin {margin:+.4g})")
     status = "contained" if report.all_contained else f"NOT contained, first violation at step {report.first_violation}"
     print(f"{report.steps_checked} steps checked: {int(report.contained.sum())} contained; {status}; "
           f"smallest margin {report.margin.min():+.4g} at step {int(report.margin.argmin())}")
+    print(f"{MARGIN_IN_WORDS}; a step counts as contained when its margin is >= -{tol:g} (the tolerance --tol, "
+          "for floating-point round-off)")
     verdict = "certificate" if report.all_contained else "no certificate (not contained); had it held"
     print(f"{verdict}: {_certificate(inner_meta, inner.horizon)}")
     return 0 if report.all_contained else 1

@@ -1,11 +1,21 @@
-"""Progress displays (rich), fed by callbacks that run outside jit."""
+"""Progress displays (rich), fed by callbacks that run outside jit.
+
+On a terminal each display is a live bar. Anywhere else (a pipe, a log
+file, CI) a live bar prints nothing until it ends, so every display also
+writes plain, timestamped lines there: one when a stage starts, at most one
+every `PLAIN_EVERY_S` seconds while it runs, and one when it ends.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import math
+import sys
+import time
 from typing import Callable, Iterator
 
+from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -15,6 +25,44 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+
+PLAIN_EVERY_S = 10.0
+"""Seconds between two plain progress lines of one stage (off a terminal)."""
+
+
+def _console() -> Console:
+    # log_path=False: no "progress.py:NN" after every logged line.
+    return Console(log_path=False, highlight=False, file=sys.stdout)
+
+
+def say(console: Console, text: str) -> None:
+    """One logged line, taken literally: rich's log on a terminal, a plain timestamped line elsewhere."""
+    if console.is_terminal:
+        console.log(escape(text))
+    else:
+        print(f"[{time.strftime('%H:%M:%S')}] {text}", file=console.file, flush=True)
+
+
+def _progress(columns, console: Console) -> Progress:
+    # Off a terminal the plain lines say it all: no bar (it would print once, at its end, cut to 80 columns).
+    return Progress(*columns, transient=False, console=console, disable=not console.is_terminal)
+
+
+class _Plain:
+    """Plain progress lines for a console that is not a terminal, at most one per stage every PLAIN_EVERY_S."""
+
+    def __init__(self, console: Console):
+        self.console = console
+        self.on = not console.is_terminal
+        self.last: dict[str, float] = {}
+
+    def line(self, stage: str, text: str, *, force: bool = False) -> None:
+        if not self.on:
+            return
+        now = time.monotonic()
+        if force or now - self.last.get(stage, -math.inf) >= PLAIN_EVERY_S:
+            self.last[stage] = now
+            say(self.console, text)
 
 
 @contextlib.contextmanager
@@ -34,13 +82,19 @@ def training_progress(description: str, total_steps: int) -> Iterator[Callable[[
         TextColumn("left"),
         TimeRemainingColumn(),
     )
-    with Progress(*columns, transient=False) as bar:
-        task = bar.add_task(f"{description} (compiling)", total=total_steps, reward="-")
+    console = _console()
+    plain = _Plain(console)
+    with _progress(columns, console) as bar:
+        task = bar.add_task(escape(f"{description} (compiling)"), total=total_steps, reward="-")
+        plain.line(description, f"{description}: compiling", force=True)
 
         def report(step: int, metrics: dict) -> None:
             reward = metrics.get("eval/episode_reward")
             shown = "-" if reward is None or math.isnan(float(reward)) else f"{float(reward):.1f}"
-            bar.update(task, completed=min(int(step), total_steps), reward=shown, description=description)
+            done = min(int(step), total_steps)
+            bar.update(task, completed=done, reward=shown, description=escape(description))
+            plain.line(description, f"{description}: {done}/{total_steps} steps, eval reward {shown}",
+                       force=done >= total_steps)
 
         yield report
         bar.update(task, completed=total_steps)
@@ -51,8 +105,9 @@ def tube_progress(description: str, max_samples: int, target: float) -> Iterator
     """A live bar of tube samples with the coverage reached (worst step) against its target.
 
     Yields a `progress_fn(samples, {"coverage", "worst_step", "batches"})` for
-    `tube.gotube.compute_tube`; the bar ends at max_samples or when the
-    coverage reaches the target.
+    `tube.gotube.compute_tube`. When the block ends (the tube is done, or
+    gave up at max_samples) the bar ends at the samples drawn: its total
+    becomes that count, so it never ends part-way.
     """
     columns = (
         SpinnerColumn(),
@@ -62,15 +117,28 @@ def tube_progress(description: str, max_samples: int, target: float) -> Iterator
         TextColumn("samples  coverage {task.fields[coverage]} (target {task.fields[target]}) at step {task.fields[step]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, transient=False) as bar:
-        task = bar.add_task(f"{description} (compiling)", total=max_samples, coverage="-", target=f"{target:.4f}",
-                            step="-")
+    console = _console()
+    plain = _Plain(console)
+    state = {"samples": 0, "coverage": "-", "step": "-"}
+    with _progress(columns, console) as bar:
+        task = bar.add_task(escape(f"{description} (compiling)"), total=max_samples, coverage="-",
+                            target=f"{target:.4f}", step="-")
+        plain.line(description, f"{description}: compiling (at most {max_samples} samples, target {target:.4f})",
+                   force=True)
 
         def report(samples: int, metrics: dict) -> None:
-            bar.update(task, completed=min(int(samples), max_samples), coverage=f"{metrics['coverage']:.4f}",
-                       step=str(metrics["worst_step"]), description=description)
+            state.update(samples=min(int(samples), max_samples), coverage=f"{metrics['coverage']:.4f}",
+                         step=str(metrics["worst_step"]))
+            bar.update(task, completed=state["samples"], coverage=state["coverage"], step=state["step"],
+                       description=escape(description))
+            plain.line(description, f"{description}: {state['samples']} samples, coverage {state['coverage']} "
+                                    f"(target {target:.4f}) at step {state['step']}")
 
         yield report
+        done = max(state["samples"], 1)
+        bar.update(task, total=done, completed=done, description=escape(description))
+        plain.line(description, f"{description}: done, {state['samples']} samples, coverage {state['coverage']} "
+                                f"(target {target:.4f})", force=True)
 
 
 @contextlib.contextmanager
@@ -78,41 +146,59 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
     """Live bars for a sweep: the tube's samples, then each group's iterations.
 
     Yields the `progress(event, info)` callback of `experiments.sweep.run_sweep`.
-    Each stage also logs one line when it starts and ends, so a log file (no
-    terminal) still shows progress.
+    Nothing shows until the first event, so a sweep refused while it is
+    validated prints only its error. Each stage also logs one line when it
+    starts and ends, and off a terminal plain lines while it runs.
     """
     columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[info]}"), TimeElapsedColumn())
-    with Progress(*columns, transient=False) as bar:
-        tasks: dict[str, int] = {}
-        bar.console.log(f"{description}: started")
+    console = _console()
+    plain = _Plain(console)
+    bar = _progress(columns, console)
+    tasks: dict[str, int] = {}
+    started = [False]
 
-        def progress(event: str, info: dict) -> None:
-            if event == "tube":
-                name = f"tube ({info['variant']})"
-                if name not in tasks:
-                    tasks[name] = bar.add_task(name, total=None, info="")
-                bar.update(tasks[name], completed=info["samples"],
-                           info=f"{info['samples']} samples, coverage {info['coverage']:.3f} at step {info['worst_step']}")
-            elif event == "group":
-                tasks[info["label"]] = bar.add_task(f"{info['label']} (compiling)", total=info["total"],
-                                                    info=f"{info['cells']} runs in one vmapped program")
-                bar.console.log(f"{info['label']}: {info['cells']} runs, compiling")
-            elif event == "iteration":
-                task = tasks[info["label"]]
-                bar.update(task, completed=info["done"], description=info["label"])
-                if info["done"] == info["total"]:
-                    bar.console.log(f"{info['label']}: done")
-            elif event == "tube done":  # a stored tube reports no samples: the bar still ends
-                name = f"tube ({info['variant']})"
-                if name not in tasks:
-                    tasks[name] = bar.add_task(name, total=None, info="loaded")
-                done = max(info["samples"], 1)
-                bar.update(tasks[name], total=done, completed=done)
-                bar.stop_task(tasks[name])
-            elif event == "warning":
-                bar.console.log(f"warning: tube {info['variant']}: {info['message']}")
-            elif event == "cell":
-                pass
+    def log(text: str) -> None:
+        say(console, text)
 
+    def progress(event: str, info: dict) -> None:
+        if not started[0]:
+            started[0] = True
+            bar.start()
+            log(f"{description}: started")
+        if event == "tube":
+            name = f"tube ({info['variant']})"
+            if name not in tasks:
+                tasks[name] = bar.add_task(escape(name), total=None, info="")
+            text = f"{info['samples']} samples, coverage {info['coverage']:.3f} at step {info['worst_step']}"
+            bar.update(tasks[name], completed=info["samples"], info=escape(text))
+            plain.line(name, f"{name}: {text}")
+        elif event == "group":
+            tasks[info["label"]] = bar.add_task(escape(f"{info['label']} (compiling)"), total=info["total"],
+                                                info=escape(f"{info['cells']} runs in one vmapped program"))
+            log(f"{info['label']}: {info['cells']} runs, compiling")
+        elif event == "iteration":
+            task = tasks[info["label"]]
+            bar.update(task, completed=info["done"], description=escape(info["label"]))
+            if info["done"] == info["total"]:
+                log(f"{info['label']}: done")
+            else:
+                plain.line(info["label"], f"{info['label']}: {info['done']}/{info['total']} iterations")
+        elif event == "tube done":  # a stored tube reports no samples: the bar still ends
+            name = f"tube ({info['variant']})"
+            if name not in tasks:
+                tasks[name] = bar.add_task(escape(name), total=None, info="loaded")
+            done = max(info["samples"], 1)
+            bar.update(tasks[name], total=done, completed=done)
+            bar.stop_task(tasks[name])
+            log(f"{name}: done" + (f", {info['samples']} samples" if info["samples"] else " (stored)"))
+        elif event == "warning":
+            log(f"warning: tube {info['variant']}: {info['message']}")
+        elif event == "cell":
+            pass
+
+    try:
         yield progress
+    finally:
+        if started[0]:
+            bar.stop()

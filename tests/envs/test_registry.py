@@ -74,3 +74,30 @@ def test_state_masks_on_pendulum(key):
 def test_bad_masks_name_the_value(mask):
     with pytest.raises(ValueError, match="mask"):
         make_env("nav2d", obs_mask=mask)
+
+
+def _built_facts(env):
+    """(obs, action, state, dt) of a built env; tracing reset is enough for the observation's shape."""
+    from tubedagger.envs import env_dt, state_size
+
+    obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+    return obs, env.action_size, state_size(env), env_dt(env)
+
+
+def _check_facts(name, env):
+    spec = env_spec(name)
+    obs, action, state, dt = _built_facts(env)
+    assert (spec.obs_size, spec.action_size, spec.state_size) == (obs, action, state), name
+    assert spec.dt == pytest.approx(dt, rel=1e-6), name  # Brax's dt is a float32 product
+
+
+def test_static_facts_match_the_built_envs(nav2d, pendulum):
+    # `tubedagger envs` prints these without building anything.
+    _check_facts("nav2d", nav2d)
+    _check_facts("inverted_pendulum", pendulum)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in ENV_NAMES if n not in ("nav2d", "inverted_pendulum")])
+def test_static_facts_match_every_built_env(name):
+    _check_facts(name, make_env(name, episode_length=None))

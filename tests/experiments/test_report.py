@@ -66,7 +66,9 @@ def test_report_writes_markdown_latex_and_figures(run_dir):
     text = path.read_text()
     assert "| TubeDAgger (obs) | 187.5 ± 3.5 |" in text and "not solved" in text
     latex = (run_dir / "report" / "tables.tex").read_text()
-    assert r"187.5 $\pm$ 3.5" in latex and latex.count(r"\begin{table}") == 8
+    assert r"187.5 \ensuremath{\pm} 3.5" in latex and latex.count(r"\begin{table}") == 8
+    assert latex.isascii() and latex.splitlines()[0].startswith("% ") and r"\usepackage{booktabs}" in latex
+    assert r"(\ensuremath{\beta}\ensuremath{-}, \ensuremath{\beta}+)" in latex
     figures = sorted(p.name for p in (run_dir / "report" / "figures").iterdir())
     assert figures == ["nav2d-curves.png", "nav2d-novice-fraction-boxplots.png", "nav2d-validation-reward-boxplots.png"]
     write_report(run_dir)  # regenerating replaces the report
@@ -83,4 +85,71 @@ def test_report_on_empty_or_missing_folders_leaves_nothing(tmp_path):
 
 
 def test_latex_escapes():
-    assert r"a\_b & 1 $\pm$ 2 \\" in latex_table(["a_b", "x"], [["a_b", "1 ± 2"]], "50%")
+    assert r"a\_b & 1 \ensuremath{\pm} 2 \\" in latex_table(["a_b", "x"], [["a_b", "1 ± 2"]], "50%")
+    text = latex_table(["β−, β+", "x"], [["[0.2, 0.7]", "–"], ["é → ☃", "$5 #1 {x}"]], "novice → expert, 50%")
+    assert text.isascii()
+    assert r"\ensuremath{\beta}\ensuremath{-}, \ensuremath{\beta}+" in text and r"\ensuremath{\rightarrow}" in text
+    assert "{[}0.2, 0.7{]} & --" in text  # a row starting with [ is not read as the optional argument of \\
+    assert r"e \ensuremath{\rightarrow} (U+2603) & \$5 \#1 \{x\}" in text and r"50\%" in text
+
+
+def test_tables_tex_compiles_under_pdflatex(run_dir, tmp_path):
+    import shutil
+    import subprocess
+
+    write_report(run_dir)
+    if shutil.which("pdflatex") is None:
+        pytest.skip("no pdflatex here; test_report_writes_markdown_latex_and_figures checks the file is ASCII")
+    (tmp_path / "doc.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs}\n\\begin{document}\n"
+                                      f"\\input{{{run_dir / 'report' / 'tables.tex'}}}\n\\end{{document}}\n")
+    done = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout[-2000:]
+
+
+def _rows_and_best(run_dir):
+    from tubedagger.experiments.report import best_thresholds, final_rows
+
+    rows = ResultsStore(run_dir).read()
+    runs = final_rows(rows)
+    return rows, runs, best_thresholds(runs)
+
+
+def test_boxplots_label_thresholds_only_where_there_are_some(run_dir):
+    from tubedagger.experiments.report import _boxplot_figure
+
+    _, runs, _ = _rows_and_best(run_dir)
+    fig = _boxplot_figure(runs, "best_eval_reward", "reward", "t")
+    by_title = {ax.get_title(): ax for ax in fig.axes}
+    tube, bc = by_title["TubeDAgger (obs)"], by_title["BC"]
+    assert [t.get_text() for t in tube.get_xticklabels()] == ["(0.2, 0.7)", "(0.5, 0.8)"]
+    assert tube.get_xlabel() == "(β−, β+)"
+    assert [t.get_text() for t in bc.get_xticklabels()] == [] and bc.get_xlabel() == ""
+    __import__("matplotlib.pyplot").pyplot.close(fig)
+
+
+def test_curves_bands_stay_within_the_returns_with_the_solved_line_and_integer_ticks(tmp_path):
+    from matplotlib.collections import PolyCollection
+    from matplotlib.ticker import MaxNLocator
+
+    from tubedagger.experiments.report import _curves_figure
+
+    store = ResultsStore(tmp_path / "run", create=True)
+    # Two seeds far apart at iteration 1 (20 and 200, nav2d's reachable return is about 200): mean + std would
+    # pass 250; the quantile band stays between the two.
+    for seed, rewards in ((0, [10.0, 20.0, 150.0]), (1, [10.0, 200.0, 190.0])):
+        part = cell_rows("bc", "", np.nan, np.nan, seed, rewards)
+        store.write(part["cell_id"][0], part)
+    rows, _, best = _rows_and_best(tmp_path / "run")
+    fig = _curves_figure(rows, best, "nav2d")
+    novice, combined, share = fig.axes[:3]
+    for ax, top in ((novice, 200.0), (combined, 200.0), (share, 100.0)):
+        (band,) = [c for c in ax.collections if isinstance(c, PolyCollection)]
+        ys = np.concatenate([path.vertices[:, 1] for path in band.get_paths()])
+        assert ys.max() <= top + 1e-9 and ys.min() >= 0.0
+        assert isinstance(ax.xaxis.get_major_locator(), MaxNLocator)
+        assert all(float(t).is_integer() for t in ax.get_xticks())
+    solved = [line for line in novice.get_lines() if line.get_label().startswith("solved")]
+    assert len(solved) == 1 and solved[0].get_ydata()[0] == 150.0  # nav2d's solved reward
+    assert not [line for line in share.get_lines() if line.get_label().startswith("solved")]
+    __import__("matplotlib.pyplot").pyplot.close(fig)

@@ -1,4 +1,10 @@
-"""Environment names, their solved rewards, and `make_env`."""
+"""Environment names, their static facts (sizes, dt, solved rewards), and `make_env`.
+
+The sizes and dt of an `EnvSpec` are facts of the env as built by
+`make_env(name)` (full observation, the default backend), written down so
+that listing them (`tubedagger envs`) builds nothing;
+`tests/envs/test_registry.py` checks them against the built envs.
+"""
 
 from __future__ import annotations
 
@@ -27,6 +33,14 @@ class EnvSpec:
     """Where the solved threshold comes from (a key of `SOLVED_SOURCES`)."""
     episode_length: int
     """Default episode length in steps."""
+    obs_size: int
+    """Length of the full observation (no mask)."""
+    action_size: int
+    """Length of the action."""
+    state_size: int
+    """Length of the physical state (q, qd) that tubes start from."""
+    dt: float
+    """Control time step in seconds (Brax: sys.opt.timestep * n_frames)."""
 
 
 SOLVED_SOURCES = {
@@ -41,19 +55,28 @@ _PAPER, _ANCHOR, _ANCHOR_NEG = "paper", "expert80", "expert/0.8"
 ENV_SPECS: dict[str, EnvSpec] = {
     s.name: s
     for s in [
-        EnvSpec(name="nav2d", solved_reward=150.0, episode_length=200,
-                solved_source="goal"),
-        EnvSpec(name="inverted_pendulum", solved_reward=1000.0, solved_source=_PAPER, episode_length=1000),
-        EnvSpec(name="inverted_double_pendulum", solved_reward=5000.0, solved_source=_PAPER, episode_length=1000),
-        EnvSpec(name="hopper", solved_reward=2500.0, solved_source=_PAPER, episode_length=1000),
-        EnvSpec(name="halfcheetah", solved_reward=8000.0, solved_source=_PAPER, episode_length=1000),
-        EnvSpec(name="ant", solved_reward=7000.0, solved_source=_PAPER, episode_length=1000),
-        EnvSpec(name="humanoid", solved_reward=7750.0, solved_source=_ANCHOR, episode_length=1000),
-        EnvSpec(name="humanoidstandup", solved_reward=39500.0, solved_source=_ANCHOR, episode_length=1000),
-        EnvSpec(name="pusher", solved_reward=-340.0, solved_source=_ANCHOR_NEG, episode_length=1000),
-        EnvSpec(name="reacher", solved_reward=-11.4, solved_source=_ANCHOR_NEG, episode_length=1000),
-        EnvSpec(name="walker2d", solved_reward=3000.0, episode_length=1000,
-                solved_source="provisional"),
+        EnvSpec(name="nav2d", solved_reward=150.0, episode_length=200, solved_source="goal",
+                obs_size=4, action_size=2, state_size=4, dt=0.05),
+        EnvSpec(name="inverted_pendulum", solved_reward=1000.0, solved_source=_PAPER, episode_length=1000,
+                obs_size=4, action_size=1, state_size=4, dt=0.04),
+        EnvSpec(name="inverted_double_pendulum", solved_reward=5000.0, solved_source=_PAPER, episode_length=1000,
+                obs_size=8, action_size=1, state_size=6, dt=0.02),
+        EnvSpec(name="hopper", solved_reward=2500.0, solved_source=_PAPER, episode_length=1000,
+                obs_size=11, action_size=3, state_size=12, dt=0.008),
+        EnvSpec(name="halfcheetah", solved_reward=8000.0, solved_source=_PAPER, episode_length=1000,
+                obs_size=17, action_size=6, state_size=18, dt=0.05),
+        EnvSpec(name="ant", solved_reward=7000.0, solved_source=_PAPER, episode_length=1000,
+                obs_size=27, action_size=8, state_size=29, dt=0.05),
+        EnvSpec(name="humanoid", solved_reward=7750.0, solved_source=_ANCHOR, episode_length=1000,
+                obs_size=244, action_size=17, state_size=47, dt=0.015),
+        EnvSpec(name="humanoidstandup", solved_reward=39500.0, solved_source=_ANCHOR, episode_length=1000,
+                obs_size=244, action_size=17, state_size=47, dt=0.015),
+        EnvSpec(name="pusher", solved_reward=-340.0, solved_source=_ANCHOR_NEG, episode_length=1000,
+                obs_size=23, action_size=7, state_size=22, dt=0.05),
+        EnvSpec(name="reacher", solved_reward=-11.4, solved_source=_ANCHOR_NEG, episode_length=1000,
+                obs_size=11, action_size=2, state_size=8, dt=0.02),
+        EnvSpec(name="walker2d", solved_reward=3000.0, episode_length=1000, solved_source="provisional",
+                obs_size=17, action_size=6, state_size=18, dt=0.008),
     ]
 }
 ENV_NAMES: tuple[str, ...] = tuple(ENV_SPECS)

@@ -25,7 +25,13 @@ Conventions (the paper's where it states them, and which reading we chose where 
 
 Writes RUN_DIR/report/: report.md, tables.tex and figures/*.png (built in a
 temporary folder and swapped in whole, so a failed report leaves the
-previous one untouched).
+previous one untouched). tables.tex is ASCII (Greek letters, minus and ±
+as TeX math) and compiles under pdflatex in a document that loads the
+`booktabs` package (its first line says so).
+
+The reward curves show the median over seeds with the 25-75% quantile band
+(a band of observed values, so it never leaves the reachable returns, as a
+mean ± std band can) and the env's solved threshold as a dashed line.
 """
 
 from __future__ import annotations
@@ -117,11 +123,44 @@ def markdown_table(header: list[str], body: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def latex_table(header: list[str], body: list[list[str]], caption: str) -> str:
-    def tex(text: str) -> str:
-        return (text.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%")
-                .replace("&", r"\&").replace("±", r"$\pm$").replace("–", "--"))
+LATEX_NEEDS = "% tables.tex: ASCII only, for pdflatex; needs \\usepackage{booktabs} (\\toprule, \\midrule, \\bottomrule)."
+"""The first line of tables.tex."""
 
+_TEX = {
+    "\\": r"\textbackslash{}", "_": r"\_", "%": r"\%", "&": r"\&", "#": r"\#", "$": r"\$", "{": r"\{", "}": r"\}",
+    "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+    "[": "{[}", "]": "{]}",  # a row that starts with [ would be read as the optional argument of the \\ before it
+    "±": r"\ensuremath{\pm}", "−": r"\ensuremath{-}", "–": "--", "—": "---", "…": r"\ldots{}",
+    "→": r"\ensuremath{\rightarrow}", "←": r"\ensuremath{\leftarrow}", "≤": r"\ensuremath{\leq}",
+    "≥": r"\ensuremath{\geq}", "×": r"\ensuremath{\times}", "·": r"\ensuremath{\cdot}",
+    "°": r"\ensuremath{^\circ}", "‘": "`", "’": "'", "“": "``", "”": "''",
+    "α": r"\ensuremath{\alpha}", "β": r"\ensuremath{\beta}", "γ": r"\ensuremath{\gamma}",
+    "δ": r"\ensuremath{\delta}", "ε": r"\ensuremath{\varepsilon}", "μ": r"\ensuremath{\mu}",
+    "σ": r"\ensuremath{\sigma}", "τ": r"\ensuremath{\tau}", "χ": r"\ensuremath{\chi}",
+}
+"""TeX for the characters that are special to TeX or not ASCII (pdflatex reads ASCII without inputenc trouble)."""
+
+
+def tex_escape(text: str) -> str:
+    """`text` as ASCII TeX: specials escaped, known symbols as TeX, other accents dropped (é -> e), and anything
+    still not ASCII written as its code point ((U+2603)), so the output always compiles."""
+    import unicodedata
+
+    out = []
+    for char in str(text):
+        if char in _TEX:
+            out.append(_TEX[char])
+        elif char.isascii():
+            out.append(char)
+        else:
+            plain = "".join(c for c in unicodedata.normalize("NFKD", char) if c.isascii())
+            out.append(plain if plain else f"(U+{ord(char):04X})")
+    return "".join(out)
+
+
+def latex_table(header: list[str], body: list[list[str]], caption: str) -> str:
+    """One booktabs table (needs \\usepackage{booktabs}), ASCII only."""
+    tex = tex_escape
     lines = [r"\begin{table}[ht]", r"\centering", r"\begin{tabular}{l" + "r" * (len(header) - 1) + "}",
              r"\toprule", " & ".join(tex(h) for h in header) + r" \\", r"\midrule"]
     lines += [" & ".join(tex(c) for c in row) + r" \\" for row in body]
@@ -167,7 +206,13 @@ def tables(rows: pd.DataFrame) -> list[tuple[str, list[str], list[list[str]]]]:
     return out
 
 
-def _boxplots(runs: pd.DataFrame, column: str, ylabel: str, title: str, path: Path, scale: float = 1.0) -> None:
+def _save(fig, path: Path) -> None:
+    fig.savefig(path, dpi=110)
+    pyplot().close(fig)
+
+
+def _boxplot_figure(runs: pd.DataFrame, column: str, ylabel: str, title: str, scale: float = 1.0):
+    """One panel per algorithm, one box per setting; an algorithm without thresholds has one unlabelled box."""
     plt = pyplot()
     entries = list(dict.fromkeys(runs["entry"]))
     fig, axes = plt.subplots(1, len(entries), figsize=(3.2 * len(entries), 3.6), squeeze=False, sharey=True)
@@ -175,39 +220,64 @@ def _boxplots(runs: pd.DataFrame, column: str, ylabel: str, title: str, path: Pa
         part = runs[runs["entry"] == entry]
         settings = list(dict.fromkeys(part.sort_values(["beta_minus", "beta_plus"])["setting"]))
         data = [scale * part[part["setting"] == setting][column].to_numpy() for setting in settings]
-        ax.boxplot(data, tick_labels=[setting or "its parameters" for setting in settings])
+        swept = any(settings)
+        ax.boxplot(data, tick_labels=[setting or "-" for setting in settings] if swept else None)
+        if swept:
+            ax.set_xlabel("(β−, β+)")
+            ax.tick_params(axis="x", rotation=45, labelsize=7)
+        else:  # BC, DAgger, LazyDAgger, ...: no thresholds, nothing to label
+            ax.set_xticks([])
         ax.set_title(entry, fontsize=9)
-        ax.set_xlabel("(β−, β+)" if any(settings) else "")
-        ax.tick_params(axis="x", rotation=45, labelsize=7)
     axes[0][0].set_ylabel(ylabel)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def _curves(rows: pd.DataFrame, best: pd.DataFrame, env: str, path: Path) -> None:
+def _boxplots(runs: pd.DataFrame, column: str, ylabel: str, title: str, path: Path, scale: float = 1.0) -> None:
+    _save(_boxplot_figure(runs, column, ylabel, title, scale), path)
+
+
+def _curves_figure(rows: pd.DataFrame, best: pd.DataFrame, env: str):
+    """Per iteration, each algorithm at its best setting: the median over seeds and its 25-75% quantile band
+    (returns of the novice and of the combined agent, with the solved threshold; the novice-acting share)."""
+    from matplotlib.ticker import MaxNLocator
+
+    from tubedagger.envs.registry import ENV_SPECS
+
     plt = pyplot()
     chosen = rows[rows["cell_id"].isin(best[best["env"] == env]["cell_id"])]
     chosen = chosen.assign(entry=[algorithm_label(a, v) for a, v in zip(chosen["algorithm"], chosen["variant"])])
+    if "iteration/active" in chosen:  # iterations after the stop rule ended a run hold no measurement
+        chosen = chosen[chosen["iteration/active"] > 0]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     panels = (("eval/reward", axes[0], "return", "the novice alone"),
               ("collect/reward", axes[1], "return", "the combined agent (collection)"),
               ("collect/novice_fraction", axes[2], "novice acting [% of steps]", "novice acting"))
+    spec = ENV_SPECS.get(env)
     for column, ax, ylabel, title in panels:
         scale = 100.0 if column == "collect/novice_fraction" else 1.0
         for entry, part in chosen.groupby("entry", sort=False):
-            stats = part.groupby("iteration")[column].agg(["mean", "std"]).fillna(0.0) * scale
-            ax.plot(stats.index, stats["mean"], label=entry)
-            ax.fill_between(stats.index, stats["mean"] - stats["std"], stats["mean"] + stats["std"], alpha=0.15)
+            by_iteration = part.groupby("iteration")[column]
+            median = by_iteration.median() * scale
+            low, high = by_iteration.quantile(0.25) * scale, by_iteration.quantile(0.75) * scale
+            (line,) = ax.plot(median.index, median.to_numpy(), label=entry)
+            ax.fill_between(median.index, low.to_numpy(), high.to_numpy(), alpha=0.15, color=line.get_color())
+        if spec is not None and column != "collect/novice_fraction":
+            ax.axhline(spec.solved_reward, color="0.3", linestyle="--", linewidth=1,
+                       label=f"solved ({spec.solved_reward:g})")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("iteration")
         ax.set_ylabel(ylabel)
         ax.set_title(title, fontsize=10)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"{env}, best thresholds per algorithm: mean ± std over seeds")
+    fig.suptitle(f"{env}, best thresholds per algorithm: median and 25-75% quantiles over seeds")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
+
+
+def _curves(rows: pd.DataFrame, best: pd.DataFrame, env: str, path: Path) -> None:
+    _save(_curves_figure(rows, best, env), path)
 
 
 def _figures(rows: pd.DataFrame, runs: pd.DataFrame, best: pd.DataFrame, folder: Path, run_dir: Path) -> list[Path]:
@@ -253,7 +323,9 @@ def write_report(run_dir: str | Path) -> Path:
             lines += [f"**{caption}**", "", markdown_table(header, body), ""]
         lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in written] + [""]
         (tmp / "report.md").write_text("\n".join(lines))
-        (tmp / "tables.tex").write_text("\n\n".join(latex_table(h, b, c) for c, h, b in all_tables) + "\n")
+        (tmp / "tables.tex").write_text(
+            LATEX_NEEDS + "\n\n" + "\n\n".join(latex_table(h, b, c) for c, h, b in all_tables) + "\n",
+            encoding="ascii")
     return target / "report.md"
 
 

@@ -256,6 +256,14 @@ class TubeReport:
         """1 - gamma, the probability the tube's statement is about."""
         return 1.0 - self.gamma
 
+    def __repr__(self) -> str:
+        # Scalars and the arrays' shapes: the (T,) and (T, m) arrays themselves are for code, not for print().
+        return (f"TubeReport({self.statement}, {self.bound} bound from {self.initial_set}, "
+                f"{'converged' if self.converged else 'NOT converged'}: bound {self.min_coverage:.4g} "
+                f"(target {self.target:.4g}), gamma {self.gamma:g}, {self.samples} samples in {self.batches} "
+                f"batches, {self.coverage.shape[0]} steps, farthest {tuple(self.farthest.shape)}, "
+                f"{self.seconds:.1f} s)")
+
     def claim(self) -> str:
         """One sentence: what this tube can honestly claim."""
         where = {"sphere": "the sphere |x0 - c0| = r0", "ball": "the ball |x0 - c0| <= r0",

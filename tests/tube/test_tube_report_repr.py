@@ -1,0 +1,18 @@
+"""print(TubeReport) is one short line: its scalars and the arrays' shapes, never the arrays."""
+
+import numpy as np
+
+from tubedagger.tube.gotube import TubeReport
+
+
+def test_tube_report_repr_is_short():
+    horizon, dim = 1000, 27
+    report = TubeReport(
+        samples=8192, batches=16, coverage=np.full(horizon, 0.99912), converged=True, target=0.999,
+        statement="joint", initial_set="reset", bound="order", order_confidence=0.99912, joint_quantile=1.5,
+        scale=np.linspace(1, 2, horizon), farthest=np.random.default_rng(0).normal(size=(horizon, dim)),
+        compilations=3, seconds=12.34, gamma=0.2)
+    text = repr(report)
+    assert text == ("TubeReport(joint, order bound from reset, converged: bound 0.9991 (target 0.999), gamma 0.2, "
+                    "8192 samples in 16 batches, 1000 steps, farthest (1000, 27), 12.3 s)")
+    assert str(report) == text and "\n" not in text
