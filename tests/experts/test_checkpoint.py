@@ -130,3 +130,59 @@ def test_legacy_brax_pickle_import(tmp_path):
         import_brax_pickle(tmp_path / "bad.ckpt", "inverted_pendulum")
     with pytest.raises(ValueError, match="unknown environment"):
         import_brax_pickle(pickle_path, "pendulumm")
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda c: c["network"].update(obs_size="four"), "obs_size = 'four'"),
+    (lambda c: c["network"].update(obs_size=-4), "obs_size = -4"),
+    (lambda c: c["network"].update(action_size=2.0), "action_size = 2.0"),
+    (lambda c: c["network"].update(activation="sigmoidd"), "activation = 'sigmoidd'"),
+    (lambda c: c["network"].update(distribution="beta"), "distribution = 'beta'"),
+    (lambda c: c["network"].update(policy_hidden_layer_sizes=[8, 0]), r"policy_hidden_layer_sizes = \(8, 0\)"),
+    (lambda c: c["network"].update(wings=2), "unexpected keyword argument 'wings'"),
+    (lambda c: c["network"].pop("obs_size"), "obs_size"),
+    (lambda c: c.update(network=[1, 2]), "'network' is \\[1, 2\\]"),
+    (lambda c: c.update(metadata="nav2d"), "'metadata' is 'nav2d'"),
+])
+def test_a_bad_expert_json_blames_expert_json(tmp_path, edit, match):
+    path = save_expert(random_expert(), tmp_path / "ckpt")
+    config = json.loads((path / "expert.json").read_text())
+    edit(config)
+    (path / "expert.json").write_text(json.dumps(config))
+    with pytest.raises(CheckpointError, match=match) as info:
+        load_expert(path)
+    message = str(info.value)
+    assert "expert.json" in message and "params.msgpack" not in message, message
+
+
+def test_non_finite_metadata_is_written_as_valid_json(tmp_path):
+    expert = random_expert()
+    expert.metadata["eval_reward"] = {"mean": float("nan"), "std": float("inf"), "episodes": 16}
+    path = save_expert(expert, tmp_path / "ckpt")
+    text = (path / "expert.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text)["metadata"]["eval_reward"] == {"mean": None, "std": None, "episodes": 16}
+    assert load_expert(path).metadata["eval_reward"]["mean"] is None
+
+
+def test_save_refuses_a_missing_parent_and_a_file(tmp_path):
+    from tubedagger.io_utils import MissingParentError
+
+    with pytest.raises(MissingParentError, match="does not exist"):
+        save_expert(random_expert(), tmp_path / "typo" / "ckpt")
+    (tmp_path / "file").write_text("mine")
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        save_expert(random_expert(), tmp_path / "file", overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"] and (tmp_path / "file").read_text() == "mine"
+
+
+def test_a_pickle_for_another_env_is_refused_with_both_sizes(tmp_path):
+    from brax.io import model
+
+    expert = random_expert(obs_size=4, action_size=1, env="inverted_pendulum")
+    pickle_path = tmp_path / "ip.ckpt"
+    model.save_params(str(pickle_path), (expert.normalizer, expert.policy_params, {}))
+    with pytest.warns(UserWarning), pytest.raises(CheckpointError, match=r"\(4, 1\) but --env nav2d has \(4, 2\)"):
+        import_brax_pickle(pickle_path, "nav2d")
+    with pytest.raises(CheckpointError, match="no pickle file"):
+        import_brax_pickle(tmp_path / "missing.ckpt", "nav2d")

@@ -42,3 +42,52 @@ def test_shipped_experts_solve_their_env(name):
     assert returns.min() >= env_spec(name).solved_reward, returns
     recorded = expert.metadata["eval_reward"]["mean"]
     assert abs(returns.mean() - recorded) <= 0.05 * abs(recorded) + 1.0
+
+
+@pytest.mark.parametrize("overrides, match", [
+    ({"num_timesteps": 0}, r"num_timesteps \(--timesteps\) = 0; allowed: an integer >= 1"),
+    ({"num_timesteps": 1000}, r"num_timesteps \(--timesteps\) = 1000; allowed: at least one PPO update"),
+    ({"num_envs": 0}, r"num_envs \(--num-envs\) = 0; allowed: an integer >= 1"),
+    ({"num_envs": -3}, r"num_envs \(--num-envs\) = -3"),
+    ({"num_envs": 3}, r"num_envs \(--num-envs\) = 3; allowed: a divisor of batch_size \* num_minibatches = 2048"),
+    ({"num_envs": 256.0}, r"num_envs \(--num-envs\) = 256.0"),
+    ({"learning_rate": float("nan")}, "learning_rate = nan; allowed: a number > 0"),
+    ({"discounting": 1.5}, r"discounting = 1.5; allowed: a number in \(0, 1\]"),
+    ({"normalize_observations": 1}, "normalize_observations = 1"),
+    ({"wings": 2}, "unknown PPO preset fields"),
+])
+def test_bad_ppo_settings_are_refused_naming_the_value(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        preset_for("nav2d", **overrides)
+
+
+def test_every_shipped_preset_is_valid():
+    from tubedagger.experts import PRESETS
+
+    for name in PRESETS:
+        assert preset_for(name).steps_per_update <= preset_for(name).num_timesteps
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"eval_episodes": 0}, r"eval_episodes \(--eval-episodes\) = 0; allowed: an integer >= 1"),
+    ({"seed": -1}, "seed = -1; allowed: an integer >= 0"),
+    ({"seed": 1.5}, "seed = 1.5"),
+])
+def test_train_refuses_bad_arguments_before_training(tmp_path, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        train_expert("nav2d", tmp_path / "out", **kwargs)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_train_refuses_a_missing_parent_before_training(tmp_path):
+    from tubedagger.io_utils import MissingParentError
+
+    with pytest.raises(MissingParentError, match=f"folder {tmp_path / 'typo'} does not exist"):
+        train_expert("nav2d", tmp_path / "typo" / "out")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("episodes, match", [(0, "episodes = 0"), (-3, "episodes = -3"), (2.5, "episodes = 2.5")])
+def test_evaluate_refuses_bad_episode_counts(episodes, match):
+    with pytest.raises(ValueError, match=match + "; allowed: an integer >= 1"):
+        evaluate_expert(load_shipped_expert("nav2d"), episodes=episodes)

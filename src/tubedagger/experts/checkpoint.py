@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import warnings
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ from flax import serialization
 
 import tubedagger
 from tubedagger.envs.rollout import Policy
-from tubedagger.io_utils import PACKAGE_VERSION_KEY, atomic_directory, check_file_header, file_header
+from tubedagger.io_utils import PACKAGE_VERSION_KEY, atomic_directory, check_file_header, check_output, file_header
 
 FORMAT = "tubedagger-expert"
 FORMAT_VERSION = 1
@@ -41,8 +42,23 @@ CONFIG_FILE = "expert.json"
 PARAMS_FILE = "params.msgpack"
 
 
+DISTRIBUTIONS = ("tanh_normal", "normal")
+"""Brax PPO action distributions a checkpoint may name."""
+
+
 class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt, or does not fit the env it is used with."""
+
+
+def _json_safe(value):
+    """`value` with every non-finite float replaced by None (JSON has no NaN: json.dumps would write invalid JSON)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -57,6 +73,25 @@ class NetworkConfig:
     """Name of a `jax.nn` activation (Brax's default is swish)."""
     distribution: str = "tanh_normal"
     """Brax action distribution; its mode is tanh(mean), inside [-1, 1]."""
+
+    def __post_init__(self):
+        for name in ("obs_size", "action_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise CheckpointError(f"network {name} = {value!r}; allowed: an integer >= 1")
+        sizes = self.policy_hidden_layer_sizes
+        if not isinstance(sizes, (tuple, list)) or not all(
+                isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
+            raise CheckpointError(f"network policy_hidden_layer_sizes = {sizes!r}; allowed: a list of integers >= 1")
+        if not isinstance(self.normalize_observations, bool):
+            raise CheckpointError(f"network normalize_observations = {self.normalize_observations!r}; "
+                                  "allowed: true or false")
+        if not isinstance(self.activation, str) or not callable(getattr(jax.nn, self.activation, None)):
+            raise CheckpointError(f"network activation = {self.activation!r}; allowed: a jax.nn activation "
+                                  "(swish, relu, tanh, ...)")
+        if self.distribution not in DISTRIBUTIONS:
+            raise CheckpointError(f"network distribution = {self.distribution!r}; allowed: "
+                                  f"{', '.join(DISTRIBUTIONS)}")
 
     def make_networks(self):
         """The Brax `PPONetworks` (value net at its default size, unused)."""
@@ -134,17 +169,26 @@ def _template(network: NetworkConfig):
 
 
 def save_expert(expert: Expert, path: str | Path, *, overwrite: bool = False) -> Path:
-    """Write `expert` as a checkpoint directory at `path` (atomically)."""
+    """Write `expert` as a checkpoint directory at `path` (atomically; its parent folder must exist).
+
+    Non-finite numbers in the metadata (an evaluation that went NaN) are
+    written as null: expert.json stays valid JSON.
+    """
     path = Path(path)
+    check_output(path, kind="folder", overwrite=overwrite, what="checkpoint folder")
     config = {
         **file_header(FORMAT, FORMAT_VERSION),
         "network": dataclasses.asdict(expert.network),
-        "metadata": expert.metadata,
+        "metadata": _json_safe(expert.metadata),
     }
+    try:
+        text = json.dumps(config, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"cannot write {path / CONFIG_FILE}: metadata is not JSON ({e})") from None
     payload = {"normalizer": _normalizer_dict(expert.normalizer), "policy": jax.device_get(expert.policy_params)}
-    with atomic_directory(path, overwrite=overwrite) as tmp:
+    with atomic_directory(path, overwrite=overwrite, parents=False) as tmp:
         (tmp / PARAMS_FILE).write_bytes(serialization.to_bytes(payload))
-        (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        (tmp / CONFIG_FILE).write_text(text)
     return path
 
 
@@ -157,7 +201,28 @@ def _read_config(path: Path) -> dict:
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckpointError(f"corrupt checkpoint {config_path}: {e}") from None
     check_file_header(config, where=config_path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=CheckpointError)
+    if not isinstance(config.get("network"), dict):
+        raise CheckpointError(f"corrupt checkpoint {config_path}: 'network' is {config.get('network')!r}, "
+                              "not a table of network settings")
+    if not isinstance(config.get("metadata"), dict):
+        raise CheckpointError(f"corrupt checkpoint {config_path}: 'metadata' is {config.get('metadata')!r}, "
+                              "not a table")
     return config
+
+
+def _network_from(config: dict, config_path: Path) -> tuple[NetworkConfig, tuple]:
+    """The NetworkConfig of expert.json; every problem is a CheckpointError naming expert.json."""
+    fields = dict(config["network"])
+    try:
+        if isinstance(fields.get("policy_hidden_layer_sizes"), list):
+            fields["policy_hidden_layer_sizes"] = tuple(fields["policy_hidden_layer_sizes"])
+        network = NetworkConfig(**fields)
+        template = _template(network)
+    except CheckpointError as e:
+        raise CheckpointError(f"corrupt checkpoint {config_path}: {e}") from None
+    except Exception as e:  # unknown or missing fields (TypeError), what Brax refuses to build
+        raise CheckpointError(f"corrupt network config in {config_path}: {type(e).__name__}: {e}") from None
+    return network, template
 
 
 def load_expert(path: str | Path, *, env=None, env_name: str | None = None) -> Expert:
@@ -179,18 +244,14 @@ def load_expert(path: str | Path, *, env=None, env_name: str | None = None) -> E
         expert = import_brax_pickle(path, env_name)
     else:
         config = _read_config(path)
-        try:
-            network = NetworkConfig(**{**config["network"], "policy_hidden_layer_sizes": tuple(config["network"]["policy_hidden_layer_sizes"])})
-        except (KeyError, TypeError) as e:
-            raise CheckpointError(f"corrupt network config in {path / CONFIG_FILE}: {e}") from None
-        normalizer, policy = _template(network)
+        network, (normalizer, policy) = _network_from(config, path / CONFIG_FILE)
         params_path = path / PARAMS_FILE
         if not params_path.is_file():
             raise CheckpointError(f"corrupt checkpoint {path}: {PARAMS_FILE} is missing")
         target = {"normalizer": _normalizer_dict(normalizer), "policy": policy}
         try:
             restored = serialization.from_bytes(target, params_path.read_bytes())
-            _check_shapes(target, restored, params_path)
+            _check_shapes(target, restored, params_path, path / CONFIG_FILE)
         except CheckpointError:
             raise
         except Exception as e:  # msgpack raises several unrelated types on bad bytes
@@ -204,11 +265,12 @@ def load_expert(path: str | Path, *, env=None, env_name: str | None = None) -> E
     return expert
 
 
-def _check_shapes(target, restored, where) -> None:
+def _check_shapes(target, restored, where, config_path) -> None:
     want = jax.tree_util.tree_map(np.shape, target)
     got = jax.tree_util.tree_map(np.shape, restored)
     if want != got:
-        raise CheckpointError(f"corrupt checkpoint {where}: parameter shapes {got} do not match the network config {want}")
+        raise CheckpointError(f"{where} and {config_path} disagree: parameter shapes {got} do not match the "
+                              f"network config {want} (one of the two files is from another checkpoint)")
 
 
 def import_brax_pickle(path: str | Path, env_name: str) -> Expert:
@@ -220,7 +282,9 @@ def import_brax_pickle(path: str | Path, env_name: str) -> Expert:
 
     from tubedagger.envs.registry import env_spec
 
-    env_spec(env_name)
+    spec = env_spec(env_name)
+    if not Path(path).is_file():
+        raise CheckpointError(f"no pickle file at {path}")
     warnings.warn(
         f"loading pickle {path}: pickles can execute code, load them from trusted files only",
         stacklevel=2,
@@ -234,7 +298,14 @@ def import_brax_pickle(path: str | Path, env_name: str) -> Expert:
         obs_size = int(np.shape(normalizer.mean)[0])
     except Exception as e:
         raise CheckpointError(f"{path} is not a Brax PPO params pickle: {type(e).__name__}: {e}") from None
-    network = NetworkConfig(obs_size=obs_size, action_size=widths[-1] // 2, policy_hidden_layer_sizes=widths[:-1])
+    if widths[-1] % 2:
+        raise CheckpointError(f"{path}: the policy's last layer has {widths[-1]} outputs; a Brax PPO policy has "
+                              "2 per action (mean and scale)")
+    action_size = widths[-1] // 2
+    if (obs_size, action_size) != (spec.obs_size, spec.action_size):
+        raise CheckpointError(f"{path} has obs/action sizes ({obs_size}, {action_size}) but --env {env_name} has "
+                              f"({spec.obs_size}, {spec.action_size}); is it an expert for another env?")
+    network = NetworkConfig(obs_size=obs_size, action_size=action_size, policy_hidden_layer_sizes=widths[:-1])
     metadata = {
         "env": env_name,
         "backend": "generalized",

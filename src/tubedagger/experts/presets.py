@@ -10,8 +10,20 @@ nav2d preset is ours, sized to train on two CPU cores in under a minute.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from tubedagger.envs.registry import env_spec
+
+_COUNTS = ("num_timesteps", "num_evals", "episode_length", "action_repeat", "unroll_length", "num_minibatches",
+           "num_updates_per_batch", "num_envs", "batch_size", "num_eval_envs")
+_FLOATS = {"reward_scaling": (0.0, math.inf, "> 0"), "discounting": (0.0, 1.0, "in (0, 1]"),
+           "learning_rate": (0.0, math.inf, "> 0"), "entropy_cost": (None, math.inf, ">= 0")}
+CLI_NAMES = {"num_timesteps": "--timesteps", "num_envs": "--num-envs"}
+"""The `tubedagger train-expert` option behind a preset field, where there is one."""
+
+
+def _name(field: str) -> str:
+    return f"{field} ({CLI_NAMES[field]})" if field in CLI_NAMES else field
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -40,6 +52,42 @@ class PPOPreset:
     value_hidden_layer_sizes: tuple[int, ...] = (256, 256, 256, 256, 256)
     """Value MLP widths (Brax's default)."""
     source: str = "Brax's published PPO hyperparameters"
+
+    def __post_init__(self):
+        for field in _COUNTS:
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"PPO preset {_name(field)} = {value!r}; allowed: an integer >= 1")
+        for field, (low, high, allowed) in _FLOATS.items():
+            value = getattr(self, field)
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if ok and low is None:
+                ok = value >= 0
+            elif ok:
+                ok = low < value <= high
+            if not ok:
+                raise ValueError(f"PPO preset {field} = {value!r}; allowed: a number {allowed}")
+        if not isinstance(self.normalize_observations, bool):
+            raise ValueError(f"PPO preset normalize_observations = {self.normalize_observations!r}; allowed: "
+                             "true or false")
+        for field in ("policy_hidden_layer_sizes", "value_hidden_layer_sizes"):
+            sizes = getattr(self, field)
+            if not isinstance(sizes, (tuple, list)) or not sizes or not all(
+                    isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
+                raise ValueError(f"PPO preset {field} = {sizes!r}; allowed: a list of integers >= 1")
+        # Brax's PPO splits each batch of batch_size * num_minibatches transitions over the envs.
+        if (self.batch_size * self.num_minibatches) % self.num_envs:
+            raise ValueError(f"PPO preset {_name('num_envs')} = {self.num_envs}; allowed: a divisor of "
+                             f"batch_size * num_minibatches = {self.batch_size * self.num_minibatches}")
+        if self.num_timesteps < self.steps_per_update:
+            raise ValueError(f"PPO preset {_name('num_timesteps')} = {self.num_timesteps}; allowed: at least one "
+                             f"PPO update, batch_size * unroll_length * num_minibatches * action_repeat = "
+                             f"{self.steps_per_update} env steps (fewer would save an untrained expert)")
+
+    @property
+    def steps_per_update(self) -> int:
+        """Env steps of one PPO training step (Brax's env_step_per_training_step)."""
+        return self.batch_size * self.unroll_length * self.num_minibatches * self.action_repeat
 
     def ppo_kwargs(self) -> dict:
         """The keyword arguments that go to `ppo.train` as they are."""
@@ -94,7 +142,8 @@ def preset_for(env_name: str, **overrides) -> PPOPreset:
     env_spec(env_name)
     preset = PRESETS[env_name]
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    unknown = set(overrides) - {f.name for f in dataclasses.fields(PPOPreset)}
+    known = {f.name for f in dataclasses.fields(PPOPreset)}
+    unknown = set(overrides) - known
     if unknown:
-        raise ValueError(f"unknown PPO preset fields {sorted(unknown)}")
+        raise ValueError(f"unknown PPO preset fields {sorted(unknown)}; allowed: {', '.join(sorted(known))}")
     return dataclasses.replace(preset, **overrides)

@@ -17,7 +17,13 @@ from tubedagger.envs.registry import env_spec, make_env
 from tubedagger.envs.rollout import episode_returns
 from tubedagger.experts.checkpoint import Expert, NetworkConfig, save_expert
 from tubedagger.experts.presets import PPOPreset, preset_for
-from tubedagger.io_utils import refuse_existing
+from tubedagger.io_utils import check_output
+
+
+def _check_count(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} = {value!r}; allowed: an integer >= {minimum}")
+    return value
 
 ProgressFn = Callable[[int, dict], None]
 """Called outside jit with (env steps so far, metrics) after each PPO evaluation."""
@@ -35,7 +41,12 @@ def expert_env(expert: Expert, *, episode_length: int | None = -1):
 
 
 def evaluate_expert(expert: Expert, *, episodes: int = 16, seed: int = 0, env=None) -> np.ndarray:
-    """Returns, shape (episodes,), of the deterministic policy from the env's reset distribution."""
+    """Returns, shape (episodes,), of the deterministic policy from the env's reset distribution.
+
+    ValueError unless `episodes` is an integer >= 1 and `seed` one >= 0.
+    """
+    _check_count("episodes", episodes, 1)
+    _check_count("seed", seed, 0)
     env = env or expert_env(expert)
     steps = int(env.episode_length) if hasattr(env, "episode_length") else env_spec(expert.env_name).episode_length
     policy = expert.policy(deterministic=True)
@@ -69,8 +80,9 @@ def train_expert(
 ) -> tuple[Path, Expert]:
     """Train a PPO expert for `env_name` and save it at `out_dir`.
 
-    The output directory is checked before training starts (an existing one is
-    refused unless `overwrite`) and written atomically at the end. The saved
+    Every argument and the output directory are checked before training
+    starts (an existing one is refused unless `overwrite`, a missing parent
+    folder always) and the checkpoint is written atomically at the end. The saved
     metadata records the deterministic evaluation return over `eval_episodes`
     episodes, the training time and every version involved.
     """
@@ -78,8 +90,12 @@ def train_expert(
     from brax.training.agents.ppo import train as ppo
 
     env_spec(env_name)
-    refuse_existing(out_dir, overwrite=overwrite)
+    _check_count("seed", seed, 0)
+    _check_count("eval_episodes (--eval-episodes)", eval_episodes, 1)
+    check_output(out_dir, kind="folder", overwrite=overwrite, what="checkpoint folder")
     preset = preset or preset_for(env_name)
+    if not isinstance(preset, PPOPreset):
+        raise ValueError(f"preset = {preset!r}; allowed: a PPOPreset")
     env = make_env(env_name, backend=backend, obs_mask=obs_mask, episode_length=None)
     network_factory = functools.partial(
         ppo_networks.make_ppo_networks,
