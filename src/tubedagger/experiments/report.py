@@ -299,6 +299,34 @@ def _figures(rows: pd.DataFrame, runs: pd.DataFrame, best: pd.DataFrame, folder:
     return written
 
 
+NONFINITE_COUNTS = ("collect/nonfinite_obs", "collect/nonfinite_scores", "collect/nonfinite_actions",
+                    "eval/nonfinite_obs", "eval/nonfinite_actions")
+"""Per-iteration counts of non-finite observations, doubt scores and actions (see `loop.metrics`)."""
+
+
+def nan_runs(rows: pd.DataFrame) -> list[str]:
+    """One sentence per run that went NaN: run/nonfinite set, a non-finite count above 0, or an eval reward
+    that is NaN (metrics that are NaN by design, e.g. BC's gate scores, do not count)."""
+    lines = []
+    for cell_id, group in rows.sort_values(["label", "iteration"]).groupby("cell_id", sort=False):
+        what = []
+        counts = {c: int(np.nansum(group[c])) for c in NONFINITE_COUNTS if c in group}
+        what += [f"{n} {c}" for c, n in counts.items() if n > 0]
+        flagged = "run/nonfinite" in group and bool(np.nan_to_num(group["run/nonfinite"], nan=1.0).max() > 0)
+        if flagged and not what:
+            what.append("run/nonfinite set")
+        if "eval/reward" in group:
+            bad = group.loc[~np.isfinite(group["eval/reward"].astype(float)), "iteration"].astype(int).tolist()
+            if bad:
+                what.append(f"eval reward NaN in iteration{'s' if len(bad) > 1 else ''} {', '.join(map(str, bad))}")
+        if what:
+            first = group.iloc[0]
+            setting = f", setting {first['setting']}" if first.get("setting") else ""
+            lines.append(f"{first['label']} ({first['algorithm']}{setting}, seed {int(first['seed'])}): "
+                         + "; ".join(what))
+    return lines
+
+
 def write_report(run_dir: str | Path) -> Path:
     """Regenerate RUN_DIR/report from the store; return the path of report.md."""
     run_dir = Path(run_dir)
@@ -319,6 +347,12 @@ def write_report(run_dir: str | Path) -> Path:
         from tubedagger.experiments.verdict import verdict
 
         lines += ["## What this run shows", ""] + [line.strip() and f"- {line.strip()}" for line in verdict(best)] + [""]
+        went_nan = nan_runs(rows)
+        lines += ["## Runs that went NaN", ""] + (
+            [f"- {line}" for line in went_nan] + ["", "Their NaN rewards rank last when the best setting is "
+                                                  "chosen; a non-finite action was never executed (the "
+                                                  "expert's fallback was)."]
+            if went_nan else ["None: every observation, doubt score, action and eval reward was finite."]) + [""]
         for caption, header, body in all_tables:
             lines += [f"**{caption}**", "", markdown_table(header, body), ""]
         lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in written] + [""]

@@ -94,10 +94,10 @@ class ClosedLoop:
         if center.ndim != 1 or center.shape[0] < 2:
             raise ValueError(f"center0 has shape {center.shape}; expected (n,) with n >= 2 "
                              "(a sphere of initial states needs at least 2 dimensions)")
-        if int(self.horizon) < 1:
-            raise ValueError(f"horizon = {self.horizon}; it must be >= 1")
-        if not self.dt > 0:
-            raise ValueError(f"dt = {self.dt}; it must be > 0")
+        if not np.all(np.isfinite(center)):
+            raise ValueError(f"center0 = {center.tolist()}; allowed: finite numbers")
+        _check_horizon(self.horizon, 1)
+        _check_positive("dt", self.dt)
         object.__setattr__(self, "center0", center)
 
     @property
@@ -133,6 +133,37 @@ class ClosedLoop:
     def times(self) -> np.ndarray:
         """(T,) float32 seconds of each step."""
         return (np.arange(self.horizon) * self.dt).astype(np.float32)
+
+
+MAX_STEPS = 1_000_000
+"""The most steps a system's trajectory may have (a tube holds an n x n metric per step)."""
+
+
+def _check_positive(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not (
+            np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} = {value!r}; allowed: a finite number > 0")
+    return float(value)
+
+
+def _check_horizon(horizon, minimum: int, what: str = "a system") -> int:
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or not (
+            minimum <= horizon <= MAX_STEPS):
+        raise ValueError(f"horizon = {horizon!r}; allowed: an integer from {minimum} to {MAX_STEPS} "
+                         f"({what} needs >= {minimum} steps)")
+    return int(horizon)
+
+
+def _steps(duration, dt) -> int:
+    """Steps of `duration` seconds at `dt` (both finite and > 0): round(duration / dt) + 1, at least 2."""
+    duration, dt = _check_positive("duration", duration), _check_positive("dt", dt)
+    if dt > duration:
+        raise ValueError(f"dt = {dt:g}; allowed: at most the duration ({duration:g} s): an ODE system needs "
+                         ">= 2 steps")
+    steps = int(round(duration / dt)) + 1
+    if steps > MAX_STEPS:
+        raise ValueError(f"duration / dt = {duration:g} / {dt:g} gives {steps} steps; allowed: at most {MAX_STEPS}")
+    return steps
 
 
 def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, name: str | None = None,
@@ -213,8 +244,8 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     import diffrax
     import optimistix
 
-    if horizon < 2:
-        raise ValueError(f"horizon = {horizon}; an ODE system needs >= 2 steps")
+    _check_horizon(horizon, 2, what="an ODE system")
+    _check_positive("dt", dt)
     times = np.arange(horizon) * dt
     saveat = diffrax.SaveAt(ts=jnp.asarray(times, jnp.float32))
 
@@ -279,7 +310,7 @@ def van_der_pol(*, duration: float = 2.0, dt: float = 0.01) -> ClosedLoop:
         x, y = state[0], state[1]
         return jnp.stack([y, (x * x - 1.0) * y - x])
 
-    horizon = int(round(duration / dt)) + 1
+    horizon = _steps(duration, dt)
     return ode_closed_loop(field, [-1.0, -1.0], horizon=horizon, dt=dt, name="van_der_pol",
                            metadata={"system": "van_der_pol", "duration": duration})
 
@@ -321,7 +352,7 @@ def nn_pendulum(*, duration: float = 3.0, dt: float = 0.05, center=(0.5, 0.0)) -
         theta, omega = state[0], state[1]
         return jnp.stack([omega, _GRAVITY * jnp.sin(theta) - _DAMPING * omega + torque])
 
-    horizon = int(round(duration / dt)) + 1
+    horizon = _steps(duration, dt)
     return ode_closed_loop(field, list(center), horizon=horizon, dt=dt, name="nn_pendulum",
                            metadata={"system": "nn_pendulum", "duration": duration})
 
