@@ -257,3 +257,13 @@ def test_certify_says_what_the_margin_and_tolerance_are(capsys, tmp_path):
     assert "a fraction of the expert slice's radius, unitless" in out and ">= -1e-06 (the tolerance --tol" in out
     code, _, err = run(capsys, "tube", "certify", str(inner), str(outer), "--tol", "-1")
     assert code == 2 and "--tol -1.0; it must be in [0, 1)" in err
+
+
+def test_tube_compute_and_sweep_take_a_shipped_expert_name(capsys, tmp_path):
+    # The name resolves to the shipped checkpoint: nav2d's expert is then refused for another env, by name.
+    code, _, err = run(capsys, "tube", "compute", "--env", "inverted_pendulum", "--expert", "nav2d",
+                       "--out", str(tmp_path / "t.npz"))
+    assert code == 2 and "shipped/nav2d was trained on 'nav2d', not 'inverted_pendulum'" in err
+    code, _, err = run(capsys, "sweep", "nav2d", str(tmp_path / "run"), "--expert", "navv")
+    assert code == 2 and "'navv' is neither a checkpoint path nor a shipped expert" in err
+    assert not (tmp_path / "t.npz").exists() and not (tmp_path / "run").exists()

@@ -32,15 +32,18 @@ def test_bad_backend_and_episode_length():
 
 
 def test_pendulum_conformance(pendulum, key):
-    assert (pendulum.observation_size, pendulum.action_size) == (4, 1)
-    assert pendulum.unwrapped.backend == "generalized"
-    run = jax.jit(lambda k: episode(pendulum, random_policy(1), k, 30))
-    a, b = run(key), run(key)
-    np.testing.assert_array_equal(a.obs, b.obs)
-    assert a.obs.shape == (30, 4)
-    batch = jax.jit(jax.vmap(run))(jax.random.split(key, 3))
-    assert batch.obs.shape == (3, 30, 4)
-    assert float(a.final_done) == 1.0  # a random policy drops the pole within 30 steps
+    # Not pendulum.observation_size: Brax computes it by running reset eagerly (~10 s on a CPU); the episode's
+    # observations give the size.
+    assert pendulum.action_size == 1 and pendulum.unwrapped.backend == "generalized"
+    # One compiled program (a Brax episode compiles for ~15 s on a CPU): vmapped over keys, called twice.
+    run = jax.jit(jax.vmap(lambda k: episode(pendulum, random_policy(1), k, 30)))
+    keys = jnp.stack([key, key, jax.random.PRNGKey(1)])
+    a, b = run(keys), run(keys)
+    assert a.obs.shape == (3, 30, 4)
+    np.testing.assert_array_equal(a.obs, b.obs)  # the same key gives the same episode, call after call ...
+    np.testing.assert_array_equal(a.obs[0], a.obs[1])  # ... and within a batch
+    assert not np.array_equal(a.obs[0], a.obs[2])  # another key, another episode
+    np.testing.assert_array_equal(a.final_done, [1.0, 1.0, 1.0])  # a random policy drops the pole within 30 steps
 
 
 def test_episode_wrapper_truncates(key):
@@ -79,9 +82,9 @@ def test_bad_masks_name_the_value(mask):
 def _built_facts(env):
     """(obs, action, state, dt) of a built env; tracing reset is enough for the observation's shape."""
     from tubedagger.envs import env_dt, state_size
+    from tubedagger.envs.registry import observation_size
 
-    obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]
-    return obs, env.action_size, state_size(env), env_dt(env)
+    return observation_size(env), env.action_size, state_size(env), env_dt(env)
 
 
 def _check_facts(name, env):
@@ -101,3 +104,10 @@ def test_static_facts_match_the_built_envs(nav2d, pendulum):
 @pytest.mark.parametrize("name", [n for n in ENV_NAMES if n not in ("nav2d", "inverted_pendulum")])
 def test_static_facts_match_every_built_env(name):
     _check_facts(name, make_env(name, episode_length=None))
+
+
+def test_observation_size_from_a_trace_is_brax_s():
+    from tubedagger.envs.registry import observation_size
+
+    for env in (make_env("nav2d"), make_env("nav2d", obs_mask="odd"), make_env("nav2d", obs_mask="3,0,1")):
+        assert observation_size(env) == env.observation_size

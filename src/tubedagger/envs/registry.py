@@ -162,6 +162,17 @@ def env_name_of(env: Env) -> str | None:
     return None
 
 
+def observation_size(env: Env) -> int:
+    """Length of an env's observation, from a trace of `env.reset` (shapes only, nothing runs).
+
+    Brax's own `env.observation_size` runs reset eagerly, op by op: for
+    inverted_pendulum that is 7-11 s on a CPU, against ~0.4 s for this trace.
+    """
+    import jax
+
+    return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
+
+
 def env_dt(env: Env) -> float:
     """Control time step of an env in seconds (Brax: sys.opt.timestep * n_frames)."""
     return float(env.unwrapped.dt)
