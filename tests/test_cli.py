@@ -267,3 +267,16 @@ def test_tube_compute_and_sweep_take_a_shipped_expert_name(capsys, tmp_path):
     code, _, err = run(capsys, "sweep", "nav2d", str(tmp_path / "run"), "--expert", "navv")
     assert code == 2 and "'navv' is neither a checkpoint path nor a shipped expert" in err
     assert not (tmp_path / "t.npz").exists() and not (tmp_path / "run").exists()
+
+
+def test_a_command_turns_the_compilation_cache_on_after_parsing(tmp_path):
+    # `--help` and bad arguments exit before any command runs, so they import no jax (see the help test);
+    # a command that runs gets the cache the environment names.
+    folder = tmp_path / "cli-cache"
+    code = ("import sys\nfrom tubedagger.cli import main\n"
+            "assert main(['envs']) == 0\n"
+            "import jax\nprint('CACHE', jax.config.jax_compilation_cache_dir)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env={**__import__("os").environ, "TUBEDAGGER_COMPILATION_CACHE": str(folder)})
+    assert done.returncode == 0, done.stderr
+    assert f"CACHE {folder}" in done.stdout and folder.is_dir()
