@@ -336,7 +336,8 @@ def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = F
         for line in tube_diagnosis(out):
             print(line)
     print(f"done in {time.monotonic() - start:.0f} s: report {report}, figures {report.parent / 'figures'}, "
-          f"results {out / 'results'}, TensorBoard logs {out / 'tensorboard'}")
+          f"results {out / 'results'}, TensorBoard logs {out / 'tensorboard'} (view them with "
+          f"`tensorboard --logdir {out / 'tensorboard'}`, from pip install -e \".[tensorboard]\")")
 
 
 def sweep(
