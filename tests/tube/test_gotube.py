@@ -227,7 +227,7 @@ def test_pca_metric_puts_all_offsets_in_the_unit_ball(key):
 
 
 @pytest.mark.parametrize("field, value", [
-    ("gamma", 1.0), ("gamma", 0.0), ("gamma", float("nan")), ("mu", 1.0), ("radius", 0.0), ("batch_size", 7),
+    ("gamma", 1.0), ("gamma", 0.0), ("gamma", float("nan")), ("mu", 0.99), ("radius", 0.0), ("batch_size", 7),
     ("batch_size", 64.0), ("batch_size", True), ("metric", "box"), ("bound", "hoeffding"), ("center", "median"),
     ("delta", 0.0), ("delta", 1.0), ("initial_set", "cube"), ("statement", "union")])
 def test_bad_settings_name_the_value(field, value):
