@@ -303,6 +303,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     if existing:
         store = ResultsStore(run_dir)
         _check_config_file(run_dir, config)
+        _remove_partial_writes(run_dir)
         for cell in cells:
             moved = store.quarantine(cell.cell_id)
             if moved is not None:
@@ -317,12 +318,13 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             run_dir.parent.mkdir(parents=True, exist_ok=True)  # asked for
         folder = _new_folder(run_dir)
     try:
+        if not existing:  # the new folder's store and config first, while it is empty; its tubes next
+            ResultsStore(folder, create=True)
+            _check_config_file(folder, config)
         pending = [c for c in cells if not store.has(c.cell_id)] if existing else list(cells)
         built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
                  for v in sorted({c.variant for c in pending if c.variant})}
         if not existing:
-            ResultsStore(folder, create=True)
-            _check_config_file(folder, config)
             fsync_tree(folder)
             _place(folder, run_dir)
     except BaseException:
@@ -360,6 +362,17 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             if after_cell is not None:
                 after_cell(cell)
     return store
+
+
+def _remove_partial_writes(run_dir: Path) -> None:
+    """Delete what a killed sweep left half-written: hidden temporary files and folders of its own atomic writes
+    (results/.<cell>.parquet.*.tmp, tensorboard/.<label>.*.tmp/; TensorBoard would show the latter as runs)."""
+    for folder in (run_dir / "results", run_dir / "tensorboard"):
+        if not folder.is_dir():
+            continue
+        for path in folder.iterdir():
+            if path.name.startswith(".") and path.name.endswith((".tmp", ".old")):
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
 
 
 class StoreWarning(UserWarning):
