@@ -8,7 +8,14 @@ folder (the first run compiles and writes, the second reads). Printed: the
 wall time of each run (process start to exit, imports included, as a user
 waits for it) and the ratio off / warm.
 
-Cases: `vdp2-compute`, the `compute_tube` call alone (what
+Also printed: the bytes the warm run wrote to stderr (XLA's loader printed
+~1.8 KB per cached program on AVX-512 hosts before the cache got its per-CPU
+folder and quiet log level; see `tubedagger.compile_cache`).
+
+Cases: `nav2d-sweep`, `tubedagger sweep` of one group of 4 nav2d cells (2
+iterations): its loop program carries the progress bar's
+`jax.debug.callback`, so it is never cached and the warm run compiles it
+again; `vdp2-compute`, the `compute_tube` call alone (what
 bench/bench_tube.py times) for Van der Pol at the settings below; `vdp2`,
 `tubedagger tube compute` for Van der Pol at the tube benchmark's settings (gamma 0.1, mu
 1.1, r0 0.01, dt 0.01, 2 s; GoTube took 366 s on this CPU); `ip-order`, the
@@ -40,7 +47,22 @@ VDP2_COMPUTE = (
     "print(time.perf_counter() - start)\n"
 )
 
+SWEEP_TOML = """
+name = "bench"
+env = "nav2d"
+seeds = [0, 1]
+algorithms = ["distance"]
+[thresholds]
+distance = [[0.1, 0.5], [0.5, 1.0]]
+[loop]
+iterations = 2
+eval_episodes = 2
+train_steps = 30
+expert_episodes = 1
+"""
+
 CASES = {
+    "nav2d-sweep": "sweep",
     "vdp2-compute": None,
     "vdp2": ["tube", "compute", "--system", "van_der_pol", "--gamma", "0.1", "--mu", "1.1", "--radius", "0.01",
              "--dt", "0.01", "--duration", "2", "--bound", "lipschitz", "--statement", "per-step",
@@ -49,12 +71,17 @@ CASES = {
 }
 
 
-def timed_run(args: list[str] | None, out: Path, cache: str) -> float:
-    """Seconds of one `tubedagger ARGS --out OUT` in a fresh process with TUBEDAGGER_COMPILATION_CACHE=cache
-    (args None: the `compute_tube` call of VDP2_COMPUTE alone, as that script measures it)."""
-    env = {**os.environ, "TUBEDAGGER_COMPILATION_CACHE": cache}
+def timed_run(args: list[str] | str | None, out: Path, cache: str) -> tuple[float, int]:
+    """(seconds, stderr bytes) of one `tubedagger ARGS --out OUT` in a fresh process with
+    TUBEDAGGER_COMPILATION_CACHE=cache (args None: the `compute_tube` call of VDP2_COMPUTE alone, as that
+    script measures it; "sweep": `tubedagger sweep SWEEP_TOML OUT`)."""
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    env["TUBEDAGGER_COMPILATION_CACHE"] = cache
     if args is None:
         command = [sys.executable, "-c", VDP2_COMPUTE]
+    elif args == "sweep":
+        (out.parent / "bench.toml").write_text(SWEEP_TOML)
+        command = [sys.executable, "-m", "tubedagger.cli", "sweep", str(out.parent / "bench.toml"), str(out)]
     else:
         command = [sys.executable, "-m", "tubedagger.cli", *args, "--out", str(out)]
     start = time.perf_counter()
@@ -62,22 +89,23 @@ def timed_run(args: list[str] | None, out: Path, cache: str) -> float:
     seconds = time.perf_counter() - start
     if result.returncode != 0:
         raise SystemExit(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
-    return float(result.stdout.split()[-1]) if args is None else seconds
+    return (float(result.stdout.split()[-1]) if args is None else seconds), len(result.stderr.encode())
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     args = parser.parse_args()
-    print("| case | cache off [s] | first run, empty cache [s] | second run, warm cache [s] | off / warm |")
-    print("|---|---|---|---|---|")
+    print("| case | cache off [s] | first run, empty cache [s] | second run, warm cache [s] | off / warm "
+          "| warm stderr [bytes] |")
+    print("|---|---|---|---|---|---|")
     for name in args.cases:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
-            off = timed_run(CASES[name], tmp / "off.npz", "off")
-            first = timed_run(CASES[name], tmp / "first.npz", str(tmp / "cache"))
-            warm = timed_run(CASES[name], tmp / "warm.npz", str(tmp / "cache"))
-        print(f"| {name} | {off:.1f} | {first:.1f} | {warm:.1f} | {off / warm:.2f} |", flush=True)
+            off, _ = timed_run(CASES[name], tmp / "off.npz", "off")
+            first, _ = timed_run(CASES[name], tmp / "first.npz", str(tmp / "cache"))
+            warm, noise = timed_run(CASES[name], tmp / "warm.npz", str(tmp / "cache"))
+        print(f"| {name} | {off:.1f} | {first:.1f} | {warm:.1f} | {off / warm:.2f} | {noise} |", flush=True)
 
 
 if __name__ == "__main__":

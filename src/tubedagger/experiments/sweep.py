@@ -414,8 +414,10 @@ def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert) -
             if progress is not None:
                 progress("iteration", {"label": label, "done": done[0], "total": total})
 
+        # Without a progress function the loop carries no host callback, so its program can enter the
+        # persistent compilation cache (see tubedagger.compile_cache).
         yield run_group(config, group_cells, tubes.get(variant), expert=expert, tube_scalars=tube_scalars.get(variant),
-                        iteration_fn=tick), group_cells
+                        iteration_fn=tick if progress is not None else None), group_cells
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:
