@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tubedagger.compile_cache import ENV_VAR, LOG_LEVEL_VAR, cache_dir, cpu_fingerprint
 
 X86 = ("processor\t: 0\nmodel name\t: Intel(R) Xeon(R) Processor\nflags\t\t: fpu sse2 avx2 avx512f\n\n"
@@ -32,7 +34,8 @@ def test_the_cpu_fingerprint_names_the_instruction_set():
     assert cpu_fingerprint() == cpu_fingerprint()  # this machine's, stable
 
 
-WARM = (  # the cache is switched on before jax is imported, as the command line does
+WARM = (
+    "{before}"
     "from tubedagger.compile_cache import enable_compilation_cache\n"
     "folder = enable_compilation_cache({folder!r}, min_compile_seconds=0.0)\n"
     "import jax, jax.numpy as jnp\n"
@@ -49,10 +52,12 @@ def _clean_env(**extra):
     return {**env, **extra}
 
 
-def test_compiled_programs_land_in_the_cpu_folder_are_reused_and_a_warm_cache_is_quiet(tmp_path):
+@pytest.mark.parametrize("jax_first", [False, True], ids=["cache-then-jax", "jax-then-cache"])
+def test_compiled_programs_land_in_the_cpu_folder_are_reused_and_a_warm_cache_is_quiet(tmp_path, jax_first):
     """Two fresh processes compile the same function: the first writes an entry, the second only reads, and
-    neither prints XLA's loader messages (on an AVX-512 host the second printed ~1.8 KB per entry before)."""
-    script = WARM.format(folder=str(tmp_path / "cache"))
+    neither prints XLA's loader messages (on an AVX-512 host the second printed ~1.8 KB per entry before),
+    whether jax was imported before the cache was switched on (as `tubedagger tube compute` does) or not."""
+    script = WARM.format(folder=str(tmp_path / "cache"), before="import jax\n" if jax_first else "")
     results = []
     for _ in range(2):
         result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_clean_env(),
@@ -93,16 +98,4 @@ def test_an_unwritable_cache_folder_turns_the_cache_off_with_one_line(tmp_path):
     assert result.returncode == 0 and "FOLDER None" in result.stdout
     assert result.stderr.count("\n") == 1 and "compilation cache off" in result.stderr and str(blocker) in result.stderr
 
-
-def test_cli_turns_it_on(tmp_path):
-    """`tubedagger` (here: `tubedagger --help`) points jax's cache at the CPU's folder in the one the
-    environment names."""
-    folder = tmp_path / "cli-cache"
-    code = ("import jax\n"
-            "from tubedagger.cli import main\n"
-            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-            "print('CACHE', jax.config.jax_compilation_cache_dir)\n")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            env=_clean_env(**{ENV_VAR: str(folder)}), timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert f"CACHE {folder / ('cpu-' + cpu_fingerprint())}" in result.stdout and folder.is_dir()
+# That a command (not --help) switches the cache on is tests/test_cli.py::test_a_command_turns_the_compilation_cache_on_after_parsing.

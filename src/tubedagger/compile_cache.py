@@ -34,15 +34,16 @@ the machine that wrote the entry (jax-ml/jax#38445, openxla/xla#44565). The
 program is loaded and runs correctly. With the per-CPU folder the check can
 only ever fire falsely, so while the cache is on this sets
 TF_CPP_MIN_LOG_LEVEL=3 (XLA's C++ log then shows only fatal messages; errors
-still reach Python as exceptions) unless TF_CPP_MIN_LOG_LEVEL is already set:
-set it yourself (e.g. 0) to see XLA's C++ log.
+still reach Python as exceptions) unless TF_CPP_MIN_LOG_LEVEL is already set
+(to anything but the "1" that `import jax` sets by itself): set it yourself
+(e.g. 0) to see XLA's C++ log.
 
 Where: $TUBEDAGGER_COMPILATION_CACHE, else $XDG_CACHE_HOME/tubedagger/jax, else
 ~/.cache/tubedagger/jax; then cpu-<fingerprint>/ inside it.
 `TUBEDAGGER_COMPILATION_CACHE=off` disables it. The library itself never
-turns it on: call `enable_compilation_cache()` yourself, before `import jax`
-for the log level to take effect (XLA reads it when jaxlib loads; the
-`tubedagger` command does so first thing).
+turns it on: call `enable_compilation_cache()` yourself (before or after
+`import jax`: XLA reads the variable when jaxlib loads, and a loaded jaxlib
+gets the level set directly).
 """
 
 from __future__ import annotations
@@ -81,6 +82,17 @@ def cpu_fingerprint(cpuinfo: str | None = None) -> str:
     return hashlib.sha256("\n".join(identity).encode()).hexdigest()[:12]
 
 
+def _set_absl_level(level: int) -> None:
+    """Set XLA's C++ log threshold in a process where jaxlib is loaded (jaxlib.utils, as jax's own
+    logging_config does); nothing where this jaxlib lacks it."""
+    try:
+        from jaxlib import utils
+
+        utils.absl_set_min_log_level(level)
+    except (ImportError, AttributeError):
+        pass
+
+
 def cache_dir() -> Path | None:
     """The cache folder the environment asks for, or None when it is switched off."""
     value = os.environ.get(ENV_VAR, "")
@@ -110,8 +122,16 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_seco
         # error naming the system. Equinox reads this once, when it is imported.
         os.environ.setdefault("EQX_ON_ERROR", "nan")
     # The loader's feature check is redundant in a per-CPU folder and always fires on AVX-512 hosts
-    # (see the module docstring). XLA reads the level once, when jaxlib's extension loads (import jax).
-    os.environ.setdefault(LOG_LEVEL_VAR, "3")
+    # (see the module docstring). XLA reads the level once, when jaxlib's extension loads (import jax);
+    # if that has happened already, absl's level is set directly.
+    # `import jax` itself sets the variable to "1" when it is unset: a "1" in a process where jaxlib is
+    # loaded is taken for jax's default, not the user's choice.
+    loaded = "jaxlib._jax" in sys.modules
+    given = os.environ.get(LOG_LEVEL_VAR)
+    if given is None or (loaded and given == "1"):
+        os.environ[LOG_LEVEL_VAR] = "3"
+        if loaded:
+            _set_absl_level(3)
     folder = folder / f"cpu-{cpu_fingerprint()}"
     try:
         folder.mkdir(parents=True, exist_ok=True)
