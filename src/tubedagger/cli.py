@@ -305,7 +305,10 @@ def _print_summary(run_dir: Path) -> None:
     print_table(header, body, title=f"{run_dir}: best thresholds per algorithm (median ± std over seeds)")
 
 
-def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = False) -> None:
+DEMO_OUT = Path("runs/demo")
+
+
+def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False) -> None:
     """Show what TubeDAgger is for: inverted_pendulum, TubeDAgger against LazyDAgger, the distance oracle,
     EnsembleDAgger, DAgger and BC over 5 seeds; ends with a summary and, in words, where TubeDAgger helped and
     where not.
@@ -313,8 +316,9 @@ def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = F
     Writes a run folder with the results store, the tube, the report (Markdown, LaTeX) and figures.
 
     Args:
-        out: Run folder to write (refused if it exists, unless --overwrite).
-        quick: A smoke version for tests (2 seeds, 2 short iterations, 4 algorithms, small tube budget).
+        out: Run folder to write (refused if it exists, unless --overwrite); its parent must exist, except for
+            the default runs/demo, whose runs/ is created.
+        quick: A pipeline smoke test for tests, on nav2d (2 seeds, 2 iterations, small tube budget).
         overwrite: Replace an existing run folder, only once the new one is complete (only a tubedagger run
             folder is ever replaced).
     """
@@ -325,7 +329,7 @@ def demo(out: Path = Path("runs/demo"), quick: bool = False, overwrite: bool = F
     from tubedagger.experiments.verdict import verdict
 
     start = time.monotonic()
-    report = run_demo(out, quick=quick, overwrite=overwrite)
+    report = run_demo(out, quick=quick, overwrite=overwrite, parents=out == DEMO_OUT)
     _print_summary(out)
     print("\nWhat this run shows:")
     for line in verdict(best_thresholds(final_rows(ResultsStore(out).read()))):

@@ -51,3 +51,8 @@ def test_an_interrupted_overwrite_keeps_the_previous_run(tmp_path, monkeypatch):
         raise AssertionError("the interruption did not propagate")
     assert (out / "mine.txt").read_text() == "the previous run"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]  # no half-made run left beside it
+
+
+def test_a_user_out_with_a_missing_parent_is_refused(tmp_path, capsys):
+    assert main(["demo", "--quick", "--out", str(tmp_path / "typo" / "demo")]) == 2
+    assert "does not exist" in capsys.readouterr().err and not (tmp_path / "typo").exists()

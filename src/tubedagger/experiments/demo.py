@@ -50,11 +50,13 @@ def demo_config(*, quick: bool = False) -> SweepConfig:
     )
 
 
-def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False) -> Path:
+def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, parents: bool = False) -> Path:
     """Run the demo into `out` (refused if it exists, unless overwrite); return the report's path.
 
     With overwrite, the new run is written beside the old one and swapped in
     only when it is complete: an interrupted demo leaves the old run intact.
+    A missing parent folder of `out` is an error unless `parents` (the CLI
+    sets it for its default `runs/demo` only, so a typo in --out builds no tree).
     """
     from tubedagger import progress as progress_ui
     from tubedagger.experiments.report import write_report
@@ -63,10 +65,12 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False) -
 
     out = Path(out)
     refuse_existing(out, overwrite=overwrite)
+    if not parents and not out.parent.is_dir():
+        raise ValueError(f"the parent folder of {out} does not exist ({out.parent}); create it first")
     if out.exists() and not (out / "store.json").is_file():
         raise ValueError(f"{out} is not a tubedagger run folder; refusing to replace it")
     config = demo_config(quick=quick)
-    with atomic_directory(out, overwrite=overwrite) as tmp:
+    with atomic_directory(out, overwrite=overwrite, parents=parents) as tmp:
         run_dir = tmp / "run"  # run_sweep wants a new folder; moved into place below
         with progress_ui.sweep_progress(f"demo ({config.env}, {len(config.seeds)} seeds)") as progress:
             run_sweep(config, run_dir, progress=progress)
