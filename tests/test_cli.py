@@ -280,3 +280,9 @@ def test_a_command_turns_the_compilation_cache_on_after_parsing(tmp_path):
                           env={**__import__("os").environ, "TUBEDAGGER_COMPILATION_CACHE": str(folder)})
     assert done.returncode == 0, done.stderr
     assert f"CACHE {folder}" in done.stdout and folder.is_dir()
+
+
+def test_sweep_out_with_a_missing_parent_needs_parents(capsys, tmp_path):
+    out = tmp_path / "runs" / "x"
+    assert main(["sweep", "nav2d", str(out)]) == 2
+    assert "does not exist; create it first" in capsys.readouterr().err and not (tmp_path / "runs").exists()

@@ -351,6 +351,7 @@ def sweep(
     expert: ExpertRef = None,
     executor: Literal["local", "ray"] = "local",
     address: Annotated[Optional[str], tyro.conf.arg(metavar="ADDRESS")] = None,
+    parents: bool = False,
 ) -> None:
     """Run a sweep (a .toml/.yaml file or a preset name: an env of the paper) into a run folder; resumes if interrupted.
 
@@ -361,6 +362,8 @@ def sweep(
             shipped expert).
         executor: local (this process) or ray (tasks on an existing Ray cluster, pip install -e ".[ray]").
         address: Ray cluster address for --executor ray (e.g. auto).
+        parents: Create missing parent folders of OUT (without it, a missing parent is an error: a typo builds
+            no tree).
     """
     import dataclasses
 
@@ -376,7 +379,7 @@ def sweep(
             ran[0] += event == "cell"
             progress(event, info)
 
-        store = run_sweep(sweep_config, out, executor=executor, address=address, progress=counting)
+        store = run_sweep(sweep_config, out, executor=executor, address=address, progress=counting, parents=parents)
     cells = len(store.cells())
     if ran[0] == 0:
         print(f"all {cells} cells done: nothing left to run in {out}")
