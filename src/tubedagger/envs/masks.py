@@ -49,10 +49,16 @@ def mask_indices(mask: str, obs_size: int) -> np.ndarray:
     return idx
 
 
+def _observation_size(env: Env) -> int:
+    from tubedagger.envs.registry import observation_size  # the registry imports this module
+
+    return observation_size(env)
+
+
 def validate_mask(mask: str, env: Env) -> None:
     """Raise ValueError when `mask` is not valid for `env`."""
     if mask not in STATE_MASKS:
-        mask_indices(mask, int(env.observation_size))
+        mask_indices(mask, _observation_size(env))
 
 
 class ObservationMask(Wrapper):
@@ -62,7 +68,7 @@ class ObservationMask(Wrapper):
         super().__init__(env)
         validate_mask(mask, env)
         self.mask = mask
-        inner = int(env.observation_size)
+        inner = _observation_size(env)
         q, qd = state_sizes(env) if mask in STATE_MASKS else (0, 0)
         sizes = {"q": q, "qd": qd, "q+qd": q + qd}
         self._indices = None if mask in STATE_MASKS else jnp.asarray(mask_indices(mask, inner))

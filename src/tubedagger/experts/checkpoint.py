@@ -33,6 +33,7 @@ import numpy as np
 from flax import serialization
 
 import tubedagger
+from tubedagger.envs.registry import observation_size
 from tubedagger.envs.rollout import Policy
 from tubedagger.io_utils import PACKAGE_VERSION_KEY, atomic_directory, check_file_header, check_output, file_header
 
@@ -146,7 +147,7 @@ class Expert:
 
     def check_env(self, env) -> None:
         """Raise CheckpointError unless the env's obs/action sizes match this expert's."""
-        env_obs, env_act = int(env.observation_size), int(env.action_size)
+        env_obs, env_act = observation_size(env), int(env.action_size)
         if (env_obs, env_act) != (self.obs_size, self.action_size):
             raise CheckpointError(
                 f"expert for {self.env_name!r} has obs/action sizes ({self.obs_size}, {self.action_size}) "

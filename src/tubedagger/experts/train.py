@@ -13,7 +13,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from tubedagger.envs.registry import env_spec, make_env
+from tubedagger.envs.registry import env_spec, make_env, observation_size
 from tubedagger.envs.rollout import episode_returns
 from tubedagger.experts.checkpoint import Expert, NetworkConfig, save_expert
 from tubedagger.experts.presets import PPOPreset, preset_for
@@ -113,7 +113,7 @@ def train_expert(
     )
     train_seconds = time.monotonic() - start
     network = NetworkConfig(
-        obs_size=int(env.observation_size),
+        obs_size=observation_size(env),
         action_size=int(env.action_size),
         policy_hidden_layer_sizes=tuple(preset.policy_hidden_layer_sizes),
         normalize_observations=preset.normalize_observations,

@@ -36,7 +36,7 @@ from brax.envs.base import Env
 from jax.flatten_util import ravel_pytree
 
 from tubedagger.envs.protocol import failure
-from tubedagger.envs.registry import env_name_of, env_spec
+from tubedagger.envs.registry import env_name_of, env_spec, observation_size
 from tubedagger.envs.rollout import Policy, Trajectory, episode
 from tubedagger.experts.checkpoint import Expert
 from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
@@ -109,7 +109,7 @@ def _check_demos(demos: Trajectory, obs_size: int, action_size: int) -> None:
 
 def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Trajectory | None) -> _Setup:
     _check_expert(env, expert)
-    obs_size, action_size = int(env.observation_size), int(env.action_size)
+    obs_size, action_size = observation_size(env), int(env.action_size)  # traced: Brax runs reset eagerly
     spec = LoopSpec(obs_size=obs_size, action_size=action_size, action_low=config.action_low,
                     action_high=config.action_high)
     gate.check(spec)
