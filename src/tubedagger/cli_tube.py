@@ -30,14 +30,13 @@ Settings = Annotated[GoTubeConfig, tyro.conf.arg(name="")]
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
-    """Refuse a bad output location before any work."""
-    from tubedagger.io_utils import refuse_existing
+    """Refuse a bad output location before any work: a folder, an existing file without --overwrite, a
+    missing parent folder (a typo builds no tree) or one that is not writable."""
+    from tubedagger.io_utils import check_output
 
     if out.is_dir():
         raise ValueError(f"--out {out} is a folder; give a file path ending in .npz")
-    if out.parent.exists() and not out.parent.is_dir():
-        raise ValueError(f"--out {out}: its parent {out.parent} is not a folder")
-    refuse_existing(out, overwrite=overwrite)
+    check_output(out, kind="file", overwrite=overwrite, what="--out")
 
 
 def compute(

@@ -188,3 +188,12 @@ def test_check_walls(tmp_path, capsys):
 def test_check_walls_needs_a_nav2d_tube(vdp_tube, capsys):
     assert main(["tube", "check", str(vdp_tube), "--unsafe", "walls"]) == 2
     assert "nav2d walls" in capsys.readouterr().err
+
+
+def test_compute_refuses_a_missing_parent_before_any_work(tmp_path, capsys):
+    from tubedagger.cli import main
+
+    out = tmp_path / "typo" / "t.npz"
+    assert main(["tube", "compute", "--system", "van_der_pol", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "does not exist" in err and not (tmp_path / "typo").exists()
