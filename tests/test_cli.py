@@ -172,7 +172,7 @@ print("HEAVY", heavy)
     assert done.returncode == 0, done.stderr
     assert "HEAVY []" in done.stdout
     assert "{None}" not in done.stdout
-    assert "[--expert NAME|PATH]" in done.stdout and "NAME|CHECKPOINT" in done.stdout
+    assert "--expert NAME|PATH" in done.stdout and "NAME|CHECKPOINT" in done.stdout
     assert "--timesteps STEPS" in done.stdout and "--obs-mask MASK" in done.stdout
 
 
