@@ -38,8 +38,16 @@ def test_nn_pendulum_controller_stabilises_upright():
     ys = np.asarray(system.trajectory(jnp.asarray(system.center0)))
     assert ys[0, 0] == pytest.approx(0.5)
     assert np.abs(ys[-1]).max() < 0.05  # from 0.5 rad to upright within 3 s
-    # Without the controller the pendulum falls: the controller does the work.
     assert np.abs(ys[:, 0]).max() < 0.6
+    # Without the controller the pendulum falls: the controller does the work.
+    from tubedagger.tube.systems import _DAMPING, _GRAVITY, ode_closed_loop
+
+    def free(state):
+        return jnp.stack([state[1], _GRAVITY * jnp.sin(state[0]) - _DAMPING * state[1]])
+
+    falling = ode_closed_loop(free, [0.5, 0.0], horizon=60, dt=0.05, name="free pendulum")
+    falling = np.asarray(falling.trajectory(jnp.array([0.5, 0.0])))
+    assert np.abs(falling[:, 0]).max() > 1.5  # past 1.5 rad from upright within 3 s
 
 
 def test_linear_system_steps():
