@@ -27,7 +27,9 @@ seeds; on inverted_pendulum and inverted_double_pendulum the full grids,
 both tube variants and 10 iterations; on halfcheetah and ant the tube over
 observations only and one threshold pair per algorithm (the paper's best: (0.1, 1) for the distance expert,
 (0.5, 0.8) for the tube), fewer iterations and evaluation episodes there.
-Tubes use the GoTube defaults (reset distribution, joint order bound).
+Tubes use the GoTube defaults (reset distribution, joint order bound) with
+the loop's noise σ on the expert's executed actions (our choice; the
+paper's tube of the deterministic expert is `action_noise = 0`).
 Columns follow the paper's quantities: the best evaluation reward over
 training, and iterations until solved facing the paper's "expert actions
 until solved" (our env-step count in its own column).
@@ -48,6 +50,7 @@ from tubedagger.experiments import PRESETS, SweepConfig, TubeSettings, run_sweep
 from tubedagger.experiments.config import PAPER_DISTANCE_GRID, PAPER_TUBE_GRID
 from tubedagger.experiments.report import best_thresholds, final_rows
 from tubedagger.experiments.store import ResultsStore
+from tubedagger.loop import LoopParams
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_ANCHORS = ROOT.parent / "shared" / "anchor-experts" / "generalized"
@@ -94,7 +97,10 @@ def bench_config(env: str, expert: Path, budget: str) -> SweepConfig:
     loop = LARGE_ENV_LOOP if large else {"iterations": 10}
     return SweepConfig(name=f"{env}-bench-cpu", env=env, expert=str(expert), seeds=(0, 1, 2, 3, 4),
                        algorithms=("tube", "distance", "ensemble", "lazy"), thresholds=thresholds,
-                       tube_variants=("obs",) if large else ("obs", "obs+action"), tube=TubeSettings(),
+                       tube_variants=("obs",) if large else ("obs", "obs+action"),
+                       # The tube of the noisy expert (the loop's sigma), as in the demo: a tube of the
+                       # deterministic expert leaves TubeDAgger's novice almost no steps (README, demo).
+                       tube=TubeSettings(action_noise=LoopParams().sigma),
                        loop=loop)
 
 
@@ -153,7 +159,7 @@ def main() -> None:
               f"tube {config.tube}", flush=True)
         t0 = time.perf_counter()
         run_dir = args.out / f"{env}-{args.budget}"
-        run_sweep(config, run_dir, progress=_print_progress(env))
+        run_sweep(config, run_dir, progress=_print_progress(env), parents=True)
         seconds = time.perf_counter() - t0
         rows = env_rows(env, run_dir, seconds)
         print("\n".join([*table, *rows]), flush=True)
