@@ -68,11 +68,7 @@ class Algorithm:
 
     def params(self, **values) -> Any:
         """The gate's Params with `values` over its defaults; unknown names and bad values raise ValueError."""
-        unknown = sorted(set(values) - set(self.param_names))
-        if unknown:
-            raise ValueError(f"algorithm {self.name!r} has no parameter {unknown[0]!r}; allowed: "
-                             f"{', '.join(self.param_names) or 'none'}")
-        return self.gate.Params(**values)
+        return self.gate.params(**values)
 
     def check_options(self, options: Mapping[str, Any] | None) -> None:
         """Raise ValueError for an option name the gate does not have, naming the allowed ones."""

@@ -137,14 +137,15 @@ class Gate:
         """Whether `score` reads π*(s) on steps where the expert does not act (an always-queried expert)."""
         return False
 
-    def params(self, **values) -> Any:
+    @classmethod
+    def params(cls, **values) -> Any:
         """This gate's `Params` with its documented defaults, updated by `values` (validated)."""
-        allowed = self.Params.field_names()
+        allowed = cls.Params.field_names()
         unknown = sorted(set(values) - set(allowed))
         if unknown:
-            raise ValueError(f"{self.name} gate has no parameter {unknown[0]!r}; allowed: "
+            raise ValueError(f"algorithm {cls.name!r} has no parameter {unknown[0]!r}; allowed: "
                              f"{', '.join(allowed) if allowed else 'none'}")
-        return self.Params(**values)
+        return cls.Params(**values)
 
     def check(self, spec: LoopSpec) -> None:
         """Raise ValueError when the gate cannot work with these sizes."""
