@@ -160,7 +160,9 @@ def test_help_imports_neither_jax_nor_brax_and_has_readable_metavars():
 import sys
 from tubedagger.cli import main
 for argv in (["--help"], ["train-expert", "--help"], ["eval-expert", "--help"], ["sweep", "--help"],
-             ["demo", "--help"], ["envs", "--help"], ["report", "--help"], ["import-expert", "--help"]):
+             ["demo", "--help"], ["envs", "--help"], ["report", "--help"], ["import-expert", "--help"],
+             ["tube", "--help"], ["tube", "compute", "--help"], ["tube", "diagnose", "--help"],
+             ["tube", "show", "--help"], ["tube", "certify", "--help"]):
     try:
         main(argv)
     except SystemExit as exit_:
@@ -174,6 +176,7 @@ print("HEAVY", heavy)
     assert "{None}" not in done.stdout
     assert "--expert NAME|PATH" in done.stdout and "NAME|CHECKPOINT" in done.stdout
     assert "--timesteps STEPS" in done.stdout and "--obs-mask MASK" in done.stdout
+    assert "--initial-set {None,sphere,ball,reset}" in done.stdout and "--statement {joint,per-step}" in done.stdout
 
 
 def test_third_party_noise_is_silenced_at_the_cli_edge_only():

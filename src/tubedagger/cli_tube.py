@@ -1,7 +1,7 @@
 """`tubedagger tube ...`: compute, inspect, diagnose, plot and check reach-tubes.
 
 `compute` and `diagnose` take their settings straight from the config
-dataclasses (`tube.gotube.GoTubeConfig`, `experiments.expert_tube.DiagnoseSettings`):
+dataclasses (`tube.config.GoTubeConfig`, importable without jax, `experiments.expert_tube.DiagnoseSettings`):
 every field is an option, with its default and docstring, and the
 dataclass validates the values (a ValueError: exit 2 with one line).
 Env tubes go through `experiments.expert_tube`, the one path from an
@@ -20,7 +20,7 @@ import tyro
 from tubedagger import progress as progress_ui
 from tubedagger.cli import ExpertRef, collected_warnings, console, expert_path, print_table, print_warnings
 from tubedagger.experiments.expert_tube import DiagnoseSettings
-from tubedagger.tube.gotube import GoTubeConfig
+from tubedagger.tube.config import GoTubeConfig
 
 TubePath = Annotated[Path, tyro.conf.arg(metavar="TUBE")]
 Int = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]

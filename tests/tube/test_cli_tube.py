@@ -73,7 +73,6 @@ def test_compute_env_tube_over_observations_and_actions(tmp_path, capsys):
     (["--system", "van_der_pol", "--bound", "lipschitz", "--initial-set", "ball"], "is not a sphere"),
     (["--system", "van_der_pol", "--gamma", "1.5"], "gamma = 1.5; it must be a number in (0, 1)"),
     (["--system", "van_der_pol", "--delta", "0"], "delta = 0.0; it must be a number in (0, 1)"),
-    (["--system", "van_der_pol", "--statement", "union"], "statement = 'union'; it must be one of"),
     (["--system", "lorenz"], "--system 'lorenz'; allowed: van_der_pol, nn_pendulum"),
     (["--env", "nav2d", "--system", "van_der_pol"], "exactly one"),
     (["--env", "ant"], "env 'ant' has no shipped expert"),
@@ -86,6 +85,17 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_choice_outside_its_literal_is_refused_by_the_parser_and_by_the_config(tmp_path, capsys):
+    # The CLI lists the allowed choices (tyro's parser, exit 2); the library refuses the same value itself.
+    with pytest.raises(SystemExit) as exit_:
+        main(["tube", "compute", "--system", "van_der_pol", "--statement", "union", "--out", str(tmp_path / "x.npz")])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "'union'" in err and "'per-step'" in err
+    with pytest.raises(ValueError, match="statement = 'union'; it must be one of"):
+        GoTubeConfig(statement="union")
 
 
 def test_an_unconverged_tube_is_refused_unless_allowed(tmp_path, capsys):

@@ -47,7 +47,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from tubedagger.tube.gotube import GoTubeConfig
+from tubedagger.tube.config import GoTubeConfig
 
 TUBE_VARIANTS = ("obs", "obs+action")
 """Tube over observations, or over observations + the novice's proposed action (the paper's two variants)."""

@@ -58,8 +58,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tubedagger.tube.gotube import GoTubeConfig
-from tubedagger.tube.io import TubeFileError
+from tubedagger.tube.config import GoTubeConfig
 
 NAV2D_RINGS = (0.7, 0.2)
 """TubeDAgger boundaries beta * r_t drawn in the nav2d figure (the paper's figure: 0.7 and 0.2)."""
@@ -452,6 +451,8 @@ def tube_info(metadata: dict, *, reset_ratios: np.ndarray | None = None, extra_w
 
 def check_stored(path: Path, metadata: dict, record: dict) -> None:
     """Raise TubeFileError unless the tube at `path` was built from `record` (see `settings_record`)."""
+    from tubedagger.tube.io import TubeFileError
+
     rebuild = f"delete {path} to rebuild it, or use a new run folder"
     if metadata.get("legacy_format") or "settings_hash" not in metadata:
         raise TubeFileError(f"{path} was written before tubes recorded their settings (no settings_hash); {rebuild}")

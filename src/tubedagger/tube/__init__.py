@@ -8,75 +8,55 @@ and ellipsoid-meets-box tests and `tube.plot` for figures.
 
 This package imports nothing of the loop, the experts or the experiments:
 turning an expert checkpoint into a tube is `tubedagger.experiments.expert_tube`.
+
+Names are imported on first use (as in `tubedagger.experiments`), so that `tube.config` (the
+CLI's options) and `tube.tube` load without the GoTube construction, scipy or the systems.
 """
 
-from tubedagger.tube.containment import CertifyReport, boxes_intersect, certify, ellipsoid_contained
-from tubedagger.tube.gotube import (
-    BOUNDS,
-    STATEMENTS,
-    CoverageWarning,
-    GoTubeConfig,
-    TubeReport,
-    compute_tube,
-    initial_states,
-    initial_trajectories,
-    tube_metadata,
-)
-from tubedagger.tube.systems import (
-    INITIAL_SETS,
-    ClosedLoop,
-    env_closed_loop,
-    linear_closed_loop,
-    nn_pendulum,
-    ode_closed_loop,
-    van_der_pol,
-)
-from tubedagger.tube.io import TubeFileError, load_tube, load_tube_extras, memory_bytes, save_tube
-from tubedagger.tube.tube import (
-    HORIZON_RULES,
-    Tube,
-    ball_tube,
-    contains,
-    log_volume,
-    ratio,
-    slice_index,
-    validate_tube,
-    volume,
-)
+import importlib
 
-__all__ = [
-    "BOUNDS",
-    "HORIZON_RULES",
-    "INITIAL_SETS",
-    "STATEMENTS",
-    "CertifyReport",
-    "ClosedLoop",
-    "CoverageWarning",
-    "GoTubeConfig",
-    "TubeReport",
-    "compute_tube",
-    "env_closed_loop",
-    "initial_states",
-    "initial_trajectories",
-    "linear_closed_loop",
-    "nn_pendulum",
-    "ode_closed_loop",
-    "tube_metadata",
-    "van_der_pol",
-    "Tube",
-    "TubeFileError",
-    "ball_tube",
-    "boxes_intersect",
-    "certify",
-    "contains",
-    "ellipsoid_contained",
-    "load_tube",
-    "load_tube_extras",
-    "log_volume",
-    "memory_bytes",
-    "ratio",
-    "save_tube",
-    "slice_index",
-    "validate_tube",
-    "volume",
-]
+_NAMES = {
+    "BOUNDS": "config",
+    "HORIZON_RULES": "tube",
+    "INITIAL_SETS": "config",
+    "STATEMENTS": "config",
+    "CertifyReport": "containment",
+    "ClosedLoop": "systems",
+    "CoverageWarning": "gotube",
+    "GoTubeConfig": "config",
+    "TubeReport": "gotube",
+    "compute_tube": "gotube",
+    "env_closed_loop": "systems",
+    "initial_states": "gotube",
+    "initial_trajectories": "gotube",
+    "linear_closed_loop": "systems",
+    "nn_pendulum": "systems",
+    "ode_closed_loop": "systems",
+    "tube_metadata": "gotube",
+    "van_der_pol": "systems",
+    "Tube": "tube",
+    "TubeFileError": "io",
+    "ball_tube": "tube",
+    "boxes_intersect": "containment",
+    "certify": "containment",
+    "contains": "tube",
+    "ellipsoid_contained": "containment",
+    "load_tube": "io",
+    "load_tube_extras": "io",
+    "log_volume": "tube",
+    "memory_bytes": "io",
+    "ratio": "tube",
+    "save_tube": "io",
+    "slice_index": "tube",
+    "validate_tube": "tube",
+    "volume": "tube",
+}
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        return getattr(importlib.import_module(f"tubedagger.tube.{_NAMES[name]}"), name)
+    raise AttributeError(f"module 'tubedagger.tube' has no attribute {name!r}")
+
+
+__all__ = sorted(_NAMES)

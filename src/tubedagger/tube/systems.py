@@ -53,10 +53,6 @@ bool () `nominal` is true; jittable and vmappable."""
 WithJacobian = Callable[[jax.Array], tuple[jax.Array, jax.Array]]
 """x0 (n,) -> (y (T, m), dy/dx0 (T, m, n))."""
 
-INITIAL_SETS = ("sphere", "ball", "reset")
-"""Initial-set kinds: the sphere |x0 - c0| = r0 (GoTube), the ball |x0 - c0| <= r0
-(uniform in its volume), or the system's reset distribution."""
-
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class ClosedLoop:
