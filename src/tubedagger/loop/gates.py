@@ -44,7 +44,7 @@ from flax import struct
 from tubedagger.loop.buffer import Buffer
 from tubedagger.loop.doubt import DoubtClassifier, DoubtState
 from tubedagger.loop.params import INF, EmptyParams, Params
-from tubedagger.tube.align import StepAligner
+from tubedagger.tube.align import StepAligner, make_aligner
 from tubedagger.tube.tube import Tube, ratio, validate_tube
 
 
@@ -186,7 +186,10 @@ class TubeGate(Gate):
     actions. The slice s comes from the aligner (default: the episode step,
     `tube.align.StepAligner`), whose state is the gate's per-step state;
     past the horizon the tube's own `horizon_rule` applies ("hold": last
-    slice, "outside": ratio +inf, the expert takes over).
+    slice, "outside": ratio +inf, the expert takes over). `aligner` takes
+    an aligner object, a registered name ("step", "window", "filter") or a
+    table {"name": ..., parameters} (what a sweep file can spell; see
+    `tube.align.make_aligner`).
     """
 
     name: ClassVar[str] = "tube"
@@ -196,6 +199,7 @@ class TubeGate(Gate):
 
     def __post_init__(self):
         validate_tube(self.tube)  # finite, positive radii, SPD metrics: ValueError naming the slice
+        object.__setattr__(self, "aligner", make_aligner(self.aligner))  # unknown names: ValueError listing them
 
     def check(self, spec: LoopSpec) -> None:
         allowed = (spec.obs_size, spec.obs_size + spec.action_size)
