@@ -352,6 +352,7 @@ def sweep(
     executor: Literal["local", "ray"] = "local",
     address: Annotated[Optional[str], tyro.conf.arg(metavar="ADDRESS")] = None,
     parents: bool = False,
+    aligner: Annotated[Optional[str], tyro.conf.arg(metavar="NAME[:P=V,...]")] = None,
 ) -> None:
     """Run a sweep (a .toml/.yaml file or a preset name: an env of the paper) into a run folder; resumes if interrupted.
 
@@ -364,14 +365,19 @@ def sweep(
         address: Ray cluster address for --executor ray (e.g. auto).
         parents: Create missing parent folders of OUT (without it, a missing parent is an error: a typo builds
             no tree).
+        aligner: The tube gate's time alignment, overriding the config's options.tube.aligner: step, window,
+            filter, with parameters as window:w=8,slack=0.05 (see docs/alignment.md).
     """
     import dataclasses
 
     from tubedagger.experiments import load_sweep_config, run_sweep, write_report
+    from tubedagger.experiments.config import with_aligner
 
     sweep_config = load_sweep_config(config)
     if expert is not None:
         sweep_config = dataclasses.replace(sweep_config, expert=str(expert_path(expert)))
+    if aligner is not None:
+        sweep_config = with_aligner(sweep_config, aligner)
     ran = [0]
     # The bars (and their "started" line) open at run_sweep's first event, after it has validated everything.
     with progress_ui.sweep_progress(f"sweep {sweep_config.name}") as progress:

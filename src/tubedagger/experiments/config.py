@@ -23,6 +23,9 @@ error naming it and what is allowed. Example (the nav2d preset, abridged):
     [options.ensemble]      # an algorithm's static options (they change the program)
     members = 5
 
+    [options.tube]          # the tube gate's time alignment (tubedagger.tube.align): a name,
+    aligner = { name = "window", w = 8, slack = 0.05 }    # or a table with its parameters
+
     [loop_params]           # the loop's own floats
     sigma = 0.1
 
@@ -147,7 +150,7 @@ class SweepConfig:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "thresholds", self._grids(algorithms))
         object.__setattr__(self, "params", self._per_algorithm("params", algorithms))
-        object.__setattr__(self, "options", self._per_algorithm("options", algorithms))
+        object.__setattr__(self, "options", _canonical_aligners(self._per_algorithm("options", algorithms)))
         if not isinstance(self.tube, TubeSettings):
             raise ValueError(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
         _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
@@ -232,6 +235,47 @@ class SweepConfig:
         out = dataclasses.asdict(self)
         out["thresholds"] = {k: [list(p) for p in v] for k, v in self.thresholds.items()}
         return json.loads(json.dumps(out))
+
+
+def _canonical_aligners(options: dict) -> dict:
+    """`options` with each `aligner` option as its canonical table {"name": ..., every parameter}.
+
+    An aligner is part of a cell's identity (`sweep.plan` hashes the options): "window" and
+    {name = "window", w = 8} then name the same cells. The default "step" is dropped, so cells
+    that name it keep the ids of cells that do not. Bad names and values raise ValueError here,
+    before anything runs.
+    """
+    from tubedagger.tube.align import aligner_spec
+
+    out = {}
+    for algorithm, values in options.items():
+        values = dict(values)
+        if "aligner" in values:
+            try:
+                spec = aligner_spec(values["aligner"])
+            except ValueError as error:
+                raise ValueError(f"options.{algorithm}.aligner: {error}") from None
+            if spec == {"name": "step"}:
+                del values["aligner"]
+            else:
+                values["aligner"] = spec
+        out[algorithm] = values
+    return out
+
+
+def with_aligner(config: SweepConfig, aligner) -> SweepConfig:
+    """`config` with `aligner` (a name, "name:p=v,...", a table or an aligner) for every algorithm whose gate
+    has an aligner option; ValueError when none of its algorithms has one."""
+    from tubedagger.loop import get_algorithm
+    from tubedagger.tube.align import aligner_spec, parse_aligner
+
+    spec = parse_aligner(aligner) if isinstance(aligner, str) else aligner_spec(aligner)
+    takers = [a for a in config.algorithms if "aligner" in get_algorithm(a).option_names]
+    if not takers:
+        raise ValueError(f"aligner {spec['name']!r} given, but no algorithm of the sweep ({', '.join(config.algorithms)}) "
+                         "has an aligner option; allowed with: tube")
+    options = {**config.options, **{a: {**config.options.get(a, {}), "aligner": spec} for a in takers}}
+    return dataclasses.replace(config, options=options)
 
 
 def _sequence(where: str, value) -> tuple:

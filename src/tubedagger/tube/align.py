@@ -262,3 +262,27 @@ def aligner_spec(aligner: Any) -> dict:
     """The canonical table of an aligner: {"name": ..., every parameter}; `make_aligner` inverts it."""
     aligner = make_aligner(aligner)
     return {"name": aligner.name, **dataclasses.asdict(aligner)}
+
+
+def parse_aligner(text: str) -> dict:
+    """The table of a command-line aligner: "window" or "window:w=8,slack=0.05" -> {"name": "window", ...}.
+
+    Values are read as ints where they are integers, else floats; the result goes through
+    `make_aligner`, so unknown names, parameters and bad values raise ValueError naming them.
+    """
+    name, _, rest = str(text).partition(":")
+    spec: dict[str, Any] = {"name": name.strip()}
+    for item in filter(None, (part.strip() for part in rest.split(","))):
+        key, equals, value = item.partition("=")
+        if not equals or not key.strip():
+            raise ValueError(f"aligner {text!r}: {item!r} is not name=value; allowed: NAME or "
+                             "NAME:param=value,... (e.g. window:w=8,slack=0.05)")
+        try:
+            number: Any = int(value)
+        except ValueError:
+            try:
+                number = float(value)
+            except ValueError:
+                raise ValueError(f"aligner {text!r}: {key.strip()} = {value!r}; allowed: a number") from None
+        spec[key.strip()] = number
+    return aligner_spec(spec)
