@@ -2,7 +2,15 @@
 
 Usage:  python bench/bench_loop.py [--envs nav2d inverted_pendulum] [--seeds 5]
                                    [--grid 20] [--gates tube lazy ensemble distance]
-                                   [--no-throughput] [--no-until-solved]
+                                   [--aligners step window filter]
+                                   [--no-throughput] [--no-until-solved] [--no-aligner-cost]
+
+Aligner cost: the tube gate with each aligner (defaults of `tube.align`),
+timed in this one process against the step aligner: (a) the gate alone,
+`TubeGate.score` with its per-step state over T steps of 9 episodes' stored
+expert states (a jitted scan, vmapped over the episodes), and (b) the whole
+compiled loop of the throughput runs (one run). Each figure is the best of 3
+after a warm-up call; the ratio divides by the step aligner's time.
 
 Throughput: a whole jitted run (expert demonstrations, then per iteration
 novice training, doubt update, E evaluation + 1 collection episode of T
@@ -143,6 +151,51 @@ def throughput(name: str, grid: int) -> list[str]:
     return rows
 
 
+def aligner_cost(name: str, aligners: list[str]) -> list[str]:
+    """Rows (env, aligner, gate alone per step [us], ratio, whole loop [s], ratio), all against "step"."""
+    from tubedagger.loop.gates import LoopSpec, StepContext
+    from tubedagger.tube.align import make_aligner
+
+    env, expert = make_env(name), load_shipped_expert(name)
+    config = LoopConfig(**{**CONFIGS[name].__dict__, "iterations": 3})
+    horizon = config.episode_length
+    tube = expert_tube(name, expert, horizon)
+    parallel = config.collect_episodes + config.eval_episodes
+    policy = expert.policy()
+    states = jax.jit(jax.vmap(lambda k: jax.lax.scan(
+        lambda st, _: (env.step(st, policy(st.obs, k)), st.obs), env.reset(k), None, length=horizon)[1]))(
+        jax.random.split(jax.random.PRNGKey(5), parallel))  # (parallel, T, obs)
+    spec = LoopSpec(obs_size=tube.dim, action_size=int(env.action_size))
+    timings = {}
+    for aligner_name in ["step"] + [a for a in aligners if a != "step"]:
+        gate = TubeGate(tube=tube, aligner=make_aligner(aligner_name))
+        params = gate.params()
+
+        def episode_scores(obs, gate=gate, params=params):
+            def step(state, inputs):
+                t, x = inputs
+                ctx = StepContext(step=t, iteration=jnp.zeros((), jnp.int32), obs=x,
+                                  novice_action=jnp.zeros(spec.action_size), member_actions=jnp.zeros((1, spec.action_size)),
+                                  expert_action=jnp.zeros(spec.action_size), key=jax.random.PRNGKey(0))
+                score, state = gate.score(params, None, state, ctx, spec=spec)
+                return state, score.enter
+            return jax.lax.scan(step, gate.init_step(), (jnp.arange(horizon, dtype=jnp.int32), obs))[1].sum()
+
+        gate_alone = jax.jit(jax.vmap(episode_scores))
+        _, t_gate = best_of(gate_alone, states)
+        run = jax.jit(make_run(env, expert, gate=gate, config=config))
+        _, t_loop = best_of(run, jax.random.PRNGKey(0), RunParams(gate=params))
+        timings[aligner_name] = (t_gate / (parallel * horizon) * 1e6, t_loop)
+    rows = []
+    base_gate, base_loop = timings["step"]
+    for aligner_name, (per_step, loop_s) in timings.items():
+        row = (f"| {name} | {make_aligner(aligner_name)!r} | {per_step:.3f} | {per_step / base_gate:.2f} | "
+               f"{loop_s:.3f} | {loop_s / base_loop:.2f} |")
+        print(row, flush=True)
+        rows.append(row)
+    return rows
+
+
 def until_solved(name: str, seeds: int, gates: list[str]) -> list[str]:
     env, expert = make_env(name), load_shipped_expert(name)
     config = CONFIGS[name]
@@ -187,6 +240,9 @@ def main() -> None:
                         choices=["tube", "lazy", "ensemble", "distance"])
     parser.add_argument("--no-throughput", action="store_true")
     parser.add_argument("--no-until-solved", action="store_true")
+    parser.add_argument("--aligners", nargs="+", default=["step", "window", "filter"],
+                        choices=["step", "window", "filter"])
+    parser.add_argument("--no-aligner-cost", action="store_true")
     args = parser.parse_args()
 
     print(f"# machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
@@ -198,6 +254,11 @@ def main() -> None:
         print("|---|---|---|---|---|---|---|")
         for name in args.envs:
             throughput(name, args.grid)
+    if not args.no_aligner_cost:
+        print("\n| env | aligner | gate alone per step [us] | ratio to step | whole loop run [s] | ratio to step |")
+        print("|---|---|---|---|---|---|")
+        for name in args.envs:
+            aligner_cost(name, args.aligners)
     if not args.no_until_solved:
         print("\n| env | gate | thresholds | solved | switches until solved | expert actions until solved "
               "| switches per seed | best eval reward (mean) | collection failures per run | wall [s] |")

@@ -392,6 +392,11 @@ def sweep(
     report = write_report(out)
     _print_summary(out)
     print(f"{cells} cells in {out / 'results'} ({ran[0]} run now); report {report}")
+    if sweep_config.certify:
+        from tubedagger.experiments.sweep import certify_best
+
+        label, cert = certify_best(out)
+        print(f"certificate of the best cell {label} ({out / 'certificate' / label}): {cert['statement']}")
 
 
 def report(run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")], /) -> None:
@@ -407,6 +412,37 @@ def report(run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")], /) -> Non
     print(f"wrote {path}, {path.parent / 'tables.tex'} and {path.parent / 'figures'}")
 
 
+def certify_run(
+    run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")],
+    /,
+    cell: Annotated[Optional[str], tyro.conf.arg(metavar="LABEL")] = None,
+    overwrite: bool = False,
+    allow_unconverged: bool = False,
+) -> int:
+    """The safety certificate of a sweep's trained novice: its tube inside the expert's, slice by slice; exit 0 only
+    if every slice is contained.
+
+    Builds the novice's tube with the expert tube's settings and initial set (RUN_DIR/novices/<cell>/ is the
+    novice, kept by a sweep with novice = "final" or "best"), decides containment exactly per slice, and states
+    the joint probability the certificate carries and what was sampled. Writes
+    RUN_DIR/certificate/<cell>/ (novice_tube.npz, certificate.json).
+
+    Args:
+        run_dir: A sweep run folder whose config kept novices.
+        cell: The cell label to certify (a folder under RUN_DIR/novices/); default: the best cell (highest
+            run/best_eval_reward).
+        overwrite: Replace an existing certificate of the cell (and rebuild its novice tube).
+        allow_unconverged: Certify with a novice tube whose coverage bound did not converge.
+    """
+    from tubedagger.experiments.certify_run import certify_run as certify
+
+    cert = certify(run_dir, cell=cell, overwrite=overwrite, allow_unconverged=allow_unconverged)
+    print(cert.summary())
+    print(f"novice tube built in {cert.build_seconds:.1f} s, {cert.steps} slices certified in "
+          f"{cert.certify_seconds:.2f} s; wrote {cert.novice_tube.parent / 'certificate.json'}")
+    return 0 if cert.certified else 1
+
+
 def tube() -> None:
     """Reach-tubes: `tubedagger tube compute|show|plot|certify|check` (see `tubedagger tube --help`)."""
 
@@ -420,6 +456,7 @@ COMMANDS = {
     "eval-expert": eval_expert,
     "import-expert": import_expert,
     "tube": tube,
+    "certify-run": certify_run,
 }
 
 

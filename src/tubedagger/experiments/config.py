@@ -116,6 +116,13 @@ class SweepConfig:
     """LoopConfig fields (iterations, episode_length, eval_episodes, train_steps, ...)."""
     loop_params: dict = dataclasses.field(default_factory=dict)
     """LoopParams fields shared by every cell (sigma)."""
+    novice: str | None = None
+    """Keep each cell's trained novice as an expert-format checkpoint in RUN_DIR/novices/<cell label>/:
+    "final" (the last active iteration's) or "best" (the best evaluation's); None keeps none. Cells of
+    ensemble gates (members > 1) keep none: an ensemble's mean is not one network."""
+    certify: bool = False
+    """After the cells, certify the best cell that kept its novice against the expert's tube
+    (`experiments.certify_run`); needs `novice` and an algorithm built from a tube."""
 
     def __post_init__(self):
         from tubedagger.envs.registry import env_spec
@@ -156,6 +163,17 @@ class SweepConfig:
         _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
         _check_keys("loop_params", self.loop_params, LoopParams.field_names())
         LoopConfig(**self.loop)  # validates the values
+        from tubedagger.loop.novice import NOVICE_KEEP
+
+        if self.novice is not None and self.novice not in NOVICE_KEEP:
+            raise ValueError(f"novice = {self.novice!r}; allowed: {', '.join(NOVICE_KEEP)}, or none")
+        if not isinstance(self.certify, bool):
+            raise ValueError(f"certify = {self.certify!r}; allowed: true or false")
+        if self.certify and self.novice is None:
+            raise ValueError("certify = true needs novice = \"final\" or \"best\" (the novice to certify)")
+        if self.certify and not any(get_algorithm(a).needs_tube for a in algorithms):
+            raise ValueError(f"certify = true needs an algorithm built from a tube (tube); algorithms are "
+                             f"{', '.join(algorithms)}")
         LoopParams(**self.loop_params)
         for algorithm in algorithms:  # every cell's parameters and options, before anything runs
             entry = get_algorithm(algorithm)
@@ -234,6 +252,9 @@ class SweepConfig:
         """A JSON-serialisable dict that `sweep_from_dict` turns back into this config."""
         out = dataclasses.asdict(self)
         out["thresholds"] = {k: [list(p) for p in v] for k, v in self.thresholds.items()}
+        for name, default in (("novice", None), ("certify", False)):  # absent when unused: older run folders resume
+            if out[name] == default:
+                del out[name]
         return json.loads(json.dumps(out))
 
 

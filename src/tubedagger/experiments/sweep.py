@@ -109,6 +109,8 @@ def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
                   "loop_params": loop_params, "algorithm": algorithm, "options": config.options.get(algorithm, {})}
         if entry.needs_tube:
             shared["tube"] = dataclasses.asdict(config.tube)
+        if config.novice is not None:  # keeping the novice changes the compiled program; absent, ids stay as they were
+            shared["novice"] = config.novice
         for variant in config.tube_variants if entry.needs_tube else (None,):
             for setting in config.settings(algorithm):
                 params = entry.params(**setting).to_dict()
@@ -212,12 +214,14 @@ def _has_tensorboard(run_dir: Path, label: str) -> bool:
 
 
 def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube_scalars: dict | None = None,
-              iteration_fn: Callable[[], None] | None = None):
+              iteration_fn: Callable[[], None] | None = None, novices: dict | None = None):
     """Run one group's cells as one vmapped program; return {cell_id: rows}.
 
     Pure of the run folder (the Ray executor runs this in workers). `expert`
     is the sweep's loaded expert; None loads it (a Ray worker).
-    `tube_scalars` (the tube's tube/* facts) go into every row.
+    `tube_scalars` (the tube's tube/* facts) go into every row. With
+    `config.novice` and a dict `novices`, each cell's novice goes into it as
+    {cell_id: Expert} (`loop.novice.novice_expert`), for gates of one member.
     """
     import jax
 
@@ -230,7 +234,9 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
     entry = get_algorithm(algorithm)
     gate = entry.make_gate(config.options.get(algorithm), tube=tube)
     progress = (lambda i, metrics: iteration_fn()) if iteration_fn is not None else None
-    run = make_run(env, expert, gate=gate, config=config.loop_config(algorithm), progress_fn=progress)
+    keep = config.novice if novices is not None and gate.members == 1 and gate.interactive else None
+    run = make_run(env, expert, gate=gate, config=config.loop_config(algorithm), progress_fn=progress,
+                   keep_novice=keep)
     loop_params = LoopParams(**config.loop_params)
     params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
@@ -238,6 +244,16 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
     metrics = jax.jit(jax.vmap(run))(keys, params)
     metrics = jax.tree_util.tree_map(np.asarray, metrics)
     seconds = time.perf_counter() - start
+    kept = metrics.pop("novice", None)
+    if kept is not None:
+        from tubedagger.loop.novice import novice_expert
+
+        meta = {k: expert.metadata.get(k) for k in ("env", "backend", "obs_mask")}
+        for index, cell in enumerate(cells):
+            one = jax.tree_util.tree_map(lambda x: x[index], kept)
+            novices[cell.cell_id] = novice_expert(one["params"], one["obs_mean"], one["obs_std"], metadata={
+                **meta, "source": f"sweep {config.name}, cell {cell.label} ({config.novice} novice)",
+                "cell_id": cell.cell_id})
     return {cell.cell_id: _rows(config, cell, metrics, index, seconds, tube_scalars)
             for index, cell in enumerate(cells)}
 
@@ -289,6 +305,8 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
         raise ValueError(f"executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
     if executor == "ray" and not address:
         raise ValueError("--executor ray needs --address (e.g. 'auto' or 'ray://host:10001' of a running cluster)")
+    if executor == "ray" and config.novice is not None:
+        raise ValueError(f"novice = {config.novice!r} keeps novices in this process only; allowed with executor 'local'")
     run_dir = Path(run_dir)
     ResultsStore.check_new(run_dir, parents=parents)  # a file, a foreign folder, a missing parent: before any work
     existing = (run_dir / "store.json").is_file()
@@ -339,6 +357,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     tube_scalars = {v: info.scalars for v, (_, info) in built.items()}
     # A group with any cell missing runs whole (see the module docstring: bit-identical resumes).
     missing_groups = {c.group for c in pending}
+    novices: dict = {}
     groups: dict[tuple, list[Cell]] = {}
     for cell in cells:
         if cell.group in missing_groups:
@@ -348,7 +367,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
 
         results = run_groups_on_ray(config, groups, tubes, tube_scalars, address=address)
     else:
-        results = _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert)
+        results = _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, novices)
     pending_ids = {c.cell_id for c in pending}
     for rows_by_cell, group_cells in results:
         for cell in group_cells:
@@ -356,12 +375,32 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
                 continue  # stored before; recomputed only so that the group keeps its width
             rows = rows_by_cell[cell.cell_id]
             _tensorboard(run_dir, rows, cell.label)  # first: a cell in the store always has its log
+            if cell.cell_id in novices:  # before the store: a stored cell always has its kept novice
+                from tubedagger.experiments.certify_run import NOVICES
+                from tubedagger.experts import save_expert
+
+                (run_dir / NOVICES).mkdir(exist_ok=True)
+                save_expert(novices.pop(cell.cell_id), run_dir / NOVICES / cell.label, overwrite=True)
             store.write(cell.cell_id, rows)
             if progress is not None:
                 progress("cell", {"label": cell.label})
             if after_cell is not None:
                 after_cell(cell)
+    if config.certify:
+        certify_best(run_dir)
     return store
+
+
+def certify_best(run_dir: Path):
+    """The certificate of the best cell with a kept novice (RUN_DIR/certificate/<label>/certificate.json), made
+    once per run folder: a resumed sweep whose best cell is certified reads it back. Returns (label, its JSON)."""
+    from tubedagger.experiments.certify_run import CERTIFICATES, best_cell, certify_run
+
+    label, _ = best_cell(run_dir)
+    path = run_dir / CERTIFICATES / label / "certificate.json"
+    if not path.is_file():
+        certify_run(run_dir, cell=label, allow_unconverged=True)
+    return label, json.loads(path.read_text())
 
 
 def _remove_partial_writes(run_dir: Path) -> None:
@@ -401,7 +440,7 @@ def _place(folder: Path, run_dir: Path) -> None:
     fsync_path(run_dir.parent)
 
 
-def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert) -> Iterable:
+def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, novices=None) -> Iterable:
     for (algorithm, variant), group_cells in groups.items():
         label = algorithm + (f"-{variant}" if variant else "")
         total = len(group_cells) * config.loop_config(algorithm).iterations
@@ -417,7 +456,8 @@ def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert) -
         # Without a progress function the loop carries no host callback, so its program can enter the
         # persistent compilation cache (see tubedagger.compile_cache).
         yield run_group(config, group_cells, tubes.get(variant), expert=expert, tube_scalars=tube_scalars.get(variant),
-                        iteration_fn=tick if progress is not None else None), group_cells
+                        iteration_fn=tick if progress is not None else None,
+                        novices=novices if config.novice is not None else None), group_cells
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:

@@ -43,8 +43,10 @@ CONFIG_FILE = "expert.json"
 PARAMS_FILE = "params.msgpack"
 
 
-DISTRIBUTIONS = ("tanh_normal", "normal")
-"""Brax PPO action distributions a checkpoint may name."""
+DISTRIBUTIONS = ("tanh_normal", "normal", "clipped_normal")
+"""Action distributions a checkpoint may name: Brax PPO's two, and "clipped_normal", the interactive loop's
+novice (`loop.novice.novice_expert`): the network of "tanh_normal" (2 outputs per action, loc and scale), with
+mode clip(loc, -1, 1) instead of tanh(loc), because the loop executes the novice's clipped mean."""
 
 
 class CheckpointError(ValueError):
@@ -110,7 +112,8 @@ class NetworkConfig:
             preprocess_observations_fn=preprocess,
             policy_hidden_layer_sizes=tuple(self.policy_hidden_layer_sizes),
             activation=activation,
-            distribution_type=self.distribution,
+            # clipped_normal shares tanh_normal's network; only the map from its outputs to an action differs.
+            distribution_type="tanh_normal" if self.distribution == "clipped_normal" else self.distribution,
         )
 
 
@@ -141,9 +144,26 @@ class Expert:
         """A jittable policy `(obs (obs_size,), key) -> action (action_size,)`."""
         from brax.training.agents.ppo import networks as ppo_networks
 
+        if self.network.distribution == "clipped_normal":
+            return self._clipped_policy(deterministic)
         make = ppo_networks.make_inference_fn(self.network.make_networks())
         inference = make((self.normalizer, self.policy_params), deterministic=deterministic)
         return lambda obs, key: inference(obs, key)[0]
+
+    def _clipped_policy(self, deterministic: bool) -> Policy:
+        """clip(loc, -1, 1), or clip(loc + scale z, -1, 1) with scale = softplus(.) + 0.001 as Brax's tanh_normal."""
+        network = self.network.make_networks().policy_network
+        size = self.action_size
+
+        def policy(obs, key):
+            out = network.apply(self.normalizer, self.policy_params, obs)
+            loc = out[..., :size]
+            if not deterministic:
+                scale = jax.nn.softplus(out[..., size:]) + 0.001
+                loc = loc + scale * jax.random.normal(key, loc.shape)
+            return jnp.clip(loc, -1.0, 1.0)
+
+        return policy
 
     def check_env(self, env) -> None:
         """Raise CheckpointError unless the env's obs/action sizes match this expert's."""

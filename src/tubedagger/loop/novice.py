@@ -126,3 +126,51 @@ class Novice:
         has_rows = jnp.any(buffer.valid() & ~buffer.holdout)
         new = state.replace(params=params, opt_state=opt_state)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(has_rows, a, b), new, state), losses[-1]
+
+
+NOVICE_KEEP = ("final", "best")
+"""Which novice a run keeps (`make_run(keep_novice=...)`): the last active iteration's, or the one with the best
+evaluation reward (the first such iteration)."""
+
+
+def novice_expert(params: Any, obs_mean: jax.Array, obs_std: jax.Array, *, metadata: dict):
+    """The trained novice as an `experts.Expert`: the expert checkpoint format, so `load_expert`, `Expert.policy`
+    and `tubedagger tube compute --expert` take it as they take an expert.
+
+    Args:
+      params: the novice's MLP params with a leading member axis of size 1 (`NetState.params`; an
+        ensemble's mean of K > 1 members is not one MLP and is refused).
+      obs_mean, obs_std: (obs_size,) its input scaling (the checkpoint's normalizer).
+      metadata: at least "env" (and the expert's "backend", "obs_mask": what rebuilds its env).
+
+    The network is stored with distribution "clipped_normal": Brax's layout
+    (layers hidden_0..hidden_k, the last with 2 outputs per action: loc, then
+    a zero scale half), whose deterministic action clip(loc, -1, 1) is the
+    action the loop executes for the novice, clip(MLP((obs - mean) / std)).
+    """
+    import numpy as np
+    from brax.training.acme import running_statistics, specs
+
+    from tubedagger.experts.checkpoint import Expert, NetworkConfig
+
+    layers = params["params"]
+    names = sorted(layers, key=lambda n: int(n.split("_")[-1]))  # Dense_0, Dense_1, ...
+    members = int(np.shape(layers[names[0]]["kernel"])[0])
+    if members != 1:
+        raise ValueError(f"the novice is an ensemble of {members} members; allowed: a single novice (members = 1): "
+                         "an ensemble's mean action is not one network of the expert checkpoint format")
+    kernels = [np.asarray(layers[n]["kernel"][0], np.float32) for n in names]
+    biases = [np.asarray(layers[n]["bias"][0], np.float32) for n in names]
+    obs_size, action_size = kernels[0].shape[0], kernels[-1].shape[1]
+    # The scale half of the last layer is zero: the deterministic policy reads only loc.
+    kernels[-1] = np.concatenate([kernels[-1], np.zeros_like(kernels[-1])], axis=1)
+    biases[-1] = np.concatenate([biases[-1], np.zeros_like(biases[-1])])
+    policy = {"params": {f"hidden_{i}": {"kernel": jnp.asarray(k), "bias": jnp.asarray(b)}
+                         for i, (k, b) in enumerate(zip(kernels, biases))}}
+    network = NetworkConfig(obs_size=obs_size, action_size=action_size,
+                            policy_hidden_layer_sizes=tuple(int(k.shape[1]) for k in kernels[:-1]),
+                            normalize_observations=True, activation="swish", distribution="clipped_normal")
+    normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
+    normalizer = normalizer.replace(mean=jnp.asarray(obs_mean, jnp.float32), std=jnp.asarray(obs_std, jnp.float32))
+    meta = {**metadata, "obs_size": obs_size, "action_size": action_size, "kind": "novice"}
+    return Expert(network=network, normalizer=normalizer, policy_params=policy, metadata=meta)

@@ -43,7 +43,7 @@ from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
 from tubedagger.loop.gates import Gate, LoopSpec, StepContext
 from tubedagger.loop.metrics import iteration_metrics, run_totals
-from tubedagger.loop.novice import Novice, NoviceState
+from tubedagger.loop.novice import NOVICE_KEEP, Novice, NoviceState
 from tubedagger.loop.params import RunParams
 from tubedagger.loop.step import StepRecord, decide, episode_start, executed_action
 
@@ -297,8 +297,23 @@ def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs, progress_
     return (state, metrics, streak), out
 
 
+def _keep_best(s: _Setup, params: RunParams, progress_fn: ProgressFn | None):
+    """A scan body around `_iteration_or_stopped` that also carries (best eval reward, its novice params)."""
+
+    def body(carry, inputs):
+        inner, best_reward, best_params = carry
+        inner, out = _iteration_or_stopped(s, params, inner, inputs, progress_fn)
+        novice_params = inner[0][0].params
+        better = out["iteration/active"] & (out["eval/reward"] > best_reward)  # the first best iteration wins ties
+        best_params = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), novice_params, best_params)
+        return (inner, jnp.where(better, out["eval/reward"], best_reward), best_params), out
+
+    return body
+
+
 def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
-             demos: Trajectory | None = None, progress_fn: ProgressFn | None = None) -> Run:
+             demos: Trajectory | None = None, progress_fn: ProgressFn | None = None,
+             keep_novice: str | None = None) -> Run:
     """Build `run(key, params) -> metrics` for one env, expert and gate.
 
     Args:
@@ -311,16 +326,25 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         those the tube was built from); None draws `config.expert_episodes`
         fresh deterministic expert episodes inside `run`.
       progress_fn: called outside jit after every iteration.
+      keep_novice: None, or "final" / "best" (`loop.novice.NOVICE_KEEP`):
+        the output also holds "novice" = {"params": the MLP params with a
+        leading (1,) member axis, "obs_mean", "obs_std": (obs_size,)} of the
+        last active iteration's novice, or of the first iteration with the
+        best evaluation reward; `loop.novice.novice_expert` turns it into an
+        expert checkpoint. None (the default) leaves the program as it was.
 
     Returns:
       run(key, params: RunParams) -> {name: array}: per-iteration metrics
       with a leading (iterations,) axis and run/* totals (see
-      `tubedagger.loop.metrics`). Pure: jit it, vmap it over keys and/or params.
+      `tubedagger.loop.metrics`), plus "novice" with `keep_novice`. Pure:
+      jit it, vmap it over keys and/or params.
 
     Raises:
       ValueError: an expert for another env or with other sizes, a tube of
         the wrong dimension, bad demos, or an empty dataset for BC.
     """
+    if keep_novice is not None and keep_novice not in NOVICE_KEEP:
+        raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
     s = _setup(env, expert, gate, config, demos)
 
     def run(key: jax.Array, params: RunParams) -> dict:
@@ -338,9 +362,18 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         # The metrics' structure, for the carry of the last active iteration's metrics.
         shapes = jax.eval_shape(lambda: _iteration(s, params, state, (iters[0], keys[0]), None)[1])
         last = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+        carry = (state, last, jnp.zeros((), jnp.int32))
+        if keep_novice == "best":
+            carry = (carry, jnp.asarray(-jnp.inf, jnp.float32), novice_state.params)
+            (_, _, best_params), per_iteration = jax.lax.scan(_keep_best(s, params, progress_fn), carry, (iters, keys))
+            kept = {"params": best_params, "obs_mean": obs_mean, "obs_std": obs_std}
+            return {**per_iteration, **run_totals(per_iteration), "novice": kept}
         body = lambda carry, inputs: _iteration_or_stopped(s, params, carry, inputs, progress_fn)  # noqa: E731
-        _, per_iteration = jax.lax.scan(body, (state, last, jnp.zeros((), jnp.int32)), (iters, keys))
-        return {**per_iteration, **run_totals(per_iteration)}
+        final, per_iteration = jax.lax.scan(body, carry, (iters, keys))
+        out = {**per_iteration, **run_totals(per_iteration)}
+        if keep_novice == "final":
+            out["novice"] = {"params": final[0][0].params, "obs_mean": obs_mean, "obs_std": obs_std}
+        return out
 
     return run
 

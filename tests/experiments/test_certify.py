@@ -1,0 +1,161 @@
+"""The safety certificate end to end: the novice saved in the expert format, its tube built with the expert
+tube's settings, containment decided slice by slice, and what the certificate may claim."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tubedagger.experiments.certify_run import certify_novice, certify_run, certify_tubes, check_compatible
+from tubedagger.experts import load_expert, save_expert, shipped_expert_path
+from tubedagger.loop.novice import Novice, novice_expert
+from tubedagger.tube.tube import ball_tube
+
+META = {"env": "nav2d", "variant": "obs", "coordinates": "obs", "initial_set": "reset", "statement": "joint",
+        "bound": "order", "gamma": 0.2, "delta": 1e-3, "order_confidence": 0.999, "samples": 512, "seed": 0}
+
+
+def novice_checkpoint(tmp_path, *, obs_size=4, action_size=2, env="nav2d", members=1, seed=0):
+    novice = Novice(obs_size=obs_size, action_size=action_size, members=members)
+    state = novice.init(jax.random.PRNGKey(seed), obs_mean=jnp.arange(obs_size, dtype=jnp.float32),
+                        obs_std=jnp.full((obs_size,), 2.0))
+    return novice, state, novice_expert(state.params, state.obs_mean, state.obs_std, metadata={"env": env})
+
+
+def test_the_novice_is_saved_in_the_expert_format_and_acts_as_in_the_loop(tmp_path):
+    """Same loader, same policy call: the checkpoint's deterministic action is the loop's clip(novice(obs))."""
+    novice, state, expert = novice_checkpoint(tmp_path)
+    save_expert(expert, tmp_path / "novice")
+    loaded = load_expert(tmp_path / "novice", env_name="nav2d")
+    assert loaded.network.distribution == "clipped_normal" and loaded.metadata["kind"] == "novice"
+    obs = 4.0 * jax.random.normal(jax.random.PRNGKey(1), (256, 4))
+    policy = loaded.policy(deterministic=True)
+    got = jax.vmap(lambda o: policy(o, jax.random.PRNGKey(0)))(obs)
+    want = jax.vmap(lambda o: jnp.clip(novice.action(state, o), -1.0, 1.0))(obs)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert float(jnp.max(jnp.abs(got))) == 1.0  # the clip is exercised
+
+
+def test_an_ensemble_novice_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="ensemble of 3 members; allowed: a single novice"):
+        novice_checkpoint(tmp_path, members=3)
+
+
+T = 20
+LINE = ball_tube(np.arange(T) * 0.1, np.stack([np.arange(T) * 0.1, np.zeros(T)], 1), 0.5)
+
+
+def test_a_tube_inside_certifies_with_the_joint_probability_of_its_statement():
+    inner = LINE.replace(radius=LINE.radius * 0.5)
+    cert = certify_tubes(inner, META, LINE, {**META, "gamma": 0.1, "order_confidence": 0.998})
+    assert cert.certified and cert.first_violation is None
+    assert cert.probability == pytest.approx(0.8) and cert.confidence == pytest.approx(0.997)
+    assert "joint probability >= 0.8" in cert.statement and "512 closed-loop trajectories" in cert.statement
+    assert "the env's reset distribution" in cert.statement
+
+
+def test_the_first_slice_out_is_named_and_no_probability_is_claimed():
+    moved = np.array(LINE.center)
+    moved[7:, 1] += 0.3
+    cert = certify_tubes(LINE.replace(center=jnp.asarray(moved), radius=LINE.radius * 0.5), META, LINE, META)
+    assert not cert.certified and cert.first_violation == 7 and cert.probability is None
+    assert cert.statement.startswith("No certificate: novice slice 7 is not inside expert slice 7")
+
+
+def test_a_per_step_tube_carries_only_the_union_bound():
+    cert = certify_tubes(LINE, {**META, "statement": "per-step", "gamma": 0.01}, LINE, META)
+    assert cert.certified and cert.probability == pytest.approx(1 - T * 0.01)
+
+
+@pytest.mark.parametrize("change, horizon, message", [
+    ({}, T - 1, f"horizon {T - 1} but the expert tube {T}"),
+    ({"initial_set": "ball", "center0": [0, 0], "r0": 0.1}, T, "initial set 'ball' but the expert tube from 'reset'"),
+    ({"variant": "obs+action"}, T, "variant is 'obs+action' but the expert tube's 'obs'"),
+])
+def test_tubes_that_cannot_be_compared_are_refused(change, horizon, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace("+", r"\+")):
+        check_compatible({**META, **change}, META, horizon, T)
+
+
+def test_balls_of_other_radii_are_refused():
+    ball = {**META, "initial_set": "ball", "center0": [0.0, 0.0], "r0": 0.1}
+    with pytest.raises(ValueError, match="r0 is 0.2 but the expert tube's 0.1"):
+        check_compatible({**ball, "r0": 0.2}, ball, T, T)
+
+
+def _expert_tube_file(path, env="nav2d"):
+    from tubedagger.tube.io import save_tube
+
+    record = {"env": env, "variant": "obs", "horizon": T, "seed": 0, "gotube": {}}
+    tube = ball_tube(np.arange(T) * 0.1, np.zeros((T, 4)), 1.0)
+    return save_tube(tube, path, {**META, "env": env, "settings": record})
+
+
+def test_a_novice_for_another_env_is_refused_before_any_work(tmp_path):
+    *_, expert = novice_checkpoint(tmp_path, obs_size=4, action_size=1, env="inverted_pendulum")
+    save_expert(expert, tmp_path / "novice")
+    with pytest.raises(ValueError, match="'inverted_pendulum', not 'nav2d'"):
+        certify_novice(_expert_tube_file(tmp_path / "expert.npz"), tmp_path / "novice")
+    assert not (tmp_path / "novice_tube.npz").exists()
+
+
+def test_an_expert_tube_without_settings_is_refused(tmp_path):
+    from tubedagger.tube.io import save_tube
+
+    path = save_tube(LINE, tmp_path / "t.npz", META)
+    with pytest.raises(ValueError, match="records no settings"):
+        certify_novice(path, tmp_path / "novice")
+
+
+def test_certify_run_names_what_is_missing(tmp_path, capsys):
+    from tubedagger.cli import main
+
+    assert main(["certify-run", str(tmp_path)]) == 2
+    assert "has no kept novices" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="no run folder"):
+        certify_run(tmp_path / "absent")
+
+
+@pytest.fixture(scope="module")
+def nav2d_expert_tube(tmp_path_factory):
+    from tubedagger.experiments.expert_tube import ensure_tube, resolve_expert
+    from tubedagger.tube.gotube import GoTubeConfig
+
+    path = tmp_path_factory.mktemp("tubes") / "expert.npz"
+    ensure_tube(path, resolve_expert("nav2d", None), GoTubeConfig(batch_size=128), with_action=False, horizon=60,
+                check_resets=False)
+    return path
+
+
+@pytest.mark.slow
+def test_nav2d_the_expert_itself_certifies_and_a_random_network_does_not(nav2d_expert_tube, tmp_path):
+    """The expert's own checkpoint as the 'novice': the same settings and seed give the same tube, contained
+    (margin 0). An untrained network leaves it at once; `tube compute` takes that checkpoint as an expert."""
+    cert = certify_novice(nav2d_expert_tube, shipped_expert_path("nav2d"), novice_tube=tmp_path / "self.npz")
+    assert cert.certified, cert.summary()
+    *_, random_net = novice_checkpoint(tmp_path)
+    save_expert(random_net, tmp_path / "random")
+    cert = certify_novice(nav2d_expert_tube, tmp_path / "random", allow_unconverged=True)
+    assert not cert.certified and cert.first_violation is not None and cert.probability is None
+    assert (tmp_path / "random_tube.npz").is_file()  # beside the checkpoint, not inside it (its hash)
+
+
+@pytest.mark.slow
+def test_a_sweep_keeps_its_novices_and_certifies_its_best_cell(tmp_path):
+    from tubedagger.experiments import SweepConfig, TubeSettings, load_results, run_sweep
+
+    config = SweepConfig(name="cert", env="nav2d", seeds=(0,), algorithms=("tube", "ensemble"),
+                         thresholds={"tube": ((0.5, 0.8), (0.9, 1.0))}, novice="best", certify=True,
+                         tube=TubeSettings(bound="order", batch_size=64, horizon=60),
+                         loop={"iterations": 2, "eval_episodes": 2, "train_steps": 30, "expert_episodes": 1,
+                               "episode_length": 60})
+    run_sweep(config, tmp_path / "run")
+    kept = sorted(p.name for p in (tmp_path / "run" / "novices").iterdir())
+    assert kept == sorted(load_results(tmp_path / "run").query("algorithm == 'tube'")["label"].unique())
+    (certificate,) = (tmp_path / "run" / "certificate").iterdir()
+    data = json.loads((certificate / "certificate.json").read_text())
+    assert data["cell"] in kept and data["steps"] == 60 and isinstance(data["certified"], bool)
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        certify_run(tmp_path / "run", cell=data["cell"])
