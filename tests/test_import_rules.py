@@ -18,8 +18,9 @@ ALLOWED = {
     "tube": {"envs"},
     "loop": {"envs", "experts", "tube"},
     "experiments": {"envs", "experts", "tube", "loop"},
+    "host": {"envs", "experts", "tube", "loop", "experiments"},
 }
-CLI = {"cli", "cli_tube"}
+CLI = {"cli", "cli_tube", "cli_host"}
 
 
 def _layer(path: Path) -> str:

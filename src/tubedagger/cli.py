@@ -24,6 +24,7 @@ from typing import Annotated, Callable, Iterator, Literal, Optional, Sequence
 import tyro
 
 from tubedagger import progress as progress_ui
+from tubedagger.cli_host import HOST_COMMANDS
 
 # -- third-party noise -----------------------------------------------------------------------------------------
 
@@ -457,6 +458,7 @@ COMMANDS = {
     "import-expert": import_expert,
     "tube": tube,
     "certify-run": certify_run,
+    **HOST_COMMANDS,
 }
 
 

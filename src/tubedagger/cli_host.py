@@ -1,0 +1,229 @@
+"""`tubedagger host-run | host-collect | host-tube`: TubeDAgger on Gymnasium envs with any expert.
+
+The env is a Gymnasium id (`gymnasium.make`; 'module:Id' imports the module
+that registers it), the expert a `module:callable` (see `tubedagger.host.expert`).
+Nothing heavy is imported at module level (`--help` never imports jax).
+An expert that raises stops the command with exit status 1 and says what was
+kept; rerunning the same command resumes.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Literal, Optional
+
+import tyro
+
+EnvId = Annotated[str, tyro.conf.arg(metavar="ENV_ID")]
+Expert = Annotated[str, tyro.conf.arg(metavar="MODULE:CALLABLE")]
+Int = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
+
+
+def _expert_failed(error: Exception, kept: str) -> int:
+    print(f"tubedagger: error: {error}", file=sys.stderr)
+    print(f"tubedagger: {kept}; run the same command again to resume", file=sys.stderr)
+    return 1
+
+
+def host_run(
+    env_id: EnvId,
+    out: Annotated[Path, tyro.conf.arg(metavar="OUT")],
+    /,
+    expert: Expert,
+    algorithms: tuple[str, ...] = ("tube",),
+    seeds: tuple[int, ...] = (0,),
+    tube: Annotated[Optional[Path], tyro.conf.arg(metavar="TUBE")] = None,
+    demos: Annotated[Optional[Path], tyro.conf.arg(metavar="RECORDINGS")] = None,
+    iterations: int = 10,
+    eval_episodes: int = 8,
+    expert_episodes: int = 4,
+    collect_episodes: int = 1,
+    train_steps: int = 200,
+    episode_length: Int = None,
+    solved_reward: Annotated[Optional[float], tyro.conf.arg(metavar="RETURN")] = None,
+    stop_after_solved: Int = 3,
+    obs_normalizer: Literal["demos", "expert", "none"] = "demos",
+    sigma: float = 0.1,
+    beta_minus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
+    beta_plus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
+    vector_envs: int = 1,
+    name: str = "host",
+    parents: bool = False,
+) -> int:
+    """Run TubeDAgger and baselines on a Gymnasium env with a host-side expert into a run folder (resumable).
+
+    The results store has the layout of a sweep's, so `tubedagger report OUT` works on it.
+
+    Args:
+        env_id: Gymnasium env id (e.g. InvertedPendulum-v5).
+        out: Run folder (a new or empty folder, or one written by this command: finished cells are skipped).
+        expert: The expert, 'module:callable' (obs -> action in env units), e.g.
+            tubedagger.host.experts:lqr_inverted_pendulum.
+        algorithms: Registered algorithms to run (tube, lazy, safe, ensemble, distance, dagger, bc, ...).
+        seeds: Seeds, one run per algorithm and seed.
+        tube: Tube file for tube algorithms (e.g. from `tubedagger host-tube`).
+        demos: Recordings that seed the dataset instead of fresh expert episodes (no expert calls).
+        iterations: Iteration budget of Algorithm 1.
+        eval_episodes: Episodes of the novice alone per iteration.
+        expert_episodes: Expert demonstrations that seed the dataset (without --demos).
+        collect_episodes: Gated episodes per iteration.
+        train_steps: Adam steps per iteration.
+        episode_length: Steps per episode (default: the env's TimeLimit).
+        solved_reward: Evaluation return that counts as solved (default: the env's reward_threshold).
+        stop_after_solved: Stop after this many solved evaluations in a row.
+        obs_normalizer: Novice input scaling: demos (their mean/std), expert (the expert's obs_mean/obs_std
+            attributes) or none.
+        sigma: Noise on executed expert actions, in the loop's [-1, 1] action units.
+        beta_minus: beta- of algorithms with (beta-, beta+) thresholds (default: each gate's own).
+        beta_plus: beta+ of algorithms with (beta-, beta+) thresholds.
+        vector_envs: Run episodes this many at a time in a gymnasium SyncVectorEnv.
+        name: The run's name in the report.
+        parents: Create missing parent folders of OUT.
+    """
+    from tubedagger.experiments.report import write_report
+    from tubedagger.host.expert import ExpertError
+    from tubedagger.host.experiment import HostRunSpec, run_host_experiment
+    from tubedagger.loop import LoopConfig, get_algorithm
+
+    loop = LoopConfig(iterations=iterations, eval_episodes=eval_episodes, expert_episodes=expert_episodes,
+                      collect_episodes=collect_episodes, train_steps=train_steps, episode_length=episode_length,
+                      solved_reward=solved_reward, stop_after_solved=stop_after_solved, obs_normalizer=obs_normalizer)
+    thresholds = {k: v for k, v in (("beta_minus", beta_minus), ("beta_plus", beta_plus)) if v is not None}
+    params = {a: thresholds for a in algorithms if thresholds and get_algorithm(a).thresholds}
+    spec = HostRunSpec(env_id=env_id, expert=expert, algorithms=tuple(algorithms), seeds=tuple(seeds),
+                       tube=str(tube) if tube else None, demos=str(demos) if demos else None, loop=loop, sigma=sigma,
+                       params=params, vector_envs=vector_envs, name=name)
+
+    def progress(event: str, info: dict) -> None:
+        if event == "cell":
+            print(f"{info['label']}: running", flush=True)
+        elif event == "iteration":
+            m = info["metrics"]
+            print(f"  {info['label']} iteration {info['iteration']}: eval reward {m['eval/reward']:.1f}, expert "
+                  f"acted {int(m['collect/expert_actions'])} steps, asked {int(m['collect/expert_queries'])}, "
+                  f"{int(m['collect/switches'])} switches", flush=True)
+
+    try:
+        store = run_host_experiment(spec, out, parents=parents, progress_fn=progress)
+    except ExpertError as error:
+        return _expert_failed(error, f"finished runs are in {out / 'results'}, the running one's collected "
+                                     f"episodes in {out / 'host'}")
+    from tubedagger.cli import print_table
+    from tubedagger.experiments.report import summary_table
+
+    report = write_report(out)
+    header, body = summary_table(out)
+    print_table(header, body, title=f"{out}: per algorithm (median ± std over seeds)")
+    print(f"{len(store.cells())} runs in {out / 'results'}; report {report}")
+    return 0
+
+
+def host_collect(
+    env_id: EnvId,
+    out: Annotated[Path, tyro.conf.arg(metavar="RECORDINGS.npz")],
+    /,
+    expert: Expert,
+    episodes: int = 600,
+    seed: int = 0,
+    horizon: Int = None,
+    action_noise: float = 0.0,
+    overwrite: bool = False,
+) -> int:
+    """Record expert episodes from a Gymnasium env into a recordings file (obs, alive, actions, rewards).
+
+    Args:
+        env_id: Gymnasium env id.
+        out: Recordings file to write (.npz; refused if it exists, unless --overwrite).
+        expert: The expert, 'module:callable'.
+        episodes: Episodes to record (a joint tube at gamma 0.2, delta 1e-3 needs 31 counted ones beyond the
+            probe's 32).
+        seed: Seed of the reset seeds.
+        horizon: Steps per episode (default: the env's TimeLimit).
+        action_noise: Execute clip(a* + sigma z) in [-1, 1] action units (the loop's noisy expert; the recorded
+            action is a*), so that a tube from the file holds the noisy expert's states.
+        overwrite: Replace an existing file.
+    """
+    from tubedagger.host.collect import collect_recordings
+    from tubedagger.host.expert import ExpertError, load_expert_callable
+    from tubedagger.host.spaces import make_gym_env
+    from tubedagger.io_utils import check_output
+    from tubedagger.tube.recorded import save_recordings
+
+    check_output(out, kind="file", overwrite=overwrite, what="OUT")
+    env = make_gym_env(env_id)
+    fn = load_expert_callable(expert, env)
+    try:
+        rec = collect_recordings(env, fn, episodes=episodes, seed=seed, horizon=horizon,
+                                 action_noise=action_noise)
+    except ExpertError as error:
+        return _expert_failed(error, "nothing was written")
+    save_recordings(rec, out, overwrite=overwrite)
+    returns = rec.returns()
+    print(f"wrote {out}: {rec.episodes} episodes of up to {rec.horizon} steps, return {returns.mean():.2f} ± "
+          f"{returns.std():.2f} (min {returns.min():.2f}, max {returns.max():.2f})")
+    return 0
+
+
+def host_tube(
+    recordings: Annotated[str, tyro.conf.arg(metavar="RECORDINGS.npz|minari:DATASET")],
+    out: Annotated[Path, tyro.conf.arg(metavar="TUBE.npz")],
+    /,
+    gamma: float = 0.2,
+    mu: float = 1.1,
+    delta: float = 1e-3,
+    statement: Literal["joint", "per-step"] = "joint",
+    metric: Literal["pca", "ball"] = "pca",
+    probe: int = 32,
+    with_action: bool = False,
+    overwrite: bool = False,
+    allow_unconverged: bool = False,
+) -> int:
+    """Build a reach-tube from recorded trajectories (distribution-free order bound) in the tube file format.
+
+    The tube's statement is about trajectories from the recorded start distribution. `tubedagger tube show|plot|
+    check` read the file. Exit 1 (nothing saved) when there are too few episodes for confidence 1 - delta,
+    unless --allow-unconverged.
+
+    Args:
+        recordings: A recordings .npz (see tubedagger.tube.recorded) or minari:DATASET_ID (a local Minari dataset,
+            pip install -e ".[minari]").
+        out: Tube file to write (refused if it exists, unless --overwrite).
+        gamma: Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step).
+        mu: Radius factor over the largest counted distance (>= 1).
+        delta: Target: confidence 1 - (1 - gamma)^N >= 1 - delta over the N counted episodes.
+        statement: joint (every slice at once) or per-step.
+        metric: pca (ellipsoids from the probe episodes) or ball.
+        probe: Episodes (the file's first) that fix the centre and metric; the rest are counted.
+        with_action: A tube of observation + action (actions scaled to [-1, 1]).
+        overwrite: Replace an existing tube file.
+        allow_unconverged: Save a tube below the target confidence (its metadata says so).
+    """
+    import warnings
+
+    from tubedagger.io_utils import check_output
+    from tubedagger.tube.gotube import CoverageWarning
+    from tubedagger.tube.io import save_tube
+    from tubedagger.tube.recorded import RecordedTubeConfig, load_recordings, minari_recordings, recorded_tube
+
+    config = RecordedTubeConfig(gamma=gamma, mu=mu, delta=delta, statement=statement, metric=metric, probe=probe,
+                                with_action=with_action)
+    if out.is_dir():
+        raise ValueError(f"OUT {out} is a folder; give a file path ending in .npz")
+    check_output(out, kind="file", overwrite=overwrite, what="OUT")
+    rec = minari_recordings(recordings[len("minari:"):]) if recordings.startswith("minari:") else \
+        load_recordings(recordings)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CoverageWarning)  # said below, in words
+        tube, meta = recorded_tube(rec, config)
+    if not meta["converged"] and not allow_unconverged:
+        print(f"tubedagger: not saved: {meta['samples']} counted episodes reach confidence "
+              f"{meta['order_confidence']:.4f} < 1 - delta = {1 - delta:g}; record at least "
+              f"{config.order_samples + probe} episodes, or pass --allow-unconverged", file=sys.stderr)
+        return 1
+    save_tube(tube, out, meta, overwrite=overwrite)
+    print(f"wrote {out}: {tube.horizon} steps, dim {tube.dim}; claim: {meta['claim']}")
+    return 0
+
+
+HOST_COMMANDS = {"host-run": host_run, "host-collect": host_collect, "host-tube": host_tube}

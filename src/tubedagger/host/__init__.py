@@ -1,0 +1,35 @@
+"""TubeDAgger on envs the host steps (Gymnasium, simulators behind a Python API, real systems) with any expert.
+
+    from tubedagger.host import HostDriver, HostRunSpec, run_host_experiment, load_expert_callable
+
+Modules: `spaces` (Gymnasium spaces, the action box ↔ [-1, 1]), `expert`
+(expert callables: loading 'module:callable', checked answers, ExpertError),
+`experts` (the shipped Brax expert transferred to Gymnasium, LQR),
+`rollout` (episodes, each step through `loop.step`), `driver` (Algorithm 1:
+`HostDriver`), `checkpoint` (progress files, resume), `experiment` (cells
+into a results store), `collect` (recording expert rollouts), `toy` (a
+tiny env for smoke tests). See docs/host.md.
+
+Names are imported on first use, so that `gymnasium.make("tubedagger.host.toy:PointMass-v0")` does not import jax.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "HostDriver": "driver", "Demos": "driver",
+    "HostRunSpec": "experiment", "run_host_experiment": "experiment",
+    "ExpertError": "expert", "load_expert_callable": "expert", "expert_factory": "expert",
+    "collect_recordings": "collect",
+    "ActionBox": "spaces", "make_gym_env": "spaces",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"tubedagger.host.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'tubedagger.host' has no attribute {name!r}")
+
+
+__all__ = sorted(_EXPORTS)

@@ -1,0 +1,88 @@
+"""A host run's progress on disk, so that a run the expert stopped resumes where it stopped.
+
+One .npz per run (written atomically after the demonstrations, after every
+chunk of episodes and after every iteration), holding:
+
+    meta_json          {"format": "tubedagger-host-progress", "format_version": 1, "run_id": ..., "iteration": i,
+                        "episodes_done": b, "streak": s}
+    carry              uint8 msgpack of (novice state, gate state, dataset) at the start of iteration i
+    trained            uint8 msgpack of (novice state, gate state, loss) after iteration i's training (if b > 0)
+    episodes_<field>   the first b episodes of iteration i (`rollout.Episodes` fields)
+    metrics_<name>     (i,) the metrics of the finished iterations 0..i-1
+
+What the expert answered is never asked again: finished iterations and
+episodes are kept; only the episode that was running when the expert
+failed is run again.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from flax import serialization
+
+from tubedagger.io_utils import atomic_output, check_file_header, file_header
+
+FORMAT = "tubedagger-host-progress"
+FORMAT_VERSION = 1
+
+
+class ProgressError(ValueError):
+    """A progress file of another run, another version, or unreadable."""
+
+
+def to_bytes(tree: Any) -> np.ndarray:
+    """A pytree of arrays as a uint8 array (flax msgpack)."""
+    return np.frombuffer(serialization.to_bytes(tree), np.uint8)
+
+
+def from_bytes(template: Any, data: np.ndarray) -> Any:
+    """The pytree stored by `to_bytes`, with the structure of `template`."""
+    return serialization.from_bytes(template, np.asarray(data, np.uint8).tobytes())
+
+
+def save_progress(path: Path, *, run_id: str, iteration: int, streak: int, carry: Any,
+                  metrics: list[dict[str, np.ndarray]], trained: Any | None = None,
+                  episodes: dict[str, np.ndarray] | None = None, episodes_done: int = 0) -> None:
+    """Write the progress file atomically (replacing the previous one of the same run)."""
+    meta = {**file_header(FORMAT, FORMAT_VERSION), "run_id": run_id, "iteration": int(iteration),
+            "episodes_done": int(episodes_done), "streak": int(streak)}
+    arrays = {"meta_json": np.array(json.dumps(meta), dtype=np.str_), "carry": to_bytes(carry)}
+    if trained is not None:
+        arrays["trained"] = to_bytes(trained)
+    for name, value in (episodes or {}).items():
+        arrays[f"episodes_{name}"] = np.asarray(value)
+    if metrics:
+        for name in metrics[0]:
+            arrays[f"metrics_{name}"] = np.stack([np.asarray(m[name]) for m in metrics])
+    with atomic_output(path, overwrite=True) as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez(handle, **arrays)
+
+
+def load_progress(path: Path, *, run_id: str) -> dict | None:
+    """The saved progress of run `run_id` ({"meta", "carry", "trained", "episodes", "metrics"}), or None when
+    there is no file. ProgressError for a file of another run or format."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            meta = json.loads(str(npz["meta_json"]))
+            check_file_header(meta, where=path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=ProgressError)
+            data = {name: npz[name] for name in npz.files}
+    except ProgressError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError) as error:
+        raise ProgressError(f"cannot read the host progress file {path}: {error}; move it away to start the run "
+                            "afresh") from None
+    if meta.get("run_id") != run_id:
+        raise ProgressError(f"{path} holds the progress of run {meta.get('run_id')!r}, not of {run_id!r}")
+    names = [n[len("metrics_"):] for n in data if n.startswith("metrics_")]
+    count = int(meta["iteration"])
+    metrics = [{n: data[f"metrics_{n}"][i] for n in names} for i in range(count)]
+    return {"meta": meta, "carry": data["carry"], "trained": data.get("trained"),
+            "episodes": {n[len("episodes_"):]: data[n] for n in data if n.startswith("episodes_")},
+            "metrics": metrics}

@@ -1,0 +1,234 @@
+"""Host runs into a results store: algorithms × seeds on one Gymnasium env and expert, resumable.
+
+    spec = HostRunSpec(env_id="InvertedPendulum-v5", expert="tubedagger.host.experts:lqr_inverted_pendulum",
+                       algorithms=("tube", "lazy", "distance"), seeds=(0, 1), tube="pendulum-tube.npz")
+    store = run_host_experiment(spec, "runs/pendulum")      # then: tubedagger report runs/pendulum
+
+Each (algorithm, seed) is one cell of the run folder's results store
+(`experiments.store`, the layout sweeps write, so `tubedagger report` reads
+it): one row per iteration with the same columns as a sweep's cells. A cell
+id is a hash of everything that determines the run (env id and kwargs, the
+expert's name, the loop config, σ, the algorithm, its options and resolved
+parameters, the seed, the tube's and the demonstrations' file hashes, the
+number of vector envs).
+
+While a cell runs, its progress is saved to RUN_DIR/host/<cell_id>.progress.npz
+after every chunk of episodes (`host.checkpoint`); an expert that raises
+stops the run with an `ExpertError`, the cells already finished stay in the
+store, the unfinished cell's collected episodes and iterations stay in its
+progress file, and running the same spec again resumes from them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+
+from tubedagger.experiments.store import ResultsStore
+from tubedagger.experiments.sweep import Cell
+from tubedagger.loop.config import LoopConfig
+
+HOST_FOLDER = "host"
+"""RUN_DIR/host/: the progress files of unfinished host cells."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class HostRunSpec:
+    """What a host experiment runs (see the module docstring)."""
+
+    env_id: str
+    """A Gymnasium id ('InvertedPendulum-v5'; 'module:Id' imports the module that registers it first)."""
+    expert: str
+    """The expert as 'module:callable' (see `host.expert`)."""
+    algorithms: tuple[str, ...] = ("tube",)
+    """Registered algorithm names (`tubedagger.loop.ALGORITHMS`)."""
+    seeds: tuple[int, ...] = (0,)
+    params: dict = dataclasses.field(default_factory=dict)
+    """algorithm -> {parameter: value} over the gate's defaults."""
+    options: dict = dataclasses.field(default_factory=dict)
+    """algorithm -> {option: value}: the gate's static options."""
+    loop: LoopConfig = LoopConfig(obs_normalizer="demos")
+    sigma: float = 0.1
+    """σ, the noise on executed expert actions, in the loop's [-1, 1] action units."""
+    tube: str | None = None
+    """Tube file (e.g. from `tubedagger host-tube`) for the algorithms that need one."""
+    demos: str | None = None
+    """Recorded trajectories (npz, `tube.recorded` layout) that seed the dataset instead of expert episodes."""
+    vector_envs: int = 1
+    """> 1: run episodes N at a time in a `gymnasium.vector.SyncVectorEnv`."""
+    env_kwargs: dict = dataclasses.field(default_factory=dict)
+    """Keyword arguments of `gymnasium.make`."""
+    name: str = "host"
+    """The run's name in reports (the store's `sweep` column)."""
+    terminated_is_failure: bool = True
+
+    def __post_init__(self):
+        from tubedagger.loop import get_algorithm
+
+        if not self.algorithms:
+            raise ValueError("algorithms is empty; allowed: one or more registered algorithm names")
+        for name in self.algorithms:
+            entry = get_algorithm(name)  # ValueError listing the registered ones
+            entry.check_options(self.options.get(name))
+            entry.params(**self.params.get(name, {}))
+            if entry.needs_tube and self.tube is None:
+                raise ValueError(f"algorithm {name!r} needs a tube; give tube= (a file from `tubedagger host-tube`)")
+        unknown = sorted((set(self.params) | set(self.options)) - set(self.algorithms))
+        if unknown:
+            raise ValueError(f"params/options for {unknown[0]!r}, which is not in algorithms {list(self.algorithms)}")
+        if not self.seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in self.seeds):
+            raise ValueError(f"seeds = {self.seeds!r}; allowed: one or more ints >= 0")
+        if not (isinstance(self.vector_envs, int) and self.vector_envs >= 1):
+            raise ValueError(f"vector_envs = {self.vector_envs!r}; allowed: an int >= 1")
+        if not (np.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"sigma = {self.sigma!r}; allowed: a finite number >= 0")
+
+
+def file_sha256(path: str | None) -> str | None:
+    if path is None:
+        return None
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def make_env(spec: HostRunSpec):
+    """The spec's env: `gymnasium.make`, or a SyncVectorEnv of `vector_envs` copies."""
+    from tubedagger.host.spaces import make_gym_env
+
+    first = make_gym_env(spec.env_id, **spec.env_kwargs)  # one clear error for an unknown id
+    if spec.vector_envs == 1:
+        return first
+    import gymnasium
+
+    fns = [lambda: first] + [lambda: make_gym_env(spec.env_id, **spec.env_kwargs)] * (spec.vector_envs - 1)
+    return gymnasium.vector.SyncVectorEnv(fns)
+
+
+def plan(spec: HostRunSpec) -> list[Cell]:
+    """Every cell of the spec (algorithm-major, then seed)."""
+    from tubedagger.loop import LoopParams, get_algorithm
+
+    hashes = {"tube": file_sha256(spec.tube), "demos": file_sha256(spec.demos)}
+    cells = []
+    for algorithm in spec.algorithms:
+        entry = get_algorithm(algorithm)
+        params = entry.params(**spec.params.get(algorithm, {})).to_dict()
+        for seed in spec.seeds:
+            key = {"host": 1, "env_id": spec.env_id, "env_kwargs": spec.env_kwargs, "expert": spec.expert,
+                   "loop": dataclasses.asdict(entry.loop_config(spec.loop)),
+                   "loop_params": LoopParams(sigma=spec.sigma).to_dict(), "algorithm": algorithm,
+                   "options": spec.options.get(algorithm, {}), "params": params, "seed": seed,
+                   "tube": hashes["tube"] if entry.needs_tube else None, "demos": hashes["demos"],
+                   "vector_envs": spec.vector_envs, "terminated_is_failure": spec.terminated_is_failure}
+            cell_id = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+            cells.append(Cell(algorithm=algorithm, variant=_variant(spec, entry), params=params, swept=False,
+                              seed=seed, cell_id=cell_id))
+    return cells
+
+
+def _variant(spec: HostRunSpec, entry) -> str | None:
+    if not entry.needs_tube:
+        return None
+    from tubedagger.tube.io import load_tube
+
+    _, meta = load_tube(spec.tube)
+    return "obs+action" if meta.get("with_action") else "obs"
+
+
+def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float) -> pd.DataFrame:
+    """The cell's rows: one per iteration, the columns of a sweep's cells (`experiments.sweep._rows`)."""
+    from tubedagger import __version__
+
+    per_iteration = {k: np.asarray(v) for k, v in metrics.items() if not k.startswith("run/")}
+    frame = pd.DataFrame({k: v.astype(np.float64) for k, v in per_iteration.items()})
+    frame.insert(0, "iteration", np.arange(len(frame)))
+    for key, value in metrics.items():
+        if key.startswith("run/"):
+            frame[key] = float(np.asarray(value))
+    meta = {"sweep": spec.name, "env": spec.env_id, "algorithm": cell.algorithm, "variant": cell.variant or "",
+            "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
+            "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
+            "label": cell.label, "group_seconds": seconds, "package_version": __version__,
+            "config_json": json.dumps({"host": spec_dict(spec), "cell": dataclasses.asdict(cell)}, sort_keys=True,
+                                      default=str)}
+    for i, (key, value) in enumerate(meta.items()):
+        frame.insert(i, key, value)
+    return frame
+
+
+def spec_dict(spec: HostRunSpec) -> dict:
+    out = dataclasses.asdict(spec)
+    out["loop"] = dataclasses.asdict(spec.loop)
+    return out
+
+
+def load_demos(path: str, env):
+    """The recorded trajectories at `path` as driver demos (checked against the env's sizes)."""
+    from tubedagger.host.driver import Demos
+    from tubedagger.host.spaces import env_sizes
+    from tubedagger.tube.recorded import load_recordings
+
+    obs_size, box = env_sizes(env)
+    rec = load_recordings(path)
+    if rec.obs.shape[-1] != obs_size or rec.actions is None or rec.actions.shape[-1] != box.size:
+        actions = None if rec.actions is None else rec.actions.shape
+        raise ValueError(f"demos {path}: obs {rec.obs.shape} and actions {actions} do not fit the env's "
+                         f"observation size {obs_size} and action size {box.size}; expected (N, T, {obs_size}) and "
+                         f"(N, T, {box.size})")
+    return Demos(obs=rec.obs, actions=rec.actions, alive=rec.alive)
+
+
+def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool = False,
+                        progress_fn: Callable[[str, dict], None] | None = None,
+                        expert: Any = None) -> ResultsStore:
+    """Run every cell of `spec` that RUN_DIR's store lacks; return the store.
+
+    `progress_fn(event, info)`: ("cell", {label, cell_id}) before a cell, ("iteration", {label, iteration,
+    metrics}) after each of its iterations, ("stored", {label}) after it. `expert` overrides loading
+    `spec.expert` (an already built callable, e.g. in tests). Raises `ExpertError` when the expert fails:
+    finished cells are stored, the running cell's progress is kept and resumed by the next call.
+    """
+    from tubedagger.host.driver import HostDriver
+    from tubedagger.host.expert import load_expert_callable
+    from tubedagger.loop import LoopParams, RunParams, get_algorithm
+
+    cells = plan(spec)  # reads the tube: a bad file fails before any folder is made
+    run_dir = Path(run_dir)
+    store = ResultsStore(run_dir, create=True, parents=parents)
+    pending = [c for c in cells if not store.has(c.cell_id)]
+    if not pending:
+        return store
+    env = make_env(spec)
+    fn = expert if expert is not None else load_expert_callable(spec.expert, env)
+    tube = None
+    if spec.tube is not None and any(get_algorithm(c.algorithm).needs_tube for c in pending):
+        from tubedagger.tube.io import load_tube
+
+        tube, _ = load_tube(spec.tube)
+    demos = load_demos(spec.demos, env) if spec.demos is not None else None
+    for cell in pending:
+        entry = get_algorithm(cell.algorithm)
+        gate = entry.make_gate(spec.options.get(cell.algorithm), tube=tube if entry.needs_tube else None)
+        driver = HostDriver(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos,
+                            terminated_is_failure=spec.terminated_is_failure)
+        params = RunParams(gate=entry.params(**cell.params), loop=LoopParams(sigma=spec.sigma))
+        if progress_fn is not None:
+            progress_fn("cell", {"label": cell.label, "cell_id": cell.cell_id})
+        report = None
+        if progress_fn is not None:
+            report = lambda i, m, label=cell.label: progress_fn("iteration", {"label": label, "iteration": i,  # noqa: E731
+                                                                               "metrics": m})
+        progress_path = run_dir / HOST_FOLDER / f"{cell.cell_id}.progress.npz"
+        start = time.perf_counter()
+        metrics = driver.run(cell.seed, params, progress_path=progress_path, run_id=cell.cell_id, progress_fn=report)
+        store.write(cell.cell_id, rows(spec, cell, metrics, time.perf_counter() - start))
+        progress_path.unlink(missing_ok=True)  # the cell is in the store now
+        if progress_fn is not None:
+            progress_fn("stored", {"label": cell.label})
+    return store

@@ -1,0 +1,320 @@
+"""Episodes of Algorithm 1 on a host-stepped env: the loop's step function, jitted once, around `env.step`.
+
+Per env step, for a batch of N envs (N = 1 for a plain `gymnasium.Env`,
+N = num_envs for a `gymnasium.vector` env), one call of the compiled
+`step_fn` (a vmap of `loop.step.decide` + `executed_action`, the same
+functions the compiled loop's scan calls) decides who acts and returns the
+action; the env is stepped on the host.
+
+The expert is asked only when the gate needs its answer:
+
+* an oracle gate (`gate.oracle`) or label-all (DAgger) reads π*(s) at every
+  step: the expert is asked first, then `step_fn` runs once;
+* any other gate's enter score does not read π*(s), so `step_fn` runs with a
+  placeholder; only where it says the expert acts is the expert asked and
+  `step_fn` run again with its answer (a supervised step's hand-back score,
+  LazyDAgger's measured discrepancy, does read it). Rows where the expert
+  does not act keep the first result, which did not depend on the placeholder.
+
+Evaluation episodes (the novice alone) never ask the expert.
+
+Randomness mirrors `loop.run._episode`: each episode key splits into
+(reset, gate, noise) keys; the env's reset seed is drawn from the reset key.
+So a vector env and a plain env give the same episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tubedagger.host.expert import ExpertFn, ask
+from tubedagger.host.spaces import ActionBox
+from tubedagger.loop.gates import Gate, LoopSpec, StepContext
+from tubedagger.loop.novice import Novice
+from tubedagger.loop.step import decide, episode_start, executed_action
+
+ROW_FIELDS = ("expert_acts", "switched", "score", "nonfinite_score", "nonfinite_action", "supervised_next")
+"""The scalar outputs of one step, packed in front of the action in one float32 row (one device→host copy)."""
+
+
+@dataclasses.dataclass
+class Episodes:
+    """What a host rollout keeps of B episodes of at most T steps; numpy, (B, T) unless noted."""
+
+    obs: np.ndarray
+    """(B, T, obs_size) float32 s_t."""
+    expert_action: np.ndarray
+    """(B, T, action_size) float32 π*(s_t) in [-1, 1] units; NaN where the expert was not asked."""
+    reward: np.ndarray
+    alive: np.ndarray
+    """1.0 while the episode runs (before its first terminated/truncated)."""
+    expert_acts: np.ndarray
+    switched: np.ndarray
+    failed: np.ndarray
+    """1.0 at the live step whose `terminated` counts as a failure."""
+    score: np.ndarray
+    nonfinite_obs: np.ndarray
+    nonfinite_score: np.ndarray
+    nonfinite_action: np.ndarray
+    queries: np.ndarray
+    """(B,) int: expert calls per episode."""
+
+    @classmethod
+    def empty(cls, episodes: int, horizon: int, obs_size: int, action_size: int) -> "Episodes":
+        shape = (episodes, horizon)
+        zeros = lambda dtype=np.float32: np.zeros(shape, dtype)  # noqa: E731
+        return cls(obs=np.zeros(shape + (obs_size,), np.float32),
+                   expert_action=np.full(shape + (action_size,), np.nan, np.float32),
+                   reward=zeros(), alive=zeros(), expert_acts=zeros(bool), switched=zeros(bool), failed=zeros(),
+                   score=zeros(), nonfinite_obs=zeros(bool), nonfinite_score=zeros(bool),
+                   nonfinite_action=zeros(bool), queries=np.zeros(episodes, np.int64))
+
+    def rows(self, index: np.ndarray) -> "Episodes":
+        """The episodes at `index` (a new Episodes)."""
+        return Episodes(**{f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self)})
+
+    def put(self, index: np.ndarray, part: "Episodes") -> None:
+        for f in dataclasses.fields(self):
+            getattr(self, f.name)[index] = getattr(part, f.name)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+class BatchEnv:
+    """A plain `gymnasium.Env` or a `gymnasium.vector` env behind one batched interface (N rows)."""
+
+    def __init__(self, env):
+        self.env = env
+        self.vector = hasattr(env, "num_envs")
+        self.num_envs = int(env.num_envs) if self.vector else 1
+
+    def reset(self, seeds: list[int]) -> np.ndarray:
+        """Reset every row with its seed; obs (N, obs_size)."""
+        if self.vector:
+            obs, _ = self.env.reset(seed=list(seeds))
+            return np.asarray(obs)
+        obs, _ = self.env.reset(seed=int(seeds[0]))
+        return np.asarray(obs)[None]
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """actions (N, action_size) -> obs (N, m), reward (N,), terminated (N,), truncated (N,)."""
+        if self.vector:
+            obs, reward, terminated, truncated, _ = self.env.step(actions)
+            return np.asarray(obs), np.asarray(reward, np.float64), np.asarray(terminated), np.asarray(truncated)
+        obs, reward, terminated, truncated, _ = self.env.step(actions[0])
+        return (np.asarray(obs)[None], np.array([reward], np.float64), np.array([terminated]),
+                np.array([truncated]))
+
+
+@dataclasses.dataclass
+class StepFunctions:
+    """The compiled per-step program and a counter of its traces (a retrace is a recompile)."""
+
+    step: Callable
+    """step(novice_state, gate_state, params, episode_state, obs (N, m), expert (N, a), t (N,), iteration (),
+    key (N, 2), noise (N, a), gated (N,)) -> (episode_state, rows (N, 6 + a): `ROW_FIELDS`, then the action)."""
+    keys: Callable
+    """keys(episode_keys (N, 2)) -> (reset seeds (N,), gate keys (N, T, 2), unit noise (N, T, a))."""
+    start: Callable
+    """start(N) -> a batched EpisodeState at episode start."""
+    traces: dict
+
+
+def make_step_functions(gate: Gate, novice: Novice, spec: LoopSpec, horizon: int) -> StepFunctions:
+    """Jit the loop's step logic for a batch of envs (compiled once per batch size)."""
+    traces = {"step": 0, "keys": 0}
+    low, high = spec.action_low, spec.action_high
+
+    def one(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, key, noise, gated):
+        members = novice.member_actions(novice_state, obs)
+        proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
+        ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
+                          expert_action=expert_action, key=key)
+        episode_state, decision = decide(gate, params, gate_state, episode_state, ctx, spec=spec, gated=gated)
+        action, bad = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=noise,
+                                      sigma=params.loop.sigma, low=low, high=high)
+        flags = jnp.stack([decision.expert_acts, decision.switched, decision.score, decision.nonfinite_score, bad,
+                           episode_state.mode.supervised])
+        return episode_state, jnp.concatenate([flags.astype(jnp.float32), action.astype(jnp.float32)])
+
+    def step(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, keys, noise, gated):
+        traces["step"] += 1  # runs once per trace
+        return jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0, None, 0, 0, 0))(
+            novice_state, gate_state, params, episode_state, obs.astype(jnp.float32), expert_action, t, iteration,
+            keys, noise, gated)
+
+    def keys(episode_keys):
+        traces["keys"] += 1
+
+        def per_episode(k):
+            reset_key, gate_key, noise_key = jax.random.split(k, 3)
+            seed = jax.random.randint(reset_key, (), 0, 2 ** 31 - 1)
+            return seed, jax.random.split(gate_key, horizon), jax.random.normal(noise_key, (horizon, spec.action_size))
+
+        return jax.vmap(per_episode)(episode_keys)
+
+    def start(n: int):
+        one_state = episode_start(gate)
+        return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), one_state)
+
+    return StepFunctions(step=jax.jit(step), keys=jax.jit(keys), start=start, traces=traces)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Rollout:
+    """The static pieces of a host rollout."""
+
+    env: BatchEnv
+    expert: ExpertFn
+    box: ActionBox
+    spec: LoopSpec
+    horizon: int
+    functions: StepFunctions
+    query_every_step: bool
+    """The gate reads π*(s) at every step (an oracle), or every visited state is labelled (DAgger)."""
+    terminated_is_failure: bool = True
+
+
+def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, iteration: int,
+              episode_keys: np.ndarray, gated: np.ndarray, first_episode: int) -> Episodes:
+    """Up to N episodes in lock-step on the batch env (fewer rows than N: the extra envs run unrecorded).
+
+    episode_keys (n, 2), gated (n,) bool, n <= N. Raises ExpertError when the expert fails.
+    """
+    n, big_n = len(episode_keys), r.env.num_envs
+    pad = big_n - n
+    keys_in = np.concatenate([episode_keys, np.repeat(episode_keys[-1:], pad, 0)]) if pad else episode_keys
+    gated_all = np.concatenate([gated, np.zeros(pad, bool)]) if pad else np.asarray(gated, bool)
+    keys_in = np.asarray(keys_in)
+    seeds, gate_keys, noise = (np.asarray(a) for a in r.functions.keys(keys_in))
+    out = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
+    obs = r.env.reset([int(s) for s in seeds])
+    episode_state = r.functions.start(big_n)
+    alive = np.ones(big_n, bool)
+    fixed = (novice_state, gate_state, params)
+    it = np.int32(iteration)
+    a, width = r.spec.action_size, len(ROW_FIELDS) + r.spec.action_size
+    # Per step only what the next step needs; the episode's records are filled in once, after it.
+    obs_t = np.zeros((r.horizon, big_n, r.spec.obs_size), np.float32)
+    expert_t = np.full((r.horizon, big_n, a), np.nan, np.float32)
+    rows_t = np.zeros((r.horizon, big_n, width), np.float32)
+    alive_t = np.zeros((r.horizon, big_n), bool)
+    reward_t = np.zeros((r.horizon, big_n))
+    terminated_t = np.zeros((r.horizon, big_n), bool)
+    supervised = np.zeros(big_n, bool)  # the mode at the start of the step, mirrored from the last step's rows
+    steps = 0
+    # Only numpy arrays go into the compiled step: each jnp.asarray outside jit is a dispatch of its own
+    # (~100 µs on 2 cores, more than the step program), while jit moves numpy inputs on its fast path.
+    for t in range(r.horizon):
+        obs32 = obs_t[t]
+        obs32[:] = obs
+        expert = np.zeros((big_n, a), np.float32)
+        asked = np.zeros(big_n, bool)
+        # Rows whose answer is needed before the step: every live gated row for an oracle, else the
+        # supervised ones (the expert acts there whatever the score says).
+        first = gated_all & alive & (True if r.query_every_step else supervised)
+        for i in np.flatnonzero(first):
+            expert[i] = r.box.to_unit(ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t)))
+            asked[i] = True
+        rest = (np.full(big_n, t, np.int32), it, gate_keys[:, t], noise[:, t], gated_all)
+        next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
+        rows = np.asarray(rows)
+        need = (rows[:, 0] > 0.5) & alive & gated_all & ~asked
+        if need.any():  # a take-over: the expert acts from this step on, and its answer enters the step
+            for i in np.flatnonzero(need):
+                expert[i] = r.box.to_unit(ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t)))
+                asked[i] = True
+            next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
+            rows = np.asarray(rows)
+            if not np.all(rows[need, 0] > 0.5):
+                raise RuntimeError("the gate's take-over decision changed with the expert's answer: it reads "
+                                   "π*(s) before the expert acts, so it must be marked as an oracle")
+        episode_state = next_state
+        supervised = rows[:, 5] > 0.5
+        next_obs, reward, terminated, truncated = r.env.step(
+            r.box.from_unit(rows[:, len(ROW_FIELDS):]).astype(np.float32))
+        expert_t[t][asked] = expert[asked]
+        rows_t[t], alive_t[t], reward_t[t], terminated_t[t] = rows, alive, reward, terminated
+        out.queries += asked
+        alive = alive & ~(np.asarray(terminated, bool) | np.asarray(truncated, bool))
+        obs = next_obs
+        steps = t + 1
+        if not alive[:n].any():
+            break
+    _fill(out, r, obs_t, expert_t, rows_t, alive_t, reward_t, terminated_t, steps)
+    return out.rows(np.arange(n))
+
+
+def _fill(out: Episodes, r: Rollout, obs, expert, rows, alive, reward, terminated, steps: int) -> None:
+    """Write an episode batch's per-step arrays ((T, N, ...), the first `steps` in use) into `out` ((N, T, ...))."""
+    def swap(x):
+        return np.swapaxes(x[:steps], 0, 1)
+
+    live = swap(alive)
+    flags = swap(rows) > 0.5
+    out.obs[:, :steps] = swap(obs)
+    out.expert_action[:, :steps] = swap(expert)
+    out.reward[:, :steps] = np.where(live, swap(reward), 0.0)
+    out.alive[:, :steps] = live
+    out.expert_acts[:, :steps] = flags[..., 0] & live
+    out.switched[:, :steps] = flags[..., 1] & live
+    out.score[:, :steps] = swap(rows)[..., 2]
+    out.failed[:, :steps] = live * (swap(terminated) if r.terminated_is_failure else 0.0)
+    out.nonfinite_obs[:, :steps] = ~np.all(np.isfinite(swap(obs)), axis=-1) & live
+    out.nonfinite_score[:, :steps] = flags[..., 3] & live
+    out.nonfinite_action[:, :steps] = flags[..., 4] & live
+
+
+def _where(episode: int, step: int) -> str:
+    return f"at episode {episode}, step {step}"
+
+
+def expert_episodes(r: Rollout, seeds: list[int], *, noise: float = 0.0,
+                    rng: np.random.Generator | None = None) -> Episodes:
+    """Expert demonstrations (the expert acts at every step), N at a time.
+
+    The expert is asked at every live step: each of these steps is a label
+    (`expert_action`, its answer). With `noise` σ > 0 the executed action is
+    clip(a* + σ z) in the loop's [-1, 1] units, z ~ N(0, I) from `rng`: the
+    noisy expert of the loop's supervised steps.
+    """
+    episodes = Episodes.empty(len(seeds), r.horizon, r.spec.obs_size, r.spec.action_size)
+    big_n = r.env.num_envs
+    for start in range(0, len(seeds), big_n):
+        chunk = seeds[start:start + big_n]
+        n = len(chunk)
+        padded = chunk + [chunk[-1]] * (big_n - n)
+        obs = r.env.reset(padded)
+        alive = np.ones(big_n, bool)
+        part = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
+        for t in range(r.horizon):
+            actions = np.zeros((big_n, r.box.size))
+            for i in range(big_n):
+                if alive[i] and i < n:
+                    answer = ask(r.expert, obs[i], r.box, where=f"in demonstration {start + i}, step {t}")
+                    part.expert_action[i, t] = r.box.to_unit(answer)
+                    actions[i] = answer
+                    if noise > 0:
+                        z = rng.standard_normal(r.box.size)
+                        actions[i] = r.box.from_unit(np.clip(part.expert_action[i, t] + noise * z, -1.0, 1.0))
+                    part.queries[i] += 1
+                else:  # a finished or padding row: any valid action (its step is not recorded)
+                    actions[i] = (r.box.low + r.box.high) / 2
+            next_obs, reward, terminated, truncated = r.env.step(actions.astype(np.float32))
+            part.obs[:, t] = np.asarray(obs, np.float32)
+            part.alive[:, t] = alive
+            part.reward[:, t] = np.where(alive, reward, 0.0)
+            part.expert_acts[:, t] = alive
+            part.failed[:, t] = alive * (terminated if r.terminated_is_failure else 0.0)
+            alive = alive & ~(np.asarray(terminated, bool) | np.asarray(truncated, bool))
+            obs = next_obs
+            if not alive[:n].any():
+                break
+        episodes.put(np.arange(start, start + n), part.rows(np.arange(n)))
+    return episodes

@@ -1,0 +1,110 @@
+"""Gymnasium envs as the host driver sees them: a flat Box observation, a Box action scaled to [-1, 1].
+
+The novice, the gates and the dataset work in the compiled loop's action
+units, the box [-1, 1]^a (Brax's convention, `LoopSpec`'s default bounds):
+LazyDAgger's τ_sup Σ(high − low)², EnsembleDAgger's τ and the loop's noise
+σ mean the same on every env. `ActionBox` maps an env's Box(low, high) to
+that box and back, per dimension:
+
+    unit = 2 (a − low) / (high − low) − 1,    a = low + (unit + 1) (high − low) / 2
+
+Discrete action spaces are not supported (the novice is a regression MLP,
+and the tube gate's obs+action variant needs a continuous action).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ActionBox:
+    """A finite per-dimension action box and its affine map to [-1, 1].
+
+    Attributes:
+      low, high: (action_size,) float64 bounds of the env's action space, low < high.
+    """
+
+    low: np.ndarray
+    high: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.low.shape[0])
+
+    def to_unit(self, action: np.ndarray) -> np.ndarray:
+        """Env action (..., action_size) -> the loop's units in [-1, 1] (float32)."""
+        return (2.0 * (np.asarray(action, np.float64) - self.low) / (self.high - self.low) - 1.0).astype(np.float32)
+
+    def from_unit(self, unit: np.ndarray) -> np.ndarray:
+        """The loop's units (..., action_size) -> env action, clipped to [low, high] (float64)."""
+        unit = np.clip(np.asarray(unit, np.float64), -1.0, 1.0)
+        return self.low + (unit + 1.0) * (self.high - self.low) / 2.0
+
+
+def make_gym_env(env_id: str, **kwargs) -> Any:
+    """`gymnasium.make(env_id, **kwargs)`; an id Gymnasium does not know is a ValueError naming it."""
+    import gymnasium
+
+    if not isinstance(env_id, str) or not env_id:
+        raise ValueError(f"env id {env_id!r}; allowed: a Gymnasium id such as 'InvertedPendulum-v5'")
+    try:
+        return gymnasium.make(env_id, **kwargs)
+    except gymnasium.error.Error as error:  # NameNotFound, VersionNotFound, NamespaceNotFound, ...
+        raise ValueError(f"Gymnasium does not know the env id {env_id!r} ({error}); allowed: an id registered "
+                         "with gymnasium (see gymnasium.pprint_registry())") from None
+
+
+def _single_spaces(env) -> tuple[Any, Any]:
+    """(observation space, action space) of one env: a vector env's single_* spaces."""
+    obs = getattr(env, "single_observation_space", None) or env.observation_space
+    act = getattr(env, "single_action_space", None) or env.action_space
+    return obs, act
+
+
+def env_sizes(env) -> tuple[int, ActionBox]:
+    """(obs_size, ActionBox) of a gymnasium env or vector env, after checking what the driver supports.
+
+    Raises ValueError for a discrete (or any non-Box) action space, an action
+    box with infinite or empty bounds, and an observation space that is not
+    a flat (1-d) Box.
+    """
+    from gymnasium import spaces
+
+    obs_space, act_space = _single_spaces(env)
+    if isinstance(act_space, (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)):
+        raise ValueError(f"action space {act_space} is discrete: not supported (the novice regresses continuous "
+                         "actions); allowed: a gymnasium.spaces.Box action space")
+    if not isinstance(act_space, spaces.Box) or len(act_space.shape) != 1:
+        raise ValueError(f"action space {act_space} is not supported; allowed: a 1-d gymnasium.spaces.Box")
+    low, high = np.asarray(act_space.low, np.float64), np.asarray(act_space.high, np.float64)
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
+        raise ValueError(f"action space bounds low={low.tolist()}, high={high.tolist()}; allowed: finite bounds "
+                         "with low < high in every dimension (the loop scales actions to [-1, 1])")
+    if not isinstance(obs_space, spaces.Box) or len(obs_space.shape) != 1:
+        raise ValueError(f"observation space {obs_space} is not supported; allowed: a 1-d gymnasium.spaces.Box "
+                         "(wrap the env in gymnasium.wrappers.FlattenObservation)")
+    return int(obs_space.shape[0]), ActionBox(low=low, high=high)
+
+
+def env_id_of(env) -> str:
+    """The Gymnasium id the env was made with ('' for an env built by hand)."""
+    spec = getattr(env, "spec", None)
+    return str(getattr(spec, "id", "") or "")
+
+
+def max_episode_steps(env) -> int | None:
+    """The env's TimeLimit (spec.max_episode_steps), or None."""
+    spec = getattr(env, "spec", None)
+    steps = getattr(spec, "max_episode_steps", None)
+    return int(steps) if steps else None
+
+
+def reward_threshold(env) -> float | None:
+    """The return at which the env counts as solved (spec.reward_threshold), or None."""
+    spec = getattr(env, "spec", None)
+    value = getattr(spec, "reward_threshold", None)
+    return float(value) if value is not None else None
