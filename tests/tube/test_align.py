@@ -50,7 +50,7 @@ def test_registry_names_and_tables():
 @pytest.mark.parametrize("spec, message", [
     ("dtw", "unknown aligner 'dtw'; allowed: step, window, filter"),
     ({"w": 3}, "lacks 'name'"),
-    ({"name": "window", "width": 3}, "aligner 'window' has no parameter 'width'; allowed: w, slack"),
+    ({"name": "window", "width": 3}, "aligner 'window' has no parameter 'width'; allowed: w, slack, max_lag"),
     ({"name": "window", "w": 0}, "aligner 'window': w = 0; allowed: an int >= 1"),
     ({"name": "window", "w": 2.5}, "w = 2.5; allowed: an int >= 1"),
     ({"name": "window", "slack": -1.0}, "slack = -1.0; allowed: a finite number >= 0"),
@@ -105,6 +105,18 @@ def test_a_state_off_the_path_is_outside_with_every_aligner(aligner):
     r, s = ratios_along(LINE, aligner, delayed)
     assert np.all(r[30:] > 1.0)
     assert np.all(np.diff(s) >= 0) and np.all(np.diff(s) <= max(getattr(aligner, "w", 1), 1))
+
+
+def test_max_lag_judges_a_stopped_state_out():
+    """A state that stops at the start is on the path for ever under the window alone; max_lag = 5 moves
+    the window on once the slice trails the step by 5, and the state is out from step 6."""
+    stuck = np.repeat(LINE.center[:1], T, 0)
+    assert ratios_along(LINE, WindowAligner(w=4), stuck)[0].max() < 1e-5
+    r, s = ratios_along(LINE, WindowAligner(w=4, max_lag=5), stuck)
+    assert np.all(r[:6] < 1e-5) and np.all(r[6:] > 1.0)
+    np.testing.assert_array_equal(s[6:], np.arange(6, T) - 5)
+    with pytest.raises(ValueError, match="max_lag = -1; allowed: an int >= 0"):
+        WindowAligner(max_lag=-1)
 
 
 def test_window_slack_keeps_the_clock_pace_where_slices_look_alike():

@@ -23,7 +23,7 @@ def test_the_aligner_is_canonical_and_part_of_the_cell_identity():
     window = sweep_from_dict({**BASE, "options": {"tube": {"aligner": "window"}}})
     spelled = sweep_from_dict({**BASE, "options": {"tube": {"aligner": {"name": "window", "w": 8}}}})
     other = sweep_from_dict({**BASE, "options": {"tube": {"aligner": {"name": "window", "w": 3}}}})
-    assert window.options["tube"]["aligner"] == {"name": "window", "w": 8, "slack": 0.0}
+    assert window.options["tube"]["aligner"] == {"name": "window", "w": 8, "slack": 0.0, "max_lag": None}
     assert ids(step) == ids(default)  # naming the default changes nothing
     assert ids(window) == ids(spelled)
     assert len({ids(default)[0], ids(window)[0], ids(other)[0]}) == 3
@@ -47,7 +47,7 @@ def test_a_toml_sweep_names_its_aligner(tmp_path):
 @pytest.mark.parametrize("aligner, message", [
     ("dtw", "options.tube.aligner: unknown aligner 'dtw'; allowed: step, window, filter"),
     ({"name": "window", "w": 0}, "options.tube.aligner: aligner 'window': w = 0; allowed: an int >= 1"),
-    ({"name": "window", "band": 3}, "aligner 'window' has no parameter 'band'; allowed: w, slack"),
+    ({"name": "window", "band": 3}, "aligner 'window' has no parameter 'band'; allowed: w, slack, max_lag"),
 ])
 def test_bad_aligners_in_a_sweep_are_refused_up_front(aligner, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
@@ -55,14 +55,14 @@ def test_bad_aligners_in_a_sweep_are_refused_up_front(aligner, message):
 
 
 def test_command_line_spelling():
-    assert parse_aligner("window:w=4,slack=0.1") == {"name": "window", "w": 4, "slack": 0.1}
+    assert parse_aligner("window:w=4,slack=0.1") == {"name": "window", "w": 4, "slack": 0.1, "max_lag": None}
     assert parse_aligner("step") == {"name": "step"}
     for text, message in (("window:w", "'w' is not name=value"), ("window:w=x", "w = 'x'; allowed: a number"),
                           ("window:w=0", "w = 0; allowed: an int >= 1"), ("nope", "unknown aligner 'nope'")):
         with pytest.raises(ValueError, match=message):
             parse_aligner(text)
     config = with_aligner(sweep_from_dict(BASE), "window:w=4")
-    assert config.options["tube"]["aligner"] == {"name": "window", "w": 4, "slack": 0.0}
+    assert config.options["tube"]["aligner"] == {"name": "window", "w": 4, "slack": 0.0, "max_lag": None}
     with pytest.raises(ValueError, match="no algorithm of the sweep \\(distance\\) has an aligner option"):
         with_aligner(sweep_from_dict({**BASE, "algorithms": ["distance"], "thresholds": {}}), "window")
 

@@ -167,13 +167,17 @@ def certify_tubes(novice_tube, novice_meta: dict, expert_tube, expert_meta: dict
 
 
 def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: str | Path | None = None,
-                   tol: float = 1e-9, allow_unconverged: bool = False) -> Certificate:
+                   tol: float = 1e-9, allow_unconverged: bool = False, novice_noise: float = 0.0) -> Certificate:
     """Build (or verify, if stored) the novice checkpoint's tube with the expert tube's settings; certify.
 
     Args:
       expert_tube: the expert's tube file; its metadata's `settings` record is what the novice tube repeats.
       novice: a policy checkpoint in the expert format (`loop.novice.novice_expert`, saved with
         `experts.save_expert`) for the expert tube's env; another env's is a ValueError naming both.
+      novice_noise: σ of the noise on the novice's executed actions in its tube's rollouts; 0 (default):
+        the novice as deployed, deterministic. The expert tube's own action noise (a noisy-expert tube, the
+        states the loop's supervisor visits) is a property of the expert's system, not a tube setting, so it
+        is not copied.
       novice_tube: where the novice tube goes (default: <novice>_tube.npz beside the novice checkpoint
         folder, not inside it: the checkpoint's hash covers its files); a stored one is verified against
         the settings and reused.
@@ -198,7 +202,7 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
     start = time.perf_counter()
     inner, _ = ensure_tube(path, resolved, GoTubeConfig(**record["gotube"]), with_action=record["variant"] != "obs",
                            horizon=record["horizon"], seed=record["seed"], allow_unconverged=allow_unconverged,
-                           check_resets=False, action_noise=record.get("action_noise", 0.0))
+                           check_resets=False, action_noise=float(novice_noise))
     build = time.perf_counter() - start
     _, novice_meta = load_tube(path)
     cert = certify_tubes(inner, novice_meta, outer, expert_meta, tol=tol)

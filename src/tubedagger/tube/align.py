@@ -12,7 +12,7 @@ docs/alignment.md for the reasoning):
 | name | slice at episode step t | per-step cost |
 |---|---|---|
 | `step` | t (the paper's) | 1 slice |
-| `window` | the slice in [s_{t-1}, s_{t-1} + w] of least ratio (+ slack per step off the nominal advance) | w + 1 slices |
+| `window` | the slice in [s_{t-1}, s_{t-1} + w] of least ratio (+ slack per step off the nominal advance; optionally >= t - max_lag) | w + 1 slices |
 | `filter` | the mode of a discrete Bayes filter over the slice index (motion model: advance 0..w per step) | band slices |
 
 Past the horizon every aligner keeps the tube's `horizon_rule`: under
@@ -109,6 +109,10 @@ class WindowAligner:
     much per step of offset, so on stretches where the tube's slices look
     alike (an upright pendulum) the alignment keeps the clock's pace instead
     of drifting. Starts at s_{-1} = -1: step 0 looks at slices [0, w - 1].
+
+    A novice that stops on the path (nav2d's point mass at rest at its
+    start) stays with its slice and is never judged out; `max_lag` bounds
+    how late it may be: the window starts no earlier than t - max_lag.
     """
 
     name: ClassVar[str] = "window"
@@ -116,10 +120,14 @@ class WindowAligner:
     """Largest advance per step (>= 1)."""
     slack: float = 0.0
     """Ratio charged per step of distance from the nominal advance s_{t-1} + 1 (>= 0)."""
+    max_lag: int | None = None
+    """Most steps the slice may trail the episode step (>= 0); None: unbounded."""
 
     def __post_init__(self):
         _check_int("w", self.name, self.w, 1)
         _check_real("slack", self.name, self.slack, positive=False)
+        if self.max_lag is not None:
+            _check_int("max_lag", self.name, self.max_lag, 0)
 
     def init(self) -> WindowState:
         return WindowState(previous=jnp.asarray(-1, jnp.int32))
@@ -127,8 +135,11 @@ class WindowAligner:
     def align(self, tube: Tube, state: WindowState, step: jax.Array, x: jax.Array) -> tuple[jax.Array, WindowState]:
         """(slice index () int32, state) for the state x (dim,) at episode step `step` ()."""
         advance = jnp.arange(self.w + 1, dtype=jnp.int32)
-        candidates = jnp.clip(state.previous + advance, 0, tube.horizon - 1)
-        cost = slice_ratios(tube, candidates, x) + self.slack * jnp.abs(advance - 1).astype(jnp.float32)
+        start = state.previous
+        if self.max_lag is not None:
+            start = jnp.maximum(start, jnp.asarray(step, jnp.int32) - self.max_lag)  # s_t >= t - max_lag
+        candidates = jnp.clip(start + advance, 0, tube.horizon - 1)
+        cost = slice_ratios(tube, candidates, x) + self.slack * jnp.abs(start + advance - state.previous - 1).astype(jnp.float32)
         chosen = candidates[jnp.argmin(cost)]  # argmin takes the first of ties: the least advance
         index = jnp.where(_past(tube, step), tube.horizon, chosen)
         return index, WindowState(previous=chosen)
