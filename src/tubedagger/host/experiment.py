@@ -198,14 +198,20 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     from tubedagger.host.expert import load_expert_callable
     from tubedagger.loop import LoopParams, RunParams, get_algorithm
 
-    cells = plan(spec)  # reads the tube: a bad file fails before any folder is made
+    # Everything that can be refused is checked before the run folder is made: the tube file, the env id,
+    # the expert's import, the output location.
+    cells = plan(spec)
     run_dir = Path(run_dir)
+    ResultsStore.check_new(run_dir, parents=parents)
+    env = make_env(spec)
+    fn = expert if expert is not None else load_expert_callable(spec.expert, env)
+    from tubedagger.host.spaces import env_sizes
+
+    env_sizes(env)  # a discrete or unbounded action space
     store = ResultsStore(run_dir, create=True, parents=parents)
     pending = [c for c in cells if not store.has(c.cell_id)]
     if not pending:
         return store
-    env = make_env(spec)
-    fn = expert if expert is not None else load_expert_callable(spec.expert, env)
     tube = None
     if spec.tube is not None and any(get_algorithm(c.algorithm).needs_tube for c in pending):
         from tubedagger.tube.io import load_tube

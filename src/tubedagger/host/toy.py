@@ -55,4 +55,4 @@ def point_mass_expert(obs: np.ndarray) -> np.ndarray:
 
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point=PointMass, max_episode_steps=HORIZON, reward_threshold=26.0)
+    gymnasium.register(id=ENV_ID, entry_point="tubedagger.host.toy:PointMass", max_episode_steps=HORIZON, reward_threshold=26.0)

@@ -1,0 +1,111 @@
+"""The host driver on the tiny point-mass env: who is asked when, the same metrics, no recompiles, resume."""
+
+import gymnasium
+import numpy as np
+import pytest
+from conftest import TOY_ID, CountingExpert, small_config
+
+from tubedagger.host.collect import collect_recordings
+from tubedagger.host.driver import HostDriver
+from tubedagger.host.expert import ExpertError
+from tubedagger.host.toy import point_mass_expert
+from tubedagger.loop import RunParams, get_algorithm
+from tubedagger.tube.recorded import RecordedTubeConfig, recorded_tube
+
+
+@pytest.fixture(scope="module")
+def toy_tube():
+    env = gymnasium.make(TOY_ID)
+    rec = collect_recordings(env, point_mass_expert, episodes=80, seed=1, action_noise=0.1)
+    return recorded_tube(rec, RecordedTubeConfig())[0]
+
+
+@pytest.fixture(scope="module")
+def tube_driver(toy_tube):
+    """A TubeDAgger driver and its counting expert (one compile for the tests that share it)."""
+    expert = CountingExpert()
+    gate = get_algorithm("tube").make_gate(tube=toy_tube)
+    return HostDriver(gymnasium.make(TOY_ID), expert, gate=gate, config=small_config()), expert
+
+
+TUBE_PARAMS = RunParams(gate=get_algorithm("tube").params(beta_minus=0.3, beta_plus=0.6))
+
+
+@pytest.fixture(scope="module")
+def tube_run(tube_driver):
+    driver, expert = tube_driver
+    expert.calls = 0
+    metrics = driver.run(0, TUBE_PARAMS)
+    return metrics, expert.calls
+
+
+def test_a_non_oracle_gate_asks_the_expert_only_where_it_acts(tube_driver, tube_run):
+    driver, _ = tube_driver
+    metrics, calls = tube_run
+    np.testing.assert_array_equal(metrics["collect/expert_queries"], metrics["collect/expert_actions"])
+    assert 0 < metrics["collect/expert_actions"].sum() < metrics["collect/steps"].sum()
+    # Every call is a demonstration step or a collection step where the expert acted: none in evaluation.
+    assert calls == int(metrics["data/demo_queries"][0]) + int(metrics["collect/expert_queries"].sum())
+    assert metrics["data/demo_queries"][0] == 30  # one demonstration of 30 steps
+    assert driver.functions.traces == {"step": 1, "keys": 1}  # one compile for every step of every episode
+    assert metrics["run/expert_queries_until_solved"] == -1 and not metrics["run/solved"]
+
+
+def test_an_oracle_gate_asks_the_expert_at_every_live_collection_step():
+    expert = CountingExpert()
+    entry = get_algorithm("distance")
+    driver = HostDriver(gymnasium.make(TOY_ID), expert, gate=entry.make_gate(), config=small_config(iterations=2))
+    metrics = driver.run(0, RunParams(gate=entry.params()))
+    np.testing.assert_array_equal(metrics["collect/expert_queries"], metrics["collect/steps"])
+    assert (metrics["collect/expert_actions"] < metrics["collect/expert_queries"]).any()
+    assert expert.calls == 30 + int(metrics["collect/expert_queries"].sum())
+
+
+def test_an_expert_that_raises_stops_the_run_and_the_rerun_resumes_to_the_same_result(tube_driver, tube_run,
+                                                                                      tmp_path):
+    driver, expert = tube_driver
+    metrics, calls = tube_run
+    progress = tmp_path / "cell.progress.npz"
+    expert.calls = 0
+    expert.fail_at = 30 + int(metrics["collect/expert_queries"][0]) + 2  # in iteration 1's collection
+    with pytest.raises(ExpertError, match=r"the expert raised at episode 0, step \d+: RuntimeError: the operator"):
+        driver.run(0, TUBE_PARAMS, progress_path=progress, run_id="cell")
+    assert progress.is_file()
+    from tubedagger.host.checkpoint import load_progress
+
+    assert load_progress(progress, run_id="cell")["meta"]["iteration"] == 1  # iteration 0 is kept
+    with pytest.raises(ValueError, match="progress of run 'cell', not of 'other'"):
+        load_progress(progress, run_id="other")
+    expert.calls, expert.fail_at = 0, None
+    resumed = driver.run(0, TUBE_PARAMS, progress_path=progress, run_id="cell")
+    for name in ("eval/reward", "collect/expert_queries", "collect/switches", "data/size", "train/loss"):
+        np.testing.assert_array_equal(resumed[name], metrics[name], err_msg=name)
+    # Neither the demonstration nor iteration 0 was asked again.
+    assert expert.calls == calls - 30 - int(metrics["collect/expert_queries"][0])
+
+
+def test_a_vector_env_runs_the_same_episodes_as_a_plain_env(toy_tube, tube_run):
+    metrics, _ = tube_run
+    expert = CountingExpert()
+    envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make(TOY_ID)] * 2)
+    driver = HostDriver(envs, expert, gate=get_algorithm("tube").make_gate(tube=toy_tube), config=small_config())
+    vector = driver.run(0, TUBE_PARAMS)
+    np.testing.assert_allclose(vector["eval/reward"], metrics["eval/reward"], atol=1e-3)
+    np.testing.assert_array_equal(vector["collect/steps"], metrics["collect/steps"])
+    assert expert.calls == 30 + int(vector["collect/expert_queries"].sum())
+
+
+def test_bad_experts_and_envs_are_refused_with_the_reason(toy_tube):
+    entry = get_algorithm("bc")
+    wrong_shape = HostDriver(gymnasium.make(TOY_ID), lambda obs: np.zeros(3), gate=entry.make_gate(),
+                             config=small_config(iterations=1))
+    with pytest.raises(ExpertError, match=r"shape \(3,\) in demonstration 0, step 0; the env.s action space has shape \(1,\)"):
+        wrong_shape.run(0, RunParams(gate=entry.params()))
+    with pytest.raises(ValueError, match="discrete: not supported"):
+        HostDriver(gymnasium.make("CartPole-v1"), lambda obs: 0, gate=entry.make_gate(), config=small_config())
+    with pytest.raises(ValueError, match=r"action_low/high = \(-3.0, 3.0\)"):
+        HostDriver(gymnasium.make(TOY_ID), point_mass_expert, gate=entry.make_gate(),
+                   config=small_config(action_low=-3.0, action_high=3.0))
+    with pytest.raises(ValueError, match="tube dimension 2 matches neither"):
+        gate = get_algorithm("tube").make_gate(tube=toy_tube)
+        HostDriver(gymnasium.make("Pendulum-v1"), lambda obs: np.zeros(1), gate=gate, config=small_config())
