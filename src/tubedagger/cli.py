@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib.abc
+import importlib.util
 import io
 import re
 import sys
@@ -60,8 +62,10 @@ def quiet_third_party() -> None:
     """Silence the known-harmless messages of our dependencies, and only those.
 
     - `NOISY_WARNINGS` (filters matched on category and message);
-    - the "Failed to import warp" lines: mujoco.mjx is imported here with
-      stdout captured, and every other captured line is printed again;
+    - the "Failed to import warp" lines: when mujoco.mjx is first imported
+      (by Brax or our env code; never on an ODE tube's path, which then does
+      not pay its ~1 s import), its stdout is captured and every captured
+      line but those is printed again (`_QuietMjxImport`);
     - MuJoCo's C-level warnings go through a handler that drops
       `NOISY_MUJOCO` and prints the rest to stderr (this also stops MuJoCo's
       default handler writing MUJOCO_LOG.TXT into the working folder).
@@ -70,15 +74,38 @@ def quiet_third_party() -> None:
     ignore_noise()
     if _mujoco_quiet:
         return
-    captured = io.StringIO()
-    with contextlib.redirect_stdout(captured):
-        import mujoco
-        import mujoco.mjx  # noqa: F401  (imports mujoco.mjx.warp, which prints on a missing warp)
-    for line in captured.getvalue().splitlines():
-        if not NOISY_STDOUT.match(line):
-            print(line)
+    import mujoco
+
     mujoco.set_mju_user_warning(_mujoco_warning)
+    if "mujoco.mjx" not in sys.modules:
+        sys.meta_path.insert(0, _QuietMjxImport())
     _mujoco_quiet = True
+
+
+class _QuietMjxImport(importlib.abc.MetaPathFinder):
+    """Finds mujoco.mjx once, and runs its import with stdout captured (mujoco.mjx.warp prints there)."""
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname != "mujoco.mjx":
+            return None
+        sys.meta_path.remove(self)  # once; and the lookup below must not come back here
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None:
+            return spec
+        execute = spec.loader.exec_module
+
+        def exec_module(module):
+            captured = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(captured):
+                    execute(module)
+            finally:
+                for line in captured.getvalue().splitlines():
+                    if not NOISY_STDOUT.match(line):
+                        print(line)
+
+        spec.loader.exec_module = exec_module
+        return spec
 
 
 @contextlib.contextmanager

@@ -269,8 +269,9 @@ def _stretching(metric: jax.Array, jacobian: jax.Array) -> jax.Array:
 
 @dataclasses.dataclass
 class _Compiled:
-    """The jitted pieces of one computation and a trace counter."""
+    """The jitted pieces of one computation (with the system's XLA options) and a trace counter."""
 
+    compiler_options: dict | None = None
     traces: int = 0
 
     def counted(self, fn: Callable) -> Callable:
@@ -278,7 +279,7 @@ class _Compiled:
             self.traces += 1  # runs once per trace, not per call
             return fn(*args)
 
-        return jax.jit(traced)
+        return jax.jit(traced, compiler_options=self.compiler_options)
 
 
 def _chunk(config: GoTubeConfig) -> int:
@@ -397,7 +398,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     config = config or GoTubeConfig()
     kind = config.initial_set_for(system)
     start = time.perf_counter()
-    compiled = _Compiled()
+    compiled = _Compiled(compiler_options=system.compiler_options)
     sample = compiled.counted(_make_sample(system, config, kind))
     evaluate = compiled.counted(_make_evaluate(system, config, kind))
     batch, horizon, m = config.batch_size, system.horizon, system.output_dim

@@ -84,6 +84,9 @@ class ClosedLoop:
     jacobian: WithJacobian | None = None
     """x0 -> (y, dy/dx0) when the builder has a cheaper way than forward mode
     through `trajectory` (ODEs: the variational equations); None: jax.jacfwd."""
+    compiler_options: dict | None = None
+    """XLA options for this system's compiled programs (`jax.jit(compiler_options=)`); None: XLA's defaults.
+    ODE systems compile without LLVM's backend optimisation (see `ode_closed_loop`)."""
 
     def __post_init__(self):
         center = np.asarray(self.center0, np.float32)
@@ -276,7 +279,15 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
                       trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}),
-                      output_size=len(center0), flow=True, jacobian=with_jacobian)
+                      output_size=len(center0), flow=True, jacobian=with_jacobian,
+                      compiler_options=dict(FAST_COMPILE))
+
+
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+"""XLA options for programs that compile for longer than they run. An adaptive diffrax solve of a small ODE
+runs in ~0.03 s per batch but takes ~1.5 s of LLVM optimisation to compile on a CPU; without it the compile
+takes about half as long (bench/bench_tube.py, Van der Pol). The results are equal to float32 rounding, not
+bit for bit (other instruction orders)."""
 
 
 def linear_closed_loop(matrix, center0, *, horizon: int, dt: float = 1.0, name: str = "linear") -> ClosedLoop:
