@@ -193,11 +193,14 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
     gated_all = np.concatenate([gated, np.zeros(pad, bool)]) if pad else np.asarray(gated, bool)
     keys_in = np.asarray(keys_in)
     seeds, gate_keys, noise = (np.asarray(a) for a in r.functions.keys(keys_in))
+    # (T, N, ...) so that step t's rows are one contiguous block: a strided view costs jit a copy per call.
+    gate_keys, noise = (np.ascontiguousarray(np.swapaxes(a, 0, 1)) for a in (gate_keys, noise))
     out = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
     obs = r.env.reset([int(s) for s in seeds])
     episode_state = r.functions.start(big_n)
     alive = np.ones(big_n, bool)
-    fixed = (novice_state, gate_state, params)
+    # Moved to the device once per chunk; the optimiser state stays behind (acting never reads it).
+    fixed = jax.device_put((novice_state.replace(opt_state=()), gate_state, params))
     it = np.int32(iteration)
     a, width = r.spec.action_size, len(ROW_FIELDS) + r.spec.action_size
     # Per step only what the next step needs; the episode's records are filled in once, after it.
@@ -222,7 +225,7 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
         for i in np.flatnonzero(first):
             expert[i] = r.box.to_unit(ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t)))
             asked[i] = True
-        rest = (np.full(big_n, t, np.int32), it, gate_keys[:, t], noise[:, t], gated_all)
+        rest = (np.full(big_n, t, np.int32), it, gate_keys[t], noise[t], gated_all)
         next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
         rows = np.asarray(rows)
         need = (rows[:, 0] > 0.5) & alive & gated_all & ~asked
