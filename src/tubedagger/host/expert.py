@@ -86,6 +86,11 @@ def checked_action(action: Any, box: ActionBox, *, where: str) -> np.ndarray:
 
     `where` says which call it was (for the message).
     """
+    if isinstance(action, np.ndarray) and action.shape == (box.size,):
+        # The common case in one pass: NaN fails both comparisons, so this also checks finiteness.
+        slack = BOUND_TOLERANCE * (box.high - box.low)
+        if np.all(action >= box.low - slack) and np.all(action <= box.high + slack):
+            return np.minimum(np.maximum(action.astype(np.float64), box.low), box.high)
     try:
         array = np.asarray(action, np.float64)
     except (TypeError, ValueError) as error:

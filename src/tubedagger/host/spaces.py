@@ -35,14 +35,18 @@ class ActionBox:
     def size(self) -> int:
         return int(self.low.shape[0])
 
+    def __post_init__(self):
+        # The affine maps' coefficients, once: these run at every env step.
+        object.__setattr__(self, "_half", (self.high - self.low) / 2.0)
+        object.__setattr__(self, "_mid", (self.high + self.low) / 2.0)
+
     def to_unit(self, action: np.ndarray) -> np.ndarray:
         """Env action (..., action_size) -> the loop's units in [-1, 1] (float32)."""
-        return (2.0 * (np.asarray(action, np.float64) - self.low) / (self.high - self.low) - 1.0).astype(np.float32)
+        return ((np.asarray(action, np.float64) - self._mid) / self._half).astype(np.float32)
 
     def from_unit(self, unit: np.ndarray) -> np.ndarray:
         """The loop's units (..., action_size) -> env action, clipped to [low, high] (float64)."""
-        unit = np.clip(np.asarray(unit, np.float64), -1.0, 1.0)
-        return self.low + (unit + 1.0) * (self.high - self.low) / 2.0
+        return self._mid + np.clip(np.asarray(unit, np.float64), -1.0, 1.0) * self._half
 
 
 def make_gym_env(env_id: str, **kwargs) -> Any:
