@@ -109,3 +109,20 @@ def test_bad_experts_and_envs_are_refused_with_the_reason(toy_tube):
     with pytest.raises(ValueError, match="tube dimension 2 matches neither"):
         gate = get_algorithm("tube").make_gate(tube=toy_tube)
         HostDriver(gymnasium.make("Pendulum-v1"), lambda obs: np.zeros(1), gate=gate, config=small_config())
+
+
+def test_recorded_demonstrations_seed_the_dataset_without_asking_the_expert(toy_env):
+    from tubedagger.host.driver import Demos
+
+    rec = collect_recordings(toy_env, point_mass_expert, episodes=3, seed=2)
+    expert = CountingExpert()
+    entry = get_algorithm("bc")
+    driver = HostDriver(gymnasium.make(TOY_ID), expert, gate=entry.make_gate(), config=small_config(iterations=2),
+                        demos=Demos(obs=rec.obs, actions=rec.actions, alive=rec.alive))
+    metrics = driver.run(0, RunParams(gate=entry.params()))
+    assert expert.calls == 0  # BC learns from the recordings alone: the expert is never asked
+    np.testing.assert_array_equal(metrics["data/size"], int(rec.alive.sum()))
+    np.testing.assert_array_equal(metrics["data/demo_queries"], 0)
+    with pytest.raises(ValueError, match=r"demos actions has shape \(3, 30, 2\); expected \(3, 30, 1\)"):
+        HostDriver(gymnasium.make(TOY_ID), expert, gate=entry.make_gate(), config=small_config(),
+                   demos=Demos(obs=rec.obs, actions=np.zeros((3, 30, 2)), alive=rec.alive))
