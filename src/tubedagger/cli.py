@@ -446,6 +446,7 @@ def certify_run(
     cell: Annotated[Optional[str], tyro.conf.arg(metavar="LABEL")] = None,
     overwrite: bool = False,
     allow_unconverged: bool = False,
+    shape: Literal["expert", "own"] = "expert",
 ) -> int:
     """The safety certificate of a sweep's trained novice: its tube inside the expert's, slice by slice; exit 0 only
     if every slice is contained.
@@ -460,11 +461,13 @@ def certify_run(
         cell: The cell label to certify (a folder under RUN_DIR/novices/); default: the best cell (highest
             run/best_eval_reward).
         overwrite: Replace an existing certificate of the cell (and rebuild its novice tube).
-        allow_unconverged: Certify with a novice tube whose coverage bound did not converge.
+        allow_unconverged: Certify with a novice tube whose coverage bound did not converge (shape own).
+        shape: The novice tube's shape: expert (the expert tube's centres and metrics, radius from fresh novice
+            trajectories) or own (the novice's own GoTube tube; see experiments.certify_run).
     """
     from tubedagger.experiments.certify_run import certify_run as certify
 
-    cert = certify(run_dir, cell=cell, overwrite=overwrite, allow_unconverged=allow_unconverged)
+    cert = certify(run_dir, cell=cell, overwrite=overwrite, allow_unconverged=allow_unconverged, shape=shape)
     print(cert.summary())
     print(f"novice tube built in {cert.build_seconds:.1f} s, {cert.steps} slices certified in "
           f"{cert.certify_seconds:.2f} s; wrote {cert.novice_tube.parent / 'certificate.json'}")

@@ -129,12 +129,27 @@ def nav2d_expert_tube(tmp_path_factory):
     return path
 
 
+def test_order_index_is_the_binomial_quantile():
+    from scipy.stats import binom
+
+    from tubedagger.experiments.certify_run import order_index
+
+    k, confidence = order_index(512, 0.2, 1e-3)
+    assert confidence >= 1 - 1e-3 and binom.sf(k, 512, 0.2) < 1 - 1e-3  # k + 1 would not do
+    assert order_index(10, 0.2, 1e-3) == (1, pytest.approx(1 - 0.8 ** 10))
+
+
 @pytest.mark.slow
 def test_nav2d_the_expert_itself_certifies_and_a_random_network_does_not(nav2d_expert_tube, tmp_path):
-    """The expert's own checkpoint as the 'novice': the same settings and seed give the same tube, contained
-    (margin 0). An untrained network leaves it at once; `tube compute` takes that checkpoint as an expert."""
+    """The expert's own checkpoint as the 'novice': fresh trajectories of it lie in its tube (expert shape), and
+    its own GoTube tube with the same settings and seed is the same tube (margin 0). An untrained network
+    leaves the tube at once."""
     cert = certify_novice(nav2d_expert_tube, shipped_expert_path("nav2d"), novice_tube=tmp_path / "self.npz")
-    assert cert.certified, cert.summary()
+    assert cert.certified and cert.probability == pytest.approx(0.8) and cert.confidence > 0.99, cert.summary()
+    assert "from 128 closed-loop trajectories of 60 steps" in cert.statement
+    own = certify_novice(nav2d_expert_tube, shipped_expert_path("nav2d"), novice_tube=tmp_path / "own.npz",
+                         shape="own")
+    assert own.certified, own.summary()
     *_, random_net = novice_checkpoint(tmp_path)
     save_expert(random_net, tmp_path / "random")
     cert = certify_novice(nav2d_expert_tube, tmp_path / "random", allow_unconverged=True)
@@ -159,3 +174,34 @@ def test_a_sweep_keeps_its_novices_and_certifies_its_best_cell(tmp_path):
     assert data["cell"] in kept and data["steps"] == 60 and isinstance(data["certified"], bool)
     with pytest.raises(FileExistsError, match="--overwrite"):
         certify_run(tmp_path / "run", cell=data["cell"])
+
+
+@pytest.mark.slow
+def test_inverted_pendulum_a_converged_novice_certifies_and_a_different_policy_does_not(tmp_path):
+    """A novice trained to convergence (DAgger's labels, 12 iterations, 1000 Adam steps each: evaluation reward
+    1000 and MSE ~1e-6) lies in the noisy expert's 1000-step tube (sigma 0.1, the loop's); an untrained network
+    does not, and its first failing slice is named."""
+    from tubedagger.experiments.expert_tube import ensure_tube, resolve_expert
+    from tubedagger.envs import make_env
+    from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
+    from tubedagger.tube.gotube import GoTubeConfig
+
+    resolved = resolve_expert("inverted_pendulum", None)
+    ensure_tube(tmp_path / "expert.npz", resolved, GoTubeConfig(), with_action=False, horizon=1000,
+                check_resets=False, action_noise=0.1)
+    entry = get_algorithm("dagger")
+    config = entry.loop_config(LoopConfig(iterations=12, episode_length=1000, eval_episodes=4, expert_episodes=4,
+                                          collect_episodes=2, train_steps=1000, stop_after_solved=None))
+    run = jax.jit(make_run(make_env("inverted_pendulum", episode_length=1000), resolved.expert,
+                           gate=entry.make_gate({}), config=config, keep_novice="final"))
+    out = run(jax.random.PRNGKey(0), RunParams(gate=entry.params()))
+    assert float(out["eval/reward"][-1]) >= 1000.0
+    meta = {k: resolved.expert.metadata.get(k) for k in ("env", "backend", "obs_mask")}
+    save_expert(novice_expert(out["novice"]["params"], out["novice"]["obs_mean"], out["novice"]["obs_std"],
+                              metadata=meta), tmp_path / "novice")
+    cert = certify_novice(tmp_path / "expert.npz", tmp_path / "novice")
+    assert cert.certified and cert.steps == 1000 and cert.probability == pytest.approx(0.8), cert.summary()
+    *_, random_net = novice_checkpoint(tmp_path, obs_size=4, action_size=1, env="inverted_pendulum")
+    save_expert(random_net, tmp_path / "random")
+    cert = certify_novice(tmp_path / "expert.npz", tmp_path / "random")
+    assert not cert.certified and cert.first_violation is not None and cert.probability is None

@@ -4,12 +4,24 @@
     cert = certify_run("runs/x")                  # the sweep's best cell with a kept novice
     print(cert.summary())
 
-The novice's tube is built through the one expert-to-tube path
-(`experiments.expert_tube.ensure_tube`) with the expert tube's own recorded
-settings: the same GoTube settings, initial set, horizon, variant, seed
-and action noise, so it starts from the same initial set (for `reset`,
-the same reset keys). Containment is then decided exactly per slice
-(`tube.containment.certify`).
+The novice's tube repeats the expert tube's recorded settings: the same
+initial set, horizon, variant, gamma, delta and sample count, with the
+novice as deployed (no action noise unless `novice_noise`). Two shapes:
+
+- "expert" (default, `certify_expert_shaped`): the expert tube's centres
+  and metrics, radius from N fresh novice trajectories (keys independent of
+  the expert tube's samples): the k-th largest of their expert-tube ratios,
+  k the binomial order index for (gamma, delta). A valid novice tube by the
+  same order argument as the expert's; it lies in the expert's iff that
+  quantile is <= 1.
+- "own": the novice's own GoTube tube through the one expert-to-tube path
+  (`experiments.expert_tube.ensure_tube`, same seed, so the same reset
+  keys), its own PCA shape. Its joint radius is relative to its own
+  per-step spread, so a near-perfect imitator fails as often as not (slice
+  0, from the same starts, is contained only if the novice's relative
+  spread is nowhere larger than the expert's): see BENCHMARKS.md.
+
+Containment is then decided exactly per slice (`tube.containment.certify`).
 
 What the certificate carries. If every novice slice s lies inside expert
 slice s, the novice tube's own statement carries over to the expert tube:
@@ -17,6 +29,7 @@ for a joint order-statistics tube, a fresh novice trajectory from the
 initial set lies in every expert slice at once with probability >= 1 -
 gamma_N, at confidence 1 - delta_N (from the N_N novice trajectories that
 were sampled; containment itself is exact geometry, not sampled). The
+expert-shaped tube states the confidence of its binomial order index. The
 expert tube's statement (a fresh expert trajectory lies in every expert
 slice with probability >= 1 - gamma_E, at confidence 1 - delta_E) says the
 outer tube is the expert's; both statements hold together at confidence
@@ -68,6 +81,8 @@ class Certificate:
     """The confidence of both tubes' statements together (>= 1 - delta_N - delta_E), or None."""
     statement: str
     """What the certificate says, in words: exactly what was sampled and what follows."""
+    carries: str = ""
+    """What it carries (or would, had it held): the probability statement alone."""
     novice_tube: Path | None = None
     expert_tube: Path | None = None
     novice: Path | None = None
@@ -162,12 +177,112 @@ def certify_tubes(novice_tube, novice_meta: dict, expert_tube, expert_meta: dict
     return Certificate(steps=horizon, contained=report.contained, margin=report.margin,
                        first_violation=report.first_violation, certified=report.all_contained,
                        probability=p_n if report.all_contained else None,
-                       confidence=confidence if report.all_contained else None, statement=words,
+                       confidence=confidence if report.all_contained else None, statement=words, carries=carries,
                        certify_seconds=seconds)
 
 
+SHAPES = ("expert", "own")
+"""How the novice's tube is shaped: "expert" (the expert tube's centres and metrics, radius from the novice's own
+fresh samples) or "own" (the novice's own GoTube tube: its own centres, PCA metrics and radius)."""
+NOVICE_STREAM = 0x6E6F76
+"""fold_in constant of the novice's sample keys ("nov"): independent of the keys the expert tube was built from."""
+
+
+def novice_ratios(outer, expert_meta: dict, resolved, *, novice_noise: float = 0.0):
+    """(N, T) expert-tube ratios of N fresh novice trajectories from the expert tube's initial set.
+
+    N is the expert tube's sample count; the starts come from fold_in(PRNGKey(seed), NOVICE_STREAM), so they
+    are independent of the samples that shaped and sized the expert tube (the order argument needs the
+    scores i.i.d. given the tube). Ratios > 1 leave the expert slice.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from tubedagger.experiments.expert_tube import expert_closed_loop
+    from tubedagger.tube.gotube import initial_trajectories
+    from tubedagger.tube.tube import ratio
+
+    record = expert_meta["settings"]
+    system = expert_closed_loop(resolved, horizon=record["horizon"], with_action=record["variant"] != "obs",
+                                action_noise=float(novice_noise))
+    kind = expert_meta["initial_set"]
+    radius = float(record["gotube"].get("radius") or 0.1)
+    batch = int(record["gotube"].get("batch_size") or 512)
+    total = int(expert_meta["samples"])
+    steps = jnp.arange(outer.horizon)
+
+    @jax.jit
+    def scores(key):
+        ys = initial_trajectories(system, kind, radius, key, batch)  # (batch, T, m)
+        return jax.vmap(lambda y: jax.vmap(lambda t, x: ratio(outer, t, x))(steps, y))(ys)
+
+    key = jax.random.fold_in(jax.random.PRNGKey(int(record["seed"])), NOVICE_STREAM)
+    chunks = [np.asarray(scores(jax.random.fold_in(key, i)), np.float64) for i in range(-(-total // batch))]
+    return np.concatenate(chunks)[:total]
+
+
+def order_index(samples: int, gamma: float, delta: float) -> tuple[int, float]:
+    """(k, confidence): the k-th largest of `samples` i.i.d. scores bounds their (1 - gamma)-quantile with
+    confidence P(Binomial(samples, gamma) >= k) >= 1 - delta; k is the largest such (the tightest bound).
+    Too few samples for 1 - delta: k = 1 (the maximum), with its confidence 1 - (1 - gamma)^samples."""
+    from scipy.stats import binom
+
+    ks = np.arange(1, samples + 1)
+    ok = ks[binom.sf(ks - 1, samples, gamma) >= 1.0 - delta]
+    if ok.size == 0:
+        return 1, float(-np.expm1(samples * np.log1p(-gamma)))
+    k = int(ok.max())
+    return k, float(binom.sf(k - 1, samples, gamma))
+
+
+def certify_expert_shaped(outer, expert_meta: dict, resolved, *, novice_noise: float = 0.0, tol: float = 1e-9):
+    """The novice's tube in the expert tube's shape, certified: (Certificate, novice tube, metadata, (T,) q_t).
+
+    With ratios rho_i(t) of N fresh novice trajectories (`novice_ratios`) and k from `order_index(N, gamma,
+    delta)` (the expert tube's gamma and delta), the novice tube has the expert's centres and metrics and
+    radius q r_t^E: q = the k-th largest of the joint scores max_t rho_i(t) for a joint statement (a fresh
+    novice trajectory lies in every slice at once with probability >= 1 - gamma, at confidence >= 1 -
+    delta), q_t = the k-th largest of rho_i(t) per step for a per-step one. GoTube's tightness factor mu is
+    not applied: the statement holds at q. The tube lies in the expert's iff q <= 1 (per step: q_t <= 1),
+    so "the first slice where containment fails" is the first t with q_t > 1.
+    """
+    import jax.numpy as jnp
+
+    rho = novice_ratios(outer, expert_meta, resolved, novice_noise=novice_noise)  # (N, T)
+    gamma, delta = float(expert_meta["gamma"]), float(expert_meta.get("delta") or 1e-3)
+    k, confidence = order_index(rho.shape[0], gamma, delta)
+    per_step = -np.sort(-rho, axis=0)[k - 1]  # (T,) the k-th largest at each step
+    joint_q = float(-np.sort(-rho.max(axis=1))[k - 1])
+    joint = expert_meta.get("statement") == "joint"
+    scale = np.full(per_step.shape, joint_q) if joint else per_step
+    inner = outer.replace(radius=jnp.asarray(np.maximum(scale, 1e-6) * np.asarray(outer.radius, np.float64),
+                                             jnp.float32))
+    meta = {**{key: expert_meta.get(key) for key in ("env", "variant", "coordinates", "initial_set", "center0",
+                                                      "r0", "statement", "gamma", "delta", "seed")},
+            "samples": int(rho.shape[0]), "order_index": k, "order_confidence": confidence, "shape": "expert",
+            "bound": "order", "novice_noise": float(novice_noise), "joint_quantile": joint_q,
+            "expert_path": str(resolved.path), "expert_hash": resolved.sha256,
+            "inside_fraction": float(np.mean(rho.max(axis=1) <= 1.0)),
+            "claim": (f"novice tube in the expert tube's shape (centres, metrics); radius = the {k}-th largest of "
+                      f"{rho.shape[0]} fresh novice trajectories' expert ratios")}
+    cert = certify_tubes(inner, meta, outer, expert_meta, tol=tol)
+    leaves = np.flatnonzero(per_step > 1.0 + tol)
+    first = int(leaves[0]) if leaves.size else None
+    if not cert.certified:
+        where = (f"the novice's {k}-th largest ratio of {rho.shape[0]} first exceeds 1 at slice {first} "
+                 f"({per_step[first]:.4g} there)" if first is not None else
+                 "no single slice's ratio quantile exceeds 1, but the joint one does")
+        cert = dataclasses.replace(cert, first_violation=first if first is not None else cert.first_violation,
+                                   statement=(f"No certificate: {where}; the joint quantile is {joint_q:.4g} > 1 "
+                                              f"({100 * meta['inside_fraction']:.1f}% of the {rho.shape[0]} sampled "
+                                              f"novice trajectories lie in every expert slice). Had it held, "
+                                              f"{cert.carries}."))
+    return cert, inner, meta, per_step
+
+
 def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: str | Path | None = None,
-                   tol: float = 1e-9, allow_unconverged: bool = False, novice_noise: float = 0.0) -> Certificate:
+                   tol: float = 1e-9, allow_unconverged: bool = False, novice_noise: float = 0.0,
+                   shape: str = "expert") -> Certificate:
     """Build (or verify, if stored) the novice checkpoint's tube with the expert tube's settings; certify.
 
     Args:
@@ -178,9 +293,13 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
         the novice as deployed, deterministic. The expert tube's own action noise (a noisy-expert tube, the
         states the loop's supervisor visits) is a property of the expert's system, not a tube setting, so it
         is not copied.
+      shape: "expert" (default; `certify_expert_shaped`: the expert tube's centres and metrics, the radius
+        from N fresh novice trajectories) or "own" (the novice's own GoTube tube through `ensure_tube`, its own
+        PCA shape: with a joint tube its one radius is relative to its own per-step spread, so even slice 0,
+        from the same starts, is contained only when the novice's relative spread is nowhere wider).
       novice_tube: where the novice tube goes (default: <novice>_tube.npz beside the novice checkpoint
-        folder, not inside it: the checkpoint's hash covers its files); a stored one is verified against
-        the settings and reused.
+        folder, not inside it: the checkpoint's hash covers its files); for "own" a stored one is verified
+        against the settings and reused, for "expert" it is written (overwriting a previous one of this shape).
 
     Raises ValueError for tubes with different initial sets, horizons or variants, an expert tube
     without a settings record (not built through `ensure_tube`), or a novice for another env.
@@ -195,11 +314,21 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
     if not isinstance(record, dict) or "gotube" not in record:
         raise ValueError(f"{expert_path} records no settings (not an expert tube of `tubedagger tube compute --expert` "
                          "or a sweep); allowed: a tube built from an expert checkpoint, whose settings the novice's repeats")
+    if shape not in SHAPES:
+        raise ValueError(f"shape = {shape!r}; allowed: {', '.join(SHAPES)}")
     env_name = record["env"]
     resolved = resolve_expert(env_name, Path(novice))  # a checkpoint for another env: ValueError naming both
     novice = Path(novice)
     path = Path(novice_tube) if novice_tube is not None else novice.parent / f"{novice.name}_tube.npz"
     start = time.perf_counter()
+    if shape == "expert":
+        from tubedagger.tube.io import save_tube
+
+        cert, inner, meta, per_step = certify_expert_shaped(outer, expert_meta, resolved, novice_noise=novice_noise,
+                                                            tol=tol)
+        save_tube(inner, path, meta, overwrite=True, extras={"novice_max_ratio": per_step})
+        return dataclasses.replace(cert, novice_tube=path, expert_tube=expert_path, novice=novice,
+                                   build_seconds=time.perf_counter() - start - cert.certify_seconds)
     inner, _ = ensure_tube(path, resolved, GoTubeConfig(**record["gotube"]), with_action=record["variant"] != "obs",
                            horizon=record["horizon"], seed=record["seed"], allow_unconverged=allow_unconverged,
                            check_resets=False, action_noise=float(novice_noise))
@@ -232,7 +361,7 @@ def best_cell(run_dir: str | Path) -> tuple[str, str]:
 
 
 def certify_run(run_dir: str | Path, *, cell: str | None = None, tol: float = 1e-9, overwrite: bool = False,
-                allow_unconverged: bool = False) -> Certificate:
+                allow_unconverged: bool = False, shape: str = "expert") -> Certificate:
     """Certify a run folder's best cell (or `cell`, a label under RUN_DIR/novices/) against its expert tube.
 
     Writes RUN_DIR/certificate/<label>/novice_tube.npz and certificate.json; an existing certificate
@@ -259,7 +388,7 @@ def certify_run(run_dir: str | Path, *, cell: str | None = None, tol: float = 1e
     out.mkdir(parents=True, exist_ok=True)
     expert_tube = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
     cert = certify_novice(expert_tube, run_dir / NOVICES / cell, novice_tube=out / "novice_tube.npz", tol=tol,
-                          allow_unconverged=allow_unconverged)
+                          allow_unconverged=allow_unconverged, shape=shape)
     with atomic_output(out / "certificate.json") as tmp:
         Path(tmp).write_text(json.dumps({"cell": cell, **cert.to_dict()}, indent=2, sort_keys=True,
                                         allow_nan=False) + "\n")
