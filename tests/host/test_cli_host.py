@@ -48,6 +48,8 @@ def test_collect_tube_run_report_and_resume_after_the_expert_failed(tmp_path, ca
     assert code == 0 and "Expert queries" in (out / "report" / "report.md").read_text()
     calls = flaky_expert.calls
     assert run(capsys, *argv)[0] == 0 and flaky_expert.calls == calls  # finished cells are not run again
+    code, _, err = run(capsys, *argv, "--sigma", "0.2")
+    assert code == 2 and "holds another host run (sigma differ)" in err
 
 
 @pytest.mark.parametrize("argv, words", [

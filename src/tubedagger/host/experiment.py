@@ -184,6 +184,34 @@ def load_demos(path: str, env):
     return Demos(obs=rec.obs, actions=rec.actions, alive=rec.alive)
 
 
+SPEC_FILE = "host.json"
+"""RUN_DIR/host.json: the spec of the host run that owns the folder (a rerun must give the same one)."""
+
+
+def _check_spec_file(run_dir: Path, spec: HostRunSpec, *, write: bool = False) -> None:
+    """Refuse a folder that holds a sweep or another host run's spec; write the spec when missing (`write`)."""
+    import json as _json
+
+    from tubedagger.io_utils import atomic_output
+
+    if (run_dir / "config.json").is_file():
+        raise ValueError(f"{run_dir} is a sweep's run folder (it has config.json); give host-run a folder of its own")
+    path = run_dir / SPEC_FILE
+    saved = _json.loads(_json.dumps(spec_dict(spec), default=str))
+    if path.is_file():
+        try:
+            found = _json.loads(path.read_text())
+        except (OSError, ValueError) as error:
+            raise ValueError(f"cannot read {path}: {error}; restore it, or use a new folder") from None
+        if found != saved:
+            changed = sorted(k for k in set(found) | set(saved) if found.get(k) != saved.get(k))
+            raise ValueError(f"{run_dir} holds another host run ({', '.join(changed)} differ); rerun with the same "
+                             "settings to resume, or use a new folder")
+    elif write:
+        with atomic_output(path, overwrite=False) as tmp:
+            Path(tmp).write_text(_json.dumps(saved, indent=2, sort_keys=True))
+
+
 def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool = False,
                         progress_fn: Callable[[str, dict], None] | None = None,
                         expert: Any = None) -> ResultsStore:
@@ -208,7 +236,9 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     from tubedagger.host.spaces import env_sizes
 
     env_sizes(env)  # a discrete or unbounded action space
+    _check_spec_file(run_dir, spec)
     store = ResultsStore(run_dir, create=True, parents=parents)
+    _check_spec_file(run_dir, spec, write=True)
     pending = [c for c in cells if not store.has(c.cell_id)]
     if not pending:
         return store
