@@ -1,6 +1,6 @@
 """Benchmark: the host driver's per-step cost against raw `env.step` + expert calls on InvertedPendulum-v5.
 
-Usage:  python bench/bench_host.py [--steps 1000] [--vector 1 8] [--repeats 3]
+Usage:  python bench/bench_host.py [--steps 1000] [--vector 1 8 32] [--repeats 3]
 
 Raw: a Python loop of `action = expert(obs); env.step(action)` over one
 1000-step episode per env (for N > 1, a gymnasium SyncVectorEnv of N envs
@@ -103,7 +103,7 @@ def call_times(driver: HostDriver, n: int, state, repeats: int = 300) -> tuple[f
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--vector", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--vector", type=int, nargs="+", default=[1, 8, 32])
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     entry = get_algorithm("distance")

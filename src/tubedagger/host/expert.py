@@ -34,7 +34,8 @@ from tubedagger.host.spaces import ActionBox
 ExpertFn = Callable[[np.ndarray], np.ndarray]
 
 BOUND_TOLERANCE = 1e-6
-"""Relative slack (of high − low) allowed outside the bounds: float32 round-off of an expert that clips."""
+"""Relative slack (of high − low) allowed outside the bounds: float32 round-off of an expert that clips
+(`ActionBox.accept_low/accept_high` hold the bounds with it)."""
 
 
 class ExpertError(RuntimeError):
@@ -88,9 +89,8 @@ def checked_action(action: Any, box: ActionBox, *, where: str) -> np.ndarray:
     """
     if isinstance(action, np.ndarray) and action.shape == (box.size,):
         # The common case in one pass: NaN fails both comparisons, so this also checks finiteness.
-        slack = BOUND_TOLERANCE * (box.high - box.low)
-        if np.all(action >= box.low - slack) and np.all(action <= box.high + slack):
-            return np.minimum(np.maximum(action.astype(np.float64), box.low), box.high)
+        if (action >= box.accept_low).all() and (action <= box.accept_high).all():
+            return np.minimum(np.maximum(action, box.low), box.high)
     try:
         array = np.asarray(action, np.float64)
     except (TypeError, ValueError) as error:

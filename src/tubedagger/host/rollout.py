@@ -221,18 +221,20 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
         asked = np.zeros(big_n, bool)
         # Rows whose answer is needed before the step: every live gated row for an oracle, else the
         # supervised ones (the expert acts there whatever the score says).
-        first = gated_all & alive & (True if r.query_every_step else supervised)
-        for i in np.flatnonzero(first):
-            expert[i] = r.box.to_unit(ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t)))
-            asked[i] = True
+        first = np.flatnonzero(gated_all & alive & (True if r.query_every_step else supervised))
+        if first.size:
+            expert[first] = r.box.to_unit([ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t))
+                                           for i in first])
+            asked[first] = True
         rest = (np.full(big_n, t, np.int32), it, gate_keys[t], noise[t], gated_all)
         next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
         rows = np.asarray(rows)
         need = (rows[:, 0] > 0.5) & alive & gated_all & ~asked
         if need.any():  # a take-over: the expert acts from this step on, and its answer enters the step
-            for i in np.flatnonzero(need):
-                expert[i] = r.box.to_unit(ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t)))
-                asked[i] = True
+            rows_needed = np.flatnonzero(need)
+            expert[rows_needed] = r.box.to_unit([ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t))
+                                                 for i in rows_needed])
+            asked[rows_needed] = True
             next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
             rows = np.asarray(rows)
             if not np.all(rows[need, 0] > 0.5):

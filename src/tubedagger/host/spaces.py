@@ -39,6 +39,10 @@ class ActionBox:
         # The affine maps' coefficients, once: these run at every env step.
         object.__setattr__(self, "_half", (self.high - self.low) / 2.0)
         object.__setattr__(self, "_mid", (self.high + self.low) / 2.0)
+        # What an expert's answer may be, with float32 round-off allowed (`host.expert.BOUND_TOLERANCE`).
+        slack = 1e-6 * (self.high - self.low)
+        object.__setattr__(self, "accept_low", self.low - slack)
+        object.__setattr__(self, "accept_high", self.high + slack)
 
     def to_unit(self, action: np.ndarray) -> np.ndarray:
         """Env action (..., action_size) -> the loop's units in [-1, 1] (float32)."""
