@@ -205,28 +205,25 @@ class FilterAligner:
     def align(self, tube: Tube, state: FilterState, step: jax.Array, x: jax.Array) -> tuple[jax.Array, FilterState]:
         """(slice index () int32, state) for the state x (dim,) at episode step `step` ()."""
         band, w = self.band, self.w
-        # Predict: p(offset + j) = sum_d P(d) b(offset + j - d), j = 0..band + w - 1.
-        padded = jnp.concatenate([jnp.full((w,), -jnp.inf, jnp.float32), state.log_belief,
-                                  jnp.full((w,), -jnp.inf, jnp.float32)])
-        log_motion = self._log_motion()
-        # Row j holds b(j - d) for d = 0..w in padded coordinates (b(i) sits at padded index i + w).
-        rows = jnp.arange(band + w)[:, None] + w - jnp.arange(w + 1)[None, :]
-        predicted = jax.scipy.special.logsumexp(padded[rows] + log_motion[None, :], axis=1)  # (band + w,)
+        # Predict in probability space (exp and log once per step, not per (slice, advance) pair):
+        # p(offset + j) = sum_d P(d) b(offset + j - d), j = 0..band + w - 1, a full convolution.
+        belief = jnp.exp(state.log_belief - jnp.max(state.log_belief))
+        predicted = jnp.convolve(belief, jnp.exp(self._log_motion()), mode="full")  # (band + w,)
         # Slices past the horizon do not exist: fold their mass onto the last slice.
         slices = state.offset + jnp.arange(band + w)
         last = tube.horizon - 1
-        over = jax.scipy.special.logsumexp(jnp.where(slices >= last, predicted, -jnp.inf))
-        predicted = jnp.where(slices < last, predicted, jnp.where(slices == last, over, -jnp.inf))
+        over = jnp.sum(jnp.where(slices >= last, predicted, 0.0))
+        predicted = jnp.where(slices < last, predicted, jnp.where(slices == last, over, 0.0))
         # Move the band so the predicted mode sits in its first half (never backwards, at most w per step).
-        mode = jnp.argmax(predicted)
-        shift = jnp.clip(mode - band // 2, 0, w)
+        shift = jnp.clip(jnp.argmax(predicted) - band // 2, 0, w)
         shift = jnp.minimum(shift, jnp.maximum(last - (state.offset + band - 1), 0))
         kept = jax.lax.dynamic_slice(predicted, (shift,), (band,))
         offset = state.offset + shift
         indices = offset + jnp.arange(band)
         valid = (indices >= 0) & (indices <= last)
         log_like = -0.5 * self.sharpness * slice_ratios(tube, indices, x) ** 2
-        posterior = jnp.where(valid, kept + log_like, -jnp.inf)
+        # log of the prior; 0 where the prediction underflowed or the slice does not exist
+        posterior = jnp.where(valid & (kept > 0), jnp.log(jnp.where(kept > 0, kept, 1.0)) + log_like, -jnp.inf)
         posterior = posterior - jax.scipy.special.logsumexp(posterior)
         chosen = jnp.clip(offset + jnp.argmax(posterior), 0, last).astype(jnp.int32)
         index = jnp.where(_past(tube, step), tube.horizon, chosen)
