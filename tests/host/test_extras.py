@@ -1,0 +1,23 @@
+"""The host driver's extras are pinned, in the test extra, and installed within the stack's pins."""
+
+import tomllib
+from importlib.metadata import version
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_gym_and_minari_extras_are_pinned_and_part_of_test():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    extras = project["optional-dependencies"]
+    assert extras["gym"] == ["gymnasium[mujoco]==1.3.0"]
+    assert "minari==0.5.4" in extras["minari"]
+    assert {"gymnasium[mujoco]==1.3.0", "minari==0.5.4"} <= set(extras["test"])
+    assert 'pip install -e ".[gym]"' in (ROOT / "README.md").read_text()
+
+
+def test_installed_versions_keep_the_pins():
+    pins = dict(d.split("==") for d in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"])
+    for name in ("jax", "jaxlib", "mujoco", "numpy"):
+        assert version(name) == pins[name], name
+    assert version("gymnasium") == "1.3.0"
