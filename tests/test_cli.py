@@ -24,7 +24,8 @@ def test_help_lists_every_subcommand(capsys):
     out = capsys.readouterr().out
     from tubedagger.cli import COMMANDS
 
-    assert len(COMMANDS) == 8
+    assert {"demo", "sweep", "report", "envs", "train-expert", "eval-expert", "import-expert", "tube",
+            "certify-run"} <= set(COMMANDS)
     for command in COMMANDS:
         assert command in out, command
     from tubedagger.cli_tube import TUBE_COMMANDS
