@@ -115,8 +115,26 @@ def host_run(
     report = write_report(out)
     header, body = summary_table(out)
     print_table(header, body, title=f"{out}: per algorithm (median ± std over seeds)")
+    print_table(*_asked_and_acted(out), title="expert asked vs acted until solved, env steps (mean over solved runs)")
     print(f"{len(store.cells())} runs in {out / 'results'}; report {report}")
     return 0
+
+
+def _asked_and_acted(run_dir: Path) -> tuple[list[str], list[list[str]]]:
+    """(header, rows): per algorithm at its best setting, the expert's queries and actions until solved."""
+    from tubedagger.experiments.report import best_thresholds, final_rows
+    from tubedagger.experiments.store import ResultsStore
+
+    runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
+    body = []
+    for entry, group in runs.groupby("entry", sort=False):
+        solved = group[group["run/solved"] > 0]
+        if solved.empty:
+            body.append([entry, "not solved", "not solved", f"0/{len(group)}"])
+            continue
+        body.append([entry, f"{solved['run/expert_queries_until_solved'].mean():.1f}",
+                     f"{solved['run/expert_actions_until_solved'].mean():.1f}", f"{len(solved)}/{len(group)}"])
+    return ["algorithm", "asked", "acted", "solved"], body
 
 
 def host_collect(

@@ -37,6 +37,7 @@ def test_collect_tube_run_report_and_resume_after_the_expert_failed(tmp_path, ca
     assert list((out / "host").glob("*.progress.npz")), "the running cell's progress is kept"
     code, text, _ = run(capsys, *argv)
     assert code == 0 and "2 runs in" in text and "TubeDAgger" in text and "BC" in text
+    assert "expert asked vs acted until solved" in text
     assert not list((out / "host").glob("*.progress.npz"))  # the cells are in the store now
     import pandas as pd
 
