@@ -80,3 +80,11 @@ def test_too_few_recorded_episodes_save_no_tube(tmp_path, capsys):
     code, _, err = run(capsys, "host-tube", rec, tmp_path / "tube.npz")
     assert code == 1 and "record at least 63 episodes" in err and not (tmp_path / "tube.npz").exists()
     assert run(capsys, "host-tube", rec, tmp_path / "tube.npz", "--allow-unconverged")[0] == 0
+
+
+def test_an_expert_that_fails_while_recording_writes_nothing(tmp_path, capsys):
+    flaky_expert.calls, flaky_expert.FAIL_AT = 0, 5
+    code, _, err = run(capsys, "host-collect", TOY_ID, tmp_path / "rec.npz", "--expert", "flaky_expert:expert",
+                       "--episodes", "3")
+    assert code == 1 and "in demonstration 0, step 4: ConnectionError" in err and "nothing was written" in err
+    assert not (tmp_path / "rec.npz").exists()

@@ -152,3 +152,8 @@ def test_a_minari_dataset_made_here_reads_as_recordings(tmp_path, monkeypatch, t
     np.testing.assert_allclose(rec.action_high, [2.0])
     with pytest.raises(ValueError, match="cannot be loaded"):
         minari_recordings("tubedagger/no-such-dataset-v0")
+    from tubedagger.cli import main
+
+    out = tmp_path / "tube.npz"  # 3 episodes, 1 counted: far from the 31 that confidence 1 - delta needs
+    assert main(["host-tube", "minari:tubedagger/pointmass-test-v0", str(out), "--probe", "2"]) == 1
+    assert not out.exists()
