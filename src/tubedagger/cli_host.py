@@ -50,6 +50,7 @@ def host_run(
     vector_envs: int = 1,
     name: str = "host",
     parents: bool = False,
+    report: bool = True,
 ) -> int:
     """Run TubeDAgger and baselines on a Gymnasium env with a host-side expert into a run folder (resumable).
 
@@ -80,6 +81,8 @@ def host_run(
         vector_envs: Run episodes this many at a time in a gymnasium SyncVectorEnv.
         name: The run's name in the report.
         parents: Create missing parent folders of OUT.
+        report: Write OUT/report (tables and figures) at the end; --no-report prints the summary only (then
+            `tubedagger report OUT` writes it).
     """
     from tubedagger.experiments.report import write_report
     from tubedagger.host.expert import ExpertError
@@ -112,11 +115,11 @@ def host_run(
     from tubedagger.cli import print_table
     from tubedagger.experiments.report import summary_table
 
-    report = write_report(out)
+    written = write_report(out) if report else None
     header, body = summary_table(out)
     print_table(header, body, title=f"{out}: per algorithm (median ± std over seeds)")
     print_table(*_asked_and_acted(out), title="expert asked vs acted until solved, env steps (mean over solved runs)")
-    print(f"{len(store.cells())} runs in {out / 'results'}; report {report}")
+    print(f"{len(store.cells())} runs in {out / 'results'}" + (f"; report {written}" if written else ""))
     return 0
 
 

@@ -29,7 +29,7 @@ def test_collect_tube_run_report_and_resume_after_the_expert_failed(tmp_path, ca
 
     flaky_expert.calls, flaky_expert.FAIL_AT = 0, 40  # a tube run and a BC run take >= 60 calls
     argv = ["host-run", TOY_ID, out, "--expert", "flaky_expert:expert", "--algorithms", "tube", "bc",
-            "--tube", tube, *SMALL]
+            "--tube", tube, *SMALL, "--no-report"]  # one report, below: its figures take seconds
     code, _, err = run(capsys, *argv)
     assert code == 1
     assert "the expert raised" in err and "ConnectionError: the teleoperation link dropped" in err
