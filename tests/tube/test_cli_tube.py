@@ -175,12 +175,15 @@ def test_certify_exit_code_follows_containment(tmp_path, capsys):
     assert "first violation at step 0" in out and "step 3: NOT inside" in out
 
 
-@pytest.mark.parametrize("statement, expected", [
-    ("joint", "lies in every expert slice with joint probability >= 0.8 at confidence 0.999"),
-    ("per-step", "union bound max(0, 1 - T gamma) = 0.2 (T = 4)"),
+@pytest.mark.parametrize("statement, initial_set, expected", [
+    ("joint", "reset", "from the reset distribution lies in every expert slice with joint probability >= 0.8 at "
+                       "confidence 0.999"),
+    ("per-step", "reset", "union bound max(0, 1 - T gamma) = 0.2 (T = 4)"),
+    ("joint", "recorded", "from the recorded start distribution lies in every expert slice"),  # a tube.recorded tube
 ])
-def test_certify_states_the_joint_probability(tmp_path, capsys, statement, expected):
-    meta = {"statement": statement, "initial_set": "reset", "bound": "order", "gamma": 0.2, "order_confidence": 0.9995}
+def test_certify_states_the_joint_probability(tmp_path, capsys, statement, initial_set, expected):
+    meta = {"statement": statement, "initial_set": initial_set, "bound": "order", "gamma": 0.2,
+            "order_confidence": 0.9995}
     assert main(["tube", "certify", *_pair(tmp_path, 0.5, 1.0, meta)]) == 0
     assert expected in capsys.readouterr().out
 
