@@ -118,6 +118,27 @@ def test_certify_run_names_what_is_missing(tmp_path, capsys):
         certify_run(tmp_path / "absent")
 
 
+def test_tube_compute_takes_a_novice_checkpoint(tmp_path, capsys):
+    """`tubedagger tube compute --expert NOVICE`: the novice's closed loop, recorded as such in the tube file;
+    a novice for another env is refused with both names."""
+    from tubedagger.cli import main
+    from tubedagger.tube.io import load_tube
+
+    *_, expert = novice_checkpoint(tmp_path)
+    save_expert(expert, tmp_path / "novice")
+    args = ["tube", "compute", "--out", str(tmp_path / "t.npz"), "--env", "nav2d", "--expert", str(tmp_path / "novice"),
+            "--horizon", "10", "--batch-size", "64", "--allow-unconverged"]
+    assert main(args) == 0, capsys.readouterr().err
+    _, meta = load_tube(tmp_path / "t.npz")
+    assert meta["expert_path"] == str(tmp_path / "novice") and meta["env"] == "nav2d"
+    *_, other = novice_checkpoint(tmp_path, obs_size=4, action_size=1, env="inverted_pendulum")
+    save_expert(other, tmp_path / "other")
+    args[args.index(str(tmp_path / "novice"))] = str(tmp_path / "other")
+    args[3] = str(tmp_path / "u.npz")
+    assert main(args) == 2
+    assert "'inverted_pendulum', not 'nav2d'" in capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def nav2d_expert_tube(tmp_path_factory):
     from tubedagger.experiments.expert_tube import ensure_tube, resolve_expert
