@@ -363,6 +363,21 @@ def _shape(system: ClosedLoop, config: GoTubeConfig, probe_ys: np.ndarray,
     return center.astype(np.float32), 0.5 * (metric + np.swapaxes(metric, 1, 2))
 
 
+def probe_scale(center: np.ndarray, metric: np.ndarray, probe_ys: np.ndarray) -> np.ndarray:
+    """(T,) s_t: the probe batch's largest |A_t (y_t - c_t)| per step, for probe_ys (B, T, m).
+
+    A step where the probe does not spread (every output at the centre) keeps a
+    tiny scale rather than 0, so the joint scores d_t / s_t stay finite.
+    """
+    scale = _host_distances(center, metric, probe_ys).max(axis=0)
+    return np.maximum(scale, max(1e-6 * float(scale.max()), 1e-12))
+
+
+def tube_radius(largest: np.ndarray, mu: float) -> np.ndarray:
+    """(T,) float32 radii r_t = mu * the largest counted distance (T,), kept > 0 (a slice needs a radius)."""
+    return np.maximum(mu * np.maximum(largest, 0.0), 1e-12).astype(np.float32)
+
+
 def _host_distances(center: np.ndarray, metric: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """|A_t (y_t - c_t)| for ys (B, T, m) -> (B, T), float64 on the host."""
     offsets = np.swapaxes(np.asarray(ys, np.float64) - center, 0, 1)  # (T, B, m)
@@ -413,10 +428,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     probe_ys = np.asarray(evaluate(*placeholder, sample(key, 0, True), True)[2])
     _check_finite(system, config, probe_ys.max(axis=(0, 2)), "the probe batch")
     center, metric = _shape(system, config, probe_ys, jacobian_at_c0)
-    scale = _host_distances(center, metric, probe_ys).max(axis=0)
-    # A step where the probe does not spread (every output at the centre) keeps a
-    # tiny scale rather than 0, so the joint scores stay finite.
-    scale = np.maximum(scale, max(1e-6 * float(scale.max()), 1e-12))
+    scale = probe_scale(center, metric, probe_ys)
 
     dists, lams = [], []
     mbar, dlam = np.full(horizon, -np.inf), np.zeros(horizon)
@@ -454,7 +466,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
         largest = joint * scale
     else:
         largest = mbar
-    radius = np.maximum(config.mu * np.maximum(largest, 0.0), 1e-12).astype(np.float32)
+    radius = tube_radius(largest, config.mu)
     converged = bool(cover.min() >= config.target)
     samples = len(dists) * batch
     if not converged:

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tubedagger.io_utils import atomic_output, file_header
-from tubedagger.tube.gotube import CoverageWarning, _host_distances, pca_metric
+from tubedagger.tube.gotube import CoverageWarning, _host_distances, pca_metric, probe_scale, tube_radius
 from tubedagger.tube.tube import Tube
 
 FORMAT = "tubedagger-recordings"
@@ -297,13 +297,12 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
         metric = np.broadcast_to(np.eye(dim), (horizon, dim, dim))
     center, metric = center.astype(np.float32), metric.astype(np.float32)
     metric = 0.5 * (metric + np.swapaxes(metric, 1, 2))  # exactly symmetric after rounding, as compute_tube's
-    scale = _host_distances(center, metric, probe).max(axis=0)
-    scale = np.maximum(scale, max(1e-6 * float(scale.max()), 1e-12))  # a step the probe does not spread
+    scale = probe_scale(center, metric, probe)
     dist = _host_distances(center, metric, counted)  # (N', T)
     samples = counted.shape[0]
     joint = float((dist / scale).max())
     largest = joint * scale if config.statement == "joint" else dist.max(axis=0)
-    radius = np.maximum(config.mu * np.maximum(largest, 0.0), 1e-12).astype(np.float32)
+    radius = tube_radius(largest, config.mu)
     confidence = -math.expm1(samples * math.log1p(-config.gamma))
     converged = confidence >= 1.0 - config.delta
     if not converged:
