@@ -184,12 +184,15 @@ def test_a_sweep_keeps_its_novices_and_certifies_its_best_cell(tmp_path):
 
     config = SweepConfig(name="cert", env="nav2d", seeds=(0,), algorithms=("tube", "ensemble"),
                          thresholds={"tube": ((0.5, 0.8), (0.9, 1.0))}, novice="best", certify=True,
+                         unsafe=[[3.8, -0.2, 4.2, 0.2]],
                          tube=TubeSettings(bound="order", batch_size=64, horizon=60),
                          loop={"iterations": 2, "eval_episodes": 2, "train_steps": 30, "expert_episodes": 1,
                                "episode_length": 60})
     run_sweep(config, tmp_path / "run")
     kept = sorted(p.name for p in (tmp_path / "run" / "novices").iterdir())
-    assert kept == sorted(load_results(tmp_path / "run").query("algorithm == 'tube'")["label"].unique())
+    frame = load_results(tmp_path / "run")
+    assert kept == sorted(frame.query("algorithm == 'tube'")["label"].unique())
+    assert (frame["run/unsafe_states"] >= 0).all() and "collect/unsafe_slices" in frame
     (certificate,) = (tmp_path / "run" / "certificate").iterdir()
     data = json.loads((certificate / "certificate.json").read_text())
     assert data["cell"] in kept and data["steps"] == 60 and isinstance(data["certified"], bool)

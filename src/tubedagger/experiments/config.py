@@ -123,6 +123,10 @@ class SweepConfig:
     certify: bool = False
     """After the cells, certify the best cell that kept its novice against the expert's tube
     (`experiments.certify_run`); needs `novice` and an algorithm built from a tube."""
+    unsafe: list | None = None
+    """Unsafe boxes [[lo_1, .., lo_k, hi_1, .., hi_k], ...] over the first k observation entries: every cell
+    counts its collection steps in a box, and (tube gates) whose compared slice meets one (`make_run(unsafe=)`:
+    collect/unsafe_states, collect/unsafe_slices, run/unsafe_*). None: no check."""
 
     def __post_init__(self):
         from tubedagger.envs.registry import env_spec
@@ -171,6 +175,14 @@ class SweepConfig:
             raise ValueError(f"certify = {self.certify!r}; allowed: true or false")
         if self.certify and self.novice is None:
             raise ValueError("certify = true needs novice = \"final\" or \"best\" (the novice to certify)")
+        if self.unsafe is not None:
+            from tubedagger.loop.run import check_unsafe
+
+            try:
+                boxes = check_unsafe(self.unsafe, env_spec(self.env).obs_size)
+            except ValueError as error:
+                raise ValueError(f"unsafe: {error}") from None
+            object.__setattr__(self, "unsafe", [[float(v) for v in row] for row in boxes])
         if self.certify and not any(get_algorithm(a).needs_tube for a in algorithms):
             raise ValueError(f"certify = true needs an algorithm built from a tube (tube); algorithms are "
                              f"{', '.join(algorithms)}")
@@ -252,7 +264,7 @@ class SweepConfig:
         """A JSON-serialisable dict that `sweep_from_dict` turns back into this config."""
         out = dataclasses.asdict(self)
         out["thresholds"] = {k: [list(p) for p in v] for k, v in self.thresholds.items()}
-        for name, default in (("novice", None), ("certify", False)):  # absent when unused: older run folders resume
+        for name, default in (("novice", None), ("certify", False), ("unsafe", None)):  # absent when unused: older run folders resume
             if out[name] == default:
                 del out[name]
         return json.loads(json.dumps(out))

@@ -111,6 +111,8 @@ def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
             shared["tube"] = dataclasses.asdict(config.tube)
         if config.novice is not None:  # keeping the novice changes the compiled program; absent, ids stay as they were
             shared["novice"] = config.novice
+        if config.unsafe is not None:  # so do unsafe boxes
+            shared["unsafe"] = config.unsafe
         for variant in config.tube_variants if entry.needs_tube else (None,):
             for setting in config.settings(algorithm):
                 params = entry.params(**setting).to_dict()
@@ -236,7 +238,7 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
     progress = (lambda i, metrics: iteration_fn()) if iteration_fn is not None else None
     keep = config.novice if novices is not None and gate.members == 1 and gate.interactive else None
     run = make_run(env, expert, gate=gate, config=config.loop_config(algorithm), progress_fn=progress,
-                   keep_novice=keep)
+                   keep_novice=keep, unsafe=config.unsafe)
     loop_params = LoopParams(**config.loop_params)
     params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])

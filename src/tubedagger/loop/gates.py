@@ -215,6 +215,10 @@ class TubeGate(Gate):
     def init_step(self):
         return self.aligner.init()
 
+    def compared_slice(self, step_state, step: jax.Array) -> jax.Array:
+        """The tube slice the last `score` (at `step`) compared with, int32 (); T past an "outside" horizon."""
+        return self.aligner.current(self.tube, step_state, step)
+
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         x = jnp.concatenate([ctx.obs, ctx.novice_action]) if self.with_action(spec) else ctx.obs
         slice_index, step_state = self.aligner.align(self.tube, step_state, ctx.step, x)

@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env
+from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from tubedagger.envs.protocol import failure
@@ -71,6 +72,35 @@ class _Setup:
     capacity: int
     collect: np.ndarray
     """(B,) bool: the first `collect_episodes` episodes of a rollout are gated, the rest evaluate."""
+    unsafe: np.ndarray | None = None
+    """(U, 2k) unsafe boxes [lo_1..lo_k, hi_1..hi_k] over the first k observation entries, or None."""
+    slice_meets: np.ndarray | None = None
+    """(T_tube,) bool: tube slice s meets an unsafe box (a gate with a tube only), or None."""
+
+
+@struct.dataclass(kw_only=True)
+class _UnsafeRecord(StepRecord):
+    """A StepRecord with the unsafe-set flags of a run that names unsafe boxes."""
+
+    unsafe_state: jax.Array
+    """() bool, a live step whose observation lies in an unsafe box."""
+    unsafe_slice: jax.Array
+    """() bool, a live step whose compared tube slice meets an unsafe box."""
+
+
+def check_unsafe(boxes, obs_size: int) -> np.ndarray:
+    """The unsafe boxes as a float32 (U, 2k) array; ValueError naming the problem (shape, k, order, finite)."""
+    array = np.asarray(boxes, np.float64)
+    if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] % 2 or not 1 <= array.shape[1] // 2 <= obs_size:
+        raise ValueError(f"unsafe boxes have shape {array.shape}; allowed: (U, 2k) rows [lo_1..lo_k, hi_1..hi_k] "
+                         f"with U >= 1 and 1 <= k <= {obs_size} (the observation size)")
+    if not np.isfinite(array).all():
+        raise ValueError("unsafe boxes must be finite")
+    k = array.shape[1] // 2
+    bad = np.flatnonzero((array[:, :k] > array[:, k:]).any(axis=1))
+    if bad.size:
+        raise ValueError(f"unsafe box {bad[0]} = {array[bad[0]].tolist()} has lo > hi; allowed: lo <= hi per entry")
+    return array.astype(np.float32)
 
 
 def _check_expert(env: Env, expert: Expert) -> None:
@@ -107,7 +137,8 @@ def _check_demos(demos: Trajectory, obs_size: int, action_size: int) -> None:
         raise ValueError(f"demos.alive has shape {demos.alive.shape}; expected {demos.obs.shape[:2]}")
 
 
-def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Trajectory | None) -> _Setup:
+def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Trajectory | None,
+           unsafe=None) -> _Setup:
     _check_expert(env, expert)
     obs_size, action_size = observation_size(env), int(env.action_size)  # traced: Brax runs reset eagerly
     spec = LoopSpec(obs_size=obs_size, action_size=action_size, action_low=config.action_low,
@@ -123,7 +154,15 @@ def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Traj
         raise ValueError(f"gate {gate.name!r} learns from the expert demonstrations only, but the dataset is empty "
                          f"(expert_episodes = {config.expert_episodes}); allowed: expert_episodes >= 1 or non-empty demos")
     label_rows = config.iterations * config.collect_episodes * horizon if gate.interactive else 0
+    boxes = meets = None
+    if unsafe is not None:
+        boxes = check_unsafe(unsafe, obs_size)
+        if hasattr(gate, "compared_slice") and hasattr(gate, "tube"):
+            from tubedagger.tube.containment import boxes_intersect
+
+            meets = np.asarray(boxes_intersect(gate.tube, boxes)).any(axis=1)  # exact, on the host, once
     return _Setup(
+        unsafe=boxes, slice_meets=meets,
         env=env, expert=expert, expert_policy=expert.policy(deterministic=True), gate=gate, config=config, spec=spec,
         novice=Novice(obs_size=obs_size, action_size=action_size, hidden_sizes=config.hidden_sizes,
                       members=gate.members, learning_rate=config.learning_rate),
@@ -195,7 +234,8 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
                                              unit_noise=noise, sigma=params.loop.sigma, low=low, high=high)
         next_state = s.env.step(env_state, action)
         live = alive > 0
-        record = StepRecord(
+        extra = {} if s.unsafe is None else _unsafe_flags(s, obs, episode_state, t, live)
+        record = (StepRecord if s.unsafe is None else _UnsafeRecord)(**extra,
             obs=obs, expert_action=expert_action,
             # where, not alive * reward: a finished nav2d episode can report an
             # infinite reward (its potential inside a wall), and 0 * inf is NaN.
@@ -214,11 +254,26 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
     return jax.vmap(_unpack_like(s))(packed)
 
 
+def _unsafe_flags(s: _Setup, obs: jax.Array, episode_state, t: jax.Array, live: jax.Array) -> dict:
+    """{unsafe_state, unsafe_slice} of one step (both () bool, live steps only)."""
+    boxes = jnp.asarray(s.unsafe)
+    k = boxes.shape[1] // 2
+    inside = jnp.any(jnp.all((obs[:k] >= boxes[:, :k]) & (obs[:k] <= boxes[:, k:]), axis=1))
+    meets = jnp.asarray(False)
+    if s.slice_meets is not None:
+        index = s.gate.compared_slice(episode_state.gate, t)
+        table = jnp.asarray(s.slice_meets)
+        meets = (index < table.shape[0]) & table[jnp.clip(index, 0, table.shape[0] - 1)]  # no slice past the horizon
+    return {"unsafe_state": inside & live, "unsafe_slice": meets & live}
+
+
 def _record_example(s: _Setup) -> StepRecord:
     zero, no = jnp.zeros((), jnp.float32), jnp.zeros((), bool)
-    return StepRecord(obs=jnp.zeros(s.spec.obs_size), expert_action=jnp.zeros(s.spec.action_size), reward=zero,
-                      alive=zero, expert_acts=no, switched=no, failed=zero, score=zero, nonfinite_obs=no,
-                      nonfinite_score=no, nonfinite_action=no)
+    extra = {} if s.unsafe is None else {"unsafe_state": no, "unsafe_slice": no}
+    return (StepRecord if s.unsafe is None else _UnsafeRecord)(
+        **extra, obs=jnp.zeros(s.spec.obs_size), expert_action=jnp.zeros(s.spec.action_size), reward=zero,
+        alive=zero, expert_acts=no, switched=no, failed=zero, score=zero, nonfinite_obs=no,
+        nonfinite_score=no, nonfinite_action=no)
 
 
 def _pack(record: StepRecord) -> tuple[jax.Array, Callable]:
@@ -233,6 +288,7 @@ def _unpack_like(s: _Setup) -> Callable[[jax.Array], StepRecord]:
     def unpack(row: jax.Array) -> StepRecord:
         record = unravel(row)
         flags = ("expert_acts", "switched", "nonfinite_obs", "nonfinite_score", "nonfinite_action")
+        flags += ("unsafe_state", "unsafe_slice") if s.unsafe is not None else ()
         return record.replace(**{name: getattr(record, name) > 0.5 for name in flags})
 
     return unpack
@@ -272,6 +328,10 @@ def _iteration(s: _Setup, params: RunParams, carry, inputs, progress_fn: Progres
                                 nonfinite={"obs": out.nonfinite_obs, "scores": out.nonfinite_score,
                                            "actions": out.nonfinite_action})
     metrics["train/loss"] = jnp.mean(loss)
+    if s.unsafe is not None:  # collection steps only: what the gated loop met
+        gated = jnp.asarray(s.collect)[:, None]
+        metrics["collect/unsafe_states"] = jnp.sum(out.unsafe_state & gated).astype(jnp.int32)
+        metrics["collect/unsafe_slices"] = jnp.sum(out.unsafe_slice & gated).astype(jnp.int32)
     metrics["data/size"] = buffer.size
     return (novice_state, gate_state, buffer), metrics
 
@@ -311,9 +371,19 @@ def _keep_best(s: _Setup, params: RunParams, progress_fn: ProgressFn | None):
     return body
 
 
+def _totals(s: _Setup, per_iteration: dict) -> dict:
+    """run/* totals, with the unsafe-set counts summed over the active iterations when the run names boxes."""
+    totals = run_totals(per_iteration)
+    if s.unsafe is not None:
+        active = per_iteration["iteration/active"]
+        for name in ("unsafe_states", "unsafe_slices"):
+            totals[f"run/{name}"] = jnp.sum(jnp.where(active, per_iteration[f"collect/{name}"], 0)).astype(jnp.int32)
+    return totals
+
+
 def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
              demos: Trajectory | None = None, progress_fn: ProgressFn | None = None,
-             keep_novice: str | None = None) -> Run:
+             keep_novice: str | None = None, unsafe=None) -> Run:
     """Build `run(key, params) -> metrics` for one env, expert and gate.
 
     Args:
@@ -332,6 +402,13 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         last active iteration's novice, or of the first iteration with the
         best evaluation reward; `loop.novice.novice_expert` turns it into an
         expert checkpoint. None (the default) leaves the program as it was.
+      unsafe: None, or unsafe boxes (U, 2k) rows [lo_1..lo_k, hi_1..hi_k] over
+        the first k observation entries (the paper's optional check). Each
+        iteration then counts the live collection steps whose state lies in
+        a box ("collect/unsafe_states") and, for a gate with a tube, whose
+        compared slice (the aligner's) meets a box, decided exactly on the
+        host ("collect/unsafe_slices"); run/unsafe_states and
+        run/unsafe_slices sum them over the active iterations.
 
     Returns:
       run(key, params: RunParams) -> {name: array}: per-iteration metrics
@@ -345,7 +422,7 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
     """
     if keep_novice is not None and keep_novice not in NOVICE_KEEP:
         raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
-    s = _setup(env, expert, gate, config, demos)
+    s = _setup(env, expert, gate, config, demos, unsafe)
 
     def run(key: jax.Array, params: RunParams) -> dict:
         if not isinstance(params, RunParams):
@@ -367,10 +444,10 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
             carry = (carry, jnp.asarray(-jnp.inf, jnp.float32), novice_state.params)
             (_, _, best_params), per_iteration = jax.lax.scan(_keep_best(s, params, progress_fn), carry, (iters, keys))
             kept = {"params": best_params, "obs_mean": obs_mean, "obs_std": obs_std}
-            return {**per_iteration, **run_totals(per_iteration), "novice": kept}
+            return {**per_iteration, **_totals(s, per_iteration), "novice": kept}
         body = lambda carry, inputs: _iteration_or_stopped(s, params, carry, inputs, progress_fn)  # noqa: E731
         final, per_iteration = jax.lax.scan(body, carry, (iters, keys))
-        out = {**per_iteration, **run_totals(per_iteration)}
+        out = {**per_iteration, **_totals(s, per_iteration)}
         if keep_novice == "final":
             out["novice"] = {"params": final[0][0].params, "obs_mean": obs_mean, "obs_std": obs_std}
         return out

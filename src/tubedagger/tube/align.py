@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from tubedagger.tube.tube import Tube
+from tubedagger.tube.tube import Tube, slice_index
 
 
 @struct.dataclass
@@ -97,6 +97,10 @@ class StepAligner:
         """(slice index (), state) for the state x (dim,) at episode step `step` ()."""
         return step, state
 
+    def current(self, tube: Tube, state: NoAlignState, step: jax.Array) -> jax.Array:
+        """The slice the last `align` at `step` chose (int32 (), in [0, T - 1]; past an "outside" horizon: T)."""
+        return slice_index(tube, step)
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class WindowAligner:
@@ -143,6 +147,10 @@ class WindowAligner:
         chosen = candidates[jnp.argmin(cost)]  # argmin takes the first of ties: the least advance
         index = jnp.where(_past(tube, step), tube.horizon, chosen)
         return index, WindowState(previous=chosen)
+
+    def current(self, tube: Tube, state: WindowState, step: jax.Array) -> jax.Array:
+        """The slice the last `align` at `step` chose (int32 (), in [0, T - 1]; past an "outside" horizon: T)."""
+        return jnp.where(_past(tube, step), tube.horizon, jnp.maximum(state.previous, 0)).astype(jnp.int32)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -228,6 +236,11 @@ class FilterAligner:
         chosen = jnp.clip(offset + jnp.argmax(posterior), 0, last).astype(jnp.int32)
         index = jnp.where(_past(tube, step), tube.horizon, chosen)
         return index, FilterState(offset=offset.astype(jnp.int32), log_belief=posterior)
+
+    def current(self, tube: Tube, state: FilterState, step: jax.Array) -> jax.Array:
+        """The slice the last `align` at `step` chose (int32 (), in [0, T - 1]; past an "outside" horizon: T)."""
+        chosen = jnp.clip(state.offset + jnp.argmax(state.log_belief), 0, tube.horizon - 1)
+        return jnp.where(_past(tube, step), tube.horizon, chosen).astype(jnp.int32)
 
 
 ALIGNERS: dict[str, type] = {cls.name: cls for cls in (StepAligner, WindowAligner, FilterAligner)}
