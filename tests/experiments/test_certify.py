@@ -179,7 +179,7 @@ def test_nav2d_the_expert_itself_certifies_and_a_random_network_does_not(nav2d_e
 
 
 @pytest.mark.slow
-def test_a_sweep_keeps_its_novices_and_certifies_its_best_cell(tmp_path):
+def test_a_sweep_keeps_its_novices_and_certifies_its_best_cell(tmp_path, capsys):
     from tubedagger.experiments import SweepConfig, TubeSettings, load_results, run_sweep
 
     config = SweepConfig(name="cert", env="nav2d", seeds=(0,), algorithms=("tube", "ensemble"),
@@ -198,6 +198,11 @@ def test_a_sweep_keeps_its_novices_and_certifies_its_best_cell(tmp_path):
     assert data["cell"] in kept and data["steps"] == 60 and isinstance(data["certified"], bool)
     with pytest.raises(FileExistsError, match="--overwrite"):
         certify_run(tmp_path / "run", cell=data["cell"])
+    from tubedagger.cli import main
+
+    code = main(["certify-run", str(tmp_path / "run"), "--overwrite"])
+    out = capsys.readouterr().out
+    assert code == (0 if data["certified"] else 1) and "60 slices checked" in out and "certificate.json" in out
 
 
 @pytest.mark.slow
