@@ -296,8 +296,11 @@ def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
 
     if not (math.isfinite(tol) and 0 <= tol < 1):
         raise ValueError(f"--tol {tol}; it must be in [0, 1)")
+    from tubedagger.experiments.certify_run import check_recorded_starts
+
     inner, inner_meta = _load(imitator)
-    outer, _ = _load(expert)
+    outer, outer_meta = _load(expert)
+    check_recorded_starts(inner_meta, outer_meta, inner.horizon, outer.horizon)  # other starts: no certificate
     report = certify_tubes(inner, outer, tol=tol)
     if per_step:
         for s, (ok, margin) in enumerate(zip(report.contained, report.margin)):

@@ -234,3 +234,19 @@ def test_inverted_pendulum_a_converged_novice_certifies_and_a_different_policy_d
     save_expert(random_net, tmp_path / "random")
     cert = certify_novice(tmp_path / "expert.npz", tmp_path / "random")
     assert not cert.certified and cert.first_violation is not None and cert.probability is None
+
+
+def test_tube_certify_refuses_tubes_from_other_starts_or_horizons(tmp_path, capsys):
+    from tubedagger.cli import main
+    from tubedagger.tube.io import save_tube
+
+    inner = save_tube(LINE.replace(radius=LINE.radius * 0.5), tmp_path / "i.npz", {**META, "initial_set": "ball",
+                                                                                  "center0": [0, 0], "r0": 0.1})
+    outer = save_tube(LINE, tmp_path / "o.npz", META)
+    assert main(["tube", "certify", str(inner), str(outer)]) == 2
+    assert "initial set 'ball' but the expert tube from 'reset'" in capsys.readouterr().err
+    short = save_tube(ball_tube(np.arange(T - 1) * 0.1, np.zeros((T - 1, 2)), 0.1), tmp_path / "s.npz", META)
+    assert main(["tube", "certify", str(short), str(outer)]) == 2
+    assert f"horizon {T - 1} but the expert tube {T}" in capsys.readouterr().err
+    same = save_tube(LINE.replace(radius=LINE.radius * 0.5), tmp_path / "same.npz", META)
+    assert main(["tube", "certify", str(same), str(outer)]) == 0

@@ -129,6 +129,17 @@ def check_compatible(novice_meta: dict, expert_meta: dict, novice_horizon: int, 
                                  f"{sets[0]} of initial states")
 
 
+def check_recorded_starts(novice_meta: dict, expert_meta: dict, novice_horizon: int, expert_horizon: int) -> None:
+    """`check_compatible` for two tube files that may record less (`tubedagger tube certify`): the horizons must
+    match, and where both files record an initial set, so must it (and its sphere or ball)."""
+    if novice_horizon != expert_horizon:
+        raise ValueError(f"the imitator tube has horizon {novice_horizon} but the expert tube {expert_horizon}; "
+                         "allowed: tubes over the same horizon")
+    if novice_meta.get("initial_set") is not None and expert_meta.get("initial_set") is not None:
+        check_compatible({**novice_meta, **{k: expert_meta.get(k) for k in ("env", "variant", "coordinates")}},
+                         expert_meta, novice_horizon, expert_horizon)
+
+
 def _statement_of(meta: dict, horizon: int) -> tuple[float | None, float | None, str]:
     """(probability, confidence, words) of one tube's statement."""
     if meta.get("bound") == "lipschitz":
@@ -395,4 +406,5 @@ def certify_run(run_dir: str | Path, *, cell: str | None = None, tol: float = 1e
     return cert
 
 
-__all__ = ["Certificate", "best_cell", "certify_novice", "certify_run", "certify_tubes", "check_compatible"]
+__all__ = ["Certificate", "best_cell", "certify_novice", "certify_run", "certify_tubes", "check_compatible",
+           "check_recorded_starts"]
