@@ -140,6 +140,11 @@ def check_recorded_starts(novice_meta: dict, expert_meta: dict, novice_horizon: 
                          expert_meta, novice_horizon, expert_horizon)
 
 
+def _confidence_words(confidence: float) -> str:
+    """0.999293 as is; one that rounds to 1 at 6 digits as '> 0.999999' (never claim certainty)."""
+    return f"{confidence:.6g}" if confidence < 0.9999995 else "> 0.999999"
+
+
 def _statement_of(meta: dict, horizon: int) -> tuple[float | None, float | None, str]:
     """(probability, confidence, words) of one tube's statement."""
     if meta.get("bound") == "lipschitz":
@@ -149,7 +154,7 @@ def _statement_of(meta: dict, horizon: int) -> tuple[float | None, float | None,
     if confidence is None and meta.get("delta") is not None:
         confidence = 1.0 - float(meta["delta"])
     confidence = None if confidence is None else float(confidence)
-    at = f" at confidence {confidence:.6g}" if confidence is not None else ""
+    at = f" at confidence {_confidence_words(confidence)}" if confidence is not None else ""
     sampled = (f"{meta.get('samples')} closed-loop trajectories of {horizon} steps from "
                f"{START_WORDS.get(meta.get('initial_set'), meta.get('initial_set'))} (seed {meta.get('seed')})")
     if meta.get("statement") == "joint":
@@ -175,7 +180,9 @@ def certify_tubes(novice_tube, novice_meta: dict, expert_tube, expert_meta: dict
     if p_n is None:
         carries = "the certificate carries no stated probability (the novice tube is a Lipschitz tube)"
     else:
-        both = f"; both statements together at confidence >= {confidence:.6g}" if confidence is not None else ""
+        words = None if confidence is None else _confidence_words(confidence)
+        both = "" if words is None else \
+            f"; both statements together at confidence {words if words.startswith('>') else '>= ' + words}"
         carries = (f"a fresh novice trajectory from {starts} lies in every expert slice 0..{horizon - 1} with joint "
                    f"probability >= {p_n:.4g} (novice tube: {novice_words}; expert tube: a fresh expert trajectory "
                    f"lies {expert_words}{both}). Nothing is claimed outside that initial set or past step "
@@ -270,6 +277,8 @@ def certify_expert_shaped(outer, expert_meta: dict, resolved, *, novice_noise: f
                                              jnp.float32))
     meta = {**{key: expert_meta.get(key) for key in ("env", "variant", "coordinates", "initial_set", "center0",
                                                       "r0", "statement", "gamma", "delta", "seed")},
+            "seed": f"{expert_meta.get('seed')}, keys fold_in(PRNGKey(seed), {NOVICE_STREAM:#x}): independent of the "
+                    "expert tube's",
             "samples": int(rho.shape[0]), "order_index": k, "order_confidence": confidence, "shape": "expert",
             "bound": "order", "novice_noise": float(novice_noise), "joint_quantile": joint_q,
             "expert_path": str(resolved.path), "expert_hash": resolved.sha256,
@@ -280,8 +289,8 @@ def certify_expert_shaped(outer, expert_meta: dict, resolved, *, novice_noise: f
     leaves = np.flatnonzero(per_step > 1.0 + tol)
     first = int(leaves[0]) if leaves.size else None
     if not cert.certified:
-        where = (f"the novice's {k}-th largest ratio of {rho.shape[0]} first exceeds 1 at slice {first} "
-                 f"({per_step[first]:.4g} there)" if first is not None else
+        where = (f"the novice's ratio quantile (the largest but {k - 1} of {rho.shape[0]} sampled trajectories) "
+                 f"first exceeds 1 at slice {first} ({per_step[first]:.4g} there)" if first is not None else
                  "no single slice's ratio quantile exceeds 1, but the joint one does")
         cert = dataclasses.replace(cert, first_violation=first if first is not None else cert.first_violation,
                                    statement=(f"No certificate: {where}; the joint quantile is {joint_q:.4g} > 1 "
