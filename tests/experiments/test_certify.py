@@ -203,6 +203,34 @@ def test_a_sweep_keeps_its_novices_and_certifies_its_best_cell(tmp_path, capsys)
     code = main(["certify-run", str(tmp_path / "run"), "--overwrite"])
     out = capsys.readouterr().out
     assert code == (0 if data["certified"] else 1) and "60 slices checked" in out and "certificate.json" in out
+    from tubedagger.experiments.report import write_report
+
+    report = write_report(tmp_path / "run").read_text()
+    assert "## Safety certificate" in report and f"- {data['cell']}: " in report
+    assert "## Unsafe sets" in report and "steps in an unsafe box" in report
+
+
+def test_the_report_states_each_certificate_and_the_unsafe_counts(tmp_path):
+    import pandas as pd
+
+    from tubedagger.experiments.report import certificate_lines, unsafe_lines
+
+    assert certificate_lines(tmp_path) == [] and unsafe_lines(pd.DataFrame({"entry": ["TubeDAgger (obs)"]})) == []
+    folder = tmp_path / "certificate" / "tube-obs_seed0"
+    folder.mkdir(parents=True)
+    cert = {"cell": "tube-obs_seed0", "steps": 60, "certified": False, "first_violation": 7, "contained_slices": 59,
+            "min_margin": -0.25, "min_margin_slice": 7, "statement": "Nothing is claimed."}
+    (folder / "certificate.json").write_text(json.dumps(cert))
+    lines = certificate_lines(tmp_path)
+    assert lines[0] == "## Safety certificate"
+    assert ("- tube-obs_seed0: 59/60 novice slices inside the expert's, smallest margin -0.25 (a fraction of the "
+            "expert slice's radius) at slice 7; **not certified**: slice 7 is the first not contained. "
+            "Nothing is claimed.") in lines
+    runs = pd.DataFrame({"entry": ["TubeDAgger (obs)", "TubeDAgger (obs)", "BC"], "run/unsafe_states": [2, 4, 0],
+                         "run/unsafe_slices": [10, 20, float("nan")]})
+    lines = unsafe_lines(runs)
+    assert "- TubeDAgger (obs): 3.0 steps in an unsafe box; 15.0 steps whose tube slice meets one" in lines
+    assert "- BC: 0.0 steps in an unsafe box; – steps whose tube slice meets one" in lines
 
 
 @pytest.mark.slow

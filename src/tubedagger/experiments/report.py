@@ -36,6 +36,8 @@ mean ± std band can) and the env's solved threshold as a dashed line.
 
 from __future__ import annotations
 
+import json
+
 import shutil
 from pathlib import Path
 
@@ -327,6 +329,38 @@ def nan_runs(rows: pd.DataFrame) -> list[str]:
     return lines
 
 
+def certificate_lines(run_dir: Path) -> list[str]:
+    """The report's "Safety certificate" section: each RUN_DIR/certificate/<cell>/certificate.json (written by
+    `tubedagger certify-run` or a sweep with `certify = true`) in words; nothing when none was run."""
+    found = sorted((run_dir / "certificate").glob("*/certificate.json"))
+    if not found:
+        return []
+    lines = ["## Safety certificate", ""]
+    for path in found:
+        cert = json.loads(path.read_text())
+        status = ("**certified**: every slice contained" if cert["certified"]
+                  else f"**not certified**: slice {cert['first_violation']} is the first not contained")
+        lines.append(f"- {cert.get('cell', path.parent.name)}: {cert['contained_slices']}/{cert['steps']} novice "
+                     f"slices inside the expert's, smallest margin {cert['min_margin']:+.4g} (a fraction of the "
+                     f"expert slice's radius) at slice {cert['min_margin_slice']}; {status}. {cert['statement']}")
+    return lines + [""]
+
+
+def unsafe_lines(runs: pd.DataFrame) -> list[str]:
+    """The report's "Unsafe sets" section: collection steps in an unsafe box, and steps whose tube slice meets one,
+    per algorithm (mean over runs of the run totals); nothing when the run named no unsafe boxes."""
+    if "run/unsafe_states" not in runs or runs["run/unsafe_states"].isna().all():
+        return []
+    lines = ["## Unsafe sets", "", "Collection steps per run (mean over seeds, all settings): in an unsafe box; and, "
+             "for tube gates, with the compared tube slice meeting one.", ""]
+    for entry, group in runs.groupby("entry", sort=False):
+        slices = group.get("run/unsafe_slices")
+        shown = "–" if slices is None or slices.isna().all() else f"{slices.mean():.1f}"
+        lines.append(f"- {entry}: {group['run/unsafe_states'].mean():.1f} steps in an unsafe box; {shown} steps "
+                     "whose tube slice meets one")
+    return lines + [""]
+
+
 def write_report(run_dir: str | Path) -> Path:
     """Regenerate RUN_DIR/report from the store; return the path of report.md."""
     run_dir = Path(run_dir)
@@ -347,6 +381,7 @@ def write_report(run_dir: str | Path) -> Path:
         from tubedagger.experiments.verdict import verdict
 
         lines += ["## What this run shows", ""] + [line.strip() and f"- {line.strip()}" for line in verdict(best)] + [""]
+        lines += certificate_lines(run_dir) + unsafe_lines(runs)
         went_nan = nan_runs(rows)
         lines += ["## Runs that went NaN", ""] + (
             [f"- {line}" for line in went_nan] + ["", "Their NaN rewards rank last when the best setting is "
