@@ -1,6 +1,8 @@
 """Shared fixtures: the two cheap envs of the default suite, built once per session."""
 
 import atexit
+import contextlib
+import io
 import os
 import shutil
 import tempfile
@@ -22,7 +24,8 @@ else:
 
     enable_compilation_cache()
 
-from tubedagger.envs import make_env
+with contextlib.redirect_stdout(io.StringIO()):  # mujoco.mjx prints "Failed to import warp" (its GPU backend)
+    from tubedagger.envs import make_env
 
 
 @pytest.fixture(scope="session")
