@@ -189,6 +189,16 @@ def test_third_party_noise_is_silenced_at_the_cli_edge_only():
     assert "not actively being maintained" not in done.stderr and "Traceback" not in done.stderr
 
 
+def test_mujoco_mjx_imported_after_the_cli_is_quiet_and_not_imported_before():
+    # The hook captures mujoco.mjx's stdout on its first import, wherever that happens (Brax, our envs); a
+    # command that never needs it (an ODE tube) does not pay for the import.
+    done = _fresh_python("import sys\nfrom tubedagger.cli import quiet_third_party\nquiet_third_party()\n"
+                         "print('MJX', 'mujoco.mjx' in sys.modules)\nimport mujoco.mjx\nprint('AFTER', mujoco.mjx.__name__)")
+    assert done.returncode == 0, done.stderr
+    assert "MJX False" in done.stdout and "AFTER mujoco.mjx" in done.stdout
+    assert "Failed to import" not in done.stdout + done.stderr
+
+
 def test_known_warnings_are_dropped_and_ours_kept(capfd):
     import mujoco
 
