@@ -1,7 +1,12 @@
 """Benchmark: the paper's limitation (a time-shifted novice on the expert's path), per aligner.
 
-Usage:  python bench/bench_align.py [--envs nav2d inverted_pendulum] [--episodes 32] [--seeds 5]
-                                    [--no-scenario] [--no-loop]
+Usage:  python bench/bench_align.py [--envs nav2d inverted_pendulum inverted_double_pendulum] [--episodes 32]
+                                    [--seeds 5] [--no-scenario] [--no-loop] [--anchors DIR]
+
+inverted_double_pendulum has no shipped expert: its expert is the paper
+authors' (`--anchors`, default ../shared/anchor-experts/generalized/), and
+it is measured in the scenario only (its loop runs are not in
+`bench_loop.CONFIGS`).
 
 Tube: the shipped expert's GoTube tube over observations with the sweeps'
 defaults (reset starts, joint order-statistics bound, gamma 0.2, batch 512,
@@ -36,6 +41,7 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -56,11 +62,17 @@ SIGMA = 0.1
 ALIGNERS = {"step": StepAligner(), "window": WindowAligner(w=8),
             "window+slack+lag": WindowAligner(w=8, slack=0.05, max_lag=50), "filter": FilterAligner()}
 NOVICES = {"nav2d": (("delayed", 10), ("delayed", 30), ("slowed", 0.7), ("stopped", 0)),
-           "inverted_pendulum": (("delayed", 10), ("slowed", 0.7), ("slowed", 0.4), ("stopped", 0))}
+           "inverted_pendulum": (("delayed", 10), ("slowed", 0.7), ("slowed", 0.4), ("stopped", 0)),
+           "inverted_double_pendulum": (("delayed", 10), ("slowed", 0.7), ("stopped", 0))}
+ANCHORS = Path(__file__).resolve().parents[2] / "shared" / "anchor-experts" / "generalized"
+EPISODE_LENGTH = {"inverted_double_pendulum": 1000}
+"""Episode lengths of the envs outside `bench_loop.CONFIGS` (scenario only)."""
 
 
-def noisy_tube(env_name: str, horizon: int):
-    resolved = resolve_expert(env_name)
+def noisy_tube(env_name: str, horizon: int, anchors: Path = ANCHORS):
+    """The noisy expert's tube; an env without a shipped expert uses the anchor expert `anchors/<env>.ckpt`."""
+    anchor = anchors / f"{env_name}.ckpt"
+    resolved = resolve_expert(env_name, anchor if env_name in EPISODE_LENGTH else None)
     start = time.perf_counter()
     tube, report, _ = build_tube(resolved, GoTubeConfig(), with_action=False, horizon=horizon, action_noise=SIGMA)
     print(f"# {env_name} tube: {horizon} steps, {report.samples} samples, noisy expert sigma {SIGMA}, "
@@ -77,10 +89,9 @@ def novice_policy(kind: str, value, policy):
     return lambda obs, t: jnp.zeros_like(policy(obs, jax.random.PRNGKey(0)))
 
 
-def scenario(env_name: str, episodes: int) -> list[str]:
-    config = CONFIGS[env_name]
-    horizon = config.episode_length
-    resolved, tube = noisy_tube(env_name, horizon)
+def scenario(env_name: str, episodes: int, anchors: Path = ANCHORS) -> list[str]:
+    horizon = EPISODE_LENGTH[env_name] if env_name in EPISODE_LENGTH else CONFIGS[env_name].episode_length
+    resolved, tube = noisy_tube(env_name, horizon, anchors)
     env = make_env(env_name, episode_length=horizon)
     expert = resolved.expert.policy(deterministic=True)
     spec = LoopSpec(obs_size=tube.dim, action_size=int(env.action_size))
@@ -167,6 +178,7 @@ def loop_runs(env_name: str, seeds: int) -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["nav2d", "inverted_pendulum"], choices=sorted(NOVICES))
+    parser.add_argument("--anchors", type=Path, default=ANCHORS)
     parser.add_argument("--episodes", type=int, default=32)
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--no-scenario", action="store_true")
@@ -179,13 +191,17 @@ def main() -> None:
               "| take-overs / episode | expert actions / episode | gated reward |")
         print("|---|---|---|---|---|---|---|---|---|")
         for name in args.envs:
-            scenario(name, args.episodes)
+            if name in EPISODE_LENGTH and not (args.anchors / f"{name}.ckpt").is_file():
+                print(f"# {name}: skipped, no anchor expert at {args.anchors / (name + '.ckpt')}")
+                continue
+            scenario(name, args.episodes, args.anchors)
     if not args.no_loop:
         print("\n| env | aligner | solved | switches until solved | expert actions until solved "
               "| final eval reward | wall [s] |")
         print("|---|---|---|---|---|---|---|")
         for name in args.envs:
-            loop_runs(name, args.seeds)
+            if name in CONFIGS:
+                loop_runs(name, args.seeds)
 
 
 if __name__ == "__main__":
