@@ -253,8 +253,8 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
         # takes the very steps of the plain solve, so both give the same trajectory. (Controlling
         # the error of J too changes the steps, and over 40 s of Van der Pol the phase drifts apart
         # far enough to put the plain solve's trajectories outside a tube built from the other.)
-        controller = diffrax.PIDController(rtol=rtol, atol=atol,
-                                           norm=lambda y: optimistix.rms_norm(jax.tree_util.tree_leaves(y)[0]))
+        n = len(center0)
+        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=lambda y: optimistix.rms_norm(y[:n]))
         solution = diffrax.diffeqsolve(
             diffrax.ODETerm(field), diffrax.Tsit5(), t0=0.0, t1=float(times[-1]), dt0=min(dt, 0.01),
             y0=y0, saveat=saveat, stepsize_controller=controller,
@@ -265,17 +265,21 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
             throw=False,
         )
         ok = solution.result == diffrax.RESULTS.successful
-        return jax.tree_util.tree_map(lambda y: jnp.where(ok, y, jnp.nan), solution.ys)
+        return jnp.where(ok, solution.ys, jnp.nan)
 
     def trajectory(x0):
         return solve(lambda t, x, args: vector_field(x), x0)
 
     def variational(t, state, args):
-        x, jac = state
-        return vector_field(x), jax.jacfwd(vector_field)(x) @ jac
+        # x and J in one flat vector [x, vec(J)] (n + n^2,): one leaf for the solver to trace, not two.
+        n = len(center0)
+        x, jac = state[:n], state[n:].reshape(n, n)
+        return jnp.concatenate([vector_field(x), (jax.jacfwd(vector_field)(x) @ jac).reshape(-1)])
 
     def with_jacobian(x0):
-        return solve(variational, (x0, jnp.eye(x0.shape[0], dtype=x0.dtype)))
+        n = x0.shape[0]
+        ys = solve(variational, jnp.concatenate([x0, jnp.eye(n, dtype=x0.dtype).reshape(-1)]))
+        return ys[:, :n], ys[:, n:].reshape(-1, n, n)
 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
                       trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}),
