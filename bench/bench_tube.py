@@ -1,6 +1,6 @@
 """Benchmark: reach-tube construction (wall time, against GoTube) and what tubes hold on fresh starts.
 
-Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli ip-before ip-after halfcheetah ant]
+Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli vdp2-options ip-before ip-after halfcheetah ant]
                                    [--fresh 1000] [--vdp-batch 100] [--brax-horizon 100]
                                    [--anchor-dir ../shared/anchor-experts]
 
@@ -14,6 +14,10 @@ Cases:
   sphere samples.
 * vdp2-cli: the whole `tubedagger tube compute --system van_der_pol ...`
   process at the vdp2 GoTube settings, compilation cache off.
+* vdp2-options: `compute_tube` at the vdp2 GoTube settings with the ODE
+  system's `compiler_options` (`tube.systems.FAST_COMPILE`) and with XLA's
+  defaults, alternated in one process after a warm-up, 3 runs each: the
+  ratio of the medians.
 * ip-before / ip-after: the shipped inverted_pendulum expert over 1000 steps,
   batch 512: before = the sweeps' old setting (sphere r0 0.1, order bound,
   per step), after = the new default (reset starts, order bound, joint).
@@ -98,6 +102,26 @@ def vdp_case(name, args):
             print(f"  warning: {message}")
 
 
+def vdp_options_case(args):
+    import dataclasses
+
+    from tubedagger.tube.gotube import GoTubeConfig
+    from tubedagger.tube.systems import van_der_pol
+
+    fast = van_der_pol(duration=2.0, dt=0.01)
+    default = dataclasses.replace(fast, compiler_options=None)
+    config = GoTubeConfig(gamma=0.1, mu=1.1, radius=0.01, batch_size=args.vdp_batch, **GOTUBE_SETTING)
+    build(fast, config)  # warm-up: jax's own first-use costs fall on neither side
+    times = {"fast": [], "default": []}
+    for _ in range(3):
+        for name, system in (("fast", fast), ("default", default)):
+            times[name].append(build(system, config)[2])
+    fast_s, default_s = (float(np.median(times[k])) for k in ("fast", "default"))
+    print(f"vdp2-options: compute_tube with {fast.compiler_options}: {', '.join(f'{t:.2f}' for t in times['fast'])} s; "
+          f"XLA defaults: {', '.join(f'{t:.2f}' for t in times['default'])} s; median ratio "
+          f"{fast_s / default_s:.2f}", flush=True)
+
+
 def vdp_cli_case(args):
     executable = shutil.which("tubedagger")
     command = ([executable] if executable else [sys.executable, "-m", "tubedagger.cli"]) + [
@@ -170,6 +194,8 @@ def main() -> None:
             vdp_case(name, args)
         elif name == "vdp2-cli":
             vdp_cli_case(args)
+        elif name == "vdp2-options":
+            vdp_options_case(args)
         elif name in ("ip-before", "ip-after"):
             ip_case(name, args)
         elif name in ("halfcheetah", "ant"):

@@ -64,7 +64,7 @@ def quiet_third_party() -> None:
     - `NOISY_WARNINGS` (filters matched on category and message);
     - the "Failed to import warp" lines: when mujoco.mjx is first imported
       (by Brax or our env code; never on an ODE tube's path, which then does
-      not pay its ~1 s import), its stdout is captured and every captured
+      not pay for its import), its stdout is captured and every captured
       line but those is printed again (`_QuietMjxImport`);
     - MuJoCo's C-level warnings go through a handler that drops
       `NOISY_MUJOCO` and prints the rest to stderr (this also stops MuJoCo's

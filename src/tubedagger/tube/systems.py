@@ -289,10 +289,9 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
 
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 """XLA options for programs that compile for longer than they run. An adaptive diffrax solve of a small ODE
-runs in ~0.03 s per batch but takes ~1.5 s to compile on a CPU; without LLVM's backend optimisation its
-programs compile ~25% faster (Van der Pol, 2 cores: sampling 0.16-0.18 s instead of 0.30-0.34 s, the solve
-0.93-1.0 s instead of 1.1-1.4 s; ~12% of `compute_tube`). The results are equal to float32 rounding, not bit
-for bit (other instruction orders)."""
+runs in ~0.03 s per batch but takes ~1.5 s to compile on a CPU; without LLVM's backend optimisation the
+whole `compute_tube` takes ~0.8 of the time (`python bench/bench_tube.py --cases vdp2-options`, BENCHMARKS.md).
+The results are equal to float32 rounding, not bit for bit (other instruction orders)."""
 
 
 def linear_closed_loop(matrix, center0, *, horizon: int, dt: float = 1.0, name: str = "linear") -> ClosedLoop:
