@@ -1,6 +1,7 @@
 """Benchmark: reach-tube construction (wall time, against GoTube) and what tubes hold on fresh starts.
 
-Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli vdp2-options ip-before ip-after halfcheetah ant]
+Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli vdp2-options vdp2-starts vdp40-starts
+                                            imports ip-before ip-after halfcheetah ant]
                                    [--fresh 1000] [--vdp-batch 100] [--brax-horizon 100]
                                    [--anchor-dir ../shared/anchor-experts]
 
@@ -14,10 +15,15 @@ Cases:
   sphere samples.
 * vdp2-cli: the whole `tubedagger tube compute --system van_der_pol ...`
   process at the vdp2 GoTube settings, compilation cache off.
+* imports: seconds to import ml_dtypes, jax, jax + diffrax and the CLI,
+  each in a fresh process (median of 3).
 * vdp2-options: `compute_tube` at the vdp2 GoTube settings with the ODE
   system's `compiler_options` (`tube.systems.FAST_COMPILE`) and with XLA's
   defaults, alternated in one process after a warm-up, 3 runs each: the
   ratio of the medians.
+* vdp2-starts, vdp40-starts: the same for the system's starts rolled out as
+  it does by default (`ClosedLoop.sequential`: one after another on a CPU)
+  and the other way (vmapped), at T = 2 s / 40 s.
 * ip-before / ip-after: the shipped inverted_pendulum expert over 1000 steps,
   batch 512: before = the sweeps' old setting (sphere r0 0.1, order bound,
   per step), after = the new default (reset starts, order bound, joint).
@@ -102,24 +108,31 @@ def vdp_case(name, args):
             print(f"  warning: {message}")
 
 
-def vdp_options_case(args):
+def vdp_variants_case(name, args):
+    """compute_tube at GoTube's settings for two builds of the same ODE system, alternated in one process."""
     import dataclasses
 
     from tubedagger.tube.gotube import GoTubeConfig
     from tubedagger.tube.systems import van_der_pol
 
-    fast = van_der_pol(duration=2.0, dt=0.01)
-    default = dataclasses.replace(fast, compiler_options=None)
+    current = van_der_pol(duration=40.0 if name.startswith("vdp40") else 2.0, dt=0.01)
+    if name.endswith("-options"):
+        other_label, other = "XLA defaults", dataclasses.replace(current, compiler_options=None)
+        label = f"compute_tube with {current.compiler_options}"
+    else:
+        other_label = "vmapped starts"
+        other = dataclasses.replace(current, sequential=not current.sequential)
+        label = f"compute_tube with sequential={current.sequential}"
     config = GoTubeConfig(gamma=0.1, mu=1.1, radius=0.01, batch_size=args.vdp_batch, **GOTUBE_SETTING)
-    build(fast, config)  # warm-up: jax's own first-use costs fall on neither side
-    times = {"fast": [], "default": []}
+    build(current, config)  # warm-up: jax's own first-use costs fall on neither side
+    times = {"current": [], "other": []}
     for _ in range(3):
-        for name, system in (("fast", fast), ("default", default)):
-            times[name].append(build(system, config)[2])
-    fast_s, default_s = (float(np.median(times[k])) for k in ("fast", "default"))
-    print(f"vdp2-options: compute_tube with {fast.compiler_options}: {', '.join(f'{t:.2f}' for t in times['fast'])} s; "
-          f"XLA defaults: {', '.join(f'{t:.2f}' for t in times['default'])} s; median ratio "
-          f"{fast_s / default_s:.2f}", flush=True)
+        for key, system in (("current", current), ("other", other)):
+            times[key].append(build(system, config)[2])
+    current_s, other_s = (float(np.median(times[k])) for k in ("current", "other"))
+    print(f"{name}: {label}: {', '.join(f'{t:.2f}' for t in times['current'])} s; "
+          f"{other_label}: {', '.join(f'{t:.2f}' for t in times['other'])} s; median ratio "
+          f"{current_s / other_s:.2f}", flush=True)
 
 
 def vdp_cli_case(args):
@@ -137,6 +150,24 @@ def vdp_cli_case(args):
     print(f"vdp2-cli: whole `tubedagger tube compute` process, cache off, 3 runs: "
           f"{', '.join(f'{t:.2f}' for t in times)} s; GoTube {GOTUBE_WHOLE_PROCESS_SECONDS:.0f} s: "
           f"{GOTUBE_WHOLE_PROCESS_SECONDS / min(times):.0f}-{GOTUBE_WHOLE_PROCESS_SECONDS / max(times):.0f}x", flush=True)
+
+
+def imports_case(args):
+    """Seconds to import what an ODE tube needs, each in a fresh process (median of 3): the floor under the
+    whole command."""
+    steps = {"ml_dtypes": "import ml_dtypes", "jax": "import jax", "jax + diffrax": "import jax, diffrax",
+             "tubedagger.cli": "import tubedagger.cli"}
+    cells = []
+    for label, code in steps.items():
+        times = []
+        for _ in range(3):
+            done = subprocess.run([sys.executable, "-c", f"import time; t = time.perf_counter(); {code}; "
+                                   "print(time.perf_counter() - t)"], check=True, capture_output=True, text=True)
+            times.append(float(done.stdout.split()[-1]))
+        cells.append(f"{label} {np.median(times):.2f} s")
+    import ml_dtypes
+
+    print(f"imports (fresh processes, median of 3; ml_dtypes {ml_dtypes.__version__}): {', '.join(cells)}", flush=True)
 
 
 def ip_case(name, args):
@@ -194,8 +225,10 @@ def main() -> None:
             vdp_case(name, args)
         elif name == "vdp2-cli":
             vdp_cli_case(args)
-        elif name == "vdp2-options":
-            vdp_options_case(args)
+        elif name == "imports":
+            imports_case(args)
+        elif name in ("vdp2-options", "vdp2-starts", "vdp40-starts"):
+            vdp_variants_case(name, args)
         elif name in ("ip-before", "ip-after"):
             ip_case(name, args)
         elif name in ("halfcheetah", "ant"):

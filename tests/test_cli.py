@@ -199,6 +199,19 @@ def test_mujoco_mjx_imported_after_the_cli_is_quiet_and_not_imported_before():
     assert "Failed to import" not in done.stdout + done.stderr
 
 
+def test_mujoco_warning_handler_is_installed_on_its_first_import_not_before():
+    done = _fresh_python(
+        "import sys\nfrom tubedagger.cli import quiet_third_party\nquiet_third_party()\n"
+        "print('MUJOCO', 'mujoco' in sys.modules)\nimport mujoco\n"
+        "mujoco.MjModel.from_xml_string('<mujoco><compiler settotalmass=\"2\"/><worldbody><body><joint/>'\n"
+        "                               '<geom size=\"0.1\"/></body></worldbody></mujoco>')\n"
+        "mujoco.get_mju_user_warning()('Nan, Inf or huge value in QACC at DOF 0')")
+    assert done.returncode == 0, done.stderr
+    assert "MUJOCO False" in done.stdout
+    assert "settotalmass" not in done.stdout + done.stderr
+    assert "MuJoCo warning: Nan, Inf or huge value in QACC at DOF 0" in done.stderr
+
+
 def test_known_warnings_are_dropped_and_ours_kept(capfd):
     import mujoco
 

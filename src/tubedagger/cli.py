@@ -63,46 +63,61 @@ def quiet_third_party() -> None:
 
     - `NOISY_WARNINGS` (filters matched on category and message);
     - the "Failed to import warp" lines: when mujoco.mjx is first imported
-      (by Brax or our env code; never on an ODE tube's path, which then does
-      not pay for its import), its stdout is captured and every captured
-      line but those is printed again (`_QuietMjxImport`);
+      (by Brax or our env code), its stdout is captured and every captured
+      line but those is printed again;
     - MuJoCo's C-level warnings go through a handler that drops
       `NOISY_MUJOCO` and prints the rest to stderr (this also stops MuJoCo's
-      default handler writing MUJOCO_LOG.TXT into the working folder).
+      default handler writing MUJOCO_LOG.TXT into the working folder); it is
+      installed when mujoco is first imported.
+
+    Neither module is imported here (`_AfterImport` hooks their first
+    import): a command that never needs them (an ODE tube) does not pay for
+    them (~0.15 s for mujoco, ~1 s for mujoco.mjx).
     """
     global _mujoco_quiet
     ignore_noise()
     if _mujoco_quiet:
         return
-    import mujoco
-
-    mujoco.set_mju_user_warning(_mujoco_warning)
-    if "mujoco.mjx" not in sys.modules:
-        sys.meta_path.insert(0, _QuietMjxImport())
     _mujoco_quiet = True
+    if "mujoco" in sys.modules:
+        _quiet_mujoco(sys.modules["mujoco"])
+    else:
+        sys.meta_path.insert(0, _AfterImport("mujoco", _quiet_mujoco))
+    if "mujoco.mjx" not in sys.modules:
+        sys.meta_path.insert(0, _AfterImport("mujoco.mjx", stdout_filter=NOISY_STDOUT))
 
 
-class _QuietMjxImport(importlib.abc.MetaPathFinder):
-    """Finds mujoco.mjx once, and runs its import with stdout captured (mujoco.mjx.warp prints there)."""
+def _quiet_mujoco(mujoco) -> None:
+    mujoco.set_mju_user_warning(_mujoco_warning)
+
+
+class _AfterImport(importlib.abc.MetaPathFinder):
+    """Finds module `name` once and wraps its import: its stdout lines matching `stdout_filter` are dropped
+    (the others printed again), and `then(module)` runs once it has loaded."""
+
+    def __init__(self, name: str, then: Callable | None = None, stdout_filter: re.Pattern | None = None):
+        self.name, self.then, self.stdout_filter = name, then, stdout_filter
 
     def find_spec(self, fullname, path, target=None):
-        if fullname != "mujoco.mjx":
+        if fullname != self.name:
             return None
         sys.meta_path.remove(self)  # once; and the lookup below must not come back here
         spec = importlib.util.find_spec(fullname)
         if spec is None or spec.loader is None:
             return spec
-        execute = spec.loader.exec_module
+        execute, then, stdout_filter = spec.loader.exec_module, self.then, self.stdout_filter
 
         def exec_module(module):
             captured = io.StringIO()
             try:
-                with contextlib.redirect_stdout(captured):
+                with contextlib.redirect_stdout(captured) if stdout_filter else contextlib.nullcontext():
                     execute(module)
             finally:
                 for line in captured.getvalue().splitlines():
-                    if not NOISY_STDOUT.match(line):
+                    if not stdout_filter.match(line):
                         print(line)
+            if then is not None:
+                then(module)
 
         spec.loader.exec_module = exec_module
         return spec

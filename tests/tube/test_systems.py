@@ -1,5 +1,6 @@
 """Built-in closed-loop systems: dynamics, shapes and derivatives."""
 
+import dataclasses
 import math
 
 import jax
@@ -31,6 +32,38 @@ def test_ode_jacobian_matches_finite_differences():
     columns = [(system.trajectory(x0 + eps * e) - system.trajectory(x0 - eps * e)) / (2 * eps) for e in jnp.eye(2)]
     np.testing.assert_allclose(np.asarray(jac), np.stack(columns, axis=-1), rtol=2e-2, atol=1e-3)
     assert system.flow and system.initial_sets == ("sphere", "ball")
+
+
+def test_ode_starts_roll_out_one_after_another_on_a_cpu_with_the_vmapped_numbers():
+    """`sequential` (lax.map) is a choice of speed: each start gives the trajectory the vmapped batch gives it,
+    to the solver's tolerance (the compiled programs round differently, so not bit for bit)."""
+    from tubedagger.tube.gotube import GoTubeConfig, compute_tube, initial_trajectories
+
+    system = van_der_pol(duration=2.0, dt=0.05)
+    assert system.sequential == (jax.default_backend() == "cpu")
+    from tubedagger.tube.systems import ode_closed_loop
+
+    assert not ode_closed_loop(lambda x: -x, [1.0, 0.0], horizon=3, dt=0.1, name="decay", sequential=False).sequential
+    one_by_one, vmapped = dataclasses.replace(system, sequential=True), dataclasses.replace(system, sequential=False)
+    key = jax.random.PRNGKey(3)
+    ys = [np.asarray(jax.jit(lambda k, s=s: initial_trajectories(s, "ball", 0.1, k, 8))(key)) for s in (one_by_one,
+                                                                                                         vmapped)]
+    assert ys[0].shape == ys[1].shape == (8, system.horizon, 2)
+    np.testing.assert_allclose(ys[0], ys[1], rtol=1e-5, atol=1e-6)
+    # Both bounds evaluate through map_starts; the tubes agree to the solver's tolerance.
+    for bound in ("order", "lipschitz"):
+        config = GoTubeConfig(radius=0.01, batch_size=16, bound=bound, statement="per-step", initial_set="sphere")
+        tubes = [compute_tube(s, config, key=key)[0] for s in (one_by_one, vmapped)]
+        np.testing.assert_allclose(np.asarray(tubes[0].radius), np.asarray(tubes[1].radius), rtol=1e-3)
+        np.testing.assert_allclose(np.asarray(tubes[0].center), np.asarray(tubes[1].center), atol=1e-5)
+
+
+def test_map_starts_takes_tuples_of_rows():
+    system = linear_closed_loop(np.eye(2), [0.0, 0.0], horizon=2)
+    for sequential in (True, False):
+        loop = dataclasses.replace(system, sequential=sequential)
+        out = loop.map_starts(lambda a, b: a * b, (jnp.arange(3.0), jnp.arange(3.0) + 1))
+        np.testing.assert_array_equal(np.asarray(out), [0.0, 2.0, 6.0])
 
 
 def test_nn_pendulum_controller_stabilises_upright():

@@ -66,7 +66,8 @@ class GoTubeConfig:
     definite with condition number <= 1 / metric_floor^2 = 2.5e5."""
     jacobian_chunk: int = 64
     """Bound "lipschitz": samples per vmapped Jacobian evaluation (bounds the
-    memory of chunk * T * m * n floats)."""
+    memory of chunk * T * m * n floats); unused for a `ClosedLoop.sequential`
+    system (ODEs on a CPU), which evaluates one start at a time."""
 
     def __post_init__(self):
         checks = [

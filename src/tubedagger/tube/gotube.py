@@ -193,8 +193,9 @@ def initial_trajectories(system: ClosedLoop, kind: str, radius: float, key: jax.
         if system.reset_trajectory is None:
             raise ValueError(f"initial set 'reset': system {system.name!r} has no reset distribution; "
                              f"allowed for it: {', '.join(system.initial_sets)}")
-        return jax.vmap(system.reset_trajectory, in_axes=(0, None))(jax.random.split(key, num), False)
-    return jax.vmap(system.trajectory)(initial_states(system, kind, radius, key, num))
+        keys = jax.random.split(key, num)
+        return system.map_starts(system.reset_trajectory, (keys, jnp.zeros(num, bool)))
+    return system.map_starts(system.trajectory, initial_states(system, kind, radius, key, num))
 
 
 def _axes_metric(axes: np.ndarray, widths: np.ndarray, floor: float) -> np.ndarray:
@@ -326,9 +327,9 @@ def _make_evaluate(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Calla
         if config.bound == "order":
             if kind == "reset":
                 nominal = (jnp.arange(config.batch_size) == 0) & probe
-                ys = checked(jax.vmap(system.reset_trajectory)(x0, nominal))
+                ys = checked(system.map_starts(system.reset_trajectory, (x0, nominal)))
             else:
-                ys = checked(jax.vmap(system.trajectory)(x0))
+                ys = checked(system.map_starts(system.trajectory, x0))
             return jax.vmap(_distances, in_axes=(None, None, 0))(center, metric, ys), None, ys, None
 
         def one(x):
@@ -336,9 +337,11 @@ def _make_evaluate(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Calla
             return _distances(center, metric, checked(ys)), _stretching(metric, jac), ys
 
         chunk = _chunk(config)
-        # One chunk: a plain vmap (lax.map would wrap it in a scan that costs compile time).
-        run = jax.vmap(one) if chunk == config.batch_size else lambda xs: jax.lax.map(one, xs, batch_size=chunk)
-        dist, lam, ys = run(x0)
+        if system.sequential or chunk == config.batch_size:
+            # A plain vmap for one chunk (lax.map would wrap it in a scan that costs compile time).
+            dist, lam, ys = system.map_starts(one, x0)
+        else:
+            dist, lam, ys = jax.lax.map(one, x0, batch_size=chunk)
         gap = jnp.linalg.norm(x0[0::2] - x0[1::2], axis=-1)
         quotient = jnp.abs(lam[0::2] - lam[1::2]) / jnp.where(gap > 0, gap, jnp.inf)[:, None]
         return dist, lam, ys, jnp.max(quotient, axis=0)

@@ -87,6 +87,10 @@ class ClosedLoop:
     compiler_options: dict | None = None
     """XLA options for this system's compiled programs (`jax.jit(compiler_options=)`); None: XLA's defaults.
     ODE systems compile without LLVM's backend optimisation (see `ode_closed_loop`)."""
+    sequential: bool = False
+    """Roll a batch's starts out one after another (`lax.map`) instead of vmapped (`map_starts`). ODE systems
+    on a CPU do: vmapping an adaptive solve batches its while loop, which takes twice as long to trace and
+    runs no faster (every start then waits for the slowest, with a select on every carry)."""
 
     def __post_init__(self):
         center = np.asarray(self.center0, np.float32)
@@ -128,6 +132,16 @@ class ClosedLoop:
         # has_aux returns the trajectory itself along with its Jacobian.
         jac, ys = jax.jacfwd(lambda z: (self.trajectory(z),) * 2, has_aux=True)(x0)
         return ys, jac
+
+    def map_starts(self, fn: Callable, starts):
+        """fn applied to each start: `starts` is an array (B, ...) or a tuple of them (the rows of each go to
+        fn together); the outputs gain a leading axis B. vmapped, or `lax.map` for a `sequential` system (the
+        same numbers either way: each start's rollout does not depend on the others)."""
+        if not isinstance(starts, tuple):
+            starts = (starts,)
+        if self.sequential:
+            return jax.lax.map(lambda row: fn(*row), starts)
+        return jax.vmap(fn)(*starts)
 
     def times(self) -> np.ndarray:
         """(T,) float32 seconds of each step."""
@@ -229,10 +243,17 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
 
 
 def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, horizon: int, dt: float,
-                    name: str, rtol: float = 1e-6, atol: float = 1e-8, metadata: dict | None = None) -> ClosedLoop:
+                    name: str, rtol: float = 1e-6, atol: float = 1e-8, metadata: dict | None = None,
+                    sequential: bool | None = None) -> ClosedLoop:
     """dx/dt = vector_field(x) (n,) -> (n,), solved by diffrax and saved at t = 0, dt, ..., (T-1) dt.
 
-    Tsit5 with a PID step-size controller at (rtol, atol). The Jacobian
+    Tsit5 with a PID step-size controller at (rtol, atol). `sequential`
+    (`ClosedLoop.sequential`; None: on a CPU, not on an accelerator) solves
+    a batch's starts one after another: on a CPU this traces in half the
+    time of the vmapped solve and runs no slower (Van der Pol, BENCHMARKS.md).
+    The solve is forward only (`diffrax.ForwardMode`: plain while loops,
+    about 0.15 s less to trace than the checkpointed loop that reverse mode
+    needs, the same steps bit for bit). The Jacobian
     dx(t)/dx0 comes from the variational equations dJ/dt = Df(x) J, J(0) =
     I, solved alongside x in one diffrax solve (`ClosedLoop.jacobian`): the
     same derivative as forward mode through the solver (to the solver's
@@ -258,7 +279,7 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
         solution = diffrax.diffeqsolve(
             diffrax.ODETerm(field), diffrax.Tsit5(), t0=0.0, t1=float(times[-1]), dt0=min(dt, 0.01),
             y0=y0, saveat=saveat, stepsize_controller=controller,
-            max_steps=max(4096, 64 * horizon),
+            max_steps=max(4096, 64 * horizon), adjoint=diffrax.ForwardMode(),
             # No runtime error callback: a host callback keeps XLA from storing the compiled
             # program in the persistent cache. A failed solve gives NaN outputs instead,
             # which compute_tube reports as a clear error.
@@ -284,13 +305,15 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
                       trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}),
                       output_size=len(center0), flow=True, jacobian=with_jacobian,
-                      compiler_options=dict(FAST_COMPILE))
+                      compiler_options=dict(FAST_COMPILE),
+                      sequential=jax.default_backend() == "cpu" if sequential is None else bool(sequential))
 
 
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 """XLA options for programs that compile for longer than they run. An adaptive diffrax solve of a small ODE
-runs in ~0.03 s per batch but takes ~1.5 s to compile on a CPU; without LLVM's backend optimisation the
-whole `compute_tube` takes ~0.8 of the time (`python bench/bench_tube.py --cases vdp2-options`, BENCHMARKS.md).
+runs in ~0.03 s per batch but takes longer than that to compile on a CPU; without LLVM's backend optimisation
+the whole `compute_tube` takes 0.93 of the time (0.78 when its starts were vmapped; `python
+bench/bench_tube.py --cases vdp2-options`, BENCHMARKS.md).
 The results are equal to float32 rounding, not bit for bit (other instruction orders)."""
 
 
