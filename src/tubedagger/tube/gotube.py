@@ -11,7 +11,8 @@ Given a `ClosedLoop` x0 (n,) -> y (T, m), an initial set and (gamma, mu):
    (the nominal trajectory from c0, or the probe's mean), the metric A_t
    (see `METRICS`) and a scale s_t (the probe's largest |A_t (y_t - c_t)|,
    which is 1 for the PCA metric by construction). Then fixed-size batches
-   of fresh draws are rolled out (vmapped) and counted; they are
+   of fresh draws are rolled out (vmapped, or one after another for a
+   `ClosedLoop.sequential` system) and counted; they are
    independent of c_t, A_t and s_t, which the order-statistics argument
    needs.
 3. Batches are added until the bound reaches its target, or until
@@ -338,7 +339,8 @@ def _make_evaluate(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Calla
 
         chunk = _chunk(config)
         if system.sequential or chunk == config.batch_size:
-            # A plain vmap for one chunk (lax.map would wrap it in a scan that costs compile time).
+            # One start at a time, or a plain vmap for one chunk (lax.map with batch_size would wrap the
+            # vmap in a scan that costs compile time).
             dist, lam, ys = system.map_starts(one, x0)
         else:
             dist, lam, ys = jax.lax.map(one, x0, batch_size=chunk)

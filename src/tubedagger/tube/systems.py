@@ -136,7 +136,7 @@ class ClosedLoop:
     def map_starts(self, fn: Callable, starts):
         """fn applied to each start: `starts` is an array (B, ...) or a tuple of them (the rows of each go to
         fn together); the outputs gain a leading axis B. vmapped, or `lax.map` for a `sequential` system (the
-        same numbers either way: each start's rollout does not depend on the others)."""
+        same trajectories either way, to float rounding: each start's rollout does not depend on the others)."""
         if not isinstance(starts, tuple):
             starts = (starts,)
         if self.sequential:
@@ -252,8 +252,8 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     a batch's starts one after another: on a CPU this traces in half the
     time of the vmapped solve and runs no slower (Van der Pol, BENCHMARKS.md).
     The solve is forward only (`diffrax.ForwardMode`: plain while loops,
-    about 0.15 s less to trace than the checkpointed loop that reverse mode
-    needs, the same steps bit for bit). The Jacobian
+    less to trace than the checkpointed loop that reverse mode needs; the
+    same steps bit for bit). The Jacobian
     dx(t)/dx0 comes from the variational equations dJ/dt = Df(x) J, J(0) =
     I, solved alongside x in one diffrax solve (`ClosedLoop.jacobian`): the
     same derivative as forward mode through the solver (to the solver's
