@@ -247,11 +247,6 @@ def plot(path: TubePath, /, out_dir: Annotated[Optional[Path], tyro.conf.arg(met
         print(f"wrote {figure}")
 
 
-START_SETS = {"sphere": "the sphere", "ball": "the ball", "reset": "the reset distribution",
-              "recorded": "the recorded start distribution"}
-"""Where a tube's trajectories start, in words, by its `initial_set` (recorded: `tube.recorded`)."""
-
-
 def _certificate(meta: dict, horizon: int) -> str:
     """The probability the imitator tube's statement gives a containment certificate (paper, appendix)."""
     if "statement" not in meta:
@@ -260,7 +255,9 @@ def _certificate(meta: dict, horizon: int) -> str:
     if meta.get("bound") == "lipschitz":
         return ("the imitator tube's bound is GoTube's heuristic Lipschitz coverage, so the certificate carries no "
                 "stated probability")
-    start = START_SETS.get(meta["initial_set"], f"the initial set {meta['initial_set']!r}")
+    from tubedagger.tube.config import start_words
+
+    start = start_words(meta["initial_set"])
     confidence = meta.get("order_confidence")
     at = f" at confidence {confidence:.6g}" if confidence is not None else ""
     if meta["statement"] == "joint":

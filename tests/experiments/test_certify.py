@@ -53,7 +53,7 @@ def test_a_tube_inside_certifies_with_the_joint_probability_of_its_statement():
     assert cert.certified and cert.first_violation is None
     assert cert.probability == pytest.approx(0.8) and cert.confidence == pytest.approx(0.997)
     assert "joint probability >= 0.8" in cert.statement and "512 closed-loop trajectories" in cert.statement
-    assert "the env's reset distribution" in cert.statement
+    assert "the reset distribution" in cert.statement
 
 
 def test_the_first_slice_out_is_named_and_no_probability_is_claimed():

@@ -54,13 +54,10 @@ from pathlib import Path
 import numpy as np
 
 from tubedagger.io_utils import atomic_output
+from tubedagger.tube.config import start_words
 
 NOVICES = "novices"
 CERTIFICATES = "certificate"
-START_WORDS = {"sphere": "the sphere around the nominal start", "ball": "the ball around the nominal start",
-               "reset": "the env's reset distribution"}
-
-
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Certificate:
     """The outcome of certifying a novice tube against an expert tube."""
@@ -156,7 +153,7 @@ def _statement_of(meta: dict, horizon: int) -> tuple[float | None, float | None,
     confidence = None if confidence is None else float(confidence)
     at = f" at confidence {_confidence_words(confidence)}" if confidence is not None else ""
     sampled = (f"{meta.get('samples')} closed-loop trajectories of {horizon} steps from "
-               f"{START_WORDS.get(meta.get('initial_set'), meta.get('initial_set'))} (seed {meta.get('seed')})")
+               f"{start_words(meta.get('initial_set'))} (seed {meta.get('seed')})")
     if meta.get("statement") == "joint":
         return 1.0 - gamma, confidence, f"in every slice at once with probability >= {1 - gamma:.4g}{at}, from {sampled}"
     union = max(0.0, 1.0 - horizon * gamma)
@@ -176,7 +173,7 @@ def certify_tubes(novice_tube, novice_meta: dict, expert_tube, expert_meta: dict
     p_n, c_n, novice_words = _statement_of(novice_meta, horizon)
     _, c_e, expert_words = _statement_of(expert_meta, horizon)
     confidence = None if c_n is None or c_e is None else max(0.0, c_n + c_e - 1.0)
-    starts = START_WORDS.get(novice_meta.get("initial_set"), novice_meta.get("initial_set"))
+    starts = start_words(novice_meta.get("initial_set"))
     if p_n is None:
         carries = "the certificate carries no stated probability (the novice tube is a Lipschitz tube)"
     else:

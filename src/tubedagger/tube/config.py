@@ -17,6 +17,10 @@ if TYPE_CHECKING:
 INITIAL_SETS = ("sphere", "ball", "reset")
 """Initial-set kinds: the sphere |x0 - c0| = r0 (GoTube), the ball |x0 - c0| <= r0
 (uniform in its volume), or the system's reset distribution."""
+START_WORDS = {"sphere": "the sphere |x0 - c0| = r0", "ball": "the ball |x0 - c0| <= r0",
+               "reset": "the reset distribution", "recorded": "the recorded start distribution"}
+"""Where a tube's trajectories start, in words, by the `initial_set` its file records ("recorded": a
+`tube.recorded` tube); every claim and certificate says it with these words (`start_words`)."""
 METRICS = ("pca", "ball", "sensitivity")
 CENTERS = ("nominal", "mean")
 BOUNDS = ("order", "lipschitz")
@@ -128,6 +132,11 @@ class GoTubeConfig:
                                  f"initial_set = {kind!r} is not a sphere; use initial_set = 'sphere' or "
                                  "bound = 'order'")
         return kind
+
+
+def start_words(kind) -> str:
+    """`START_WORDS[kind]`, or "the initial set 'kind'" for a kind this version does not know."""
+    return START_WORDS.get(kind, f"the initial set {kind!r}")
 
 
 def _number(value) -> bool:

@@ -150,8 +150,7 @@ class TubeReport:
 
     def claim(self) -> str:
         """One sentence: what this tube can honestly claim."""
-        where = {"sphere": "the sphere |x0 - c0| = r0", "ball": "the ball |x0 - c0| <= r0",
-                 "reset": "the reset distribution"}[self.initial_set]
+        where = config.start_words(self.initial_set)
         inside = "inside every slice" if self.statement == "joint" else "inside slice t (each step on its own)"
         if self.bound == "order":
             return (f"P(a fresh trajectory from {where} lies {inside}) >= {self.probability:.4g} at confidence "

@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tubedagger.io_utils import atomic_output, file_header
+from tubedagger.tube.config import start_words
 from tubedagger.tube.gotube import CoverageWarning, _host_distances, pca_metric, probe_scale, tube_radius
 from tubedagger.tube.tube import Tube
 
@@ -313,7 +314,7 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
     tube = Tube(t=jnp.asarray(np.arange(horizon) * dt, jnp.float32), center=jnp.asarray(center),
                 metric=jnp.asarray(metric), radius=jnp.asarray(radius))
     inside = "inside every slice" if config.statement == "joint" else "inside slice t (each step on its own)"
-    claim = (f"P(a fresh trajectory from the recorded start distribution lies {inside}) >= {1 - config.gamma:.4g} "
+    claim = (f"P(a fresh trajectory from {start_words('recorded')} lies {inside}) >= {1 - config.gamma:.4g} "
              f"at confidence {confidence:.6g} (order statistics over {samples} recorded episodes; {config.probe} "
              "more fixed the centre and metric)")
     meta = {
