@@ -2,6 +2,7 @@
 
 Usage:  python bench/bench_paper.py [--envs inverted_pendulum ...] [--budget cpu|paper]
                                     [--anchors DIR] [--out DIR]
+                                    [--tube-noise SIGMA] [--algorithms tube distance ...]
 
 For each env (inverted_pendulum, inverted_double_pendulum, halfcheetah, ant
 by default) this runs a sweep (`tubedagger.experiments.run_sweep`) with the
@@ -29,7 +30,9 @@ observations only and one threshold pair per algorithm (the paper's best: (0.1, 
 (0.5, 0.8) for the tube), fewer iterations and evaluation episodes there.
 Tubes use the GoTube defaults (reset distribution, joint order bound) with
 the loop's noise σ on the expert's executed actions (our choice; the
-paper's tube of the deterministic expert is `action_noise = 0`).
+paper's tube of the deterministic expert is `--tube-noise 0`, which the cpu
+budget's run folder then names: `<env>-cpu-tube-noise-0`; `--algorithms`
+runs a subset, also named in the folder).
 Columns follow the paper's quantities: the best evaluation reward over
 training, and iterations until solved facing the paper's "expert actions
 until solved" (our env-step count in its own column).
@@ -86,21 +89,30 @@ PAPER_COLUMN = {"distance": 0, "ensemble": 1, "tube": 2}
 LARGE_ENV_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "train_steps": 300}
 
 
-def bench_config(env: str, expert: Path, budget: str) -> SweepConfig:
-    """The sweep of one env at a budget (see module docstring)."""
+def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | None = None,
+                 algorithms: tuple[str, ...] | None = None) -> SweepConfig:
+    """The sweep of one env at a budget (see module docstring); `tube_noise` σ of the expert's actions in the
+    tube's rollouts (None: the loop's σ), `algorithms` a subset of the budget's (None: all of them)."""
     preset = PRESETS[env]
     if budget == "paper":
         return dataclasses.replace(preset, name=f"{env}-bench-paper", expert=str(expert))
+    sigma = LoopParams().sigma if tube_noise is None else tube_noise
     large = env in ("halfcheetah", "ant")
     thresholds = ({"distance": ((0.1, 1.0),), "tube": ((0.5, 0.8),)} if large
                   else {"distance": PAPER_DISTANCE_GRID, "tube": PAPER_TUBE_GRID})
     loop = LARGE_ENV_LOOP if large else {"iterations": 10}
+    chosen = ("tube", "distance", "ensemble", "lazy")
+    if algorithms is not None:
+        unknown = sorted(set(algorithms) - set(chosen))
+        if unknown:
+            raise SystemExit(f"--algorithms {' '.join(unknown)}: not in the cpu budget; allowed: {', '.join(chosen)}")
+        chosen = tuple(a for a in chosen if a in algorithms)
     return SweepConfig(name=f"{env}-bench-cpu", env=env, expert=str(expert), seeds=(0, 1, 2, 3, 4),
-                       algorithms=("tube", "distance", "ensemble", "lazy"), thresholds=thresholds,
+                       algorithms=chosen, thresholds={k: v for k, v in thresholds.items() if k in chosen},
                        tube_variants=("obs",) if large else ("obs", "obs+action"),
                        # The tube of the noisy expert (the loop's sigma), as in the demo: a tube of the
                        # deterministic expert leaves TubeDAgger's novice almost no steps (README, demo).
-                       tube=TubeSettings(action_noise=LoopParams().sigma),
+                       tube=TubeSettings(action_noise=sigma),
                        loop=loop)
 
 
@@ -142,7 +154,13 @@ def main() -> None:
     parser.add_argument("--budget", choices=("cpu", "paper"), default="cpu")
     parser.add_argument("--anchors", type=Path, default=DEFAULT_ANCHORS)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench-paper")
+    parser.add_argument("--tube-noise", type=float, default=None,
+                        help="budget cpu: sigma of the expert's actions in the tube's rollouts (default: the loop's "
+                             "sigma; 0: the deterministic expert's tube, the paper's)")
+    parser.add_argument("--algorithms", nargs="+", default=None, help="budget cpu: run only these")
     args = parser.parse_args()
+    if args.budget == "paper" and (args.tube_noise is not None or args.algorithms is not None):
+        raise SystemExit("--tube-noise and --algorithms apply to --budget cpu only (the paper budget is its preset)")
 
     header = ("| env | algorithm | best (β−, β+) | best eval reward (median ± std) | paper | solved "
               "| switches until solved | paper (main / appendix) | iterations until solved "
@@ -154,11 +172,14 @@ def main() -> None:
         if not expert.is_file():
             print(f"# {env}: skipped, no anchor expert at {expert}", flush=True)
             continue
-        config = bench_config(env, expert, args.budget)
+        config = bench_config(env, expert, args.budget, tube_noise=args.tube_noise,
+                              algorithms=None if args.algorithms is None else tuple(args.algorithms))
         print(f"# {env}: budget {args.budget}, algorithms {config.algorithms}, loop {config.loop}, "
               f"tube {config.tube}", flush=True)
         t0 = time.perf_counter()
-        run_dir = args.out / f"{env}-{args.budget}"
+        run_dir = args.out / (f"{env}-{args.budget}"
+                              + ("" if args.tube_noise is None else f"-tube-noise-{args.tube_noise:g}")
+                              + ("" if args.algorithms is None else "-" + "-".join(config.algorithms)))
         run_sweep(config, run_dir, progress=_print_progress(env), parents=True)
         seconds = time.perf_counter() - t0
         rows = env_rows(env, run_dir, seconds)
