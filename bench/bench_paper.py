@@ -2,7 +2,8 @@
 
 Usage:  python bench/bench_paper.py [--envs inverted_pendulum ...] [--budget cpu|paper]
                                     [--anchors DIR] [--out DIR]
-                                    [--tube-noise SIGMA] [--algorithms tube distance ...]
+                                    [--tube-noise SIGMA] [--tube-statement joint|per-step]
+                                    [--algorithms tube distance ...]
 
 For each env (inverted_pendulum, inverted_double_pendulum, halfcheetah, ant
 by default) this runs a sweep (`tubedagger.experiments.run_sweep`) with the
@@ -31,8 +32,8 @@ observations only and one threshold pair per algorithm (the paper's best: (0.1, 
 Tubes use the GoTube defaults (reset distribution, joint order bound) with
 the loop's noise σ on the expert's executed actions (our choice; the
 paper's tube of the deterministic expert is `--tube-noise 0`, which the cpu
-budget's run folder then names: `<env>-cpu-tube-noise-0`; `--algorithms`
-runs a subset, also named in the folder).
+budget's run folder then names: `<env>-cpu-tube-noise-0`; `--tube-statement
+per-step` and `--algorithms` (a subset) are named in the folder too).
 Columns follow the paper's quantities: the best evaluation reward over
 training, and iterations until solved facing the paper's "expert actions
 until solved" (our env-step count in its own column).
@@ -90,9 +91,10 @@ LARGE_ENV_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "tr
 
 
 def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | None = None,
-                 algorithms: tuple[str, ...] | None = None) -> SweepConfig:
+                 tube_statement: str = "joint", algorithms: tuple[str, ...] | None = None) -> SweepConfig:
     """The sweep of one env at a budget (see module docstring); `tube_noise` σ of the expert's actions in the
-    tube's rollouts (None: the loop's σ), `algorithms` a subset of the budget's (None: all of them)."""
+    tube's rollouts (None: the loop's σ), `tube_statement` the tube's, `algorithms` a subset of the budget's
+    (None: all of them)."""
     preset = PRESETS[env]
     if budget == "paper":
         return dataclasses.replace(preset, name=f"{env}-bench-paper", expert=str(expert))
@@ -112,7 +114,7 @@ def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | Non
                        tube_variants=("obs",) if large else ("obs", "obs+action"),
                        # The tube of the noisy expert (the loop's sigma), as in the demo: a tube of the
                        # deterministic expert leaves TubeDAgger's novice almost no steps (README, demo).
-                       tube=TubeSettings(action_noise=sigma),
+                       tube=TubeSettings(action_noise=sigma, statement=tube_statement),
                        loop=loop)
 
 
@@ -157,10 +159,14 @@ def main() -> None:
     parser.add_argument("--tube-noise", type=float, default=None,
                         help="budget cpu: sigma of the expert's actions in the tube's rollouts (default: the loop's "
                              "sigma; 0: the deterministic expert's tube, the paper's)")
+    parser.add_argument("--tube-statement", choices=("joint", "per-step"), default="joint",
+                        help="budget cpu: the tube's statement")
     parser.add_argument("--algorithms", nargs="+", default=None, help="budget cpu: run only these")
     args = parser.parse_args()
-    if args.budget == "paper" and (args.tube_noise is not None or args.algorithms is not None):
-        raise SystemExit("--tube-noise and --algorithms apply to --budget cpu only (the paper budget is its preset)")
+    if args.budget == "paper" and (args.tube_noise is not None or args.algorithms is not None
+                                   or args.tube_statement != "joint"):
+        raise SystemExit("--tube-noise, --tube-statement and --algorithms apply to --budget cpu only (the paper "
+                         "budget is its preset)")
 
     header = ("| env | algorithm | best (β−, β+) | best eval reward (median ± std) | paper | solved "
               "| switches until solved | paper (main / appendix) | iterations until solved "
@@ -172,13 +178,14 @@ def main() -> None:
         if not expert.is_file():
             print(f"# {env}: skipped, no anchor expert at {expert}", flush=True)
             continue
-        config = bench_config(env, expert, args.budget, tube_noise=args.tube_noise,
+        config = bench_config(env, expert, args.budget, tube_noise=args.tube_noise, tube_statement=args.tube_statement,
                               algorithms=None if args.algorithms is None else tuple(args.algorithms))
         print(f"# {env}: budget {args.budget}, algorithms {config.algorithms}, loop {config.loop}, "
               f"tube {config.tube}", flush=True)
         t0 = time.perf_counter()
         run_dir = args.out / (f"{env}-{args.budget}"
                               + ("" if args.tube_noise is None else f"-tube-noise-{args.tube_noise:g}")
+                              + ("" if args.tube_statement == "joint" else f"-{args.tube_statement}")
                               + ("" if args.algorithms is None else "-" + "-".join(config.algorithms)))
         run_sweep(config, run_dir, progress=_print_progress(env), parents=True)
         seconds = time.perf_counter() - t0
