@@ -57,7 +57,6 @@ from tubedagger.loop import (
     make_run,
     stack,
     until_solved_nan,
-    vmap_grid,
 )
 from tubedagger.experiments.expert_tube import build_tube, resolve_expert
 from tubedagger.tube.gotube import GoTubeConfig

@@ -10,7 +10,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from tubedagger.experts import load_shipped_expert
-from tubedagger.tube.systems import ClosedLoop, env_closed_loop, linear_closed_loop, nn_pendulum, van_der_pol
+from tubedagger.tube.systems import (ClosedLoop, env_closed_loop, linear_closed_loop, nn_pendulum, ode_closed_loop,
+                                     van_der_pol)
 
 
 def test_van_der_pol_matches_scipy():
@@ -41,8 +42,6 @@ def test_ode_starts_roll_out_one_after_another_on_a_cpu_with_the_vmapped_numbers
 
     system = van_der_pol(duration=2.0, dt=0.05)
     assert system.sequential == (jax.default_backend() == "cpu")
-    from tubedagger.tube.systems import ode_closed_loop
-
     assert not ode_closed_loop(lambda x: -x, [1.0, 0.0], horizon=3, dt=0.1, name="decay", sequential=False).sequential
     one_by_one, vmapped = dataclasses.replace(system, sequential=True), dataclasses.replace(system, sequential=False)
     key = jax.random.PRNGKey(3)
@@ -73,7 +72,7 @@ def test_nn_pendulum_controller_stabilises_upright():
     assert np.abs(ys[-1]).max() < 0.05  # from 0.5 rad to upright within 3 s
     assert np.abs(ys[:, 0]).max() < 0.6
     # Without the controller the pendulum falls: the controller does the work.
-    from tubedagger.tube.systems import _DAMPING, _GRAVITY, ode_closed_loop
+    from tubedagger.tube.systems import _DAMPING, _GRAVITY
 
     def free(state):
         return jnp.stack([state[1], _GRAVITY * jnp.sin(state[0]) - _DAMPING * state[1]])

@@ -85,7 +85,7 @@ import numpy as np
 import scipy.special
 
 from tubedagger.tube import config
-from tubedagger.tube.config import BOUNDS, STATEMENTS, GoTubeConfig
+from tubedagger.tube.config import GoTubeConfig
 from tubedagger.tube.systems import ClosedLoop
 from tubedagger.tube.tube import Tube
 
