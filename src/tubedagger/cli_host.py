@@ -194,6 +194,7 @@ def host_tube(
     mu: float = 1.1,
     delta: float = 1e-3,
     statement: Literal["joint", "per-step"] = "joint",
+    quantile: Literal["claim", "max"] = "claim",
     metric: Literal["pca", "ball"] = "pca",
     probe: int = 32,
     with_action: bool = False,
@@ -211,9 +212,11 @@ def host_tube(
             pip install -e ".[minari]").
         out: Tube file to write (refused if it exists, unless --overwrite).
         gamma: Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step).
-        mu: Radius factor over the largest counted distance (>= 1).
-        delta: Target: confidence 1 - (1 - gamma)^N >= 1 - delta over the N counted episodes.
+        mu: Radius factor over the counted order statistic (>= 1).
+        delta: Target: the claim's confidence >= 1 - delta over the N counted episodes.
         statement: joint (every slice at once) or per-step.
+        quantile: claim (the k-th smallest counted score the claim needs, k the smallest with
+            P(Binomial(N, 1 - gamma) >= k) <= delta) or max (the largest).
         metric: pca (ellipsoids from the probe episodes) or ball.
         probe: Episodes (the file's first) that fix the centre and metric; the rest are counted.
         with_action: A tube of observation + action (actions scaled to [-1, 1]).
@@ -227,8 +230,8 @@ def host_tube(
     from tubedagger.tube.io import save_tube
     from tubedagger.tube.recorded import RecordedTubeConfig, load_recordings, minari_recordings, recorded_tube
 
-    config = RecordedTubeConfig(gamma=gamma, mu=mu, delta=delta, statement=statement, metric=metric, probe=probe,
-                                with_action=with_action)
+    config = RecordedTubeConfig(gamma=gamma, mu=mu, delta=delta, statement=statement, quantile=quantile,
+                                metric=metric, probe=probe, with_action=with_action)
     if out.is_dir():
         raise ValueError(f"OUT {out} is a folder; give a file path ending in .npz")
     check_output(out, kind="file", overwrite=overwrite, what="OUT")

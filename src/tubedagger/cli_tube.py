@@ -47,6 +47,8 @@ def compute(
     system: Annotated[Optional[str], tyro.conf.arg(metavar="SYSTEM")] = None,
     horizon: Int = None,
     with_action: bool = False,
+    space: Annotated[Optional[str], tyro.conf.arg(metavar="{obs,obs+action,state}")] = None,
+    action_noise: float = 0.0,
     duration: Seconds = None,
     dt: Seconds = None,
     seed: int = 0,
@@ -67,7 +69,11 @@ def compute(
             inverted_pendulum have one).
         system: Built-in continuous-time system instead of an env: van_der_pol or nn_pendulum.
         horizon: Steps (env: default its episode length).
-        with_action: Tube over observation + expert action (env only).
+        with_action: Tube over observation + expert action (env only; the same as --space obs+action).
+        space: What the env tube is over: obs (default), obs+action, or state (the env's physical state
+            (q, qd), root position included; a sweep's tube gate then compares the loop's env state).
+        action_noise: sigma of N(0, sigma^2) noise on the expert's executed actions, clipped (env only, reset
+            starts): the tube of the noisy expert that the loop's supervisor mode runs (the demo's 0.1).
         duration: Seconds to integrate (ODE systems; default 2 for van_der_pol, 3 for nn_pendulum).
         dt: Seconds between steps (ODE systems; default 0.01 / 0.05).
         seed: Sampling seed.
@@ -84,6 +90,8 @@ def compute(
         raise ValueError(f"give exactly one of --env (got {env!r}) and --system (got {system!r})")
     with collected_warnings() as caught:
         if system is not None:
+            if space is not None or action_noise:
+                raise ValueError("--space and --action-noise apply to --env only (an ODE tube is over its state)")
             closed_loop = _ode_system(system, duration, dt, with_action, expert, horizon)
             settings.initial_set_for(closed_loop)  # a bad initial set or bound: fail before the bar starts
             with progress_ui.tube_progress(f"tube {closed_loop.name}", settings.capacity, settings.target) as bar:
@@ -97,7 +105,8 @@ def compute(
             resolved = resolve_expert(env, None if expert is None else expert_path(expert))
             with progress_ui.tube_progress(f"tube {env}", settings.capacity, settings.target) as bar:
                 tube, result, metadata = build_tube(resolved, settings, with_action=with_action, horizon=horizon,
-                                                    seed=seed, progress_fn=bar)
+                                                    seed=seed, progress_fn=bar, action_noise=action_noise,
+                                                    space=space)
     print_warnings(caught)
     if not result.converged and not allow_unconverged:
         from tubedagger.experiments.expert_tube import not_converged_message
@@ -105,7 +114,8 @@ def compute(
         print(f"tubedagger: error: {not_converged_message(metadata)}; nothing saved", file=sys.stderr)
         return 1
     save_tube(tube, out, metadata, overwrite=overwrite,
-              extras={"farthest": result.farthest, "coverage": result.coverage, "scale": result.scale})
+              extras={"farthest": result.farthest, "coverage": result.coverage, "scale": result.scale,
+                      "per_step_radius": result.per_step_radius})
     print(f"saved {out}: {tube.horizon} steps, dim {tube.dim}, {result.samples} samples, "
           f"bound {result.min_coverage:.4f} (target {result.target:.4f}), {result.seconds:.1f} s")
     print(f"claim: {result.claim()}")
@@ -146,6 +156,22 @@ def _statement(meta: dict) -> str:
     return line
 
 
+def _radius_words(meta: dict) -> str:
+    """Which order statistic sets the radius (k of N at gamma, delta), and what a joint statement costs."""
+    from tubedagger.tube.order import confidence_words, rank_words
+
+    if meta.get("order_rank") is None:
+        return "radius: the largest counted score (a tube from before the quantile rule)"
+    line = "radius: " + rank_words(int(meta["order_rank"]), int(meta["samples"]), float(meta["gamma"]),
+                                   float(meta.get("delta") or float("nan")), str(meta.get("quantile")))
+    if meta.get("order_miss") is not None:
+        line += f", confidence {confidence_words(meta['order_miss'])}"
+    if meta.get("statement") == "joint" and meta.get("joint_inflation_median") is not None:
+        line += (f"; joint inflation (joint radius / per-step radius) median {meta['joint_inflation_median']:.3g}, "
+                 f"max {meta['joint_inflation_max']:.3g} (scale: {meta.get('joint_scale')})")
+    return line
+
+
 def show(path: TubePath, /, steps: int = 6) -> None:
     """Print a tube's summary: what it claims, horizon, dims, settings, samples, radius and volume over time.
 
@@ -166,7 +192,7 @@ def show(path: TubePath, /, steps: int = 6) -> None:
         out.print(text, markup=False)
 
     keys = ("gamma", "mu", "r0", "delta", "metric_type", "samples", "min_coverage", "target", "converged",
-            "order_confidence", "seed")
+            "order_confidence", "seed", "action_noise", "expert_calls")
     settings = ", ".join(f"{k} {meta[k]:.4g}" if isinstance(meta[k], float) else f"{k} {meta[k]}"
                          for k in keys if meta.get(k) is not None)
     say(f"{path}: {meta.get('system', '?')} (env {meta.get('env')}), {meta.get('coordinates', 'state')} coordinates")
@@ -176,6 +202,7 @@ def show(path: TubePath, /, steps: int = 6) -> None:
     if meta.get("claim"):
         say(f"claim: {meta['claim']}")
     say(settings)
+    say(_radius_words(meta))
     logs = np.asarray(log_volume(tube), np.float64)
     rows = [(str(s), f"{float(tube.t[s]):.3g}", f"{float(tube.radius[s]):.4g}", f"{logs[s]:.4g}",
              f"{np.exp((logs[s] - logs[0]) / tube.dim):.4g}")
@@ -219,6 +246,22 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
               f"{result['diagnose/noisy_steps_above_beta_plus']:.1%} of steps above beta_plus, "
               f"{result['diagnose/noisy_steps_outside']:.1%} outside the tube; ratio median "
               f"{result['diagnose/noisy_ratio_median']:.3g}, max {result['diagnose/noisy_ratio_max']:.3g}")
+        if result["diagnose/noisy_takeover_episodes"] > (gamma if gamma is not None else 0.2):
+            print(_leaving_hint(meta, settings))
+
+
+def _leaving_hint(meta: dict, settings: DiagnoseSettings) -> str:
+    """What to change when the noisy expert alone triggers take-overs in more than gamma of its episodes."""
+    noise = float(meta.get("action_noise") or 0.0)
+    if noise < settings.sigma:
+        return (f"hint: the tube bounds the expert with action noise {noise:g}, but the loop executes its actions with "
+                f"sigma {settings.sigma:g}: rebuild it with --action-noise {settings.sigma:g} (tube compute) or "
+                f"action_noise = {settings.sigma:g} under [tube] (sweeps)")
+    if meta.get("statement") == "per-step":
+        return ("hint: a per-step tube misses gamma of the trajectories at every step, so over a whole episode the "
+                "noisy expert leaves some slice almost surely: build a joint tube (--statement joint)")
+    return (f"hint: the noisy expert crosses beta_plus = {settings.beta_plus:g} often: a higher beta_plus (1 is the "
+            "tube's boundary) or a larger mu widens what the gate accepts")
 
 
 def plot(path: TubePath, /, out_dir: Annotated[Optional[Path], tyro.conf.arg(metavar="DIR")] = None,
@@ -257,9 +300,13 @@ def _certificate(meta: dict, horizon: int) -> str:
                 "stated probability")
     from tubedagger.tube.config import start_words
 
+    from tubedagger.tube.order import confidence_words
+
     start = start_words(meta["initial_set"])
-    confidence = meta.get("order_confidence")
-    at = f" at confidence {confidence:.6g}" if confidence is not None else ""
+    miss = meta.get("order_miss")
+    if miss is None and meta.get("order_confidence") is not None:
+        miss = 1.0 - float(meta["order_confidence"])
+    at = f" at confidence {confidence_words(miss)}" if miss is not None else ""
     if meta["statement"] == "joint":
         return (f"a fresh imitator trajectory from {start} lies in every expert slice with joint probability "
                 f">= {1 - gamma:.4g}{at}")

@@ -175,6 +175,10 @@ def test_nav2d_the_expert_itself_certifies_and_a_random_network_does_not(nav2d_e
     save_expert(random_net, tmp_path / "random")
     cert = certify_novice(nav2d_expert_tube, tmp_path / "random", allow_unconverged=True)
     assert not cert.certified and cert.first_violation is not None and cert.probability is None
+    # first_violation names the first slice `contained` marks False (certificate.json: contained_slices agrees)
+    assert not cert.contained[cert.first_violation] and cert.contained[:cert.first_violation].all()
+    record = cert.to_dict()
+    assert record["contained_slices"] == int(cert.contained.sum()) and "first_step_violation" in record
     assert (tmp_path / "random_tube.npz").is_file()  # beside the checkpoint, not inside it (its hash)
 
 

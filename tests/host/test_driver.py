@@ -106,7 +106,7 @@ def test_bad_experts_and_envs_are_refused_with_the_reason(toy_tube):
     with pytest.raises(ValueError, match=r"action_low/high = \(-3.0, 3.0\)"):
         HostDriver(gymnasium.make(TOY_ID), point_mass_expert, gate=entry.make_gate(),
                    config=small_config(action_low=-3.0, action_high=3.0))
-    with pytest.raises(ValueError, match="tube dimension 2 matches neither"):
+    with pytest.raises(ValueError, match="the tube is over 'observation' of dimension 2, but this env's observation has 3"):
         gate = get_algorithm("tube").make_gate(tube=toy_tube)
         HostDriver(gymnasium.make("Pendulum-v1"), lambda obs: np.zeros(1), gate=gate, config=small_config())
 

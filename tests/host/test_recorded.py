@@ -5,6 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from tubedagger.tube.gotube import CoverageWarning
 from tubedagger.tube.io import load_tube, save_tube
@@ -44,7 +45,10 @@ def test_fresh_trajectories_from_the_recorded_distribution_lie_in_the_tube(state
     wide = linear_trajectories(np.random.default_rng(2), 4000) * 2.0
     assert fraction_inside(tube, wide, joint=statement == "joint") < 1 - config.gamma
     assert meta["samples"] == 60 and meta["initial_set"] == "recorded" and meta["converged"]
-    assert meta["order_confidence"] == pytest.approx(1 - 0.8 ** 60)
+    k = meta["order_rank"]  # the order statistic the claim needs, with its exact miss probability
+    assert k < 60 and meta["order_miss"] <= 1e-3
+    assert meta["order_miss"] == pytest.approx(scipy.stats.binom.sf(k - 1, 60, 0.8), rel=1e-9)
+    assert meta["order_confidence"] == pytest.approx(1 - meta["order_miss"])
     assert "recorded start distribution" in meta["claim"] and "60 recorded episodes" in meta["claim"]
 
 

@@ -271,3 +271,28 @@ def test_nan_observations_hand_over_to_the_expert_and_are_counted(nav2d, nav2d_e
     clean = jax.device_get(jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=config))(
         jax.random.PRNGKey(0), RunParams(gate=gate.params())))
     assert not bool(clean["run/nonfinite"]) and int(clean["collect/nonfinite_obs"][0]) == 0
+
+
+def test_a_state_tube_compares_the_physical_state(tube_metrics, nav2d, nav2d_expert, nav2d_tube):
+    """nav2d observes its physical state (px, py, vx, vy): the same tube read as a tube over the state (the
+    gate then compares `StepContext.state`, not the observation) gives the same run."""
+    gate = TubeGate(tube=nav2d_tube.replace(coordinates="state"))
+    assert gate.needs_state and not TubeGate(tube=nav2d_tube).needs_state
+    run = jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG))
+    metrics = jax.device_get(run(jax.random.PRNGKey(0), RunParams(gate=gate.params())))
+    expected = tube_metrics[0]
+    for name in ("collect/switches", "collect/expert_actions", "eval/reward"):
+        np.testing.assert_allclose(metrics[name], expected[name], rtol=1e-5, err_msg=name)
+
+
+def test_the_gate_refuses_a_tube_of_another_space(nav2d, nav2d_expert):
+    from tubedagger.loop import LoopSpec
+
+    state_tube = ball_tube([0.0], [[0.0, 0.0, 0.0]], 1.0).replace(coordinates="state")
+    with pytest.raises(ValueError, match=r"over 'state' of dimension 3, but this env's state has 4"):
+        make_run(nav2d, nav2d_expert, gate=TubeGate(tube=state_tube), config=CONFIG)
+    with pytest.raises(ValueError, match=r"physical state, but this driver gives the gate no physical state"):
+        TubeGate(tube=state_tube).check(LoopSpec(obs_size=3, action_size=2))
+    obs_tube = ball_tube([0.0], [[0.0] * 6], 1.0).replace(coordinates="observation")
+    with pytest.raises(ValueError, match=r"over 'observation' of dimension 6, but this env's observation has 4"):
+        make_run(nav2d, nav2d_expert, gate=TubeGate(tube=obs_tube), config=CONFIG)

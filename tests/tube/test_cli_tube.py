@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from tubedagger.cli import main
 from tubedagger.tube import ball_tube, load_tube, load_tube_extras, save_tube
@@ -37,7 +38,11 @@ def test_compute_writes_tube_metadata_and_extras(vdp_tube):
                        "initial_set": "sphere", "delta": 1e-3, "converged": True}.items():
         assert meta[key] == value, key
     assert meta["samples"] >= 64 and meta["package_version"]
-    assert meta["order_confidence"] == pytest.approx(1 - 0.9 ** meta["samples"])
+    k = meta["order_rank"]
+    assert k < meta["samples"] and meta["quantile"] == "claim"  # the order statistic the claim needs, not the max
+    assert meta["order_miss"] == pytest.approx(scipy.stats.binom.sf(k - 1, meta["samples"], 0.9), rel=1e-9)
+    assert meta["order_miss"] <= 1e-3 and scipy.stats.binom.sf(k - 2, meta["samples"], 0.9) > 1e-3  # smallest k
+    assert meta["order_confidence"] == pytest.approx(1 - meta["order_miss"])
     assert "inside every slice" in meta["claim"]
     extras = load_tube_extras(vdp_tube)
     assert extras["farthest"].shape == (11, 2) and extras["coverage"].shape == (11,) and extras["scale"].shape == (11,)

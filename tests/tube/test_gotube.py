@@ -2,6 +2,8 @@
 
 import math
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -126,11 +128,18 @@ def test_vectorised_tube_equals_a_python_loop(key):
     np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * largest, rtol=1e-5)
 
 
-def test_joint_tube_equals_a_python_loop(key):
-    """The joint radius: mu * max over samples of max over steps of d_t / s_t, times s_t (s_t from the probe)."""
+@pytest.mark.parametrize("joint_scale, quantile, batch", [("probe", "max", 6), ("calibrated", "claim", 64)])
+def test_joint_tube_equals_a_python_loop(key, joint_scale, quantile, batch):
+    """The joint radius: mu * the rank-k joint score S_(k) (k = N for "max") times s_t, with s_t the probe's
+    largest distance ("probe") or the calibration batch's (1 - gamma)-quantile ("calibrated")."""
+    from tubedagger.tube.gotube import CALIBRATION_STREAM
+    from tubedagger.tube.order import claim_rank
+
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=5)
-    config = GoTubeConfig(metric="ball", batch_size=6, max_samples=6, mu=1.3, radius=0.2)
-    with pytest.warns(CoverageWarning):
+    config = GoTubeConfig(metric="ball", batch_size=batch, max_samples=batch, mu=1.3, radius=0.2,
+                          joint_scale=joint_scale, quantile=quantile)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CoverageWarning)  # 6 samples do not converge; not the point here
         tube, report = compute_tube(system, config, key=key)
 
     def distances(starts):
@@ -142,13 +151,22 @@ def test_joint_tube_equals_a_python_loop(key):
                 x, centre = MATRIX @ x, MATRIX @ centre
         return out
 
-    probe = np.asarray([1.0, 2.0]) + 0.2 * np.asarray(sample_sphere(jax.random.fold_in(key, 0), 6, 2))
-    probe[0] = [1.0, 2.0]  # the probe's row 0 is c0 itself
-    scale = distances(probe).max(axis=0)
-    counted = np.asarray([1.0, 2.0]) + 0.2 * np.asarray(sample_sphere(jax.random.fold_in(key, 1), 6, 2))
-    joint = (distances(counted) / scale).max()
-    np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * joint * scale, rtol=1e-5)
-    assert report.joint_quantile == pytest.approx(joint, rel=1e-5)
+    def batch_of(k):
+        return np.asarray([1.0, 2.0]) + 0.2 * np.asarray(sample_sphere(k, batch, 2))
+
+    if joint_scale == "probe":
+        probe = batch_of(jax.random.fold_in(key, 0))
+        probe[0] = [1.0, 2.0]  # the probe's row 0 is c0 itself
+        scale = distances(probe).max(axis=0)
+    else:
+        calibration = batch_of(jax.random.fold_in(jax.random.fold_in(key, CALIBRATION_STREAM), 0))
+        scale = np.quantile(distances(calibration), 0.8, axis=0)
+    scores = np.sort((distances(batch_of(jax.random.fold_in(key, 1))) / scale).max(axis=1))
+    k = batch if quantile == "max" else claim_rank(batch, 0.2, 1e-3)[0]
+    assert (k < batch) == (quantile == "claim")
+    np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * scores[k - 1] * scale, rtol=1e-5)
+    assert report.joint_quantile == pytest.approx(scores[k - 1], rel=1e-5)
+    assert report.order_rank == k
 
 
 def test_joint_radii_hold_the_per_step_radii(key):

@@ -11,6 +11,7 @@ from scipy.integrate import solve_ivp
 
 from tubedagger.experts import load_shipped_expert
 from tubedagger.tube.systems import (ClosedLoop, env_closed_loop, linear_closed_loop, nn_pendulum, ode_closed_loop,
+                                     start_keys,
                                      van_der_pol)
 
 
@@ -105,7 +106,7 @@ def test_env_system_rolls_out_from_the_env_reset(nav2d):
     assert system.initial_sets == ("sphere", "ball", "reset") and not system.flow
     keys = jax.random.split(jax.random.PRNGKey(5), 4000)
     ys = np.asarray(jax.jit(jax.vmap(system.reset_trajectory, in_axes=(0, None)))(keys, False))
-    np.testing.assert_allclose(ys[7, 0], np.asarray(nav2d.reset(keys[7]).obs), atol=1e-6)
+    np.testing.assert_allclose(ys[7, 0], np.asarray(nav2d.reset(start_keys(keys[7])[0]).obs), atol=1e-6)
     offsets = ys[:, 0] - system.center0
     assert np.abs(offsets).max() <= 0.05 + 1e-6 and np.abs(offsets).max() > 0.049
     # Uniform on [-0.05, 0.05] per entry: variance 0.05^2 / 3, within 5 standard errors.
@@ -122,7 +123,7 @@ def test_ant_reset_starts_are_the_env_reset_not_a_reconstruction():
     system = env_closed_loop(env, lambda obs, key: jnp.zeros(env.action_size), horizon=1, env_name="ant")
     key = jax.random.PRNGKey(3)
     first = np.asarray(jax.jit(system.reset_trajectory)(key, False))[0]
-    np.testing.assert_allclose(first, np.asarray(jax.jit(env.reset)(key).obs), atol=1e-6)
+    np.testing.assert_allclose(first, np.asarray(jax.jit(env.reset)(start_keys(key)[0]).obs), atol=1e-6)
 
 
 def test_bad_systems_are_rejected():

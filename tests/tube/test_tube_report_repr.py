@@ -9,8 +9,9 @@ def test_tube_report_repr_is_short():
     horizon, dim = 1000, 27
     report = TubeReport(
         samples=8192, batches=16, coverage=np.full(horizon, 0.99912), converged=True, target=0.999,
-        statement="joint", initial_set="reset", bound="order", order_confidence=0.99912, joint_quantile=1.5,
-        scale=np.linspace(1, 2, horizon), farthest=np.random.default_rng(0).normal(size=(horizon, dim)),
+        statement="joint", initial_set="reset", bound="order", order_confidence=0.99912, order_miss=0.00088,
+        order_rank=6650, quantile="claim", delta=1e-3, joint_quantile=1.5, scale=np.linspace(1, 2, horizon),
+        joint_scale="calibrated", per_step_radius=np.ones(horizon), joint_inflation=(1.4, 2.0), rollouts=9216, farthest=np.random.default_rng(0).normal(size=(horizon, dim)),
         compilations=3, seconds=12.34, gamma=0.2)
     text = repr(report)
     assert text == ("TubeReport(joint, order bound from reset, converged: bound 0.9991 (target 0.999), gamma 0.2, "

@@ -33,8 +33,9 @@ expert-shaped tube states the confidence of its binomial order index. The
 expert tube's statement (a fresh expert trajectory lies in every expert
 slice with probability >= 1 - gamma_E, at confidence 1 - delta_E) says the
 outer tube is the expert's; both statements hold together at confidence
->= 1 - delta_N - delta_E (a union bound: the two sample sets share their
-reset keys and are not independent). A per-step tube carries only the
+>= 1 - delta_N - delta_E (a union bound, which needs no independence: the
+novice's samples come from a key stream of their own, `NOVICE_STREAM`, but
+both tubes are claims about the same reset distribution). A per-step tube carries only the
 union bound 1 - T gamma jointly; a Lipschitz tube carries no stated
 probability. Nothing is claimed for starts outside the initial set, for
 steps past the horizon, or for the novice under other noise.
@@ -69,7 +70,11 @@ class Certificate:
     margin: np.ndarray
     """(T,) 1 - max over the novice slice of the expert ratio (> 0 inside, < 0 crossing)."""
     first_violation: int | None
-    """The first slice not contained, or None."""
+    """The first slice not contained (`contained` False there), or None."""
+    first_step_violation: int | None = None
+    """Expert-shaped joint tubes: the first slice whose own per-step quantile of the novice ratios exceeds 1
+    (where a per-step certificate would fail first), or None; it can come later than `first_violation`,
+    because the joint radius is larger at every slice."""
     certified: bool
     """Every slice contained."""
     probability: float | None
@@ -96,6 +101,7 @@ class Certificate:
 
     def to_dict(self) -> dict:
         return {"steps": self.steps, "certified": self.certified, "first_violation": self.first_violation,
+                "first_step_violation": self.first_step_violation,
                 "contained_slices": int(self.contained.sum()), "min_margin": float(self.margin.min()),
                 "min_margin_slice": int(self.margin.argmin()), "probability": self.probability,
                 "confidence": self.confidence, "statement": self.statement,
@@ -138,8 +144,10 @@ def check_recorded_starts(novice_meta: dict, expert_meta: dict, novice_horizon: 
 
 
 def _confidence_words(confidence: float) -> str:
-    """0.999293 as is; one that rounds to 1 at 6 digits as '> 0.999999' (never claim certainty)."""
-    return f"{confidence:.6g}" if confidence < 0.9999995 else "> 0.999999"
+    """A confidence in words that never round to 1 (`tube.order.confidence_words`)."""
+    from tubedagger.tube.order import confidence_words
+
+    return confidence_words(1.0 - confidence)
 
 
 def _statement_of(meta: dict, horizon: int) -> tuple[float | None, float | None, str]:
@@ -148,6 +156,8 @@ def _statement_of(meta: dict, horizon: int) -> tuple[float | None, float | None,
         return None, None, "GoTube's heuristic Lipschitz coverage, no stated probability"
     gamma = float(meta["gamma"])
     confidence = meta.get("order_confidence")
+    if meta.get("order_miss") is not None:  # exact where 1 - miss rounds to 1.0
+        confidence = 1.0 - float(meta["order_miss"])
     if confidence is None and meta.get("delta") is not None:
         confidence = 1.0 - float(meta["delta"])
     confidence = None if confidence is None else float(confidence)
@@ -218,7 +228,7 @@ def novice_ratios(outer, expert_meta: dict, resolved, *, novice_noise: float = 0
     from tubedagger.tube.tube import ratio
 
     record = expert_meta["settings"]
-    system = expert_closed_loop(resolved, horizon=record["horizon"], with_action=record["variant"] != "obs",
+    system = expert_closed_loop(resolved, horizon=record["horizon"], space=record["variant"],
                                 action_noise=float(novice_noise))
     kind = expert_meta["initial_set"]
     radius = float(record["gotube"].get("radius") or 0.1)
@@ -237,17 +247,14 @@ def novice_ratios(outer, expert_meta: dict, resolved, *, novice_noise: float = 0
 
 
 def order_index(samples: int, gamma: float, delta: float) -> tuple[int, float]:
-    """(k, confidence): the k-th largest of `samples` i.i.d. scores bounds their (1 - gamma)-quantile with
-    confidence P(Binomial(samples, gamma) >= k) >= 1 - delta; k is the largest such (the tightest bound).
-    Too few samples for 1 - delta: k = 1 (the maximum), with its confidence 1 - (1 - gamma)^samples."""
-    from scipy.stats import binom
+    """(k, confidence): the k-th largest of `samples` i.i.d. scores bounds their (1 - gamma)-quantile at
+    confidence >= 1 - delta; k is the largest such (the tightest bound), the `tube.order.claim_rank` of the
+    expert tubes counted from the top. Too few samples for 1 - delta: k = 1 (the maximum), with its
+    confidence 1 - (1 - gamma)^samples."""
+    from tubedagger.tube.order import claim_rank
 
-    ks = np.arange(1, samples + 1)
-    ok = ks[binom.sf(ks - 1, samples, gamma) >= 1.0 - delta]
-    if ok.size == 0:
-        return 1, float(-np.expm1(samples * np.log1p(-gamma)))
-    k = int(ok.max())
-    return k, float(binom.sf(k - 1, samples, gamma))
+    smallest, miss = claim_rank(samples, gamma, delta)
+    return samples - smallest + 1, 1.0 - miss
 
 
 def certify_expert_shaped(outer, expert_meta: dict, resolved, *, novice_noise: float = 0.0, tol: float = 1e-9):
@@ -289,7 +296,7 @@ def certify_expert_shaped(outer, expert_meta: dict, resolved, *, novice_noise: f
         where = (f"the novice's ratio quantile (the largest but {k - 1} of {rho.shape[0]} sampled trajectories) "
                  f"first exceeds 1 at slice {first} ({per_step[first]:.4g} there)" if first is not None else
                  "no single slice's ratio quantile exceeds 1, but the joint one does")
-        cert = dataclasses.replace(cert, first_violation=first if first is not None else cert.first_violation,
+        cert = dataclasses.replace(cert, first_step_violation=first,
                                    statement=(f"No certificate: {where}; the joint quantile is {joint_q:.4g} > 1 "
                                               f"({100 * meta['inside_fraction']:.1f}% of the {rho.shape[0]} sampled "
                                               f"novice trajectories lie in every expert slice). Had it held, "
@@ -346,7 +353,7 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
         save_tube(inner, path, meta, overwrite=True, extras={"novice_max_ratio": per_step})
         return dataclasses.replace(cert, novice_tube=path, expert_tube=expert_path, novice=novice,
                                    build_seconds=time.perf_counter() - start - cert.certify_seconds)
-    inner, _ = ensure_tube(path, resolved, GoTubeConfig(**record["gotube"]), with_action=record["variant"] != "obs",
+    inner, _ = ensure_tube(path, resolved, GoTubeConfig(**record["gotube"]), space=record["variant"],
                            horizon=record["horizon"], seed=record["seed"], allow_unconverged=allow_unconverged,
                            check_resets=False, action_noise=float(novice_noise))
     build = time.perf_counter() - start

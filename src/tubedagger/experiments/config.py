@@ -52,8 +52,11 @@ from typing import Any
 
 from tubedagger.tube.config import GoTubeConfig
 
-TUBE_VARIANTS = ("obs", "obs+action")
-"""Tube over observations, or over observations + the novice's proposed action (the paper's two variants)."""
+TUBE_VARIANTS = ("obs", "obs+action", "state")
+"""Tube over observations, over observations + the novice's proposed action (the paper's two variants), or
+over the env's physical state (q, qd), root position included (the paper's figure files say `tube_q+qd`)."""
+PAPER_TUBE_VARIANTS = ("obs", "obs+action")
+"""The two variants of the paper's tables (its presets run both)."""
 
 # The paper's threshold grids (appendix tables): the LazyDAgger sweep of the paper
 # thresholds the action distance to the expert, which is the `distance` gate here.
@@ -383,7 +386,7 @@ def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepC
         name=f"{env}-paper", env=env, expert=expert,
         algorithms=("tube", "lazy", "ensemble", "distance", "dagger", "bc"),
         thresholds={"tube": tube_grid, "distance": PAPER_DISTANCE_GRID},
-        tube_variants=TUBE_VARIANTS, loop=loop,
+        tube_variants=PAPER_TUBE_VARIANTS, loop=loop,
         # The GoTube defaults: starts from the env's reset distribution, the joint
         # (whole-trajectory) order-statistics bound (see tubedagger.tube.gotube).
         tube=TubeSettings(),

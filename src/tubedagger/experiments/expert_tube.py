@@ -63,6 +63,28 @@ from tubedagger.tube.config import GoTubeConfig
 NAV2D_RINGS = (0.7, 0.2)
 """TubeDAgger boundaries beta * r_t drawn in the nav2d figure (the paper's figure: 0.7 and 0.2)."""
 VARIANTS = {False: "obs", True: "obs+action"}
+SPACES = ("obs", "obs+action", "state")
+"""An env tube's space (its variant): observations, observations + the expert's action, or the physical
+state (q, qd) of the env protocol (root position included)."""
+
+
+def space_of(with_action: bool, space: str | None) -> str:
+    """The tube's space: `space` when given (one of SPACES), else "obs+action" / "obs" by `with_action`."""
+    if space is None:
+        return VARIANTS[bool(with_action)]
+    if space not in SPACES:
+        raise ValueError(f"space = {space!r}; allowed: {', '.join(SPACES)}")
+    return space
+
+
+def space_dim(resolved: "ResolvedExpert", space: str) -> int:
+    """The dimension of a tube over `space` for this expert's env."""
+    expert = resolved.expert
+    if space == "state":
+        from tubedagger.envs.state import state_size
+
+        return state_size(_env(resolved))
+    return expert.obs_size + (expert.action_size if space == "obs+action" else 0)
 
 
 class TubeNotConverged(ValueError):
@@ -135,7 +157,7 @@ def _horizon(resolved: ResolvedExpert, horizon: int | None) -> int:
 
 
 def expert_closed_loop(resolved: ResolvedExpert, *, horizon: int | None = None, with_action: bool = False,
-                       action_noise: float = 0.0):
+                       action_noise: float = 0.0, space: str | None = None):
     """The expert's env under its deterministic policy as a `ClosedLoop` (horizon None: the episode length).
 
     `action_noise` σ > 0: the expert's executed action carries N(0, σ²I) noise, clipped to [-1, 1], as in
@@ -146,7 +168,7 @@ def expert_closed_loop(resolved: ResolvedExpert, *, horizon: int | None = None, 
     metadata = {"system": resolved.env_name, "obs_mask": resolved.expert.metadata.get("obs_mask"),
                 "expert_path": str(resolved.path), "expert_hash": resolved.sha256}
     return env_closed_loop(_env(resolved), resolved.expert.policy(deterministic=True),
-                           horizon=_horizon(resolved, horizon), with_action=with_action,
+                           horizon=_horizon(resolved, horizon), space=space_of(with_action, space),
                            env_name=resolved.env_name, metadata=metadata, action_noise=action_noise)
 
 
@@ -157,8 +179,8 @@ def gotube_config(settings: GoTubeConfig) -> GoTubeConfig:
     return GoTubeConfig(**{f.name: getattr(settings, f.name) for f in dataclasses.fields(GoTubeConfig)})
 
 
-def settings_record(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool, horizon: int | None,
-                    seed: int = 0, action_noise: float = 0.0) -> dict:
+def settings_record(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool = False,
+                    horizon: int | None, seed: int = 0, action_noise: float = 0.0, space: str | None = None) -> dict:
     """What determines a tube: env, expert hash, variant, horizon, seed and every GoTube setting.
 
     The initial set is recorded as resolved (None means "reset" for an env),
@@ -167,7 +189,8 @@ def settings_record(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_ac
     config = gotube_config(settings)
     gotube = dataclasses.asdict(config)
     gotube["initial_set"] = config.initial_set or "reset"
-    record = {"env": resolved.env_name, "expert_hash": resolved.sha256, "variant": VARIANTS[bool(with_action)],
+    gotube["quantile"] = config.quantile_rule
+    record = {"env": resolved.env_name, "expert_hash": resolved.sha256, "variant": space_of(with_action, space),
               "horizon": _horizon(resolved, horizon), "seed": int(seed), "gotube": gotube}
     if action_noise:  # recorded only when used, so noise-free tubes keep their hash
         if gotube["initial_set"] != "reset":
@@ -182,8 +205,9 @@ def settings_hash(record: dict) -> str:
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool, horizon: int | None,
-               seed: int = 0, progress_fn: Callable[[int, dict], None] | None = None, action_noise: float = 0.0):
+def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool = False,
+               horizon: int | None, seed: int = 0, progress_fn: Callable[[int, dict], None] | None = None,
+               action_noise: float = 0.0, space: str | None = None):
     """Compute the expert's tube; return (tube, report, metadata). Emits CoverageWarning when unconverged.
 
     `action_noise` σ > 0 builds the tube of the noisy expert (see `expert_closed_loop`): the states the
@@ -195,8 +219,8 @@ def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action:
 
     config = gotube_config(settings)
     record = settings_record(resolved, config, with_action=with_action, horizon=horizon, seed=seed,
-                             action_noise=action_noise)
-    system = expert_closed_loop(resolved, horizon=record["horizon"], with_action=with_action,
+                             action_noise=action_noise, space=space)
+    system = expert_closed_loop(resolved, horizon=record["horizon"], space=record["variant"],
                                 action_noise=action_noise)
     tube, report = compute_tube(system, config, key=jax.random.PRNGKey(seed), progress_fn=progress_fn)
     metadata = tube_metadata(system, config, report, seed=seed)
@@ -321,12 +345,28 @@ class Diagnosis:
         return out
 
 
-def _tube_coordinates(metadata: dict) -> bool:
+ENV_TUBE_COORDINATES = {"observation": "obs", "observation+action": "obs+action", "state": "state"}
+
+
+def tube_space(metadata: dict) -> str:
+    """The space ("obs", "obs+action", "state") of an env tube, from its recorded coordinates."""
     coordinates = metadata.get("coordinates")
-    if coordinates not in ("observation", "observation+action"):
+    if coordinates not in ENV_TUBE_COORDINATES:
         raise ValueError(f"the tube's coordinates are {coordinates!r}; diagnosis needs an env tube over "
-                         "'observation' or 'observation+action'")
-    return coordinates == "observation+action"
+                         f"{', '.join(map(repr, ENV_TUBE_COORDINATES))}")
+    return ENV_TUBE_COORDINATES[coordinates]
+
+
+def coordinates_fn(space: str, env) -> Callable:
+    """(env state, obs, action) -> the tube's x for `space`: what the tube gate compares in the loop."""
+    from tubedagger.envs.state import physical_state
+    import jax.numpy as jnp
+
+    if space == "state":
+        return lambda state, obs, action: physical_state(env, state)
+    if space == "obs+action":
+        return lambda state, obs, action: jnp.concatenate([obs, action])
+    return lambda state, obs, action: obs
 
 
 def resolve_for_tube(metadata: dict, expert: str | Path | None = None) -> ResolvedExpert:
@@ -351,33 +391,33 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
     from tubedagger.tube.tube import ratio
 
     settings = settings or DiagnoseSettings()
-    with_action = _tube_coordinates(metadata)
+    space = tube_space(metadata)
     env, expert = _env(resolved), resolved.expert
     policy = expert.policy(deterministic=True)
-    if tube.dim != expert.obs_size + (expert.action_size if with_action else 0):
-        raise ValueError(f"the tube has dim {tube.dim}, but the expert's coordinates have "
-                         f"{expert.obs_size + (expert.action_size if with_action else 0)}")
+    if tube.dim != space_dim(resolved, space):
+        raise ValueError(f"the tube has dim {tube.dim}, but the expert's {space} coordinates have "
+                         f"{space_dim(resolved, space)}")
     key = jax.random.PRNGKey(settings.seed)
     reset_key, episode_key = jax.random.split(key)
+    coordinates = coordinates_fn(space, env)
 
-    def coordinates(obs, action):
-        return jnp.concatenate([obs, action]) if with_action else obs
-
+    # The tube is an argument, not a constant of the program: tubes of one shape share one compilation
+    # (and the persistent cache's entry).
     @jax.jit
-    def reset_ratios(keys):
+    def reset_ratios(tube, keys):
         def one(k):
-            obs = env.reset(k).obs
-            return ratio(tube, 0, coordinates(obs, policy(obs, k)))
+            state = env.reset(k)
+            return ratio(tube, 0, coordinates(state, state.obs, policy(state.obs, k)))
 
         return jax.vmap(one)(keys)
 
-    resets = np.asarray(reset_ratios(jax.random.split(reset_key, settings.resets)))
+    resets = np.asarray(reset_ratios(tube, jax.random.split(reset_key, settings.resets)))
     episodes = None
     if settings.episodes:
         horizon = tube.horizon
 
         @jax.jit
-        def episode_ratios(keys):
+        def episode_ratios(tube, keys):
             def one(k):
                 reset_k, noise_k = jax.random.split(k)
                 noise = jax.random.normal(noise_k, (horizon, expert.action_size))
@@ -387,7 +427,7 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
                     t, eps = inputs
                     action = jnp.clip(policy(state.obs, k) + settings.sigma * eps, settings.action_low,
                                       settings.action_high)
-                    value = jnp.where(alive > 0, ratio(tube, t, coordinates(state.obs, action)), jnp.nan)
+                    value = jnp.where(alive > 0, ratio(tube, t, coordinates(state, state.obs, action)), jnp.nan)
                     stepped = env.step(state, action)
                     return (stepped, alive * (1.0 - stepped.done)), value
 
@@ -396,7 +436,7 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
 
             return jax.vmap(one)(keys)
 
-        episodes = np.asarray(episode_ratios(jax.random.split(episode_key, settings.episodes)))
+        episodes = np.asarray(episode_ratios(tube, jax.random.split(episode_key, settings.episodes)))
     return Diagnosis(settings=settings, reset_ratios=resets, episode_ratios=episodes)
 
 
@@ -468,10 +508,10 @@ def check_stored(path: Path, metadata: dict, record: dict) -> None:
         raise TubeFileError(f"{path} was built with other settings ({shown}); {rebuild}")
 
 
-def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool,
+def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action: bool = False,
                 horizon: int | None, seed: int = 0, progress_fn: Callable[[int, dict], None] | None = None,
                 allow_unconverged: bool = False, check_resets: bool = True, resets: int = 1000,
-                action_noise: float = 0.0):
+                action_noise: float = 0.0, space: str | None = None):
     """The tube at `path`, verified, or computed and saved there with its figures; return (tube, TubeInfo).
 
     A stored tube must match env, dimension, variant and settings hash
@@ -485,10 +525,9 @@ def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_
     from tubedagger.tube.io import load_tube, save_tube
 
     path = Path(path)
-    expert = resolved.expert
-    dim = expert.obs_size + (expert.action_size if with_action else 0)
     record = settings_record(resolved, settings, with_action=with_action, horizon=horizon, seed=seed,
-                             action_noise=action_noise)
+                             action_noise=action_noise, space=space)
+    dim = space_dim(resolved, record["variant"])
     if path.exists():
         tube, metadata = load_tube(path, expect_env=resolved.env_name, expect_dim=dim)
         check_stored(path, metadata, record)  # env and dimension: load_tube checked them
@@ -498,12 +537,13 @@ def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", CoverageWarning)
             tube, report, metadata = build_tube(resolved, settings, with_action=with_action, horizon=horizon,
-                                                seed=seed, progress_fn=progress_fn, action_noise=action_noise)
+                                                seed=seed, progress_fn=progress_fn, action_noise=action_noise,
+                                                space=record["variant"])
         if not report.converged and not allow_unconverged:
             raise TubeNotConverged(not_converged_message(metadata))
         metadata["warnings"] = [str(w.message) for w in caught if issubclass(w.category, CoverageWarning)]
         save_tube(tube, path, metadata, extras={"farthest": report.farthest, "coverage": report.coverage,
-                                                "scale": report.scale})
+                                                "scale": report.scale, "per_step_radius": report.per_step_radius})
         write_figures(tube, path, metadata, farthest=report.farthest)
     ratios = None
     if check_resets:

@@ -15,7 +15,8 @@ def _group_task(config, cells, tube_leaves, tube_scalars):
     from tubedagger.experiments.sweep import run_group
     from tubedagger.tube import Tube
 
-    tube = None if tube_leaves is None else Tube(**tube_leaves[0], horizon_rule=tube_leaves[1])
+    tube = None if tube_leaves is None else Tube(**tube_leaves[0], horizon_rule=tube_leaves[1],
+                                                 coordinates=tube_leaves[2])
     return run_group(config, cells, tube, tube_scalars=tube_scalars)
 
 
@@ -25,7 +26,7 @@ def _leaves(tube):
     if tube is None:
         return None
     arrays = {name: np.asarray(getattr(tube, name)) for name in ("t", "center", "metric", "radius")}
-    return arrays, tube.horizon_rule
+    return arrays, tube.horizon_rule, tube.coordinates
 
 
 def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, address: str | None) -> Iterable:

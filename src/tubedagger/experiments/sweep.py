@@ -149,7 +149,7 @@ def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizo
             progress("tube", {"variant": variant, "samples": samples, **info})
 
     path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
-    tube, info = ensure_tube(path, resolved, config.tube, with_action=variant == "obs+action",
+    tube, info = ensure_tube(path, resolved, config.tube, with_action=False, space=variant,
                              horizon=config.tube.horizon or horizon, progress_fn=report,
                              action_noise=config.tube.action_noise)
     if progress is not None:

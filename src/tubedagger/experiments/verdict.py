@@ -21,6 +21,13 @@ PAPER_SWITCHES_UNTIL_SOLVED = {
     "ant": {"tube": 186.5, "distance": 242.0, "ensemble": 219.8},
 }
 """The paper's main-text switches until solved, per env and (our) algorithm name."""
+DEGENERATE_PCT = 5.0
+"""A gate whose novice acted on less than this % of the collection steps (median over seeds of its highest share
+over training) is degenerate: its expert never hands back, so its few switches are not ranked."""
+
+
+def _degenerate(group: pd.DataFrame) -> bool:
+    return float(group["highest_novice_pct"].median()) < DEGENERATE_PCT
 
 
 
@@ -60,6 +67,12 @@ def _env_verdict(env: str, part: pd.DataFrame, tube: pd.DataFrame) -> list[str]:
                  "(means over solved runs)."]
     from tubedagger.loop import ALGORITHMS
 
+    if _degenerate(tube):
+        lines.append(f"  Degenerate gate: TubeDAgger's novice acted on at most "
+                     f"{float(tube['highest_novice_pct'].median()):.1f}% of the collection steps (median over seeds): "
+                     "its expert (almost) never handed back, so its switch count is not ranked. The tube does not "
+                     "hold the states the noisy expert visits (`tubedagger tube diagnose` says what to change).")
+        return lines
     fewer_switches, more_actions = [], []
     order = list(ALGORITHMS)
     for algorithm in sorted(dict.fromkeys(part["algorithm"]), key=lambda a: order.index(a) if a in order else 99):
@@ -70,6 +83,10 @@ def _env_verdict(env: str, part: pd.DataFrame, tube: pd.DataFrame) -> list[str]:
         switch, solved = _mean(other, "run/switches_until_solved")
         actions, _ = _mean(other, "run/expert_actions_until_solved")
         reward = float(other["best_eval_reward"].median())
+        if _degenerate(other):
+            lines.append(f"  vs {name}: a degenerate gate (its novice acted on at most "
+                         f"{float(other['highest_novice_pct'].median()):.1f}% of the collection steps): not ranked.")
+            continue
         if solved == 0 or t_solved == 0:
             lines.append(f"  vs {name}: best reward {t_reward:.1f} vs {reward:.1f}; "
                          f"{'TubeDAgger' if t_solved == 0 else name} never solved, so no until-solved comparison.")

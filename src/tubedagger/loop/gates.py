@@ -56,6 +56,9 @@ class LoopSpec:
     action_size: int
     action_low: float = -1.0
     action_high: float = 1.0
+    state_size: int | None = None
+    """n of the env's physical state (q, qd) that `StepContext.state` carries, or None where the driver has
+    none (the host driver: Gymnasium envs expose no physical state)."""
 
     @property
     def action_range_sq(self) -> float:
@@ -76,6 +79,8 @@ class StepContext:
       expert_action: (action_size,) π*(s_t) (gates that use it outside
         supervised steps are oracles: DistanceGate, EnsembleGate's distance).
       key: a PRNG key for gates that draw (DAgger).
+      state: (state_size,) the env's physical state (q, qd), for gates that ask for it (`Gate.needs_state`:
+        a tube over the state); None otherwise.
     """
 
     step: jax.Array
@@ -85,6 +90,7 @@ class StepContext:
     member_actions: jax.Array
     expert_action: jax.Array
     key: jax.Array
+    state: jax.Array | None = None
 
 
 @struct.dataclass(kw_only=True)
@@ -137,6 +143,11 @@ class Gate:
         """Whether `score` reads π*(s) on steps where the expert does not act (an always-queried expert)."""
         return False
 
+    @property
+    def needs_state(self) -> bool:
+        """Whether `score` reads the env's physical state (`StepContext.state`; a tube over the state)."""
+        return False
+
     @classmethod
     def params(cls, **values) -> Any:
         """This gate's `Params` with its documented defaults, updated by `values` (validated)."""
@@ -181,9 +192,13 @@ class TubeParams(HysteresisParams):
 class TubeGate(Gate):
     """TubeDAgger: doubt = ||A_s (x_t − c_s)||₂ / r_s, the state's tube ratio (1 on the boundary).
 
-    x_t is the observation when the tube has the observation's dimension, or
-    concat(observation, the novice's proposed action) for a tube built with
-    actions. The slice s comes from the aligner (default: the episode step,
+    x_t is what the tube is over (`Tube.coordinates`): the observation,
+    concat(observation, the novice's proposed action), or the env's physical
+    state (q, qd) (`StepContext.state`). A tube that records no coordinates
+    is taken as observation or observation + action by its dimension. A
+    tube over another space than the driver can give (a state tube in a
+    driver without physical states, a dimension that does not match) is
+    refused by `check`. The slice s comes from the aligner (default: the episode step,
     `tube.align.StepAligner`), whose state is the gate's per-step state;
     past the horizon the tube's own `horizon_rule` applies ("hold": last
     slice, "outside": ratio +inf, the expert takes over). `aligner` takes
@@ -201,15 +216,34 @@ class TubeGate(Gate):
         validate_tube(self.tube)  # finite, positive radii, SPD metrics: ValueError naming the slice
         object.__setattr__(self, "aligner", make_aligner(self.aligner))  # unknown names: ValueError listing them
 
+    @property
+    def needs_state(self) -> bool:
+        return self.tube.coordinates == "state"
+
     def check(self, spec: LoopSpec) -> None:
-        allowed = (spec.obs_size, spec.obs_size + spec.action_size)
-        if self.tube.dim not in allowed:
-            raise ValueError(
-                f"tube dimension {self.tube.dim} matches neither the observation size {spec.obs_size} "
-                f"nor observation + action size {allowed[1]}; allowed: {allowed[0]} or {allowed[1]}")
+        coordinates = self.tube.coordinates
+        if coordinates is None:
+            allowed = (spec.obs_size, spec.obs_size + spec.action_size)
+            if self.tube.dim not in allowed:
+                raise ValueError(
+                    f"tube dimension {self.tube.dim} matches neither the observation size {spec.obs_size} "
+                    f"nor observation + action size {allowed[1]}; allowed: {allowed[0]} or {allowed[1]}")
+            return
+        if coordinates == "state" and spec.state_size is None:
+            raise ValueError("the tube is over the env's physical state, but this driver gives the gate no physical "
+                             "state (Gymnasium envs have none); use a tube over 'observation' here")
+        sizes = {"observation": spec.obs_size, "observation+action": spec.obs_size + spec.action_size,
+                 "state": spec.state_size}
+        if coordinates not in sizes:
+            raise ValueError(f"the tube is over {coordinates!r}; the tube gate compares {', '.join(sizes)}")
+        if self.tube.dim != sizes[coordinates]:
+            raise ValueError(f"the tube is over {coordinates!r} of dimension {self.tube.dim}, but this env's "
+                             f"{coordinates} has {sizes[coordinates]}; build the tube for this env")
 
     def with_action(self, spec: LoopSpec) -> bool:
         """Whether the tube lives in observation + action space."""
+        if self.tube.coordinates is not None:
+            return self.tube.coordinates == "observation+action"
         return self.tube.dim == spec.obs_size + spec.action_size
 
     def init_step(self):
@@ -220,7 +254,10 @@ class TubeGate(Gate):
         return self.aligner.current(self.tube, step_state, step)
 
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
-        x = jnp.concatenate([ctx.obs, ctx.novice_action]) if self.with_action(spec) else ctx.obs
+        if self.needs_state:
+            x = ctx.state
+        else:
+            x = jnp.concatenate([ctx.obs, ctx.novice_action]) if self.with_action(spec) else ctx.obs
         slice_index, step_state = self.aligner.align(self.tube, step_state, ctx.step, x)
         g = ratio(self.tube, slice_index, x)
         return GateScore(enter=g, leave=g), step_state

@@ -39,6 +39,7 @@ from jax.flatten_util import ravel_pytree
 from tubedagger.envs.protocol import failure
 from tubedagger.envs.registry import env_name_of, env_spec, observation_size
 from tubedagger.envs.rollout import Policy, Trajectory, episode
+from tubedagger.envs.state import physical_state, state_size
 from tubedagger.experts.checkpoint import Expert
 from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
@@ -137,12 +138,20 @@ def _check_demos(demos: Trajectory, obs_size: int, action_size: int) -> None:
         raise ValueError(f"demos.alive has shape {demos.alive.shape}; expected {demos.obs.shape[:2]}")
 
 
+def _state_size(env: Env) -> int | None:
+    """n of the env's physical state, or None for an env outside the env protocol (no state tubes then)."""
+    try:
+        return state_size(env)
+    except TypeError:
+        return None
+
+
 def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Trajectory | None,
            unsafe=None) -> _Setup:
     _check_expert(env, expert)
     obs_size, action_size = observation_size(env), int(env.action_size)  # traced: Brax runs reset eagerly
     spec = LoopSpec(obs_size=obs_size, action_size=action_size, action_low=config.action_low,
-                    action_high=config.action_high)
+                    action_high=config.action_high, state_size=_state_size(env))
     gate.check(spec)
     horizon = _episode_length(env, config)
     if demos is not None:
@@ -228,7 +237,8 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
         proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
         expert_action = s.expert_policy(obs, k_gate)  # deterministic: the key is unused
         ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
-                          expert_action=expert_action, key=k_gate)
+                          expert_action=expert_action, key=k_gate,
+                          state=physical_state(s.env, env_state) if s.gate.needs_state else None)
         episode_state, decision = decide(s.gate, params, gate_state, episode_state, ctx, spec=s.spec, gated=is_collect)
         action, bad_action = executed_action(decision, proposed=proposed, expert_action=expert_action,
                                              unit_noise=noise, sigma=params.loop.sigma, low=low, high=high)

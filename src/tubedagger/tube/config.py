@@ -25,6 +25,11 @@ METRICS = ("pca", "ball", "sensitivity")
 CENTERS = ("nominal", "mean")
 BOUNDS = ("order", "lipschitz")
 STATEMENTS = ("joint", "per-step")
+QUANTILES = ("claim", "max")
+"""Which counted score sets the radius: the order statistic the claim needs ("claim"), or the largest ("max")."""
+JOINT_SCALES = ("calibrated", "probe")
+"""Where a joint tube's per-slice scale s_t comes from: a calibration batch's (1 - gamma)-quantile per slice
+("calibrated"), or the probe batch's largest distance ("probe", the scale before calibration existed)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -53,7 +58,18 @@ class GoTubeConfig:
     """"order" (distribution-free order statistics) or "lipschitz" (GoTube's caps,
     heuristic, only for sphere starts of ODE systems)."""
     delta: float = 1e-3
-    """Bound "order": stop once the confidence 1 - (1 - gamma)^N >= 1 - delta, in (0, 1)."""
+    """Bound "order": the claim's confidence is >= 1 - delta; stop once N samples allow it ((1 - gamma)^N <=
+    delta), in (0, 1)."""
+    quantile: Optional[Literal["claim", "max"]] = None
+    """Which counted score sets the radius (`tube.order`): "claim" (the k-th smallest, k the smallest index
+    with P(Binomial(N, 1 - gamma) >= k) <= delta: the 438th of 512 at gamma 0.2, delta 1e-3) or "max" (the
+    largest, which covers ~1 - 1/N where the claim asks 1 - gamma). None: "claim" for bound "order", "max"
+    for bound "lipschitz" (GoTube's caps are defined on the largest distance)."""
+    joint_scale: Literal["calibrated", "probe"] = "calibrated"
+    """Joint statement: the per-slice scale s_t of the scores max_t d_t / s_t. "calibrated": the (1 -
+    gamma)-quantile per slice of a calibration batch drawn apart from the probe and the counted batches, so
+    one joint order statistic widens each slice in proportion to its own spread; "probe": the probe's
+    largest distance (the PCA metric is fitted to the probe, so its spread is small and uneven)."""
     batch_size: int = 512
     """Samples per batch (the fixed vmapped shape)."""
     max_samples: int = 16384
@@ -86,6 +102,11 @@ class GoTubeConfig:
             ("statement", self.statement in STATEMENTS, f"one of {STATEMENTS}"),
             ("bound", self.bound in BOUNDS, f"one of {BOUNDS}"),
             ("delta", _number(self.delta) and 0.0 < self.delta < 1.0, "a number in (0, 1)"),
+            ("quantile", self.quantile is None or self.quantile in QUANTILES
+             and not (self.quantile == "claim" and self.bound == "lipschitz"),
+             f"None or one of {QUANTILES} ('claim' only for bound 'order': GoTube's Lipschitz caps are "
+             "defined on the largest distance)"),
+            ("joint_scale", self.joint_scale in JOINT_SCALES, f"one of {JOINT_SCALES}"),
             ("batch_size", _integer(self.batch_size) and self.batch_size >= 2 and self.batch_size % 2 == 0,
              "an even integer >= 2"),
             ("max_samples", _integer(self.max_samples) and self.max_samples >= self.batch_size,
@@ -108,6 +129,11 @@ class GoTubeConfig:
     def target(self) -> float:
         """What the bound must reach: 1 - gamma (Lipschitz coverage) or 1 - delta (order confidence)."""
         return 1.0 - self.gamma if self.bound == "lipschitz" else 1.0 - self.delta
+
+    @property
+    def quantile_rule(self) -> str:
+        """The quantile rule used: `quantile`, or its default for the bound ("claim" / "max")."""
+        return self.quantile or ("max" if self.bound == "lipschitz" else "claim")
 
     @property
     def order_samples(self) -> int:

@@ -8,9 +8,11 @@ Given a `ClosedLoop` x0 (n,) -> y (T, m), an initial set and (gamma, mu):
    draws from the system's own reset distribution (an env's `reset`, the
    start states the interactive loop meets).
 2. A probe batch (c0 itself in row 0) fixes, per step t, the centre c_t
-   (the nominal trajectory from c0, or the probe's mean), the metric A_t
-   (see `METRICS`) and a scale s_t (the probe's largest |A_t (y_t - c_t)|,
-   which is 1 for the PCA metric by construction). Then fixed-size batches
+   (the nominal trajectory from c0, or the probe's mean) and the metric A_t
+   (see `METRICS`). A joint statement's scale s_t comes from a calibration
+   batch of its own (the (1 - gamma)-quantile of its |A_t (y_t - c_t)| per
+   step; `joint_scale` "probe": the probe's largest, which is 1 for the PCA
+   metric by construction). Then fixed-size batches
    of fresh draws are rolled out (vmapped, or one after another for a
    `ClosedLoop.sequential` system) and counted; they are
    independent of c_t, A_t and s_t, which the order-statistics argument
@@ -23,22 +25,32 @@ Statements (`GoTubeConfig.statement`):
 * "joint" (default): a fresh trajectory lies inside every slice at once.
   Each counted sample i gets one score S_i = max_t d_t(x_i) / s_t, its
   largest distance over the whole trajectory, each step's distance
-  normalised by the probe's scale (conformal prediction over time series
-  does the same). With S* = max_i S_i over N samples, the radii are r_t =
-  mu * S* * s_t, so {S <= S*} is exactly "inside every slice".
+  normalised by the calibrated scale (conformal prediction over time series
+  does the same). With S* the order statistic of the N scores that the
+  claim needs (below), the radii are r_t = mu * S* * s_t, so {S <= S*} is
+  exactly "inside every slice".
 * "per-step": a fresh trajectory's y_t lies in slice t, for each t on its
-  own: r_t = mu * max_i d_t(x_i). For all steps at once only the union bound
-  1 - T gamma follows, vacuous at long horizons.
+  own: r_t = mu * the order statistic of d_t(x_i). For all steps at once
+  only the union bound 1 - T gamma follows, vacuous at long horizons.
+
+Which order statistic (`GoTubeConfig.quantile`, `tube.order`): "claim" (the
+default) takes the k-th smallest, k the smallest index with
+P(Binomial(N, 1 - gamma) >= k) <= delta (the 438th of 512 at gamma 0.2,
+delta 1e-3); "max" the largest. Both carry the same claim; "max" is wider
+than it needs (it covers ~1 - 1/N). Every tube also reports the per-step
+radii from the same counted samples (`TubeReport.per_step_radius`) and
+what the joint statement costs over them (`joint_inflation`).
 
 Bounds (`GoTubeConfig.bound`):
 
 * "order" (default; distribution-free): the N counted scores are i.i.d.
   draws from the initial set pushed through the closed loop, so the
-  probability that a fresh score exceeds their maximum is > gamma with
-  probability at most (1 - gamma)^N (the N draws all fall below the
-  (1 - gamma)-quantile). The tube then holds a fresh trajectory from the
-  same initial set (at every step, or at step t) with probability
-  >= 1 - gamma, at confidence 1 - (1 - gamma)^N; N is the smallest whole
+  probability that a fresh score exceeds their k-th smallest is > gamma
+  with probability P(Binomial(N, 1 - gamma) >= k) (at least k of the N
+  draws fall below the (1 - gamma)-quantile; (1 - gamma)^N for the
+  maximum). The tube then holds a fresh trajectory from the same initial
+  set (at every step, or at step t) with probability >= 1 - gamma, at
+  confidence 1 - that probability (<= delta); N is the smallest whole
   number of batches with (1 - gamma)^N <= delta. It needs no derivatives
   and holds for any initial set, any system (terminations, contact).
 * "lipschitz" (GoTube's; HEURISTIC, see below): around each sample x a
@@ -84,12 +96,14 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.special
 
-from tubedagger.tube import config
+from tubedagger.tube import config, order
 from tubedagger.tube.config import GoTubeConfig
 from tubedagger.tube.systems import ClosedLoop
 from tubedagger.tube.tube import Tube
 
 METRICS, CENTERS = config.METRICS, config.CENTERS
+CALIBRATION_STREAM = 0x63616C
+"""fold_in constant of the joint statement's calibration batch ("cal"): no probe's or counted batch's keys."""
 
 
 class CoverageWarning(UserWarning):
@@ -116,12 +130,29 @@ class TubeReport:
     """The initial-set kind the samples were drawn from."""
     bound: str
     order_confidence: float
-    """1 - (1 - gamma)^N: the confidence of the order-statistics claim the tube supports
-    (for a Lipschitz tube: of its per-step claim from the sphere)."""
+    """1 - order_miss: the confidence of the order-statistics claim the tube supports (for a Lipschitz
+    tube: of its per-step claim from the sphere). Rounds to 1.0 for large N: say it with `order_miss`."""
+    order_miss: float
+    """P(Binomial(N, 1 - gamma) >= order_rank), exact: the claim fails with at most this probability."""
+    order_rank: int
+    """k: the radius comes from the k-th smallest of the N counted scores (k = N: the largest)."""
+    quantile: str
+    """The quantile rule ("claim" or "max", `tube.order`)."""
+    delta: float
     joint_quantile: float | None
-    """Joint statement: S*, the largest normalised score (radius_t = mu * S* * scale_t)."""
+    """Joint statement: S_(k), the k-th smallest normalised score (radius_t = mu * S_(k) * scale_t)."""
     scale: np.ndarray
-    """(T,) the probe's per-step scale s_t that normalises the joint scores."""
+    """(T,) the per-step scale s_t that normalises the joint scores (the calibration batch's (1 -
+    gamma)-quantile, or the probe's largest distance; see `GoTubeConfig.joint_scale`)."""
+    joint_scale: str | None
+    """Joint statement: where s_t came from ("calibrated" or "probe"); None otherwise."""
+    per_step_radius: np.ndarray
+    """(T,) the radii the per-step statement would have from the same counted samples (mu * the k-th smallest
+    d_t per slice): what a gate that asks the per-step question can use."""
+    joint_inflation: tuple[float, float]
+    """(median, max) over slices of radius / per_step_radius: what the joint statement costs (1 per step)."""
+    rollouts: int
+    """Closed-loop rollouts run (probe, calibration and counted batches): each costs `horizon` expert calls."""
     farthest: np.ndarray
     """(T, m) the sample output farthest from the centre (in the metric) per step."""
     compilations: int
@@ -152,12 +183,13 @@ class TubeReport:
         """One sentence: what this tube can honestly claim."""
         where = config.start_words(self.initial_set)
         inside = "inside every slice" if self.statement == "joint" else "inside slice t (each step on its own)"
+        at = order.confidence_words(self.order_miss)
         if self.bound == "order":
             return (f"P(a fresh trajectory from {where} lies {inside}) >= {self.probability:.4g} at confidence "
-                    f"{self.order_confidence:.6g} (order statistics over {self.samples} samples)")
+                    f"{at} (radius: {order.rank_words(self.order_rank, self.samples, self.gamma, self.delta, self.quantile)})")
         return (f"heuristic: GoTube's Lipschitz coverage {self.min_coverage:.4g} (target {self.target:.4g}) "
                 f"for trajectories from {where} {inside}, with no stated confidence; order statistics give "
-                f"the per-step claim P >= {self.probability:.4g} at confidence {self.order_confidence:.6g}")
+                f"the per-step claim P >= {self.probability:.4g} at confidence {at}")
 
 
 def sample_sphere(key: jax.Array, num: int, dim: int) -> jax.Array:
@@ -377,8 +409,20 @@ def probe_scale(center: np.ndarray, metric: np.ndarray, probe_ys: np.ndarray) ->
     return np.maximum(scale, max(1e-6 * float(scale.max()), 1e-12))
 
 
+def calibrated_scale(distances: np.ndarray, gamma: float) -> np.ndarray:
+    """(T,) s_t: the (1 - gamma)-quantile per step of a calibration batch's distances (B, T).
+
+    Robust where the largest of a batch is not (one far sample sets a maximum), and at the level of the
+    claim, so the joint radius mu * S_(k) * s_t is the per-step radius times one inflation factor. Floored
+    like `probe_scale` where the batch does not spread.
+    """
+    scale = np.quantile(np.asarray(distances, np.float64), 1.0 - gamma, axis=0)
+    return np.maximum(scale, max(1e-6 * float(scale.max()), 1e-12))
+
+
 def tube_radius(largest: np.ndarray, mu: float) -> np.ndarray:
-    """(T,) float32 radii r_t = mu * the largest counted distance (T,), kept > 0 (a slice needs a radius)."""
+    """(T,) float32 radii r_t = mu * the counted quantile (T,) (see `tube.order`), kept > 0 (a slice needs a
+    radius)."""
     return np.maximum(mu * np.maximum(largest, 0.0), 1e-12).astype(np.float32)
 
 
@@ -432,23 +476,31 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     probe_ys = np.asarray(evaluate(*placeholder, sample(key, 0, True), True)[2])
     _check_finite(system, config, probe_ys.max(axis=(0, 2)), "the probe batch")
     center, metric = _shape(system, config, probe_ys, jacobian_at_c0)
-    scale = probe_scale(center, metric, probe_ys)
+
+    joint = config.statement == "joint" and config.bound == "order"
+    if joint and config.joint_scale == "calibrated":
+        # A batch of its own (its keys are no counted batch's): the joint scores stay i.i.d. given s_t.
+        calibration = np.asarray(evaluate(center, metric, sample(jax.random.fold_in(key, CALIBRATION_STREAM), 0,
+                                                                 False), False)[0], np.float64)
+        _check_finite(system, config, calibration.max(axis=0), "the calibration batch")
+        scale = calibrated_scale(calibration, config.gamma)
+    else:
+        scale = probe_scale(center, metric, probe_ys)
 
     dists, lams = [], []
     mbar, dlam = np.full(horizon, -np.inf), np.zeros(horizon)
-    joint = -np.inf
     farthest, best = np.zeros((horizon, m), np.float32), np.full(horizon, -np.inf)
     cover = np.zeros(horizon)
+    rule = config.quantile_rule
     while len(dists) * batch < config.capacity:
         dist, lam, ys, quotient = evaluate(center, metric, sample(key, len(dists) + 1, False), False)
         dist = np.asarray(dist, np.float64)
         _check_finite(system, config, dist.max(axis=0), f"batch {len(dists) + 1}")
         dists.append(dist)
         mbar = np.maximum(mbar, dist.max(axis=0))
-        joint = max(joint, float((dist / scale).max()))
         samples = len(dists) * batch
         if config.bound == "order":
-            cover = np.full(horizon, -math.expm1(samples * math.log1p(-config.gamma)))
+            cover = np.full(horizon, 1.0 - order.rank_for(rule, samples, config.gamma, config.delta)[1])
         else:
             lams.append(np.asarray(lam, np.float64))
             dlam = np.maximum(dlam, np.asarray(quotient, np.float64))
@@ -466,25 +518,31 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
         if cover.min() >= config.target:
             break
 
-    if config.statement == "joint" and config.bound == "order":
-        largest = joint * scale
-    else:
-        largest = mbar
+    counted = np.concatenate(dists)  # (N, T)
+    samples = counted.shape[0]
+    rank, miss = order.rank_for(rule, samples, config.gamma, config.delta)
+    per_step = order.kth_smallest(counted, rank)  # (T,) the per-step statement's quantile
+    joint_quantile = float(order.kth_smallest((counted / scale).max(axis=1), rank)) if joint else None
+    largest = joint_quantile * scale if joint else per_step
     radius = tube_radius(largest, config.mu)
+    per_step_radius = tube_radius(per_step, config.mu)
+    inflation = np.asarray(radius, np.float64) / np.asarray(per_step_radius, np.float64)
     converged = bool(cover.min() >= config.target)
-    samples = len(dists) * batch
     if not converged:
         warnings.warn(
             f"max_samples = {config.max_samples} reached with coverage {cover.min():.4f} at step "
             f"{int(cover.argmin())} (target {config.target:.4f}); the tube holds each fresh trajectory with "
             f"the probability reached, not 1 - gamma = {1 - config.gamma:.4f}", CoverageWarning, stacklevel=2)
     tube = Tube(t=jnp.asarray(system.times()), center=jnp.asarray(center), metric=jnp.asarray(metric),
-                radius=jnp.asarray(radius))
+                radius=jnp.asarray(radius), coordinates=system.coordinates)
     report = TubeReport(
         samples=samples, batches=len(dists), coverage=cover, converged=converged, target=config.target,
         statement=config.statement, initial_set=kind, bound=config.bound,
-        order_confidence=-math.expm1(samples * math.log1p(-config.gamma)),
-        joint_quantile=joint if config.statement == "joint" else None, scale=scale.astype(np.float32),
+        order_confidence=1.0 - miss, order_miss=miss, order_rank=rank, quantile=rule, delta=config.delta,
+        joint_quantile=joint_quantile, scale=scale.astype(np.float32),
+        joint_scale=config.joint_scale if joint else None, per_step_radius=per_step_radius,
+        joint_inflation=(float(np.median(inflation)), float(np.max(inflation))),
+        rollouts=(len(dists) + 1 + int(joint and config.joint_scale == "calibrated")) * batch,
         farthest=farthest, compilations=compiled.traces, seconds=time.perf_counter() - start, gamma=config.gamma)
     return tube, report
 
@@ -515,8 +573,11 @@ def tube_metadata(system: ClosedLoop, config: GoTubeConfig, report: TubeReport, 
         "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu,
         "r0": config.radius if report.initial_set != "reset" else None,
         "delta": config.delta if config.bound == "order" else None,
-        "order_confidence": report.order_confidence,
-        "joint_quantile": report.joint_quantile,
+        "order_confidence": report.order_confidence, "order_miss": report.order_miss,
+        "order_rank": report.order_rank, "quantile": report.quantile,
+        "joint_quantile": report.joint_quantile, "joint_scale": report.joint_scale,
+        "joint_inflation_median": report.joint_inflation[0], "joint_inflation_max": report.joint_inflation[1],
+        "rollouts": report.rollouts, "expert_calls": report.rollouts * int(system.horizon),
         "claim": report.claim(),
         "batch_size": config.batch_size, "max_samples": config.max_samples,
         "metric_type": config.metric, "center_type": config.center,

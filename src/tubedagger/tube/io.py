@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tubedagger.io_utils import atomic_output
-from tubedagger.tube.tube import Tube, validate_tube
+from tubedagger.tube.tube import COORDINATES, Tube, validate_tube
 
 FORMAT = "tubedagger-tube"
 FORMAT_VERSION = 2
@@ -64,7 +64,9 @@ def _metadata_json(tube: Tube, metadata: dict) -> str:
     clash = sorted(set(metadata) & set(_RESERVED))
     if clash:
         raise ValueError(f"metadata keys {clash} are reserved for the file format; rename them")
-    full = {**metadata, "format": FORMAT, "format_version": FORMAT_VERSION, "horizon_rule": tube.horizon_rule}
+    recorded = {} if tube.coordinates is None else {"coordinates": tube.coordinates}
+    full = {**recorded, **metadata, "format": FORMAT, "format_version": FORMAT_VERSION,
+            "horizon_rule": tube.horizon_rule}
     try:
         return json.dumps(full, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as error:
@@ -171,7 +173,10 @@ def load_tube(path: str | os.PathLike, *, expect_env: str | None = None,
         metadata.pop(key, None)
     if not isinstance(horizon_rule, str):
         raise TubeFileError(f"{path}: horizon_rule = {horizon_rule!r} in metadata_json; expected a string")
-    tube = Tube(**{name: jnp.asarray(array, jnp.float32) for name, array in arrays.items()}, horizon_rule=horizon_rule)
+    coordinates = metadata.get("coordinates")
+    coordinates = {"obs": "observation", "obs+action": "observation+action"}.get(coordinates, coordinates)
+    tube = Tube(**{name: jnp.asarray(array, jnp.float32) for name, array in arrays.items()}, horizon_rule=horizon_rule,
+                coordinates=coordinates if coordinates in COORDINATES else None)
     try:
         validate_tube(tube)
     except ValueError as error:

@@ -15,13 +15,16 @@ The tube (`recorded_tube`) treats the N episodes as i.i.d. draws from the
 distribution they were recorded from: their start states, the expert, the
 env's noise. The first `probe` episodes fix the centre (their mean), the
 metric (their PCA ellipsoid, or a ball) and, for the joint statement, the
-per-step scale; the other N' episodes are counted, independent of those,
-as `tube.gotube.compute_tube` counts fresh batches. An episode that ended
+per-step scale (the probe's (1 − γ)-quantile of each step's distance); the
+other N' episodes are counted, independent of those, as
+`tube.gotube.compute_tube` counts fresh batches. An episode that ended
 before T holds its last observation (as env closed loops hold a finished
-episode). With radii from the counted episodes' largest distance (times μ):
+episode). With radii from the counted episodes' order statistic that the
+claim needs (`quantile` "claim": the k-th smallest, `tube.order`; "max":
+the largest), times μ:
 
 * "joint": P(a fresh trajectory from the recorded start distribution lies in
-  every slice) >= 1 − γ, at confidence 1 − (1 − γ)^N';
+  every slice) >= 1 − γ, at confidence 1 − P(Binomial(N', 1 − γ) >= k);
 * "per-step": the same for each step t on its own.
 
 That is all the statement says: nothing about start states the recordings
@@ -46,8 +49,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from tubedagger.io_utils import atomic_output, file_header
-from tubedagger.tube.config import start_words
-from tubedagger.tube.gotube import CoverageWarning, _host_distances, pca_metric, probe_scale, tube_radius
+from tubedagger.tube import order
+from tubedagger.tube.config import QUANTILES, start_words
+from tubedagger.tube.gotube import CoverageWarning, _host_distances, calibrated_scale, pca_metric, tube_radius
 from tubedagger.tube.tube import Tube
 
 FORMAT = "tubedagger-recordings"
@@ -230,7 +234,9 @@ class RecordedTubeConfig:
     gamma: float = 0.2
     """Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step), in (0, 1)."""
     mu: float = 1.1
-    """Radius = mu * the largest counted distance; >= 1."""
+    """Radius = mu * the counted order statistic (see `quantile`); >= 1."""
+    quantile: str = "claim"
+    """"claim" (the k-th smallest counted score that the claim needs, `tube.order`) or "max" (the largest)."""
     delta: float = 1e-3
     """Target: confidence 1 - (1 - gamma)^N' >= 1 - delta, in (0, 1)."""
     statement: str = "joint"
@@ -250,6 +256,7 @@ class RecordedTubeConfig:
         checks = [("gamma", 0.0 < self.gamma < 1.0, "in (0, 1)"), ("mu", self.mu >= 1.0, ">= 1"),
                   ("delta", 0.0 < self.delta < 1.0, "in (0, 1)"),
                   ("statement", self.statement in STATEMENTS, f"one of {STATEMENTS}"),
+                  ("quantile", self.quantile in QUANTILES, f"one of {QUANTILES}"),
                   ("metric", self.metric in METRICS, f"one of {METRICS}"),
                   ("metric_floor", 0.0 < self.metric_floor <= 1.0, "in (0, 1]"),
                   ("probe", isinstance(self.probe, int) and self.probe >= 2, "an int >= 2"),
@@ -298,33 +305,37 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
         metric = np.broadcast_to(np.eye(dim), (horizon, dim, dim))
     center, metric = center.astype(np.float32), metric.astype(np.float32)
     metric = 0.5 * (metric + np.swapaxes(metric, 1, 2))  # exactly symmetric after rounding, as compute_tube's
-    scale = probe_scale(center, metric, probe)
+    scale = calibrated_scale(_host_distances(center, metric, probe), config.gamma)
     dist = _host_distances(center, metric, counted)  # (N', T)
     samples = counted.shape[0]
-    joint = float((dist / scale).max())
-    largest = joint * scale if config.statement == "joint" else dist.max(axis=0)
+    rank, miss = order.rank_for(config.quantile, samples, config.gamma, config.delta)
+    per_step = order.kth_smallest(dist, rank)
+    joint = float(order.kth_smallest((dist / scale).max(axis=1), rank)) if config.statement == "joint" else None
+    largest = joint * scale if joint is not None else per_step
     radius = tube_radius(largest, config.mu)
-    confidence = -math.expm1(samples * math.log1p(-config.gamma))
-    converged = confidence >= 1.0 - config.delta
+    confidence = 1.0 - miss
+    converged = miss <= config.delta
     if not converged:
         warnings.warn(f"{samples} counted episodes give confidence {confidence:.4f} < 1 - delta = "
                       f"{1 - config.delta:.4f}; {config.order_samples} are needed at gamma = {config.gamma:g}",
                       CoverageWarning, stacklevel=2)
     dt = config.dt or float(rec.metadata.get("dt") or 1.0)
     tube = Tube(t=jnp.asarray(np.arange(horizon) * dt, jnp.float32), center=jnp.asarray(center),
+                coordinates="observation+action" if config.with_action else "observation",
                 metric=jnp.asarray(metric), radius=jnp.asarray(radius))
     inside = "inside every slice" if config.statement == "joint" else "inside slice t (each step on its own)"
     claim = (f"P(a fresh trajectory from {start_words('recorded')} lies {inside}) >= {1 - config.gamma:.4g} "
-             f"at confidence {confidence:.6g} (order statistics over {samples} recorded episodes; {config.probe} "
-             "more fixed the centre and metric)")
+             f"at confidence {order.confidence_words(miss)} (radius: "
+             f"{order.rank_words(rank, samples, config.gamma, config.delta, config.quantile)}, from {samples} "
+             f"recorded episodes; {config.probe} more fixed the centre, metric and scale)")
     meta = {
         "system": "recorded", "env": rec.metadata.get("env"), "source": rec.metadata.get("source"),
         "coordinates": "obs+action" if config.with_action else "obs", "with_action": config.with_action,
         "state_dim": dim, "dt": dt, "statement": config.statement, "initial_set": "recorded",
         "bound": "order", "bound_status": "distribution-free (order statistics over recorded episodes)",
         "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu, "r0": None,
-        "delta": config.delta, "order_confidence": confidence, "joint_quantile": joint if config.statement == "joint"
-        else None, "claim": claim, "samples": samples, "probe_samples": config.probe,
+        "delta": config.delta, "order_confidence": confidence, "order_miss": miss, "order_rank": rank,
+        "quantile": config.quantile, "joint_quantile": joint, "claim": claim, "samples": samples, "probe_samples": config.probe,
         "recorded_episodes": rec.episodes, "metric_type": config.metric, "center_type": "mean",
         "min_coverage": confidence, "target": 1.0 - config.delta, "converged": converged,
         "package_version": __version__,

@@ -179,9 +179,20 @@ def _steps(duration, dt) -> int:
     return steps
 
 
+def start_keys(start_key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(reset key, noise key) of one reset start of `env_closed_loop`: the env's reset gets the first, the
+    executed-action noise is drawn from the second, so no key the env derives is a noise key."""
+    reset_key, noise_key = jax.random.split(start_key)
+    return reset_key, noise_key
+
+
+ENV_COORDINATES = {"obs": "observation", "obs+action": "observation+action", "state": "state"}
+"""An env tube's spaces (the sweep's tube variants) -> the `Tube.coordinates` they give."""
+
+
 def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, name: str | None = None,
                     env_name: str | None = None, metadata: dict | None = None, action_noise: float = 0.0,
-                    action_low: float = -1.0, action_high: float = 1.0) -> ClosedLoop:
+                    action_low: float = -1.0, action_high: float = 1.0, space: str | None = None) -> ClosedLoop:
     """An env under a deterministic policy `(obs, key) -> action` for `horizon` steps.
 
     x0 is the physical state (q, qd) of `envs.state`; the centre is the env's
@@ -190,21 +201,28 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     through `reset_to` (which normalises free-joint quaternions that Brax's
     reset noise leaves unnormalised: 0.03 apart in ant's observation).
     y_t = obs_t (obs_size,), or concat(obs_t, a_t) (obs_size + action_size,)
-    with `with_action`, where a_t = policy(obs_t). After an early termination (the ant falls, nav2d
+    with `with_action`, where a_t = policy(obs_t), or the physical state x_t = (q_t, qd_t) (n,) with
+    `space` "state" (`envs.state.physical_state`: root position included, which ant's and halfcheetah's
+    observations leave out). `space` ("obs", "obs+action", "state") overrides `with_action`.
+    After an early termination (the ant falls, nav2d
     crashes) the state is held: the episode is over, and Brax physics
     stepped past it can diverge to NaN (seen with ant), which would poison
     the slice's metric. The trajectory keeps its shape (T, m) and repeats
     the last state's output.
 
     `action_noise` σ > 0 executes clip(a_t + σ z_t, action_low, action_high)
-    with z_t ~ N(0, I) drawn from the start's key (reset starts only; the
+    with z_t ~ N(0, I) drawn from a key split off the start's key, apart from the
+    key the env's reset gets (reset starts only; the
     nominal centre trajectory stays noise-free): the closed loop of the
     interactive loop's supervisor mode, which executes the expert's action
     with noise σ. y_t keeps the policy's own action a_t.
     """
     from tubedagger.envs.registry import env_dt
-    from tubedagger.envs.state import nominal_state, reset_to
+    from tubedagger.envs.state import nominal_state, physical_state, reset_to
 
+    space = space or ("obs+action" if with_action else "obs")
+    if space not in ENV_COORDINATES:
+        raise ValueError(f"space = {space!r}; allowed: {', '.join(ENV_COORDINATES)}")
     if not (isinstance(action_noise, (int, float)) and not isinstance(action_noise, bool)
             and np.isfinite(action_noise) and action_noise >= 0):
         raise ValueError(f"action_noise = {action_noise!r}; allowed: a finite number >= 0")
@@ -216,7 +234,10 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
 
         def step(state, z):
             action = policy(state.obs, key)
-            y = jnp.concatenate([state.obs, action]) if with_action else state.obs
+            if space == "state":
+                y = physical_state(env, state)
+            else:
+                y = jnp.concatenate([state.obs, action]) if space == "obs+action" else state.obs
             executed = jnp.clip(action + z, action_low, action_high) if action_noise > 0 else action
             stepped = env.step(state, executed)
             ended = state.done > 0
@@ -229,13 +250,18 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
 
     center0 = np.asarray(nominal_state(env))
 
-    def reset_trajectory(reset_key, nominal):
+    def reset_trajectory(start_key, nominal):
+        # Split, so the env never sees the key the noise is drawn from: a key derived from the env's own
+        # reset key (fold_in(reset_key, 1), as before) is, under JAX's partitionable threefry, the very
+        # split(reset_key, 3)[1] that Brax's inverted_pendulum reset draws its offsets from (the first
+        # noise draws then correlated 0.978 with the start).
+        reset_key, noise_key = start_keys(start_key)
         # One rollout program for both starts: the state is chosen before the scan.
         drawn, fixed = env.reset(reset_key), reset_to(env, jnp.asarray(center0), reset_key)
         start = jax.tree_util.tree_map(lambda a, b: jnp.where(nominal, a, b), fixed, drawn)
-        return rollout(start, jax.random.fold_in(reset_key, 1), ~jnp.asarray(nominal))
+        return rollout(start, noise_key, ~jnp.asarray(nominal))
 
-    coordinates = "observation+action" if with_action else "observation"
+    coordinates = ENV_COORDINATES[space]
     return ClosedLoop(name=name or env_name or type(env).__name__, center0=center0,
                       horizon=horizon, dt=env_dt(env), trajectory=trajectory, coordinates=coordinates,
                       env=env_name, metadata={**(metadata or {}), "action_noise": float(action_noise)},

@@ -24,6 +24,8 @@ import numpy as np
 from flax import struct
 from jax.scipy.special import gammaln
 
+COORDINATES = ("observation", "observation+action", "state")
+"""What a tube's x can be (`Tube.coordinates`); the tube gate computes the same quantity from the loop."""
 HORIZON_RULES = ("hold", "outside")
 """What a step past the horizon means: "hold" reuses the last slice, "outside"
 puts every state outside the tube (ratio +inf)."""
@@ -39,6 +41,9 @@ class Tube:
       metric: (T, n, n) float32, the symmetric positive definite metrics A_s.
       radius: (T,) float32, the radii r_s > 0.
       horizon_rule: static; one of HORIZON_RULES.
+      coordinates: static; what x is: "observation", "observation+action", "state" (an env's physical
+        state (q, qd), or an ODE's), or None (not recorded: a gate infers observation or
+        observation + action from the dimension).
 
     Construction checks nothing (JAX rebuilds pytrees from placeholders);
     call `validate_tube` on tubes from outside.
@@ -49,6 +54,7 @@ class Tube:
     metric: jax.Array
     radius: jax.Array
     horizon_rule: str = struct.field(pytree_node=False, default="hold")
+    coordinates: str | None = struct.field(pytree_node=False, default=None)
 
     @property
     def horizon(self) -> int:

@@ -1,0 +1,199 @@
+"""Benchmark: which tube construction makes TubeDAgger's gate work, measured against the baselines.
+
+Usage:  python bench/bench_tube_factorial.py [--env inverted_pendulum] [--expert CKPT] [--out DIR]
+                                            [--variants LABEL ...] [--no-baselines] [--seeds 0 1 2 3 4]
+
+The factorial of tube constructions (issue "Tubes tight where the expert goes"):
+
+| factor | levels |
+|---|---|
+| expert | det (deterministic), noisy (σ = the loop's 0.1 on the executed action) |
+| statement | per-step, joint (calibrated scale) |
+| space | obs, state (the env's physical state (q, qd)) |
+| initial set | sphere (r0 0.1 around the nominal start, the paper's), reset (the env's reset distribution) |
+| quantile | max, claim (the order statistic the claim needs) |
+
+A variant's label is `expert-statement-space-initial-quantile` (say
+`noisy-joint-obs-reset-claim`). The noisy expert needs reset starts (its
+noise stream is split off the reset key; sphere starts carry no key), so
+`noisy-*-sphere-*` is not built. On inverted_pendulum the observation is
+the physical state (q, qd), so `state` equals `obs` there and only `obs`
+is run by default. The paper's literal tube is `det-per-step-obs-sphere-max`.
+
+Each variant is one sweep of TubeDAgger over the paper's (β−, β+) grid at
+the demo's loop budget (8 iterations, 8 evaluation episodes, 300 training
+steps, 2 demonstrations, σ 0.1, 5 seeds), plus the gate's operating point
+(`experiments.gate_quality` at the best pair's β+: false alarms of the
+noisy expert, missed failures of an untrained and a BC novice). The
+baselines (LazyDAgger's classifier at its reference defaults, the distance
+oracle over the paper's grid, EnsembleDAgger) run once at the same budget.
+
+Printed: one Markdown table, rows = variants and baselines: best (β−,
+β+), best evaluation reward (median ± std over seeds), solved runs,
+switches until solved and expert actions until solved (mean ± std over
+solved runs; env steps), the novice's share of collection steps (a gate
+whose novice acts on < 5% is flagged "degenerate"), false-alarm and
+missed-failure rates, the expert calls the tube cost, and wall time. Sweeps
+resume: rerunning with the same --out reuses finished cells.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from tubedagger.experiments import SweepConfig, TubeSettings, run_sweep
+from tubedagger.experiments.config import PAPER_DISTANCE_GRID, PAPER_TUBE_GRID
+from tubedagger.experiments.demo import DEMO_SIGMA
+from tubedagger.experiments.report import best_thresholds, final_rows
+from tubedagger.experiments.store import ResultsStore
+
+ROOT = Path(__file__).resolve().parents[1]
+LOOP = {"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2}
+LEVELS = {"expert": ("det", "noisy"), "statement": ("per-step", "joint"), "space": ("obs", "state"),
+          "initial": ("sphere", "reset"), "quantile": ("max", "claim")}
+LITERAL = "det-per-step-obs-sphere-max"
+BASELINES = ("lazy", "distance", "ensemble")
+DEGENERATE = 0.05
+
+
+def all_variants(env: str) -> list[str]:
+    """Every buildable label of the factorial (state only where it differs from obs)."""
+    spaces = ("obs",) if env == "inverted_pendulum" else LEVELS["space"]
+    labels = []
+    for expert, statement, space, initial, quantile in itertools.product(
+            LEVELS["expert"], LEVELS["statement"], spaces, LEVELS["initial"], LEVELS["quantile"]):
+        if expert == "noisy" and initial == "sphere":
+            continue
+        labels.append("-".join((expert, statement, space, initial, quantile)))
+    return labels
+
+
+def parse(label: str) -> dict:
+    """A label -> its levels; ValueError naming the bad part."""
+    parts = label.replace("per-step", "per_step").split("-")
+    if len(parts) != 5:
+        raise ValueError(f"variant {label!r}: expected expert-statement-space-initial-quantile")
+    levels = dict(zip(LEVELS, [p.replace("per_step", "per-step") for p in parts]))
+    for factor, value in levels.items():
+        if value not in LEVELS[factor]:
+            raise ValueError(f"variant {label!r}: {factor} {value!r}; allowed: {', '.join(LEVELS[factor])}")
+    if levels["expert"] == "noisy" and levels["initial"] == "sphere":
+        raise ValueError(f"variant {label!r}: the noisy expert's tube needs reset starts")
+    return levels
+
+
+def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, ...]) -> SweepConfig:
+    levels = parse(label)
+    tube = TubeSettings(action_noise=DEMO_SIGMA if levels["expert"] == "noisy" else 0.0,
+                        statement=levels["statement"], initial_set=levels["initial"], quantile=levels["quantile"],
+                        radius=0.1)
+    return SweepConfig(name=f"{env}-factorial-{label}", env=env, expert=expert, seeds=seeds, algorithms=("tube",),
+                       thresholds={"tube": PAPER_TUBE_GRID}, tube_variants=(levels["space"],), tube=tube, loop=LOOP,
+                       loop_params={"sigma": DEMO_SIGMA})
+
+
+def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...]) -> SweepConfig:
+    return SweepConfig(name=f"{env}-factorial-baselines", env=env, expert=expert, seeds=seeds, algorithms=BASELINES,
+                       thresholds={"distance": PAPER_DISTANCE_GRID}, loop=LOOP, loop_params={"sigma": DEMO_SIGMA})
+
+
+def _stat(values, *, median: bool = False) -> str:
+    values = np.asarray(values, np.float64)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return "–"
+    centre = np.median(values) if median else values.mean()
+    spread = values.std(ddof=1) if values.size > 1 else 0.0
+    return f"{centre:.1f} ± {spread:.1f}"
+
+
+def rows_of(run_dir: Path, name_of, quality: dict | None, seconds: float) -> list[str]:
+    """Markdown rows of a run folder, one per algorithm at its best setting."""
+    store_rows = ResultsStore(run_dir).read()
+    runs = best_thresholds(final_rows(store_rows))
+    active = store_rows[store_rows["iteration/active"] > 0] if "iteration/active" in store_rows else store_rows
+    totals = active.groupby("cell_id")[["collect/expert_actions", "collect/steps"]].sum()
+    out = []
+    for algorithm, group in runs.groupby("algorithm", sort=False):
+        solved = group["run/solved"].to_numpy() > 0
+        cells = group.index if group.index.name == "cell_id" else group["cell_id"]
+        share = 1.0 - totals.loc[cells, "collect/expert_actions"].sum() / max(totals.loc[cells, "collect/steps"].sum(), 1)
+        first = group.iloc[0]
+        pair = f"({first['beta_minus']:g}, {first['beta_plus']:g})" if first["thresholds_swept"] else "defaults"
+        flag = " (degenerate)" if share < DEGENERATE else ""
+        q = quality or {}
+        out.append(
+            f"| {name_of(algorithm)} | {pair} | {_stat(group['best_eval_reward'], median=True)} | "
+            f"{int(solved.sum())}/{len(group)} | {_stat(np.where(solved, group['run/switches_until_solved'], np.nan))} | "
+            f"{_stat(np.where(solved, group['run/expert_actions_until_solved'], np.nan))} | {share:.1%}{flag} | "
+            f"{_fmt(q.get('gate/false_alarm'))} | {_fmt(q.get('gate/missed_failure'))} | "
+            f"{_count(q.get('tube/expert_calls'))} | {seconds:.0f} |")
+    return out
+
+
+def _fmt(value) -> str:
+    return "–" if value is None or not np.isfinite(value) else f"{value:.1%}"
+
+
+def _count(value) -> str:
+    return "–" if value is None else f"{int(value):,}"
+
+
+def quality_of(run_dir: Path, space: str, beta_plus: float, expert: str | None, env: str) -> dict:
+    from tubedagger.experiments.expert_tube import resolve_for_tube
+    from tubedagger.experiments.gate_quality import GateQualitySettings, gate_quality
+    from tubedagger.tube.io import load_tube
+
+    tube, meta = load_tube(run_dir / "tubes" / f"{space.replace('+', '-')}.npz")
+    resolved = resolve_for_tube(meta, expert)
+    quality = gate_quality(tube, meta, resolved, GateQualitySettings(beta_plus=beta_plus, sigma=DEMO_SIGMA)).summary()
+    quality["tube/expert_calls"] = meta.get("expert_calls")
+    return quality
+
+
+HEADER = ("| variant | best (β−, β+) | best eval reward (median ± std) | solved | switches until solved "
+          "| expert actions until solved | novice share of collection steps | false alarms | missed failures "
+          "| tube expert calls | wall [s] |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="inverted_pendulum")
+    parser.add_argument("--expert", default=None, help="expert checkpoint (default: the env's shipped expert)")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench-factorial")
+    parser.add_argument("--variants", nargs="+", default=None, help="labels (default: the whole factorial)")
+    parser.add_argument("--no-baselines", action="store_true")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    args = parser.parse_args()
+    variants = args.variants or all_variants(args.env)
+    for label in variants:
+        parse(label)  # every bad label before any work
+    seeds = tuple(args.seeds)
+    warnings.simplefilter("ignore")  # brax's maintenance notice and tube warnings go to the results
+    table = [HEADER, "|---" * (HEADER.count("|") - 1) + "|"]
+    if not args.no_baselines:
+        started = time.perf_counter()
+        run_dir = args.out / args.env / "baselines"
+        run_sweep(baseline_config(args.env, args.expert, seeds), run_dir, parents=True)
+        table += rows_of(run_dir, lambda a: f"baseline: {a}", None, time.perf_counter() - started)
+        print("\n".join(table), flush=True)
+    for label in variants:
+        started = time.perf_counter()
+        run_dir = args.out / args.env / label
+        run_sweep(variant_config(args.env, args.expert, label, seeds), run_dir, parents=True)
+        runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
+        quality = quality_of(run_dir, parse(label)["space"], float(runs.iloc[0]["beta_plus"]), args.expert, args.env)
+        name = label + (" (the paper's literal tube)" if label == LITERAL else "")
+        table += rows_of(run_dir, lambda a: name, quality, time.perf_counter() - started)
+        print(table[-1], flush=True)
+    print("\n" + "\n".join(table), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,36 @@
+"""A tube gate's operating point (`experiments.gate_quality`): both rates move the way a tube's size says."""
+
+import warnings
+
+import pytest
+
+from tubedagger.experiments.expert_tube import build_tube, resolve_expert
+from tubedagger.experiments.gate_quality import GateQualitySettings, gate_quality
+from tubedagger.tube.config import GoTubeConfig
+
+SETTINGS = GateQualitySettings(episodes=16, train_steps=50)
+
+
+@pytest.fixture(scope="module")
+def built():
+    resolved = resolve_expert("inverted_pendulum")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tube, _, meta = build_tube(resolved, GoTubeConfig(batch_size=64), horizon=40, action_noise=0.1)
+    return resolved, tube, meta
+
+
+def test_a_huge_tube_misses_every_failure_and_a_tiny_one_alarms_on_the_expert(built):
+    """Scaling one tube's radii: far out, nothing alarms (every failure missed); far in, everything does."""
+    resolved, tube, meta = built
+    huge = gate_quality(tube.replace(radius=tube.radius * 1e4), meta, resolved, SETTINGS).summary()
+    tiny = gate_quality(tube.replace(radius=tube.radius * 1e-4), meta, resolved, SETTINGS).summary()
+    assert huge["gate/bad_novice_episodes"] > 0  # an untrained novice drops the pole within 40 steps
+    assert huge["gate/false_alarm"] == 0.0 and huge["gate/missed_failure"] == 1.0
+    assert tiny["gate/false_alarm"] == 1.0 and tiny["gate/missed_failure"] == 0.0
+    assert huge["gate/expert_calls"] == (16 + 2) * 40
+
+
+def test_bad_settings_name_the_value():
+    with pytest.raises(ValueError, match=r"bad_fraction = 1.5; it must be in \(0, 1\]"):
+        GateQualitySettings(bad_fraction=1.5)
