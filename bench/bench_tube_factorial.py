@@ -20,6 +20,10 @@ noise stream is split off the reset key; sphere starts carry no key), so
 the physical state (q, qd), so `state` equals `obs` there and only `obs`
 is run by default. The paper's literal tube is `det-per-step-obs-sphere-max`.
 
+`--budget large` (halfcheetah, ant) runs bench_paper's cpu budget there
+instead (6 iterations, 3 evaluation episodes, the pair (0.5, 0.8)), so its
+rows sit beside the baselines BENCHMARKS records at that budget.
+
 Each variant is one sweep of TubeDAgger over the paper's (β−, β+) grid at
 the demo's loop budget (8 iterations, 8 evaluation episodes, 300 training
 steps, 2 demonstrations, σ 0.1, 5 seeds), plus the gate's operating point
@@ -55,6 +59,10 @@ from tubedagger.experiments.store import ResultsStore
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP = {"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2}
+LARGE_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "train_steps": 300}
+"""`--budget large`: bench_paper's cpu budget for halfcheetah and ant (one pair per gate), so that its recorded
+baselines (BENCHMARKS "The paper's tables") are at the same budget."""
+LARGE_PAIRS = {"tube": ((0.5, 0.8),), "distance": ((0.1, 1.0),)}
 LEVELS = {"expert": ("det", "noisy"), "statement": ("per-step", "joint"), "space": ("obs", "state"),
           "initial": ("sphere", "reset"), "quantile": ("max", "claim")}
 LITERAL = "det-per-step-obs-sphere-max"
@@ -88,19 +96,22 @@ def parse(label: str) -> dict:
     return levels
 
 
-def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, ...]) -> SweepConfig:
+def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, ...],
+                   budget: str = "demo") -> SweepConfig:
     levels = parse(label)
     tube = TubeSettings(action_noise=DEMO_SIGMA if levels["expert"] == "noisy" else 0.0,
                         statement=levels["statement"], initial_set=levels["initial"], quantile=levels["quantile"],
                         radius=0.1)
     return SweepConfig(name=f"{env}-factorial-{label}", env=env, expert=expert, seeds=seeds, algorithms=("tube",),
-                       thresholds={"tube": PAPER_TUBE_GRID}, tube_variants=(levels["space"],), tube=tube, loop=LOOP,
+                       thresholds={"tube": PAPER_TUBE_GRID if budget == "demo" else LARGE_PAIRS["tube"]},
+                       tube_variants=(levels["space"],), tube=tube, loop=LOOP if budget == "demo" else LARGE_LOOP,
                        loop_params={"sigma": DEMO_SIGMA})
 
 
-def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...]) -> SweepConfig:
+def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...], budget: str = "demo") -> SweepConfig:
     return SweepConfig(name=f"{env}-factorial-baselines", env=env, expert=expert, seeds=seeds, algorithms=BASELINES,
-                       thresholds={"distance": PAPER_DISTANCE_GRID}, loop=LOOP, loop_params={"sigma": DEMO_SIGMA})
+                       thresholds={"distance": PAPER_DISTANCE_GRID if budget == "demo" else LARGE_PAIRS["distance"]},
+                       loop=LOOP if budget == "demo" else LARGE_LOOP, loop_params={"sigma": DEMO_SIGMA})
 
 
 def _stat(values, *, median: bool = False) -> str:
@@ -170,6 +181,9 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=None, help="labels (default: the whole factorial)")
     parser.add_argument("--no-baselines", action="store_true")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--budget", choices=("demo", "large"), default="demo",
+                        help="demo: the demo's loop, the paper's tube grid; large: bench_paper's cpu budget for "
+                             "halfcheetah and ant (6 iterations, one pair per gate)")
     args = parser.parse_args()
     variants = args.variants or all_variants(args.env)
     for label in variants:
@@ -180,13 +194,13 @@ def main() -> None:
     if not args.no_baselines:
         started = time.perf_counter()
         run_dir = args.out / args.env / "baselines"
-        run_sweep(baseline_config(args.env, args.expert, seeds), run_dir, parents=True)
+        run_sweep(baseline_config(args.env, args.expert, seeds, args.budget), run_dir, parents=True)
         table += rows_of(run_dir, lambda a: f"baseline: {a}", None, time.perf_counter() - started)
         print("\n".join(table), flush=True)
     for label in variants:
         started = time.perf_counter()
         run_dir = args.out / args.env / label
-        run_sweep(variant_config(args.env, args.expert, label, seeds), run_dir, parents=True)
+        run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget), run_dir, parents=True)
         runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
         quality = quality_of(run_dir, parse(label)["space"], float(runs.iloc[0]["beta_plus"]), args.expert, args.env)
         name = label + (" (the paper's literal tube)" if label == LITERAL else "")

@@ -119,6 +119,12 @@ def test_show_prints_the_statement_and_summary(vdp_tube, capsys):
     out = capsys.readouterr().out
     assert "horizon 11 steps" in out and "gamma 0.1" in out and "radius" in out
     assert "statement: joint, initial set sphere, bound order" in out and "claim: P(a fresh trajectory" in out
+    _, meta = load_tube(vdp_tube)
+    from tubedagger.tube.order import rank_words
+
+    assert meta["order_rank"] < meta["samples"]
+    assert "radius: " + rank_words(meta["order_rank"], meta["samples"], 0.1, 1e-3, "claim") in out
+    assert "joint inflation (joint radius / per-step radius) median" in out and "(scale: calibrated)" in out
 
 
 def test_show_names_old_files_per_step_sphere(tmp_path, capsys):

@@ -67,6 +67,11 @@ def test_ensure_tube_computes_saves_with_figures_then_loads(tmp_path, nav):
     assert scalars["tube/converged"] and scalars["tube/samples"] == 64 and scalars["tube/reset_inside"] == 1.0
     assert scalars["tube/warnings"] == "" and info.warnings == ()
     assert 0 < info.reset_inside(0.8) <= 1.0 and info.reset_ratios.shape == (200,)
+    # Which order statistic, what the joint statement costs, and every expert call of the tube's rollouts:
+    # probe, calibration and counted batches of 64, 20 steps each.
+    assert scalars["tube/quantile"] == "claim" and scalars["tube/order_rank"] < 64
+    assert scalars["tube/joint_inflation_median"] >= 1.0 and scalars["tube/space"] == "obs"
+    assert scalars["tube/expert_calls"] == 3 * 64 * 20
     _, meta = load_tube(path)
     assert meta["expert_hash"] == nav.sha256 and meta["variant"] == "obs"
     mtime = path.stat().st_mtime_ns

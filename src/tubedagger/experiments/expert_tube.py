@@ -43,7 +43,12 @@ tube/order_confidence, tube/samples, tube/gamma, tube/delta,
 tube/settings_hash, tube/claim, tube/reset_inside (fraction of reset states
 with ratio <= 1 at slice 0), tube/reset_ratio_median, tube/reset_ratio_max,
 tube/reset_miss_exceeds_gamma (1.0 when slice 0 misses more than gamma of
-the resets), tube/warnings (the warnings joined by " | ", "" if none).
+the resets), tube/quantile, tube/order_rank (k of the radius's order
+statistic), tube/order_miss (its exact miss probability),
+tube/joint_inflation_median and _max (joint radius / per-step radius),
+tube/expert_calls (what the tube's rollouts asked of the expert: one call
+per step), tube/space, tube/warnings (the warnings joined by " | ", "" if
+none).
 """
 
 from __future__ import annotations
@@ -475,6 +480,14 @@ def tube_info(metadata: dict, *, reset_ratios: np.ndarray | None = None, extra_w
         "tube/delta": _float(metadata.get("delta")),
         "tube/settings_hash": metadata.get("settings_hash", ""), "tube/claim": metadata.get("claim", ""),
         "tube/action_noise": float(metadata.get("action_noise") or 0.0),
+        "tube/quantile": metadata.get("quantile") or "max",
+        "tube/order_rank": _float(metadata.get("order_rank")),
+        "tube/order_miss": _float(metadata.get("order_miss")),
+        "tube/joint_inflation_median": _float(metadata.get("joint_inflation_median")),
+        "tube/joint_inflation_max": _float(metadata.get("joint_inflation_max")),
+        "tube/expert_calls": _float(metadata.get("expert_calls")),
+        "tube/space": {"observation": "obs", "observation+action": "obs+action"}.get(
+            metadata.get("coordinates"), metadata.get("coordinates") or ""),
     }
     if reset_ratios is not None:
         inside = float(np.mean(reset_ratios <= 1.0))
