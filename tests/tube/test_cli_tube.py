@@ -221,3 +221,20 @@ def test_compute_refuses_a_missing_parent_before_any_work(tmp_path, capsys):
     assert main(["tube", "compute", "--system", "van_der_pol", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "does not exist" in err and not (tmp_path / "typo").exists()
+
+
+def test_diagnose_says_what_to_change_when_the_noisy_expert_leaves(nav_tube, capsys):
+    # The deterministic expert's tube, against an expert executing its actions with noise 1: it leaves.
+    assert main(["tube", "diagnose", str(nav_tube), "--resets", "50", "--episodes", "8", "--sigma", "1.0"]) == 0
+    assert "hint: the tube bounds the expert with action noise 0, but the loop executes its actions with sigma 1: " \
+           "rebuild it with --action-noise 1" in capsys.readouterr().out
+
+
+def test_compute_a_noisy_expert_tube_over_the_state(tmp_path, capsys):
+    out = tmp_path / "state.npz"
+    assert main([*NAV, "--action-noise", "0.1", "--space", "state", "--out", str(out)]) == 0
+    tube, meta = load_tube(out)
+    assert tube.coordinates == "state" and meta["variant"] == "state" and meta["action_noise"] == 0.1
+    assert "N(0, 0.1^2) noise" in meta["claim"]
+    assert main([*VDP, "--space", "state", "--out", str(tmp_path / "vdp.npz")]) == 2
+    assert "--space and --action-noise apply to --env only" in capsys.readouterr().err
