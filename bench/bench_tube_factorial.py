@@ -32,8 +32,12 @@ noisy expert, missed failures of an untrained and a BC novice). The
 baselines (LazyDAgger's classifier at its reference defaults, the distance
 oracle over the paper's grid, EnsembleDAgger) run once at the same budget.
 
-Printed: one Markdown table, rows = variants and baselines: best (β−,
-β+), best evaluation reward (median ± std over seeds), solved runs,
+Printed: two Markdown tables, rows = variants and baselines, one at each
+gate's best setting (the highest median best reward; ties, which every pair
+reaches on inverted_pendulum, broken by the most solved runs, then the
+fewest expert actions until solved: the same rule for the distance
+oracle's grid), one with TubeDAgger
+at the demo's pair (0.5, 0.8). Columns: (β−, β+), best evaluation reward (median ± std over seeds), solved runs,
 switches until solved and expert actions until solved (mean ± std over
 solved runs; env steps), the novice's share of collection steps (a gate
 whose novice acts on < 5% is flagged "degenerate"), false-alarm and
@@ -54,7 +58,7 @@ import numpy as np
 from tubedagger.experiments import SweepConfig, TubeSettings, run_sweep
 from tubedagger.experiments.config import PAPER_DISTANCE_GRID, PAPER_TUBE_GRID
 from tubedagger.experiments.demo import DEMO_SIGMA
-from tubedagger.experiments.report import best_thresholds, final_rows
+from tubedagger.experiments.report import final_rows
 from tubedagger.experiments.store import ResultsStore
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,6 +72,8 @@ LEVELS = {"expert": ("det", "noisy"), "statement": ("per-step", "joint"), "space
 LITERAL = "det-per-step-obs-sphere-max"
 BASELINES = ("lazy", "distance", "ensemble")
 DEGENERATE = 0.05
+FIXED_PAIR = (0.5, 0.8)
+"""The demo's (β−, β+), a row of the paper's tube grid."""
 
 
 def all_variants(env: str) -> list[str]:
@@ -124,14 +130,41 @@ def _stat(values, *, median: bool = False) -> str:
     return f"{centre:.1f} ± {spread:.1f}"
 
 
-def rows_of(run_dir: Path, name_of, quality: dict | None, seconds: float) -> list[str]:
-    """Markdown rows of a run folder, one per algorithm at its best setting."""
+def chosen_runs(runs, pair: tuple[float, float] | None):
+    """The runs of each algorithm at `pair` (where it was swept), or at its best setting: the highest median best
+    reward, ties (inverted_pendulum: every pair reaches 1000) broken by the most solved runs, then the fewest
+    mean expert actions until solved, then the fewest switches."""
+    import pandas as pd
+
+    chosen = []
+    for _, group in runs.groupby("algorithm", sort=False):
+        swept = bool(group["thresholds_swept"].iloc[0])
+        if swept and pair is not None:
+            at = group[np.isclose(group["beta_minus"], pair[0]) & np.isclose(group["beta_plus"], pair[1])]
+            chosen.append(at if len(at) else group.iloc[:0])
+            continue
+        stats = []
+        for setting, runs_at in group.groupby("setting", sort=False):
+            solved = runs_at[runs_at["run/solved"] > 0]
+            stats.append((-runs_at["best_eval_reward"].median(), -len(solved),
+                          solved["run/expert_actions_until_solved"].mean() if len(solved) else np.inf,
+                          solved["run/switches_until_solved"].mean() if len(solved) else np.inf, setting))
+        best = min(stats, key=lambda row: tuple(np.nan_to_num(v, nan=np.inf) for v in row[:4]))[4]
+        chosen.append(group[group["setting"] == best])
+    return pd.concat(chosen)
+
+
+def rows_of(run_dir: Path, name_of, quality: dict | None, seconds: float,
+            pair: tuple[float, float] | None = None) -> list[str]:
+    """Markdown rows of a run folder, one per algorithm at `pair` or at its best setting (`chosen_runs`)."""
     store_rows = ResultsStore(run_dir).read()
-    runs = best_thresholds(final_rows(store_rows))
+    runs = chosen_runs(final_rows(store_rows), pair)
     active = store_rows[store_rows["iteration/active"] > 0] if "iteration/active" in store_rows else store_rows
     totals = active.groupby("cell_id")[["collect/expert_actions", "collect/steps"]].sum()
     out = []
     for algorithm, group in runs.groupby("algorithm", sort=False):
+        if group.empty:
+            continue
         solved = group["run/solved"].to_numpy() > 0
         cells = group.index if group.index.name == "cell_id" else group["cell_id"]
         share = 1.0 - totals.loc[cells, "collect/expert_actions"].sum() / max(totals.loc[cells, "collect/steps"].sum(), 1)
@@ -157,6 +190,18 @@ def _count(value) -> str:
 
 
 def quality_of(run_dir: Path, space: str, beta_plus: float, expert: str | None, env: str) -> dict:
+    """`gate_quality` of the run's tube at beta_plus, cached in RUN_DIR/gate-quality-<beta_plus>.json."""
+    import json
+
+    cache = run_dir / f"gate-quality-{beta_plus:g}.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    quality = _measure_quality(run_dir, space, beta_plus, expert)
+    cache.write_text(json.dumps(quality))
+    return quality
+
+
+def _measure_quality(run_dir: Path, space: str, beta_plus: float, expert: str | None) -> dict:
     from tubedagger.experiments.expert_tube import resolve_for_tube
     from tubedagger.experiments.gate_quality import GateQualitySettings, gate_quality
     from tubedagger.tube.io import load_tube
@@ -191,22 +236,32 @@ def main() -> None:
     seeds = tuple(args.seeds)
     warnings.simplefilter("ignore")  # brax's maintenance notice and tube warnings go to the results
     table = [HEADER, "|---" * (HEADER.count("|") - 1) + "|"]
+    fixed = [HEADER, "|---" * (HEADER.count("|") - 1) + "|"]
     if not args.no_baselines:
         started = time.perf_counter()
         run_dir = args.out / args.env / "baselines"
         run_sweep(baseline_config(args.env, args.expert, seeds, args.budget), run_dir, parents=True)
         table += rows_of(run_dir, lambda a: f"baseline: {a}", None, time.perf_counter() - started)
+        fixed += table[2:]
         print("\n".join(table), flush=True)
     for label in variants:
         started = time.perf_counter()
         run_dir = args.out / args.env / label
         run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget), run_dir, parents=True)
-        runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
-        quality = quality_of(run_dir, parse(label)["space"], float(runs.iloc[0]["beta_plus"]), args.expert, args.env)
+        seconds = time.perf_counter() - started
         name = label + (" (the paper's literal tube)" if label == LITERAL else "")
-        table += rows_of(run_dir, lambda a: name, quality, time.perf_counter() - started)
+        best = chosen_runs(final_rows(ResultsStore(run_dir).read()), None)
+        best_plus = float(best.iloc[0]["beta_plus"])
+        space = parse(label)["space"]
+        table += rows_of(run_dir, lambda a: name, quality_of(run_dir, space, best_plus, args.expert, args.env),
+                         seconds)
+        fixed += rows_of(run_dir, lambda a: name, quality_of(run_dir, space, FIXED_PAIR[1], args.expert, args.env),
+                         seconds, pair=FIXED_PAIR)
         print(table[-1], flush=True)
-    print("\n" + "\n".join(table), flush=True)
+    print("\n## At each gate's best setting (ties: most solved, then fewest expert actions until solved)\n\n"
+          + "\n".join(table), flush=True)
+    print(f"\n## TubeDAgger at the demo's pair {FIXED_PAIR} (baselines at their best setting)\n\n"
+          + "\n".join(fixed), flush=True)
 
 
 if __name__ == "__main__":

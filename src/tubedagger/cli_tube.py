@@ -48,7 +48,7 @@ def compute(
     horizon: Int = None,
     with_action: bool = False,
     space: Annotated[Optional[str], tyro.conf.arg(metavar="{obs,obs+action,state}")] = None,
-    action_noise: float = 0.0,
+    action_noise: Annotated[Optional[float], tyro.conf.arg(metavar="SIGMA")] = None,
     duration: Seconds = None,
     dt: Seconds = None,
     seed: int = 0,
@@ -58,8 +58,9 @@ def compute(
     """Compute a stochastic reach-tube and save it as .npz; exit 1 (nothing saved) if it does not converge.
 
     Either --env (a Brax/nav2d env driven by --expert) or --system (a built-in ODE system).
-    The default is a whole-trajectory (joint) tube under the distribution-free order bound,
-    from the env's reset distribution (envs) or the sphere (ODE systems).
+    The default is a whole-trajectory (joint) tube under the distribution-free order bound, its radius the
+    order statistic the claim needs, from the env's reset distribution of the expert whose executed actions
+    carry the loop's noise (envs: the construction BENCHMARKS measured best) or the sphere (ODE systems).
 
     Args:
         out: Tube file to write (refused if it exists, unless --overwrite).
@@ -73,7 +74,8 @@ def compute(
         space: What the env tube is over: obs (default), obs+action, or state (the env's physical state
             (q, qd), root position included; a sweep's tube gate then compares the loop's env state).
         action_noise: sigma of N(0, sigma^2) noise on the expert's executed actions, clipped (env only, reset
-            starts): the tube of the noisy expert that the loop's supervisor mode runs (the demo's 0.1).
+            starts): the tube of the noisy expert that the loop's supervisor mode runs. Default: the loop's
+            sigma (0.1) for reset starts, 0 for sphere or ball starts; 0: the deterministic expert (the paper's).
         duration: Seconds to integrate (ODE systems; default 2 for van_der_pol, 3 for nn_pendulum).
         dt: Seconds between steps (ODE systems; default 0.01 / 0.05).
         seed: Sampling seed.
@@ -90,7 +92,7 @@ def compute(
         raise ValueError(f"give exactly one of --env (got {env!r}) and --system (got {system!r})")
     with collected_warnings() as caught:
         if system is not None:
-            if space is not None or action_noise:
+            if space is not None or action_noise is not None:
                 raise ValueError("--space and --action-noise apply to --env only (an ODE tube is over its state)")
             closed_loop = _ode_system(system, duration, dt, with_action, expert, horizon)
             settings.initial_set_for(closed_loop)  # a bad initial set or bound: fail before the bar starts
@@ -103,6 +105,11 @@ def compute(
             if duration is not None or dt is not None:
                 raise ValueError("--duration and --dt apply to --system only (an env has its own dt)")
             resolved = resolve_expert(env, None if expert is None else expert_path(expert))
+            if action_noise is None:
+                from tubedagger.experiments.config import TubeSettings
+                from tubedagger.loop import LoopParams
+
+                action_noise = TubeSettings(initial_set=settings.initial_set).noise_for(LoopParams().sigma)
             with progress_ui.tube_progress(f"tube {env}", settings.capacity, settings.target) as bar:
                 tube, result, metadata = build_tube(resolved, settings, with_action=with_action, horizon=horizon,
                                                     seed=seed, progress_fn=bar, action_noise=action_noise,

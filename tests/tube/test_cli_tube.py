@@ -224,10 +224,12 @@ def test_compute_refuses_a_missing_parent_before_any_work(tmp_path, capsys):
 
 
 def test_diagnose_says_what_to_change_when_the_noisy_expert_leaves(nav_tube, capsys):
-    # The deterministic expert's tube, against an expert executing its actions with noise 1: it leaves.
+    # The tube of the expert with the default noise (the loop's 0.1), against noise 1: the expert leaves it.
+    _, meta = load_tube(nav_tube)
+    assert meta["action_noise"] == 0.1  # tube compute's default: the loop's sigma for reset starts
     assert main(["tube", "diagnose", str(nav_tube), "--resets", "50", "--episodes", "8", "--sigma", "1.0"]) == 0
-    assert "hint: the tube bounds the expert with action noise 0, but the loop executes its actions with sigma 1: " \
-           "rebuild it with --action-noise 1" in capsys.readouterr().out
+    assert "hint: the tube bounds the expert with action noise 0.1, but the loop executes its actions with sigma " \
+           "1: rebuild it with --action-noise 1" in capsys.readouterr().out
 
 
 def test_compute_a_noisy_expert_tube_over_the_state(tmp_path, capsys):

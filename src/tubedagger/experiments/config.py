@@ -72,19 +72,29 @@ class TubeSettings(GoTubeConfig):
 
     horizon: int | None = None
     """Tube steps; None: the loop's episode length."""
-    action_noise: float = 0.0
+    action_noise: float | None = None
     """σ of Gaussian noise on the expert's executed actions in the tube's rollouts (reset starts only). The
-    loop's supervisor mode executes a* + σz: set it to the loop's sigma for a tube that bounds the states the
-    noisy expert visits; 0 (the paper's) bounds the deterministic expert only."""
+    loop's supervisor mode executes a* + σz. None (the default): the sweep's own σ (`loop_params.sigma`,
+    0.1 by default) for reset starts, the tube that bounds the states the noisy expert visits (the measured
+    best construction, BENCHMARKS "Which tube"); 0 for sphere or ball starts, whose samples carry no noise
+    key. 0 (the paper's) bounds the deterministic expert only."""
 
     def __post_init__(self):
         super().__post_init__()
         noise = self.action_noise
-        if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not math.isfinite(noise) or noise < 0:
-            raise ValueError(f"tube.action_noise = {noise!r}; allowed: a finite number >= 0")
+        if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float))
+                                  or not math.isfinite(noise) or noise < 0):
+            raise ValueError(f"tube.action_noise = {noise!r}; allowed: a finite number >= 0, or none (the loop's "
+                             "sigma for reset starts)")
         if self.horizon is not None and (isinstance(self.horizon, bool) or not isinstance(self.horizon, int)
                                          or self.horizon < 1):
             raise ValueError(f"tube.horizon = {self.horizon!r}; allowed: an int >= 1, or none (the episode length)")
+
+    def noise_for(self, sigma: float) -> float:
+        """The σ the tube's rollouts use in a loop of noise `sigma` (see `action_noise`)."""
+        if self.action_noise is not None:
+            return float(self.action_noise)
+        return float(sigma) if (self.initial_set or "reset") == "reset" else 0.0
 
     def gotube(self) -> GoTubeConfig:
         """The GoTube settings alone."""

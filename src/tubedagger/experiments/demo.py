@@ -44,7 +44,7 @@ def demo_config(*, quick: bool = False) -> SweepConfig:
         )
     return SweepConfig(
         name="demo", env=DEMO_ENV, seeds=(0, 1, 2, 3, 4), algorithms=DEMO_ALGORITHMS,
-        thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(action_noise=DEMO_SIGMA),
+        thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(),  # the chosen construction: the loop's sigma
         loop={"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2},
         loop_params={"sigma": DEMO_SIGMA},
     )

@@ -143,6 +143,7 @@ def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizo
     unconverged tube is refused; slice 0 is checked against the env's resets.
     """
     from tubedagger.experiments.expert_tube import ensure_tube
+    from tubedagger.loop import LoopParams
 
     def report(samples, info):
         if progress is not None:
@@ -151,7 +152,7 @@ def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizo
     path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
     tube, info = ensure_tube(path, resolved, config.tube, with_action=False, space=variant,
                              horizon=config.tube.horizon or horizon, progress_fn=report,
-                             action_noise=config.tube.action_noise)
+                             action_noise=config.tube.noise_for(LoopParams(**config.loop_params).sigma))
     if progress is not None:
         progress("tube done", {"variant": variant, "samples": int(info.scalars.get("tube/samples", 0))})
     for warning in info.warnings:
