@@ -115,7 +115,9 @@ def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, .
 
 
 def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...], budget: str = "demo") -> SweepConfig:
+    # No gate of these reads a tube; the settings are spelled out so the folders of earlier runs resume.
     return SweepConfig(name=f"{env}-factorial-baselines", env=env, expert=expert, seeds=seeds, algorithms=BASELINES,
+                       tube=TubeSettings(action_noise=0.0),
                        thresholds={"distance": PAPER_DISTANCE_GRID if budget == "demo" else LARGE_PAIRS["distance"]},
                        loop=LOOP if budget == "demo" else LARGE_LOOP, loop_params={"sigma": DEMO_SIGMA})
 

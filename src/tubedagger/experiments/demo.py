@@ -6,10 +6,11 @@ on two cores: every algorithm reaches the solved return (1000), so what
 differs is the expert's effort until then. On nav2d every gate solves from
 the demonstrations within 0-1 iterations, which shows nothing.
 
-The demo builds the expert's reach-tube (from the env's reset
-distribution, the joint whole-trajectory order bound, γ 0.2, of the expert
-whose executed actions carry the loop's noise σ = 0.1: the states the
-supervisor mode visits), then runs
+The demo builds the expert's reach-tube with the construction BENCHMARKS
+measured best ("Which tube"): from the env's reset distribution, the joint
+whole-trajectory order bound, γ 0.2, its radius the order statistic the
+claim needs, of the expert whose executed actions carry the loop's noise
+σ = 0.1 (the states the supervisor mode visits); then it runs
 TubeDAgger (β−, β+) = (0.5, 0.8), a row of the paper's threshold table,
 next to LazyDAgger (its doubt classifier), the paper's "LazyDAgger" sweep
 (the action-distance oracle, `distance`), EnsembleDAgger (Menda et al.),
