@@ -219,7 +219,8 @@ def show(path: TubePath, /, steps: int = 6) -> None:
 
 
 def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.arg(name="")] = DiagnoseSettings(),
-             expert: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH")] = None) -> None:
+             expert: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH")] = None,
+             quality: bool = False) -> None:
     """How an env tube meets the loop's start states and the noisy expert's own episodes.
 
     Prints the fraction of the env's reset states inside slice 0 (ratio <= beta_plus and <= 1) and,
@@ -231,6 +232,9 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
         path: Tube file (an env tube).
         settings: What to probe.
         expert: Expert checkpoint, if the tube's recorded one has moved (its sha256 must match).
+        quality: Also measure the gate's operating point (`experiments.gate_quality`): false alarms (noisy
+            expert episodes with a take-over at beta_plus) and missed failures (episodes of an untrained and
+            a BC novice that go wrong while the ratio never crossed beta_plus), over --episodes each.
     """
     from tubedagger.experiments.expert_tube import diagnose as run_diagnosis
     from tubedagger.experiments.expert_tube import resolve_for_tube
@@ -255,6 +259,17 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
               f"{result['diagnose/noisy_ratio_median']:.3g}, max {result['diagnose/noisy_ratio_max']:.3g}")
         if result["diagnose/noisy_takeover_episodes"] > (gamma if gamma is not None else 0.2):
             print(_leaving_hint(meta, settings))
+    if quality:
+        from tubedagger.experiments.gate_quality import GateQualitySettings, gate_quality
+
+        q = gate_quality(tube, meta, resolved, GateQualitySettings(
+            episodes=max(settings.episodes, 1), sigma=settings.sigma, beta_plus=settings.beta_plus,
+            seed=settings.seed)).summary()
+        print(f"gate at beta_plus {settings.beta_plus:g}: false alarms in {q['gate/false_alarm']:.1%} of the noisy "
+              f"expert's episodes; missed failures in {q['gate/missed_failure']:.1%} of the novices' bad episodes "
+              f"(untrained {q['gate/missed_failure_untrained']:.1%}, BC {q['gate/missed_failure_bc']:.1%}; "
+              f"{q['gate/bad_novice_episodes']:.0%} of their episodes went wrong); {int(q['gate/expert_calls'])} "
+              "expert calls")
 
 
 def _leaving_hint(meta: dict, settings: DiagnoseSettings) -> str:

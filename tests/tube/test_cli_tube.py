@@ -143,10 +143,11 @@ def test_show_names_old_files_per_step_sphere(tmp_path, capsys):
 
 
 def test_diagnose_an_env_tube(nav_tube, capsys):
-    assert main(["tube", "diagnose", str(nav_tube), "--resets", "200", "--episodes", "8"]) == 0
+    assert main(["tube", "diagnose", str(nav_tube), "--resets", "200", "--episodes", "8", "--quality"]) == 0
     out = capsys.readouterr().out
     assert "reset states inside slice 0: 100.0% at ratio <= 1" in out
     assert "noisy expert (sigma 0.1, 8 episodes)" in out
+    assert "gate at beta_plus 0.8: false alarms in " in out and "missed failures in " in out
 
 
 def test_diagnose_needs_an_env_tube(vdp_tube, capsys):
