@@ -3,6 +3,7 @@
 Usage:  python bench/bench_paper.py [--envs inverted_pendulum ...] [--budget cpu|paper]
                                     [--anchors DIR] [--out DIR]
                                     [--tube-noise SIGMA] [--tube-statement joint|per-step]
+                                    [--tube-quantile claim|max] [--tube-space obs|obs+action|state]
                                     [--algorithms tube distance ...]
 
 For each env (inverted_pendulum, inverted_double_pendulum, halfcheetah, ant
@@ -91,10 +92,12 @@ LARGE_ENV_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "tr
 
 
 def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | None = None,
-                 tube_statement: str = "joint", algorithms: tuple[str, ...] | None = None) -> SweepConfig:
+                 tube_statement: str = "joint", algorithms: tuple[str, ...] | None = None,
+                 tube_quantile: str = "claim", tube_space: str | None = None) -> SweepConfig:
     """The sweep of one env at a budget (see module docstring); `tube_noise` σ of the expert's actions in the
     tube's rollouts (None: the loop's σ), `tube_statement` the tube's, `algorithms` a subset of the budget's
-    (None: all of them)."""
+    (None: all of them), `tube_quantile` the radius's order statistic ("claim" or "max"), `tube_space` the tube
+    variant over which the gate runs (None: the budget's)."""
     preset = PRESETS[env]
     if budget == "paper":
         return dataclasses.replace(preset, name=f"{env}-bench-paper", expert=str(expert))
@@ -111,10 +114,10 @@ def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | Non
         chosen = tuple(a for a in chosen if a in algorithms)
     return SweepConfig(name=f"{env}-bench-cpu", env=env, expert=str(expert), seeds=(0, 1, 2, 3, 4),
                        algorithms=chosen, thresholds={k: v for k, v in thresholds.items() if k in chosen},
-                       tube_variants=("obs",) if large else ("obs", "obs+action"),
+                       tube_variants=(tube_space,) if tube_space else ("obs",) if large else ("obs", "obs+action"),
                        # The tube of the noisy expert (the loop's sigma), as in the demo: a tube of the
                        # deterministic expert leaves TubeDAgger's novice almost no steps (README, demo).
-                       tube=TubeSettings(action_noise=sigma, statement=tube_statement),
+                       tube=TubeSettings(action_noise=sigma, statement=tube_statement, quantile=tube_quantile),
                        loop=loop)
 
 
@@ -162,9 +165,14 @@ def main() -> None:
     parser.add_argument("--tube-statement", choices=("joint", "per-step"), default="joint",
                         help="budget cpu: the tube's statement")
     parser.add_argument("--algorithms", nargs="+", default=None, help="budget cpu: run only these")
+    parser.add_argument("--tube-quantile", choices=("claim", "max"), default="claim",
+                        help="budget cpu: the tube radius's order statistic (max: the tube before 2026-12-17)")
+    parser.add_argument("--tube-space", choices=("obs", "obs+action", "state"), default=None,
+                        help="budget cpu: the one tube variant to run (default: the budget's)")
     args = parser.parse_args()
     if args.budget == "paper" and (args.tube_noise is not None or args.algorithms is not None
-                                   or args.tube_statement != "joint"):
+                                   or args.tube_statement != "joint" or args.tube_quantile != "claim"
+                                   or args.tube_space is not None):
         raise SystemExit("--tube-noise, --tube-statement and --algorithms apply to --budget cpu only (the paper "
                          "budget is its preset)")
 
@@ -179,13 +187,16 @@ def main() -> None:
             print(f"# {env}: skipped, no anchor expert at {expert}", flush=True)
             continue
         config = bench_config(env, expert, args.budget, tube_noise=args.tube_noise, tube_statement=args.tube_statement,
-                              algorithms=None if args.algorithms is None else tuple(args.algorithms))
+                              algorithms=None if args.algorithms is None else tuple(args.algorithms),
+                              tube_quantile=args.tube_quantile, tube_space=args.tube_space)
         print(f"# {env}: budget {args.budget}, algorithms {config.algorithms}, loop {config.loop}, "
               f"tube {config.tube}", flush=True)
         t0 = time.perf_counter()
         run_dir = args.out / (f"{env}-{args.budget}"
                               + ("" if args.tube_noise is None else f"-tube-noise-{args.tube_noise:g}")
                               + ("" if args.tube_statement == "joint" else f"-{args.tube_statement}")
+                              + ("" if args.tube_quantile == "claim" else f"-{args.tube_quantile}")
+                              + ("" if args.tube_space is None else f"-{args.tube_space.replace('+', '-')}")
                               + ("" if args.algorithms is None else "-" + "-".join(config.algorithms)))
         run_sweep(config, run_dir, progress=_print_progress(env), parents=True)
         seconds = time.perf_counter() - t0
