@@ -13,10 +13,10 @@ SETTINGS = GateQualitySettings(episodes=16, train_steps=50)
 
 @pytest.fixture(scope="module")
 def built():
-    resolved = resolve_expert("inverted_pendulum")
+    resolved = resolve_expert("nav2d")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        tube, _, meta = build_tube(resolved, GoTubeConfig(batch_size=64), horizon=40, action_noise=0.1)
+        tube, _, meta = build_tube(resolved, GoTubeConfig(batch_size=64), horizon=40, action_noise=0.1)  # nav2d: compiles fast
     return resolved, tube, meta
 
 
@@ -25,7 +25,7 @@ def test_a_huge_tube_misses_every_failure_and_a_tiny_one_alarms_on_the_expert(bu
     resolved, tube, meta = built
     huge = gate_quality(tube.replace(radius=tube.radius * 1e4), meta, resolved, SETTINGS).summary()
     tiny = gate_quality(tube.replace(radius=tube.radius * 1e-4), meta, resolved, SETTINGS).summary()
-    assert huge["gate/bad_novice_episodes"] > 0  # an untrained novice drops the pole within 40 steps
+    assert huge["gate/bad_novice_episodes"] > 0  # an untrained novice does not get near the goal
     assert huge["gate/false_alarm"] == 0.0 and huge["gate/missed_failure"] == 1.0
     assert tiny["gate/false_alarm"] == 1.0 and tiny["gate/missed_failure"] == 0.0
     assert huge["gate/expert_calls"] == (16 + 2) * 40
