@@ -350,16 +350,15 @@ class Diagnosis:
         return out
 
 
-ENV_TUBE_COORDINATES = {"observation": "obs", "observation+action": "obs+action", "state": "state"}
-
-
 def tube_space(metadata: dict) -> str:
     """The space ("obs", "obs+action", "state") of an env tube, from its recorded coordinates."""
+    from tubedagger.tube.tube import SPACE_OF
+
     coordinates = metadata.get("coordinates")
-    if coordinates not in ENV_TUBE_COORDINATES:
+    if coordinates not in SPACE_OF:
         raise ValueError(f"the tube's coordinates are {coordinates!r}; diagnosis needs an env tube over "
-                         f"{', '.join(map(repr, ENV_TUBE_COORDINATES))}")
-    return ENV_TUBE_COORDINATES[coordinates]
+                         f"{', '.join(map(repr, SPACE_OF))}")
+    return SPACE_OF[coordinates]
 
 
 def coordinates_fn(space: str, env) -> Callable:
@@ -465,6 +464,13 @@ def _float(value) -> float:
     return float("nan") if value is None else float(value)
 
 
+def _space_words(coordinates) -> str:
+    """A tube's recorded coordinates as its space name ("obs", "obs+action", "state"), "" when none."""
+    from tubedagger.tube.tube import SPACE_OF
+
+    return SPACE_OF.get(coordinates, coordinates or "")
+
+
 def tube_info(metadata: dict, *, reset_ratios: np.ndarray | None = None, extra_warnings=()) -> TubeInfo:
     """The scalars and warnings of a tube from its metadata and (optionally) its reset ratios."""
     gamma = float(metadata.get("gamma", float("nan")))
@@ -486,8 +492,7 @@ def tube_info(metadata: dict, *, reset_ratios: np.ndarray | None = None, extra_w
         "tube/joint_inflation_median": _float(metadata.get("joint_inflation_median")),
         "tube/joint_inflation_max": _float(metadata.get("joint_inflation_max")),
         "tube/expert_calls": _float(metadata.get("expert_calls")),
-        "tube/space": {"observation": "obs", "observation+action": "obs+action"}.get(
-            metadata.get("coordinates"), metadata.get("coordinates") or ""),
+        "tube/space": _space_words(metadata.get("coordinates")),
     }
     if reset_ratios is not None:
         inside = float(np.mean(reset_ratios <= 1.0))

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tubedagger.io_utils import atomic_output
-from tubedagger.tube.tube import COORDINATES, Tube, validate_tube
+from tubedagger.tube.tube import COORDINATES, ENV_COORDINATES, Tube, validate_tube
 
 FORMAT = "tubedagger-tube"
 FORMAT_VERSION = 2
@@ -174,7 +174,7 @@ def load_tube(path: str | os.PathLike, *, expect_env: str | None = None,
     if not isinstance(horizon_rule, str):
         raise TubeFileError(f"{path}: horizon_rule = {horizon_rule!r} in metadata_json; expected a string")
     coordinates = metadata.get("coordinates")
-    coordinates = {"obs": "observation", "obs+action": "observation+action"}.get(coordinates, coordinates)
+    coordinates = ENV_COORDINATES.get(coordinates, coordinates)  # recorded tubes say "obs" / "obs+action"
     tube = Tube(**{name: jnp.asarray(array, jnp.float32) for name, array in arrays.items()}, horizon_rule=horizon_rule,
                 coordinates=coordinates if coordinates in COORDINATES else None)
     try:

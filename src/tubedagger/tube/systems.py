@@ -186,10 +186,6 @@ def start_keys(start_key: jax.Array) -> tuple[jax.Array, jax.Array]:
     return reset_key, noise_key
 
 
-ENV_COORDINATES = {"obs": "observation", "obs+action": "observation+action", "state": "state"}
-"""An env tube's spaces (the sweep's tube variants) -> the `Tube.coordinates` they give."""
-
-
 def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, name: str | None = None,
                     env_name: str | None = None, metadata: dict | None = None, action_noise: float = 0.0,
                     action_low: float = -1.0, action_high: float = 1.0, space: str | None = None) -> ClosedLoop:
@@ -219,6 +215,7 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     """
     from tubedagger.envs.registry import env_dt
     from tubedagger.envs.state import nominal_state, physical_state, reset_to
+    from tubedagger.tube.tube import ENV_COORDINATES
 
     space = space or ("obs+action" if with_action else "obs")
     if space not in ENV_COORDINATES:

@@ -26,6 +26,10 @@ from jax.scipy.special import gammaln
 
 COORDINATES = ("observation", "observation+action", "state")
 """What a tube's x can be (`Tube.coordinates`); the tube gate computes the same quantity from the loop."""
+ENV_COORDINATES = {"obs": "observation", "obs+action": "observation+action", "state": "state"}
+"""An env tube's space (the sweep's tube variant, a recorded tube's "coordinates") -> its `Tube.coordinates`."""
+SPACE_OF = {coordinates: space for space, coordinates in ENV_COORDINATES.items()}
+"""`Tube.coordinates` -> the env tube's space ("obs", "obs+action", "state")."""
 HORIZON_RULES = ("hold", "outside")
 """What a step past the horizon means: "hold" reuses the last slice, "outside"
 puts every state outside the tube (ratio +inf)."""
