@@ -99,3 +99,37 @@ def test_an_unwritable_cache_folder_turns_the_cache_off_with_one_line(tmp_path):
     assert result.stderr.count("\n") == 1 and "compilation cache off" in result.stderr and str(blocker) in result.stderr
 
 # That a command (not --help) switches the cache on is tests/test_cli.py::test_a_command_turns_the_compilation_cache_on_after_parsing.
+
+
+LOOP = (
+    "from tubedagger.compile_cache import enable_compilation_cache\n"
+    "enable_compilation_cache({folder!r}, min_compile_seconds=0.0)\n"
+    "import jax\n"
+    "from tubedagger.experiments.config import SweepConfig\n"
+    "from tubedagger.experiments.sweep import compile_group, plan, resolve_expert\n"
+    "misses = []\n"
+    "config = SweepConfig(name='c', env='nav2d', seeds=(0, 1), algorithms=('distance',),\n"
+    "                     loop={{'iterations': 2, 'eval_episodes': 2, 'train_steps': 20, 'expert_episodes': 1,\n"
+    "                           'episode_length': 40}})\n"
+    "expert, _, sha = resolve_expert(config)\n"
+    "cells = plan(config, sha)\n"
+    "jax.monitoring.register_event_listener(\n"
+    "    lambda name, **kw: misses.append(name) if name.endswith('compilation_cache/cache_misses') else None)\n"
+    "group = compile_group(config, cells, None, expert=expert)\n"
+    "metrics = group.batch.run(group.keys, group.params, lambda i, out: None)\n"
+    "print('misses', len(misses), 'reward', float(metrics['eval/reward'].sum()))\n"
+)
+
+
+def test_a_second_process_compiles_no_loop_program(tmp_path):
+    """The loop's programs (start, iterate, finish of `loop.drive`) carry no host callback, progress
+    included, so the persistent cache keeps them: a second process finds every one of them there."""
+    script = LOOP.format(folder=str(tmp_path / "cache"))
+    runs = [subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_clean_env(),
+                           timeout=600) for _ in range(2)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr[-2000:]
+    first, second = (run.stdout.split() for run in runs)
+    assert int(first[first.index("misses") + 1]) >= 3  # start, iterate, finish compiled and written
+    assert int(second[second.index("misses") + 1]) == 0
+    assert first[-1] == second[-1]  # the same metrics from the cached programs

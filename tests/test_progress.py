@@ -60,10 +60,16 @@ def test_a_sweep_shows_nothing_before_its_first_event(capsys, every_report):
     with progress.sweep_progress("sweep nav2d [s]") as report:
         report("tube", {"variant": "obs", "samples": 512, "coverage": 0.5, "worst_step": 2})
         report("tube done", {"variant": "obs", "samples": 1024})
-        report("group", {"label": "tube-obs", "cells": 2, "total": 2})
+        compiling = {"label": "tube-obs", "index": 1, "count": 3, "cells": 2, "total": 2, "estimate": None}
+        report("compile", {**compiling, "elapsed": None})
+        report("compile", {**compiling, "elapsed": 12.0, "estimate": 40.0})
+        report("group", {"label": "tube-obs", "cells": 2, "total": 2, "compile_seconds": 30.4})
         report("iteration", {"label": "tube-obs", "done": 1, "total": 2})
         report("iteration", {"label": "tube-obs", "done": 2, "total": 2})
     lines = [STAMP.sub("", line) for line in _lines(capsys)]
     assert lines == ["sweep nav2d [s]: started", "tube (obs): 512 samples, coverage 0.500 at step 2",
-                     "tube (obs): done, 1024 samples", "tube-obs: 2 runs, compiling", "tube-obs: 1/2 iterations",
+                     "tube (obs): done, 1024 samples",
+                     "tube-obs: 2 runs, compiling program 1 of 3: waiting for a compile thread",
+                     "tube-obs: compiling program 1 of 3: 12 s (about 40 s)",
+                     "tube-obs: 2 runs in one vmapped batch, compiled in 30 s, running", "tube-obs: 1/2 iterations",
                      "tube-obs: done"]

@@ -9,11 +9,10 @@ program, the jax version and the machine are the same.
 Programs with host callbacks are never stored (XLA bakes the callback into
 the executable), so before equinox (diffrax) is imported this also sets
 EQX_ON_ERROR=nan (unless already set): solver failures then give NaN
-outputs, which `compute_tube` turns into an error. The compiled DAgger loop
-carries a `jax.debug.callback` when it is given a progress function (every
-`tubedagger sweep` and `demo` group: the per-iteration progress bar), so
-those programs are compiled afresh by every command (bench/bench_cache.py
-measures it); tubes, env resets and expert evaluations are cached.
+outputs, which `compute_tube` turns into an error. The DAgger loop reports
+its progress from the host between compiled calls (`loop.drive`), so its
+programs carry no callback and are stored too: a rerun of a sweep or of the
+demo reads them back (bench/bench_cache.py measures it).
 
 One folder per CPU. JAX keys its entries by program, jax version and XLA
 flags, but not by the host CPU's instruction set (the "platform version" of
@@ -145,3 +144,50 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_seco
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder
+
+
+PROGRAM_SECONDS_FILE = "program-seconds.json"
+"""{program key: seconds} in the cache folder: how long a sweep group's programs took to be ready the last
+time on this machine (compiled, or read from the cache), for the estimate on the progress line."""
+
+
+def _seconds_file() -> Path | None:
+    import jax
+
+    folder = jax.config.jax_compilation_cache_dir
+    return Path(folder) / PROGRAM_SECONDS_FILE if folder else None
+
+
+def _read_seconds(path: Path) -> dict:
+    import json
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):  # missing, or torn by a concurrent writer: an estimate is only a hint
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def program_seconds(key: str) -> float | None:
+    """The seconds recorded for program `key` on this machine, or None (none recorded, or the cache is off)."""
+    path = _seconds_file()
+    value = _read_seconds(path).get(key) if path is not None else None
+    return float(value) if isinstance(value, (int, float)) else None
+
+
+def record_program_seconds(key: str, seconds: float) -> None:
+    """Record `seconds` for program `key` (written to a temporary file, then renamed; nothing when off)."""
+    import json
+
+    from tubedagger.io_utils import atomic_output
+
+    path = _seconds_file()
+    if path is None or not path.parent.is_dir():
+        return
+    data = _read_seconds(path)
+    data[key] = round(float(seconds), 3)
+    try:
+        with atomic_output(path) as tmp:
+            Path(tmp).write_text(json.dumps(data, sort_keys=True))
+    except OSError:  # a full or read-only disk must not stop a sweep over a hint
+        pass

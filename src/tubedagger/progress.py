@@ -141,6 +141,15 @@ def tube_progress(description: str, max_samples: int, target: float) -> Iterator
                                 f"(target {target:.4f})", force=True)
 
 
+def compiling_words(info: dict) -> str:
+    """'compiling program 2 of 6: 41 s (about 300 s)' from a sweep's "compile" event (elapsed None: queued)."""
+    head = f"compiling program {info['index']} of {info['count']}"
+    if info.get("elapsed") is None:
+        return f"{head}: waiting for a compile thread"
+    estimate = info.get("estimate")
+    return f"{head}: {info['elapsed']:.0f} s" + (f" (about {estimate:.0f} s)" if estimate else "")
+
+
 @contextlib.contextmanager
 def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
     """Live bars for a sweep: the tube's samples, then each group's iterations.
@@ -173,10 +182,21 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
             text = f"{info['samples']} samples, coverage {info['coverage']:.3f} at step {info['worst_step']}"
             bar.update(tasks[name], completed=info["samples"], info=escape(text))
             plain.line(name, f"{name}: {text}")
+        elif event == "compile":
+            label = info["label"]
+            text = compiling_words(info)
+            if label not in tasks:
+                tasks[label] = bar.add_task(escape(f"{label} (compiling)"), total=info["total"], info=escape(text))
+                log(f"{label}: {info['cells']} runs, {text}")
+            else:
+                bar.update(tasks[label], info=escape(text))
+                plain.line(label, f"{label}: {text}")
         elif event == "group":
-            tasks[info["label"]] = bar.add_task(escape(f"{info['label']} (compiling)"), total=info["total"],
-                                                info=escape(f"{info['cells']} runs in one vmapped program"))
-            log(f"{info['label']}: {info['cells']} runs, compiling")
+            text = f"{info['cells']} runs in one vmapped batch, compiled in {info['compile_seconds']:.0f} s"
+            if info["label"] not in tasks:
+                tasks[info["label"]] = bar.add_task(escape(info["label"]), total=info["total"], info=escape(text))
+            bar.update(tasks[info["label"]], description=escape(info["label"]), info=escape(text))
+            log(f"{info['label']}: {text}, running")
         elif event == "iteration":
             task = tasks[info["label"]]
             bar.update(task, completed=info["done"], description=escape(info["label"]))

@@ -22,7 +22,9 @@ from tubedagger.loop import (
     LoopParams,
     RunParams,
     TubeGate,
+    make_program,
     make_run,
+    run_batch,
     run_totals,
     stack,
     until_solved_nan,
@@ -39,18 +41,19 @@ SOLVED = 150.0
 
 @pytest.fixture(scope="module")
 def tube_run(nav2d, nav2d_expert, nav2d_tube):
-    calls = []
     gate = TubeGate(tube=nav2d_tube)
-    run = make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG, progress_fn=lambda i, m: calls.append((i, m)))
-    return jax.jit(run), calls, RunParams(gate=gate.params())
+    return jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG)), RunParams(gate=gate.params())
 
 
 @pytest.fixture(scope="module")
-def tube_metrics(tube_run):
-    run, calls, hparams = tube_run
-    calls.clear()
-    metrics = jax.device_get(run(jax.random.PRNGKey(0), hparams))
-    return metrics, list(calls)
+def tube_metrics(nav2d, nav2d_expert, nav2d_tube):
+    """One run driven from the host (`loop.drive`), with its progress calls."""
+    gate = TubeGate(tube=nav2d_tube)
+    calls = []
+    program = make_program(nav2d, nav2d_expert, gate=gate, config=CONFIG)
+    metrics = run_batch(program, jax.random.PRNGKey(0)[None], stack([RunParams(gate=gate.params())]),
+                        progress_fn=lambda i, out: calls.append((i, out)))
+    return jax.tree_util.tree_map(lambda x: x[0], metrics), calls
 
 
 def test_metrics_shapes_and_progress(tube_metrics):
@@ -62,7 +65,7 @@ def test_metrics_shapes_and_progress(tube_metrics):
                  "run/expert_actions_until_solved", "run/best_eval_reward", "run/final_novice_fraction"):
         assert np.shape(metrics[name]) == (), name
     assert [i for i, _ in calls] == [0, 1, 2, 3]
-    assert calls[1][1]["eval/reward"] == pytest.approx(float(metrics["eval/reward"][1]))
+    assert calls[1][1]["eval/reward"][0] == metrics["eval/reward"][1]
     # Without demonstrations the dataset holds exactly the collected labels.
     assert np.asarray(metrics["data/size"]).tolist() == np.cumsum(metrics["collect/labels"]).tolist()
     assert np.all(np.asarray(metrics["collect/labels"]) == np.asarray(metrics["collect/expert_actions"]))
@@ -82,16 +85,17 @@ def test_tube_reaches_the_solved_reward(tube_metrics):
 
 
 def test_same_key_same_metrics(tube_run, tube_metrics):
-    run, _, hparams = tube_run
+    run, hparams = tube_run
+    first = jax.device_get(run(jax.random.PRNGKey(0), hparams))
     again = jax.device_get(run(jax.random.PRNGKey(0), hparams))
-    for name, value in tube_metrics[0].items():
+    for name, value in first.items():
         np.testing.assert_array_equal(np.asarray(again[name]), np.asarray(value), err_msg=name)
     other = jax.device_get(run(jax.random.PRNGKey(1), hparams))
     assert not np.array_equal(np.asarray(other["collect/score_mean"]), np.asarray(tube_metrics[0]["collect/score_mean"]))
 
 
 def test_vmapped_grid_equals_separate_runs(tube_run, nav2d, nav2d_expert, nav2d_tube):
-    run, _, _ = tube_run
+    run, _ = tube_run
     gate = TubeGate(tube=nav2d_tube)
     hparams = [RunParams(gate=gate.params(beta_minus=0.5, beta_plus=0.8)),
                RunParams(gate=gate.params(beta_minus=0.2, beta_plus=0.5), loop=LoopParams(sigma=0.0))]
@@ -172,7 +176,7 @@ def test_negative_sigma():
 
 
 def test_run_refuses_bare_gate_params(tube_run):
-    run, _, params = tube_run
+    run, params = tube_run
     with pytest.raises(TypeError, match="RunParams"):
         run(jax.random.PRNGKey(0), params.gate)
 

@@ -216,39 +216,72 @@ def _has_tensorboard(run_dir: Path, label: str) -> bool:
     return folder.is_dir() and any(p.name.startswith("events.") for p in folder.iterdir())
 
 
+@dataclasses.dataclass(frozen=True)
+class GroupProgram:
+    """One group's compiled programs (`loop.drive.compile_batch`) with the inputs they were compiled for."""
+
+    cells: list
+    batch: object
+    """the `loop.drive.CompiledBatch`."""
+    keys: object
+    """(C, 2) the cells' seeds' keys."""
+    params: object
+    """RunParams with (C,) leaves."""
+    keep: str | None
+    """The kept novice ("final", "best") or None."""
+
+
+def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
+                  on_compile: Callable[[str, float], None] | None = None, keep_novices: bool = False) -> GroupProgram:
+    """Build and compile one group's vmapped programs (start, iteration, finish) without running them.
+
+    `expert` is the sweep's loaded expert; None loads it (a Ray worker).
+    With `keep_novices` and `config.novice`, the programs keep each cell's
+    novice (gates of one member that learn interactively).
+    """
+    import jax
+
+    from tubedagger.experts.train import expert_env
+    from tubedagger.loop import LoopParams, RunParams, compile_batch, get_algorithm, make_program, stack
+
+    expert = expert if expert is not None else resolve_expert(config)[0]
+    algorithm = cells[0].algorithm
+    entry = get_algorithm(algorithm)
+    gate = entry.make_gate(config.options.get(algorithm), tube=tube)
+    keep = config.novice if keep_novices and gate.members == 1 and gate.interactive else None
+    program = make_program(expert_env(expert), expert, gate=gate, config=config.loop_config(algorithm),
+                           keep_novice=keep, unsafe=config.unsafe)
+    loop_params = LoopParams(**config.loop_params)
+    params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
+    keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
+    batch = compile_batch(program, keys, params, on_compile=on_compile)
+    return GroupProgram(cells=cells, batch=batch, keys=keys, params=params, keep=keep)
+
+
 def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube_scalars: dict | None = None,
-              iteration_fn: Callable[[], None] | None = None, novices: dict | None = None):
-    """Run one group's cells as one vmapped program; return {cell_id: rows}.
+              iteration_fn: Callable[[], None] | None = None, novices: dict | None = None,
+              compiled: GroupProgram | None = None):
+    """Run one group's cells as one vmapped batch; return {cell_id: rows}.
 
     Pure of the run folder (the Ray executor runs this in workers). `expert`
     is the sweep's loaded expert; None loads it (a Ray worker).
     `tube_scalars` (the tube's tube/* facts) go into every row. With
     `config.novice` and a dict `novices`, each cell's novice goes into it as
     {cell_id: Expert} (`loop.novice.novice_expert`), for gates of one member.
+    `iteration_fn` is called on the host once per cell and iteration.
+    `compiled` is the group's `compile_group`, when compiled ahead.
     """
     import jax
 
-    from tubedagger.experts.train import expert_env
-    from tubedagger.loop import LoopParams, RunParams, get_algorithm, make_run, stack
-
     expert = expert if expert is not None else resolve_expert(config)[0]
-    env = expert_env(expert)
-    algorithm = cells[0].algorithm
-    entry = get_algorithm(algorithm)
-    gate = entry.make_gate(config.options.get(algorithm), tube=tube)
-    progress = (lambda i, metrics: iteration_fn()) if iteration_fn is not None else None
-    keep = config.novice if novices is not None and gate.members == 1 and gate.interactive else None
-    run = make_run(env, expert, gate=gate, config=config.loop_config(algorithm), progress_fn=progress,
-                   keep_novice=keep, unsafe=config.unsafe)
-    loop_params = LoopParams(**config.loop_params)
-    params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
-    keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
+    if compiled is None:
+        compiled = compile_group(config, cells, tube, expert=expert, keep_novices=novices is not None)
+    progress = (lambda i, out: [iteration_fn() for _ in cells]) if iteration_fn is not None else None
     start = time.perf_counter()
-    metrics = jax.jit(jax.vmap(run))(keys, params)
-    metrics = jax.tree_util.tree_map(np.asarray, metrics)
+    metrics = compiled.batch.run(compiled.keys, compiled.params, progress)
     seconds = time.perf_counter() - start
     kept = metrics.pop("novice", None)
-    if kept is not None:
+    if kept is not None and novices is not None:
         from tubedagger.loop.novice import novice_expert
 
         meta = {k: expert.metadata.get(k) for k in ("env", "backend", "obs_mask")}
@@ -443,24 +476,90 @@ def _place(folder: Path, run_dir: Path) -> None:
     fsync_path(run_dir.parent)
 
 
+COMPILE_TICK_S = 1.0
+"""Seconds between two "compiling" progress events while a group's programs compile."""
+
+
+def compile_workers(groups: int) -> int:
+    """Threads that compile groups' programs ahead: one per two cores (XLA:CPU already compiles one program
+    on two threads), at least one, at most one per group; $TUBEDAGGER_COMPILE_WORKERS overrides it."""
+    import os
+
+    given = os.environ.get("TUBEDAGGER_COMPILE_WORKERS")
+    if given:
+        try:
+            wanted = int(given)
+        except ValueError:
+            raise ValueError(f"TUBEDAGGER_COMPILE_WORKERS = {given!r}; allowed: a whole number >= 1") from None
+        if wanted < 1:
+            raise ValueError(f"TUBEDAGGER_COMPILE_WORKERS = {given!r}; allowed: a whole number >= 1")
+    else:
+        wanted = max(1, (os.cpu_count() or 1) // 2)
+    return max(1, min(wanted, groups))
+
+
 def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, novices=None) -> Iterable:
-    for (algorithm, variant), group_cells in groups.items():
-        label = algorithm + (f"-{variant}" if variant else "")
-        total = len(group_cells) * config.loop_config(algorithm).iterations
-        if progress is not None:
-            progress("group", {"label": label, "cells": len(group_cells), "total": total})
-        done = [0]
+    """Compile every group's programs ahead, on `compile_workers` threads, and run the groups in order.
 
-        def tick():
-            done[0] += 1
-            if progress is not None:
-                progress("iteration", {"label": label, "done": done[0], "total": total})
+    While the group to run next is still compiling, a "compile" event every
+    COMPILE_TICK_S says which program of how many, its seconds so far and an
+    estimate (the seconds this program took the last time on this machine,
+    else the mean of this run's earlier groups).
+    """
+    from concurrent.futures import ThreadPoolExecutor, wait
 
-        # Without a progress function the loop carries no host callback, so its program can enter the
-        # persistent compilation cache (see tubedagger.compile_cache).
-        yield run_group(config, group_cells, tubes.get(variant), expert=expert, tube_scalars=tube_scalars.get(variant),
-                        iteration_fn=tick if progress is not None else None,
-                        novices=novices if config.novice is not None else None), group_cells
+    from tubedagger.compile_cache import program_seconds, record_program_seconds
+
+    order = list(groups.items())
+    began: dict[tuple, float] = {}
+    took: dict[tuple, float] = {}
+
+    def build(group, cells):
+        began[group] = time.perf_counter()
+        compiled = compile_group(config, cells, tubes.get(group[1]), expert=expert,
+                                 keep_novices=config.novice is not None)
+        took[group] = time.perf_counter() - began[group]
+        return compiled
+
+    def key_of(cells):  # what makes the program: the cells' plan (their ids cover env, expert, loop, gate)
+        return _hash({"cells": [c.cell_id for c in cells]})
+
+    with ThreadPoolExecutor(compile_workers(len(order)), thread_name_prefix="compile") as pool:
+        futures = [pool.submit(build, group, cells) for group, cells in order]
+        try:
+            for index, ((algorithm, variant), group_cells) in enumerate(order):
+                label = algorithm + (f"-{variant}" if variant else "")
+                total = len(group_cells) * config.loop_config(algorithm).iterations
+                future = futures[index]
+                while progress is not None and not wait([future], timeout=COMPILE_TICK_S).done:
+                    earlier = [took[g] for g, _ in order if g in took]
+                    estimate = program_seconds(key_of(group_cells))
+                    if estimate is None and earlier:
+                        estimate = sum(earlier) / len(earlier)
+                    started = began.get((algorithm, variant))
+                    progress("compile", {"label": label, "index": index + 1, "count": len(order),
+                                         "cells": len(group_cells), "total": total, "estimate": estimate,
+                                         "elapsed": None if started is None else time.perf_counter() - started})
+                compiled = future.result()
+                record_program_seconds(key_of(group_cells), took[(algorithm, variant)])
+                if progress is not None:
+                    progress("group", {"label": label, "cells": len(group_cells), "total": total,
+                                       "compile_seconds": took[(algorithm, variant)]})
+                done = [0]
+
+                def tick():
+                    done[0] += 1
+                    if progress is not None:
+                        progress("iteration", {"label": label, "done": done[0], "total": total})
+
+                yield run_group(config, group_cells, tubes.get(variant), expert=expert,
+                                tube_scalars=tube_scalars.get(variant), iteration_fn=tick, compiled=compiled,
+                                novices=novices if config.novice is not None else None), group_cells
+                futures[index] = None  # its programs can go
+        finally:
+            for future in futures:
+                if future is not None:
+                    future.cancel()
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:

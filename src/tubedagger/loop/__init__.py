@@ -10,7 +10,8 @@ RunParams, `stack`), `gates` (each gate with its own Params), `algorithms`
 (the registry: one entry per algorithm), `step` (one step of Algorithm 1,
 shared by the compiled loop and host-side drivers), `hysteresis` (the mode
 logic), `buffer` (the dataset), `novice` (MLP / ensemble, MSE + Adam),
-`doubt` (the doubt classifier), `metrics`, `run`.
+`doubt` (the doubt classifier), `metrics`, `run` (the run as one pure function, and its
+pieces), `drive` (the pieces compiled and called from the host, with progress).
 """
 
 from tubedagger.loop.algorithms import ALGORITHMS, Algorithm, get_algorithm, register, unregister
@@ -48,11 +49,12 @@ from tubedagger.loop.hysteresis import ModeOutput, ModeState, mode_init, mode_st
 from tubedagger.loop.metrics import NOT_SOLVED, iteration_metrics, run_totals, until_solved_nan
 from tubedagger.loop.novice import MLP, Novice, NoviceState
 from tubedagger.loop.params import EmptyParams, LoopParams, Params, RunParams, stack
-from tubedagger.loop.run import ProgressFn, make_run, vmap_grid
+from tubedagger.loop.drive import CompiledBatch, ProgressFn, compile_batch, run_batch
+from tubedagger.loop.run import Program, make_program, make_run, vmap_grid
 from tubedagger.loop.step import Decision, EpisodeState, StepRecord, decide, episode_start, executed_action
 
 __all__ = [
-    "Algorithm", "ALGORITHMS", "BCGate", "Buffer", "buffer_add", "buffer_init", "DAGGER_SCHEDULES", "DAggerGate",
+    "Algorithm", "ALGORITHMS", "CompiledBatch", "compile_batch", "make_program", "Program", "run_batch", "BCGate", "Buffer", "buffer_add", "buffer_init", "DAGGER_SCHEDULES", "DAggerGate",
     "DAggerParams", "decide", "Decision", "discrepancy", "DistanceGate", "DistanceParams", "DoubtClassifier",
     "DoubtState", "EmptyParams", "ENSEMBLE_DOUBTS", "EnsembleGate", "EnsembleHysteresisGate",
     "EnsembleHysteresisParams", "EnsembleParams", "episode_start", "EpisodeState", "executed_action", "Gate",

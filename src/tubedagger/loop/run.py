@@ -13,12 +13,16 @@ seed the dataset, and for each iteration i (a `lax.scan`):
   3. roll out, in one vmapped `lax.scan` over T steps, E evaluation episodes
      of θ_i alone and the gated collection episodes of Algorithm 1, each
      step through `loop.step` (the gate, the mode logic, the executed action);
-  4. add the collection's expert labels to the dataset;
-  5. report the iteration's metrics to `progress_fn` (outside jit).
+  4. add the collection's expert labels to the dataset.
 
 The run stops (Algorithm 1's "while not converged") once the novice has
 been solved in `LoopConfig.stop_after_solved` consecutive evaluations: the
 remaining iterations of the budget are masked (iteration/active = 0).
+
+The same run split into its pieces (`make_program`: start, one iteration,
+finish) is what `loop.drive` compiles and calls from the host, iteration by
+iteration, with progress between the calls and no host callback inside any
+program (so every program can be kept in the persistent compilation cache).
 
 An episode ends at the first `done`; the env protocol
 (`envs.protocol.failure`) tells a failure from a truncation or a success.
@@ -48,9 +52,6 @@ from tubedagger.loop.metrics import iteration_metrics, run_totals
 from tubedagger.loop.novice import NOVICE_KEEP, Novice, NoviceState
 from tubedagger.loop.params import RunParams
 from tubedagger.loop.step import StepRecord, decide, episode_start, executed_action
-
-ProgressFn = Callable[[int, dict], None]
-"""Called outside jit as progress_fn(iteration, {name: float}) after each iteration (once per run of a vmap)."""
 
 Run = Callable[[jax.Array, RunParams], dict]
 
@@ -311,7 +312,7 @@ def _rollout(s: _Setup, key, novice_state, gate_state, params: RunParams, iterat
         keys, jnp.asarray(s.collect))
 
 
-def _iteration(s: _Setup, params: RunParams, carry, inputs, progress_fn: ProgressFn | None):
+def _iteration(s: _Setup, params: RunParams, carry, inputs):
     """One iteration of Algorithm 1 (see the module docstring); a `lax.scan` body."""
     novice_state, gate_state, buffer = carry
     i, k = inputs
@@ -346,7 +347,7 @@ def _iteration(s: _Setup, params: RunParams, carry, inputs, progress_fn: Progres
     return (novice_state, gate_state, buffer), metrics
 
 
-def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs, progress_fn: ProgressFn | None):
+def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs):
     """An iteration, or, once the run has been solved `stop_after_solved` times in a row, a masked one.
 
     A masked iteration trains nothing and collects nothing: it repeats the
@@ -355,30 +356,26 @@ def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs, progress_
     results are the same.
     """
     state, last, streak = carry
-    patience = s.config.stop_after_solved
-    active = jnp.asarray(True) if patience is None else streak < patience
-    state, metrics = jax.lax.cond(active, lambda: _iteration(s, params, state, inputs, progress_fn),
-                                  lambda: (state, last))
+    active = ~_stopped(s, streak)
+    state, metrics = jax.lax.cond(active, lambda: _iteration(s, params, state, inputs), lambda: (state, last))
     streak = jnp.where(active, jnp.where(metrics["eval/solved"], streak + 1, 0), streak)
-    out = {**metrics, "iteration/active": active}
-    if progress_fn is not None:
-        jax.debug.callback(lambda i, m: progress_fn(int(i), {n: float(np.asarray(v)) for n, v in m.items()}),
-                           inputs[0], out)
-    return (state, metrics, streak), out
+    return (state, metrics, streak), {**metrics, "iteration/active": active}
 
 
-def _keep_best(s: _Setup, params: RunParams, progress_fn: ProgressFn | None):
-    """A scan body around `_iteration_or_stopped` that also carries (best eval reward, its novice params)."""
+def _stopped(s: _Setup, streak: jax.Array) -> jax.Array:
+    """() bool: the stop rule has ended the run (solved `stop_after_solved` evaluations in a row)."""
+    patience = s.config.stop_after_solved
+    return jnp.asarray(False) if patience is None else streak >= patience
 
-    def body(carry, inputs):
-        inner, best_reward, best_params = carry
-        inner, out = _iteration_or_stopped(s, params, inner, inputs, progress_fn)
-        novice_params = inner[0][0].params
-        better = out["iteration/active"] & (out["eval/reward"] > best_reward)  # the first best iteration wins ties
-        best_params = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), novice_params, best_params)
-        return (inner, jnp.where(better, out["eval/reward"], best_reward), best_params), out
 
-    return body
+def _keep_best(s: _Setup, params: RunParams, carry, inputs):
+    """`_iteration_or_stopped` on a carry that also holds (best eval reward, its novice params)."""
+    inner, best_reward, best_params = carry
+    inner, out = _iteration_or_stopped(s, params, inner, inputs)
+    novice_params = inner[0][0].params
+    better = out["iteration/active"] & (out["eval/reward"] > best_reward)  # the first best iteration wins ties
+    best_params = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), novice_params, best_params)
+    return (inner, jnp.where(better, out["eval/reward"], best_reward), best_params), out
 
 
 def _totals(s: _Setup, per_iteration: dict) -> dict:
@@ -391,9 +388,93 @@ def _totals(s: _Setup, per_iteration: dict) -> dict:
     return totals
 
 
+@dataclasses.dataclass(frozen=True)
+class Program:
+    """One run of Algorithm 1 as three pure pieces for a host-driven loop, each jittable and vmappable:
+
+        carry, keys = program.start(key, params)                   # keys: (iterations, 2)
+        for i in range(program.iterations):
+            carry, metrics, active, stopped = program.iterate(carry, params, i, keys[i])
+            out[i] = {**metrics, "iteration/active": active} if active else {**out[i - 1], inactive}
+        result = program.finish(carry, stacked out)               # {**out, run/* totals, "novice"}
+
+    An inactive iteration (the stop rule ended the run) keeps the carry as
+    it was and repeats the last output, as `make_run`'s masked scan
+    iterations do; once `stopped`, every later one is inactive, so a driver
+    need not compute them. `loop.drive` does this for a batch of runs; it
+    computes the numbers `make_run` computes (tests/loop/test_drive.py).
+    Unlike `make_run`'s scan, `iterate` needs no carry of the last metrics,
+    so building it traces the iteration once, not twice.
+    """
+
+    start: Callable[[jax.Array, RunParams], tuple[Any, jax.Array]]
+    iterate: Callable[[Any, RunParams, jax.Array, jax.Array], tuple[Any, dict, jax.Array, jax.Array]]
+    """(carry, params, i, key) -> (carry, this iteration's metrics, () bool active, () bool stopped after it)."""
+    finish: Callable[[Any, dict], dict]
+    iterations: int
+
+
+def _start(s: _Setup, key: jax.Array, params: RunParams):
+    """((novice, gate, buffer) before the first iteration, (iterations, 2) per-iteration keys)."""
+    if not isinstance(params, RunParams):
+        raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
+    params = params.as_arrays()
+    demo_key, novice_key, gate_key, loop_key = jax.random.split(key, 4)
+    buffer = _seed_buffer(s, demo_key)
+    obs_mean, obs_std = _input_scaling(s, buffer)
+    novice_state = s.novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
+    gate_state = s.gate.init(gate_key, spec=s.spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
+    return (novice_state, gate_state, buffer), jax.random.split(loop_key, s.config.iterations)
+
+
+def _kept_novice(novice_state: NoviceState, params) -> dict:
+    return {"params": params, "obs_mean": novice_state.obs_mean, "obs_std": novice_state.obs_std}
+
+
+def make_program(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
+                 demos: Trajectory | None = None, keep_novice: str | None = None, unsafe=None) -> Program:
+    """The run of `make_run` (same arguments) as a `Program` for a host-driven loop (`loop.drive`)."""
+    s = _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe)
+    best = keep_novice == "best"
+
+    def start(key: jax.Array, params: RunParams):
+        state, keys = _start(s, key, params)
+        kept = (jnp.asarray(-jnp.inf, jnp.float32), state[0].params) if best else ()
+        return (state, jnp.zeros((), jnp.int32), kept), keys
+
+    def iterate(carry, params: RunParams, i: jax.Array, key: jax.Array):
+        state, streak, kept = carry
+        active = ~_stopped(s, streak)
+        new_state, metrics = _iteration(s, params.as_arrays(), state, (i, key))
+        # What `lax.cond` computes under vmap: both branches, then a select per run.
+        state = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old), new_state, state)
+        streak = jnp.where(active, jnp.where(metrics["eval/solved"], streak + 1, 0), streak)
+        if best:
+            best_reward, best_params = kept
+            better = active & (metrics["eval/reward"] > best_reward)  # the first best iteration wins ties
+            kept = (jnp.where(better, metrics["eval/reward"], best_reward),
+                    jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), state[0].params,
+                                           best_params))
+        return (state, streak, kept), metrics, active, _stopped(s, streak)
+
+    def finish(carry, per_iteration: dict) -> dict:
+        state, _, kept = carry
+        out = {**per_iteration, **_totals(s, per_iteration)}
+        if keep_novice is not None:
+            out["novice"] = _kept_novice(state[0], kept[1] if best else state[0].params)
+        return out
+
+    return Program(start=start, iterate=iterate, finish=finish, iterations=config.iterations)
+
+
+def _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe) -> _Setup:
+    if keep_novice is not None and keep_novice not in NOVICE_KEEP:
+        raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
+    return _setup(env, expert, gate, config, demos, unsafe)
+
+
 def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
-             demos: Trajectory | None = None, progress_fn: ProgressFn | None = None,
-             keep_novice: str | None = None, unsafe=None) -> Run:
+             demos: Trajectory | None = None, keep_novice: str | None = None, unsafe=None) -> Run:
     """Build `run(key, params) -> metrics` for one env, expert and gate.
 
     Args:
@@ -405,7 +486,6 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
       demos: expert trajectories (N, T', ...) that seed the dataset (e.g.
         those the tube was built from); None draws `config.expert_episodes`
         fresh deterministic expert episodes inside `run`.
-      progress_fn: called outside jit after every iteration.
       keep_novice: None, or "final" / "best" (`loop.novice.NOVICE_KEEP`):
         the output also holds "novice" = {"params": the MLP params with a
         leading (1,) member axis, "obs_mean", "obs_std": (obs_size,)} of the
@@ -424,42 +504,34 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
       run(key, params: RunParams) -> {name: array}: per-iteration metrics
       with a leading (iterations,) axis and run/* totals (see
       `tubedagger.loop.metrics`), plus "novice" with `keep_novice`. Pure:
-      jit it, vmap it over keys and/or params.
+      jit it, vmap it over keys and/or params. It carries no host callback,
+      so its compiled program can enter the persistent compilation cache;
+      for progress between iterations, run its `make_program` with
+      `loop.drive.run_batch`.
 
     Raises:
       ValueError: an expert for another env or with other sizes, a tube of
         the wrong dimension, bad demos, or an empty dataset for BC.
     """
-    if keep_novice is not None and keep_novice not in NOVICE_KEEP:
-        raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
-    s = _setup(env, expert, gate, config, demos, unsafe)
+    s = _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe)
 
     def run(key: jax.Array, params: RunParams) -> dict:
-        if not isinstance(params, RunParams):
-            raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
+        state, keys = _start(s, key, params)
         params = params.as_arrays()
-        demo_key, novice_key, gate_key, loop_key = jax.random.split(key, 4)
-        buffer = _seed_buffer(s, demo_key)
-        obs_mean, obs_std = _input_scaling(s, buffer)
-        novice_state = s.novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
-        gate_state = s.gate.init(gate_key, spec=s.spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
         iters = jnp.arange(config.iterations, dtype=jnp.int32)
-        keys = jax.random.split(loop_key, config.iterations)
-        state = (novice_state, gate_state, buffer)
         # The metrics' structure, for the carry of the last active iteration's metrics.
-        shapes = jax.eval_shape(lambda: _iteration(s, params, state, (iters[0], keys[0]), None)[1])
+        shapes = jax.eval_shape(lambda: _iteration(s, params, state, (iters[0], keys[0]))[1])
         last = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         carry = (state, last, jnp.zeros((), jnp.int32))
         if keep_novice == "best":
-            carry = (carry, jnp.asarray(-jnp.inf, jnp.float32), novice_state.params)
-            (_, _, best_params), per_iteration = jax.lax.scan(_keep_best(s, params, progress_fn), carry, (iters, keys))
-            kept = {"params": best_params, "obs_mean": obs_mean, "obs_std": obs_std}
-            return {**per_iteration, **_totals(s, per_iteration), "novice": kept}
-        body = lambda carry, inputs: _iteration_or_stopped(s, params, carry, inputs, progress_fn)  # noqa: E731
-        final, per_iteration = jax.lax.scan(body, carry, (iters, keys))
+            carry = (carry, jnp.asarray(-jnp.inf, jnp.float32), state[0].params)
+            (inner, _, best_params), per_iteration = jax.lax.scan(
+                lambda c, x: _keep_best(s, params, c, x), carry, (iters, keys))
+            return {**per_iteration, **_totals(s, per_iteration), "novice": _kept_novice(inner[0][0], best_params)}
+        final, per_iteration = jax.lax.scan(lambda c, x: _iteration_or_stopped(s, params, c, x), carry, (iters, keys))
         out = {**per_iteration, **_totals(s, per_iteration)}
         if keep_novice == "final":
-            out["novice"] = {"params": final[0][0].params, "obs_mean": obs_mean, "obs_std": obs_std}
+            out["novice"] = _kept_novice(final[0][0], final[0][0].params)
         return out
 
     return run

@@ -1,0 +1,121 @@
+"""A batch of runs driven from the host: compiled once, called iteration by iteration.
+
+    program = make_program(env, expert, gate=gate, config=config)
+    batch = compile_batch(program, keys, params)       # keys (C, 2), params with (C,) leaves
+    metrics = batch.run(keys, params, progress_fn=lambda i, out: ...)
+
+The same numbers as `jax.jit(jax.vmap(make_run(...)))(keys, params)`
+(tests/loop/test_drive.py), computed by three compiled programs of the
+vmapped `Program` pieces instead of one: start (the demonstrations, the
+first novice and gate), one iteration (called `iterations` times from
+Python), finish (the run/* totals). Why:
+
+- progress: `progress_fn` runs on the host between two calls, so no program
+  carries a host callback, and XLA's persistent compilation cache can keep
+  every one of them (`tubedagger.compile_cache`): a second process compiles
+  nothing;
+- a smaller program: the iteration is compiled once, not inside a scan with
+  the seeding rollouts around it;
+- early stop: once the stop rule has ended every run of the batch, the
+  remaining iterations are not computed; their outputs repeat the last one
+  with iteration/active 0, which is what the masked scan computes.
+
+`compile_batch` lowers and compiles ahead of running (`on_compile` hears
+each program's name and seconds), so a caller can compile several batches
+before running any, or show the compilation while it happens.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tubedagger.loop.params import RunParams
+from tubedagger.loop.run import Program
+
+ProgressFn = Callable[[int, dict], None]
+"""progress_fn(iteration, {name: (C,) numpy array}) on the host after each iteration of a batch of C runs,
+skipped (masked) iterations included."""
+
+CompileFn = Callable[[str, float], None]
+"""on_compile(program name, seconds to lower and compile it) after each of a batch's three programs."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CompiledBatch:
+    """The compiled pieces of one `Program` over a batch of C runs (see the module docstring)."""
+
+    program: Program
+    start: Any
+    iterate: Any
+    finish: Any
+    seconds: dict
+    """{program name: seconds to lower and compile it}: "start", "iterate", "finish"."""
+
+    def run(self, keys: jax.Array, params: RunParams, progress_fn: ProgressFn | None = None) -> dict:
+        """{name: array with a leading (C,) axis}: the metrics of `jax.vmap(make_run(...))(keys, params)`."""
+        carry, iteration_keys = self.start(keys, params)
+        iteration_keys = np.asarray(iteration_keys)  # (C, iterations, 2): sliced on the host, no op per slice
+        outs: list[dict] = []
+        stopped = np.zeros(iteration_keys.shape[0], bool)
+        for i in range(self.program.iterations):
+            if stopped.all():
+                # Every run is masked from here on: the scan would repeat the last outputs, inactive.
+                out = {**outs[-1], "iteration/active": np.zeros_like(stopped)}
+            else:
+                carry, metrics, active, stopped = self.iterate(carry, params, np.int32(i), iteration_keys[:, i])
+                metrics, active, stopped = jax.device_get((metrics, active, stopped))
+                # An inactive run repeats its last output (iteration 0 is always active: patience >= 1).
+                out = {name: value if not outs else np.where(_along(active, value), value, outs[-1][name])
+                       for name, value in metrics.items()}
+                out["iteration/active"] = active
+            outs.append(out)
+            if progress_fn is not None:
+                progress_fn(i, out)
+        per_iteration = {name: np.stack([out[name] for out in outs], axis=1) for name in outs[0]}
+        return jax.device_get(self.finish(carry, per_iteration))
+
+
+def _along(flags: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """(C,) flags shaped to broadcast against a (C, ...) value."""
+    return flags.reshape(flags.shape + (1,) * (np.ndim(value) - 1))
+
+
+def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
+                  on_compile: CompileFn | None = None) -> CompiledBatch:
+    """Lower and compile `program`'s pieces for `keys` (C, 2) and `params` (leaves with a leading (C,) axis).
+
+    Each program goes through JAX's persistent compilation cache when it is
+    on (`tubedagger.compile_cache.enable_compilation_cache`).
+    """
+    seconds: dict[str, float] = {}
+
+    def compiled(name: str, fn, *args):
+        begin = time.perf_counter()
+        lowered = jax.jit(fn).lower(*args)
+        result = lowered.compile()
+        seconds[name] = time.perf_counter() - begin
+        if on_compile is not None:
+            on_compile(name, seconds[name])
+        return result, lowered.out_info
+
+    start, (carry, iteration_keys) = compiled("start", jax.vmap(program.start), keys, params)
+    index = jax.ShapeDtypeStruct((), jnp.int32)
+    key = jax.ShapeDtypeStruct(iteration_keys.shape[:1] + iteration_keys.shape[2:], iteration_keys.dtype)
+    iterate, (_, metrics, active, _) = compiled("iterate", jax.vmap(program.iterate, in_axes=(0, 0, None, 0)),
+                                                carry, params, index, key)
+    out = {**metrics, "iteration/active": active}
+    per_iteration = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(x.shape[:1] + (program.iterations,) + x.shape[1:], x.dtype), out)
+    finish, _ = compiled("finish", jax.vmap(program.finish), carry, per_iteration)
+    return CompiledBatch(program=program, start=start, iterate=iterate, finish=finish, seconds=seconds)
+
+
+def run_batch(program: Program, keys: jax.Array, params: RunParams, progress_fn: ProgressFn | None = None) -> dict:
+    """Compile `program` for this batch and run it (`compile_batch(...).run(...)`)."""
+    return compile_batch(program, keys, params).run(keys, params, progress_fn)

@@ -1,0 +1,68 @@
+"""The host-driven batch (`loop.drive`) computes what the one-program run computes.
+
+Counts and flags agree exactly; floats to float32 rounding (rtol 1e-5, as
+the golden metrics): XLA compiles the iteration as its own program, not as
+a scan body inside the whole run, and may pick other instruction orders
+for it (on nav2d the two differ by at most a few ulp).
+"""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from tubedagger.loop import LoopConfig, RunParams, TubeGate, get_algorithm, make_program, make_run, stack
+from tubedagger.loop.drive import compile_batch
+
+# 6 iterations with a stop rule of 1: runs stop at different iterations, so the batch mixes active and
+# masked runs, and its last iterations are skipped on the host once every run has stopped.
+CONFIG = LoopConfig(iterations=6, episode_length=60, eval_episodes=2, expert_episodes=1, train_steps=30,
+                    batch_size=32, collect_episodes=2, stop_after_solved=1, solved_reward=-1e9)
+
+
+def _both(env, expert, gate, params, config, keys, keep_novice=None):
+    whole = jax.device_get(jax.jit(jax.vmap(make_run(env, expert, gate=gate, config=config,
+                                                     keep_novice=keep_novice)))(keys, params))
+    calls = []
+    batch = compile_batch(make_program(env, expert, gate=gate, config=config, keep_novice=keep_novice), keys, params)
+    driven = batch.run(keys, params, progress_fn=lambda i, out: calls.append((i, out)))
+    return whole, driven, calls, batch
+
+
+def _assert_same(whole, driven):
+    flat_whole, tree_whole = jax.tree_util.tree_flatten(whole)
+    flat_driven, tree_driven = jax.tree_util.tree_flatten(driven)
+    assert tree_whole == tree_driven
+    for a, b in zip(flat_whole, flat_driven):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.dtype == b.dtype and a.shape == b.shape
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)
+        else:
+            np.testing.assert_array_equal(b, a)
+
+
+@pytest.mark.parametrize("keep_novice", [None, "best"])
+def test_driven_batch_computes_the_one_program_run(nav2d, nav2d_expert, nav2d_tube, keep_novice):
+    gate = TubeGate(tube=nav2d_tube)
+    params = stack([RunParams(gate=gate.params(beta_minus=b, beta_plus=b + 0.3)) for b in (0.2, 0.5)])
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (0, 1)])
+    whole, driven, calls, batch = _both(nav2d, nav2d_expert, gate, params, CONFIG, keys, keep_novice)
+    _assert_same(whole, driven)
+    assert [i for i, _ in calls] == list(range(CONFIG.iterations))
+    assert set(batch.seconds) == {"start", "iterate", "finish"}
+    # A solved reward of -1e9: every run solves at once and stops after its first iteration.
+    active = np.asarray(driven["iteration/active"])
+    assert active[:, 0].all() and not active[:, 1:].any()
+    np.testing.assert_array_equal(calls[3][1]["eval/reward"], driven["eval/reward"][:, 3])
+
+
+def test_driven_batch_with_runs_that_stop_at_different_iterations(nav2d, nav2d_expert):
+    algorithm = get_algorithm("dagger")
+    gate = algorithm.make_gate({})
+    config = algorithm.loop_config(dataclasses.replace(CONFIG, solved_reward=None))  # nav2d's own
+    params = stack([RunParams(gate=algorithm.default_params())] * 3)
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (0, 1, 2)])
+    whole, driven, _, _ = _both(nav2d, nav2d_expert, gate, params, config, keys)
+    _assert_same(whole, driven)
