@@ -190,3 +190,30 @@ def test_a_gate_defined_in_a_test_runs_in_a_sweep(tmp_path, far_algorithm):
     assert rows["collect/expert_actions"].iloc[0] > 0
     with pytest.raises(ValueError, match="radius = -1; allowed: radius >= 0"):
         SweepConfig(name="far", env="nav2d", algorithms=("far",), params={"far": {"radius": -1.0}})
+
+
+def test_groups_on_threads_give_the_results_of_groups_one_by_one(tmp_path, monkeypatch):
+    """Two groups compiled and run on two threads store what one thread stores, bit for bit, and every
+    group reports its compilation before its iterations."""
+    config = SweepConfig(**{**SMALL.__dict__, "algorithms": ("distance", "bc"), "seeds": (0,)})
+    frames, events = [], []
+    for workers in ("1", "2"):
+        monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", workers)
+        events.clear()
+        store = run_sweep(config, tmp_path / workers, progress=lambda event, info: events.append((event, info)))
+        frames.append(comparable(load_results(store.root)).drop(columns=["config_json"]))
+    pd.testing.assert_frame_equal(frames[0], frames[1], check_exact=True)
+    for label in ("distance", "bc"):
+        kinds = [event for event, info in events if info.get("label") == label]
+        assert "group" in kinds and kinds.index("group") < kinds.index("iteration"), kinds
+        assert all(kind != "compile" for kind in kinds[kinds.index("group"):])  # compile events come before
+
+
+def test_group_workers_refuses_a_bad_count(monkeypatch):
+    from tubedagger.experiments.sweep import group_workers
+
+    monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", "two")
+    with pytest.raises(ValueError, match="TUBEDAGGER_GROUP_WORKERS = 'two'; allowed: a whole number >= 1"):
+        group_workers(3)
+    monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", "8")
+    assert group_workers(3) == 3

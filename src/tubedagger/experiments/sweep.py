@@ -477,89 +477,120 @@ def _place(folder: Path, run_dir: Path) -> None:
 
 
 COMPILE_TICK_S = 1.0
-"""Seconds between two "compiling" progress events while a group's programs compile."""
+"""Seconds between two "compile" progress events while a group's programs compile."""
 
 
-def compile_workers(groups: int) -> int:
-    """Threads that compile groups' programs ahead: one per two cores (XLA:CPU already compiles one program
-    on two threads), at least one, at most one per group; $TUBEDAGGER_COMPILE_WORKERS overrides it."""
+def group_workers(groups: int) -> int:
+    """Groups compiled and run at once, each on its own thread: one per core (tracing holds Python's lock, but
+    XLA compiles and runs without it, mostly on one core each), at most 4 (memory) and one per group;
+    $TUBEDAGGER_GROUP_WORKERS overrides it."""
     import os
 
-    given = os.environ.get("TUBEDAGGER_COMPILE_WORKERS")
+    given = os.environ.get("TUBEDAGGER_GROUP_WORKERS")
     if given:
-        try:
-            wanted = int(given)
-        except ValueError:
-            raise ValueError(f"TUBEDAGGER_COMPILE_WORKERS = {given!r}; allowed: a whole number >= 1") from None
+        wanted = int(given) if given.strip().isdigit() else 0
         if wanted < 1:
-            raise ValueError(f"TUBEDAGGER_COMPILE_WORKERS = {given!r}; allowed: a whole number >= 1")
+            raise ValueError(f"TUBEDAGGER_GROUP_WORKERS = {given!r}; allowed: a whole number >= 1")
     else:
-        wanted = max(1, (os.cpu_count() or 1) // 2)
+        wanted = min(os.cpu_count() or 1, 4)
     return max(1, min(wanted, groups))
 
 
 def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, novices=None) -> Iterable:
-    """Compile every group's programs ahead, on `compile_workers` threads, and run the groups in order.
+    """Compile and run the groups on `group_workers` threads; yield (rows, cells) per group, in order.
 
-    While the group to run next is still compiling, a "compile" event every
-    COMPILE_TICK_S says which program of how many, its seconds so far and an
-    estimate (the seconds this program took the last time on this machine,
-    else the mean of this run's earlier groups).
+    Each thread compiles a group's programs (`compile_group`) and runs them
+    (`run_group`), so one group's compilation overlaps another's tracing or
+    run. The results are those of running the groups one by one: each
+    program computes the same numbers whatever runs beside it. Every
+    COMPILE_TICK_S, a "compile" event for each group still compiling says
+    which program of how many, its seconds so far, and an estimate (the
+    seconds it took the last time on this machine, else the mean of this
+    run's compiled groups).
     """
+    import threading
     from concurrent.futures import ThreadPoolExecutor, wait
 
     from tubedagger.compile_cache import program_seconds, record_program_seconds
 
     order = list(groups.items())
-    began: dict[tuple, float] = {}
-    took: dict[tuple, float] = {}
+    began: dict[int, float] = {}
+    took: dict[int, float] = {}
+    lock = threading.Lock()
+    stop = threading.Event()  # set when the sweep ends early (an error, Ctrl-C): the threads stop at the next step
 
-    def build(group, cells):
-        began[group] = time.perf_counter()
-        compiled = compile_group(config, cells, tubes.get(group[1]), expert=expert,
+    def report(event, info):
+        if progress is not None:
+            with lock:  # events come from every group's thread
+                progress(event, info)
+
+    def label_of(index):
+        algorithm, variant = order[index][0]
+        return algorithm + (f"-{variant}" if variant else "")
+
+    def total_of(index):
+        return len(order[index][1]) * config.loop_config(order[index][0][0]).iterations
+
+    def key_of(index):  # what makes the program: the cells' plan (their ids cover env, expert, loop, gate)
+        return _hash({"cells": [c.cell_id for c in order[index][1]]})
+
+    def task(index):
+        (algorithm, variant), cells = order[index]
+        if stop.is_set():
+            raise _Stopped
+        began[index] = time.perf_counter()
+        compiled = compile_group(config, cells, tubes.get(variant), expert=expert,
                                  keep_novices=config.novice is not None)
-        took[group] = time.perf_counter() - began[group]
-        return compiled
+        took[index] = time.perf_counter() - began[index]
+        record_program_seconds(key_of(index), took[index])
+        label, total = label_of(index), total_of(index)
+        report("group", {"label": label, "cells": len(cells), "total": total, "compile_seconds": took[index]})
+        done = [0]
 
-    def key_of(cells):  # what makes the program: the cells' plan (their ids cover env, expert, loop, gate)
-        return _hash({"cells": [c.cell_id for c in cells]})
+        def tick():
+            if stop.is_set():
+                raise _Stopped  # leaves the run at the next iteration instead of finishing it
+            done[0] += 1
+            report("iteration", {"label": label, "done": done[0], "total": total})
 
-    with ThreadPoolExecutor(compile_workers(len(order)), thread_name_prefix="compile") as pool:
-        futures = [pool.submit(build, group, cells) for group, cells in order]
-        try:
-            for index, ((algorithm, variant), group_cells) in enumerate(order):
-                label = algorithm + (f"-{variant}" if variant else "")
-                total = len(group_cells) * config.loop_config(algorithm).iterations
-                future = futures[index]
-                while progress is not None and not wait([future], timeout=COMPILE_TICK_S).done:
-                    earlier = [took[g] for g, _ in order if g in took]
-                    estimate = program_seconds(key_of(group_cells))
-                    if estimate is None and earlier:
-                        estimate = sum(earlier) / len(earlier)
-                    started = began.get((algorithm, variant))
-                    progress("compile", {"label": label, "index": index + 1, "count": len(order),
-                                         "cells": len(group_cells), "total": total, "estimate": estimate,
-                                         "elapsed": None if started is None else time.perf_counter() - started})
-                compiled = future.result()
-                record_program_seconds(key_of(group_cells), took[(algorithm, variant)])
+        kept: dict = {}
+        rows = run_group(config, cells, tubes.get(variant), expert=expert, tube_scalars=tube_scalars.get(variant),
+                         iteration_fn=tick, compiled=compiled, novices=kept if config.novice is not None else None)
+        return rows, kept
+
+    def compiling_events():
+        for index in range(len(order)):
+            if index in took:
+                continue
+            estimate = program_seconds(key_of(index))
+            if estimate is None and took:
+                estimate = sum(took.values()) / len(took)
+            started = began.get(index)
+            report("compile", {"label": label_of(index), "index": index + 1, "count": len(order),
+                               "cells": len(order[index][1]), "total": total_of(index), "estimate": estimate,
+                               "elapsed": None if started is None else time.perf_counter() - started})
+
+    pool = ThreadPoolExecutor(group_workers(len(order)), thread_name_prefix="group")
+    futures = [pool.submit(task, index) for index in range(len(order))]
+    try:
+        for index, future in enumerate(futures):
+            while not wait([future], timeout=COMPILE_TICK_S).done:
                 if progress is not None:
-                    progress("group", {"label": label, "cells": len(group_cells), "total": total,
-                                       "compile_seconds": took[(algorithm, variant)]})
-                done = [0]
+                    compiling_events()
+            rows, kept = future.result()
+            if novices is not None:
+                novices.update(kept)
+            futures[index] = None  # its programs and rows can go once stored
+            yield rows, order[index][1]
+    finally:
+        # On an early end the running threads leave at their next iteration (a compile in progress ends
+        # first); groups not started never start. Waiting for them here would hold Ctrl-C for minutes.
+        stop.set()
+        pool.shutdown(wait=False, cancel_futures=True)
 
-                def tick():
-                    done[0] += 1
-                    if progress is not None:
-                        progress("iteration", {"label": label, "done": done[0], "total": total})
 
-                yield run_group(config, group_cells, tubes.get(variant), expert=expert,
-                                tube_scalars=tube_scalars.get(variant), iteration_fn=tick, compiled=compiled,
-                                novices=novices if config.novice is not None else None), group_cells
-                futures[index] = None  # its programs can go
-        finally:
-            for future in futures:
-                if future is not None:
-                    future.cancel()
+class _Stopped(Exception):
+    """A group's thread left because the sweep ended early."""
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:
