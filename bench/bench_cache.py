@@ -13,9 +13,10 @@ Also printed: the bytes the warm run wrote to stderr (XLA's loader printed
 folder and quiet log level; see `tubedagger.compile_cache`).
 
 Cases: `nav2d-sweep`, `tubedagger sweep` of one group of 4 nav2d cells (2
-iterations): its loop program carries the progress bar's
-`jax.debug.callback`, so it is never cached and the warm run compiles it
-again; `vdp2-compute`, the `compute_tube` call alone (what
+iterations), progress bar included: its loop programs (`loop.drive`) carry
+no host callback, so the warm run reads them from the cache (before
+`loop.drive` the bar was a `jax.debug.callback` inside the one loop program,
+which XLA never caches); `vdp2-compute`, the `compute_tube` call alone (what
 bench/bench_tube.py times) for Van der Pol at the settings below; `vdp2`,
 `tubedagger tube compute` for Van der Pol at the tube benchmark's settings (gamma 0.1, mu
 1.1, r0 0.01, dt 0.01, 2 s; GoTube took 366 s on this CPU); `ip-order`, the

@@ -1,7 +1,8 @@
 """Benchmark: reach-tube construction (wall time, against GoTube) and what tubes hold on fresh starts.
 
 Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli vdp2-options vdp2-starts vdp40-starts
-                                            imports ip-before ip-after halfcheetah ant]
+                                            imports ip-before ip-after halfcheetah ant
+                                            inverted_pendulum-cost ant-cost halfcheetah-cost]
                                    [--fresh 1000] [--vdp-batch 100] [--brax-horizon 100]
                                    [--anchor-dir ../shared/anchor-experts]
 
@@ -36,6 +37,14 @@ Cases:
   (reset starts, joint). Slice 0 of a per-step tube does not depend on the
   horizon; a joint tube's slice 0 only grows with it, so the "after" figure
   is a lower bound for the full 1000-step tube.
+
+* inverted_pendulum-cost, ant-cost, halfcheetah-cost: the demo's tube
+  construction (`TubeSettings()`, the loop's sigma 0.1; ant and halfcheetah
+  with the authors' experts over `--brax-horizon` steps) next to the raw
+  cost of the same rollouts (as many batches of 512 noisy expert episodes,
+  env + expert + noise in one jitted vmapped scan) in the same process,
+  cold (compilation included) and warm (called again): the ratio is the
+  figure.
 
 The reference figures for GoTube on this 2-core CPU (measured back to back
 with this project): Van der Pol at the vdp2 settings, batch 100, 214 s for
@@ -210,6 +219,52 @@ def anchor_case(name, args):
               f"{np.mean(ratios <= 0.8):.3f} | {np.median(ratios):.3g} |", flush=True)
 
 
+def rollout_cost_case(name, args):
+    """The demo's tube construction (TubeSettings(): reset starts, joint, claim quantile, the loop's sigma 0.1)
+    next to the raw cost of its own rollouts: the same number of noisy expert episodes of the same length,
+    env + expert policy + noise in one jitted, vmapped scan per batch, in this process. Cold = first call,
+    compilation included; warm = a second identical call."""
+    from tubedagger.envs.rollout import rollout_from
+    from tubedagger.experiments.config import TubeSettings
+    from tubedagger.experiments.expert_tube import _env, build_tube, resolve_expert
+
+    env_name = name.removesuffix("-cost")
+    path = None if env_name == "inverted_pendulum" else args.anchor_dir / "generalized" / f"{env_name}.ckpt"
+    if path is not None and not path.is_file():
+        print(f"{name}: skipped, no anchor expert at {path}")
+        return
+    resolved = resolve_expert(env_name, path)
+    settings, sigma = TubeSettings(), 0.1
+    horizon = args.brax_horizon if path is not None else None
+    times = []
+    for _ in range(2):
+        begin = time.perf_counter()
+        _, report, metadata = build_tube(resolved, settings, horizon=horizon, action_noise=sigma)
+        times.append(time.perf_counter() - begin)
+    batches = report.samples // settings.batch_size + 2  # the counted ones, the probe and the calibration batch
+    steps = int(metadata["horizon"])
+    env, policy = _env(resolved), resolved.expert.policy(deterministic=True)
+
+    def noisy(obs, key):
+        return jnp.clip(policy(obs, key) + sigma * jax.random.normal(key, (env.action_size,)), -1.0, 1.0)
+
+    @jax.jit
+    def raw(key):
+        keys = jax.random.split(key, settings.batch_size)
+        trajs = jax.vmap(lambda k: rollout_from(env, noisy, env.reset(k), k, steps)[1])(keys)
+        return trajs.obs.sum()
+
+    raw_times = []
+    for _ in range(2):
+        begin = time.perf_counter()
+        for b in range(batches):
+            raw(jax.random.PRNGKey(b)).block_until_ready()
+        raw_times.append(time.perf_counter() - begin)
+    print(f"| {env_name} | {steps} | {batches} x {settings.batch_size} | {times[0]:.1f} / {times[1]:.1f} | "
+          f"{raw_times[0]:.1f} / {raw_times[1]:.1f} | {times[0] / raw_times[0]:.2f} / {times[1] / raw_times[1]:.2f} |",
+          flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", nargs="+", default=["vdp2", "vdp40", "vdp2-cli", "ip-before", "ip-after"])
@@ -233,6 +288,9 @@ def main() -> None:
             ip_case(name, args)
         elif name in ("halfcheetah", "ant"):
             anchor_case(name, args)
+        elif name in ("inverted_pendulum-cost", "ant-cost", "halfcheetah-cost"):
+            print("| env | steps | rollouts | build cold / warm [s] | raw rollouts cold / warm [s] | ratio cold / warm |")
+            rollout_cost_case(name, args)
         else:
             raise SystemExit(f"unknown case {name!r}")
 
