@@ -107,6 +107,9 @@ LOOP = (
     "import jax\n"
     "from tubedagger.experiments.config import SweepConfig\n"
     "from tubedagger.experiments.sweep import compile_group, plan, resolve_expert\n"
+    "import tubedagger.loop.run as loop_run\n"
+    "traces, original = [], loop_run._iteration\n"
+    "loop_run._iteration = lambda *a, **k: traces.append(1) or original(*a, **k)\n"
     "misses = []\n"
     "config = SweepConfig(name='c', env='nav2d', seeds=(0, 1), algorithms=('distance',),\n"
     "                     loop={{'iterations': 2, 'eval_episodes': 2, 'train_steps': 20, 'expert_episodes': 1,\n"
@@ -117,19 +120,21 @@ LOOP = (
     "    lambda name, **kw: misses.append(name) if name.endswith('compilation_cache/cache_misses') else None)\n"
     "group = compile_group(config, cells, None, expert=expert)\n"
     "metrics = group.batch.run(group.keys, group.params, lambda i, out: None)\n"
-    "print('misses', len(misses), 'reward', float(metrics['eval/reward'].sum()))\n"
+    "print('traces', len(traces), 'misses', len(misses), 'reward', float(metrics['eval/reward'].sum()))\n"
 )
 
 
-def test_a_second_process_compiles_no_loop_program(tmp_path):
+def test_a_second_process_traces_and_compiles_no_loop_program(tmp_path):
     """The loop's programs (start, iterate, finish of `loop.drive`) carry no host callback, progress
-    included, so the persistent cache keeps them: a second process finds every one of them there."""
+    included, so the persistent cache keeps them, and their traced form is kept beside it
+    (`loop.exported`): a second process traces no iteration and finds every program in the cache."""
     script = LOOP.format(folder=str(tmp_path / "cache"))
     runs = [subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_clean_env(),
                            timeout=600) for _ in range(2)]
     for run in runs:
         assert run.returncode == 0, run.stderr[-2000:]
     first, second = (run.stdout.split() for run in runs)
+    assert int(first[first.index("traces") + 1]) >= 1 and int(second[second.index("traces") + 1]) == 0
     assert int(first[first.index("misses") + 1]) >= 3  # start, iterate, finish compiled and written
     assert int(second[second.index("misses") + 1]) == 0
     assert first[-1] == second[-1]  # the same metrics from the cached programs

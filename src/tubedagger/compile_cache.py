@@ -191,3 +191,12 @@ def record_program_seconds(key: str, seconds: float) -> None:
             Path(tmp).write_text(json.dumps(data, sort_keys=True))
     except OSError:  # a full or read-only disk must not stop a sweep over a hint
         pass
+
+
+def program_store() -> Path | None:
+    """The folder of traced loop programs (`loop.exported`) beside the compiled ones, or None when the
+    persistent cache is off: a program is kept traced only where its compiled form can be kept too."""
+    import jax
+
+    folder = jax.config.jax_compilation_cache_dir
+    return Path(folder) / "programs" if folder else None

@@ -254,7 +254,16 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
     loop_params = LoopParams(**config.loop_params)
     params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
-    batch = compile_batch(program, keys, params, on_compile=on_compile)
+    from tubedagger.compile_cache import program_store
+    from tubedagger.loop.exported import program_key
+
+    # What the programs close over: the cells' ids (env, expert hash, loop, gate, options, tube settings,
+    # variant, seeds), the kept novice, the unsafe boxes and the tube's own numbers.
+    tube_digest = None if tube is None else hashlib.sha256(b"".join(
+        np.ascontiguousarray(np.asarray(leaf)).tobytes() for leaf in jax.tree_util.tree_leaves(tube))).hexdigest()
+    key = program_key(f"group-{algorithm}", {"cells": [c.cell_id for c in cells], "keep": keep,
+                                             "unsafe": config.unsafe, "tube": tube_digest})
+    batch = compile_batch(program, keys, params, on_compile=on_compile, store=program_store(), key=key)
     return GroupProgram(cells=cells, batch=batch, keys=keys, params=params, keep=keep)
 
 

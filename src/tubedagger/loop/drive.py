@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import jax
@@ -87,22 +88,31 @@ def _along(flags: np.ndarray, value: np.ndarray) -> np.ndarray:
 
 
 def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
-                  on_compile: CompileFn | None = None) -> CompiledBatch:
+                  on_compile: CompileFn | None = None, store: Path | None = None,
+                  key: str | None = None) -> CompiledBatch:
     """Lower and compile `program`'s pieces for `keys` (C, 2) and `params` (leaves with a leading (C,) axis).
 
     Each program goes through JAX's persistent compilation cache when it is
-    on (`tubedagger.compile_cache.enable_compilation_cache`).
+    on (`tubedagger.compile_cache.enable_compilation_cache`). With a `store`
+    folder and a `key` that names everything the program closes over (the
+    sweep's cell ids do), each piece is also kept there traced
+    (`loop.exported`): a later call with the same key traces nothing.
     """
+    from tubedagger.loop.exported import exported_program
+
     seconds: dict[str, float] = {}
 
     def compiled(name: str, fn, *args):
         begin = time.perf_counter()
-        lowered = jax.jit(fn).lower(*args)
-        result = lowered.compile()
+        if store is not None and key is not None:
+            result, out_info = exported_program(fn, args, store, f"{key}-{name}")
+        else:
+            lowered = jax.jit(fn).lower(*args)
+            result, out_info = lowered.compile(), lowered.out_info
         seconds[name] = time.perf_counter() - begin
         if on_compile is not None:
             on_compile(name, seconds[name])
-        return result, lowered.out_info
+        return result, out_info
 
     start, (carry, iteration_keys) = compiled("start", jax.vmap(program.start), keys, params)
     index = jax.ShapeDtypeStruct((), jnp.int32)
