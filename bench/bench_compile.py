@@ -7,13 +7,13 @@ For each algorithm of the demo (`experiments.demo.demo_config`: inverted_pendulu
 persistent compilation cache off, side by side:
 
 - whole: `jax.jit(jax.vmap(make_run(...)))` of the group, as the sweep ran it
-  before `loop.drive`: trace + lower seconds, XLA compile seconds, run
-  seconds (every iteration computed, masked ones included);
+  before `loop.drive`: trace (Python), lower (to StableHLO) and XLA compile
+  seconds, run seconds (every iteration computed, masked ones included);
 - driven: `loop.drive.compile_batch` of the same group: lower + compile
   seconds of each of its three programs (start, iterate, finish), and the
   run seconds (iterations called from the host, stopped ones skipped);
-- the env-step sites and `while` loops of each lowered program (counted in
-  its StableHLO text: `stablehlo.while` ops), the size of the text.
+- the `while` loops of the whole lowered program (`stablehlo.while` ops in
+  its text) and the size of that text.
 
 The two runs' metrics are compared (identical on one machine: printed as
 the largest absolute difference). `--quick` runs the demo's nav2d smoke
@@ -67,7 +67,10 @@ def measure(config, algorithm, tube_dir) -> dict:
     row = {"algorithm": algorithm, "cells": len(cells)}
 
     begin = time.perf_counter()
-    lowered = jax.jit(jax.vmap(run)).lower(keys, params)
+    traced = jax.jit(jax.vmap(run)).trace(keys, params)
+    row["whole trace"] = time.perf_counter() - begin
+    begin = time.perf_counter()
+    lowered = traced.lower()
     row["whole lower"] = time.perf_counter() - begin
     row["whole whiles"], row["whole text"] = _whiles(lowered)
     begin = time.perf_counter()
@@ -106,7 +109,7 @@ def main() -> None:
     import pandas as pd
 
     frame = pd.DataFrame(rows).set_index("algorithm")
-    frame["whole total"] = frame[["whole lower", "whole compile", "whole run"]].sum(axis=1)
+    frame["whole total"] = frame[["whole trace", "whole lower", "whole compile", "whole run"]].sum(axis=1)
     driven = [c for c in frame.columns if c.startswith("driven ")]
     frame["driven total"] = frame[driven].sum(axis=1)
     frame["total ratio"] = frame["whole total"] / frame["driven total"]

@@ -242,7 +242,7 @@ def rollout_cost_case(name, args):
         _, report, metadata = build_tube(resolved, settings, horizon=horizon, action_noise=sigma)
         times.append(time.perf_counter() - begin)
     batches = report.samples // settings.batch_size + 2  # the counted ones, the probe and the calibration batch
-    steps = int(metadata["horizon"])
+    steps = int(metadata["settings"]["horizon"])
     env, policy = _env(resolved), resolved.expert.policy(deterministic=True)
 
     def noisy(obs, key):

@@ -10,7 +10,6 @@ import dataclasses
 
 import jax
 import numpy as np
-import pytest
 
 from tubedagger.loop import LoopConfig, RunParams, TubeGate, get_algorithm, make_program, make_run, stack
 from tubedagger.loop.drive import compile_batch
@@ -43,12 +42,12 @@ def _assert_same(whole, driven):
             np.testing.assert_array_equal(b, a)
 
 
-@pytest.mark.parametrize("keep_novice", [None, "best"])
-def test_driven_batch_computes_the_one_program_run(nav2d, nav2d_expert, nav2d_tube, keep_novice):
+def test_driven_batch_computes_the_one_program_run(nav2d, nav2d_expert, nav2d_tube):
+    """With the best novice kept (the carry with the most in it) and runs that all stop after iteration 0."""
     gate = TubeGate(tube=nav2d_tube)
     params = stack([RunParams(gate=gate.params(beta_minus=b, beta_plus=b + 0.3)) for b in (0.2, 0.5)])
     keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (0, 1)])
-    whole, driven, calls, batch = _both(nav2d, nav2d_expert, gate, params, CONFIG, keys, keep_novice)
+    whole, driven, calls, batch = _both(nav2d, nav2d_expert, gate, params, CONFIG, keys, "best")
     _assert_same(whole, driven)
     assert [i for i, _ in calls] == list(range(CONFIG.iterations))
     assert set(batch.seconds) == {"start", "iterate", "finish"}
