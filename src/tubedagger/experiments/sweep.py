@@ -285,9 +285,12 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
     expert = expert if expert is not None else resolve_expert(config)[0]
     if compiled is None:
         compiled = compile_group(config, cells, tube, expert=expert, keep_novices=novices is not None)
-    progress = (lambda i, out: [iteration_fn() for _ in cells]) if iteration_fn is not None else None
+    def progress(iteration, out):  # one tick per cell: the bar counts cell-iterations
+        for _ in cells:
+            iteration_fn()
+
     start = time.perf_counter()
-    metrics = compiled.batch.run(compiled.keys, compiled.params, progress)
+    metrics = compiled.batch.run(compiled.keys, compiled.params, progress if iteration_fn is not None else None)
     seconds = time.perf_counter() - start
     kept = metrics.pop("novice", None)
     if kept is not None and novices is not None:
