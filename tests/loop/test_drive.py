@@ -11,7 +11,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from tubedagger.loop import LoopConfig, RunParams, TubeGate, get_algorithm, make_program, make_run, stack
+from tubedagger.loop import LoopConfig, RunParams, TubeGate, make_program, make_run, stack
 from tubedagger.loop.drive import compile_batch
 
 # 6 iterations with a stop rule of 1: runs stop at different iterations, so the batch mixes active and
@@ -57,11 +57,16 @@ def test_driven_batch_computes_the_one_program_run(nav2d, nav2d_expert, nav2d_tu
     np.testing.assert_array_equal(calls[3][1]["eval/reward"], driven["eval/reward"][:, 3])
 
 
-def test_driven_batch_with_runs_that_stop_at_different_iterations(nav2d, nav2d_expert):
-    algorithm = get_algorithm("dagger")
-    gate = algorithm.make_gate({})
-    config = algorithm.loop_config(dataclasses.replace(CONFIG, solved_reward=None))  # nav2d's own
-    params = stack([RunParams(gate=algorithm.default_params())] * 3)
-    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (0, 1, 2)])
+def test_driven_batch_with_runs_that_stop_at_different_iterations(nav2d, nav2d_expert, nav2d_tube):
+    """No demonstrations: a run whose expert takes over learns and stops; one whose expert never takes over
+    (β+ far above any ratio) collects no labels, never solves, and runs on beside it."""
+    gate = TubeGate(tube=nav2d_tube)
+    # 50: reached from iteration 1 by the first run (eval reward ~60), never by the second (<= 27).
+    config = dataclasses.replace(CONFIG, solved_reward=50.0, expert_episodes=0)
+    params = stack([RunParams(gate=gate.params(beta_minus=0.2, beta_plus=0.5)),
+                    RunParams(gate=gate.params(beta_minus=1e5, beta_plus=1e6))])
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (0, 1)])
     whole, driven, _, _ = _both(nav2d, nav2d_expert, gate, params, config, keys)
     _assert_same(whole, driven)
+    used = np.asarray(driven["run/iterations_used"])
+    assert used[0] < CONFIG.iterations == used[1], used  # the batch mixes active and stopped runs
