@@ -1,9 +1,10 @@
 """Benchmark: reach-tube construction (wall time, against GoTube) and what tubes hold on fresh starts.
 
-Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli vdp2-options vdp2-starts vdp40-starts
+Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli vdp2-phases vdp2-options vdp2-starts vdp40-starts
                                             imports ip-before ip-after halfcheetah ant
                                             inverted_pendulum-cost ant-cost halfcheetah-cost]
-                                   [--fresh 1000] [--vdp-batch 100] [--brax-horizon 100]
+                                   [--fresh 1000] [--vdp-batch 100] [--brax-horizon 100] [--rounds 2]
+                                   [--gotube ../shared/anchor-gotube] [--gotube-work /tmp/bench-gotube]
                                    [--anchor-dir ../shared/anchor-experts]
 
 Cases:
@@ -14,8 +15,18 @@ Cases:
   bound, joint, sphere). Wall time is `compute_tube` in-process, compilation
   included, no compilation cache; "inside" is measured on `--fresh` new
   sphere samples.
-* vdp2-cli: the whole `tubedagger tube compute --system van_der_pol ...`
-  process at the vdp2 GoTube settings, compilation cache off.
+* vdp2-cli: GoTube side by side. `--rounds` rounds, each: GoTube's whole
+  process (an unmodified copy from `--gotube`, run from a writable copy with
+  its own venv, `main.py --benchmark vdp ... --score`), then the whole
+  `tubedagger tube compute --system van_der_pol ...` process at the same
+  settings with the compilation cache off, then with a warm cache. Both
+  whole-process times and both computation times (GoTube's from its
+  `--score` row: after its imports to its end, compilation included; ours
+  the seconds inside `compute_tube` the command prints, compilation
+  included) and their ratios. Without GoTube: our times alone, no ratio.
+* vdp2-phases: where our whole command's seconds go (start-up, imports,
+  the command with jax's trace / lower / compile durations, exit), cache
+  off and warm, medians of 3.
 * imports: seconds to import ml_dtypes, jax, jax + diffrax and the CLI,
   each in a fresh process (median of 3).
 * vdp2-options: `compute_tube` at the vdp2 GoTube settings with the ODE
@@ -46,9 +57,8 @@ Cases:
   cold (compilation included) and warm (called again): the ratio is the
   figure.
 
-The reference figures for GoTube on this 2-core CPU (measured back to back
-with this project): Van der Pol at the vdp2 settings, batch 100, 214 s for
-the whole process.
+Every figure against GoTube comes from `vdp2-cli`: GoTube run in the same
+bench run on the same machine, alternated with ours; never a stored constant.
 """
 
 from __future__ import annotations
@@ -67,7 +77,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-GOTUBE_WHOLE_PROCESS_SECONDS = 214.0  # Van der Pol, 2 s, batch 100, measured back to back on this machine
 GOTUBE_SETTING = dict(bound="lipschitz", statement="per-step", initial_set="sphere")
 
 
@@ -144,21 +153,145 @@ def vdp_variants_case(name, args):
           f"{current_s / other_s:.2f}", flush=True)
 
 
-def vdp_cli_case(args):
+VDP_CLI = ["tube", "compute", "--system", "van_der_pol", "--radius", "0.01", "--gamma", "0.1", "--mu", "1.1",
+           "--dt", "0.01", "--duration", "2", "--bound", "lipschitz", "--statement", "per-step",
+           "--initial-set", "sphere", "--overwrite"]
+"""Our command at GoTube's Van der Pol settings (`--batch-size` and `--out` are added per run)."""
+GOTUBE_CLI = ["main.py", "--benchmark", "vdp", "--radius", "0.01", "--mu", "1.1", "--gamma", "0.1",
+              "--time_step", "0.01", "--time_horizon", "2", "--score"]
+"""GoTube's own command at the same settings (`--batch_size` added per run). `--score` appends a CSV row
+whose sixth field is its computation time: from after its imports to the end, compilation included."""
+
+
+def _our_command():
     executable = shutil.which("tubedagger")
-    command = ([executable] if executable else [sys.executable, "-m", "tubedagger.cli"]) + [
-        "tube", "compute", "--system", "van_der_pol", "--radius", "0.01", "--gamma", "0.1", "--mu", "1.1",
-        "--batch-size", str(args.vdp_batch), "--bound", "lipschitz", "--statement", "per-step",
-        "--initial-set", "sphere", "--out", "/tmp/bench-vdp2.npz", "--overwrite"]
-    env = {**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"}
-    times = []
-    for _ in range(3):
+    return [executable] if executable else [sys.executable, "-m", "tubedagger.cli"]
+
+
+def _run_ours(args, out: Path, cache: str) -> tuple[float, float]:
+    """(whole-process seconds, seconds inside compute_tube as the command prints them)."""
+    import re
+
+    env = {**os.environ, "TUBEDAGGER_COMPILATION_CACHE": cache}
+    command = _our_command() + VDP_CLI + ["--batch-size", str(args.vdp_batch), "--out", str(out)]
+    start = time.perf_counter()
+    done = subprocess.run(command, check=True, env=env, capture_output=True, text=True)
+    whole = time.perf_counter() - start
+    return whole, float(re.search(r"\), ([0-9.]+) s\n", done.stdout).group(1))
+
+
+def _gotube_folder(args) -> Path | None:
+    """A writable copy of GoTube (`--gotube`, read-only, never part of the project) with its own venv, or None
+    when it is absent. GoTube writes into its working folder and needs plain jax, not our pins."""
+    source = args.gotube / "src"
+    if not (source / "main.py").exists():
+        return None
+    work = Path(args.gotube_work)
+    if not (work / ".venv" / "bin" / "python").exists():
+        shutil.copytree(source, work, dirs_exist_ok=True)
+        subprocess.run(["chmod", "-R", "u+w", str(work)], check=True)
+        subprocess.run([sys.executable, "-m", "venv", str(work / ".venv")], check=True)
+        subprocess.run([str(work / ".venv" / "bin" / "pip"), "install", "-q", "jax", "jaxlib", "scipy", "matplotlib"],
+                       check=True, capture_output=True)
+    for folder in ("saved_outputs", "logged"):  # GoTube writes there and does not create them
+        (work / folder).mkdir(exist_ok=True)
+    return work
+
+
+def _run_gotube(work: Path, batch: int) -> tuple[float, float]:
+    """(whole-process seconds, GoTube's own computation time from its --score row)."""
+    scores = work / "all_prob_scores.csv"
+    scores.unlink(missing_ok=True)
+    start = time.perf_counter()
+    subprocess.run([str(work / ".venv" / "bin" / "python")] + GOTUBE_CLI + ["--batch_size", str(batch)], cwd=work,
+                   check=True, capture_output=True)
+    whole = time.perf_counter() - start
+    return whole, float(scores.read_text().strip().splitlines()[-1].split(",")[5])
+
+
+def vdp_cli_case(args):
+    """GoTube and `tubedagger tube compute` at GoTube's settings, whole processes, alternated in one run.
+
+    Each round runs GoTube, then ours with the compilation cache off, then ours with a warm cache (a
+    temp folder warmed by one run first). Without GoTube (`--gotube` absent) our times alone, no ratio.
+    """
+    import tempfile
+
+    work = _gotube_folder(args)
+    with tempfile.TemporaryDirectory() as tmp:
+        out, cache = Path(tmp) / "vdp.npz", str(Path(tmp) / "cache")
+        _run_ours(args, out, cache)  # warms the cache: traced and compiled programs
+        rows = []
+        for _ in range(args.rounds):
+            gotube = _run_gotube(work, args.vdp_batch) if work is not None else None
+            cold, warm = _run_ours(args, out, "off"), _run_ours(args, out, cache)
+            rows.append((gotube, cold, warm))
+    print("| round | GoTube whole / compute [s] | ours, cache off: whole / compute [s] | ours, cache warm: whole / "
+          "compute [s] | ratio whole off / warm | ratio compute off / warm |")
+    print("|---|---|---|---|---|---|")
+    for i, (gotube, cold, warm) in enumerate(rows, 1):
+        if gotube is None:
+            ratios = "no GoTube | no GoTube"
+            gotube_cell = f"absent ({args.gotube})"
+        else:
+            ratios = (f"{gotube[0] / cold[0]:.0f}x / {gotube[0] / warm[0]:.0f}x | "
+                      f"{gotube[1] / cold[1]:.0f}x / {gotube[1] / warm[1]:.0f}x")
+            gotube_cell = f"{gotube[0]:.1f} / {gotube[1]:.1f}"
+        print(f"| {i} | {gotube_cell} | {cold[0]:.2f} / {cold[1]:.2f} | {warm[0]:.2f} / {warm[1]:.2f} | {ratios} |",
+              flush=True)
+
+
+PHASES_DRIVER = r"""
+import sys, time
+begin = time.perf_counter()
+import collections, jax, jax.monitoring
+after_jax = time.perf_counter()
+phases = collections.defaultdict(float)
+jax.monitoring.register_event_duration_secs_listener(lambda event, seconds, **_: phases.__setitem__(event, phases[event] + seconds))
+import tubedagger.cli
+after_cli = time.perf_counter()
+tubedagger.cli.main(sys.argv[1:])
+end = time.perf_counter()
+print("PHASES", after_jax - begin, after_cli - after_jax, end - after_cli, time.time(), dict(phases))
+"""
+
+
+def vdp_phases_case(args):
+    """Where the whole command's seconds go: start-up, `import jax`, the CLI's imports, the command (with
+    jax's own trace / lower / compile durations summed over its programs, which may overlap on threads),
+    and the exit. Cache off and warm, 3 runs each, medians."""
+    import ast
+    import tempfile
+
+    def once(out, cache):
+        env = {**os.environ, "TUBEDAGGER_COMPILATION_CACHE": cache}
         start = time.perf_counter()
-        subprocess.run(command, check=True, env=env, capture_output=True)
-        times.append(time.perf_counter() - start)
-    print(f"vdp2-cli: whole `tubedagger tube compute` process, cache off, 3 runs: "
-          f"{', '.join(f'{t:.2f}' for t in times)} s; GoTube {GOTUBE_WHOLE_PROCESS_SECONDS:.0f} s: "
-          f"{GOTUBE_WHOLE_PROCESS_SECONDS / min(times):.0f}-{GOTUBE_WHOLE_PROCESS_SECONDS / max(times):.0f}x", flush=True)
+        wall_start = time.time()
+        done = subprocess.run([sys.executable, "-c", PHASES_DRIVER] + VDP_CLI +
+                              ["--batch-size", str(args.vdp_batch), "--out", str(out)],
+                              check=True, env=env, capture_output=True, text=True)
+        whole, wall_end = time.perf_counter() - start, time.time()
+        fields = done.stdout.split("PHASES ")[1].split(" ", 4)
+        jax_s, cli_s, command_s, ended = (float(x) for x in fields[:4])
+        events = ast.literal_eval(fields[4].strip())
+        short = {k.rsplit("/", 1)[-1].replace("_duration", ""): v for k, v in events.items()}
+        exit_s = wall_end - ended
+        startup = whole - jax_s - cli_s - command_s - exit_s
+        return {"whole": whole, "start-up": startup, "import jax": jax_s, "import tubedagger.cli": cli_s,
+                "command": command_s, "trace": short.get("jaxpr_trace", 0.0),
+                "lower": short.get("jaxpr_to_mlir_module", 0.0), "compile": short.get("backend_compile", 0.0),
+                "exit": exit_s}
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out, cache = Path(tmp) / "vdp.npz", str(Path(tmp) / "cache")
+        once(out, cache)
+        runs = {"cache off": [once(out, "off") for _ in range(3)], "cache warm": [once(out, cache) for _ in range(3)]}
+    names = list(runs["cache off"][0])
+    print("| run | " + " | ".join(f"{n} [s]" for n in names) + " |")
+    print("|---|" + "---|" * len(names))
+    for label, measured in runs.items():
+        print(f"| {label} | " + " | ".join(f"{np.median([m[n] for m in measured]):.2f}" for n in names) + " |",
+              flush=True)
 
 
 def imports_case(args):
@@ -271,6 +404,10 @@ def main() -> None:
     parser.add_argument("--fresh", type=int, default=1000)
     parser.add_argument("--vdp-batch", type=int, default=100)
     parser.add_argument("--brax-horizon", type=int, default=100)
+    parser.add_argument("--rounds", type=int, default=2, help="vdp2-cli: rounds of GoTube, ours cold, ours warm")
+    parser.add_argument("--gotube", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "anchor-gotube",
+                        help="an unmodified GoTube (its src/main.py); absent: our times alone, no ratio")
+    parser.add_argument("--gotube-work", default="/tmp/bench-gotube", help="GoTube's writable copy and venv")
     parser.add_argument("--anchor-dir", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "anchor-experts")
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {platform.processor() or platform.machine()}, "
@@ -280,6 +417,8 @@ def main() -> None:
             vdp_case(name, args)
         elif name == "vdp2-cli":
             vdp_cli_case(args)
+        elif name == "vdp2-phases":
+            vdp_phases_case(args)
         elif name == "imports":
             imports_case(args)
         elif name in ("vdp2-options", "vdp2-starts", "vdp40-starts"):

@@ -84,6 +84,7 @@ def compute(
     """
     import jax
 
+    from tubedagger.compile_cache import program_store
     from tubedagger.tube import save_tube
     from tubedagger.tube.gotube import compute_tube, tube_metadata
 
@@ -97,7 +98,8 @@ def compute(
             closed_loop = _ode_system(system, duration, dt, with_action, expert, horizon)
             settings.initial_set_for(closed_loop)  # a bad initial set or bound: fail before the bar starts
             with progress_ui.tube_progress(f"tube {closed_loop.name}", settings.capacity, settings.target) as bar:
-                tube, result = compute_tube(closed_loop, settings, key=jax.random.PRNGKey(seed), progress_fn=bar)
+                tube, result = compute_tube(closed_loop, settings, key=jax.random.PRNGKey(seed), progress_fn=bar,
+                                            store=program_store())
             metadata = tube_metadata(closed_loop, settings, result, seed=seed)
         else:
             from tubedagger.experiments.expert_tube import build_tube, resolve_expert

@@ -111,15 +111,15 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_seco
     every small eager operation. A folder that cannot be created turns the
     cache off with a one-line warning on stderr (None is returned).
     """
+    if "equinox" not in sys.modules:
+        # XLA does not store programs with host callbacks, nor does jax.export serialize them
+        # (`tubedagger.exported`, cache on or off), and equinox's runtime checks (inside every diffrax
+        # solve) are host callbacks unless they are told to return NaN instead; tube construction
+        # reports NaN rollouts as an error naming the system. Equinox reads this once, when it is imported.
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
     folder = Path(path).expanduser() if path is not None else cache_dir()
     if folder is None:
         return None
-    if "equinox" not in sys.modules:
-        # XLA does not store programs with host callbacks, and equinox's runtime
-        # checks (inside every diffrax solve) are host callbacks unless they are
-        # told to return NaN instead; tube construction reports NaN rollouts as an
-        # error naming the system. Equinox reads this once, when it is imported.
-        os.environ.setdefault("EQX_ON_ERROR", "nan")
     # The loader's feature check is redundant in a per-CPU folder and always fires on AVX-512 hosts
     # (see the module docstring). XLA reads the level once, when jaxlib's extension loads (import jax);
     # if that has happened already, absl's level is set directly.

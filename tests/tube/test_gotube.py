@@ -3,6 +3,7 @@
 import math
 
 import warnings
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ from tubedagger.tube.gotube import (
     sample_ball,
     sample_sphere,
 )
-from tubedagger.tube.systems import ClosedLoop, env_closed_loop, linear_closed_loop
+from tubedagger.tube.systems import ClosedLoop, env_closed_loop, linear_closed_loop, ode_closed_loop, van_der_pol
 
 LIPSCHITZ = dict(bound="lipschitz", statement="per-step", initial_set="sphere")
 """GoTube's own setting: sphere starts, Lipschitz caps, one statement per step."""
@@ -300,3 +301,29 @@ def test_mu_one_is_accepted_for_the_order_bound_only():
         GoTubeConfig(mu=1.0, bound="lipschitz", statement="per-step", initial_set="sphere")
     with pytest.raises(ValueError, match=r"mu = 0.9"):
         GoTubeConfig(mu=0.9)
+
+
+@pytest.mark.parametrize("bound", ["order", "lipschitz"])
+def test_an_ode_tube_kept_on_disk_is_rebuilt_untraced_and_the_same(key, tmp_path, bound):
+    """A system with a program_id keeps its compiled programs in `store`: a second build traces, lowers
+    and compiles nothing and gives the very same tube as the first and as a build that keeps nothing.
+
+    Each run of the test has programs of its own (a radius from its folder's name): a program that an
+    earlier build or test session put in the persistent compilation cache (on in tests, see conftest) is
+    rightly not kept (`tubedagger.exported.kept_executable`)."""
+    radius = 0.04 + 1e-7 * (zlib.crc32(str(tmp_path).encode()) % 100_000)
+    config = GoTubeConfig(batch_size=16, gamma=0.2, radius=radius, bound=bound, statement="per-step",
+                          initial_set="sphere")
+    builds = [compute_tube(van_der_pol(duration=0.5, dt=0.05), config, key=key, store=store)
+              for store in (tmp_path, tmp_path, None)]
+    assert [report.compilations for _, report in builds] == [2, 0, 2]
+    assert len(list(tmp_path.glob("tube-*.jaxexe"))) == 2
+    (first, _), *others = builds
+    for tube, _ in others:
+        for name in ("center", "metric", "radius"):
+            np.testing.assert_array_equal(np.asarray(getattr(tube, name)), np.asarray(getattr(first, name)))
+    # A system without a program_id (a vector field it cannot name) keeps nothing.
+    unnamed = ode_closed_loop(lambda x: -x, [1.0, 0.5], horizon=5, dt=0.1, name="decay")
+    assert unnamed.program_id is None
+    compute_tube(unnamed, config, key=key, store=tmp_path / "unnamed")
+    assert not (tmp_path / "unnamed").exists()

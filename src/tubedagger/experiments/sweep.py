@@ -255,7 +255,7 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
     params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
     from tubedagger.compile_cache import program_store
-    from tubedagger.loop.exported import program_key
+    from tubedagger.exported import program_key
 
     # What the programs close over: the cells' ids (env, expert hash, loop, gate, options, tube settings,
     # variant, seeds), the kept novice, the unsafe boxes and the tube's own numbers.

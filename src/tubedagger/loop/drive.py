@@ -98,7 +98,7 @@ def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
     sweep's cell ids do), each piece is also kept there traced
     (`loop.exported`): a later call with the same key traces nothing.
     """
-    from tubedagger.loop.exported import exported_program
+    from tubedagger.exported import exported_program
 
     seconds: dict[str, float] = {}
 

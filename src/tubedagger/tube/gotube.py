@@ -89,12 +89,12 @@ import dataclasses
 import math
 import time
 import warnings
+from pathlib import Path
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.special
 
 from tubedagger.tube import config, order
 from tubedagger.tube.config import GoTubeConfig
@@ -104,6 +104,8 @@ from tubedagger.tube.tube import Tube
 METRICS, CENTERS = config.METRICS, config.CENTERS
 CALIBRATION_STREAM = 0x63616C
 """fold_in constant of the joint statement's calibration batch ("cal"): no probe's or counted batch's keys."""
+CALIBRATION = -1
+"""`sample`'s batch index of the calibration batch: batch 0 of the key folded with CALIBRATION_STREAM."""
 
 
 class CoverageWarning(UserWarning):
@@ -283,6 +285,8 @@ def cap_radius(slack, lam, dlam, limit: float) -> np.ndarray:
 
 def cap_fraction(radius, sphere_radius: float, dim: int) -> np.ndarray:
     """Fraction of the sphere (radius R in R^dim) within Euclidean distance `radius` of a point on it."""
+    import scipy.special  # only the Lipschitz bound needs it (~0.2 s to import)
+
     angle = 2.0 * np.arcsin(np.clip(np.asarray(radius, np.float64) / (2.0 * sphere_radius), 0.0, 1.0))
     small = 0.5 * scipy.special.betainc(0.5 * (dim - 1), 0.5, np.sin(angle) ** 2)
     return np.where(angle > 0.5 * np.pi, 1.0 - small, small)
@@ -312,7 +316,34 @@ class _Compiled:
             self.traces += 1  # runs once per trace, not per call
             return fn(*args)
 
-        return jax.jit(traced, compiler_options=self.compiler_options)
+        return traced
+
+    def jit(self, fn: Callable) -> Callable:
+        return jax.jit(self.counted(fn), compiler_options=self.compiler_options)
+
+    def programs(self, system: ClosedLoop, pieces: dict[str, tuple[Callable, tuple]], store: Path | None,
+                 what: dict) -> dict[str, Callable]:
+        """{name: compiled fn} for pieces {name: (fn, abstract args)}, compiled ahead on one thread each.
+
+        XLA compiles without the GIL, so one piece compiles while the next is traced (the sampling program
+        beside the rollout program's tracing). A system with a `program_id` keeps its compiled programs
+        in `store` (`tubedagger.exported.kept_executable`, keyed by the id, `what`, the XLA options and
+        this code), so a rerun neither traces, lowers nor compiles, and calls the very same executables.
+        """
+        from concurrent.futures import ThreadPoolExecutor
+
+        from tubedagger.exported import kept_executable, program_key
+
+        def build(name):
+            fn, args = pieces[name]
+            key = None if system.program_id is None or store is None else program_key(
+                f"tube-{name}", {"system": system.program_id, **what, "options": self.compiler_options})
+            return kept_executable(self.counted(fn), args, None if key is None else store, key or name,
+                                   compiler_options=self.compiler_options)
+
+        with ThreadPoolExecutor(max_workers=len(pieces)) as pool:
+            futures = {name: pool.submit(build, name) for name in pieces}
+            return {name: future.result() for name, future in futures.items()}
 
 
 def _chunk(config: GoTubeConfig) -> int:
@@ -443,7 +474,8 @@ def _log_uncovered(dist: np.ndarray, lam: np.ndarray, mbar: np.ndarray, dlam: np
 
 
 def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key: jax.Array,
-                 progress_fn: Callable[[int, dict], None] | None = None) -> tuple[Tube, TubeReport]:
+                 progress_fn: Callable[[int, dict], None] | None = None,
+                 store: Path | None = None) -> tuple[Tube, TubeReport]:
     """Build the tube of `system` under `config`; return (tube, report).
 
     `progress_fn(samples, {"coverage": min over steps, "worst_step": t,
@@ -451,6 +483,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     CoverageWarning (and returns the tube, report.converged False) when
     max_samples runs out first. Raises ValueError when the initial set or
     the bound does not fit the system (see `GoTubeConfig.initial_set_for`).
+    `store` (e.g. `compile_cache.program_store()`, a folder per machine) keeps the compiled programs of
+    a system with a `program_id` on disk (`tubedagger.exported.kept_executable`); None: nothing is kept.
 
     The centre, metric and scale come from a probe batch (index 0, c0 in
     row 0; reset starts: the nominal trajectory); the radius and the bound
@@ -462,26 +496,40 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     kind = config.initial_set_for(system)
     start = time.perf_counter()
     compiled = _Compiled(compiler_options=system.compiler_options)
-    sample = compiled.counted(_make_sample(system, config, kind))
-    evaluate = compiled.counted(_make_evaluate(system, config, kind))
     batch, horizon, m = config.batch_size, system.horizon, system.output_dim
+    key = jnp.asarray(key)
+    sample_fn = _make_sample(system, config, kind)
+    flag, index = jax.ShapeDtypeStruct((), jnp.bool_), jax.ShapeDtypeStruct((), jnp.int32)
+    key_spec = jax.ShapeDtypeStruct(key.shape, key.dtype)
+    starts_spec = jax.eval_shape(sample_fn, key_spec, index, flag)
+    shape_spec = (jax.ShapeDtypeStruct((horizon, m), jnp.float32), jax.ShapeDtypeStruct((horizon, m, m), jnp.float32))
+    programs = compiled.programs(system, {
+        "sample": (sample_fn, (key_spec, index, flag)),
+        "evaluate": (_make_evaluate(system, config, kind), (*shape_spec, starts_spec, flag)),
+    }, store, {"kind": kind, "radius": config.radius, "batch_size": batch, "bound": config.bound,
+               "chunk": _chunk(config), "key": [key.shape, str(key.dtype)]})
+
+    def sample(batch_index, probe):
+        return programs["sample"](key if batch_index >= 0 else jax.random.fold_in(key, CALIBRATION_STREAM),
+                                  np.int32(max(batch_index, 0)), np.bool_(probe))
+
+    def evaluate(center, metric, starts, probe):
+        return programs["evaluate"](center, metric, starts, np.bool_(probe))
 
     def jacobian_at_c0():
-        return np.asarray(compiled.counted(lambda x: system.trajectory_and_jacobian(x)[1])(
-            jnp.asarray(system.center0)))
+        return np.asarray(compiled.jit(lambda x: system.trajectory_and_jacobian(x)[1])(jnp.asarray(system.center0)))
 
     # The probe runs through the same compiled `evaluate` (any centre and metric
     # will do for its outputs): no second compilation of the closed loop.
     placeholder = (np.zeros((horizon, m), np.float32), np.broadcast_to(np.eye(m, dtype=np.float32), (horizon, m, m)))
-    probe_ys = np.asarray(evaluate(*placeholder, sample(key, 0, True), True)[2])
+    probe_ys = np.asarray(evaluate(*placeholder, sample(0, True), True)[2])
     _check_finite(system, config, probe_ys.max(axis=(0, 2)), "the probe batch")
     center, metric = _shape(system, config, probe_ys, jacobian_at_c0)
 
     joint = config.statement == "joint" and config.bound == "order"
     if joint and config.joint_scale == "calibrated":
         # A batch of its own (its keys are no counted batch's): the joint scores stay i.i.d. given s_t.
-        calibration = np.asarray(evaluate(center, metric, sample(jax.random.fold_in(key, CALIBRATION_STREAM), 0,
-                                                                 False), False)[0], np.float64)
+        calibration = np.asarray(evaluate(center, metric, sample(CALIBRATION, False), False)[0], np.float64)
         _check_finite(system, config, calibration.max(axis=0), "the calibration batch")
         scale = calibrated_scale(calibration, config.gamma)
     else:
@@ -493,7 +541,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     cover = np.zeros(horizon)
     rule = config.quantile_rule
     while len(dists) * batch < config.capacity:
-        dist, lam, ys, quotient = evaluate(center, metric, sample(key, len(dists) + 1, False), False)
+        dist, lam, ys, quotient = evaluate(center, metric, sample(len(dists) + 1, False), False)
         dist = np.asarray(dist, np.float64)
         _check_finite(system, config, dist.max(axis=0), f"batch {len(dists) + 1}")
         dists.append(dist)

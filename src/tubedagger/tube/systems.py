@@ -39,6 +39,7 @@ policy and calls `env_closed_loop`.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from typing import Callable
 
 import jax
@@ -91,6 +92,11 @@ class ClosedLoop:
     """Roll a batch's starts out one after another (`lax.map`) instead of vmapped (`map_starts`). ODE systems
     on a CPU do: vmapping an adaptive solve batches its while loop, which takes twice as long to trace and
     runs no faster (every start then waits for the slowest, with a select on every carry)."""
+    program_id: dict | None = None
+    """JSON-serialisable facts that name everything the traced functions close over (the vector field, its
+    parameters, the horizon, ...): with it, `compute_tube` may keep the system's traced programs on disk
+    (`tubedagger.exported`) under that name and this code's digest. None: never kept (env closed loops,
+    whose experts and envs are not named here)."""
 
     def __post_init__(self):
         center = np.asarray(self.center0, np.float32)
@@ -267,7 +273,7 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
 
 def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, horizon: int, dt: float,
                     name: str, rtol: float = 1e-6, atol: float = 1e-8, metadata: dict | None = None,
-                    sequential: bool | None = None) -> ClosedLoop:
+                    sequential: bool | None = None, field_id: dict | None = None) -> ClosedLoop:
     """dx/dt = vector_field(x) (n,) -> (n,), solved by diffrax and saved at t = 0, dt, ..., (T-1) dt.
 
     Tsit5 with a PID step-size controller at (rtol, atol). `sequential`
@@ -283,16 +289,21 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     tolerance), at a fraction of its tracing and compile time (forward mode
     through diffrax's adaptive loop traced and compiled for ~8 s on Van der
     Pol, the variational solve for ~2 s; BENCHMARKS.md).
-    """
-    import diffrax
-    import optimistix
 
+    `field_id` (JSON-serialisable) names the vector field and everything it closes over; with it the
+    system gets a `ClosedLoop.program_id` and its tube programs may be kept on disk. Leave it None for a
+    field whose code or parameters it cannot name.
+    """
     _check_horizon(horizon, 2, what="an ODE system")
     _check_positive("dt", dt)
     times = np.arange(horizon) * dt
-    saveat = diffrax.SaveAt(ts=jnp.asarray(times, jnp.float32))
 
     def solve(field, y0):
+        # Imported while tracing: a run whose programs are read back from disk (`tubedagger.exported`)
+        # never traces, and then never pays diffrax's import (~0.4 s).
+        import diffrax
+        import optimistix
+
         # The step-size controller judges x alone (the first leaf): the variational solve then
         # takes the very steps of the plain solve, so both give the same trajectory. (Controlling
         # the error of J too changes the steps, and over 40 s of Van der Pol the phase drifts apart
@@ -301,7 +312,7 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
         controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=lambda y: optimistix.rms_norm(y[:n]))
         solution = diffrax.diffeqsolve(
             diffrax.ODETerm(field), diffrax.Tsit5(), t0=0.0, t1=float(times[-1]), dt0=min(dt, 0.01),
-            y0=y0, saveat=saveat, stepsize_controller=controller,
+            y0=y0, saveat=diffrax.SaveAt(ts=jnp.asarray(times, jnp.float32)), stepsize_controller=controller,
             max_steps=max(4096, 64 * horizon), adjoint=diffrax.ForwardMode(),
             # No runtime error callback: a host callback keeps XLA from storing the compiled
             # program in the persistent cache. A failed solve gives NaN outputs instead,
@@ -325,11 +336,14 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
         ys = solve(variational, jnp.concatenate([x0, jnp.eye(n, dtype=x0.dtype).reshape(-1)]))
         return ys[:, :n], ys[:, n:].reshape(-1, n, n)
 
+    sequential = jax.default_backend() == "cpu" if sequential is None else bool(sequential)
+    program_id = None if field_id is None else {
+        "field": field_id, "center0": np.asarray(center0, np.float32).tolist(), "horizon": horizon, "dt": dt,
+        "rtol": rtol, "atol": atol, "sequential": sequential}
     return ClosedLoop(name=name, center0=np.asarray(center0, np.float32), horizon=horizon, dt=dt,
                       trajectory=trajectory, coordinates="state", metadata=dict(metadata or {}),
                       output_size=len(center0), flow=True, jacobian=with_jacobian,
-                      compiler_options=dict(FAST_COMPILE),
-                      sequential=jax.default_backend() == "cpu" if sequential is None else bool(sequential))
+                      compiler_options=dict(FAST_COMPILE), sequential=sequential, program_id=program_id)
 
 
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
@@ -369,7 +383,8 @@ def van_der_pol(*, duration: float = 2.0, dt: float = 0.01) -> ClosedLoop:
 
     horizon = _steps(duration, dt)
     return ode_closed_loop(field, [-1.0, -1.0], horizon=horizon, dt=dt, name="van_der_pol",
-                           metadata={"system": "van_der_pol", "duration": duration})
+                           metadata={"system": "van_der_pol", "duration": duration},
+                           field_id={"system": "van_der_pol"})
 
 
 # The pendulum of nn_pendulum: theta measured from upright, unit mass and length.
@@ -410,8 +425,10 @@ def nn_pendulum(*, duration: float = 3.0, dt: float = 0.05, center=(0.5, 0.0)) -
         return jnp.stack([omega, _GRAVITY * jnp.sin(theta) - _DAMPING * omega + torque])
 
     horizon = _steps(duration, dt)
+    weights = hashlib.sha256(b"".join(np.asarray(v, np.float32).tobytes() for v in params.values())).hexdigest()
     return ode_closed_loop(field, list(center), horizon=horizon, dt=dt, name="nn_pendulum",
-                           metadata={"system": "nn_pendulum", "duration": duration})
+                           metadata={"system": "nn_pendulum", "duration": duration},
+                           field_id={"system": "nn_pendulum", "weights": weights[:16]})
 
 
 ODE_SYSTEMS = {"van_der_pol": van_der_pol, "nn_pendulum": nn_pendulum}

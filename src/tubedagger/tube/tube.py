@@ -16,12 +16,13 @@ Every query here is jittable and vmappable over steps and states; only
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 from jax.scipy.special import gammaln
 
 COORDINATES = ("observation", "observation+action", "state")
@@ -35,7 +36,9 @@ HORIZON_RULES = ("hold", "outside")
 puts every state outside the tube (ratio +inf)."""
 
 
-@struct.dataclass(kw_only=True)
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["t", "center", "metric", "radius"],
+                   meta_fields=["horizon_rule", "coordinates"])
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Tube:
     """A reach-tube: T ellipsoids over time, see the module docstring.
 
@@ -57,8 +60,12 @@ class Tube:
     center: jax.Array
     metric: jax.Array
     radius: jax.Array
-    horizon_rule: str = struct.field(pytree_node=False, default="hold")
-    coordinates: str | None = struct.field(pytree_node=False, default=None)
+    horizon_rule: str = "hold"
+    coordinates: str | None = None
+
+    def replace(self, **changes) -> "Tube":
+        """A copy with `changes` (field=value) applied."""
+        return dataclasses.replace(self, **changes)
 
     @property
     def horizon(self) -> int:
