@@ -11,17 +11,20 @@ compilation cache and silences known-harmless third-party messages (see
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import importlib.abc
 import importlib.util
 import io
+import os
 import re
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
-from typing import Annotated, Callable, Iterator, Literal, Optional, Sequence
+from typing import Annotated, Callable, Iterator, Literal, NoReturn, Optional, Sequence
 
 import tyro
 
@@ -534,5 +537,26 @@ def main(argv: Optional[list[str]] = None) -> int:
     return result if isinstance(result, int) else 0
 
 
-if __name__ == "__main__":
+def script() -> NoReturn:
+    """The console script: `main`, then a quick exit where nothing else runs.
+
+    Tearing down an interpreter that loaded jax takes 0.2-0.4 s on these CPUs (its modules and XLA's
+    client are freed one by one), a tenth of a warm `tube compute`. Once the command has returned, its
+    output is flushed and no other Python thread is alive, the atexit handlers run and the process
+    ends without that teardown. With another thread still running (a compile an early end left behind),
+    the interpreter exits as usual and waits for it. `python -m tubedagger.cli` always exits as usual
+    (for profilers, which write their output after the program).
+    """
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if threading.active_count() == 1:
+        atexit._run_exitfuncs()  # what the interpreter would run before its teardown
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
+if __name__ == "__main__":  # `python -m tubedagger.cli`: a plain exit, so that profilers and tracers see it end
     sys.exit(main())
