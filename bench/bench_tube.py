@@ -266,7 +266,6 @@ def vdp_phases_case(args):
     def once(out, cache):
         env = {**os.environ, "TUBEDAGGER_COMPILATION_CACHE": cache}
         start = time.perf_counter()
-        wall_start = time.time()
         done = subprocess.run([sys.executable, "-c", PHASES_DRIVER] + VDP_CLI +
                               ["--batch-size", str(args.vdp_batch), "--out", str(out)],
                               check=True, env=env, capture_output=True, text=True)

@@ -119,7 +119,8 @@ def host_run(
     header, body = summary_table(out)
     print_table(header, body, title=f"{out}: per algorithm (median ± std over seeds)")
     print_table(*_asked_and_acted(out), title="expert asked vs acted until solved, env steps (mean over solved runs)")
-    print(f"{len(store.cells())} runs in {out / 'results'}" + (f"; report {written}" if written else ""))
+    runs = len(store.cells())
+    print(f"{runs} run{'s' if runs != 1 else ''} in {out / 'results'}" + (f"; report {written}" if written else ""))
     return 0
 
 

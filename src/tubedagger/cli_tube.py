@@ -373,9 +373,10 @@ def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
     if per_step:
         for s, (ok, margin) in enumerate(zip(report.contained, report.margin)):
             print(f"step {s}: {'inside' if ok else 'NOT inside'} (margin {margin:+.4g})")
-    status = "contained" if report.all_contained else f"NOT contained, first violation at step {report.first_violation}"
-    print(f"{report.steps_checked} steps checked: {int(report.contained.sum())} contained; {status}; "
-          f"smallest margin {report.margin.min():+.4g} at step {int(report.margin.argmin())}")
+    status = ("all contained" if report.all_contained else
+              f"{int(report.contained.sum())} contained, NOT contained: first violation at step {report.first_violation}")
+    print(f"{report.steps_checked} steps checked: {status}; smallest margin {report.margin.min():+.4g} at step "
+          f"{int(report.margin.argmin())}")
     print(f"{MARGIN_IN_WORDS}; a step counts as contained when its margin is >= -{tol:g} (the tolerance --tol, "
           "for floating-point round-off)")
     verdict = "certificate" if report.all_contained else "no certificate (not contained); had it held"
@@ -417,7 +418,8 @@ def check(path: TubePath, /, unsafe: str) -> int:
     hits = boxes_intersect(tube, boxes)
     steps = np.flatnonzero(hits.any(axis=1))
     if steps.size == 0:
-        print(f"{tube.horizon} steps checked against {len(boxes)} boxes: no slice meets an unsafe box")
+        print(f"{tube.horizon} steps checked against {len(boxes)} box{'es' if len(boxes) != 1 else ''}: no slice "
+              "meets an unsafe box")
         return 0
     for b in np.flatnonzero(hits.any(axis=0)):
         met = np.flatnonzero(hits[:, b])

@@ -32,7 +32,7 @@ class MissingParentError(ValueError):
 def refuse_existing(path: str | os.PathLike, *, overwrite: bool) -> None:
     """Raise FileExistsError when `path` exists and overwriting was not asked for."""
     if Path(path).exists() and not overwrite:
-        raise FileExistsError(f"{path} already exists; pass --overwrite (overwrite=True) to replace it")
+        raise FileExistsError(f"{path} already exists; pass --overwrite to replace it")
 
 
 def _first_missing(folder: Path) -> Path | None:
@@ -140,7 +140,7 @@ def _link_no_clobber(tmp: str, path: Path) -> None:
     try:
         os.link(tmp, path)
     except FileExistsError:
-        raise FileExistsError(f"{path} already exists; pass --overwrite (overwrite=True) to replace it") from None
+        raise FileExistsError(f"{path} already exists; pass --overwrite to replace it") from None
     except OSError:  # a filesystem without hard links: check, then rename
         refuse_existing(path, overwrite=False)
         os.replace(tmp, path)

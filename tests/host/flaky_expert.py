@@ -1,5 +1,6 @@
 """An expert for the CLI tests, as `flaky_expert:expert`: the toy PD law, raising once at call FAIL_AT."""
 
+from tubedagger.host.expert import expert_factory
 from tubedagger.host.toy import point_mass_expert
 
 FAIL_AT = None
@@ -14,3 +15,14 @@ def expert(obs):
         FAIL_AT = None
         raise ConnectionError("the teleoperation link dropped")
     return point_mass_expert(obs)
+
+
+@expert_factory
+def broken_factory(env):
+    """A factory whose set-up fails (e.g. a controller that cannot connect)."""
+    raise OSError("no joystick found on /dev/input/js0")
+
+
+def forgetful(obs):
+    """An expert that forgets to return its action."""
+    point_mass_expert(obs)

@@ -88,3 +88,78 @@ def test_an_expert_that_fails_while_recording_writes_nothing(tmp_path, capsys):
                        "--episodes", "3")
     assert code == 1 and "in demonstration 0, step 4: ConnectionError" in err and "nothing was written" in err
     assert not (tmp_path / "rec.npz").exists()
+
+
+@pytest.fixture(scope="module")
+def five_dim_files(tmp_path_factory):
+    """Recordings of a 5-observation env and their tube: the wrong sizes for the 2-observation toy env."""
+    from tubedagger.tube.recorded import make_recordings, save_recordings
+
+    folder = tmp_path_factory.mktemp("five")
+    rng = np.random.default_rng(0)
+    rec = make_recordings(obs=rng.normal(size=(70, 12, 5)), actions=rng.uniform(-1, 1, (70, 12, 1)),
+                          action_low=-np.ones(1), action_high=np.ones(1))
+    save_recordings(rec, folder / "rec5.npz")
+    assert main(["host-tube", str(folder / "rec5.npz"), str(folder / "tube5.npz")]) == 0
+    truncated = folder / "cut.npz"
+    truncated.write_bytes((folder / "rec5.npz").read_bytes()[:200])
+    return folder
+
+
+TOY_EXPERT = ["--expert", "tubedagger.host.toy:point_mass_expert"]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--tube", "{five}/tube5.npz"], "of dimension 5, but this env's observation has 2"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--demos", "{five}/rec5.npz"],
+     "do not fit the env's observation size 2"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--obs-normalizer", "expert"],
+     "obs_normalizer = 'expert' needs an expert with obs_mean and obs_std"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--tube", "{five}/missing.npz"], "--tube {five}/missing.npz: no such file"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--demos", "{five}/missing.npz"],
+     "--demos {five}/missing.npz: no such file"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--demos", "{five}/cut.npz"], "cannot read"),
+    (["host-run", "nosuchmod_xyz:Foo-v0", "OUT", *TOY_EXPERT, "--algorithms", "bc"],
+     "module 'nosuchmod_xyz' does not import (ModuleNotFoundError"),
+    (["host-run", TOY_ID, "OUT", "--expert", "flaky_expert:broken_factory", "--algorithms", "bc"],
+     "expert factory 'flaky_expert:broken_factory' raised OSError: no joystick found"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT], "needs a tube; pass --tube TUBE.npz"),
+    (["host-collect", TOY_ID, "OUT.npz", "--expert", "flaky_expert:broken_factory"], "raised OSError"),
+    (["host-collect", "nosuchmod_xyz:Foo-v0", "OUT.npz", *TOY_EXPERT], "module 'nosuchmod_xyz' does not import"),
+    (["host-collect", TOY_ID, "OUT.npz", *TOY_EXPERT, "--horizon", "0"], "horizon = 0; allowed: an integer >= 1"),
+    (["host-collect", TOY_ID, "OUT.npz", *TOY_EXPERT, "--horizon", "-5"], "horizon = -5; allowed: an integer >= 1"),
+    (["host-tube", "{five}/cut.npz", "OUT.npz"], "cannot read {five}/cut.npz as a recordings .npz file"),
+    (["host-tube", "{five}/missing.npz", "OUT.npz"], "no recordings file at {five}/missing.npz"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_refusals_of_the_host_commands_are_one_line_exit_2_and_write_nothing(tmp_path, capsys, five_dim_files,
+                                                                          argv, words):
+    def filled(text):
+        return text.replace("OUT", str(tmp_path / "out")).replace("{five}", str(five_dim_files))
+
+    code, out, err = run(capsys, *[filled(a) for a in argv])
+    errors = [line for line in err.splitlines() if line.startswith("tubedagger: error:")]
+    assert code == 2 and len(errors) == 1 and filled(words) in errors[0], err
+    assert "Traceback" not in out + err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "out.npz").exists()
+
+
+def test_an_expert_that_returns_nothing_is_named_so(tmp_path, capsys):
+    code, _, err = run(capsys, "host-collect", TOY_ID, tmp_path / "rec.npz", "--expert", "flaky_expert:forgetful",
+                       "--episodes", "2")
+    assert code == 1 and "expert returned None" in err and "did the callable forget to return it?" in err
+    assert not (tmp_path / "rec.npz").exists()
+
+
+def test_an_expert_module_in_the_working_folder_resolves_like_python_m(tmp_path):
+    """docs/host.md's `--expert my_experts:...` with my_experts.py beside the user, through the console
+    script (whose import path starts at its own bin folder, not the working folder)."""
+    import shutil
+    import subprocess
+    import sys
+
+    (tmp_path / "my_experts.py").write_text("from tubedagger.host.toy import point_mass_expert as expert\n")
+    script = shutil.which("tubedagger") or str(__import__("pathlib").Path(sys.executable).parent / "tubedagger")
+    done = subprocess.run([script, "host-collect", TOY_ID, "rec.npz", "--expert", "my_experts:expert",
+                           "--episodes", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / "rec.npz").is_file() and "wrote rec.npz: 2 episodes" in done.stdout

@@ -1,6 +1,5 @@
 """Tubes from recorded trajectories: the file layout and its errors, the bound on fresh trajectories, Minari."""
 
-import json
 import warnings
 
 import numpy as np

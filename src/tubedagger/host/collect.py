@@ -37,8 +37,10 @@ def collect_recordings(env, expert: ExpertFn, *, episodes: int, seed: int = 0, h
         raise ValueError(f"episodes = {episodes!r}; allowed: an int >= 1")
     if not (np.isfinite(action_noise) and action_noise >= 0):
         raise ValueError(f"action_noise = {action_noise!r}; allowed: a finite number >= 0")
+    if horizon is not None and not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
+        raise ValueError(f"horizon = {horizon!r}; allowed: an integer >= 1, or none (the env's TimeLimit)")
     obs_size, box = env_sizes(env)
-    steps = horizon or max_episode_steps(env)
+    steps = horizon if horizon is not None else max_episode_steps(env)
     if steps is None:
         raise ValueError("the env has no TimeLimit (spec.max_episode_steps); give a horizon")
     batch = BatchEnv(env)

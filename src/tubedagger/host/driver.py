@@ -35,7 +35,7 @@ import numpy as np
 from tubedagger.host.checkpoint import from_bytes, load_progress, save_progress
 from tubedagger.host.expert import ExpertFn, normalizer_of
 from tubedagger.host.rollout import BatchEnv, Episodes, Rollout, expert_episodes, make_step_functions, run_chunk
-from tubedagger.host.spaces import env_sizes, max_episode_steps, reward_threshold
+from tubedagger.host.spaces import ActionBox, env_sizes, max_episode_steps, reward_threshold
 from tubedagger.loop.buffer import buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
 from tubedagger.loop.gates import Gate, LoopSpec
@@ -87,6 +87,42 @@ def _solved(env, config: LoopConfig) -> float:
     return value
 
 
+def check_inputs(env, expert: ExpertFn, *, gate: Gate, config: LoopConfig,
+                 demos: Demos | None = None) -> tuple[LoopSpec, ActionBox, Demos | None]:
+    """Every refusal of `HostDriver` that needs no compile: (spec, action box, demos as float32), or
+    ValueError naming the bad value. Callers that write (a run folder) call it before they write."""
+    if (config.action_low, config.action_high) != (-1.0, 1.0):
+        raise ValueError(f"LoopConfig.action_low/high = ({config.action_low}, {config.action_high}); the host "
+                         "driver scales the env's action box to the loop's units: allowed (-1.0, 1.0)")
+    obs_size, box = env_sizes(env)
+    spec = LoopSpec(obs_size=obs_size, action_size=box.size)
+    gate.check(spec)
+    if demos is not None:
+        demos = _checked_demos(demos, spec)
+    horizon = _horizon(env, config)
+    _solved(env, config)
+    demo_rows = demos.obs.shape[0] * demos.obs.shape[1] if demos is not None else config.expert_episodes * horizon
+    if not gate.interactive and demo_rows == 0:
+        raise ValueError(f"gate {gate.name!r} learns from the demonstrations only, but there are none "
+                         f"(expert_episodes = {config.expert_episodes}); allowed: expert_episodes >= 1 or demos")
+    if config.obs_normalizer == "expert" and normalizer_of(expert, obs_size) is None:
+        raise ValueError("obs_normalizer = 'expert' needs an expert with obs_mean and obs_std attributes; this "
+                         "one has none; allowed for it: 'demos' or 'none'")
+    return spec, box, demos
+
+
+def _checked_demos(demos: Demos, spec: LoopSpec) -> Demos:
+    m, a = spec.obs_size, spec.action_size
+    obs, actions, alive = (np.asarray(x) for x in (demos.obs, demos.actions, demos.alive))
+    if obs.ndim != 3 or obs.shape[-1] != m:
+        raise ValueError(f"demos obs has shape {obs.shape}; expected (N, T, {m}) for the env's {m} observations")
+    if actions.shape != obs.shape[:2] + (a,):
+        raise ValueError(f"demos actions has shape {actions.shape}; expected {obs.shape[:2] + (a,)}")
+    if alive.shape != obs.shape[:2]:
+        raise ValueError(f"demos alive has shape {alive.shape}; expected {obs.shape[:2]}")
+    return Demos(obs=obs.astype(np.float32), actions=actions, alive=alive.astype(np.float32))
+
+
 class HostDriver:
     """Algorithm 1 with a host-stepped env and a host-side expert (see the module docstring)."""
 
@@ -104,25 +140,17 @@ class HostDriver:
           terminated_is_failure: a `terminated` episode end counts as a failure (MuJoCo tasks terminate on a
             fall); False for envs that terminate on success.
         """
-        if (config.action_low, config.action_high) != (-1.0, 1.0):
-            raise ValueError(f"LoopConfig.action_low/high = ({config.action_low}, {config.action_high}); the host "
-                             "driver scales the env's action box to the loop's units: allowed (-1.0, 1.0)")
-        obs_size, self.box = env_sizes(env)
+        self.spec, self.box, self.demos = check_inputs(env, expert, gate=gate, config=config, demos=demos)
+        obs_size = self.spec.obs_size
         self.env = BatchEnv(env)
         self.expert, self.gate, self.config = expert, gate, config
-        self.spec = LoopSpec(obs_size=obs_size, action_size=self.box.size)
-        gate.check(self.spec)
         self.horizon = _horizon(env, config)
         self.solved_reward = _solved(env, config)
         self.query_every_step = bool(gate.interactive and (gate.oracle or config.label_all))
         self.novice = Novice(obs_size=obs_size, action_size=self.box.size, hidden_sizes=config.hidden_sizes,
                              members=gate.members, learning_rate=config.learning_rate)
-        self.demos = self._check_demos(demos) if demos is not None else None
         demo_rows = (self.demos.obs.shape[0] * self.demos.obs.shape[1] if self.demos is not None
                      else config.expert_episodes * self.horizon)
-        if not gate.interactive and demo_rows == 0:
-            raise ValueError(f"gate {gate.name!r} learns from the demonstrations only, but there are none "
-                             f"(expert_episodes = {config.expert_episodes}); allowed: expert_episodes >= 1 or demos")
         label_rows = config.iterations * config.collect_episodes * self.horizon if gate.interactive else 0
         self.capacity = config.buffer_capacity or max(demo_rows + label_rows, 1)
         self.collect = np.arange(config.collect_episodes + config.eval_episodes) < config.collect_episodes
@@ -131,17 +159,6 @@ class HostDriver:
                                functions=self.functions, query_every_step=self.query_every_step,
                                terminated_is_failure=terminated_is_failure)
         self._compile()
-
-    def _check_demos(self, demos: Demos) -> Demos:
-        m, a = self.spec.obs_size, self.spec.action_size
-        obs, actions, alive = (np.asarray(x) for x in (demos.obs, demos.actions, demos.alive))
-        if obs.ndim != 3 or obs.shape[-1] != m:
-            raise ValueError(f"demos obs has shape {obs.shape}; expected (N, T, {m})")
-        if actions.shape != obs.shape[:2] + (a,):
-            raise ValueError(f"demos actions has shape {actions.shape}; expected {obs.shape[:2] + (a,)}")
-        if alive.shape != obs.shape[:2]:
-            raise ValueError(f"demos alive has shape {alive.shape}; expected {obs.shape[:2]}")
-        return Demos(obs=obs.astype(np.float32), actions=actions, alive=alive.astype(np.float32))
 
     def _compile(self) -> None:
         c, novice, gate, spec = self.config, self.novice, self.gate, self.spec
@@ -186,10 +203,7 @@ class HostDriver:
         """(obs_mean, obs_std) (obs_size,) per `config.obs_normalizer`, as the compiled loop's `_input_scaling`."""
         n, choice = self.spec.obs_size, self.config.obs_normalizer
         if choice == "expert":
-            stats = normalizer_of(self.expert, n)
-            if stats is None:
-                raise ValueError("LoopConfig.obs_normalizer = 'expert' needs an expert with obs_mean and obs_std "
-                                 "attributes; this one has none; allowed for it: 'demos' or 'none'")
+            stats = normalizer_of(self.expert, n)  # there: checked by check_inputs
             return jnp.asarray(stats[0]), jnp.maximum(jnp.asarray(stats[1]), 1e-3)
         if choice == "none" or int(buffer.size) == 0:
             return jnp.zeros(n), jnp.ones(n)

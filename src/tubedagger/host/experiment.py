@@ -79,7 +79,7 @@ class HostRunSpec:
             entry.check_options(self.options.get(name))
             entry.params(**self.params.get(name, {}))
             if entry.needs_tube and self.tube is None:
-                raise ValueError(f"algorithm {name!r} needs a tube; give tube= (a file from `tubedagger host-tube`)")
+                raise ValueError(f"algorithm {name!r} needs a tube; pass --tube TUBE.npz (a file from `tubedagger host-tube`)")
         unknown = sorted((set(self.params) | set(self.options)) - set(self.algorithms))
         if unknown:
             raise ValueError(f"params/options for {unknown[0]!r}, which is not in algorithms {list(self.algorithms)}")
@@ -222,32 +222,37 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     `spec.expert` (an already built callable, e.g. in tests). Raises `ExpertError` when the expert fails:
     finished cells are stored, the running cell's progress is kept and resumed by the next call.
     """
-    from tubedagger.host.driver import HostDriver
+    from tubedagger.host.driver import HostDriver, check_inputs
     from tubedagger.host.expert import load_expert_callable
     from tubedagger.loop import LoopParams, RunParams, get_algorithm
 
-    # Everything that can be refused is checked before the run folder is made: the tube file, the env id,
-    # the expert's import, the output location.
+    # Everything that can be refused is checked before the run folder is made: the input files, the env id,
+    # the expert's import, the output location, and every algorithm's gate against the env, the tube and
+    # the demos (`check_inputs`).
+    for name, path in (("--tube", spec.tube), ("--demos", spec.demos)):
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"{name} {path}: no such file")
     cells = plan(spec)
     run_dir = Path(run_dir)
     ResultsStore.check_new(run_dir, parents=parents)
     env = make_env(spec)
     fn = expert if expert is not None else load_expert_callable(spec.expert, env)
-    from tubedagger.host.spaces import env_sizes
+    tube = None
+    if spec.tube is not None and any(get_algorithm(a).needs_tube for a in spec.algorithms):
+        from tubedagger.tube.io import load_tube
 
-    env_sizes(env)  # a discrete or unbounded action space
+        tube, _ = load_tube(spec.tube)
+    demos = load_demos(spec.demos, env) if spec.demos is not None else None
+    for algorithm in spec.algorithms:
+        entry = get_algorithm(algorithm)
+        gate = entry.make_gate(spec.options.get(algorithm), tube=tube if entry.needs_tube else None)
+        check_inputs(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos)
     _check_spec_file(run_dir, spec)
     store = ResultsStore(run_dir, create=True, parents=parents)
     _check_spec_file(run_dir, spec, write=True)
     pending = [c for c in cells if not store.has(c.cell_id)]
     if not pending:
         return store
-    tube = None
-    if spec.tube is not None and any(get_algorithm(c.algorithm).needs_tube for c in pending):
-        from tubedagger.tube.io import load_tube
-
-        tube, _ = load_tube(spec.tube)
-    demos = load_demos(spec.demos, env) if spec.demos is not None else None
     for cell in pending:
         entry = get_algorithm(cell.algorithm)
         gate = entry.make_gate(spec.options.get(cell.algorithm), tube=tube if entry.needs_tube else None)

@@ -25,6 +25,8 @@ wrapped in an `ExpertError` naming the step, so a run stops with the cause.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from typing import Any, Callable
 
 import numpy as np
@@ -48,6 +50,15 @@ def expert_factory(fn: Callable[[Any], ExpertFn]) -> Callable[[Any], ExpertFn]:
     return fn
 
 
+def import_user_module(name: str):
+    """`importlib.import_module(name)` with the working folder on the import path, as `python -m` has it
+    (a console script's path starts at its own bin folder): a `my_experts.py` beside the user resolves."""
+    here = os.getcwd()
+    if here not in sys.path and "" not in sys.path:
+        sys.path.append(here)  # after the installed packages: a local file never shadows one of them
+    return importlib.import_module(name)
+
+
 def resolve_callable(spec: str) -> Any:
     """The object named by 'package.module:attr' (attr may be dotted); ValueError naming what failed."""
     if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
@@ -55,7 +66,7 @@ def resolve_callable(spec: str) -> Any:
                          "'tubedagger.host.experts:brax_inverted_pendulum'")
     module_name, attr = spec.split(":")
     try:
-        module = importlib.import_module(module_name)
+        module = import_user_module(module_name)
     except Exception as error:  # ImportError, or whatever the module raises while importing
         raise ValueError(f"expert {spec!r}: module {module_name!r} does not import "
                          f"({type(error).__name__}: {error})") from None
@@ -75,7 +86,10 @@ def load_expert_callable(expert: str | ExpertFn, env) -> ExpertFn:
     if not callable(target):
         raise ValueError(f"expert {target!r} is not callable; allowed: a callable obs -> action or 'module:callable'")
     if getattr(target, "tubedagger_expert_factory", False):
-        made = target(env)
+        try:
+            made = target(env)
+        except Exception as error:  # user code: one line naming it, not a traceback
+            raise ValueError(f"expert factory {expert!r} raised {type(error).__name__}: {error}") from None
         if not callable(made):
             raise ValueError(f"expert factory {expert!r} returned a {type(made).__name__}, not a callable")
         return made
@@ -91,6 +105,9 @@ def checked_action(action: Any, box: ActionBox, *, where: str) -> np.ndarray:
         # The common case in one pass: NaN fails both comparisons, so this also checks finiteness.
         if (action >= box.accept_low).all() and (action <= box.accept_high).all():
             return np.minimum(np.maximum(action, box.low), box.high)
+    if action is None:
+        raise ValueError(f"expert returned None {where}; allowed: an action of shape ({box.size},) in the env's "
+                         "own units (did the callable forget to return it?)")
     try:
         array = np.asarray(action, np.float64)
     except (TypeError, ValueError) as error:

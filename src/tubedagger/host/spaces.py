@@ -55,10 +55,24 @@ class ActionBox:
 
 def make_gym_env(env_id: str, **kwargs) -> Any:
     """`gymnasium.make(env_id, **kwargs)`; an id Gymnasium does not know is a ValueError naming it."""
-    import gymnasium
+    try:
+        import gymnasium
+    except ModuleNotFoundError:
+        raise ValueError(f"env id {env_id!r}: the host commands need Gymnasium, which is not installed; "
+                         "pip install -e \".[gym]\"") from None
 
     if not isinstance(env_id, str) or not env_id:
         raise ValueError(f"env id {env_id!r}; allowed: a Gymnasium id such as 'InvertedPendulum-v5'")
+    if ":" in env_id:  # 'module:Id': gymnasium imports the module; import it here so that it resolves like
+        # an expert's module (working folder on the path) and a failure names it
+        from tubedagger.host.expert import import_user_module
+
+        module = env_id.split(":", 1)[0]
+        try:
+            import_user_module(module)
+        except Exception as error:  # ImportError, or whatever the module raises while importing
+            raise ValueError(f"env id {env_id!r}: module {module!r} does not import "
+                             f"({type(error).__name__}: {error})") from None
     try:
         return gymnasium.make(env_id, **kwargs)
     except gymnasium.error.Error as error:  # NameNotFound, VersionNotFound, NamespaceNotFound, ...

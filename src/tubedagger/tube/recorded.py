@@ -43,6 +43,7 @@ import hashlib
 import json
 import math
 import warnings
+import zipfile
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -161,7 +162,7 @@ def load_recordings(path: str | Path) -> Recordings:
     try:
         with np.load(path, allow_pickle=False) as npz:
             data = {name: npz[name] for name in npz.files}
-    except (OSError, ValueError, EOFError) as error:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:  # BadZipFile: cut short
         raise RecordingsError(f"cannot read {path} as a recordings .npz file: {error}") from None
     if "obs" not in data:
         raise RecordingsError(f"{path} has no array 'obs' (expected shape (N, T, m)); it holds "
