@@ -2,6 +2,7 @@
 refused unless asked, a bad output location refused before any work."""
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -134,3 +135,44 @@ def test_missing_parents_are_made_only_when_asked(tmp_path):
     with atomic_output(tmp_path / "a" / "b" / "f", parents=True) as tmp:
         open(tmp, "w").write("x")
     assert (tmp_path / "a" / "b" / "f").read_text() == "x"
+
+
+KILLED_WRITER = (
+    "import sys, time\n"
+    "from tubedagger.io_utils import {fn}\n"
+    "with {fn}(sys.argv[1]) as tmp:\n"
+    "    print(tmp, flush=True)\n"
+    "    time.sleep(600)\n"
+)
+
+
+@pytest.mark.parametrize("fn", ["atomic_directory", "atomic_output"])
+def test_the_staging_of_a_killed_writer_is_removed_by_the_next_write_with_one_line(tmp_path, capsys, fn):
+    """SIGKILL inside the write leaves the hidden staging sibling; the next write to the same path removes
+    it and says so. A live writer's staging and an `.old` kept by an interrupted replace are left alone."""
+    import signal
+    import subprocess
+    import sys
+
+    target = tmp_path / "out"
+    writer = subprocess.Popen([sys.executable, "-c", KILLED_WRITER.format(fn=fn), str(target)],
+                              stdout=subprocess.PIPE, text=True)
+    staging = Path(writer.stdout.readline().strip())
+    live = subprocess.Popen([sys.executable, "-c", KILLED_WRITER.format(fn=fn), str(target)],
+                            stdout=subprocess.PIPE, text=True)
+    live_staging = Path(live.stdout.readline().strip())
+    writer.send_signal(signal.SIGKILL)
+    writer.wait()
+    kept = tmp_path / ".out.abc.old"
+    kept.mkdir()
+    assert staging.exists() and staging.name.startswith(f".out.{writer.pid}.")
+    try:
+        with (atomic_directory if fn == "atomic_directory" else atomic_output)(target) as tmp:
+            Path(tmp, "f").write_text("new") if fn == "atomic_directory" else Path(tmp).write_text("new")
+        err = capsys.readouterr().err
+        assert not staging.exists() and live_staging.exists() and kept.exists()
+        assert f"removed {staging}, left half-written by an interrupted run (process {writer.pid})" in err
+        assert f"{kept} holds an earlier out" in err
+    finally:
+        live.kill()
+        live.wait()

@@ -242,6 +242,10 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
     from tubedagger.experiments.expert_tube import resolve_for_tube
 
     tube, meta = _load(path)
+    if not meta.get("env"):
+        what = f"the ODE system {meta['system']!r}" if meta.get("system") else "no env"
+        raise ValueError(f"{path} is a tube of {what}; `tube diagnose` needs an env tube built from an expert "
+                         "(`tube compute --env ENV`): it probes the env's resets and the noisy expert")
     resolved = resolve_for_tube(meta, expert)
     result = run_diagnosis(tube, meta, resolved, settings).summary()
     print(f"{path}: {_statement(meta)}")
@@ -394,7 +398,13 @@ def _parse_boxes(unsafe: str, meta: dict):
 
         return np.asarray(Nav2DConfig().walls, np.float64)
     if Path(unsafe).is_file():
-        return np.asarray(json.loads(Path(unsafe).read_text()), np.float64)
+        try:
+            rows = json.loads(Path(unsafe).read_text(encoding="utf-8"))
+            boxes = np.asarray(rows, np.float64)
+        except (UnicodeDecodeError, json.JSONDecodeError, TypeError, ValueError) as error:
+            raise ValueError(f"--unsafe {unsafe}: not a JSON table of box rows [lo_1..lo_k, hi_1..hi_k] "
+                             f"({error})") from None
+        return boxes  # its values: checked with the tube's dimension by boxes_intersect
     try:
         return np.asarray([[float(v) for v in row.split(",")] for row in unsafe.split(";") if row.strip()])
     except ValueError as error:

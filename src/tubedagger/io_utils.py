@@ -25,6 +25,64 @@ def umask() -> int:
     return mask
 
 
+STAGING_SUFFIXES = (".tmp", ".new")
+"""Suffixes of the hidden siblings `.<name>.<pid>.<random><suffix>` in which outputs are built before their rename."""
+
+
+def staging_prefix(path: Path) -> str:
+    """The prefix of a hidden staging sibling of `path`: `.<name>.<pid>.`, so that a later run can tell whether
+    the process that made it is gone (`clear_debris`)."""
+    return f".{path.name}.{os.getpid()}."
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+def clear_debris(path: str | os.PathLike) -> list[Path]:
+    """Remove the staging siblings of `path` that a killed run left (their process is gone); return them.
+
+    Each removal is said in one line on stderr. A staging sibling of a running process is left alone, and so
+    is `.<name>.*.old`, which holds an earlier output that an interruption kept from being replaced (its line
+    says where it is and that it is yours to keep or delete).
+    """
+    import re
+    import sys
+
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    pattern = re.compile(rf"^\.{re.escape(path.name)}\.(\d+)\.[^.]+({'|'.join(map(re.escape, STAGING_SUFFIXES))})$")
+    removed = []
+    for sibling in sorted(path.parent.glob(f".{glob_escape(path.name)}.*")):
+        found = pattern.match(sibling.name)
+        if found and int(found.group(1)) != os.getpid() and not _alive(int(found.group(1))):
+            try:
+                shutil.rmtree(sibling) if sibling.is_dir() and not sibling.is_symlink() else sibling.unlink()
+            except OSError:
+                continue
+            removed.append(sibling)
+            print(f"tubedagger: removed {sibling}, left half-written by an interrupted run (process "
+                  f"{found.group(1)})", file=sys.stderr)
+        elif sibling.name.endswith(".old") and sibling.is_dir():
+            print(f"tubedagger: note: {sibling} holds an earlier {path.name} that an interrupted replace kept; "
+                  "delete it once you no longer need it", file=sys.stderr)
+    return removed
+
+
+def glob_escape(name: str) -> str:
+    """`name` with glob's special characters escaped."""
+    import glob
+
+    return glob.escape(name)
+
+
 class MissingParentError(ValueError):
     """An output path whose folder does not exist (a typo must not build a new tree)."""
 
@@ -119,7 +177,8 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = True, parents: b
         raise ValueError(f"{path} is a folder; give a file path")
     refuse_existing(path, overwrite=overwrite)
     _prepare_parent(path, parents)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    clear_debris(path)
+    fd, tmp = tempfile.mkstemp(prefix=staging_prefix(path), suffix=".tmp", dir=path.parent)
     os.close(fd)
     os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; give the usual permissions
     try:
@@ -185,7 +244,8 @@ def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False, parent
         raise ValueError(f"{path} is a file, not a folder")
     refuse_existing(path, overwrite=overwrite)
     _prepare_parent(path, parents)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    clear_debris(path)
+    tmp = Path(tempfile.mkdtemp(prefix=staging_prefix(path), suffix=".tmp", dir=path.parent))
     os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; give the usual permissions
     try:
         yield tmp

@@ -282,3 +282,28 @@ def test_tube_certify_refuses_tubes_from_other_starts_or_horizons(tmp_path, caps
     assert f"horizon {T - 1} but the expert tube {T}" in capsys.readouterr().err
     same = save_tube(LINE.replace(radius=LINE.radius * 0.5), tmp_path / "same.npz", META)
     assert main(["tube", "certify", str(same), str(outer)]) == 0
+
+
+def test_certify_run_refuses_before_it_writes_and_names_an_existing_certificate(tmp_path, capsys,
+                                                                              nav2d_expert_tube):
+    """A corrupt novice leaves no certificate folder; an existing certificate is named with its verdict."""
+    import shutil
+
+    from tubedagger.cli import main
+
+    run = tmp_path / "run"
+    (run / "tubes").mkdir(parents=True)
+    shutil.copy(nav2d_expert_tube, run / "tubes" / "obs.npz")
+    novice = run / "novices" / "tube-obs_seed0"
+    novice.parent.mkdir()
+    save_expert(novice_checkpoint(tmp_path)[-1], novice)
+    (novice / "expert.json").write_text("{not json")
+    assert main(["certify-run", str(run), "--cell", "tube-obs_seed0"]) == 2
+    assert "expert.json" in capsys.readouterr().err
+    assert not (run / "certificate").exists() or not any((run / "certificate").iterdir())  # no staging left
+    stored = run / "certificate" / "tube-obs_seed0"
+    stored.mkdir(parents=True)
+    (stored / "certificate.json").write_text(json.dumps({"certified": True, "statement": "All inside."}))
+    assert main(["certify-run", str(run), "--cell", "tube-obs_seed0"]) == 2
+    err = capsys.readouterr().err
+    assert "exists (certified: All inside.); pass --overwrite" in err and err.count("\n") == 1

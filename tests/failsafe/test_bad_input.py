@@ -25,8 +25,17 @@ def snapshot(root: Path) -> dict:
     return found
 
 
+@pytest.fixture(scope="module")
+def ode_tube(tmp_path_factory):
+    """A small Van der Pol tube file (an ODE tube: no env, no expert)."""
+    path = tmp_path_factory.mktemp("ode") / "vdp.npz"
+    assert main(["tube", "compute", "--system", "van_der_pol", "--duration", "0.2", "--dt", "0.05",
+                 "--batch-size", "16", "--out", str(path), "--allow-unconverged"]) == 0
+    return path
+
+
 @pytest.fixture
-def workdir(tmp_path, monkeypatch):
+def workdir(tmp_path, monkeypatch, ode_tube):
     """A working folder with what the cases need: a file, a folder, a damaged checkpoint, a pickle for
     inverted_pendulum."""
     monkeypatch.chdir(tmp_path)
@@ -42,6 +51,14 @@ def workdir(tmp_path, monkeypatch):
     from brax.io import model
 
     model.save_params(str(tmp_path / "ip.pkl"), (expert.normalizer, expert.policy_params, {}))
+    import shutil
+
+    shutil.copy(ode_tube, tmp_path / "vdp.npz")
+    (tmp_path / "binary.toml").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    (tmp_path / "low.toml").write_text('name = "x"\nenv = "nav2d"\nalgorithms = ["tube"]\n[params.tube]\n'
+                                       'beta_minus = "low"\n')
+    (tmp_path / "nan-boxes.json").write_text("[[NaN, 0, 1, 1]]")
+    (tmp_path / "cut-boxes.json").write_text("[[1, 2,")
     return tmp_path
 
 
@@ -75,6 +92,13 @@ CASES = [
     (["sweep", "nav2d", "precious.txt"], "precious.txt is a file, not a folder"),
     (["sweep", "nav2d", "bad-ckpt"], "bad-ckpt exists and is not a tubedagger run folder"),
     (["report", "folder"], "folder has no store.json"),
+    (["sweep", "binary.toml", "run"], "binary.toml is not a text file"),
+    (["sweep", "low.toml", "run"], "algorithm 'tube' parameter beta_minus = 'low' ([params.tube] in a sweep file); "
+                                   "allowed: a number"),
+    (["tube", "check", "vdp.npz", "--unsafe", "nan-boxes.json"], "box 0 = [nan, 0.0, 1.0, 1.0] has entry 0 = nan"),
+    (["tube", "check", "vdp.npz", "--unsafe", "cut-boxes.json"], "--unsafe cut-boxes.json: not a JSON table"),
+    (["tube", "check", "vdp.npz", "--unsafe", "nan,0,1,1"], "has entry 0 = nan; allowed: finite numbers"),
+    (["tube", "diagnose", "vdp.npz"], "vdp.npz is a tube of the ODE system 'van_der_pol'; `tube diagnose` needs"),
 ]
 
 

@@ -126,3 +126,40 @@ def test_recorded_demonstrations_seed_the_dataset_without_asking_the_expert(toy_
     with pytest.raises(ValueError, match=r"demos actions has shape \(3, 30, 2\); expected \(3, 30, 1\)"):
         HostDriver(gymnasium.make(TOY_ID), expert, gate=entry.make_gate(), config=small_config(),
                    demos=Demos(obs=rec.obs, actions=np.zeros((3, 30, 2)), alive=rec.alive))
+
+
+class NaNObservationAt(gymnasium.Wrapper):
+    """The toy env with NaN observations at the given steps of every episode (a sensor dropout)."""
+
+    def __init__(self, env, steps):
+        super().__init__(env)
+        self.bad, self.t = set(steps), 0
+
+    def reset(self, **kwargs):
+        self.t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.t += 1
+        return (np.full_like(obs, np.nan) if self.t in self.bad else obs), reward, terminated, truncated, info
+
+
+def test_nan_observations_never_reach_the_host_drivers_dataset(toy_tube):
+    """The compiled loop's guarantee (tests/loop/test_run.py), for the host driver: broken rows of the
+    demonstrations and of the collected episodes are counted and left out of the dataset, so training and
+    the novice stay finite."""
+    env = NaNObservationAt(gymnasium.make(TOY_ID), steps=[5, 6])
+    gate = get_algorithm("tube").make_gate(tube=toy_tube)
+
+    def robust(obs):  # a host expert's NaN answer is an ExpertError (its answers are checked): this one holds
+        return point_mass_expert(obs) if np.isfinite(obs).all() else np.zeros(1)
+
+    driver = HostDriver(env, robust, gate=gate, config=small_config(iterations=2))
+    m = driver.run(0, TUBE_PARAMS)
+    assert int(np.sum(m["collect/nonfinite_obs"])) >= 2 and int(np.sum(m["eval/nonfinite_obs"])) >= 2
+    assert bool(m["run/nonfinite"])
+    assert np.isfinite(m["train/loss"]).all() and np.isfinite(m["eval/reward"]).all()
+    assert np.isfinite(m["collect/reward"]).all()
+    # The one 30-step demonstration had 2 broken rows: 28 entered the dataset, then only the labelled rows.
+    assert int(m["data/size"][0]) - int(m["collect/labels"][0]) == 30 - 2

@@ -195,7 +195,7 @@ def test_expert_for_another_env(nav2d, pendulum_expert):
 def test_expert_with_other_sizes(nav2d, pendulum_expert):
     # An expert that names no env is still checked by its sizes.
     anonymous = dataclasses.replace(pendulum_expert, metadata={})
-    with pytest.raises(ValueError, match=r"obs/action sizes \(4, 1\) but the env has \(4, 2\)"):
+    with pytest.raises(ValueError, match=r"obs_size 4 and action_size 1, but the env has obs_size 4 and action_size 2"):
         make_run(nav2d, anonymous, gate=DAggerGate(), config=dataclasses.replace(CONFIG, solved_reward=1.0))
 
 

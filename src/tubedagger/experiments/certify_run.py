@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tubedagger.io_utils import atomic_output
+from tubedagger.io_utils import atomic_directory
 from tubedagger.tube.config import start_words
 
 NOVICES = "novices"
@@ -391,8 +391,6 @@ def certify_run(run_dir: str | Path, *, cell: str | None = None, tol: float = 1e
     Writes RUN_DIR/certificate/<label>/novice_tube.npz and certificate.json; an existing certificate
     is refused unless `overwrite` (then the novice tube is rebuilt too).
     """
-    import shutil
-
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ValueError(f"no run folder at {run_dir}")
@@ -405,18 +403,28 @@ def certify_run(run_dir: str | Path, *, cell: str | None = None, tol: float = 1e
             raise ValueError(f"cell {cell!r} kept no novice in {run_dir / NOVICES}; allowed: {', '.join(have) or 'none'}")
         variant = "obs+action" if cell.split("_")[0].endswith("obs+action") else "obs"
     out = run_dir / CERTIFICATES / cell
-    if (out / "certificate.json").exists():
-        if not overwrite:
-            raise FileExistsError(f"{out / 'certificate.json'} exists; pass --overwrite to certify again")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if (out / "certificate.json").exists() and not overwrite:
+        raise FileExistsError(f"{out / 'certificate.json'} exists ({_existing_verdict(out)}); pass --overwrite "
+                              "to certify again")
     expert_tube = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
-    cert = certify_novice(expert_tube, run_dir / NOVICES / cell, novice_tube=out / "novice_tube.npz", tol=tol,
-                          allow_unconverged=allow_unconverged, shape=shape)
-    with atomic_output(out / "certificate.json") as tmp:
-        Path(tmp).write_text(json.dumps({"cell": cell, **cert.to_dict()}, indent=2, sort_keys=True,
-                                        allow_nan=False) + "\n")
+    # Built in a hidden sibling folder and renamed into place: a refusal or a failure leaves no folder behind,
+    # and an earlier certificate stays until the new one is complete.
+    with atomic_directory(out, overwrite=overwrite) as staging:
+        cert = certify_novice(expert_tube, run_dir / NOVICES / cell, novice_tube=staging / "novice_tube.npz",
+                              tol=tol, allow_unconverged=allow_unconverged, shape=shape)
+        cert = dataclasses.replace(cert, novice_tube=out / "novice_tube.npz")
+        (staging / "certificate.json").write_text(json.dumps({"cell": cell, **cert.to_dict()}, indent=2,
+                                                             sort_keys=True, allow_nan=False) + "\n")
     return cert
+
+
+def _existing_verdict(out: Path) -> str:
+    """The stored certificate's verdict in a few words, for the refusal to overwrite it."""
+    try:
+        stored = json.loads((out / "certificate.json").read_text())
+        return ("certified" if stored.get("certified") else "not certified") + f": {stored.get('statement', '')}"
+    except (OSError, ValueError):
+        return "unreadable"
 
 
 __all__ = ["Certificate", "best_cell", "certify_novice", "certify_run", "certify_tubes", "check_compatible",

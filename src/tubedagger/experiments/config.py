@@ -368,7 +368,11 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no sweep config at {path}; give a .toml/.yaml file or a preset: {', '.join(PRESETS)}")
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ValueError(f"{path} is not a text file ({error.reason} at byte {error.start}); allowed: a .toml or "
+                         ".yaml sweep config") from None
     if path.suffix == ".toml":
         try:
             data = tomllib.loads(text)

@@ -14,7 +14,7 @@ program: a cell run in a group of 1 differs from the same cell in a group of
 2 by ~1e-6, so running only the missing cells would not reproduce them.) The
 price is recomputing a partly stored group's stored cells.
 
-A new run folder is born under a hidden sibling name (.<name>.<random>.new)
+A new run folder is born under a hidden sibling name (.<name>.<pid>.<random>.new)
 and renamed into place once everything before the cells (expert, plan,
 tubes) has succeeded, so a failed start leaves no run folder behind.
 
@@ -470,7 +470,10 @@ def _new_folder(run_dir: Path) -> Path:
     """A hidden sibling of `run_dir` in which a new run folder is born (see `_place`)."""
     import tempfile
 
-    return Path(tempfile.mkdtemp(prefix=f".{run_dir.name}.", suffix=".new", dir=run_dir.parent))
+    from tubedagger.io_utils import clear_debris, staging_prefix
+
+    clear_debris(run_dir)  # the new folders of killed starts of this run folder
+    return Path(tempfile.mkdtemp(prefix=staging_prefix(run_dir), suffix=".new", dir=run_dir.parent))
 
 
 def _place(folder: Path, run_dir: Path) -> None:

@@ -170,8 +170,9 @@ class Expert:
         env_obs, env_act = observation_size(env), int(env.action_size)
         if (env_obs, env_act) != (self.obs_size, self.action_size):
             raise CheckpointError(
-                f"expert for {self.env_name!r} has obs/action sizes ({self.obs_size}, {self.action_size}) "
-                f"but the env has ({env_obs}, {env_act})"
+                f"expert for {self.env_name!r} has obs_size {self.obs_size} and action_size {self.action_size}, "
+                f"but the env has obs_size {env_obs} and action_size {env_act}; allowed: an expert trained on "
+                "this env"
             )
 
 

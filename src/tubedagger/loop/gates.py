@@ -156,6 +156,10 @@ class Gate:
         if unknown:
             raise ValueError(f"algorithm {cls.name!r} has no parameter {unknown[0]!r}; allowed: "
                              f"{', '.join(allowed) if allowed else 'none'}")
+        for name, value in values.items():  # a string or a bool from a file would fail deep inside, unnamed
+            if isinstance(value, (str, bytes, bool)) or value is None:
+                raise ValueError(f"algorithm {cls.name!r} parameter {name} = {value!r} ([params.{cls.name}] in a "
+                                 "sweep file); allowed: a number")
         return cls.Params(**values)
 
     def check(self, spec: LoopSpec) -> None:

@@ -92,12 +92,18 @@ class _UnsafeRecord(StepRecord):
 
 def check_unsafe(boxes, obs_size: int) -> np.ndarray:
     """The unsafe boxes as a float32 (U, 2k) array; ValueError naming the problem (shape, k, order, finite)."""
-    array = np.asarray(boxes, np.float64)
+    try:
+        array = np.asarray(boxes, np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"unsafe boxes {boxes!r} are not a table of numbers ({error}); allowed: rows "
+                         "[lo_1..lo_k, hi_1..hi_k]") from None
     if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] % 2 or not 1 <= array.shape[1] // 2 <= obs_size:
         raise ValueError(f"unsafe boxes have shape {array.shape}; allowed: (U, 2k) rows [lo_1..lo_k, hi_1..hi_k] "
                          f"with U >= 1 and 1 <= k <= {obs_size} (the observation size)")
     if not np.isfinite(array).all():
-        raise ValueError("unsafe boxes must be finite")
+        row, column = (int(i) for i in np.argwhere(~np.isfinite(array))[0])
+        raise ValueError(f"unsafe box {row} = {array[row].tolist()} has entry {column} = {float(array[row, column])}; "
+                         "allowed: finite numbers")
     k = array.shape[1] // 2
     bad = np.flatnonzero((array[:, :k] > array[:, k:]).any(axis=1))
     if bad.size:

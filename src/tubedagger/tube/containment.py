@@ -154,7 +154,9 @@ def _check_boxes(boxes, dim: int) -> tuple[np.ndarray, np.ndarray]:
     if boxes.ndim != 2 or boxes.shape[1] % 2 or not 0 < boxes.shape[1] // 2 <= dim:
         raise ValueError(f"boxes have shape {boxes.shape}; expected (B, 2k) with 1 <= k <= n = {dim}")
     if not np.isfinite(boxes).all():
-        raise ValueError("boxes must be finite")
+        row, column = (int(i) for i in np.argwhere(~np.isfinite(boxes))[0])
+        raise ValueError(f"box {row} = {boxes[row].tolist()} has entry {column} = {float(boxes[row, column])}; "
+                         "allowed: finite numbers")
     k = boxes.shape[1] // 2
     lo, hi = boxes[:, :k], boxes[:, k:]
     bad = np.flatnonzero((lo > hi).any(axis=1))
