@@ -127,7 +127,7 @@ LOOP = (
 def test_a_second_process_traces_and_compiles_no_loop_program(tmp_path):
     """The loop's programs (start, iterate, finish of `loop.drive`) carry no host callback, progress
     included, so the persistent cache keeps them, and their traced form is kept beside it
-    (`loop.exported`): a second process traces no iteration and finds every program in the cache."""
+    (`tubedagger.exported`): a second process traces no iteration and finds every program in the cache."""
     script = LOOP.format(folder=str(tmp_path / "cache"))
     runs = [subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_clean_env(),
                            timeout=600) for _ in range(2)]

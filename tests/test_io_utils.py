@@ -176,3 +176,16 @@ def test_the_staging_of_a_killed_writer_is_removed_by_the_next_write_with_one_li
     finally:
         live.kill()
         live.wait()
+
+
+def test_a_full_disk_names_the_output(tmp_path):
+    import errno
+
+    def full(tmp):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    for writer, fill in ((atomic_output, full), (atomic_directory, full)):
+        with pytest.raises(OSError) as caught, writer(tmp_path / "out") as tmp:
+            fill(tmp)
+        assert caught.value.filename == str(tmp_path / "out") and caught.value.errno == errno.ENOSPC
+        assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out.*"))

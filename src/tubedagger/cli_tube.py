@@ -161,7 +161,7 @@ def _statement(meta: dict) -> str:
                        "per step; rebuild it with `tubedagger tube compute` for a joint tube)")
     line += f", bound {meta.get('bound')}"
     if meta.get("bound_status"):
-        line += f" ({meta['bound_status']})"
+        line += f": {meta['bound_status']}"  # the status may hold parentheses of its own
     return line
 
 

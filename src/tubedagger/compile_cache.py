@@ -194,8 +194,9 @@ def record_program_seconds(key: str, seconds: float) -> None:
 
 
 def program_store() -> Path | None:
-    """The folder of traced loop programs (`loop.exported`) beside the compiled ones, or None when the
-    persistent cache is off: a program is kept traced only where its compiled form can be kept too."""
+    """The folder of kept programs (`tubedagger.exported`: traced loop programs, compiled ODE tube programs)
+    beside the compiled ones (per CPU, as the cache is), or None when the persistent cache is off: a
+    program is kept only where its compiled form could be kept too."""
     import jax
 
     folder = jax.config.jax_compilation_cache_dir

@@ -164,6 +164,18 @@ def fsync_tree(root: str | os.PathLike) -> None:
 
 
 @contextlib.contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """An OSError without a file name (a write that hit a full disk: "No space left on device", "File too
+    large") gets `path`, so that the one-line error says which output failed."""
+    try:
+        yield
+    except OSError as error:
+        if error.filename is None and error.errno is not None:
+            raise OSError(error.errno, error.strerror or str(error), str(path)) from error
+        raise
+
+
+@contextlib.contextmanager
 def atomic_output(path: str | os.PathLike, *, overwrite: bool = True, parents: bool = True) -> Iterator[str]:
     """Yield a temporary file path; on success it is flushed to disk (fsync) and renamed to `path`.
 
@@ -182,8 +194,9 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = True, parents: b
     os.close(fd)
     os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; give the usual permissions
     try:
-        yield tmp
-        fsync_path(tmp)
+        with _naming(path):
+            yield tmp
+            fsync_path(tmp)
         if overwrite:
             os.replace(tmp, path)
         else:
@@ -248,8 +261,9 @@ def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False, parent
     tmp = Path(tempfile.mkdtemp(prefix=staging_prefix(path), suffix=".tmp", dir=path.parent))
     os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; give the usual permissions
     try:
-        yield tmp
-        fsync_tree(tmp)
+        with _naming(path):
+            yield tmp
+            fsync_tree(tmp)
         if path.exists():
             if not overwrite:
                 refuse_existing(path, overwrite=False)

@@ -98,7 +98,6 @@ CASES = [
     (["tube", "check", "vdp.npz", "--unsafe", "nan-boxes.json"], "box 0 = [nan, 0.0, 1.0, 1.0] has entry 0 = nan"),
     (["tube", "check", "vdp.npz", "--unsafe", "cut-boxes.json"], "--unsafe cut-boxes.json: not a JSON table"),
     (["tube", "check", "vdp.npz", "--unsafe", "nan,0,1,1"], "has entry 0 = nan; allowed: finite numbers"),
-    (["tube", "diagnose", "vdp.npz"], "vdp.npz is a tube of the ODE system 'van_der_pol'; `tube diagnose` needs"),
 ]
 
 

@@ -152,7 +152,8 @@ def test_diagnose_an_env_tube(nav_tube, capsys):
 
 def test_diagnose_needs_an_env_tube(vdp_tube, capsys):
     assert main(["tube", "diagnose", str(vdp_tube)]) == 2
-    assert "records no env" in capsys.readouterr().err
+    assert f"{vdp_tube} is a tube of the ODE system 'van_der_pol'; `tube diagnose` needs an env tube" in \
+        capsys.readouterr().err
 
 
 def test_plot_writes_figures(vdp_tube, tmp_path, capsys):
@@ -181,7 +182,7 @@ def _pair(tmp_path, inner_radius, outer_radius, meta=None):
 def test_certify_exit_code_follows_containment(tmp_path, capsys):
     assert main(["tube", "certify", *_pair(tmp_path, 0.5, 1.0)]) == 0
     out = capsys.readouterr().out
-    assert "4 contained; contained" in out and "carries no probability" in out
+    assert "4 steps checked: all contained;" in out and "carries no probability" in out
     assert main(["tube", "certify", *_pair(tmp_path, 1.0, 0.5), "--per-step"]) == 1
     out = capsys.readouterr().out
     assert "first violation at step 0" in out and "step 3: NOT inside" in out

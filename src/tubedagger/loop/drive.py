@@ -96,7 +96,7 @@ def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
     on (`tubedagger.compile_cache.enable_compilation_cache`). With a `store`
     folder and a `key` that names everything the program closes over (the
     sweep's cell ids do), each piece is also kept there traced
-    (`loop.exported`): a later call with the same key traces nothing.
+    (`tubedagger.exported`): a later call with the same key traces nothing.
     """
     from tubedagger.exported import exported_program
 
