@@ -172,9 +172,14 @@ def expert_closed_loop(resolved: ResolvedExpert, *, horizon: int | None = None, 
 
     metadata = {"system": resolved.env_name, "obs_mask": resolved.expert.metadata.get("obs_mask"),
                 "expert_path": str(resolved.path), "expert_hash": resolved.sha256}
+    # The env is built from the checkpoint's metadata and the policy from its parameters: the env's name and
+    # the checkpoint's sha256 name all the closed loop closes over (with this code), so its tube programs can
+    # be kept on disk (`tube.gotube.compute_tube(store=)`).
+    program_id = {"env": resolved.env_name, "expert_hash": resolved.sha256}
     return env_closed_loop(_env(resolved), resolved.expert.policy(deterministic=True),
                            horizon=_horizon(resolved, horizon), space=space_of(with_action, space),
-                           env_name=resolved.env_name, metadata=metadata, action_noise=action_noise)
+                           env_name=resolved.env_name, metadata=metadata, action_noise=action_noise,
+                           program_id=program_id)
 
 
 def gotube_config(settings: GoTubeConfig) -> GoTubeConfig:
@@ -220,6 +225,7 @@ def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action:
     """
     import jax
 
+    from tubedagger.compile_cache import program_store
     from tubedagger.tube.gotube import compute_tube, tube_metadata
 
     config = gotube_config(settings)
@@ -227,7 +233,8 @@ def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action:
                              action_noise=action_noise, space=space)
     system = expert_closed_loop(resolved, horizon=record["horizon"], space=record["variant"],
                                 action_noise=action_noise)
-    tube, report = compute_tube(system, config, key=jax.random.PRNGKey(seed), progress_fn=progress_fn)
+    tube, report = compute_tube(system, config, key=jax.random.PRNGKey(seed), progress_fn=progress_fn,
+                                store=program_store())
     metadata = tube_metadata(system, config, report, seed=seed)
     metadata.update(variant=record["variant"], settings=record, settings_hash=settings_hash(record))
     if action_noise:

@@ -194,7 +194,8 @@ def start_keys(start_key: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, name: str | None = None,
                     env_name: str | None = None, metadata: dict | None = None, action_noise: float = 0.0,
-                    action_low: float = -1.0, action_high: float = 1.0, space: str | None = None) -> ClosedLoop:
+                    action_low: float = -1.0, action_high: float = 1.0, space: str | None = None,
+                    program_id: dict | None = None) -> ClosedLoop:
     """An env under a deterministic policy `(obs, key) -> action` for `horizon` steps.
 
     x0 is the physical state (q, qd) of `envs.state`; the centre is the env's
@@ -218,6 +219,10 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     nominal centre trajectory stays noise-free): the closed loop of the
     interactive loop's supervisor mode, which executes the expert's action
     with noise σ. y_t keeps the policy's own action a_t.
+
+    `program_id` (`ClosedLoop.program_id`) names the env and the policy (e.g. the env's name and the
+    expert checkpoint's sha256) for a caller that can; the horizon, the space, the noise and the action
+    bounds are added here. None (the default): the tube's programs are never kept on disk.
     """
     from tubedagger.envs.registry import env_dt
     from tubedagger.envs.state import nominal_state, physical_state, reset_to
@@ -265,10 +270,13 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
         return rollout(start, noise_key, ~jnp.asarray(nominal))
 
     coordinates = ENV_COORDINATES[space]
+    if program_id is not None:
+        program_id = {**program_id, "horizon": horizon, "space": space, "action_noise": float(action_noise),
+                      "action_bounds": [float(action_low), float(action_high)]}
     return ClosedLoop(name=name or env_name or type(env).__name__, center0=center0,
                       horizon=horizon, dt=env_dt(env), trajectory=trajectory, coordinates=coordinates,
                       env=env_name, metadata={**(metadata or {}), "action_noise": float(action_noise)},
-                      reset_trajectory=reset_trajectory)
+                      reset_trajectory=reset_trajectory, program_id=program_id)
 
 
 def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, horizon: int, dt: float,
