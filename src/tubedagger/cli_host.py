@@ -94,6 +94,12 @@ def host_run(
                       solved_reward=solved_reward, stop_after_solved=stop_after_solved, obs_normalizer=obs_normalizer)
     thresholds = {k: v for k, v in (("beta_minus", beta_minus), ("beta_plus", beta_plus)) if v is not None}
     params = {a: thresholds for a in algorithms if thresholds and get_algorithm(a).thresholds}
+    if thresholds and not params:
+        from tubedagger.loop import ALGORITHMS
+
+        takers = [name for name, entry in ALGORITHMS.items() if entry.thresholds]
+        raise ValueError(f"--beta-minus/--beta-plus given, but none of --algorithms {' '.join(algorithms)} has "
+                         f"(beta-, beta+) thresholds; allowed with: {', '.join(takers)}")
     spec = HostRunSpec(env_id=env_id, expert=expert, algorithms=tuple(algorithms), seeds=tuple(seeds),
                        tube=str(tube) if tube else None, demos=str(demos) if demos else None, loop=loop, sigma=sigma,
                        params=params, vector_envs=vector_envs, name=name)

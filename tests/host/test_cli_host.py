@@ -124,6 +124,8 @@ TOY_EXPERT = ["--expert", "tubedagger.host.toy:point_mass_expert"]
     (["host-run", TOY_ID, "OUT", "--expert", "flaky_expert:broken_factory", "--algorithms", "bc"],
      "expert factory 'flaky_expert:broken_factory' raised OSError: no joystick found"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT], "needs a tube; pass --tube TUBE.npz"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--beta-plus", "0.2"],
+     "--beta-minus/--beta-plus given, but none of --algorithms bc has (beta-, beta+) thresholds; allowed with: "),
     (["host-collect", TOY_ID, "OUT.npz", "--expert", "flaky_expert:broken_factory"], "raised OSError"),
     (["host-collect", "nosuchmod_xyz:Foo-v0", "OUT.npz", *TOY_EXPERT], "module 'nosuchmod_xyz' does not import"),
     (["host-collect", TOY_ID, "OUT.npz", *TOY_EXPERT, "--horizon", "0"], "horizon = 0; allowed: an integer >= 1"),
