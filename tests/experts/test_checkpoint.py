@@ -99,7 +99,8 @@ def test_shape_mismatch_with_config_is_corrupt(tmp_path):
 
 def test_size_mismatch_with_env_names_both(tmp_path, pendulum):
     path = save_expert(random_expert(obs_size=4, action_size=2), tmp_path / "ckpt")
-    with pytest.raises(CheckpointError, match=r"\(4, 2\) but the env has \(4, 1\)"):
+    with pytest.raises(CheckpointError, match=r"obs_size 4 and action_size 2, but the env has obs_size 4 and "
+                                              r"action_size 1"):
         load_expert(path, env=pendulum)
 
 

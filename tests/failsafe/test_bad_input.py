@@ -93,8 +93,7 @@ CASES = [
     (["sweep", "nav2d", "bad-ckpt"], "bad-ckpt exists and is not a tubedagger run folder"),
     (["report", "folder"], "folder has no store.json"),
     (["sweep", "binary.toml", "run"], "binary.toml is not a text file"),
-    (["sweep", "low.toml", "run"], "algorithm 'tube' parameter beta_minus = 'low' ([params.tube] in a sweep file); "
-                                   "allowed: a number"),
+    (["sweep", "low.toml", "run"], "[params.tube] beta_minus = 'low'; allowed: a real number"),
     (["tube", "check", "vdp.npz", "--unsafe", "nan-boxes.json"], "box 0 = [nan, 0.0, 1.0, 1.0] has entry 0 = nan"),
     (["tube", "check", "vdp.npz", "--unsafe", "cut-boxes.json"], "--unsafe cut-boxes.json: not a JSON table"),
     (["tube", "check", "vdp.npz", "--unsafe", "nan,0,1,1"], "has entry 0 = nan; allowed: finite numbers"),

@@ -158,8 +158,8 @@ class Gate:
                              f"{', '.join(allowed) if allowed else 'none'}")
         for name, value in values.items():  # a string or a bool from a file would fail deep inside, unnamed
             if isinstance(value, (str, bytes, bool)) or value is None:
-                raise ValueError(f"algorithm {cls.name!r} parameter {name} = {value!r} ([params.{cls.name}] in a "
-                                 "sweep file); allowed: a number")
+                raise ValueError(f"[params.{cls.name}] {name} = {value!r}; allowed: a real number (a parameter "
+                                 f"of algorithm {cls.name!r})")
         return cls.Params(**values)
 
     def check(self, spec: LoopSpec) -> None:

@@ -507,7 +507,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
         "sample": (sample_fn, (key_spec, index, flag)),
         "evaluate": (_make_evaluate(system, config, kind), (*shape_spec, starts_spec, flag)),
     }, store, {"kind": kind, "radius": config.radius, "batch_size": batch, "bound": config.bound,
-               "chunk": _chunk(config), "key": [key.shape, str(key.dtype)]})
+               "chunk": _chunk(config), "sequential": system.sequential, "key": [key.shape, str(key.dtype)]})
 
     def sample(batch_index, probe):
         return programs["sample"](key if batch_index >= 0 else jax.random.fold_in(key, CALIBRATION_STREAM),
