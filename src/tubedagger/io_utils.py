@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import errno
+import glob
 import os
 import shutil
 import tempfile
@@ -48,7 +49,8 @@ def _alive(pid: int) -> bool:
 def clear_debris(path: str | os.PathLike) -> list[Path]:
     """Remove the staging siblings of `path` that a killed run left (their process is gone); return them.
 
-    Each removal is said in one line on stderr. A staging sibling of a running process is left alone, and so
+    Each removal is said in one line on stderr. A staging sibling of a process running on this machine is left
+    alone (a folder that several machines write the same output into at once is not supported), and so
     is `.<name>.*.old`, which holds an earlier output that an interruption kept from being replaced (its line
     says where it is and that it is yours to keep or delete).
     """
@@ -60,7 +62,7 @@ def clear_debris(path: str | os.PathLike) -> list[Path]:
         return []
     pattern = re.compile(rf"^\.{re.escape(path.name)}\.(\d+)\.[^.]+({'|'.join(map(re.escape, STAGING_SUFFIXES))})$")
     removed = []
-    for sibling in sorted(path.parent.glob(f".{glob_escape(path.name)}.*")):
+    for sibling in sorted(path.parent.glob(f".{glob.escape(path.name)}.*")):
         found = pattern.match(sibling.name)
         if found and int(found.group(1)) != os.getpid() and not _alive(int(found.group(1))):
             try:
@@ -74,13 +76,6 @@ def clear_debris(path: str | os.PathLike) -> list[Path]:
             print(f"tubedagger: note: {sibling} holds an earlier {path.name} that an interrupted replace kept; "
                   "delete it once you no longer need it", file=sys.stderr)
     return removed
-
-
-def glob_escape(name: str) -> str:
-    """`name` with glob's special characters escaped."""
-    import glob
-
-    return glob.escape(name)
 
 
 class MissingParentError(ValueError):
