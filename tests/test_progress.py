@@ -62,6 +62,7 @@ def test_a_sweep_shows_nothing_before_its_first_event(capsys, every_report):
         report("tube done", {"variant": "obs", "samples": 1024})
         compiling = {"label": "tube-obs", "index": 1, "count": 3, "cells": 2, "total": 2, "estimate": None}
         report("compile", {**compiling, "elapsed": None})
+        report("compile", {**compiling, "elapsed": None})  # still queued: no second line in a log
         report("compile", {**compiling, "elapsed": 12.0, "estimate": 40.0})
         report("group", {"label": "tube-obs", "cells": 2, "total": 2, "compile_seconds": 30.4})
         report("iteration", {"label": "tube-obs", "done": 1, "total": 2})

@@ -190,7 +190,8 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
                 log(f"{label}: {info['cells']} runs, {text}")
             else:
                 bar.update(tasks[label], info=escape(text))
-                plain.line(label, f"{label}: {text}")
+                if info.get("elapsed") is not None:  # a queued program's "waiting" is logged once, not every tick
+                    plain.line(label, f"{label}: {text}")
         elif event == "group":
             text = f"{info['cells']} runs in one vmapped batch, compiled in {info['compile_seconds']:.0f} s"
             if info["label"] not in tasks:
