@@ -79,13 +79,11 @@ def _signature(leaves) -> str:
     return hashlib.sha256(repr([(tuple(x.shape), str(x.dtype)) for x in leaves]).encode()).hexdigest()[:12]
 
 
-def exported_program(fn: Callable, args: tuple, folder: Path | None, key: str, *,
-                     compiler_options: dict | None = None) -> tuple[Callable, Any]:
+def exported_program(fn: Callable, args: tuple, folder: Path | None, key: str) -> tuple[Callable, Any]:
     """(compiled callable taking and returning the pytrees of `fn`, its output's ShapeDtypeStructs).
 
     `args` are arrays or ShapeDtypeStructs. With `folder` None nothing is
-    stored: `fn` is traced, exported and compiled from that export. `compiler_options` are XLA's
-    (`jax.stages.Lowered.compile`); they are not part of the stored program, so name them in `key`.
+    stored: `fn` is traced, exported and compiled from that export.
     """
     from jax import export
 
@@ -115,7 +113,7 @@ def exported_program(fn: Callable, args: tuple, folder: Path | None, key: str, *
             except OSError:  # a full or read-only disk: this run is only slower next time
                 pass
     exported, tree = loaded
-    compiled = jax.jit(exported.call).lower(*abstract).compile(compiler_options)
+    compiled = jax.jit(exported.call).lower(*abstract).compile()
 
     def call(*call_args):
         return jax.tree_util.tree_unflatten(tree, compiled(*jax.tree_util.tree_leaves(call_args)))

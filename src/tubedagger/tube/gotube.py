@@ -336,9 +336,10 @@ class _Compiled:
 
         def build(name):
             fn, args = pieces[name]
-            key = None if system.program_id is None or store is None else program_key(
-                f"tube-{name}", {"system": system.program_id, **what, "options": self.compiler_options})
-            return kept_executable(self.counted(fn), args, None if key is None else store, key or name,
+            kept = system.program_id is not None and store is not None
+            key = program_key(f"tube-{name}", {"system": system.program_id, **what,
+                                               "options": self.compiler_options}) if kept else name
+            return kept_executable(self.counted(fn), args, store if kept else None, key,
                                    compiler_options=self.compiler_options)
 
         with ThreadPoolExecutor(max_workers=len(pieces)) as pool:
