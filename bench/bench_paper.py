@@ -14,14 +14,22 @@ absent is skipped with a message), then prints, next to the paper's figures:
 
 * evaluation reward of the novice (median ± std over 5 seeds, at the best
   thresholds: tables "Comparison of evaluation rewards");
-* context switches until solved (mean ± std over the solved runs, with
-  the count solved; the paper's main table "mean number of context switches");
-* expert actions until solved (the appendix table);
+* context switches until solved as the paper counts them (the collections
+  up to its solving index under collect → train → evaluate, a take-over at
+  t = 0 not counted: `tubedagger.experiments.report`): the mean over the
+  solved runs facing its main table ("the mean number"), the median facing
+  its appendix table (whose "0.00 ± 7.08" is no mean of counts ≥ 0);
+* its "expert actions until solved" (appendix, medians) faced by the median
+  0-based index of the solving iteration under its order;
+* ours: hand-overs before our solving iteration, expert actions in env steps;
 
-and the wall time of each sweep. The paper's "LazyDAgger" column is its
-threshold sweep on the distance to the expert's action (its appendix tables
-say "distance expert"), which is the `distance` gate here; LazyDAgger with
-its doubt classifier (`lazy`, reference defaults) is printed as an extra row.
+and the wall time of each sweep. The paper's "LazyDAgger" column has two
+readings, both run and both faced with it: the threshold sweep on the
+distance to the expert's action (its appendix tables say "distance
+expert"), the `distance` oracle; and LazyDAgger's classifier with (β_H,
+β_R) = (β+, β−) on the action distance over the same grid,
+`lazy-distance`. LazyDAgger with its reference thresholds (`lazy`) is an
+extra row.
 
 Budgets. `paper`: the env's preset (the paper's threshold grids, both tube
 variants, 5 seeds; 10 iterations for inverted_pendulum, 20 otherwise).
@@ -51,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tubedagger.experiments import PRESETS, SweepConfig, TubeSettings, run_sweep
+from tubedagger.experiments import PRESETS, SweepConfig, TubeSettings, paper_tables, run_sweep
 from tubedagger.experiments.config import PAPER_DISTANCE_GRID, PAPER_TUBE_GRID
 from tubedagger.experiments.report import best_thresholds, final_rows
 from tubedagger.experiments.store import ResultsStore
@@ -60,33 +68,6 @@ from tubedagger.loop import LoopParams
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_ANCHORS = ROOT.parent / "shared" / "anchor-experts" / "generalized"
 ENVS = ("inverted_pendulum", "inverted_double_pendulum", "halfcheetah", "ant")
-
-# The paper's tables (columns LazyDAgger = its distance-expert sweep, EnsembleDAgger, TubeDAgger).
-PAPER_REWARD = {
-    "ant": ("8013.5 ± 103.4", "8065.5 ± 38.7", "7739.5 ± 139.3"),
-    "halfcheetah": ("10197.0 ± 403.7", "10789.8 ± 111.3", "9134.7 ± 732.2"),
-    "inverted_double_pendulum": ("8651.5 ± 615.5", "8665.6 ± 503.9", "9359.6 ± 377.5"),
-    "inverted_pendulum": ("1000.0 ± 0.0", "1000.0 ± 0.0", "1000.0 ± 0.0"),
-}
-PAPER_SWITCHES_MAIN = {
-    "ant": ("242.0 ± 201.0", "219.8 ± 54.9", "186.5 ± 34.9"),
-    "halfcheetah": ("536.2 ± 357.2", "109.2 ± 131.5", "84.0 ± 4.2"),
-    "inverted_double_pendulum": ("2327.2 ± 1214.4", "0.0 ± 0.0", "0.0 ± 0.0"),
-    "inverted_pendulum": ("1426.4 ± 221.4", "283.6 ± 58.0", "31.6 ± 14.5"),
-}
-PAPER_SWITCHES_APPENDIX = {
-    "ant": ("171.5 ± 186.6", "235.0 ± 27.6", "10.0 ± 6.2"),
-    "halfcheetah": ("316.0 ± 151.1", "66.0 ± 34.0", "30.5 ± 7.2"),
-    "inverted_double_pendulum": ("118.0 ± 186.1", "188.0 ± 1.6", "0.0 ± 0.0"),
-    "inverted_pendulum": ("94.0 ± 202.1", "155.0 ± 22.9", "0.0 ± 0.0"),
-}
-PAPER_EXPERT_ACTIONS = {
-    "ant": ("0.0 ± 7.1", "1.0 ± 0.9", "2.0 ± 1.4"),
-    "halfcheetah": ("1.0 ± 5.6", "0.0 ± 0.9", "3.5 ± 4.5"),
-    "inverted_double_pendulum": ("1.0 ± 3.8", "0.0 ± 0.0", "0.0 ± 0.0"),
-    "inverted_pendulum": ("2.0 ± 4.1", "1.0 ± 1.1", "0.0 ± 0.0"),
-}
-PAPER_COLUMN = {"distance": 0, "ensemble": 1, "tube": 2}
 
 LARGE_ENV_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "train_steps": 300}
 
@@ -103,10 +84,11 @@ def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | Non
         return dataclasses.replace(preset, name=f"{env}-bench-paper", expert=str(expert))
     sigma = LoopParams().sigma if tube_noise is None else tube_noise
     large = env in ("halfcheetah", "ant")
-    thresholds = ({"distance": ((0.1, 1.0),), "tube": ((0.5, 0.8),)} if large
-                  else {"distance": PAPER_DISTANCE_GRID, "tube": PAPER_TUBE_GRID})
+    distance_grid = ((0.1, 1.0),) if large else PAPER_DISTANCE_GRID
+    thresholds = {"distance": distance_grid, "lazy-distance": distance_grid,
+                  "tube": ((0.5, 0.8),) if large else PAPER_TUBE_GRID}
     loop = LARGE_ENV_LOOP if large else {"iterations": 10}
-    chosen = ("tube", "distance", "ensemble", "lazy")
+    chosen = ("tube", "distance", "lazy-distance", "ensemble", "lazy")
     if algorithms is not None:
         unknown = sorted(set(algorithms) - set(chosen))
         if unknown:
@@ -131,26 +113,43 @@ def _stat(values: np.ndarray, *, median: bool = False) -> str:
 
 
 def env_rows(env: str, run_dir: Path, seconds: float) -> list[str]:
-    """Markdown rows: ours next to the paper's, per algorithm, at the best thresholds."""
+    """Markdown rows: ours next to the paper's, per algorithm, at the best thresholds.
+
+    The columns facing the paper measure its quantities by the reading that fits its numbers best (see
+    `tubedagger.experiments.report`): switches and the solving index under its collect → train → evaluate
+    order, switches counted as flag differences; the main table's statistic is the mean, the appendix's the
+    median. Ours (hand-overs before our solving iteration, expert actions in env steps) have their own columns.
+    """
     runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
     rows = []
     for (algorithm, variant), group in runs.groupby(["algorithm", "variant"], sort=False):
         solved = group["run/solved"].to_numpy() > 0
-        switches = np.where(solved, group["run/switches_until_solved"], np.nan)
-        actions = np.where(solved, group["run/expert_actions_until_solved"], np.nan)
-        # The paper's "expert actions until solved" (0-3.5) reads as iterations until solved.
-        iterations = np.where(solved, group["run/solved_iteration"], np.nan)
+
+        def until(column: str) -> np.ndarray:
+            return np.where(solved, group[column], np.nan)
+
+        paper_switches = until("run/paper_switches_until_solved_flag_diff")
         first = group.iloc[0]
         pair = f"({first['beta_minus']:g}, {first['beta_plus']:g})" if first["thresholds_swept"] else "defaults"
-        column = PAPER_COLUMN.get(algorithm)
-        paper = ("–",) * 4 if column is None else (
-            PAPER_REWARD[env][column], PAPER_SWITCHES_MAIN[env][column], PAPER_SWITCHES_APPENDIX[env][column],
-            PAPER_EXPERT_ACTIONS[env][column])
+        paper = [paper_tables.text(table, env, algorithm) for table in (
+            paper_tables.REWARD, paper_tables.SWITCHES_MAIN, paper_tables.SWITCHES_APPENDIX,
+            paper_tables.EXPERT_ACTIONS_APPENDIX)]
         name = algorithm + (f" ({variant})" if variant else "")
         rows.append(f"| {env} | {name} | {pair} | {_stat(group['best_eval_reward'].to_numpy(), median=True)} "
-                    f"| {paper[0]} | {int(solved.sum())}/{len(group)} | {_stat(switches)} | {paper[1]} / {paper[2]} "
-                    f"| {_stat(iterations)} | {paper[3]} | {_stat(actions)} | {seconds:.0f} |")
+                    f"| {paper[0]} | {int(solved.sum())}/{len(group)} "
+                    f"| {_stat(paper_switches)} | {paper[1]} | {_stat(paper_switches, median=True)} | {paper[2]} "
+                    f"| {_stat(until('run/paper_solved_index'), median=True)} | {paper[3]} "
+                    f"| {_stat(until('run/switches_until_solved'))} "
+                    f"| {_stat(until('run/expert_actions_until_solved'))} | {seconds:.0f} |")
     return rows
+
+
+HEADER = ("| env | algorithm | best (β−, β+) | best eval reward (median ± std) | paper | solved "
+          "| switches until solved, paper's count (mean ± std) | paper, main table "
+          "| switches until solved, paper's count (median ± std) | paper, appendix "
+          "| paper's solving index (median ± std) | paper's 'expert actions until solved' (appendix) "
+          "| hand-overs until solved [ours, mean ± std] | expert actions until solved [env steps, ours, mean ± std] "
+          "| sweep wall [s] |")
 
 
 def main() -> None:
@@ -176,11 +175,7 @@ def main() -> None:
         raise SystemExit("--tube-noise, --tube-statement and --algorithms apply to --budget cpu only (the paper "
                          "budget is its preset)")
 
-    header = ("| env | algorithm | best (β−, β+) | best eval reward (median ± std) | paper | solved "
-              "| switches until solved | paper (main / appendix) | iterations until solved "
-              "| paper's 'expert actions until solved' | expert actions until solved [env steps, ours] "
-              "| sweep wall [s] |")
-    table = [header, "|---" * (header.count("|") - 1) + "|"]
+    table = [HEADER, "|---" * (HEADER.count("|") - 1) + "|"]
     for env in args.envs:
         expert = args.anchors / f"{env}.ckpt"
         if not expert.is_file():

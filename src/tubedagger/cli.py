@@ -348,15 +348,18 @@ def sweep(
         print(f"certificate of the best cell {label} ({out / 'certificate' / label}): {cert['statement']}")
 
 
-def report(run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")], /) -> None:
+def report(run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")], /,
+           switch_count: Literal["flag-diff", "handovers"] = "flag-diff") -> None:
     """Regenerate a run folder's report (tables in Markdown and LaTeX, figures) from its results store.
 
     Args:
         run_dir: A run folder written by `tubedagger demo` or `tubedagger sweep`.
+        switch_count: How the table facing the paper's switch counts counts them: flag-diff (the authors'
+            post-processing: a take-over at t = 0 does not show) or handovers (every novice -> expert hand-over).
     """
     from tubedagger.experiments import write_report
 
-    path = write_report(run_dir)
+    path = write_report(run_dir, switch_count=switch_count)
     _print_summary(run_dir)
     print(f"wrote {path}, {path.parent / 'tables.tex'} and {path.parent / 'figures'}")
 

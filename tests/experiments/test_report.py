@@ -8,9 +8,11 @@ from tubedagger.experiments import ResultsStore, StoreError, write_report
 from tubedagger.experiments.report import latex_table, summary_table, tables
 
 
-def cell_rows(algorithm, variant, low, high, seed, rewards, solved_at=None, switches=(1, 2, 3)):
+def cell_rows(algorithm, variant, low, high, seed, rewards, solved_at=None, switches=(1, 2, 3), at_t0=(1, 0, 0)):
+    """`at_t0`: the collections' take-overs at t = 0 (counted by "handovers", not by "flag-diff")."""
     iterations = len(rewards)
     solved = solved_at is not None
+    paper = max(solved_at - 1, 0) if solved else -1
     return pd.DataFrame({
         "sweep": "t", "env": "nav2d", "algorithm": algorithm, "variant": variant, "beta_minus": low,
         "beta_plus": high, "thresholds_swept": algorithm == "tube",
@@ -22,6 +24,10 @@ def cell_rows(algorithm, variant, low, high, seed, rewards, solved_at=None, swit
         "run/switches_until_solved": float(sum(switches[:solved_at]) if solved else -1),
         "run/expert_actions_until_solved": float(10 * solved_at if solved else -1),
         "run/final_novice_fraction": 1.0,
+        "run/paper_solved_index": float(paper),
+        "run/paper_switches_until_solved": float(sum(switches[:paper + 1]) if solved else -1),
+        "run/paper_switches_until_solved_flag_diff":
+            float(sum(switches[:paper + 1]) - sum(at_t0[:paper + 1]) if solved else -1),
     })
 
 
@@ -52,7 +58,7 @@ def test_tables_pick_the_best_thresholds_and_keep_not_solved_apart(run_dir):
     assert body == [["TubeDAgger (obs)", "187.5 ± 3.5"], ["BC", "35.0 ± 7.1"]]  # registry order
     header, body = by_caption["Final evaluation reward (last active iteration) at the best setting"]
     assert dict(body)["TubeDAgger (obs)"] == "185.0 ± 7.1"  # (190, 180)
-    header, body = by_caption["Context switches (novice → expert hand-overs) until solved, at the best setting"]
+    header, body = by_caption["Context switches (novice → expert hand-overs, ours) until solved, at the best setting"]
     assert dict(body) == {"BC": "not solved", "TubeDAgger (obs)": "2.0 (median 2; 2/2)"}  # (1 + 3) / 2
     iterations = [c for c in by_caption if c.startswith("Iterations until solved")][0]
     assert dict(by_caption[iterations][1])["TubeDAgger (obs)"] == "1.5 (median 1.5; 2/2)"
@@ -61,12 +67,31 @@ def test_tables_pick_the_best_thresholds_and_keep_not_solved_apart(run_dir):
     assert [row[0] for row in summary_table(run_dir)[1]] == ["TubeDAgger (obs)", "BC"]
 
 
+def test_the_tables_facing_the_paper_use_its_order_and_its_switch_count(run_dir):
+    rows = ResultsStore(run_dir).read()
+
+    def cell(switch_count, prefix):
+        found = [body for caption, _, body in tables(rows, switch_count=switch_count) if caption.startswith(prefix)]
+        assert len(found) == 1, prefix
+        return dict(found[0])["TubeDAgger (obs)"]
+
+    # Solved at our iterations 1 and 2: the paper's indices 0 and 1; its sums run over collections 0 and 0..1.
+    assert cell("flag-diff", "The paper's 'expert actions until solved'") == "0.5 (median 0.5; 2/2)"
+    assert cell("handovers", "Context switches until solved as the paper") == "2.0 (median 2; 2/2)"  # (1 + 3) / 2
+    assert cell("flag-diff", "Context switches until solved as the paper") == "1.0 (median 1; 2/2)"  # t = 0 left out
+    with pytest.raises(ValueError, match="switch_count = 'both'; allowed: flag-diff, handovers"):
+        tables(rows, switch_count="both")
+    # A store from before these totals existed reads without those tables.
+    old = rows.drop(columns=[c for c in rows if c.startswith("run/paper_")])
+    assert not [c for c, _, _ in tables(old) if "paper's 'expert actions" in c or "as the paper counts" in c]
+
+
 def test_report_writes_markdown_latex_and_figures(run_dir):
     path = write_report(run_dir)
     text = path.read_text()
     assert "| TubeDAgger (obs) | 187.5 ± 3.5 |" in text and "not solved" in text
     latex = (run_dir / "report" / "tables.tex").read_text()
-    assert r"187.5 \ensuremath{\pm} 3.5" in latex and latex.count(r"\begin{table}") == 8
+    assert r"187.5 \ensuremath{\pm} 3.5" in latex and latex.count(r"\begin{table}") == 10
     assert latex.isascii() and latex.splitlines()[0].startswith("% ") and r"\usepackage{booktabs}" in latex
     assert r"(\ensuremath{\beta}\ensuremath{-}, \ensuremath{\beta}+)" in latex
     figures = sorted(p.name for p in (run_dir / "report" / "figures").iterdir())

@@ -5,14 +5,19 @@ import pandas as pd
 from tubedagger.experiments.verdict import verdict
 
 
-def _runs(tube_pct: float, lazy_pct: float = 90.0) -> pd.DataFrame:
+def _runs(tube_pct: float, lazy_pct: float = 90.0, env: str = "inverted_pendulum",
+          gates=(("tube", "TubeDAgger (obs)", 3.0, 900.0), ("lazy", "LazyDAgger", 10.0, 200.0)),
+          paper_switches: dict | None = None) -> pd.DataFrame:
+    """3 solved seeds per gate; `paper_switches`: algorithm -> per-seed paper-counted switches (default: ours)."""
     rows = []
-    for algorithm, entry, switches, actions, pct in (("tube", "TubeDAgger (obs)", 3.0, 900.0, tube_pct),
-                                                     ("lazy", "LazyDAgger", 10.0, 200.0, lazy_pct)):
+    for algorithm, entry, switches, actions in gates:
+        pct = tube_pct if algorithm == "tube" else lazy_pct
         for seed in range(3):
-            rows.append({"env": "inverted_pendulum", "algorithm": algorithm, "entry": entry,
+            paper = (paper_switches or {}).get(algorithm, (switches,) * 3)[seed]
+            rows.append({"env": env, "algorithm": algorithm, "entry": entry,
                          "variant": "obs" if algorithm == "tube" else "", "run/solved": 1.0,
                          "run/switches_until_solved": switches, "run/expert_actions_until_solved": actions,
+                         "run/paper_switches_until_solved_flag_diff": paper,
                          "best_eval_reward": 1000.0, "highest_novice_pct": pct})
     return pd.DataFrame(rows)
 
@@ -34,3 +39,34 @@ def test_a_working_gate_is_compared_with_each_baseline():
 def test_a_degenerate_baseline_is_not_ranked():
     text = "\n".join(verdict(_runs(tube_pct=80.0, lazy_pct=2.0)))
     assert "vs LazyDAgger: a degenerate gate" in text and "fewer context switches" not in text
+
+
+def test_more_expert_actions_are_shown_per_hand_over_not_explained():
+    text = "\n".join(verdict(_runs(tube_pct=80.0)))
+    assert "Where it does not: more expert actions than LazyDAgger (300 vs 20 expert actions per hand-over)" in text
+    assert "deep inside the tube" not in text  # a cause no printed number shows
+
+
+def test_both_paper_tables_are_checked_and_a_tie_stays_a_tie():
+    # inverted_double_pendulum: the paper has TubeDAgger 0 and EnsembleDAgger 0 (main) / 188 (appendix).
+    gates = (("tube", "TubeDAgger (obs)", 0.0, 50.0), ("ensemble", "EnsembleDAgger", 0.0, 50.0),
+             ("distance", "LazyDAgger (distance expert)", 9.0, 50.0))
+    text = "\n".join(verdict(_runs(tube_pct=90.0, env="inverted_double_pendulum", gates=gates,
+                                   paper_switches={"ensemble": (0.0, 0.0, 400.0)})))
+    main = [line for line in text.splitlines() if "main text, mean" in line][0]
+    appendix = [line for line in text.splitlines() if "appendix, median" in line][0]
+    # Main text: ours tube 0, ensemble 133.3 (mean), distance 9; the paper tube 0 = ensemble 0 < distance.
+    assert "agrees with the paper on whether TubeDAgger switches least, but not on the whole order" in main
+    # Appendix: ours tube 0 = ensemble 0 (median) < distance 9; the paper tube 0 < distance 118 < ensemble 188.
+    assert "agrees with the paper on whether TubeDAgger switches least (tied), but not on the whole order" in appendix
+    assert "counted the paper's way" in main
+
+
+def test_the_paper_order_agrees_only_when_the_ranks_do():
+    gates = (("tube", "TubeDAgger (obs)", 5.0, 50.0), ("ensemble", "EnsembleDAgger", 50.0, 50.0),
+             ("distance", "LazyDAgger (distance expert)", 500.0, 50.0))
+    text = "\n".join(verdict(_runs(tube_pct=90.0, gates=gates)))  # the paper: tube 31.6 < ensemble < distance
+    assert "inverted_pendulum, main text, mean switches until solved" in text
+    assert "agrees with the paper on whether TubeDAgger switches least, and on the whole order" in text
+    flipped = (("tube", "TubeDAgger (obs)", 60.0, 50.0),) + gates[1:]
+    assert "DISAGREES with the paper" in "\n".join(verdict(_runs(tube_pct=90.0, gates=flipped)))

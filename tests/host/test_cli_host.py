@@ -165,3 +165,17 @@ def test_an_expert_module_in_the_working_folder_resolves_like_python_m(tmp_path)
                            "--episodes", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "rec.npz").is_file() and "wrote rec.npz: 2 episodes" in done.stdout
+
+
+def test_host_run_and_the_compiled_loop_share_the_novice_input_default():
+    """One default, no privileged inputs: the demonstrations' statistics, in the CLI, the spec and LoopConfig."""
+    import inspect
+
+    from tubedagger.cli_host import host_run
+    from tubedagger.host.experiment import HostRunSpec
+    from tubedagger.loop import LoopConfig
+
+    default = LoopConfig().obs_normalizer
+    assert default == "demos"
+    assert inspect.signature(host_run).parameters["obs_normalizer"].default == default
+    assert HostRunSpec.__dataclass_fields__["loop"].default.obs_normalizer == default

@@ -12,6 +12,7 @@ from tubedagger.loop import (
     DoubtClassifier,
     EnsembleGate,
     EnsembleHysteresisGate,
+    LazyDistanceGate,
     LazyGate,
     LoopParams,
     LoopSpec,
@@ -139,6 +140,28 @@ def test_lazy_update_learns_where_the_novice_deviates():
     hp = gate.params()
     assert float(gate.score(hp, state, None, ctx(obs=(0.7, 0.0)), spec=SPEC)[0].enter) > 0.9
     assert float(gate.score(hp, state, None, ctx(obs=(-0.7, 0.0)), spec=SPEC)[0].enter) < 0.1
+
+
+def test_lazy_distance_reads_beta_as_lazydaggers_thresholds_on_the_action_distance():
+    # The reading: beta_H = beta+ labels "deviates" iff ||a - a*|| > beta+; hand back iff ||a - a*|| < beta-.
+    gate = LazyDistanceGate()
+    hp = gate.params(beta_minus=0.1, beta_plus=0.5)
+    state = init(gate)
+    score = gate.score(hp, state, None, ctx(obs=(0.3, -0.2), novice=(0.0, 0.0), expert=(0.16, 0.12)), spec=SPEC)[0]
+    assert float(score.leave) == pytest.approx(0.2, rel=1e-5)  # ||(0.16, 0.12)|| = 0.2
+    assert float(score.enter) == pytest.approx(float(DoubtClassifier(obs_size=2).prob(state, jnp.array([0.3, -0.2]))))
+    assert tuple(map(float, gate.thresholds(hp))) == (0.5, pytest.approx(0.1))
+    # Its classifier's labels: the expert's action is 0.6 away where obs[0] > 0 (> beta+ 0.5), 0.4 elsewhere (< 0.5).
+    obs = jax.random.uniform(jax.random.PRNGKey(1), (200, 2), minval=-1, maxval=1)
+    action = jnp.where(obs[:, :1] > 0, 0.6, 0.4) * jnp.array([[1.0, 0.0]])
+    buffer = buffer_init(capacity=200, obs_size=2, action_size=2)
+    buffer = buffer.replace(obs=obs, action=action, holdout=jnp.ones(200, bool), size=jnp.int32(200))
+    state = LazyDistanceGate(train_steps=300, batch_size=64).update(
+        hp, state, jax.random.PRNGKey(2), buffer=buffer, novice_fn=lambda o: jnp.zeros(2), spec=SPEC)
+    assert float(gate.score(hp, state, None, ctx(obs=(0.7, 0.0)), spec=SPEC)[0].enter) > 0.9
+    assert float(gate.score(hp, state, None, ctx(obs=(-0.7, 0.0)), spec=SPEC)[0].enter) < 0.1
+    with pytest.raises(ValueError, match="p_take_over = 1.5"):
+        gate.params(p_take_over=1.5)
 
 
 def test_safe_has_one_threshold():

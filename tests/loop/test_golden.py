@@ -17,8 +17,9 @@ from loop_helpers import rollout_tube
 from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
 
 GOLDEN = Path(__file__).parent / "golden" / "nav2d_metrics.npz"
+# The golden run scaled the novice's inputs by the expert's statistics, the default then.
 CONFIG = LoopConfig(iterations=2, episode_length=60, eval_episodes=2, expert_episodes=1, train_steps=20,
-                    batch_size=32, collect_episodes=2)
+                    batch_size=32, collect_episodes=2, obs_normalizer="expert")
 
 
 @pytest.fixture(scope="module")

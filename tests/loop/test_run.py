@@ -22,6 +22,7 @@ from tubedagger.loop import (
     LoopParams,
     RunParams,
     TubeGate,
+    iteration_metrics,
     make_program,
     make_run,
     run_batch,
@@ -136,6 +137,7 @@ def test_run_totals_hand_worked():
         "eval/solved": jnp.array([False, False, True, True]),
         "eval/reward": jnp.array([1.0, 5.0, 160.0, 150.0]),
         "collect/switches": jnp.array([3, 2, 7, 1]),
+        "collect/switches_flag_diff": jnp.array([2, 2, 6, 0]),
         "collect/expert_actions": jnp.array([30, 20, 70, 10]),
         "collect/labels": jnp.array([30, 20, 70, 10]),
         "collect/expert_queries": jnp.array([40, 25, 90, 10]),
@@ -154,6 +156,25 @@ def test_run_totals_hand_worked():
     assert int(never["run/switches_until_solved"]) == NOT_SOLVED == -1
     assert int(never["run/solved_iteration"]) == NOT_SOLVED
     assert np.isnan(until_solved_nan(never)) and until_solved_nan(solved_first) == 0.0
+    # The paper's order (collect, train, evaluate): our evaluation 2 is its evaluation after collection 1.
+    assert int(totals["run/paper_solved_index"]) == 1
+    assert int(totals["run/paper_switches_until_solved"]) == 5
+    assert int(totals["run/paper_switches_until_solved_flag_diff"]) == 4
+    # Solved from the demonstrations: under the paper's order that is index 0, after collection 0.
+    assert int(solved_first["run/paper_solved_index"]) == 0
+    assert int(solved_first["run/paper_switches_until_solved"]) == 3
+    assert int(solved_first["run/paper_switches_until_solved_flag_diff"]) == 2
+    assert int(never["run/paper_solved_index"]) == NOT_SOLVED == int(never["run/paper_switches_until_solved"])
+
+
+def test_flag_diff_leaves_out_a_take_over_at_t0():
+    # Two collection episodes and one evaluation episode, 4 steps: hand-overs at t = 0 and t = 2, and at t = 1.
+    switched = jnp.array([[True, False, True, False], [False, True, False, False], [True, False, False, False]])
+    ones = jnp.ones((3, 4))
+    m = jax.device_get(iteration_metrics(reward=ones, alive=ones, expert_acts=switched, switched=switched,
+                                         failed=jnp.zeros((3, 4)), score=jnp.zeros((3, 4)), labels=switched,
+                                         collect=np.array([True, True, False]), solved_reward=1.0))
+    assert int(m["collect/switches"]) == 3 and int(m["collect/switches_flag_diff"]) == 2
 
 
 # --- bad input -------------------------------------------------------------

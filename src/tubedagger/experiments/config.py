@@ -398,8 +398,10 @@ def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepC
     tube_grid = PAPER_TUBE_GRID + ((NAV2D_FIGURE_PAIR,) if env == "nav2d" else ())
     return SweepConfig(
         name=f"{env}-paper", env=env, expert=expert,
-        algorithms=("tube", "lazy", "ensemble", "distance", "dagger", "bc"),
-        thresholds={"tube": tube_grid, "distance": PAPER_DISTANCE_GRID},
+        # The paper's "LazyDAgger" column read both ways: the distance oracle and LazyDAgger's classifier with
+        # (β_H, β_R) = (β+, β−), each over its distance grid.
+        algorithms=("tube", "lazy", "lazy-distance", "ensemble", "distance", "dagger", "bc"),
+        thresholds={"tube": tube_grid, "distance": PAPER_DISTANCE_GRID, "lazy-distance": PAPER_DISTANCE_GRID},
         tube_variants=PAPER_TUBE_VARIANTS, loop=loop,
         # The GoTube defaults: starts from the env's reset distribution, the joint
         # (whole-trajectory) order-statistics bound (see tubedagger.tube.gotube).

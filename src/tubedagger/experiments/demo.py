@@ -12,8 +12,10 @@ whole-trajectory order bound, γ 0.2, its radius the order statistic the
 claim needs, of the expert whose executed actions carry the loop's noise
 σ = 0.1 (the states the supervisor mode visits); then it runs
 TubeDAgger (β−, β+) = (0.5, 0.8), a row of the paper's threshold table,
-next to LazyDAgger (its doubt classifier), the paper's "LazyDAgger" sweep
-(the action-distance oracle, `distance`), EnsembleDAgger (Menda et al.),
+next to LazyDAgger (its doubt classifier at its reference thresholds), the
+two readings of the paper's "LazyDAgger" column (the action-distance oracle,
+`distance`, and LazyDAgger's classifier with (β_H, β_R) = (β+, β−) on the
+action distance, `lazy-distance`), EnsembleDAgger (Menda et al.),
 DAgger and BC, over 5 seeds, each algorithm one vmapped program. The run
 stops once solved in 3 consecutive evaluations. It writes a run folder
 (results store, tube, TensorBoard logs, report with figures) and ends with
@@ -28,7 +30,7 @@ from pathlib import Path
 from tubedagger.experiments.config import SweepConfig, TubeSettings
 
 DEMO_ENV = "inverted_pendulum"
-DEMO_ALGORITHMS = ("tube", "lazy", "distance", "ensemble", "dagger", "bc")
+DEMO_ALGORITHMS = ("tube", "lazy", "lazy-distance", "distance", "ensemble", "dagger", "bc")
 DEMO_PAIR = (0.5, 0.8)
 DEMO_SIGMA = 0.1
 """σ of the noise on the expert's executed actions: the loop's, and the tube's rollouts' (so that the tube

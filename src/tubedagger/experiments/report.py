@@ -19,9 +19,23 @@ Conventions (the paper's where it states them, and which reading we chose where 
   given as mean and median over the runs that solved, with the count of
   solved runs ("3/5"); a cell where no run solved reads "not solved".
 * The paper's "expert actions until solved" (values 0 to 3.5, next to
-  hundreds of switches) cannot be env steps; we read it as iterations
-  (episodes) until solved and put `run/solved_iteration` in the column that
-  faces it. Our env-step count of expert actions is a separate table.
+  hundreds of switches) cannot be env steps. It fits the 0-based index of
+  the solving iteration under the paper's collect → train → evaluate order
+  (`run/paper_solved_index`, see `loop.metrics`: our index minus one, 0 for
+  a novice solved from the demonstrations), which faces it. Ours
+  (`run/solved_iteration`, train → evaluate → collect) and our env-step
+  count of expert actions have their own tables.
+* The column facing the paper's switch counts sums the collections up to
+  that index and counts switches by `switch_count`: "flag-diff" (the
+  default: the authors' post-processing takes differences of the per-step
+  "novice acting" flag, so a take-over at t = 0 never shows; it is the
+  reading that can give the paper's 0.0 switches for TubeDAgger on the
+  pendulums, whose sphere tube holds no reset state at slice 0, so the
+  expert takes over at t = 0 and the novice never gets the flag) or
+  "handovers" (every novice → expert hand-over, t = 0 included, as ours).
+* The paper's main-text tables give means; its appendix tables give
+  medians ("0.00 ± 7.08" cannot be a mean of counts ≥ 0). Every
+  until-solved cell gives both: "mean (median m; solved/total)".
 
 Writes RUN_DIR/report/: report.md, tables.tex and figures/*.png (built in a
 temporary folder and swapped in whole, so a failed report leaves the
@@ -170,36 +184,58 @@ def latex_table(header: list[str], body: list[list[str]], caption: str) -> str:
     return "\n".join(lines)
 
 
-def tables(rows: pd.DataFrame) -> list[tuple[str, list[str], list[list[str]]]]:
-    """(caption, header, body) of every table of the report."""
+SWITCH_COUNTS = {"flag-diff": "run/paper_switches_until_solved_flag_diff",
+                 "handovers": "run/paper_switches_until_solved"}
+"""`switch_count` -> the run total that faces the paper's switch counts (see the module docstring)."""
+
+
+def check_switch_count(switch_count: str) -> str:
+    if switch_count not in SWITCH_COUNTS:
+        raise ValueError(f"switch_count = {switch_count!r}; allowed: {', '.join(SWITCH_COUNTS)}")
+    return SWITCH_COUNTS[switch_count]
+
+
+def tables(rows: pd.DataFrame, *, switch_count: str = "flag-diff") -> list[tuple[str, list[str], list[list[str]]]]:
+    """(caption, header, body) of every table of the report; `switch_count` as in the module docstring."""
+    paper_switches = check_switch_count(switch_count)
     runs = final_rows(rows)
     best = best_thresholds(runs)
 
     def until(column):
         return lambda g: _until_solved(g, column)
 
+    def optional(column: str, caption: str) -> list:  # stores written before a total existed lack its column
+        return [(caption, *_pivot(best, "entry", until(column)))] if column in best else []
+
     out = [
         ("Best evaluation reward over training of the novice alone (the paper's measure), at the best setting: "
          "median ± std over seeds.", *_pivot(best, "entry", lambda g: _median_std(g["best_eval_reward"]))),
         ("Final evaluation reward (last active iteration) at the best setting: median ± std over seeds.",
          *_pivot(best, "entry", lambda g: _median_std(g["final_eval_reward"]))),
-        ("Context switches (novice → expert hand-overs) until solved, at the best setting: mean (median) over "
+        ("Context switches (novice → expert hand-overs, ours) until solved, at the best setting: mean (median) over "
          "solved runs (solved/total).", *_pivot(best, "entry", until("run/switches_until_solved"))),
-        ("Iterations until solved (our reading of the paper's 'expert actions until solved'), at the best "
-         "setting: mean (median) over solved runs (solved/total).",
+        *optional(paper_switches,
+                  f"Context switches until solved as the paper counts them ({switch_count}; the collections up to "
+                  "the paper's solving index), at the best setting: mean (median; solved/total). The paper's main "
+                  "table gives means, its appendix medians."),
+        *optional("run/paper_solved_index",
+                  "The paper's 'expert actions until solved', read as the 0-based index of the solving iteration "
+                  "under its collect → train → evaluate order, at the best setting: mean (median; solved/total). "
+                  "The paper's appendix gives medians."),
+        ("Iterations until solved (ours: the first solved evaluation's index under train → evaluate → collect; 0 = "
+         "solved from the demonstrations), at the best setting: mean (median) over solved runs (solved/total).",
          *_pivot(best, "entry", until("run/solved_iteration"))),
         ("Expert actions until solved, in env steps (ours; without the initial demonstrations), at the best "
          "setting: mean (median) over solved runs (solved/total).",
          *_pivot(best, "entry", until("run/expert_actions_until_solved"))),
+        *optional("run/expert_queries_until_solved",
+                  "Expert queries until solved, in env steps (ours: steps at which the expert had to be asked; "
+                  "every step for oracle gates), at the best setting: mean (median) over solved runs."),
         ("Highest novice-acting percentage over training (the paper's measure) at the best setting: median ± "
          "std over seeds.", *_pivot(best, "entry", lambda g: _median_std(g["highest_novice_pct"]))),
         ("Final novice-acting percentage at the best setting: median ± std over seeds.",
          *_pivot(best, "entry", lambda g: _median_std(g["final_novice_pct"]))),
     ]
-    if "run/expert_queries_until_solved" in best:
-        out.insert(5, ("Expert queries until solved, in env steps (ours: steps at which the expert had to be "
-                       "asked; every step for oracle gates), at the best setting: mean (median) over solved runs.",
-                       *_pivot(best, "entry", until("run/expert_queries_until_solved"))))
     swept = runs[runs["thresholds_swept"].astype(bool)]
     for entry in dict.fromkeys(swept["entry"]):
         part = swept[swept["entry"] == entry].assign(thresholds=lambda f: f["setting"])
@@ -361,13 +397,14 @@ def unsafe_lines(runs: pd.DataFrame) -> list[str]:
     return lines + [""]
 
 
-def write_report(run_dir: str | Path) -> Path:
+def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Path:
     """Regenerate RUN_DIR/report from the store; return the path of report.md."""
     run_dir = Path(run_dir)
+    check_switch_count(switch_count)
     rows = ResultsStore(run_dir).read()  # StoreError when missing or empty
     runs = final_rows(rows)
     best = best_thresholds(runs)
-    all_tables = tables(rows)
+    all_tables = tables(rows, switch_count=switch_count)
     target = run_dir / "report"
     with atomic_directory(target, overwrite=True) as tmp:
         figures = tmp / "figures"

@@ -4,7 +4,11 @@ Printed at the end of `tubedagger demo` and written into every report
 ("What this run shows"). It compares TubeDAgger with each baseline on the
 best reward, context switches until solved and expert actions until
 solved (means over each algorithm's solved runs), and checks the order of
-switch counts against the paper's main-text table where the paper has one.
+switch counts against both of the paper's tables where it has them: the
+main text's means and the appendix's medians, each counted the paper's way
+(`experiments.report`: collections up to its solving index, flag
+differences). Ties are ties: an order is never decided by which algorithm
+came first. It names a cause only where a number it prints shows it.
 """
 
 from __future__ import annotations
@@ -12,15 +16,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-PAPER_SWITCHES_UNTIL_SOLVED = {
-    # Table "The mean number of context switches until the task was solved" (tab:burden):
-    # its LazyDAgger column is the action-distance sweep, our `distance`.
-    "inverted_pendulum": {"tube": 31.6, "distance": 1426.4, "ensemble": 283.6},
-    "inverted_double_pendulum": {"tube": 0.0, "distance": 2327.2, "ensemble": 0.0},
-    "halfcheetah": {"tube": 84.0, "distance": 536.2, "ensemble": 109.2},
-    "ant": {"tube": 186.5, "distance": 242.0, "ensemble": 219.8},
-}
-"""The paper's main-text switches until solved, per env and (our) algorithm name."""
+from tubedagger.experiments import paper_tables
+
 DEGENERATE_PCT = 5.0
 """A gate whose novice acted on less than this % of the collection steps (median over seeds of its highest share
 over training) is degenerate: its expert never hands back, so its few switches are not ranked."""
@@ -28,7 +25,6 @@ over training) is degenerate: its expert never hands back, so its few switches a
 
 def _degenerate(group: pd.DataFrame) -> bool:
     return float(group["highest_novice_pct"].median()) < DEGENERATE_PCT
-
 
 
 def _mean(group: pd.DataFrame, column: str) -> tuple[float, int]:
@@ -98,44 +94,70 @@ def _env_verdict(env: str, part: pd.DataFrame, tube: pd.DataFrame) -> list[str]:
                  f"best reward {t_reward:.1f} vs {reward:.1f}"]
         lines.append(f"  vs {name}: TubeDAgger needed " + ", ".join(words) + ".")
         (fewer_switches if t_switch < switch else []).append(name)
-        (more_actions if t_actions > actions else []).append(name)
+        (more_actions if t_actions > actions else []).append((name, actions, switch))
     share = float(tube["highest_novice_pct"].median())
     others = part[~part["algorithm"].isin(["tube", "bc"])]
     other_share = float(others["highest_novice_pct"].median()) if len(others) else float("nan")
-    if fewer_switches and share < 50:
-        lines.append(f"  Read with care: TubeDAgger's novice acted on at most {share:.0f}% of the collection steps "
-                     f"(median of the highest share over training; the baselines: {other_share:.0f}%). Its few "
-                     "hand-overs come from an expert that seldom hands back: the noisy expert's states (σ on its "
-                     "actions) rarely fall back below β− in this tube (`tubedagger tube diagnose` measures it).")
-    elif fewer_switches:
+    if fewer_switches:
         lines.append(f"  Where it helps: fewer hand-overs to the expert than {', '.join(fewer_switches)}, with the "
-                     f"novice acting on up to {share:.0f}% of the collection steps: the tube keeps the expert away "
-                     "while the state stays near the expert's own trajectories.")
+                     f"novice acting on up to {share:.0f}% of the collection steps (median of the highest share "
+                     f"over training; the baselines: {other_share:.0f}%).")
+    if fewer_switches and share < 50:
+        lines.append("  Read with care: with the novice acting on under half of the steps, few hand-overs mean "
+                     "long take-overs; `tubedagger tube diagnose` measures whether the noisy expert itself leaves "
+                     "the tube (a false alarm) before a cause is named.")
     if more_actions:
-        lines.append(f"  Where it does not: more expert actions than {', '.join(more_actions)}: each take-over "
-                     "lasts until the state is back deep inside the tube (below β−), so the expert acts for long "
-                     "stretches.")
-    paper = PAPER_SWITCHES_UNTIL_SOLVED.get(env)
-    if paper:
-        lines.append(_paper_check(env, part, paper, t_switch))
+        lines.append("  Where it does not: more expert actions than " + ", ".join(
+            f"{name} ({_per_take_over(t_actions, t_switch)} vs {_per_take_over(a, sw)} expert actions per "
+            "hand-over)" for name, a, sw in more_actions) + ".")
+    this_tube = pd.concat([part[part["algorithm"] != "tube"], tube])  # this tube variant only
+    for table, statistic in ((paper_tables.SWITCHES_MAIN, "mean"), (paper_tables.SWITCHES_APPENDIX, "median")):
+        if env in table:
+            lines.append(_paper_check(env, this_tube, table, statistic))
     return lines
 
 
-def _paper_check(env: str, part: pd.DataFrame, paper: dict, t_switch: float) -> str:
-    ours = {}
-    for algorithm in paper:
-        group = part[part["algorithm"] == algorithm]
-        if not group.empty:
-            ours[algorithm] = _mean(group, "run/switches_until_solved")[0]
-    ours = {a: v for a, v in ours.items() if np.isfinite(v)}
+def _per_take_over(actions: float, switches: float) -> str:
+    return f"{actions / switches:.0f}" if switches > 0 else "all"
+
+
+PAPER_SWITCHES = "run/paper_switches_until_solved_flag_diff"
+"""The run total that faces the paper's switch counts (the paper's order and counting, `experiments.report`)."""
+
+
+def _dense_ranks(values: dict[str, float]) -> dict[str, int]:
+    """Rank 0 for the smallest value; equal values share a rank, so a tie is never broken by order."""
+    distinct = sorted(set(values.values()))
+    return {name: distinct.index(value) for name, value in values.items()}
+
+
+def _paper_check(env: str, part: pd.DataFrame, table: dict, statistic: str) -> str:
+    """One sentence: does this run's order of switch counts (paper's counting, `statistic` over solved runs)
+    agree with the paper's table on whether TubeDAgger switches least, and on the whole order?"""
+    column = PAPER_SWITCHES if PAPER_SWITCHES in part else "run/switches_until_solved"
+    ours, paper = {}, {}
+    for algorithm in dict.fromkeys(part["algorithm"]):
+        found = paper_tables.cell(table, env, algorithm)
+        solved = part[(part["algorithm"] == algorithm) & (part["run/solved"] > 0)]
+        if found is None or np.isnan(found[0]) or solved.empty:
+            continue
+        ours[algorithm] = float(getattr(solved[column], statistic)())
+        paper[algorithm] = found[0]
+    where = "main text" if table is paper_tables.SWITCHES_MAIN else "appendix"
     if len(ours) < 2 or "tube" not in ours:
-        return f"  Paper ({env}): comparing its switch counts needs TubeDAgger and a baseline that both solved."
-    paper_order = sorted(ours, key=lambda a: paper[a])
-    our_order = sorted(ours, key=lambda a: ours[a])
-    shown = ", ".join(f"{a} {paper[a]:g}" for a in paper_order)
-    measured = ", ".join(f"{a} {ours[a]:.1f}" for a in our_order)
-    fewest = "agrees" if our_order[0] == paper_order[0] == "tube" else "DISAGREES"
-    order = "and on the whole order" if paper_order == our_order else "but not on the order of the others"
-    return (f"  Paper ({env}, mean switches until solved, its LazyDAgger column = our distance oracle: {shown}): "
-            f"this run ({measured}) {fewest} that TubeDAgger switches least, {order}; the counts themselves "
-            "are not comparable (other budgets, experts and tubes).")
+        return (f"  Paper ({env}, {where}): comparing its switch counts needs TubeDAgger and a baseline that both "
+                "solved.")
+    our_rank, paper_rank = _dense_ranks(ours), _dense_ranks(paper)
+    shown = ", ".join(f"{a} {paper[a]:g}" for a in sorted(paper, key=paper.get))
+    measured = ", ".join(f"{a} {ours[a]:.1f}" for a in sorted(ours, key=ours.get))
+    least = "switches least" if sum(r == 0 for r in our_rank.values()) == 1 else "switches least (tied)"
+    if (our_rank["tube"] == 0) == (paper_rank["tube"] == 0):
+        fewest = f"agrees with the paper on whether TubeDAgger {least}"
+    else:
+        fewest = "DISAGREES with the paper on whether TubeDAgger switches least"
+    order = "and on the whole order" if our_rank == paper_rank else "but not on the whole order"
+    counted = "counted the paper's way" if column == PAPER_SWITCHES else "counted our way (an older store)"
+    return (f"  Paper ({env}, {where}, {statistic} switches until solved; its LazyDAgger column faced by "
+            f"the distance oracle and LazyDAgger on the action distance: {shown}): this run ({measured}; "
+            f"{counted}) {fewest}, {order}. The counts themselves are not comparable (other budgets, experts "
+            "and tubes).")

@@ -54,7 +54,7 @@ class HostRunSpec:
     """algorithm -> {parameter: value} over the gate's defaults."""
     options: dict = dataclasses.field(default_factory=dict)
     """algorithm -> {option: value}: the gate's static options."""
-    loop: LoopConfig = LoopConfig(obs_normalizer="demos")
+    loop: LoopConfig = LoopConfig()
     sigma: float = 0.1
     """σ, the noise on executed expert actions, in the loop's [-1, 1] action units."""
     tube: str | None = None

@@ -25,6 +25,7 @@ from tubedagger.loop.gates import (
     EnsembleGate,
     EnsembleHysteresisGate,
     Gate,
+    LazyDistanceGate,
     LazyGate,
     SafeGate,
     TubeGate,
@@ -112,6 +113,34 @@ def unregister(name: str) -> None:
     ALGORITHMS.pop(name, None)
 
 
+def registry_table() -> str:
+    """The README's gate table (Markdown), generated from the registry: name, label, options, params, rule, oracle.
+
+    tests/test_readme.py checks the README's copy against it; regenerate with
+    `python -c "from tubedagger.loop.algorithms import registry_table; print(registry_table())"`.
+    """
+    def value(v) -> str:
+        return f"{v:g}" if isinstance(v, float) else repr(v)
+
+    rows = ["| algorithm | label | gate (static options, defaults) | params (traced, defaults) | rule | oracle |",
+            "|---|---|---|---|---|---|"]
+    for entry in ALGORITHMS.values():
+        options = [f.name if f.name == "tube" else f"{f.name}={value(f.default)}"
+                   for f in dataclasses.fields(entry.gate) if f.default is not dataclasses.MISSING or f.name == "tube"]
+        defaults = entry.default_params().to_dict()
+        params = ", ".join(f"{k} {value(float(v))}" for k, v in defaults.items()) or "none"
+        if entry.label_all:
+            oracle = "asks every step (labels every visited state)"
+        elif entry.needs_tube:
+            oracle = "no"
+        else:
+            oracle = "yes" if entry.gate().oracle else "no"
+        cells = [f"`{entry.name}`", entry.label, f"`{entry.gate.__name__}({', '.join(options)})`", params,
+                 entry.summary, oracle]
+        rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(rows)
+
+
 def get_algorithm(name: str) -> Algorithm:
     """The entry of `name`; an unknown name raises ValueError listing the registered ones."""
     if not isinstance(name, str) or name not in ALGORITHMS:
@@ -121,9 +150,12 @@ def get_algorithm(name: str) -> Algorithm:
 
 for _entry in (
     Algorithm(name="tube", label="TubeDAgger", gate=TubeGate, needs_tube=True,
-              summary="the state's tube ratio ||A_t (x - c_t)|| / r_t against (β−, β+)"),
+              summary="the state's tube ratio ‖A_t (x - c_t)‖ / r_t against (β−, β+)"),
     Algorithm(name="lazy", label="LazyDAgger", gate=LazyGate,
               summary="a learned doubt classifier (Hoque et al. 2021), hand-back on the measured discrepancy"),
+    Algorithm(name="lazy-distance", label="LazyDAgger (β on the action distance)", gate=LazyDistanceGate,
+              summary="LazyDAgger's classifier with (β_H, β_R) = (β+, β−) on ‖π̂ - π*‖ (a reading of the paper's "
+                      "LazyDAgger sweep)"),
     Algorithm(name="safe", label="SafeDAgger", gate=SafeGate,
               summary="a learned doubt classifier with one threshold (Zhang & Cho 2017)"),
     Algorithm(name="ensemble", label="EnsembleDAgger", gate=EnsembleGate,
@@ -132,7 +164,7 @@ for _entry in (
     Algorithm(name="ensemble-hysteresis", label="EnsembleDAgger (hysteresis)", gate=EnsembleHysteresisGate,
               summary="the ensemble's spread and distance coupled into one score with (β−, β+) hysteresis"),
     Algorithm(name="distance", label="LazyDAgger (distance expert)", gate=DistanceGate,
-              summary="the true action distance ||π̂ - π*|| (an oracle; the paper's LazyDAgger sweep)"),
+              summary="the true action distance ‖π̂ - π*‖ (an oracle; the paper's LazyDAgger sweep)"),
     Algorithm(name="dagger", label="DAgger", gate=DAggerGate, label_all=True,
               summary="the expert acts with probability β_i, linear decay by default (Ross et al. 2011), every "
                       "visited state labelled"),

@@ -42,11 +42,12 @@ class LoopConfig:
     """Label every visited state of a collection episode (classic DAgger), not only the supervised ones."""
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the novice MLP."""
-    obs_normalizer: str = "expert"
-    """Input scaling of the novice and the doubt classifier: "expert" (the expert's running
-    observation statistics from its PPO training, which span the states the task visits),
-    "demos" (mean/std of the demonstration states; a stable expert's demonstrations can be
-    nearly constant, and their tiny std then blows small deviations up) or "none"."""
+    obs_normalizer: str = "demos"
+    """Input scaling of the novice and the doubt classifier: "demos" (the default: mean/std of the
+    demonstration states, std floored at 1e-3; what any user has, a human or recorded expert included),
+    "expert" (the expert's running observation statistics from its PPO training: privileged
+    information the paper does not use, kept as an option; BENCHMARKS measures its effect) or "none".
+    The compiled loop and the host driver both read this one default."""
     train_steps: int = 200
     """Adam steps on the aggregated dataset per iteration."""
     batch_size: int = 256

@@ -378,6 +378,48 @@ class SafeGate(LazyGate):
         return params.beta_plus, jnp.asarray(INF, jnp.float32)
 
 
+@struct.dataclass(kw_only=True)
+class LazyDistanceParams(HysteresisParams):
+    """LazyDAgger's thresholds set from a (β−, β+) pair on the action distance ||π̂ − π*||₂.
+
+    The second reading of the paper's "LazyDAgger … thresholds for the action distance": β_H = β+ (the classifier
+    learns "the novice deviates" iff the distance exceeds β+) and β_R = β− (hand back once the measured distance
+    falls below β−). Defaults (0.1, 0.5) as the distance oracle's.
+    """
+
+    RANGES: ClassVar = {**HysteresisParams.RANGES, "p_take_over": (0.0, 1.0)}
+    beta_minus: jax.Array | float = 0.1
+    beta_plus: jax.Array | float = 0.5
+    p_take_over: jax.Array | float = 0.5
+    """Take over when the classifier's P(deviate) exceeds it (0.5: its decision boundary, as `lazy`)."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class LazyDistanceGate(LazyGate):
+    """LazyDAgger's doubt classifier and hysteresis with (β_H, β_R) = (β+, β−) on the action distance.
+
+    The same classifier, training and hand-back rule as `LazyGate`; only the
+    thresholds are in the units of the distance oracle (`distance`), so both
+    sweep the paper's distance grid: the expert takes over when the
+    classifier's P(||π̂ − π*||₂ > β+) > p_take_over, and hands back once the
+    measured ||π̂ − π*||₂ < β− (known while it supervises).
+    """
+
+    name: ClassVar[str] = "lazy-distance"
+    Params: ClassVar[type] = LazyDistanceParams
+
+    def deviation_threshold(self, params, spec: LoopSpec) -> jax.Array:
+        """β_H = β+², in the squared units of `discrepancy`."""
+        return params.beta_plus ** 2
+
+    def score(self, params, state: DoubtState, step_state, ctx: StepContext, *, spec: LoopSpec):
+        prob = self.classifier(spec).prob(state, ctx.obs)
+        return GateScore(enter=prob, leave=jnp.sqrt(discrepancy(ctx.novice_action, ctx.expert_action))), step_state
+
+    def thresholds(self, params) -> tuple[jax.Array, jax.Array]:
+        return params.p_take_over, params.beta_minus
+
+
 ENSEMBLE_DOUBTS = ("both", "spread", "distance")
 
 

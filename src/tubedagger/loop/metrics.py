@@ -8,7 +8,8 @@ Per iteration i (arrays with a leading (iterations,) axis in the run's output):
 | eval/failures | evaluation episodes that ended early by failure |
 | eval/solved | eval/reward ≥ the solved reward |
 | collect/reward | mean return of the combined agent (gate + θ_i + expert) |
-| collect/switches | novice → expert hand-overs, summed over the collection episodes |
+| collect/switches | novice → expert hand-overs, summed over the collection episodes (a take-over at t = 0 counts) |
+| collect/switches_flag_diff | the same, counted as the authors' post-processing does: the steps t ≥ 1 at which the per-step "novice acting" flag falls from 1 to 0 (a take-over at t = 0 has no earlier step and never shows) |
 | collect/expert_actions | steps the expert acted (its noisy action executed) |
 | collect/labels | (state, expert action) pairs added to the dataset |
 | collect/expert_queries | steps at which the expert had to be asked: every alive step for oracle gates and for DAgger's label-all, else the steps it acted |
@@ -43,6 +44,22 @@ those of collections j < i, and the "until solved" totals sum exactly those:
 
 The until-solved totals sum iterations before the first solved one, so they
 do not depend on the budget or the stop rule.
+
+The paper's Algorithm 1 orders an iteration the other way: collect, train,
+evaluate. Its "expert actions until solved" (values 0 to 3.5, next to
+hundreds of switches, in its appendix) fits the 0-based index of the
+solving iteration under that order. Our evaluation of θ_i (i ≥ 1) is its
+evaluation after collection i − 1, so its index is p = i* − 1; a novice
+solved from the demonstrations alone (i* = 0) is, under its order, solved
+after the first collection: p = 0. Its until-solved totals then sum the
+collections j ≤ p (the same as ours for i* ≥ 1, one collection more for
+i* = 0):
+
+| name | meaning |
+|---|---|
+| run/paper_solved_index | p = max(i* − 1, 0); −1 when not solved |
+| run/paper_switches_until_solved | Σ_{j ≤ p} collect/switches (hand-overs); −1 when not solved |
+| run/paper_switches_until_solved_flag_diff | Σ_{j ≤ p} collect/switches_flag_diff; −1 when not solved |
 """
 
 from __future__ import annotations
@@ -90,13 +107,15 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
         if name != "scores":
             flags[f"eval/nonfinite_{name}"] = jnp.sum(flag & e[:, None]).astype(jnp.int32)
     collect_steps = jnp.sum(jnp.where(c, steps, 0.0))
+    collect_switched = jnp.where(c[:, None], switched, False)
     expert_steps = jnp.sum(jnp.where(c[:, None], expert_acts, False))
     return {
         "eval/reward": eval_reward,
         "eval/failures": jnp.sum(failures & e).astype(jnp.int32),
         "eval/solved": eval_reward >= solved_reward,
         "collect/reward": jnp.sum(jnp.where(c, returns, 0.0)) / max(int(collect.sum()), 1),
-        "collect/switches": jnp.sum(jnp.where(c[:, None], switched, False)).astype(jnp.int32),
+        "collect/switches": jnp.sum(collect_switched).astype(jnp.int32),
+        "collect/switches_flag_diff": jnp.sum(collect_switched[:, 1:]).astype(jnp.int32),
         "collect/expert_actions": expert_steps.astype(jnp.int32),
         "collect/labels": jnp.sum(labels).astype(jnp.int32),
         "collect/expert_queries": (collect_steps if queries_every_step else expert_steps).astype(jnp.int32),
@@ -116,10 +135,12 @@ def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
     last = jnp.maximum(jnp.sum(active) - 1, 0)  # active iterations come first
     any_solved = jnp.any(solved)
     first = jnp.where(any_solved, jnp.argmax(solved), NOT_SOLVED).astype(jnp.int32)
-    before = jnp.arange(solved.shape[0]) < first
+    index = jnp.arange(solved.shape[0])
+    paper_index = jnp.where(any_solved, jnp.maximum(first - 1, 0), NOT_SOLVED).astype(jnp.int32)
 
-    def until(name: str) -> jax.Array:
-        total = jnp.sum(jnp.where(before, per_iteration[name], 0)).astype(jnp.int32)
+    def until(name: str, included: jax.Array | None = None) -> jax.Array:
+        included = index < first if included is None else included
+        total = jnp.sum(jnp.where(included, per_iteration[name], 0)).astype(jnp.int32)
         return jnp.where(any_solved, total, NOT_SOLVED)
 
     return {
@@ -129,6 +150,9 @@ def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
         "run/expert_actions_until_solved": until("collect/expert_actions"),
         "run/labels_until_solved": until("collect/labels"),
         "run/expert_queries_until_solved": until("collect/expert_queries"),
+        "run/paper_solved_index": paper_index,
+        "run/paper_switches_until_solved": until("collect/switches", index <= paper_index),
+        "run/paper_switches_until_solved_flag_diff": until("collect/switches_flag_diff", index <= paper_index),
         "run/best_eval_reward": jnp.max(jnp.where(active, per_iteration["eval/reward"], -jnp.inf)),
         "run/final_eval_reward": per_iteration["eval/reward"][last],
         "run/highest_novice_fraction": jnp.max(jnp.where(active, per_iteration["collect/novice_fraction"], -jnp.inf)),
