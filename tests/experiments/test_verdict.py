@@ -8,15 +8,17 @@ from tubedagger.experiments.verdict import verdict
 def _runs(tube_pct: float, lazy_pct: float = 90.0, env: str = "inverted_pendulum",
           gates=(("tube", "TubeDAgger (obs)", 3.0, 900.0), ("lazy", "LazyDAgger", 10.0, 200.0)),
           paper_switches: dict | None = None) -> pd.DataFrame:
-    """3 solved seeds per gate; `paper_switches`: algorithm -> per-seed paper-counted switches (default: ours)."""
+    """5 solved seeds per gate, values spread by ±1 around the given means; `paper_switches`: algorithm ->
+    per-seed paper-counted switches (default: ours)."""
     rows = []
     for algorithm, entry, switches, actions in gates:
         pct = tube_pct if algorithm == "tube" else lazy_pct
-        for seed in range(3):
-            paper = (paper_switches or {}).get(algorithm, (switches,) * 3)[seed]
+        for seed, offset in enumerate((-1.0, -0.5, 0.0, 0.5, 1.0)):
+            paper = (paper_switches or {}).get(algorithm, (switches,) * 5)[seed]
             rows.append({"env": env, "algorithm": algorithm, "entry": entry,
                          "variant": "obs" if algorithm == "tube" else "", "run/solved": 1.0,
-                         "run/switches_until_solved": switches, "run/expert_actions_until_solved": actions,
+                         "run/switches_until_solved": max(switches + offset, 0.0),
+                         "run/expert_actions_until_solved": actions + offset,
                          "run/paper_switches_until_solved_flag_diff": paper,
                          "best_eval_reward": 1000.0, "highest_novice_pct": pct})
     return pd.DataFrame(rows)
@@ -31,8 +33,8 @@ def test_a_gate_whose_novice_hardly_acts_is_flagged_not_ranked():
 
 def test_a_working_gate_is_compared_with_each_baseline():
     text = "\n".join(verdict(_runs(tube_pct=80.0)))
-    assert "vs LazyDAgger: TubeDAgger needed fewer context switches (3.0 vs 10.0), more expert actions (900 vs 200)" \
-        in text
+    assert ("vs LazyDAgger: TubeDAgger needed fewer context switches (3.0 vs 10.0; p 0.0079), more expert actions "
+            "(900 vs 200; p 0.0079)") in text
     assert "Degenerate" not in text
 
 
@@ -52,10 +54,10 @@ def test_both_paper_tables_are_checked_and_a_tie_stays_a_tie():
     gates = (("tube", "TubeDAgger (obs)", 0.0, 50.0), ("ensemble", "EnsembleDAgger", 0.0, 50.0),
              ("distance", "LazyDAgger (distance expert)", 9.0, 50.0))
     text = "\n".join(verdict(_runs(tube_pct=90.0, env="inverted_double_pendulum", gates=gates,
-                                   paper_switches={"ensemble": (0.0, 0.0, 400.0)})))
+                                   paper_switches={"ensemble": (0.0, 0.0, 0.0, 300.0, 400.0)})))
     main = [line for line in text.splitlines() if "main text, mean" in line][0]
     appendix = [line for line in text.splitlines() if "appendix, median" in line][0]
-    # Main text: ours tube 0, ensemble 133.3 (mean), distance 9; the paper tube 0 = ensemble 0 < distance.
+    # Main text: ours tube 0.3, ensemble 140 (mean), distance 9; the paper tube 0 = ensemble 0 < distance.
     assert "agrees with the paper on whether TubeDAgger switches least, but not on the whole order" in main
     # Appendix: ours tube 0 = ensemble 0 (median) < distance 9; the paper tube 0 < distance 118 < ensemble 188.
     assert "agrees with the paper on whether TubeDAgger switches least (tied), but not on the whole order" in appendix
@@ -70,3 +72,12 @@ def test_the_paper_order_agrees_only_when_the_ranks_do():
     assert "agrees with the paper on whether TubeDAgger switches least, and on the whole order" in text
     flipped = (("tube", "TubeDAgger (obs)", 60.0, 50.0),) + gates[1:]
     assert "DISAGREES with the paper" in "\n".join(verdict(_runs(tube_pct=90.0, gates=flipped)))
+
+
+def test_a_difference_inside_the_seeds_spread_is_not_claimed():
+    # Overlapping seeds: tube 9..11 switches, LazyDAgger 9.5..11.5: no rank test would call that a difference.
+    gates = (("tube", "TubeDAgger (obs)", 10.0, 200.0), ("lazy", "LazyDAgger", 10.5, 200.0))
+    text = "\n".join(verdict(_runs(tube_pct=80.0, gates=gates)))
+    assert "about as many context switches (10.0 vs 10.5; p 0.4" in text
+    assert "about as many expert actions (200 vs 200; p 1" in text
+    assert "Where it helps" not in text and "Where it does not" not in text
