@@ -64,6 +64,9 @@ def test_tables_pick_the_best_thresholds_and_keep_not_solved_apart(run_dir):
     assert dict(by_caption[iterations][1])["TubeDAgger (obs)"] == "1.5 (median 1.5; 2/2)"
     header, body = by_caption["Best evaluation reward of TubeDAgger (obs) per threshold pair (β−, β+)"]
     assert dict(body) == {"(0.2, 0.7)": "110.0 ± 14.1", "(0.5, 0.8)": "187.5 ± 3.5"}
+    header, body = by_caption["Highest novice-acting percentage of TubeDAgger (obs) per threshold pair (β−, β+) (the "
+                              "paper's robustness measure)"]
+    assert dict(body) == {"(0.2, 0.7)": "100.0 ± 0.0", "(0.5, 0.8)": "100.0 ± 0.0"}  # linspace(0.5, 1) peaks at 1
     assert [row[0] for row in summary_table(run_dir)[1]] == ["TubeDAgger (obs)", "BC"]
 
 
@@ -91,11 +94,12 @@ def test_report_writes_markdown_latex_and_figures(run_dir):
     text = path.read_text()
     assert "| TubeDAgger (obs) | 187.5 ± 3.5 |" in text and "not solved" in text
     latex = (run_dir / "report" / "tables.tex").read_text()
-    assert r"187.5 \ensuremath{\pm} 3.5" in latex and latex.count(r"\begin{table}") == 10
+    assert r"187.5 \ensuremath{\pm} 3.5" in latex and latex.count(r"\begin{table}") == 11
     assert latex.isascii() and latex.splitlines()[0].startswith("% ") and r"\usepackage{booktabs}" in latex
     assert r"(\ensuremath{\beta}\ensuremath{-}, \ensuremath{\beta}+)" in latex
     figures = sorted(p.name for p in (run_dir / "report" / "figures").iterdir())
-    assert figures == ["nav2d-curves.png", "nav2d-novice-fraction-boxplots.png", "nav2d-validation-reward-boxplots.png"]
+    assert figures == ["nav2d-curves.png", "nav2d-novice-fraction-boxplots.png", "nav2d-validation-reward-boxplots.png",
+                       "novice-acting-aggregated.png"]
     write_report(run_dir)  # regenerating replaces the report
     assert path.read_text() == text
 

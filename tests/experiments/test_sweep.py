@@ -117,6 +117,7 @@ def test_an_expert_for_another_env_is_refused():
         resolve_expert(SweepConfig(name="x", env="ant"))
 
 
+@pytest.mark.slow  # ~45 s: Ray's start-up
 def test_ray_executor_on_a_local_instance(tmp_path):
     ray = pytest.importorskip("ray")  # installed by the test extra; skipped only without it
     ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
@@ -180,13 +181,17 @@ def far_algorithm():
 
 
 def test_a_gate_defined_in_a_test_runs_in_a_sweep(tmp_path, far_algorithm):
-    config = SweepConfig(name="far", env="nav2d", seeds=(0,), algorithms=("far",), params={"far": {"radius": 0.5}},
+    config = SweepConfig(name="far", env="nav2d", seeds=(0,), algorithms=("far",), params={"far": {"radius": 0.25}},
                          loop={"iterations": 1, "eval_episodes": 1, "train_steps": 10, "expert_episodes": 0,
                                "episode_length": 40})
     rows = load_results(run_sweep(config, tmp_path / "far").root)
     assert set(rows["algorithm"]) == {"far"} and len(rows) == 1
-    # An untrained novice drifts from the start: the toy gate hands over to the expert.
-    assert rows["collect/expert_actions"].iloc[0] > 0
+    # An untrained novice drifts from the start: the toy gate hands over to the expert, once its score (the
+    # distance from (4, 0) over the swept radius 0.25) exceeds 1, and the expert's labels enter the dataset.
+    row = rows.iloc[0]
+    assert row["collect/switches"] >= 1 and row["collect/expert_actions"] >= row["collect/switches"]
+    assert row["collect/score_max"] > 1.0 and row["collect/novice_fraction"] < 1.0
+    assert row["data/size"] == row["collect/labels"] == row["collect/expert_actions"]  # no demonstrations
     with pytest.raises(ValueError, match="radius = -1; allowed: radius >= 0"):
         SweepConfig(name="far", env="nav2d", algorithms=("far",), params={"far": {"radius": -1.0}})
 

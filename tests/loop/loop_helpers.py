@@ -27,3 +27,29 @@ def rollout_tube(env, expert, key, *, horizon: int, samples: int = 32, r0: float
     center = obs.mean(0)
     spread = jnp.linalg.norm(obs - center, axis=-1).max(0)
     return ball_tube(jnp.arange(horizon) * env.dt, center, mu * jnp.maximum(spread, 1e-3))
+
+
+GOLDEN_CONFIG_FIELDS = dict(iterations=2, episode_length=60, eval_episodes=2, expert_episodes=1, train_steps=20,
+                            batch_size=32, collect_episodes=2, obs_normalizer="expert")
+"""The golden run's budget; it scaled the novice's inputs by the expert's statistics (the default then)."""
+GOLDEN_SETUPS = {"tube": ("tube", {}), "lazy": ("lazy", {}), "lazy-distance": ("lazy-distance", {}),
+                 "safe": ("safe", {}), "ensemble": ("ensemble-hysteresis", {}), "distance": ("distance", {}),
+                 "dagger": ("dagger", {"schedule": "exponential"}), "bc": ("bc", {})}
+"""Golden name -> (algorithm, options): the settings of the golden run where a default changed on purpose since
+(issue 11: DAgger's linear schedule, Menda et al.'s independent ensemble thresholds)."""
+
+
+def golden_tube(env, expert):
+    return rollout_tube(env, expert, jax.random.PRNGKey(7), horizon=60)
+
+
+def golden_metrics(name: str, env, expert, tube) -> dict:
+    """The golden run of one gate on nav2d: fixed key 3, the gate's default parameters; metrics as numpy."""
+    from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
+
+    algorithm_name, options = GOLDEN_SETUPS[name]
+    algorithm = get_algorithm(algorithm_name)
+    gate = algorithm.make_gate(options, tube=tube if algorithm.needs_tube else None)
+    config = algorithm.loop_config(LoopConfig(**GOLDEN_CONFIG_FIELDS))
+    run = jax.jit(make_run(env, expert, gate=gate, config=config))
+    return jax.device_get(run(jax.random.PRNGKey(3), RunParams(gate=algorithm.default_params())))

@@ -1,25 +1,22 @@
-"""Golden metrics: fixed seeds on nav2d, every gate, identical to those recorded before the architecture refactor.
+"""Golden metrics: fixed seeds on nav2d, every gate, identical to the recorded run.
 
-`golden/nav2d_metrics.npz` was written by the loop before gates owned their
-parameters and before the step function was shared (same keys, same
-sizes). Metrics added since (collect/expert_queries, ...) are not in it.
-Integers must match exactly; floats to float32 rounding of one machine to
-another (rtol 1e-5).
+`golden/nav2d_metrics.npz` holds `<gate>|<metric>` arrays of the run in
+`loop_helpers.golden_metrics`. The gates of the paper were recorded before
+gates owned their parameters and before the step function was shared, and
+have matched since; `python tests/loop/golden/regenerate.py` rewrites the
+file from the current code, for a change whose effect on these numbers is
+explained in its commit. Integers must match exactly; floats to float32
+rounding of one machine to another (rtol 1e-5). Each gate is its own
+compiled program (~15 s here).
 """
 
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
-from loop_helpers import rollout_tube
-
-from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
+from loop_helpers import GOLDEN_SETUPS, golden_metrics, golden_tube
 
 GOLDEN = Path(__file__).parent / "golden" / "nav2d_metrics.npz"
-# The golden run scaled the novice's inputs by the expert's statistics, the default then.
-CONFIG = LoopConfig(iterations=2, episode_length=60, eval_episodes=2, expert_episodes=1, train_steps=20,
-                    batch_size=32, collect_episodes=2, obs_normalizer="expert")
 
 
 @pytest.fixture(scope="module")
@@ -30,27 +27,21 @@ def golden():
 
 @pytest.fixture(scope="module")
 def short_tube(nav2d, nav2d_expert):
-    return rollout_tube(nav2d, nav2d_expert, jax.random.PRNGKey(7), horizon=60)
+    return golden_tube(nav2d, nav2d_expert)
 
 
-# The golden run's settings where a default changed on purpose since (issue 11: DAgger's linear schedule,
-# Menda et al.'s independent ensemble thresholds): golden name -> (algorithm, options).
-SETUPS = {"ensemble": ("ensemble-hysteresis", {}), "dagger": ("dagger", {"schedule": "exponential"})}
+def test_every_registered_gate_has_a_golden_run(golden):
+    from tubedagger.loop import ALGORITHMS
+
+    recorded = {key.split("|", 1)[0] for key in golden}
+    covered = {algorithm for algorithm, _ in GOLDEN_SETUPS.values()}
+    assert set(ALGORITHMS) - {"ensemble"} <= covered  # `ensemble` is Menda's rule: its own tests; the golden
+    assert recorded == set(GOLDEN_SETUPS)              # run's ensemble is the coupled (hysteresis) rule
 
 
-# Each gate is its own compiled program (~15 s here): three in the default suite, the rest with -m slow.
-SLOW = pytest.mark.slow
-
-
-@pytest.mark.parametrize("name", ["tube", "lazy", "dagger", pytest.param("safe", marks=SLOW),
-                                  pytest.param("ensemble", marks=SLOW), pytest.param("distance", marks=SLOW),
-                                  pytest.param("bc", marks=SLOW)])
+@pytest.mark.parametrize("name", list(GOLDEN_SETUPS))
 def test_metrics_match_the_golden_run(name, golden, nav2d, nav2d_expert, short_tube):
-    algorithm_name, options = SETUPS.get(name, (name, {}))
-    algorithm = get_algorithm(algorithm_name)
-    gate = algorithm.make_gate(options, tube=short_tube if algorithm.needs_tube else None)
-    run = jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=algorithm.loop_config(CONFIG)))
-    metrics = jax.device_get(run(jax.random.PRNGKey(3), RunParams(gate=algorithm.default_params())))
+    metrics = golden_metrics(name, nav2d, nav2d_expert, short_tube)
     expected = {key.split("|", 1)[1]: value for key, value in golden.items() if key.startswith(f"{name}|")}
     assert expected, f"no golden metrics for {name}"
     for key, value in expected.items():

@@ -129,8 +129,9 @@ def test_ellipse_volume_and_high_dimensional_log_volume():
 
 
 def test_validate_accepts_good_tubes():
-    validate_tube(moving_tube())
-    validate_tube(single([0.0, 0.0], ellipse_metric([3.0, 0.01], 1.0)))
+    # Returns None on a good tube and raises on a bad one (the cases below).
+    assert validate_tube(moving_tube()) is None
+    assert validate_tube(single([0.0, 0.0], ellipse_metric([3.0, 0.01], 1.0))) is None
 
 
 def replace_index(array, index, value):

@@ -96,10 +96,6 @@ class TubeSettings(GoTubeConfig):
             return float(self.action_noise)
         return float(sigma) if (self.initial_set or "reset") == "reset" else 0.0
 
-    def gotube(self) -> GoTubeConfig:
-        """The GoTube settings alone."""
-        return GoTubeConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(GoTubeConfig)})
-
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SweepConfig:

@@ -241,6 +241,9 @@ def tables(rows: pd.DataFrame, *, switch_count: str = "flag-diff") -> list[tuple
         part = swept[swept["entry"] == entry].assign(thresholds=lambda f: f["setting"])
         out.append((f"Best evaluation reward of {entry} per threshold pair (β−, β+): median ± std over seeds.",
                     *_pivot(part, "thresholds", lambda g: _median_std(g["best_eval_reward"]))))
+        out.append((f"Highest novice-acting percentage of {entry} per threshold pair (β−, β+) (the paper's "
+                    "robustness measure): median ± std over seeds.",
+                    *_pivot(part, "thresholds", lambda g: _median_std(g["highest_novice_pct"]))))
     return out
 
 
@@ -318,8 +321,32 @@ def _curves(rows: pd.DataFrame, best: pd.DataFrame, env: str, path: Path) -> Non
     _save(_curves_figure(rows, best, env), path)
 
 
+def _novice_acting_figure(rows: pd.DataFrame):
+    """The paper's "mean percentage of novice actions aggregated over all our runs": per algorithm, the mean
+    over every run (all envs, settings and seeds) of the collection's novice-acting share, per iteration."""
+    from matplotlib.ticker import MaxNLocator
+
+    plt = pyplot()
+    active = rows[rows["iteration/active"] > 0] if "iteration/active" in rows else rows
+    active = active.assign(entry=[algorithm_label(a, v) for a, v in zip(active["algorithm"], active["variant"])])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for entry in _entry_order(active.drop_duplicates("entry")):
+        part = active[active["entry"] == entry]
+        mean = 100 * part.groupby("iteration")["collect/novice_fraction"].mean()
+        ax.plot(mean.index, mean.to_numpy(), marker="o", ms=3, label=f"{entry} ({part['cell_id'].nunique()} runs)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("novice acting [% of collection steps]")
+    ax.set_title("Mean novice-acting share over all runs", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def _figures(rows: pd.DataFrame, runs: pd.DataFrame, best: pd.DataFrame, folder: Path, run_dir: Path) -> list[Path]:
-    written = []
+    path = folder / "novice-acting-aggregated.png"
+    _save(_novice_acting_figure(rows), path)
+    written = [path]
     for env in sorted(runs["env"].unique()):
         env_runs = runs[runs["env"] == env]
         for column, ylabel, stem, scale in (("best_eval_reward", "best validation reward", "validation-reward", 1.0),

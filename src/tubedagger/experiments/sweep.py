@@ -398,7 +398,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             shutil.rmtree(folder, ignore_errors=True)
         raise
     store = ResultsStore(run_dir)
-    for cell in cells:  # stored before a kill that came between the store and the log (older versions)
+    for cell in cells:  # a kill between a cell's store write and its log write left the cell without its log
         if store.has(cell.cell_id) and not _has_tensorboard(run_dir, cell.label):
             _tensorboard(run_dir, store.read_cell(cell.cell_id), cell.label)
     tubes = {v: tube for v, (tube, _) in built.items()}

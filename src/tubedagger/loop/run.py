@@ -497,7 +497,7 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         leading (1,) member axis, "obs_mean", "obs_std": (obs_size,)} of the
         last active iteration's novice, or of the first iteration with the
         best evaluation reward; `loop.novice.novice_expert` turns it into an
-        expert checkpoint. None (the default) leaves the program as it was.
+        expert checkpoint. None (the default) keeps no novice.
       unsafe: None, or unsafe boxes (U, 2k) rows [lo_1..lo_k, hi_1..hi_k] over
         the first k observation entries (the paper's optional check). Each
         iteration then counts the live collection steps whose state lies in

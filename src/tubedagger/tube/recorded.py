@@ -39,7 +39,6 @@ confidence reached (converged: false, with a CoverageWarning).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import warnings
@@ -343,6 +342,3 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
     }
     return tube, meta
 
-
-def recordings_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -260,7 +260,7 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
 
     def reset_trajectory(start_key, nominal):
         # Split, so the env never sees the key the noise is drawn from: a key derived from the env's own
-        # reset key (fold_in(reset_key, 1), as before) is, under JAX's partitionable threefry, the very
+        # reset key (fold_in(reset_key, 1)) is, under JAX's partitionable threefry, the very
         # split(reset_key, 3)[1] that Brax's inverted_pendulum reset draws its offsets from (the first
         # noise draws then correlated 0.978 with the start).
         reset_key, noise_key = start_keys(start_key)

@@ -1,0 +1,41 @@
+"""Rewrite golden/nav2d_metrics.npz from the current code: `python tests/loop/golden/regenerate.py`.
+
+Only for a change whose effect on the golden numbers is understood and
+explained in its commit: the golden test exists to catch the others. Every
+metric of every gate in `loop_helpers.GOLDEN_SETUPS` is written; the old
+file is replaced only once the new one is complete.
+"""
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))  # loop_helpers
+
+import numpy as np  # noqa: E402
+from loop_helpers import GOLDEN_SETUPS, golden_metrics, golden_tube  # noqa: E402
+
+from tubedagger.envs import make_env  # noqa: E402
+from tubedagger.experts import load_shipped_expert  # noqa: E402
+
+
+def main() -> None:
+    env, expert = make_env("nav2d"), load_shipped_expert("nav2d")
+    tube = golden_tube(env, expert)
+    arrays = {}
+    for name in GOLDEN_SETUPS:
+        print(f"golden run: {name}", flush=True)
+        arrays.update({f"{name}|{key}": np.asarray(value) for key, value in golden_metrics(name, env, expert,
+                                                                                           tube).items()})
+    target = HERE / "nav2d_metrics.npz"
+    handle, tmp = tempfile.mkstemp(dir=HERE, prefix=".nav2d_metrics.", suffix=".npz")
+    with os.fdopen(handle, "wb") as file:
+        np.savez(file, **arrays)
+    os.replace(tmp, target)
+    print(f"wrote {len(arrays)} arrays to {target}")
+
+
+if __name__ == "__main__":
+    main()
