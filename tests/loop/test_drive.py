@@ -70,3 +70,27 @@ def test_driven_batch_with_runs_that_stop_at_different_iterations(nav2d, nav2d_e
     _assert_same(whole, driven)
     used = np.asarray(driven["run/iterations_used"])
     assert used[0] < CONFIG.iterations == used[1], used  # the batch mixes active and stopped runs
+
+
+def test_stored_programs_of_two_groups_with_one_signature_stay_apart(nav2d, nav2d_expert, nav2d_tube, tmp_path):
+    """Two tube gates whose programs take the same input shapes, one store: each group runs its own programs.
+
+    A tube is closed over, not an input: a program stored under a key that does not name its group would run
+    the other group's tube (every start, iterate and finish program is stored under its group's key).
+    """
+    config = dataclasses.replace(CONFIG, iterations=2, stop_after_solved=None)
+    wide = dataclasses.replace(nav2d_tube, radius=nav2d_tube.radius * 50.0)
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    results = {}
+    for name, tube in (("narrow", nav2d_tube), ("wide", wide)):
+        gate = TubeGate(tube=tube)
+        params = stack([RunParams(gate=gate.params())] * 2)
+        program = make_program(nav2d, nav2d_expert, gate=gate, config=config)
+        stored = compile_batch(program, keys, params, store=tmp_path, key=f"group-{name}").run(keys, params)
+        alone = compile_batch(program, keys, params).run(keys, params)
+        _assert_same(alone, stored)
+        results[name] = stored
+    assert sorted(p.name.split("-")[1] for p in tmp_path.iterdir()) == ["narrow"] * 3 + ["wide"] * 3
+    # The wide tube (50 times the radius) never takes over; the narrow one does.
+    acted = {name: int(np.sum(result["collect/expert_actions"])) for name, result in results.items()}
+    assert acted["wide"] < acted["narrow"], acted

@@ -116,9 +116,10 @@ def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
 
     start, (carry, iteration_keys) = compiled("start", jax.vmap(program.start), keys, params)
     index = jax.ShapeDtypeStruct((), jnp.int32)
-    key = jax.ShapeDtypeStruct(iteration_keys.shape[:1] + iteration_keys.shape[2:], iteration_keys.dtype)
+    # Not `key`: that names this group's programs in the store, and each of the three must be stored under it.
+    iteration_key = jax.ShapeDtypeStruct(iteration_keys.shape[:1] + iteration_keys.shape[2:], iteration_keys.dtype)
     iterate, (_, metrics, active, _) = compiled("iterate", jax.vmap(program.iterate, in_axes=(0, 0, None, 0)),
-                                                carry, params, index, key)
+                                                carry, params, index, iteration_key)
     out = {**metrics, "iteration/active": active}
     per_iteration = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(x.shape[:1] + (program.iterations,) + x.shape[1:], x.dtype), out)
