@@ -102,24 +102,29 @@ def parse(label: str) -> dict:
     return levels
 
 
+def _loop(budget: str, obs_normalizer: str) -> dict:
+    return {**(LOOP if budget == "demo" else LARGE_LOOP), "obs_normalizer": obs_normalizer}
+
+
 def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, ...],
-                   budget: str = "demo") -> SweepConfig:
+                   budget: str = "demo", obs_normalizer: str = "expert") -> SweepConfig:
     levels = parse(label)
     tube = TubeSettings(action_noise=DEMO_SIGMA if levels["expert"] == "noisy" else 0.0,
                         statement=levels["statement"], initial_set=levels["initial"], quantile=levels["quantile"],
                         radius=0.1)
     return SweepConfig(name=f"{env}-factorial-{label}", env=env, expert=expert, seeds=seeds, algorithms=("tube",),
                        thresholds={"tube": PAPER_TUBE_GRID if budget == "demo" else LARGE_PAIRS["tube"]},
-                       tube_variants=(levels["space"],), tube=tube, loop=LOOP if budget == "demo" else LARGE_LOOP,
+                       tube_variants=(levels["space"],), tube=tube, loop=_loop(budget, obs_normalizer),
                        loop_params={"sigma": DEMO_SIGMA})
 
 
-def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...], budget: str = "demo") -> SweepConfig:
+def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...], budget: str = "demo",
+                    obs_normalizer: str = "expert") -> SweepConfig:
     # No gate of these reads a tube; the settings are spelled out so the folders of earlier runs resume.
     return SweepConfig(name=f"{env}-factorial-baselines", env=env, expert=expert, seeds=seeds, algorithms=BASELINES,
                        tube=TubeSettings(action_noise=0.0),
                        thresholds={"distance": PAPER_DISTANCE_GRID if budget == "demo" else LARGE_PAIRS["distance"]},
-                       loop=LOOP if budget == "demo" else LARGE_LOOP, loop_params={"sigma": DEMO_SIGMA})
+                       loop=_loop(budget, obs_normalizer), loop_params={"sigma": DEMO_SIGMA})
 
 
 def _stat(values, *, median: bool = False) -> str:
@@ -231,6 +236,9 @@ def main() -> None:
     parser.add_argument("--budget", choices=("demo", "large"), default="demo",
                         help="demo: the demo's loop, the paper's tube grid; large: bench_paper's cpu budget for "
                              "halfcheetah and ant (6 iterations, one pair per gate)")
+    parser.add_argument("--obs-normalizer", choices=("expert", "demos", "none"), default="expert",
+                        help="the novice's input scaling (default expert: the rows BENCHMARKS records were measured "
+                             "with the expert's statistics, the loop's default until 2026-12-18)")
     args = parser.parse_args()
     variants = args.variants or all_variants(args.env)
     for label in variants:
@@ -242,14 +250,16 @@ def main() -> None:
     if not args.no_baselines:
         started = time.perf_counter()
         run_dir = args.out / args.env / "baselines"
-        run_sweep(baseline_config(args.env, args.expert, seeds, args.budget), run_dir, parents=True)
+        run_sweep(baseline_config(args.env, args.expert, seeds, args.budget, args.obs_normalizer), run_dir,
+                  parents=True)
         table += rows_of(run_dir, lambda a: f"baseline: {a}", None, time.perf_counter() - started)
         fixed += table[2:]
         print("\n".join(table), flush=True)
     for label in variants:
         started = time.perf_counter()
         run_dir = args.out / args.env / label
-        run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget), run_dir, parents=True)
+        run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget, args.obs_normalizer), run_dir,
+                  parents=True)
         seconds = time.perf_counter() - started
         name = label + (" (the paper's literal tube)" if label == LITERAL else "")
         best = chosen_runs(final_rows(ResultsStore(run_dir).read()), None)
