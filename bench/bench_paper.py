@@ -4,10 +4,11 @@ Usage:  python bench/bench_paper.py [--envs inverted_pendulum ...] [--budget cpu
                                     [--anchors DIR] [--out DIR]
                                     [--tube-noise SIGMA] [--tube-statement joint|per-step]
                                     [--tube-quantile claim|max] [--tube-space obs|obs+action|state]
-                                    [--algorithms tube distance ...]
+                                    [--algorithms tube distance ...] [--obs-normalizer demos|expert|none]
 
 For each env (inverted_pendulum, inverted_double_pendulum, halfcheetah, ant
-by default) this runs a sweep (`tubedagger.experiments.run_sweep`) with the
+by default; humanoid, humanoidstandup, pusher and reacher of the paper's
+appendix on request) this runs a sweep (`tubedagger.experiments.run_sweep`) with the
 expert from the anchor folder (`../shared/anchor-experts/generalized/<env>.ckpt`,
 the Brax pickles the paper's first author trained; an env whose file is
 absent is skipped with a message), then prints, next to the paper's figures:
@@ -35,7 +36,7 @@ Budgets. `paper`: the env's preset (the paper's threshold grids, both tube
 variants, 5 seeds; 10 iterations for inverted_pendulum, 20 otherwise).
 `cpu` (the default; what a 2-core machine finishes in about an hour): 5
 seeds; on inverted_pendulum and inverted_double_pendulum the full grids,
-both tube variants and 10 iterations; on halfcheetah and ant the tube over
+both tube variants and 10 iterations; on every other env the tube over
 observations only and one threshold pair per algorithm (the paper's best: (0.1, 1) for the distance expert,
 (0.5, 0.8) for the tube), fewer iterations and evaluation episodes there.
 Tubes use the GoTube defaults (reset distribution, joint order bound) with
@@ -43,9 +44,10 @@ the loop's noise σ on the expert's executed actions (our choice; the
 paper's tube of the deterministic expert is `--tube-noise 0`, which the cpu
 budget's run folder then names: `<env>-cpu-tube-noise-0`; `--tube-statement
 per-step` and `--algorithms` (a subset) are named in the folder too).
-Columns follow the paper's quantities: the best evaluation reward over
-training, and iterations until solved facing the paper's "expert actions
-until solved" (our env-step count in its own column).
+Columns follow the paper's quantities by the readings that fit its numbers
+best (see the list above). `--obs-normalizer` sets the novice's input
+scaling (default: the loop's, the demonstrations' statistics); the rows
+BENCHMARKS recorded on 2026-12-14 used the expert's, the default then.
 The sweeps are resumable: rerunning with the same --out reuses finished
 cells (wall times then count only the new ones).
 """
@@ -68,26 +70,33 @@ from tubedagger.loop import LoopParams
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_ANCHORS = ROOT.parent / "shared" / "anchor-experts" / "generalized"
 ENVS = ("inverted_pendulum", "inverted_double_pendulum", "halfcheetah", "ant")
+"""The envs of the paper's main tables (the default)."""
+APPENDIX_ENVS = ("humanoid", "humanoidstandup", "pusher", "reacher")
+"""The further envs of its appendix tables; at the cpu budget they run as halfcheetah and ant do."""
+SMALL = ("inverted_pendulum", "inverted_double_pendulum")
 
 LARGE_ENV_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "train_steps": 300}
 
 
 def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | None = None,
                  tube_statement: str = "joint", algorithms: tuple[str, ...] | None = None,
-                 tube_quantile: str = "claim", tube_space: str | None = None) -> SweepConfig:
+                 tube_quantile: str = "claim", tube_space: str | None = None,
+                 obs_normalizer: str | None = None) -> SweepConfig:
     """The sweep of one env at a budget (see module docstring); `tube_noise` σ of the expert's actions in the
     tube's rollouts (None: the loop's σ), `tube_statement` the tube's, `algorithms` a subset of the budget's
     (None: all of them), `tube_quantile` the radius's order statistic ("claim" or "max"), `tube_space` the tube
-    variant over which the gate runs (None: the budget's)."""
+    variant over which the gate runs (None: the budget's), `obs_normalizer` the novice's input scaling (None: the
+    loop's default)."""
     preset = PRESETS[env]
     if budget == "paper":
         return dataclasses.replace(preset, name=f"{env}-bench-paper", expert=str(expert))
     sigma = LoopParams().sigma if tube_noise is None else tube_noise
-    large = env in ("halfcheetah", "ant")
+    large = env not in SMALL
     distance_grid = ((0.1, 1.0),) if large else PAPER_DISTANCE_GRID
     thresholds = {"distance": distance_grid, "lazy-distance": distance_grid,
                   "tube": ((0.5, 0.8),) if large else PAPER_TUBE_GRID}
-    loop = LARGE_ENV_LOOP if large else {"iterations": 10}
+    loop = {**(LARGE_ENV_LOOP if large else {"iterations": 10}),
+            **({} if obs_normalizer is None else {"obs_normalizer": obs_normalizer})}
     chosen = ("tube", "distance", "lazy-distance", "ensemble", "lazy")
     if algorithms is not None:
         unknown = sorted(set(algorithms) - set(chosen))
@@ -154,7 +163,7 @@ HEADER = ("| env | algorithm | best (β−, β+) | best eval reward (median ± s
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
+    parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS + APPENDIX_ENVS)
     parser.add_argument("--budget", choices=("cpu", "paper"), default="cpu")
     parser.add_argument("--anchors", type=Path, default=DEFAULT_ANCHORS)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench-paper")
@@ -166,12 +175,15 @@ def main() -> None:
     parser.add_argument("--algorithms", nargs="+", default=None, help="budget cpu: run only these")
     parser.add_argument("--tube-quantile", choices=("claim", "max"), default="claim",
                         help="budget cpu: the tube radius's order statistic (max: the tube before 2026-12-17)")
+    parser.add_argument("--obs-normalizer", choices=("demos", "expert", "none"), default=None,
+                        help="budget cpu: the novice's input scaling (default: the loop's; the rows of 2026-12-14 "
+                             "were measured with expert, the default then)")
     parser.add_argument("--tube-space", choices=("obs", "obs+action", "state"), default=None,
                         help="budget cpu: the one tube variant to run (default: the budget's)")
     args = parser.parse_args()
     if args.budget == "paper" and (args.tube_noise is not None or args.algorithms is not None
                                    or args.tube_statement != "joint" or args.tube_quantile != "claim"
-                                   or args.tube_space is not None):
+                                   or args.tube_space is not None or args.obs_normalizer is not None):
         raise SystemExit("--tube-noise, --tube-statement and --algorithms apply to --budget cpu only (the paper "
                          "budget is its preset)")
 
@@ -183,7 +195,8 @@ def main() -> None:
             continue
         config = bench_config(env, expert, args.budget, tube_noise=args.tube_noise, tube_statement=args.tube_statement,
                               algorithms=None if args.algorithms is None else tuple(args.algorithms),
-                              tube_quantile=args.tube_quantile, tube_space=args.tube_space)
+                              tube_quantile=args.tube_quantile, tube_space=args.tube_space,
+                              obs_normalizer=args.obs_normalizer)
         print(f"# {env}: budget {args.budget}, algorithms {config.algorithms}, loop {config.loop}, "
               f"tube {config.tube}", flush=True)
         t0 = time.perf_counter()
@@ -192,6 +205,7 @@ def main() -> None:
                               + ("" if args.tube_statement == "joint" else f"-{args.tube_statement}")
                               + ("" if args.tube_quantile == "claim" else f"-{args.tube_quantile}")
                               + ("" if args.tube_space is None else f"-{args.tube_space.replace('+', '-')}")
+                              + ("" if args.obs_normalizer is None else f"-inputs-{args.obs_normalizer}")
                               + ("" if args.algorithms is None else "-" + "-".join(config.algorithms)))
         run_sweep(config, run_dir, progress=_print_progress(env), parents=True)
         seconds = time.perf_counter() - t0
