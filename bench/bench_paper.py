@@ -4,7 +4,7 @@ Usage:  python bench/bench_paper.py [--envs inverted_pendulum ...] [--budget cpu
                                     [--anchors DIR] [--out DIR]
                                     [--tube-noise SIGMA] [--tube-statement joint|per-step]
                                     [--tube-quantile claim|max] [--tube-space obs|obs+action|state]
-                                    [--algorithms tube distance ...] [--obs-normalizer demos|expert|none]
+                                    [--algorithms tube distance ...] [--obs-normalizer demos|expert|none] [--tube-mu MU]
 
 For each env (inverted_pendulum, inverted_double_pendulum, halfcheetah, ant
 by default; humanoid, humanoidstandup, pusher and reacher of the paper's
@@ -81,12 +81,13 @@ LARGE_ENV_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "tr
 def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | None = None,
                  tube_statement: str = "joint", algorithms: tuple[str, ...] | None = None,
                  tube_quantile: str = "claim", tube_space: str | None = None,
-                 obs_normalizer: str | None = None) -> SweepConfig:
+                 obs_normalizer: str | None = None, tube_mu: float | None = None) -> SweepConfig:
     """The sweep of one env at a budget (see module docstring); `tube_noise` σ of the expert's actions in the
     tube's rollouts (None: the loop's σ), `tube_statement` the tube's, `algorithms` a subset of the budget's
     (None: all of them), `tube_quantile` the radius's order statistic ("claim" or "max"), `tube_space` the tube
     variant over which the gate runs (None: the budget's), `obs_normalizer` the novice's input scaling (None: the
-    loop's default)."""
+    loop's default), `tube_mu` the tube's tightness factor μ (None: GoTube's default, the paper's text's 1.1; its
+    appendix table gives 1.0)."""
     preset = PRESETS[env]
     if budget == "paper":
         return dataclasses.replace(preset, name=f"{env}-bench-paper", expert=str(expert))
@@ -108,7 +109,8 @@ def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | Non
                        tube_variants=(tube_space,) if tube_space else ("obs",) if large else ("obs", "obs+action"),
                        # The tube of the noisy expert (the loop's sigma), as in the demo: a tube of the
                        # deterministic expert leaves TubeDAgger's novice almost no steps (README, demo).
-                       tube=TubeSettings(action_noise=sigma, statement=tube_statement, quantile=tube_quantile),
+                       tube=TubeSettings(action_noise=sigma, statement=tube_statement, quantile=tube_quantile,
+                                         **({} if tube_mu is None else {"mu": tube_mu})),
                        loop=loop)
 
 
@@ -178,12 +180,16 @@ def main() -> None:
     parser.add_argument("--obs-normalizer", choices=("demos", "expert", "none"), default=None,
                         help="budget cpu: the novice's input scaling (default: the loop's; the rows of 2026-12-14 "
                              "were measured with expert, the default then)")
+    parser.add_argument("--tube-mu", type=float, default=None,
+                        help="budget cpu: the tube's tightness factor mu (default: GoTube's 1.1, the paper's text; "
+                             "its appendix table gives 1.0)")
     parser.add_argument("--tube-space", choices=("obs", "obs+action", "state"), default=None,
                         help="budget cpu: the one tube variant to run (default: the budget's)")
     args = parser.parse_args()
     if args.budget == "paper" and (args.tube_noise is not None or args.algorithms is not None
                                    or args.tube_statement != "joint" or args.tube_quantile != "claim"
-                                   or args.tube_space is not None or args.obs_normalizer is not None):
+                                   or args.tube_space is not None or args.obs_normalizer is not None
+                                   or args.tube_mu is not None):
         raise SystemExit("--tube-noise, --tube-statement and --algorithms apply to --budget cpu only (the paper "
                          "budget is its preset)")
 
@@ -196,7 +202,7 @@ def main() -> None:
         config = bench_config(env, expert, args.budget, tube_noise=args.tube_noise, tube_statement=args.tube_statement,
                               algorithms=None if args.algorithms is None else tuple(args.algorithms),
                               tube_quantile=args.tube_quantile, tube_space=args.tube_space,
-                              obs_normalizer=args.obs_normalizer)
+                              obs_normalizer=args.obs_normalizer, tube_mu=args.tube_mu)
         print(f"# {env}: budget {args.budget}, algorithms {config.algorithms}, loop {config.loop}, "
               f"tube {config.tube}", flush=True)
         t0 = time.perf_counter()
@@ -206,6 +212,7 @@ def main() -> None:
                               + ("" if args.tube_quantile == "claim" else f"-{args.tube_quantile}")
                               + ("" if args.tube_space is None else f"-{args.tube_space.replace('+', '-')}")
                               + ("" if args.obs_normalizer is None else f"-inputs-{args.obs_normalizer}")
+                              + ("" if args.tube_mu is None else f"-mu-{args.tube_mu:g}")
                               + ("" if args.algorithms is None else "-" + "-".join(config.algorithms)))
         run_sweep(config, run_dir, progress=_print_progress(env), parents=True)
         seconds = time.perf_counter() - t0
