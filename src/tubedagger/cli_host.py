@@ -17,6 +17,7 @@ import tyro
 
 EnvId = Annotated[str, tyro.conf.arg(metavar="ENV_ID")]
 Expert = Annotated[str, tyro.conf.arg(metavar="MODULE:CALLABLE")]
+StateFnArg = Annotated[Optional[str], tyro.conf.arg(metavar="MODULE:CALLABLE")]
 Int = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
 
 
@@ -48,6 +49,7 @@ def host_run(
     beta_minus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
     beta_plus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
     vector_envs: int = 1,
+    state_fn: StateFnArg = None,
     name: str = "host",
     parents: bool = False,
     report: bool = True,
@@ -79,6 +81,9 @@ def host_run(
         beta_minus: beta- of algorithms with (beta-, beta+) thresholds (default: each gate's own).
         beta_plus: beta+ of algorithms with (beta-, beta+) thresholds.
         vector_envs: Run episodes this many at a time in a gymnasium SyncVectorEnv.
+        state_fn: The env's physical state, 'module:callable' env -> (n,) (e.g.
+            tubedagger.host.experts:mujoco_state): needed for a --tube over the state (host-tube --space state),
+            called only for such a tube.
         name: The run's name in the report.
         parents: Create missing parent folders of OUT.
         report: Write OUT/report (tables and figures) at the end; --no-report prints the summary only (then
@@ -102,7 +107,8 @@ def host_run(
                          f"(beta-, beta+) thresholds; allowed with: {', '.join(takers)}")
     spec = HostRunSpec(env_id=env_id, expert=expert, algorithms=tuple(algorithms), seeds=tuple(seeds),
                        tube=str(tube) if tube else None, demos=str(demos) if demos else None, loop=loop, sigma=sigma,
-                       params=params, vector_envs=vector_envs, name=name)
+                       params=params, vector_envs=vector_envs, name=name,
+                       state_fn=state_fn)
 
     def progress(event: str, info: dict) -> None:
         if event == "cell":
@@ -156,9 +162,11 @@ def host_collect(
     seed: int = 0,
     horizon: Int = None,
     action_noise: float = 0.0,
+    state_fn: StateFnArg = None,
     overwrite: bool = False,
 ) -> int:
-    """Record expert episodes from a Gymnasium env into a recordings file (obs, alive, actions, rewards).
+    """Record expert episodes from a Gymnasium env into a recordings file (obs, alive, actions, rewards, and
+    with --state-fn the physical states).
 
     Args:
         env_id: Gymnasium env id.
@@ -170,6 +178,8 @@ def host_collect(
         horizon: Steps per episode (default: the env's TimeLimit).
         action_noise: Execute clip(a* + sigma z) in [-1, 1] action units (the loop's noisy expert; the recorded
             action is a*), so that a tube from the file holds the noisy expert's states.
+        state_fn: Also record the env's physical state at every step, 'module:callable' env -> (n,) (e.g.
+            tubedagger.host.experts:mujoco_state: qpos, qvel), for `host-tube --space state`.
         overwrite: Replace an existing file.
     """
     from tubedagger.host.collect import collect_recordings
@@ -178,18 +188,23 @@ def host_collect(
     from tubedagger.io_utils import check_output
     from tubedagger.tube.recorded import save_recordings
 
+    from tubedagger.host.state import load_state_fn
+
     check_output(out, kind="file", overwrite=overwrite, what="OUT")
     env = make_gym_env(env_id)
     fn = load_expert_callable(expert, env)
+    if state_fn is not None:
+        load_state_fn(state_fn)  # a module that does not import stops here, before any episode
     try:
         rec = collect_recordings(env, fn, episodes=episodes, seed=seed, horizon=horizon,
-                                 action_noise=action_noise)
+                                 action_noise=action_noise, state_fn=state_fn)
     except ExpertError as error:
         return _expert_failed(error, "nothing was written")
     save_recordings(rec, out, overwrite=overwrite)
     returns = rec.returns()
-    print(f"wrote {out}: {rec.episodes} episodes of up to {rec.horizon} steps, return {returns.mean():.2f} ± "
-          f"{returns.std():.2f} (min {returns.min():.2f}, max {returns.max():.2f})")
+    states = f", states of size {rec.state.shape[-1]}" if rec.state is not None else ""
+    print(f"wrote {out}: {rec.episodes} episodes of up to {rec.horizon} steps{states}, return {returns.mean():.2f} "
+          f"± {returns.std():.2f} (min {returns.min():.2f}, max {returns.max():.2f})")
     return 0
 
 
@@ -205,6 +220,7 @@ def host_tube(
     metric: Literal["pca", "ball"] = "pca",
     probe: int = 32,
     with_action: bool = False,
+    space: Literal["obs", "state"] = "obs",
     overwrite: bool = False,
     allow_unconverged: bool = False,
 ) -> int:
@@ -227,9 +243,13 @@ def host_tube(
         metric: pca (ellipsoids from the probe episodes) or ball.
         probe: Episodes (the file's first) that fix the centre and metric; the rest are counted.
         with_action: A tube of observation + action (actions scaled to [-1, 1]).
+        space: What the tube is over: obs (the observations) or state (the recorded physical states, from
+            host-collect --state-fn; host-run then needs the same --state-fn). Recordings without states give an
+            obs tube, with a warning.
         overwrite: Replace an existing tube file.
         allow_unconverged: Save a tube below the target confidence (its metadata says so).
     """
+    import dataclasses
     import warnings
 
     from tubedagger.io_utils import check_output
@@ -238,12 +258,17 @@ def host_tube(
     from tubedagger.tube.recorded import RecordedTubeConfig, load_recordings, minari_recordings, recorded_tube
 
     config = RecordedTubeConfig(gamma=gamma, mu=mu, delta=delta, statement=statement, quantile=quantile,
-                                metric=metric, probe=probe, with_action=with_action)
+                                metric=metric, probe=probe, with_action=with_action, space=space)
     if out.is_dir():
         raise ValueError(f"OUT {out} is a folder; give a file path ending in .npz")
     check_output(out, kind="file", overwrite=overwrite, what="OUT")
     rec = minari_recordings(recordings[len("minari:"):]) if recordings.startswith("minari:") else \
         load_recordings(recordings)
+    if space == "state" and rec.state is None:  # the issue's choice: an obs tube, said, rather than nothing
+        print(f"tubedagger: warning: {recordings} holds no states, so the tube is over the observations; to record "
+              "states, run host-collect with --state-fn MODULE:CALLABLE (e.g. tubedagger.host.experts:mujoco_state)",
+              file=sys.stderr)
+        config = dataclasses.replace(config, space="obs")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CoverageWarning)  # said below, in words
         tube, meta = recorded_tube(rec, config)
@@ -253,7 +278,7 @@ def host_tube(
               f"{config.order_samples + probe} episodes, or pass --allow-unconverged", file=sys.stderr)
         return 1
     save_tube(tube, out, meta, overwrite=overwrite)
-    print(f"wrote {out}: {tube.horizon} steps, dim {tube.dim}; claim: {meta['claim']}")
+    print(f"wrote {out}: {tube.horizon} steps, dim {tube.dim}, over {meta['coordinates']}; claim: {meta['claim']}")
     return 0
 
 

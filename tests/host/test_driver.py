@@ -20,12 +20,18 @@ def toy_tube():
     return recorded_tube(rec, RecordedTubeConfig())[0]
 
 
+def never_called(env):
+    """A state function that an obs tube's gate must never call (it costs a host call per step)."""
+    raise AssertionError("a gate that does not read the state called the state function")
+
+
 @pytest.fixture(scope="module")
 def tube_driver(toy_tube):
-    """A TubeDAgger driver and its counting expert (one compile for the tests that share it)."""
+    """A TubeDAgger driver and its counting expert (one compile for the tests that share it); its obs tube's
+    gate is given a state function it must never call."""
     expert = CountingExpert()
     gate = get_algorithm("tube").make_gate(tube=toy_tube)
-    return HostDriver(gymnasium.make(TOY_ID), expert, gate=gate, config=small_config()), expert
+    return HostDriver(gymnasium.make(TOY_ID), expert, gate=gate, config=small_config(), state_fn=never_called), expert
 
 
 TUBE_PARAMS = RunParams(gate=get_algorithm("tube").params(beta_minus=0.3, beta_plus=0.6))
@@ -163,3 +169,74 @@ def test_nan_observations_never_reach_the_host_drivers_dataset(toy_tube):
     assert np.isfinite(m["collect/reward"]).all()
     # The one 30-step demonstration had 2 broken rows: 28 entered the dataset, then only the labelled rows.
     assert int(m["data/size"][0]) - int(m["collect/labels"][0]) == 30 - 2
+
+
+# -- tubes over the physical state (`host.state`) -------------------------------------------------------------
+
+
+class SwappedState:
+    """A state function: the toy's internal state as (v, x), counting its calls. The swap makes the state's
+    layout differ from the observation's, so a gate that compared the observation would score otherwise."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, env):
+        self.calls += 1
+        x, v = env.unwrapped.state
+        return np.array([v, x])
+
+
+@pytest.fixture(scope="module")
+def toy_state_tube():
+    """The tube of `toy_tube`'s recordings (same seed and noise), over the swapped state."""
+    env = gymnasium.make(TOY_ID)
+    rec = collect_recordings(env, point_mass_expert, episodes=80, seed=1, action_noise=0.1, state_fn=SwappedState())
+    tube, meta = recorded_tube(rec, RecordedTubeConfig(space="state"))
+    assert tube.coordinates == "state" and meta["coordinates"] == "state"
+    return tube
+
+
+def test_a_state_tube_gate_reads_each_steps_state_and_decides_as_the_obs_tube_gate(toy_state_tube, tube_run):
+    """The same recordings over the state (x, v) swapped: the same ellipsoids up to the swap, so with the state
+    of the very step the gate scores, every decision and metric is the obs tube's. The state function is
+    called once per sub-env to learn the size, then at the live collection steps only (never in evaluation)."""
+    metrics, _ = tube_run
+    state_fn = SwappedState()
+    gate = get_algorithm("tube").make_gate(tube=toy_state_tube)
+    assert gate.needs_state
+    driver = HostDriver(gymnasium.make(TOY_ID), CountingExpert(), gate=gate, config=small_config(), state_fn=state_fn)
+    assert driver.spec.state_size == 2 and state_fn.calls == 1
+    state = driver.run(0, TUBE_PARAMS)
+    for name in ("collect/expert_actions", "collect/switches", "collect/steps", "data/size"):
+        np.testing.assert_array_equal(state[name], metrics[name], err_msg=name)
+    np.testing.assert_allclose(state["eval/reward"], metrics["eval/reward"], rtol=1e-5)
+    np.testing.assert_allclose(state["collect/score_mean"], metrics["collect/score_mean"], rtol=1e-4)
+    assert state_fn.calls == 1 + int(metrics["collect/steps"].sum())
+
+
+def test_a_vector_env_gives_the_state_tube_gate_each_sub_envs_state(toy_state_tube, tube_run):
+    metrics, _ = tube_run
+    envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make(TOY_ID)] * 2)
+    driver = HostDriver(envs, CountingExpert(), gate=get_algorithm("tube").make_gate(tube=toy_state_tube),
+                        config=small_config(), state_fn=SwappedState())
+    vector = driver.run(0, TUBE_PARAMS)
+    np.testing.assert_array_equal(vector["collect/expert_actions"], metrics["collect/expert_actions"])
+    np.testing.assert_allclose(vector["eval/reward"], metrics["eval/reward"], atol=1e-3)
+
+
+def test_a_state_tube_needs_a_state_function_of_its_size_and_other_gates_never_call_one(toy_tube, toy_state_tube):
+    gate = get_algorithm("tube").make_gate(tube=toy_state_tube)
+    with pytest.raises(ValueError, match=r"the tube is over the env's physical state .* pass --state-fn MODULE:CALLABLE"):
+        HostDriver(gymnasium.make(TOY_ID), point_mass_expert, gate=gate, config=small_config())
+    with pytest.raises(ValueError, match="the tube is over 'state' of dimension 2, but this env's state has 3"):
+        HostDriver(gymnasium.make(TOY_ID), point_mass_expert, gate=gate, config=small_config(),
+                   state_fn=lambda env: np.zeros(3))
+    with pytest.raises(ValueError, match=r"returned \[nan nan\] after reset\(seed=0\) of env 0 .*state\[0\] = nan"):
+        HostDriver(gymnasium.make(TOY_ID), point_mass_expert, gate=gate, config=small_config(),
+                   state_fn=lambda env: np.full(2, np.nan))
+    # The obs tube's driver (`tube_driver`, whose runs the tests above compare with) holds `never_called`.
+    obs_gate = HostDriver(gymnasium.make(TOY_ID), point_mass_expert,
+                          gate=get_algorithm("tube").make_gate(tube=toy_tube), config=small_config(),
+                          state_fn=never_called)
+    assert obs_gate.rollout.state is None and obs_gate.spec.state_size is None

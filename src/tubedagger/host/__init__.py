@@ -5,7 +5,8 @@
 Modules: `spaces` (Gymnasium spaces, the action box ↔ [-1, 1]), `expert`
 (expert callables: loading 'module:callable', checked answers, ExpertError),
 `experts` (the shipped Brax expert transferred to Gymnasium, LQR),
-`rollout` (episodes, each step through `loop.step`), `driver` (Algorithm 1:
+`rollout` (episodes, each step through `loop.step`), `state` (state
+functions: the env's physical state for tubes over it), `driver` (Algorithm 1:
 `HostDriver`), `checkpoint` (progress files, resume), `experiment` (cells
 into a results store), `collect` (recording expert rollouts), `toy` (a
 tiny env for smoke tests). See docs/host.md.
@@ -22,6 +23,7 @@ _EXPORTS = {
     "HostRunSpec": "experiment", "run_host_experiment": "experiment",
     "ExpertError": "expert", "load_expert_callable": "expert", "expert_factory": "expert",
     "collect_recordings": "collect",
+    "load_state_fn": "state", "StateReader": "state",
     "ActionBox": "spaces", "make_gym_env": "spaces",
 }
 

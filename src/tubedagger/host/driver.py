@@ -16,6 +16,10 @@ the dataset are jitted once each; only the env and the expert run in Python.
 Actions are in the loop's units [-1, 1] inside (see `host.spaces`): the
 expert's answers are scaled in, the executed action is scaled out.
 
+A tube over the physical state needs `state_fn` (`host.state`): the driver
+learns the state size from it once (`LoopSpec.state_size`, checked against
+the tube) and the rollout passes its answers to the gate.
+
 `collect/expert_queries` counts the expert calls of the collection episodes
 (every live step for oracle gates and label-all, else the steps it acted);
 `data/expert_queries` adds the demonstrations' calls and the driver checks
@@ -36,6 +40,8 @@ from tubedagger.host.checkpoint import from_bytes, load_progress, save_progress
 from tubedagger.host.expert import ExpertFn, normalizer_of
 from tubedagger.host.rollout import BatchEnv, Episodes, Rollout, expert_episodes, make_step_functions, run_chunk
 from tubedagger.host.spaces import ActionBox, env_sizes, max_episode_steps, reward_threshold
+from tubedagger.host.state import EXAMPLE as STATE_FN_EXAMPLE
+from tubedagger.host.state import StateFn, StateReader
 from tubedagger.loop.buffer import buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
 from tubedagger.loop.gates import Gate, LoopSpec
@@ -87,15 +93,19 @@ def _solved(env, config: LoopConfig) -> float:
     return value
 
 
-def check_inputs(env, expert: ExpertFn, *, gate: Gate, config: LoopConfig,
-                 demos: Demos | None = None) -> tuple[LoopSpec, ActionBox, Demos | None]:
+def check_inputs(env, expert: ExpertFn, *, gate: Gate, config: LoopConfig, demos: Demos | None = None,
+                 state_fn: StateFn | str | None = None) -> tuple[LoopSpec, ActionBox, Demos | None]:
     """Every refusal of `HostDriver` that needs no compile: (spec, action box, demos as float32), or
-    ValueError naming the bad value. Callers that write (a run folder) call it before they write."""
+    ValueError naming the bad value. Callers that write (a run folder) call it before they write.
+
+    For a gate that reads the state, `state_fn` is called once per sub-env after `reset(seed=0)` to learn
+    `spec.state_size`; other gates never call it.
+    """
     if (config.action_low, config.action_high) != (-1.0, 1.0):
         raise ValueError(f"LoopConfig.action_low/high = ({config.action_low}, {config.action_high}); the host "
                          "driver scales the env's action box to the loop's units: allowed (-1.0, 1.0)")
     obs_size, box = env_sizes(env)
-    spec = LoopSpec(obs_size=obs_size, action_size=box.size)
+    spec = LoopSpec(obs_size=obs_size, action_size=box.size, state_size=_state_size(env, gate, state_fn))
     gate.check(spec)
     if demos is not None:
         demos = _checked_demos(demos, spec)
@@ -109,6 +119,18 @@ def check_inputs(env, expert: ExpertFn, *, gate: Gate, config: LoopConfig,
         raise ValueError("obs_normalizer = 'expert' needs an expert with obs_mean and obs_std attributes; this "
                          "one has none; allowed for it: 'demos' or 'none'")
     return spec, box, demos
+
+
+def _state_size(env, gate: Gate, state_fn: StateFn | str | None) -> int | None:
+    """n of the state function's answers where the gate reads the state, else None (the function unused)."""
+    if not gate.needs_state:
+        return None
+    if state_fn is None:
+        raise ValueError("the tube is over the env's physical state (coordinates 'state'), and a Gymnasium env "
+                         "exposes none: pass --state-fn MODULE:CALLABLE (HostDriver(state_fn=...)), the function "
+                         f"the recordings were made with (host-collect --state-fn), e.g. {STATE_FN_EXAMPLE} for "
+                         "MuJoCo envs; or use a tube over observations")
+    return StateReader(state_fn).probe(env)
 
 
 def _checked_demos(demos: Demos, spec: LoopSpec) -> Demos:
@@ -127,20 +149,25 @@ class HostDriver:
     """Algorithm 1 with a host-stepped env and a host-side expert (see the module docstring)."""
 
     def __init__(self, env, expert: ExpertFn, *, gate: Gate, config: LoopConfig = LoopConfig(),
-                 demos: Demos | None = None, terminated_is_failure: bool = True):
+                 demos: Demos | None = None, terminated_is_failure: bool = True,
+                 state_fn: StateFn | str | None = None):
         """
         Args:
           env: a `gymnasium.Env` or a `gymnasium.vector` env (any object with their reset/step API and spaces).
           expert: obs (obs_size,) -> action (action_size,) in env units (see `host.expert`).
-          gate: the gate (see `loop.algorithms`); its tube, if any, in observation (+ unit action) coordinates.
+          gate: the gate (see `loop.algorithms`); its tube, if any, in observation (+ unit action) coordinates
+            or over the physical state (then give `state_fn`).
           config: the loop's static settings; episode_length None takes the env's TimeLimit, solved_reward
             None its reward_threshold; action_low/high must stay (-1, 1): the loop's units.
           demos: recorded demonstrations that seed the dataset (no expert calls); None runs
             `config.expert_episodes` expert episodes.
           terminated_is_failure: a `terminated` episode end counts as a failure (MuJoCo tasks terminate on a
             fall); False for envs that terminate on success.
+          state_fn: env -> (state_size,) the physical state (`host.state`; a callable or 'module:callable'),
+            for a gate that reads it (a tube over the state); called only for such a gate.
         """
-        self.spec, self.box, self.demos = check_inputs(env, expert, gate=gate, config=config, demos=demos)
+        self.spec, self.box, self.demos = check_inputs(env, expert, gate=gate, config=config, demos=demos,
+                                                       state_fn=state_fn)
         obs_size = self.spec.obs_size
         self.env = BatchEnv(env)
         self.expert, self.gate, self.config = expert, gate, config
@@ -155,9 +182,10 @@ class HostDriver:
         self.capacity = config.buffer_capacity or max(demo_rows + label_rows, 1)
         self.collect = np.arange(config.collect_episodes + config.eval_episodes) < config.collect_episodes
         self.functions = make_step_functions(gate, self.novice, self.spec, self.horizon)
+        reader = StateReader(state_fn, size=self.spec.state_size) if gate.needs_state else None
         self.rollout = Rollout(env=self.env, expert=expert, box=self.box, spec=self.spec, horizon=self.horizon,
                                functions=self.functions, query_every_step=self.query_every_step,
-                               terminated_is_failure=terminated_is_failure)
+                               terminated_is_failure=terminated_is_failure, state=reader)
         self._compile()
 
     def _compile(self) -> None:

@@ -10,7 +10,7 @@ it): one row per iteration with the same columns as a sweep's cells. A cell
 id is a hash of everything that determines the run (env id and kwargs, the
 expert's name, the loop config, σ, the algorithm, its options and resolved
 parameters, the seed, the tube's and the demonstrations' file hashes, the
-number of vector envs).
+number of vector envs, and the state function for a tube over the state).
 
 While a cell runs, its progress is saved to RUN_DIR/host/<cell_id>.progress.npz
 after every chunk of episodes (`host.checkpoint`); an expert that raises
@@ -68,6 +68,8 @@ class HostRunSpec:
     name: str = "host"
     """The run's name in reports (the store's `sweep` column)."""
     terminated_is_failure: bool = True
+    state_fn: str | None = None
+    """The env's physical state as 'module:callable' (`host.state`), for a tube over the state; None: none."""
 
     def __post_init__(self):
         from tubedagger.loop import get_algorithm
@@ -89,6 +91,8 @@ class HostRunSpec:
             raise ValueError(f"vector_envs = {self.vector_envs!r}; allowed: an int >= 1")
         if not (np.isfinite(self.sigma) and self.sigma >= 0):
             raise ValueError(f"sigma = {self.sigma!r}; allowed: a finite number >= 0")
+        if self.state_fn is not None and not isinstance(self.state_fn, str):
+            raise ValueError(f"state_fn = {self.state_fn!r}; allowed: 'module:callable' or None")
 
 
 def file_sha256(path: str | None) -> str | None:
@@ -119,6 +123,7 @@ def plan(spec: HostRunSpec) -> list[Cell]:
     for algorithm in spec.algorithms:
         entry = get_algorithm(algorithm)
         params = entry.params(**spec.params.get(algorithm, {})).to_dict()
+        variant = _variant(spec, entry)
         for seed in spec.seeds:
             key = {"host": 1, "env_id": spec.env_id, "env_kwargs": spec.env_kwargs, "expert": spec.expert,
                    "loop": dataclasses.asdict(entry.loop_config(spec.loop)),
@@ -126,18 +131,24 @@ def plan(spec: HostRunSpec) -> list[Cell]:
                    "options": spec.options.get(algorithm, {}), "params": params, "seed": seed,
                    "tube": hashes["tube"] if entry.needs_tube else None, "demos": hashes["demos"],
                    "vector_envs": spec.vector_envs, "terminated_is_failure": spec.terminated_is_failure}
+            if variant == "state":  # only where it is called: other cells keep the ids they had before
+                key["state_fn"] = spec.state_fn
             cell_id = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
-            cells.append(Cell(algorithm=algorithm, variant=_variant(spec, entry), params=params, swept=False,
+            cells.append(Cell(algorithm=algorithm, variant=variant, params=params, swept=False,
                               seed=seed, cell_id=cell_id))
     return cells
 
 
 def _variant(spec: HostRunSpec, entry) -> str | None:
+    """The tube's space ("obs", "obs+action", "state": the sweeps' tube variants), None without a tube."""
     if not entry.needs_tube:
         return None
     from tubedagger.tube.io import load_tube
+    from tubedagger.tube.tube import SPACE_OF
 
-    _, meta = load_tube(spec.tube)
+    tube, meta = load_tube(spec.tube)
+    if tube.coordinates in SPACE_OF:
+        return SPACE_OF[tube.coordinates]
     return "obs+action" if meta.get("with_action") else "obs"
 
 
@@ -165,6 +176,8 @@ def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float) -> pd.Dat
 def spec_dict(spec: HostRunSpec) -> dict:
     out = dataclasses.asdict(spec)
     out["loop"] = dataclasses.asdict(spec.loop)
+    if out["state_fn"] is None:  # as before state functions: a run folder written then still resumes
+        del out["state_fn"]
     return out
 
 
@@ -224,6 +237,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     """
     from tubedagger.host.driver import HostDriver, check_inputs
     from tubedagger.host.expert import load_expert_callable
+    from tubedagger.host.state import load_state_fn
     from tubedagger.loop import LoopParams, RunParams, get_algorithm
 
     # Everything that can be refused is checked before the run folder is made: the input files, the env id,
@@ -237,6 +251,8 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     ResultsStore.check_new(run_dir, parents=parents)
     env = make_env(spec)
     fn = expert if expert is not None else load_expert_callable(spec.expert, env)
+    if spec.state_fn is not None:
+        load_state_fn(spec.state_fn)  # an import error stops here, even where no gate calls the function
     tube = None
     if spec.tube is not None and any(get_algorithm(a).needs_tube for a in spec.algorithms):
         from tubedagger.tube.io import load_tube
@@ -246,7 +262,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     for algorithm in spec.algorithms:
         entry = get_algorithm(algorithm)
         gate = entry.make_gate(spec.options.get(algorithm), tube=tube if entry.needs_tube else None)
-        check_inputs(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos)
+        check_inputs(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos, state_fn=spec.state_fn)
     _check_spec_file(run_dir, spec)
     store = ResultsStore(run_dir, create=True, parents=parents)
     _check_spec_file(run_dir, spec, write=True)
@@ -257,7 +273,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
         entry = get_algorithm(cell.algorithm)
         gate = entry.make_gate(spec.options.get(cell.algorithm), tube=tube if entry.needs_tube else None)
         driver = HostDriver(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos,
-                            terminated_is_failure=spec.terminated_is_failure)
+                            terminated_is_failure=spec.terminated_is_failure, state_fn=spec.state_fn)
         params = RunParams(gate=entry.params(**cell.params), loop=LoopParams(sigma=spec.sigma))
         if progress_fn is not None:
             progress_fn("cell", {"label": cell.label, "cell_id": cell.cell_id})

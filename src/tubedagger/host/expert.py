@@ -59,24 +59,27 @@ def import_user_module(name: str):
     return importlib.import_module(name)
 
 
-def resolve_callable(spec: str) -> Any:
-    """The object named by 'package.module:attr' (attr may be dotted); ValueError naming what failed."""
+def resolve_callable(spec: str, *, what: str = "expert",
+                     example: str = "tubedagger.host.experts:brax_inverted_pendulum") -> Any:
+    """The object named by 'package.module:attr' (attr may be dotted); ValueError naming what failed.
+
+    `what` is what the callable is for the messages ("expert", "state function"), `example` a valid spec.
+    """
     if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
-        raise ValueError(f"expert {spec!r}; allowed: 'module:callable', e.g. "
-                         "'tubedagger.host.experts:brax_inverted_pendulum'")
+        raise ValueError(f"{what} {spec!r}; allowed: 'module:callable', e.g. {example!r}")
     module_name, attr = spec.split(":")
     try:
         module = import_user_module(module_name)
     except Exception as error:  # ImportError, or whatever the module raises while importing
-        raise ValueError(f"expert {spec!r}: module {module_name!r} does not import "
+        raise ValueError(f"{what} {spec!r}: module {module_name!r} does not import "
                          f"({type(error).__name__}: {error})") from None
     target = module
     for part in attr.split("."):
         if not hasattr(target, part):
-            raise ValueError(f"expert {spec!r}: module {module_name!r} has no attribute {attr!r}")
+            raise ValueError(f"{what} {spec!r}: module {module_name!r} has no attribute {attr!r}")
         target = getattr(target, part)
     if not callable(target):
-        raise ValueError(f"expert {spec!r}: {attr!r} is a {type(target).__name__}, not a callable")
+        raise ValueError(f"{what} {spec!r}: {attr!r} is a {type(target).__name__}, not a callable")
     return target
 
 

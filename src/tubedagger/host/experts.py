@@ -17,6 +17,10 @@ Its return on InvertedPendulum-v5 is measured by
 
 `brax_checkpoint_expert(path)` does the same for any Brax checkpoint whose
 env has the same observation layout and a [-1, 1] policy.
+
+`mujoco_state` is a state function (`host.state`, `--state-fn`): a MuJoCo
+env's physical state concat(qpos, qvel), root position included, for tubes
+over the state.
 """
 
 from __future__ import annotations
@@ -130,3 +134,14 @@ LQR_PENDULUM_R = 0.1
 def lqr_inverted_pendulum(env) -> LQRExpert:
     """LQR for Gymnasium's InvertedPendulum-v5: Q = diag(1, 10, 0.1, 0.1), R = 0.1 (see `LQRExpert`)."""
     return LQRExpert(env, q=np.diag(LQR_PENDULUM_Q), r=np.array([[LQR_PENDULUM_R]]))
+
+
+def mujoco_state(env) -> np.ndarray:
+    """(nq + nv,) float64 concat(qpos, qvel) of a MuJoCo Gymnasium env (`env.unwrapped.data`): the state
+    (`--state-fn tubedagger.host.experts:mujoco_state`). Unlike most MuJoCo observations it includes the root
+    position (Hopper's, HalfCheetah's and Ant's observations leave out qpos[0] or qpos[:2])."""
+    data = getattr(getattr(env, "unwrapped", env), "data", None)
+    if data is None or not (hasattr(data, "qpos") and hasattr(data, "qvel")):
+        raise ValueError(f"mujoco_state needs a MuJoCo Gymnasium env (env.unwrapped.data with qpos and qvel); got "
+                         f"{type(getattr(env, 'unwrapped', env)).__name__}")
+    return np.concatenate([np.asarray(data.qpos, np.float64), np.asarray(data.qvel, np.float64)])

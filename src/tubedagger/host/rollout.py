@@ -18,6 +18,13 @@ The expert is asked only when the gate needs its answer:
 
 Evaluation episodes (the novice alone) never ask the expert.
 
+A gate that reads the env's physical state (`gate.needs_state`: a tube over
+the state) gets it from the rollout's state function (`host.state`), called
+after the reset and after every step at the live rows of collection episodes:
+evaluation episodes keep the mode unchanged and no metric reads their scores,
+so their rows carry zeros instead of a host call per step. Other gates never
+call it.
+
 Randomness mirrors `loop.run._episode`: each episode key splits into
 (reset, gate, noise) keys; the env's reset seed is drawn from the reset key.
 So a vector env and a plain env give the same episodes.
@@ -34,6 +41,7 @@ import numpy as np
 
 from tubedagger.host.expert import ExpertFn, ask
 from tubedagger.host.spaces import ActionBox
+from tubedagger.host.state import StateReader
 from tubedagger.loop.gates import Gate, LoopSpec, StepContext
 from tubedagger.loop.novice import Novice
 from tubedagger.loop.step import decide, episode_start, executed_action
@@ -118,7 +126,8 @@ class StepFunctions:
 
     step: Callable
     """step(novice_state, gate_state, params, episode_state, obs (N, m), expert (N, a), t (N,), iteration (),
-    key (N, 2), noise (N, a), gated (N,)) -> (episode_state, rows (N, 6 + a): `ROW_FIELDS`, then the action)."""
+    key (N, 2), noise (N, a), gated (N,), state (N, n) = None) -> (episode_state, rows (N, 6 + a): `ROW_FIELDS`,
+    then the action). `state` is the physical state for a gate that reads it, else None."""
     keys: Callable
     """keys(episode_keys (N, 2)) -> (reset seeds (N,), gate keys (N, T, 2), unit noise (N, T, a))."""
     start: Callable
@@ -131,11 +140,12 @@ def make_step_functions(gate: Gate, novice: Novice, spec: LoopSpec, horizon: int
     traces = {"step": 0, "keys": 0}
     low, high = spec.action_low, spec.action_high
 
-    def one(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, key, noise, gated):
+    def one(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, key, noise, gated,
+            state):
         members = novice.member_actions(novice_state, obs)
         proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
         ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
-                          expert_action=expert_action, key=key)
+                          expert_action=expert_action, key=key, state=state if gate.needs_state else None)
         episode_state, decision = decide(gate, params, gate_state, episode_state, ctx, spec=spec, gated=gated)
         action, bad = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=noise,
                                       sigma=params.loop.sigma, low=low, high=high)
@@ -143,11 +153,13 @@ def make_step_functions(gate: Gate, novice: Novice, spec: LoopSpec, horizon: int
                            episode_state.mode.supervised])
         return episode_state, jnp.concatenate([flags.astype(jnp.float32), action.astype(jnp.float32)])
 
-    def step(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, keys, noise, gated):
+    def step(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, keys, noise, gated,
+             state=None):
         traces["step"] += 1  # runs once per trace
-        return jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0, None, 0, 0, 0))(
+        state = None if state is None else state.astype(jnp.float32)
+        return jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0, None, 0, 0, 0, 0))(
             novice_state, gate_state, params, episode_state, obs.astype(jnp.float32), expert_action, t, iteration,
-            keys, noise, gated)
+            keys, noise, gated, state)
 
     def keys(episode_keys):
         traces["keys"] += 1
@@ -179,6 +191,8 @@ class Rollout:
     query_every_step: bool
     """The gate reads π*(s) at every step (an oracle), or every visited state is labelled (DAgger)."""
     terminated_is_failure: bool = True
+    state: StateReader | None = None
+    """The physical state's reader for a gate that reads it (`gate.needs_state`; its size known), else None."""
 
 
 def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, iteration: int,
@@ -199,6 +213,9 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
     obs = r.env.reset([int(s) for s in seeds])
     episode_state = r.functions.start(big_n)
     alive = np.ones(big_n, bool)
+    # The physical state of obs, (N, n) float32, for a gate that reads it (else None); rows not read hold zeros.
+    physical = np.zeros((big_n, r.spec.state_size), np.float32) if r.state is not None else None
+    _read_states(r, physical, gated_all & alive, 0, first_episode)
     # Moved to the device once per chunk; the optimiser state stays behind (acting never reads it).
     fixed = jax.device_put((novice_state.replace(opt_state=()), gate_state, params))
     it = np.int32(iteration)
@@ -226,7 +243,7 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
             expert[first] = r.box.to_unit([ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t))
                                            for i in first])
             asked[first] = True
-        rest = (np.full(big_n, t, np.int32), it, gate_keys[t], noise[t], gated_all)
+        rest = (np.full(big_n, t, np.int32), it, gate_keys[t], noise[t], gated_all, physical)
         next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
         rows = np.asarray(rows)
         need = (rows[:, 0] > 0.5) & alive & gated_all & ~asked
@@ -252,8 +269,19 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
         steps = t + 1
         if not alive[:n].any():
             break
+        if t + 1 < r.horizon:
+            _read_states(r, physical, gated_all & alive, t + 1, first_episode)
     _fill(out, r, obs_t, expert_t, rows_t, alive_t, reward_t, terminated_t, steps)
     return out.rows(np.arange(n))
+
+
+def _read_states(r: Rollout, physical: np.ndarray | None, rows: np.ndarray, t: int, first_episode: int) -> None:
+    """Fill physical (N, n) at the `rows` (N,) bool with the state function's answers for step t (no-op
+    without a state reader)."""
+    if r.state is None or not rows.any():
+        return
+    index = np.flatnonzero(rows)
+    physical[index] = r.state.read(r.env.env, index, where=lambda i: _where(first_episode + i, t))
 
 
 def _fill(out: Episodes, r: Rollout, obs, expert, rows, alive, reward, terminated, steps: int) -> None:
@@ -287,9 +315,24 @@ def expert_episodes(r: Rollout, seeds: list[int], *, noise: float = 0.0,
     The expert is asked at every live step: each of these steps is a label
     (`expert_action`, its answer). With `noise` σ > 0 the executed action is
     clip(a* + σ z) in the loop's [-1, 1] units, z ~ N(0, I) from `rng`: the
-    noisy expert of the loop's supervised steps.
+    noisy expert of the loop's supervised steps. No state is read (`r.state`
+    is for the gate); `expert_episodes_with_states` records states too.
     """
+    return _expert_episodes(r, seeds, noise=noise, rng=rng, state=None)[0]
+
+
+def expert_episodes_with_states(r: Rollout, seeds: list[int], state: StateReader, *, noise: float = 0.0,
+                                rng: np.random.Generator | None = None) -> tuple[Episodes, np.ndarray]:
+    """`expert_episodes` and the physical states (B, T, n) float64 of their live steps (0 after an end),
+    read with `state` after the reset and after every step. ValueError for an unusable state."""
+    return _expert_episodes(r, seeds, noise=noise, rng=rng, state=state)
+
+
+def _expert_episodes(r: Rollout, seeds: list[int], *, noise: float, rng: np.random.Generator | None,
+                     state: StateReader | None) -> tuple[Episodes, np.ndarray | None]:
+    """(episodes, states (B, T, n) or None without `state`): see `expert_episodes`."""
     episodes = Episodes.empty(len(seeds), r.horizon, r.spec.obs_size, r.spec.action_size)
+    states = None
     big_n = r.env.num_envs
     for start in range(0, len(seeds), big_n):
         chunk = seeds[start:start + big_n]
@@ -298,7 +341,14 @@ def expert_episodes(r: Rollout, seeds: list[int], *, noise: float = 0.0,
         obs = r.env.reset(padded)
         alive = np.ones(big_n, bool)
         part = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
+        part_states = None
         for t in range(r.horizon):
+            if state is not None:  # the state of obs: after the reset, then after each step, at the live rows
+                live = np.flatnonzero(alive[:n])
+                read = state.read(r.env.env, live, where=lambda i, t=t: f"in demonstration {start + i}, step {t}")
+                if part_states is None:
+                    part_states = np.zeros((big_n, r.horizon, read.shape[1]))
+                part_states[live, t] = read
             actions = np.zeros((big_n, r.box.size))
             for i in range(big_n):
                 if alive[i] and i < n:
@@ -322,4 +372,7 @@ def expert_episodes(r: Rollout, seeds: list[int], *, noise: float = 0.0,
             if not alive[:n].any():
                 break
         episodes.put(np.arange(start, start + n), part.rows(np.arange(n)))
-    return episodes
+        if part_states is not None:
+            states = np.zeros((len(seeds),) + part_states.shape[1:]) if states is None else states
+            states[start:start + n] = part_states[:n]
+    return episodes, states

@@ -2,6 +2,7 @@
 
     gymnasium.make("tubedagger.host.toy:PointMass-v0")       # imports this module, which registers it
     expert: tubedagger.host.toy:point_mass_expert           # a PD controller
+    state function: tubedagger.host.toy:point_mass_state    # its internal state (x, v), for state tubes
 
 State = observation (x, v), shape (2,); action u in Box(-2, 2, (1,)) (not
 [-1, 1], so that the driver's action scaling is exercised). Per step of
@@ -52,6 +53,12 @@ def point_mass_expert(obs: np.ndarray) -> np.ndarray:
     """obs (2,) -> action (1,): the PD law clip(−4x − 3v, −2, 2)."""
     x, v = np.asarray(obs, np.float64)
     return np.array([np.clip(-4.0 * x - 3.0 * v, -2.0, 2.0)])
+
+
+def point_mass_state(env) -> np.ndarray:
+    """env -> (2,) float64 the point mass's internal state (x, v) (`--state-fn`; the same numbers as its
+    observation here: the toy observes all of its state)."""
+    return np.array(env.unwrapped.state, np.float64)
 
 
 if ENV_ID not in gymnasium.registry:

@@ -58,7 +58,7 @@ class LoopSpec:
     action_high: float = 1.0
     state_size: int | None = None
     """n of the env's physical state (q, qd) that `StepContext.state` carries, or None where the driver has
-    none (the host driver: Gymnasium envs expose no physical state)."""
+    none (the host driver without a state function: Gymnasium envs expose no physical state)."""
 
     @property
     def action_range_sq(self) -> float:
@@ -235,7 +235,8 @@ class TubeGate(Gate):
             return
         if coordinates == "state" and spec.state_size is None:
             raise ValueError("the tube is over the env's physical state, but this driver gives the gate no physical "
-                             "state (Gymnasium envs have none); use a tube over 'observation' here")
+                             "state (Gymnasium envs have none: give the host driver a state function, --state-fn); "
+                             "or use a tube over 'observation' here")
         sizes = {"observation": spec.obs_size, "observation+action": spec.obs_size + spec.action_size,
                  "state": spec.state_size}
         if coordinates not in sizes:

@@ -9,6 +9,7 @@ Recordings file (.npz, no pickle; `save_recordings` writes it, `load_recordings`
 | actions | (N, T, a) float, optional | the action taken at each step, in the env's units |
 | action_low, action_high | (a,) float, with actions | the env's action bounds (for obs+action tubes, in [-1, 1] units) |
 | rewards | (N, T) float, optional | per-step rewards |
+| state | (N, T, n) float, optional | the env's physical state at each step (`host-collect --state-fn`), for tubes over the state |
 | metadata_json | 0-d str, optional | {"format": "tubedagger-recordings", "format_version": 1, "env": ..., "dt": ..., ...} |
 
 The tube (`recorded_tube`) treats the N episodes as i.i.d. draws from the
@@ -33,6 +34,11 @@ needs no more than i.i.d. episodes; N' >= log δ / log(1 − γ) reaches
 confidence 1 − δ, fewer episodes give a tube whose metadata says the
 confidence reached (converged: false, with a CoverageWarning).
 
+The tube is over the observations (`space` "obs", optionally with the
+actions: `with_action`) or over the recorded physical states (`space`
+"state", `Tube.coordinates` "state": what the tube gate compares where the
+driver gives it the state, `host-run --state-fn`).
+
 `minari_recordings` reads a Minari dataset (optional extra `minari`).
 """
 
@@ -52,12 +58,17 @@ from tubedagger.io_utils import atomic_output, file_header
 from tubedagger.tube import order
 from tubedagger.tube.config import QUANTILES, start_words
 from tubedagger.tube.gotube import CoverageWarning, _host_distances, calibrated_scale, pca_metric, tube_radius
-from tubedagger.tube.tube import Tube
+from tubedagger.tube.tube import ENV_COORDINATES, Tube
 
 FORMAT = "tubedagger-recordings"
 FORMAT_VERSION = 1
 STATEMENTS = ("joint", "per-step")
 METRICS = ("pca", "ball")
+SPACES = ("obs", "state")
+"""What a recorded tube can be over: the observations (with `with_action`, observation + action) or the states."""
+SPACE_WORDS = {"obs": "the observations", "obs+action": "observations + actions (in [-1, 1] units)",
+               "state": "the physical states"}
+"""A recorded tube's space (its metadata's "coordinates") in the words of its claim."""
 
 
 class RecordingsError(ValueError):
@@ -78,6 +89,8 @@ class Recordings:
     action_high: np.ndarray | None = None
     rewards: np.ndarray | None = None
     """(N, T) float32."""
+    state: np.ndarray | None = None
+    """(N, T, n) float64 the env's physical state at each step (0 after an episode's end), or None."""
     metadata: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -95,7 +108,7 @@ class Recordings:
         return np.sum(self.rewards * self.alive, axis=1)
 
 
-def _check(obs, alive, actions, low, high, rewards, where: str) -> None:
+def _check(obs, alive, actions, low, high, rewards, where: str, state=None) -> None:
     def bad(name, shape, expected):
         raise RecordingsError(f"{where}: array {name!r} has shape {shape}; expected {expected}")
 
@@ -126,24 +139,33 @@ def _check(obs, alive, actions, low, high, rewards, where: str) -> None:
         raise RecordingsError(f"{where}: 'action_low'/'action_high' without an 'actions' array")
     if rewards is not None and rewards.shape != (n, t):
         bad("rewards", rewards.shape, f"(N, T) = {(n, t)}")
+    if state is not None:
+        if state.ndim != 3 or state.shape[:2] != (n, t) or state.shape[2] == 0:
+            bad("state", state.shape, f"(N, T, n) with (N, T) = {(n, t)} and n >= 1")
+        if not np.all(np.isfinite(state[alive > 0])):
+            raise RecordingsError(f"{where}: array 'state' has NaN or inf at live steps")
 
 
 def make_recordings(*, obs, alive=None, actions=None, action_low=None, action_high=None, rewards=None,
-                    metadata: dict | None = None, where: str = "recordings") -> Recordings:
-    """Checked `Recordings` from arrays (RecordingsError naming the array and the expected shape)."""
+                    state=None, metadata: dict | None = None, where: str = "recordings") -> Recordings:
+    """Checked `Recordings` from arrays (RecordingsError naming the array and the expected shape).
+
+    `state` (N, T, n) stays float64: a physical state may hold large root positions next to small angles.
+    """
     obs = np.asarray(obs, np.float32)
     alive = np.ones(obs.shape[:2], np.float32) if alive is None else np.asarray(alive, np.float32)
     arrays = [None if x is None else np.asarray(x, np.float32) for x in (actions, action_low, action_high, rewards)]
-    _check(obs, alive, *arrays, where=where)
+    state = None if state is None else np.asarray(state, np.float64)
+    _check(obs, alive, *arrays, where=where, state=state)
     return Recordings(obs=obs, alive=alive, actions=arrays[0], action_low=arrays[1], action_high=arrays[2],
-                      rewards=arrays[3], metadata=dict(metadata or {}))
+                      rewards=arrays[3], state=state, metadata=dict(metadata or {}))
 
 
 def save_recordings(rec: Recordings, path: str | Path, *, overwrite: bool = False) -> Path:
     """Write `rec` atomically to `path` (.npz); an existing file raises FileExistsError unless `overwrite`."""
     meta = {**rec.metadata, **file_header(FORMAT, FORMAT_VERSION)}
     arrays = {"obs": rec.obs, "alive": rec.alive, "metadata_json": np.array(json.dumps(meta), dtype=np.str_)}
-    for name in ("actions", "action_low", "action_high", "rewards"):
+    for name in ("actions", "action_low", "action_high", "rewards", "state"):
         if getattr(rec, name) is not None:
             arrays[name] = getattr(rec, name)
     path = Path(path)
@@ -178,7 +200,7 @@ def load_recordings(path: str | Path) -> Recordings:
             meta.pop(key, None)
     return make_recordings(obs=data["obs"], alive=data.get("alive"), actions=data.get("actions"),
                            action_low=data.get("action_low"), action_high=data.get("action_high"),
-                           rewards=data.get("rewards"), metadata=meta, where=str(path))
+                           rewards=data.get("rewards"), state=data.get("state"), metadata=meta, where=str(path))
 
 
 def minari_recordings(dataset_id: str, *, horizon: int | None = None) -> Recordings:
@@ -249,6 +271,8 @@ class RecordedTubeConfig:
     """Episodes (the first ones of the file) that fix centre, metric and scale; the rest are counted."""
     with_action: bool = False
     """Tube in observation + action coordinates, actions scaled to [-1, 1] (the loop's units)."""
+    space: str = "obs"
+    """"obs" (the observations, with the actions if `with_action`) or "state" (the recordings' `state` array)."""
     dt: float | None = None
     """Seconds per step for the tube's t (None: the recordings' metadata "dt", else 1)."""
 
@@ -260,10 +284,18 @@ class RecordedTubeConfig:
                   ("metric", self.metric in METRICS, f"one of {METRICS}"),
                   ("metric_floor", 0.0 < self.metric_floor <= 1.0, "in (0, 1]"),
                   ("probe", isinstance(self.probe, int) and self.probe >= 2, "an int >= 2"),
+                  ("space", self.space in SPACES, f"one of {SPACES}"),
+                  ("with_action", not (self.with_action and self.space == "state"),
+                   "False with space 'state' (a state tube is over the state alone)"),
                   ("dt", self.dt is None or (math.isfinite(self.dt) and self.dt > 0), "None or > 0")]
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"{name} = {getattr(self, name)!r}; allowed: {allowed}")
+
+    @property
+    def coordinates(self) -> str:
+        """The tube's space as its metadata names it: "obs", "obs+action" or "state" (`tube.tube.ENV_COORDINATES`)."""
+        return "obs+action" if self.with_action else self.space
 
     @property
     def order_samples(self) -> int:
@@ -271,9 +303,16 @@ class RecordedTubeConfig:
         return math.ceil(math.log(self.delta) / math.log1p(-self.gamma))
 
 
-def _held(rec: Recordings, with_action: bool) -> np.ndarray:
-    """(N, T, d) the tube coordinates with each finished episode's last live row held."""
-    ys = rec.obs
+def _held(rec: Recordings, with_action: bool, space: str = "obs") -> np.ndarray:
+    """(N, T, d) the tube coordinates (observations, + actions, or states) with each finished episode's last
+    live row held."""
+    if space == "state":
+        if rec.state is None:
+            raise RecordingsError("a tube over the state needs a 'state' array (N, T, n); record one with "
+                                  "`tubedagger host-collect ... --state-fn MODULE:CALLABLE`")
+        ys = rec.state
+    else:
+        ys = rec.obs
     if with_action:
         if rec.actions is None or rec.action_low is None:
             raise RecordingsError("an obs+action tube needs 'actions', 'action_low' and 'action_high' arrays")
@@ -295,7 +334,7 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
         raise RecordingsError(f"{rec.episodes} episodes recorded; the tube needs more than probe = {config.probe} "
                               f"(and {config.order_samples} counted ones for confidence 1 - delta = "
                               f"{1 - config.delta:g} at gamma = {config.gamma:g})")
-    ys = _held(rec, config.with_action)
+    ys = _held(rec, config.with_action, config.space)
     probe, counted = ys[:config.probe], ys[config.probe:]
     horizon, dim = ys.shape[1:]
     center = probe.mean(axis=0)
@@ -321,16 +360,17 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
                       CoverageWarning, stacklevel=2)
     dt = config.dt or float(rec.metadata.get("dt") or 1.0)
     tube = Tube(t=jnp.asarray(np.arange(horizon) * dt, jnp.float32), center=jnp.asarray(center),
-                coordinates="observation+action" if config.with_action else "observation",
+                coordinates=ENV_COORDINATES[config.coordinates],
                 metric=jnp.asarray(metric), radius=jnp.asarray(radius))
     inside = "inside every slice" if config.statement == "joint" else "inside slice t (each step on its own)"
+    radius_words = order.rank_words(rank, samples, config.gamma, config.delta, config.quantile)
     claim = (f"P(a fresh trajectory from {start_words('recorded')} lies {inside}) >= {1 - config.gamma:.4g} "
-             f"at confidence {order.confidence_words(miss)} (radius: "
-             f"{order.rank_words(rank, samples, config.gamma, config.delta, config.quantile)}, from {samples} "
-             f"recorded episodes; {config.probe} more fixed the centre, metric and scale)")
+             f"at confidence {order.confidence_words(miss)} (a tube over {SPACE_WORDS[config.coordinates]}; "
+             f"radius: {radius_words}, from {samples} recorded episodes; {config.probe} more fixed the centre, "
+             "metric and scale)")
     meta = {
         "system": "recorded", "env": rec.metadata.get("env"), "source": rec.metadata.get("source"),
-        "coordinates": "obs+action" if config.with_action else "obs", "with_action": config.with_action,
+        "coordinates": config.coordinates, "with_action": config.with_action,
         "state_dim": dim, "dt": dt, "statement": config.statement, "initial_set": "recorded",
         "bound": "order", "bound_status": "distribution-free (order statistics over recorded episodes)",
         "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu, "r0": None,
@@ -340,5 +380,7 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
         "min_coverage": confidence, "target": 1.0 - config.delta, "converged": converged,
         "package_version": __version__,
     }
+    if config.space == "state":  # the function that read the states: host-run's --state-fn should be the same
+        meta["state_fn"] = rec.metadata.get("state_fn")
     return tube, meta
 
