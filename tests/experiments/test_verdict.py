@@ -28,19 +28,19 @@ def test_a_gate_whose_novice_hardly_acts_is_flagged_not_ranked():
     lines = verdict(_runs(tube_pct=1.0))
     text = "\n".join(lines)
     assert "Degenerate gate: TubeDAgger's novice acted on at most 1.0%" in text
-    assert "fewer context switches" not in text and "Where it helps" not in text
+    assert "TubeDAgger fewer" not in text and "Where it helps" not in text
 
 
 def test_a_working_gate_is_compared_with_each_baseline():
     text = "\n".join(verdict(_runs(tube_pct=80.0)))
-    assert ("vs LazyDAgger: TubeDAgger needed fewer context switches (3.0 vs 10.0; p 0.0079), more expert actions "
-            "(900 vs 200; p 0.0079)") in text
+    assert ("vs LazyDAgger: context switches 3.0 vs 10.0 (TubeDAgger fewer, p 0.0079), expert actions 900 vs 200 "
+            "(TubeDAgger more, p 0.0079)") in text
     assert "Degenerate" not in text
 
 
 def test_a_degenerate_baseline_is_not_ranked():
     text = "\n".join(verdict(_runs(tube_pct=80.0, lazy_pct=2.0)))
-    assert "vs LazyDAgger: a degenerate gate" in text and "fewer context switches" not in text
+    assert "vs LazyDAgger: a degenerate gate" in text and "TubeDAgger fewer" not in text
 
 
 def test_more_expert_actions_are_shown_per_hand_over_not_explained():
@@ -78,6 +78,6 @@ def test_a_difference_inside_the_seeds_spread_is_not_claimed():
     # Overlapping seeds: tube 9..11 switches, LazyDAgger 9.5..11.5: no rank test would call that a difference.
     gates = (("tube", "TubeDAgger (obs)", 10.0, 200.0), ("lazy", "LazyDAgger", 10.5, 200.0))
     text = "\n".join(verdict(_runs(tube_pct=80.0, gates=gates)))
-    assert "about as many context switches (10.0 vs 10.5; p 0.4" in text
-    assert "about as many expert actions (200 vs 200; p 1" in text
+    assert "context switches 10.0 vs 10.5 (no clear difference: p 0.4" in text
+    assert "expert actions 200 vs 200 (no clear difference: p 1" in text
     assert "Where it helps" not in text and "Where it does not" not in text

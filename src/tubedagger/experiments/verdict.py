@@ -31,23 +31,28 @@ ALPHA = 0.05
 """A difference in switches or expert actions is claimed ("fewer", "more") only when a two-sided Mann-Whitney U
 test over the two gates' solved runs gives p < ALPHA. Seed-to-seed variation, and the machine-to-machine
 variation of XLA's CPU code (it differs with the CPU's instruction set, and RL runs amplify it), must not flip
-a claim: a difference inside the seeds' spread reads "about as many"."""
+a claim: a difference inside the seeds' spread reads "no clear difference"."""
 
 
 def _compare(tube: pd.DataFrame, other: pd.DataFrame, column: str) -> tuple[str, str]:
-    """("fewer" | "more" | "about as many", "p 0.008") for TubeDAgger's solved runs against another's."""
+    """("fewer" | "more" | "same", "p 0.008") for TubeDAgger's solved runs against another's."""
     from scipy.stats import mannwhitneyu
 
     ours = tube.loc[tube["run/solved"] > 0, column].to_numpy(float)
     theirs = other.loc[other["run/solved"] > 0, column].to_numpy(float)
     if np.unique(np.concatenate([ours, theirs])).size == 1:
-        return "about as many", "equal"
+        return "same", "equal"
     test = mannwhitneyu(ours, theirs, alternative="two-sided")
     p = float(test.pvalue)
     if not p < ALPHA:
-        return "about as many", f"p {p:.2g}, within the seeds' spread"
+        return "same", f"p {p:.2g}, within the seeds' spread"
     fewer = test.statistic < ours.size * theirs.size / 2  # U of ours below its null mean: ours tend smaller
     return ("fewer" if fewer else "more"), f"p {p:.2g}"
+
+
+def _judged(word: str, test: str) -> str:
+    """'TubeDAgger fewer, p 0.008' / 'no clear difference: p 0.25, within the seeds' spread'."""
+    return f"TubeDAgger {word}, {test}" if word in ("fewer", "more") else f"no clear difference: {test}"
 
 
 def _mean(group: pd.DataFrame, column: str) -> tuple[float, int]:
@@ -112,10 +117,10 @@ def _env_verdict(env: str, part: pd.DataFrame, tube: pd.DataFrame) -> list[str]:
             continue
         switches_word = _compare(tube, other, "run/switches_until_solved")
         actions_word = _compare(tube, other, "run/expert_actions_until_solved")
-        words = [f"{switches_word[0]} context switches ({t_switch:.1f} vs {switch:.1f}; {switches_word[1]})",
-                 f"{actions_word[0]} expert actions ({t_actions:.0f} vs {actions:.0f}; {actions_word[1]})",
+        words = [f"context switches {t_switch:.1f} vs {switch:.1f} ({_judged(*switches_word)})",
+                 f"expert actions {t_actions:.0f} vs {actions:.0f} ({_judged(*actions_word)})",
                  f"best reward {t_reward:.1f} vs {reward:.1f}"]
-        lines.append(f"  vs {name}: TubeDAgger needed " + ", ".join(words) + ".")
+        lines.append(f"  vs {name}: " + ", ".join(words) + ".")
         (fewer_switches if switches_word[0] == "fewer" else []).append(name)
         (more_actions if actions_word[0] == "more" else []).append((name, actions, switch))
     share = float(tube["highest_novice_pct"].median())
