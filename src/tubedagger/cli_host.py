@@ -44,7 +44,7 @@ def host_run(
     episode_length: Int = None,
     solved_reward: Annotated[Optional[float], tyro.conf.arg(metavar="RETURN")] = None,
     stop_after_solved: Int = 3,
-    obs_normalizer: Literal["demos", "expert", "none"] = "demos",
+    obs_normalizer: Literal["none", "demos", "expert"] = "none",
     sigma: float = 0.1,
     beta_minus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
     beta_plus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
@@ -75,8 +75,8 @@ def host_run(
         episode_length: Steps per episode (default: the env's TimeLimit).
         solved_reward: Evaluation return that counts as solved (default: the env's reward_threshold).
         stop_after_solved: Stop after this many solved evaluations in a row.
-        obs_normalizer: Novice input scaling: demos (their mean/std), expert (the expert's obs_mean/obs_std
-            attributes) or none.
+        obs_normalizer: Novice input scaling: none (the default, as the compiled loop's), demos (their
+            mean/std) or expert (the expert's obs_mean/obs_std attributes).
         sigma: Noise on executed expert actions, in the loop's [-1, 1] action units.
         beta_minus: beta- of algorithms with (beta-, beta+) thresholds (default: each gate's own).
         beta_plus: beta+ of algorithms with (beta-, beta+) thresholds.

@@ -168,7 +168,7 @@ def test_an_expert_module_in_the_working_folder_resolves_like_python_m(tmp_path)
 
 
 def test_host_run_and_the_compiled_loop_share_the_novice_input_default():
-    """One default, no privileged inputs: the demonstrations' statistics, in the CLI, the spec and LoopConfig."""
+    """One default, no privileged inputs (the observations as they are), in the CLI, the spec and LoopConfig."""
     import inspect
 
     from tubedagger.cli_host import host_run
@@ -176,6 +176,6 @@ def test_host_run_and_the_compiled_loop_share_the_novice_input_default():
     from tubedagger.loop import LoopConfig
 
     default = LoopConfig().obs_normalizer
-    assert default == "demos"
+    assert default == "none"
     assert inspect.signature(host_run).parameters["obs_normalizer"].default == default
     assert HostRunSpec.__dataclass_fields__["loop"].default.obs_normalizer == default

@@ -42,12 +42,15 @@ class LoopConfig:
     """Label every visited state of a collection episode (classic DAgger), not only the supervised ones."""
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the novice MLP."""
-    obs_normalizer: str = "demos"
-    """Input scaling of the novice and the doubt classifier: "demos" (the default: mean/std of the
-    demonstration states, std floored at 1e-3; what any user has, a human or recorded expert included),
+    obs_normalizer: str = "none"
+    """Input scaling of the novice and the doubt classifier: "none" (the default: the observations as
+    the env gives them), "demos" (mean/std of the demonstration states, std floored at 1e-3) or
     "expert" (the expert's running observation statistics from its PPO training: privileged
-    information the paper does not use, kept as an option; BENCHMARKS measures its effect) or "none".
-    The compiled loop and the host driver both read this one default."""
+    information the paper does not mention and a human or recorded expert does not have).
+    The default is the better of the two that need no privileged input, measured on the demo
+    (BENCHMARKS "The novice's inputs"): a stable expert's demonstrations are nearly constant, so
+    their std scales any deviation up a thousandfold, and BC from 2 of them reaches 11 instead of
+    1000. The compiled loop and the host driver both read this one default."""
     train_steps: int = 200
     """Adam steps on the aggregated dataset per iteration."""
     batch_size: int = 256
