@@ -45,7 +45,8 @@ def test_a_degenerate_baseline_is_not_ranked():
 
 def test_more_expert_actions_are_shown_per_hand_over_not_explained():
     text = "\n".join(verdict(_runs(tube_pct=80.0)))
-    assert "Where it does not: more expert actions than LazyDAgger (300 vs 20 expert actions per hand-over)" in text
+    assert ("Where it does not: more expert actions than LazyDAgger (900 vs 200: 3.0 hand-overs of 300 expert actions "
+            "each vs 10.0 of 20)") in text
     assert "deep inside the tube" not in text  # a cause no printed number shows
 
 
@@ -71,7 +72,8 @@ def test_the_paper_order_agrees_only_when_the_ranks_do():
     assert "inverted_pendulum, main text, mean switches until solved" in text
     assert "agrees with the paper on whether TubeDAgger switches least, and on the whole order" in text
     flipped = (("tube", "TubeDAgger (obs)", 60.0, 50.0),) + gates[1:]
-    assert "DISAGREES with the paper" in "\n".join(verdict(_runs(tube_pct=90.0, gates=flipped)))
+    assert "DISAGREES with the paper on whether TubeDAgger switches least, so on the whole order too" in "\n".join(
+        verdict(_runs(tube_pct=90.0, gates=flipped)))
 
 
 def test_a_difference_inside_the_seeds_spread_is_not_claimed():

@@ -136,8 +136,8 @@ def _env_verdict(env: str, part: pd.DataFrame, tube: pd.DataFrame) -> list[str]:
                      "the tube (a false alarm) before a cause is named.")
     if more_actions:
         lines.append("  Where it does not: more expert actions than " + ", ".join(
-            f"{name} ({_per_take_over(t_actions, t_switch)} vs {_per_take_over(a, sw)} expert actions per "
-            "hand-over)" for name, a, sw in more_actions) + ".")
+            f"{name} ({t_actions:.0f} vs {a:.0f}: {t_switch:.1f} hand-overs of {_per_take_over(t_actions, t_switch)} "
+            f"expert actions each vs {sw:.1f} of {_per_take_over(a, sw)})" for name, a, sw in more_actions) + ".")
     this_tube = pd.concat([part[part["algorithm"] != "tube"], tube])  # this tube variant only
     for table, statistic in ((paper_tables.SWITCHES_MAIN, "mean"), (paper_tables.SWITCHES_APPENDIX, "median")):
         if env in table:
@@ -181,9 +181,10 @@ def _paper_check(env: str, part: pd.DataFrame, table: dict, statistic: str) -> s
     least = "switches least" if sum(r == 0 for r in our_rank.values()) == 1 else "switches least (tied)"
     if (our_rank["tube"] == 0) == (paper_rank["tube"] == 0):
         fewest = f"agrees with the paper on whether TubeDAgger {least}"
+        order = "and on the whole order" if our_rank == paper_rank else "but not on the whole order"
     else:
         fewest = "DISAGREES with the paper on whether TubeDAgger switches least"
-    order = "and on the whole order" if our_rank == paper_rank else "but not on the whole order"
+        order = "so on the whole order too"
     counted = "counted the paper's way" if column == PAPER_SWITCHES else "counted our way (an older store)"
     return (f"  Paper ({env}, {where}, {statistic} switches until solved; its LazyDAgger column faced by "
             f"the distance oracle and LazyDAgger on the action distance: {shown}): this run ({measured}; "
