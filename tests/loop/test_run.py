@@ -321,3 +321,23 @@ def test_the_gate_refuses_a_tube_of_another_space(nav2d, nav2d_expert):
     obs_tube = ball_tube([0.0], [[0.0] * 6], 1.0).replace(coordinates="observation")
     with pytest.raises(ValueError, match=r"over 'observation' of dimension 6, but this env's observation has 4"):
         make_run(nav2d, nav2d_expert, gate=TubeGate(tube=obs_tube), config=CONFIG)
+
+
+def test_input_scaling_of_every_choice_hand_worked():
+    from tubedagger.loop.novice import STD_FLOOR, input_scaling
+
+    obs = jnp.array([[1.0, 5.0], [3.0, 5.0], [100.0, -7.0]])
+    valid = jnp.array([True, True, False])  # the third row is not data
+    mean, std = input_scaling("demos", obs, valid)
+    np.testing.assert_allclose(mean, [2.0, 5.0])
+    np.testing.assert_allclose(std, [1.0, STD_FLOOR])
+    mean, std = input_scaling("demos", obs, jnp.zeros(3, bool))  # no demonstrations: the identity
+    np.testing.assert_array_equal(mean, [0.0, 0.0])
+    np.testing.assert_array_equal(std, [1.0, 1.0])
+    mean, std = input_scaling("none", obs, valid)
+    np.testing.assert_array_equal(mean, [0.0, 0.0])
+    np.testing.assert_array_equal(std, [1.0, 1.0])
+    mean, std = input_scaling("expert", obs, valid, (np.array([0.5, -0.5]), np.array([2.0, 0.0])))
+    np.testing.assert_allclose(mean, [0.5, -0.5])
+    np.testing.assert_allclose(std, [2.0, STD_FLOOR])
+    assert LoopConfig().obs_normalizer == "none"  # the default: no privileged input, measured best (BENCHMARKS)

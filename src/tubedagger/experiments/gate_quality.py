@@ -51,6 +51,9 @@ class GateQualitySettings:
     """Adam steps of the BC novice (the loop's train_steps)."""
     bad_fraction: float = 0.5
     """A novice episode is bad when it fails early or returns less than this fraction of the solved reward."""
+    obs_normalizer: str | None = None
+    """The novices' input scaling (`LoopConfig.obs_normalizer`); None: the loop's default, so that the BC novice
+    is the loop's first novice."""
     seed: int = 0
 
     def __post_init__(self):
@@ -61,6 +64,8 @@ class GateQualitySettings:
             ("demos", isinstance(self.demos, int) and self.demos >= 1, "an integer >= 1"),
             ("train_steps", isinstance(self.train_steps, int) and self.train_steps >= 1, "an integer >= 1"),
             ("bad_fraction", math.isfinite(self.bad_fraction) and 0 < self.bad_fraction <= 1, "in (0, 1]"),
+            ("obs_normalizer", self.obs_normalizer in (None, "none", "demos", "expert"),
+             "None (the loop's default), 'none', 'demos' or 'expert'"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -106,7 +111,8 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     from tubedagger.experiments.expert_tube import (DiagnoseSettings, _env, coordinates_fn, diagnose,
                                                     space_dim, tube_space)
     from tubedagger.loop.buffer import buffer_add, buffer_init
-    from tubedagger.loop.novice import Novice
+    from tubedagger.loop.config import LoopConfig
+    from tubedagger.loop.novice import Novice, input_scaling
     from tubedagger.tube.tube import ratio
 
     settings = settings or GateQualitySettings()
@@ -129,10 +135,9 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     buffer = buffer_add(buffer_init(capacity=obs.shape[0], obs_size=expert.obs_size, action_size=expert.action_size),
                         obs, actions, demos.alive.reshape(-1) > 0)
     novice = Novice(obs_size=expert.obs_size, action_size=expert.action_size)
-    alive = demos.alive.reshape(-1, 1) > 0
-    mean = jnp.sum(jnp.where(alive, obs, 0.0), 0) / jnp.maximum(alive.sum(), 1)
-    std = jnp.maximum(jnp.sqrt(jnp.sum(jnp.where(alive, (obs - mean) ** 2, 0.0), 0) / jnp.maximum(alive.sum(), 1)),
-                      1e-3)
+    choice = settings.obs_normalizer or LoopConfig().obs_normalizer
+    stats = (expert.normalizer.mean, expert.normalizer.std) if choice == "expert" else None
+    mean, std = input_scaling(choice, obs, demos.alive.reshape(-1) > 0, stats)
     untrained = novice.init(init_key, obs_mean=mean, obs_std=std)
     trained = jax.jit(lambda s, k: novice.train(s, k, buffer, steps=settings.train_steps, batch_size=256)[0])(
         untrained, train_key)

@@ -46,7 +46,7 @@ from tubedagger.loop.buffer import buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
 from tubedagger.loop.gates import Gate, LoopSpec
 from tubedagger.loop.metrics import iteration_metrics, run_totals
-from tubedagger.loop.novice import Novice
+from tubedagger.loop.novice import Novice, input_scaling
 from tubedagger.loop.params import RunParams
 
 ProgressFn = Callable[[int, dict], None]
@@ -229,15 +229,9 @@ class HostDriver:
 
     def _scaling(self, buffer) -> tuple[jax.Array, jax.Array]:
         """(obs_mean, obs_std) (obs_size,) per `config.obs_normalizer`, as the compiled loop's `_input_scaling`."""
-        n, choice = self.spec.obs_size, self.config.obs_normalizer
-        if choice == "expert":
-            stats = normalizer_of(self.expert, n)  # there: checked by check_inputs
-            return jnp.asarray(stats[0]), jnp.maximum(jnp.asarray(stats[1]), 1e-3)
-        if choice == "none" or int(buffer.size) == 0:
-            return jnp.zeros(n), jnp.ones(n)
-        valid = np.asarray(buffer.valid())
-        rows = np.asarray(buffer.obs)[valid]
-        return jnp.asarray(rows.mean(0), jnp.float32), jnp.maximum(jnp.asarray(rows.std(0), jnp.float32), 1e-3)
+        choice = self.config.obs_normalizer
+        stats = normalizer_of(self.expert, self.spec.obs_size) if choice == "expert" else None  # checked before
+        return input_scaling(choice, buffer.obs, buffer.valid(), stats)
 
     def _episodes(self, novice_state, gate_state, params, iteration: int, key, done: Episodes | None,
                   save: Callable[[Episodes, int], None]) -> Episodes:

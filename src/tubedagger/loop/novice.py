@@ -128,6 +128,32 @@ class Novice:
         return jax.tree_util.tree_map(lambda a, b: jnp.where(has_rows, a, b), new, state), losses[-1]
 
 
+STD_FLOOR = 1e-3
+"""Smallest std an input is divided by (a constant input would divide by 0)."""
+
+
+def input_scaling(choice: str, obs: jax.Array, valid: jax.Array,
+                  expert_stats: tuple[Any, Any] | None = None) -> tuple[jax.Array, jax.Array]:
+    """(obs_mean, obs_std), (n,) float32 each: the novice's input scaling `LoopConfig.obs_normalizer`.
+
+    "none": (0, 1). "demos": mean and std (floored at `STD_FLOOR`) of the rows of `obs` (N, n) where `valid`
+    (N,) bool, (0, 1) when no row is valid. "expert": `expert_stats` = (mean, std), std floored. The compiled
+    loop, the host driver and `experiments.gate_quality`'s BC novice all scale through this one function.
+    """
+    n = obs.shape[-1]
+    if choice == "expert":
+        mean, std = expert_stats
+        return jnp.asarray(mean, jnp.float32), jnp.maximum(jnp.asarray(std, jnp.float32), STD_FLOOR)
+    if choice == "none":
+        return jnp.zeros(n, jnp.float32), jnp.ones(n, jnp.float32)
+    valid = jnp.asarray(valid, bool)[:, None]
+    count = jnp.sum(valid)
+    mean = jnp.sum(jnp.where(valid, obs, 0.0), 0) / jnp.maximum(count, 1)
+    std = jnp.sqrt(jnp.sum(jnp.where(valid, (obs - mean) ** 2, 0.0), 0) / jnp.maximum(count, 1))
+    return (jnp.where(count > 0, mean, 0.0).astype(jnp.float32),
+            jnp.where(count > 0, jnp.maximum(std, STD_FLOOR), 1.0).astype(jnp.float32))
+
+
 NOVICE_KEEP = ("final", "best")
 """Which novice a run keeps (`make_run(keep_novice=...)`): the last active iteration's, or the one with the best
 evaluation reward (the first such iteration)."""

@@ -49,7 +49,7 @@ from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
 from tubedagger.loop.gates import Gate, LoopSpec, StepContext
 from tubedagger.loop.metrics import iteration_metrics, run_totals
-from tubedagger.loop.novice import NOVICE_KEEP, Novice, NoviceState
+from tubedagger.loop.novice import NOVICE_KEEP, Novice, NoviceState, input_scaling
 from tubedagger.loop.params import RunParams
 from tubedagger.loop.step import StepRecord, decide, episode_start, executed_action
 
@@ -213,17 +213,8 @@ def _finite_rows(obs: jax.Array, actions: jax.Array) -> jax.Array:
 
 def _input_scaling(s: _Setup, buffer: Buffer) -> tuple[jax.Array, jax.Array]:
     """(obs_mean, obs_std), (obs_size,) each, per `config.obs_normalizer`."""
-    n = s.spec.obs_size
-    if s.config.obs_normalizer == "expert":
-        return (jnp.asarray(s.expert.normalizer.mean, jnp.float32),
-                jnp.maximum(jnp.asarray(s.expert.normalizer.std, jnp.float32), 1e-3))
-    if s.config.obs_normalizer == "none" or s.demo_rows == 0:
-        return jnp.zeros(n), jnp.ones(n)
-    valid = buffer.valid()[:, None]
-    count = jnp.maximum(jnp.sum(valid), 1)
-    mean = jnp.sum(jnp.where(valid, buffer.obs, 0.0), 0) / count
-    std = jnp.sqrt(jnp.sum(jnp.where(valid, (buffer.obs - mean) ** 2, 0.0), 0) / count)
-    return mean, jnp.maximum(std, 1e-3)
+    stats = (s.expert.normalizer.mean, s.expert.normalizer.std) if s.config.obs_normalizer == "expert" else None
+    return input_scaling(s.config.obs_normalizer, buffer.obs, buffer.valid(), stats)
 
 
 def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunParams, iteration: jax.Array,
