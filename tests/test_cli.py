@@ -47,6 +47,8 @@ def test_train_expert_help_documents_every_option(capsys):
 
 def test_envs_lists_static_facts_without_building_an_env(capsys, monkeypatch):
     import tubedagger.envs.registry as registry
+    import tubedagger.experts.train  # noqa: F401  imported first: a module imported under the patch would keep it
+
 
     def no_build(*args, **kwargs):
         raise AssertionError("tubedagger envs built an env")

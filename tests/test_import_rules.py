@@ -20,7 +20,7 @@ ALLOWED = {
     "experiments": {"envs", "experts", "tube", "loop"},
     "host": {"envs", "experts", "tube", "loop", "experiments"},
 }
-CLI = {"cli", "cli_tube", "cli_host"}
+CLI = {"cli", "cli_tube", "cli_host", "cli_common"}
 
 
 def _layer(path: Path) -> str:
@@ -67,3 +67,34 @@ def test_imports_follow_the_layers(path):
         if target in CLI or target not in ALLOWED.get(layer, set()):
             bad.append((line, target))
     assert not bad, f"{path.relative_to(PACKAGE)} imports " + ", ".join(f"tubedagger.{t} (line {n})" for n, t in bad)
+
+
+def test_the_package_has_no_import_circle():
+    """No module imports, through any chain of top-level or function-level imports, itself."""
+    graph = {}
+    for path in MODULES:
+        name = ".".join(path.relative_to(PACKAGE).with_suffix("").parts).removesuffix(".__init__")
+        graph[name] = set()
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 and \
+                    node.module.startswith("tubedagger."):
+                graph[name].add(node.module.removeprefix("tubedagger."))
+            elif isinstance(node, ast.Import):
+                graph[name] |= {a.name.removeprefix("tubedagger.") for a in node.names
+                                if a.name.startswith("tubedagger.")}
+    # Only the CLI modules: the layers above already forbid circles between subpackages; inside a subpackage
+    # its package __init__ re-exports its modules by design.
+    cli = {m for m in graph if m in CLI}
+    seen_path = []
+
+    def visit(module):
+        if module in seen_path:
+            raise AssertionError(" -> ".join(seen_path[seen_path.index(module):] + [module]))
+        seen_path.append(module)
+        for target in sorted(graph.get(module, ()) & cli):
+            visit(target)
+        seen_path.pop()
+
+    for module in sorted(cli):
+        visit(module)

@@ -124,7 +124,7 @@ def host_run(
     except ExpertError as error:
         return _expert_failed(error, f"finished runs are in {out / 'results'}, the running one's collected "
                                      f"episodes in {out / 'host'}")
-    from tubedagger.cli import print_table
+    from tubedagger.cli_common import print_table
     from tubedagger.experiments.report import summary_table
 
     written = write_report(out) if report else None

@@ -18,7 +18,7 @@ from typing import Annotated, Optional
 import tyro
 
 from tubedagger import progress as progress_ui
-from tubedagger.cli import ExpertRef, collected_warnings, console, expert_path, print_table, print_warnings
+from tubedagger.cli_common import ExpertRef, collected_warnings, console, expert_path, print_table, print_warnings
 from tubedagger.experiments.expert_tube import DiagnoseSettings
 from tubedagger.tube.config import GoTubeConfig
 

@@ -1,0 +1,100 @@
+"""What the three CLI modules share: warnings collected and printed, tables, expert references.
+
+`cli` (the entry point) imports `cli_tube` and `cli_host`; all three import
+this module, and it imports none of them, so the CLI modules form no
+import circle.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import warnings
+from pathlib import Path
+from typing import Annotated, Iterator, Optional, Sequence
+
+import tyro
+
+from tubedagger.noise import ignore_noise
+
+
+@contextlib.contextmanager
+def collected_warnings() -> Iterator[list[warnings.WarningMessage]]:
+    """Record every warning of the block (each occurrence) except third-party noise, for printing afterwards.
+
+    Deprecation warnings are recorded only when a tubedagger module raised them.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        warnings.filterwarnings("always", category=DeprecationWarning, module=r"tubedagger")
+        ignore_noise()
+        yield caught
+
+
+def print_warnings(caught: Sequence[warnings.WarningMessage]) -> None:
+    for warning in caught:
+        print(f"warning: {warning.message}", file=sys.stderr)
+
+
+def console(**kwargs):
+    """A rich console; piped (no terminal) it has no width to respect, so lines are never cut or wrapped."""
+    from rich.console import Console
+
+    return Console(width=None if sys.stdout.isatty() else 100_000, **kwargs)
+
+
+def print_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, title: str | None = None,
+                keep: Sequence[int] = (0,), justify: str = "left", out=None) -> None:
+    """Print a table with every header and cell taken literally (no rich markup: `dt [s]` stays `dt [s]`).
+
+    The columns in `keep` (names) are never shortened or wrapped: they are as wide as their longest
+    entry, and on a narrow terminal the other columns give way.
+    """
+    from rich.markup import escape
+    from rich.measure import Measurement
+    from rich.table import Table
+
+    table = Table(title=escape(title) if title else None)
+    for i, column in enumerate(header):
+        if i in keep:
+            width = max([len(column)] + [len(str(row[i])) for row in rows])
+            table.add_column(escape(column), justify=justify, no_wrap=True, min_width=width)
+        else:
+            table.add_column(escape(column), justify=justify)
+    for row in rows:
+        table.add_row(*(escape(str(cell)) for cell in row))
+    out = out or console()
+    # A terminal narrower than the table: print it at its own width (the terminal wraps the lines) rather than
+    # let rich squeeze the columns, which cuts names and numbers.
+    width = Measurement.get(out, out.options.update_width(100_000), table).maximum
+    if width > out.width:
+        from rich.console import Console
+
+        out = Console(file=out.file, width=width, highlight=False, force_terminal=out.is_terminal)
+    out.print(table)
+
+
+EnvName = Annotated[str, tyro.conf.arg(metavar="ENV")]
+OutDir = Annotated[Path, tyro.conf.arg(metavar="OUT")]
+ExpertRef = Annotated[Optional[str], tyro.conf.arg(metavar="NAME|PATH")]
+"""A shipped expert's name (an env name, see `tubedagger envs`) or a checkpoint path."""
+
+
+def expert_path(value: str | Path) -> Path:
+    """The checkpoint behind `value`: an existing path as it is, else the shipped expert of that name.
+
+    A bare name (no folder, no suffix) that is neither raises a ValueError naming the shipped experts;
+    any other path is left for the checkpoint loader to refuse.
+    """
+    path = Path(value)
+    if path.exists():
+        return path
+    from tubedagger.experts import SHIPPED_EXPERTS, shipped_expert_path
+
+    if str(value) in SHIPPED_EXPERTS:
+        return shipped_expert_path(str(value))
+    if len(path.parts) == 1 and not path.suffix:
+        raise ValueError(f"expert {str(value)!r} is neither a checkpoint path nor a shipped expert; "
+                         f"shipped: {', '.join(SHIPPED_EXPERTS)}")
+    return path
