@@ -9,6 +9,7 @@ kept; rerunning the same command resumes.
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 from typing import Annotated, Literal, Optional
@@ -94,9 +95,13 @@ def host_run(
     from tubedagger.host.experiment import HostRunSpec, run_host_experiment
     from tubedagger.loop import LoopConfig, get_algorithm
 
-    loop = LoopConfig(iterations=iterations, eval_episodes=eval_episodes, expert_episodes=expert_episodes,
-                      collect_episodes=collect_episodes, train_steps=train_steps, episode_length=episode_length,
-                      solved_reward=solved_reward, stop_after_solved=stop_after_solved, obs_normalizer=obs_normalizer)
+    try:
+        loop = LoopConfig(iterations=iterations, eval_episodes=eval_episodes, expert_episodes=expert_episodes,
+                          collect_episodes=collect_episodes, train_steps=train_steps, episode_length=episode_length,
+                          solved_reward=solved_reward, stop_after_solved=stop_after_solved,
+                          obs_normalizer=obs_normalizer)
+    except ValueError as error:  # in the user's words: the option, not the dataclass field
+        raise ValueError(re.sub(r"LoopConfig\.(\w+)", lambda m: "--" + m.group(1).replace("_", "-"), str(error)))
     thresholds = {k: v for k, v in (("beta_minus", beta_minus), ("beta_plus", beta_plus)) if v is not None}
     params = {a: thresholds for a in algorithms if thresholds and get_algorithm(a).thresholds}
     if thresholds and not params:
