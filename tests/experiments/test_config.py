@@ -69,7 +69,7 @@ def test_toml_and_yaml_give_the_same_config(tmp_path):
     ({"seeds": [0.5]}, "seeds entry 0.5; allowed: integers >= 0"),
     ({"seeds": [True]}, "seeds entry True"),
     ({"thresholds": {"tube": [[float("nan"), 0.5]]}}, "thresholds.tube entry nan; allowed: a number"),
-    ({"loop": {"iterations": True}}, "LoopConfig.iterations = True"),
+    ({"loop": {"iterations": True}}, r"\[loop\] iterations = True"),
     ({"loop": {"expert_episodes": 0}}, "algorithm 'bc' learns from the expert demonstrations only"),
     # Once a config that failed 21 s into the sweep, after writing a cell: now refused when built.
     ({"algorithms": ["bc", "distance"], "thresholds": {}, "params": {"distance": {"beta_minus": 0.7}}, "options": {}},

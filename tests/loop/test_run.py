@@ -236,7 +236,7 @@ def test_bad_demos(nav2d, nav2d_expert):
 def test_bad_config_values():
     with pytest.raises(ValueError, match=r"LoopConfig.iterations = 0; must be an int >= 1"):
         LoopConfig(iterations=0)
-    with pytest.raises(ValueError, match=r"obs_normalizer = 'zscore'; allowed: expert, demos, none"):
+    with pytest.raises(ValueError, match=r"obs_normalizer = 'zscore'; allowed: none, demos, expert"):
         LoopConfig(obs_normalizer="zscore")
     with pytest.raises(ValueError, match=r"holdout_fraction = 0.0; allowed: 0 < holdout_fraction < 1"):
         LazyGate(holdout_fraction=0.0)

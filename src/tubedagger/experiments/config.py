@@ -175,7 +175,10 @@ class SweepConfig:
             raise ValueError(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
         _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
         _check_keys("loop_params", self.loop_params, LoopParams.field_names())
-        LoopConfig(**self.loop)  # validates the values
+        try:
+            LoopConfig(**self.loop)  # validates the values
+        except ValueError as error:  # in the file's words: the table and key, not the dataclass field
+            raise ValueError(str(error).replace("LoopConfig.", "[loop] ", 1)) from None
         from tubedagger.loop.novice import NOVICE_KEEP
 
         if self.novice is not None and self.novice not in NOVICE_KEEP:

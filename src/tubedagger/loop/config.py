@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 
-OBS_NORMALIZERS = ("expert", "demos", "none")
+OBS_NORMALIZERS = ("none", "demos", "expert")
 
 
 def _is_int(value) -> bool:
