@@ -96,8 +96,8 @@ def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | Non
     distance_grid = ((0.1, 1.0),) if large else PAPER_DISTANCE_GRID
     thresholds = {"distance": distance_grid, "lazy-distance": distance_grid,
                   "tube": ((0.5, 0.8),) if large else PAPER_TUBE_GRID}
-    loop = {**(LARGE_ENV_LOOP if large else {"iterations": 10}),
-            **({} if obs_normalizer is None else {"obs_normalizer": obs_normalizer})}
+    inputs = preset.loop.get("obs_normalizer") if obs_normalizer is None else obs_normalizer
+    loop = {**(LARGE_ENV_LOOP if large else {"iterations": 10}), **({} if inputs is None else {"obs_normalizer": inputs})}
     chosen = ("tube", "distance", "lazy-distance", "ensemble", "lazy")
     if algorithms is not None:
         unknown = sorted(set(algorithms) - set(chosen))
@@ -178,8 +178,9 @@ def main() -> None:
     parser.add_argument("--tube-quantile", choices=("claim", "max"), default="claim",
                         help="budget cpu: the tube radius's order statistic (max: the tube before 2026-12-17)")
     parser.add_argument("--obs-normalizer", choices=("demos", "expert", "none"), default=None,
-                        help="budget cpu: the novice's input scaling (default: the loop's; the rows of 2026-12-14 "
-                             "were measured with expert, the default then)")
+                        help="budget cpu: the novice's input scaling (default: the env's preset's: the raw "
+                             "observations on inverted_pendulum, the expert's statistics elsewhere; the rows of "
+                             "2026-12-14 were measured with expert everywhere)")
     parser.add_argument("--tube-mu", type=float, default=None,
                         help="budget cpu: the tube's tightness factor mu (default: GoTube's 1.1, the paper's text; "
                              "its appendix table gives 1.0)")

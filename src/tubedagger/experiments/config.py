@@ -411,7 +411,11 @@ def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepC
 PRESETS: dict[str, SweepConfig] = {
     "nav2d": _paper_preset("nav2d", iterations=10),
     "inverted_pendulum": _paper_preset("inverted_pendulum", iterations=10),
-    **{env: _paper_preset(env, iterations=20) for env in (
+    # Beyond inverted_pendulum the novice sees the observations scaled by the expert's statistics (a Brax PPO
+    # checkpoint carries them): measured on inverted_double_pendulum, every gate fails on the raw observations
+    # (best rewards 1366-2022, 0-1 of 5 solved, against 9359 and 4/5 with the expert's statistics; BENCHMARKS
+    # "The novice's inputs"). Privileged, and said so in README; the loop's default stays without it.
+    **{env: _paper_preset(env, iterations=20, obs_normalizer="expert") for env in (
         "inverted_double_pendulum", "ant", "halfcheetah", "humanoid", "humanoidstandup", "pusher", "reacher",
         "hopper")},
 }
