@@ -23,7 +23,7 @@ from typing import Annotated, Callable, Literal, NoReturn, Optional
 import tyro
 
 from tubedagger import progress as progress_ui
-from tubedagger.cli_common import (  # noqa: F401 (collected_warnings, print_warnings: part of this module's API)
+from tubedagger.cli_common import (
     EnvName,
     ExpertRef,
     OutDir,
