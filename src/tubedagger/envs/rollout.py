@@ -46,9 +46,16 @@ def rollout_from(env: Env, policy: Policy, state: State, key: jax.Array, num_ste
     return final, Trajectory(obs, actions, rewards, alives, 1.0 - alive)
 
 
+def episode_keys(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(the env's reset key, the policy's key) of `episode`'s key: the host driver's demonstrations reset
+    from the same key (its seed), so that both drivers of the loop start their demonstrations alike."""
+    reset_key, policy_key = jax.random.split(key)
+    return reset_key, policy_key
+
+
 def episode(env: Env, policy: Policy, key: jax.Array, num_steps: int) -> Trajectory:
     """One episode from the env's reset distribution."""
-    reset_key, policy_key = jax.random.split(key)
+    reset_key, policy_key = episode_keys(key)
     return rollout_from(env, policy, env.reset(reset_key), policy_key, num_steps)[1]
 
 

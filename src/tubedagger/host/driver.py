@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tubedagger.envs.rollout import episode_keys
 from tubedagger.host.checkpoint import from_bytes, load_progress, save_progress
 from tubedagger.host.expert import ExpertFn, normalizer_of
 from tubedagger.host.rollout import BatchEnv, Episodes, Rollout, expert_episodes, make_step_functions, run_chunk
@@ -48,6 +49,7 @@ from tubedagger.loop.gates import Gate, LoopSpec
 from tubedagger.loop.metrics import iteration_metrics, run_totals
 from tubedagger.loop.novice import Novice, input_scaling
 from tubedagger.loop.params import RunParams
+from tubedagger.loop.step import reset_seed
 
 ProgressFn = Callable[[int, dict], None]
 """progress_fn(iteration, {name: float}) after each finished iteration."""
@@ -216,7 +218,7 @@ class HostDriver:
             obs, labels, alive, calls = self.demos.obs, self.box.to_unit(self.demos.actions), self.demos.alive, 0
         elif self.config.expert_episodes > 0:
             keys = jax.random.split(key, self.config.expert_episodes)
-            seeds = [int(s) for s in np.asarray(jax.vmap(lambda k: jax.random.randint(k, (), 0, 2 ** 31 - 1))(keys))]
+            seeds = [int(s) for s in np.asarray(jax.vmap(lambda k: reset_seed(episode_keys(k)[0]))(keys))]
             demos = expert_episodes(self.rollout, seeds)
             obs, labels, alive, calls = demos.obs, demos.expert_action, demos.alive, int(demos.queries.sum())
         else:

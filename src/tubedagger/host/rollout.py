@@ -25,9 +25,11 @@ evaluation episodes keep the mode unchanged and no metric reads their scores,
 so their rows carry zeros instead of a host call per step. Other gates never
 call it.
 
-Randomness mirrors `loop.run._episode`: each episode key splits into
-(reset, gate, noise) keys; the env's reset seed is drawn from the reset key.
-So a vector env and a plain env give the same episodes.
+Randomness is the compiled loop's (`loop.step.episode_randomness`): each
+episode key gives (reset key, gate keys, unit noise); the env's reset seed is
+`loop.step.reset_seed` of the reset key. So a vector env and a plain env give
+the same episodes, and a Brax env behind this API the compiled loop's
+(tests/host/test_drivers_agree.py).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from tubedagger.host.spaces import ActionBox
 from tubedagger.host.state import StateReader
 from tubedagger.loop.gates import Gate, LoopSpec, StepContext
 from tubedagger.loop.novice import Novice
-from tubedagger.loop.step import decide, episode_start, executed_action
+from tubedagger.loop.step import decide, episode_randomness, episode_start, executed_action, reset_seed
 
 ROW_FIELDS = ("expert_acts", "switched", "score", "nonfinite_score", "nonfinite_action", "supervised_next")
 """The scalar outputs of one step, packed in front of the action in one float32 row (one device→host copy)."""
@@ -165,9 +167,8 @@ def make_step_functions(gate: Gate, novice: Novice, spec: LoopSpec, horizon: int
         traces["keys"] += 1
 
         def per_episode(k):
-            reset_key, gate_key, noise_key = jax.random.split(k, 3)
-            seed = jax.random.randint(reset_key, (), 0, 2 ** 31 - 1)
-            return seed, jax.random.split(gate_key, horizon), jax.random.normal(noise_key, (horizon, spec.action_size))
+            reset_key, gate_keys, unit_noise = episode_randomness(k, horizon, spec.action_size)
+            return reset_seed(reset_key), gate_keys, unit_noise
 
         return jax.vmap(per_episode)(episode_keys)
 

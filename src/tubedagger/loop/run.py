@@ -51,7 +51,7 @@ from tubedagger.loop.gates import Gate, LoopSpec, StepContext
 from tubedagger.loop.metrics import iteration_metrics, run_totals
 from tubedagger.loop.novice import NOVICE_KEEP, Novice, NoviceState, input_scaling
 from tubedagger.loop.params import RunParams
-from tubedagger.loop.step import StepRecord, decide, episode_start, executed_action
+from tubedagger.loop.step import StepRecord, decide, episode_randomness, episode_start, executed_action
 
 Run = Callable[[jax.Array, RunParams], dict]
 
@@ -221,11 +221,7 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
              episode_key: jax.Array, is_collect: jax.Array) -> StepRecord:
     """One episode of T steps (gated when `is_collect`); a StepRecord with a leading (T,) axis."""
     low, high = s.config.action_low, s.config.action_high
-    reset_key, gate_key, noise_key = jax.random.split(episode_key, 3)
-    # All of an episode's randomness is drawn up front, batched: threefry
-    # inside the per-step scan would cost more than the env step (nav2d).
-    gate_keys = jax.random.split(gate_key, s.horizon)
-    unit_noise = jax.random.normal(noise_key, (s.horizon, s.spec.action_size))
+    reset_key, gate_keys, unit_noise = episode_randomness(episode_key, s.horizon, s.spec.action_size)
 
     def step(carry, inputs):
         env_state, episode_state, alive = carry

@@ -76,6 +76,35 @@ def decide(gate: Gate, params: RunParams, gate_state, episode: EpisodeState, ctx
     return EpisodeState(mode=next_mode, gate=gate_step), decision
 
 
+def episode_randomness(episode_key: jax.Array, horizon: int, action_size: int
+                       ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(reset key (2,), gate keys (horizon, 2), unit noise z (horizon, action_size)) of one episode's key.
+
+    Both drivers draw an episode's randomness here, up front and batched
+    (threefry inside the per-step scan would cost more than a nav2d step):
+    the env's reset gets the reset key (the host driver: `reset_seed` of it),
+    the gate the step's key, the noisy expert the step's z.
+    """
+    reset_key, gate_key, noise_key = jax.random.split(episode_key, 3)
+    return reset_key, jax.random.split(gate_key, horizon), jax.random.normal(noise_key, (horizon, action_size))
+
+
+def reset_seed(reset_key: jax.Array) -> jax.Array:
+    """() int32 in [0, 2^31 - 1): the seed a host-stepped env's `reset(seed=...)` gets for a reset key."""
+    return jax.random.randint(reset_key, (), 0, 2 ** 31 - 1)
+
+
+def noisy_expert_action(expert_action: jax.Array, unit_noise: jax.Array, *, sigma, low: float,
+                        high: float) -> jax.Array:
+    """clip(a* + σ z, low, high) (action_size,): the expert's executed action in supervisor mode.
+
+    The one definition: the loop's supervised steps, the noisy expert's
+    tubes (`tube.systems.env_closed_loop`) and their diagnosis run it, so a
+    tube of the noisy expert is a tube of what the loop executes.
+    """
+    return jnp.clip(expert_action + sigma * unit_noise, low, high)
+
+
 def executed_action(decision: Decision, *, proposed: jax.Array, expert_action: jax.Array, unit_noise: jax.Array,
                     sigma: jax.Array, low: float, high: float) -> tuple[jax.Array, jax.Array]:
     """(the action sent to the env (action_size,), bool () whether the chosen action was not finite).
@@ -85,7 +114,7 @@ def executed_action(decision: Decision, *, proposed: jax.Array, expert_action: j
     falls back to the novice's proposal if that is finite, and otherwise
     (a non-finite observation) the zero action, the middle of the box.
     """
-    noisy = jnp.clip(expert_action + sigma * unit_noise, low, high)
+    noisy = noisy_expert_action(expert_action, unit_noise, sigma=sigma, low=low, high=high)
     chosen = jnp.where(decision.expert_acts, noisy, proposed)
     bad = ~jnp.all(jnp.isfinite(chosen))
     fallback = jnp.where(jnp.all(jnp.isfinite(proposed)), proposed, jnp.zeros_like(proposed))

@@ -1,0 +1,96 @@
+"""The two drivers of Algorithm 1 are one algorithm: the host driver on a Brax env stepped from Python and the
+compiled loop on the same env give the same metrics for the same keys, for every gate of the golden runs.
+
+The Brax env is wrapped twice, so that both drivers draw the same reset states:
+
+* host side (`BraxAsHostEnv`): a Gymnasium-style env whose `reset(seed=s)` is `env.reset(PRNGKey(s))` and whose
+  `step` reports a failed done as `terminated`, any other done (nav2d's goal) as `truncated`;
+* compiled side (`SeededReset`): `reset(key)` is `env.reset(PRNGKey(randint(key)))`, the seed the host driver
+  draws from the same key (`loop.step.reset_seed`).
+
+Only the float rounding may differ (the pieces are compiled separately): counts must agree exactly, floats to
+float32 tolerance.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Wrapper
+from gymnasium import spaces
+from loop_helpers import GOLDEN_CONFIG_FIELDS, GOLDEN_SETUPS, golden_tube
+
+from tubedagger.envs.protocol import failure
+from tubedagger.envs.registry import env_spec
+from tubedagger.host.driver import HostDriver
+from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
+from tubedagger.loop.step import reset_seed
+
+
+
+class SeededReset(Wrapper):
+    """reset(key) = env.reset(PRNGKey(the host driver's seed of key)): the host env's reset, traced."""
+
+    def reset(self, rng):
+        return self.env.reset(jax.random.PRNGKey(reset_seed(rng)))
+
+
+class BraxAsHostEnv:
+    """A Brax env behind Gymnasium's reset/step API (one env, stepped on the host, jitted calls)."""
+
+    def __init__(self, env):
+        self.env = env
+        size = int(env.observation_size)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (int(env.action_size),), np.float32)
+        self._reset = jax.jit(lambda seed: env.reset(jax.random.PRNGKey(seed)))
+        self._step = jax.jit(lambda state, action: (lambda s: (s, failure(env, s)))(env.step(state, action)))
+        self.state = None
+
+    def reset(self, *, seed=None, options=None):
+        self.state = self._reset(jnp.asarray(seed, jnp.uint32))
+        return np.asarray(self.state.obs), {}
+
+    def step(self, action):
+        self.state, failed = self._step(self.state, jnp.asarray(action, jnp.float32))
+        done, failed = bool(self.state.done > 0), bool(failed > 0)
+        return np.asarray(self.state.obs), float(self.state.reward), done and failed, done and not failed, {}
+
+
+class ExpertOnHost:
+    """The checkpoint's deterministic policy as a host expert, with its observation statistics."""
+
+    def __init__(self, expert):
+        policy = expert.policy(deterministic=True)
+        self._act = jax.jit(lambda obs: policy(obs, jax.random.PRNGKey(0)))
+        self.obs_mean = np.asarray(expert.normalizer.mean)
+        self.obs_std = np.asarray(expert.normalizer.std)
+
+    def __call__(self, obs):
+        return np.asarray(self._act(jnp.asarray(obs, jnp.float32)))
+
+
+@pytest.fixture(scope="module")
+def tube(nav2d, nav2d_expert):
+    return golden_tube(nav2d, nav2d_expert)
+
+
+@pytest.mark.parametrize("name", list(GOLDEN_SETUPS))
+def test_the_host_driver_and_the_compiled_loop_compute_the_same_metrics(name, nav2d, nav2d_expert, tube):
+    algorithm_name, options = GOLDEN_SETUPS[name]
+    algorithm = get_algorithm(algorithm_name)
+    gate = algorithm.make_gate(options, tube=tube if algorithm.needs_tube else None)
+    config = algorithm.loop_config(LoopConfig(**GOLDEN_CONFIG_FIELDS, solved_reward=env_spec("nav2d").solved_reward))
+    params = RunParams(gate=algorithm.default_params())
+    compiled = jax.device_get(jax.jit(make_run(SeededReset(nav2d), nav2d_expert, gate=gate, config=config))(
+        jax.random.PRNGKey(3), params))
+    host = HostDriver(BraxAsHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate, config=config).run(3, params)
+    shared = sorted(set(compiled) & set(host))
+    assert {"eval/reward", "collect/expert_actions", "collect/switches", "run/expert_actions_until_solved"} <= set(shared)
+    for key in shared:
+        got, want = np.asarray(host[key]), np.asarray(compiled[key])
+        if np.issubdtype(want.dtype, np.floating):
+            np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4, err_msg=f"{name}: {key}")
+        else:
+            np.testing.assert_array_equal(got, want, err_msg=f"{name}: {key}")
+    assert host["collect/expert_actions"].sum() > 0 or not gate.interactive
