@@ -120,7 +120,7 @@ def main() -> None:
         config = LoopConfig(iterations=1, eval_episodes=1, expert_episodes=0, obs_normalizer="none",
                             episode_length=args.steps, stop_after_solved=None)
         driver = HostDriver(env, expert, gate=entry.make_gate(), config=config)
-        novice_state = driver.novice.init(jax.random.PRNGKey(0))
+        novice_state = driver.core.novice.init(jax.random.PRNGKey(0))
         buffer = buffer_init(capacity=1, obs_size=driver.spec.obs_size, action_size=driver.spec.action_size)
         gate_state = driver.gate.init(jax.random.PRNGKey(1), spec=driver.spec, buffer=buffer,
                                       obs_mean=novice_state.obs_mean, obs_std=novice_state.obs_std)

@@ -129,7 +129,7 @@ def test_recorded_demonstrations_seed_the_dataset_without_asking_the_expert(toy_
     assert expert.calls == 0  # BC learns from the recordings alone: the expert is never asked
     np.testing.assert_array_equal(metrics["data/size"], int(rec.alive.sum()))
     np.testing.assert_array_equal(metrics["data/demo_queries"], 0)
-    with pytest.raises(ValueError, match=r"demos actions has shape \(3, 30, 2\); expected \(3, 30, 1\)"):
+    with pytest.raises(ValueError, match=r"demos.actions has shape \(3, 30, 2\); expected \(3, 30, 1\)"):
         HostDriver(gymnasium.make(TOY_ID), expert, gate=entry.make_gate(), config=small_config(),
                    demos=Demos(obs=rec.obs, actions=np.zeros((3, 30, 2)), alive=rec.alive))
 

@@ -3,15 +3,16 @@
     driver = HostDriver(env, expert, gate=TubeGate(tube=tube), config=LoopConfig(iterations=10))
     metrics = driver.run(seed=0, params=RunParams(gate=TubeGate.params(beta_minus=0.5, beta_plus=0.8)))
 
-The same pieces as the compiled loop (`loop.run`), in the same order and
-with the same keys: seed the dataset with expert demonstrations (or
-recorded ones), fix the input scaling, init the novice and the gate; per
-iteration train the novice, update the gate, run the collection and
-evaluation episodes (`host.rollout`, each step through `loop.step`), add the
-labels, compute `loop.metrics.iteration_metrics`; stop once solved
-`stop_after_solved` times in a row (the rest of the budget is masked, as in
-the compiled loop); `run_totals` at the end. The novice, the gate update and
-the dataset are jitted once each; only the env and the expert run in Python.
+The compiled loop's iteration core (`loop.core`), with the same keys:
+seed the dataset with expert demonstrations (or recorded ones), fix the
+input scaling, init the novice and the gate; per iteration train the novice
+and update the gate, run the collection and evaluation episodes
+(`host.rollout`, each step through `IterationCore.policy_step`), add the
+labels and compute the metrics; stop once solved `stop_after_solved` times
+in a row (the rest of the budget is masked, as in the compiled loop);
+`run_totals` at the end. The core's pieces are jitted once each; only the
+env and the expert run in Python. On a Brax env behind the Gymnasium API
+the two drivers give the same metrics (tests/loop/test_drivers_agree.py).
 
 Actions are in the loop's units [-1, 1] inside (see `host.spaces`): the
 expert's answers are scaled in, the executed action is scaled out.
@@ -43,13 +44,12 @@ from tubedagger.host.rollout import BatchEnv, Episodes, Rollout, expert_episodes
 from tubedagger.host.spaces import ActionBox, env_sizes, max_episode_steps, reward_threshold
 from tubedagger.host.state import EXAMPLE as STATE_FN_EXAMPLE
 from tubedagger.host.state import StateFn, StateReader
-from tubedagger.loop.buffer import buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
+from tubedagger.loop.core import IterationCore, IterationKeys, check_dataset, check_demo_shapes, run_keys, stopped
 from tubedagger.loop.gates import Gate, LoopSpec
-from tubedagger.loop.metrics import iteration_metrics, run_totals
-from tubedagger.loop.novice import Novice, input_scaling
+from tubedagger.loop.metrics import run_totals
 from tubedagger.loop.params import RunParams
-from tubedagger.loop.step import reset_seed
+from tubedagger.loop.step import StepRecord, reset_seed
 
 ProgressFn = Callable[[int, dict], None]
 """progress_fn(iteration, {name: float}) after each finished iteration."""
@@ -110,13 +110,11 @@ def check_inputs(env, expert: ExpertFn, *, gate: Gate, config: LoopConfig, demos
     spec = LoopSpec(obs_size=obs_size, action_size=box.size, state_size=_state_size(env, gate, state_fn))
     gate.check(spec)
     if demos is not None:
-        demos = _checked_demos(demos, spec)
-    horizon = _horizon(env, config)
+        check_demo_shapes(demos.obs, demos.actions, demos.alive, spec)
+        demos = Demos(obs=np.asarray(demos.obs, np.float32), actions=np.asarray(demos.actions),
+                      alive=np.asarray(demos.alive, np.float32))
+    check_dataset(gate, config, _demo_rows(demos, config, _horizon(env, config)))
     _solved(env, config)
-    demo_rows = demos.obs.shape[0] * demos.obs.shape[1] if demos is not None else config.expert_episodes * horizon
-    if not gate.interactive and demo_rows == 0:
-        raise ValueError(f"gate {gate.name!r} learns from the demonstrations only, but there are none "
-                         f"(expert_episodes = {config.expert_episodes}); allowed: expert_episodes >= 1 or demos")
     if config.obs_normalizer == "expert" and normalizer_of(expert, obs_size) is None:
         raise ValueError("obs_normalizer = 'expert' needs an expert with obs_mean and obs_std attributes; this "
                          "one has none; allowed for it: 'demos' or 'none'")
@@ -135,16 +133,8 @@ def _state_size(env, gate: Gate, state_fn: StateFn | str | None) -> int | None:
     return StateReader(state_fn).probe(env)
 
 
-def _checked_demos(demos: Demos, spec: LoopSpec) -> Demos:
-    m, a = spec.obs_size, spec.action_size
-    obs, actions, alive = (np.asarray(x) for x in (demos.obs, demos.actions, demos.alive))
-    if obs.ndim != 3 or obs.shape[-1] != m:
-        raise ValueError(f"demos obs has shape {obs.shape}; expected (N, T, {m}) for the env's {m} observations")
-    if actions.shape != obs.shape[:2] + (a,):
-        raise ValueError(f"demos actions has shape {actions.shape}; expected {obs.shape[:2] + (a,)}")
-    if alive.shape != obs.shape[:2]:
-        raise ValueError(f"demos alive has shape {alive.shape}; expected {obs.shape[:2]}")
-    return Demos(obs=obs.astype(np.float32), actions=actions, alive=alive.astype(np.float32))
+def _demo_rows(demos: Demos | None, config: LoopConfig, horizon: int) -> int:
+    return demos.obs.shape[0] * demos.obs.shape[1] if demos is not None else config.expert_episodes * horizon
 
 
 class HostDriver:
@@ -170,70 +160,39 @@ class HostDriver:
         """
         self.spec, self.box, self.demos = check_inputs(env, expert, gate=gate, config=config, demos=demos,
                                                        state_fn=state_fn)
-        obs_size = self.spec.obs_size
         self.env = BatchEnv(env)
         self.expert, self.gate, self.config = expert, gate, config
         self.horizon = _horizon(env, config)
-        self.solved_reward = _solved(env, config)
-        self.query_every_step = bool(gate.interactive and (gate.oracle or config.label_all))
-        self.novice = Novice(obs_size=obs_size, action_size=self.box.size, hidden_sizes=config.hidden_sizes,
-                             members=gate.members, learning_rate=config.learning_rate)
-        demo_rows = (self.demos.obs.shape[0] * self.demos.obs.shape[1] if self.demos is not None
-                     else config.expert_episodes * self.horizon)
-        label_rows = config.iterations * config.collect_episodes * self.horizon if gate.interactive else 0
-        self.capacity = config.buffer_capacity or max(demo_rows + label_rows, 1)
-        self.collect = np.arange(config.collect_episodes + config.eval_episodes) < config.collect_episodes
-        self.functions = make_step_functions(gate, self.novice, self.spec, self.horizon)
+        self.core = IterationCore.build(gate, config, self.spec, solved_reward=_solved(env, config),
+                                        demo_rows=_demo_rows(self.demos, config, self.horizon),
+                                        horizon=self.horizon)
+        self.collect = self.core.collect
+        self.functions = make_step_functions(self.core, self.horizon)
         reader = StateReader(state_fn, size=self.spec.state_size) if gate.needs_state else None
         self.rollout = Rollout(env=self.env, expert=expert, box=self.box, spec=self.spec, horizon=self.horizon,
-                               functions=self.functions, query_every_step=self.query_every_step,
+                               functions=self.functions, query_every_step=self.core.queries_every_step,
                                terminated_is_failure=terminated_is_failure, state=reader)
-        self._compile()
-
-    def _compile(self) -> None:
-        c, novice, gate, spec = self.config, self.novice, self.gate, self.spec
-
-        def train(state, key, buffer):
-            return novice.train(state, key, buffer, steps=c.train_steps, batch_size=c.batch_size)
-
-        def update(params, gate_state, key, buffer, novice_state):
-            novice_fn = lambda o: jnp.clip(novice.action(novice_state, o), -1.0, 1.0)  # noqa: E731
-            return gate.update(params.gate, gate_state, key, buffer=buffer, novice_fn=novice_fn, spec=spec)
-
-        def metrics(reward, alive, expert_acts, switched, failed, score, labels, nf_obs, nf_score, nf_action):
-            return iteration_metrics(reward=reward, alive=alive, expert_acts=expert_acts, switched=switched,
-                                     failed=failed, score=score, labels=labels, collect=self.collect,
-                                     solved_reward=self.solved_reward, queries_every_step=self.query_every_step,
-                                     nonfinite={"obs": nf_obs, "scores": nf_score, "actions": nf_action})
-
-        self._train, self._update, self._metrics = jax.jit(train), jax.jit(update), jax.jit(metrics)
-        self._add = jax.jit(buffer_add)
+        # The core's pieces, jitted once each; only the env and the expert run in Python.
+        self._seed_rows = jax.jit(self.core.seed)
+        self._train_and_update = jax.jit(self.core.train_and_update)
+        self._add_episodes = jax.jit(self.core.add_episodes)
 
     # -- the pieces of one run -------------------------------------------------------------------------------
 
     def _seed(self, key: jax.Array) -> tuple[Any, int]:
         """(the dataset before iteration 0, the expert calls it took)."""
-        buffer = buffer_init(capacity=self.capacity, obs_size=self.spec.obs_size, action_size=self.spec.action_size)
         if self.demos is not None:
             obs, labels, alive, calls = self.demos.obs, self.box.to_unit(self.demos.actions), self.demos.alive, 0
         elif self.config.expert_episodes > 0:
             keys = jax.random.split(key, self.config.expert_episodes)
+            # The reset key the compiled loop's demonstrations give the env (`envs.rollout.episode`).
             seeds = [int(s) for s in np.asarray(jax.vmap(lambda k: reset_seed(episode_keys(k)[0]))(keys))]
             demos = expert_episodes(self.rollout, seeds)
             obs, labels, alive, calls = demos.obs, demos.expert_action, demos.alive, int(demos.queries.sum())
         else:
-            return buffer, 0
+            return self.core.empty_buffer(), 0
         obs, labels = obs.reshape(-1, self.spec.obs_size), labels.reshape(-1, self.spec.action_size)
-        mask = (alive.reshape(-1) > 0) & _finite_rows(obs, labels)
-        holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), self.gate.holdout_fraction, mask.shape)
-        return self._add(buffer, jnp.asarray(np.nan_to_num(obs)), jnp.asarray(np.nan_to_num(labels)),
-                         jnp.asarray(mask), holdout), calls
-
-    def _scaling(self, buffer) -> tuple[jax.Array, jax.Array]:
-        """(obs_mean, obs_std) (obs_size,) per `config.obs_normalizer`, as the compiled loop's `_input_scaling`."""
-        choice = self.config.obs_normalizer
-        stats = normalizer_of(self.expert, self.spec.obs_size) if choice == "expert" else None  # checked before
-        return input_scaling(choice, buffer.obs, buffer.valid(), stats)
+        return self._seed_rows(key, obs, labels, alive.reshape(-1)), calls
 
     def _episodes(self, novice_state, gate_state, params, iteration: int, key, done: Episodes | None,
                   save: Callable[[Episodes, int], None]) -> Episodes:
@@ -257,14 +216,6 @@ class HostDriver:
             save(out.rows(np.arange(start)), start)
         return out
 
-    def _labels(self, out: Episodes) -> np.ndarray:
-        labels = (out.alive > 0) & self.collect[:, None]
-        if self.gate.interactive:
-            labels &= out.expert_acts | self.config.label_all
-        else:
-            labels &= False
-        return labels & _finite_rows(out.obs, out.expert_action)
-
     # -- a whole run -----------------------------------------------------------------------------------------
 
     def run(self, seed: int, params: RunParams, *, progress_path: str | Path | None = None, run_id: str = "",
@@ -278,15 +229,13 @@ class HostDriver:
         if not isinstance(params, RunParams):
             raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
         params = params.as_arrays()
-        key = jax.random.PRNGKey(seed)
-        demo_key, novice_key, gate_key, loop_key = jax.random.split(key, 4)
+        demo_key, novice_key, gate_key, keys = run_keys(jax.random.PRNGKey(seed), self.config.iterations)
         path = Path(progress_path) if progress_path is not None else None
         saved = load_progress(path, run_id=run_id) if path is not None else None
         if saved is None:
             buffer, demo_calls = self._seed(demo_key)
-            obs_mean, obs_std = self._scaling(buffer)
-            novice_state = self.novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
-            gate_state = self.gate.init(gate_key, spec=self.spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
+            stats = normalizer_of(self.expert, self.spec.obs_size) if self.config.obs_normalizer == "expert" else None
+            novice_state, gate_state = self.core.init(novice_key, gate_key, buffer, stats)  # stats checked before
             carry = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
                      "demo_calls": jnp.asarray(demo_calls, jnp.int32)}
             done, streak, start, partial, trained = [], 0, 0, None, None
@@ -294,10 +243,8 @@ class HostDriver:
                 save_progress(path, run_id=run_id, iteration=0, streak=0, carry=carry, metrics=[])
         else:
             carry, done, streak, start, partial, trained = self._restore(saved, novice_key, gate_key)
-        keys = jax.random.split(loop_key, self.config.iterations)
-        patience = self.config.stop_after_solved
         for i in range(start, self.config.iterations):
-            if patience is not None and streak >= patience:
+            if stopped(self.config, streak):
                 done.append({**done[-1], "iteration/active": np.asarray(False)})
                 continue
             metrics, carry, solved = self._iteration(i, keys[i], params, carry, done, streak, path, run_id,
@@ -313,13 +260,10 @@ class HostDriver:
         return {**per_iteration, **totals}
 
     def _iteration(self, i, key, params, carry, done, streak, path, run_id, partial, trained):
-        k_init, k_train, k_gate, k_roll, k_hold = jax.random.split(key, 5)
+        keys = IterationKeys.of(key)
         if trained is None:
-            novice_state = carry["novice"]
-            if not self.config.warm_start:
-                novice_state = self.novice.reinit(novice_state, k_init)
-            novice_state, loss = self._train(novice_state, k_train, carry["buffer"])
-            gate_state = self._update(params, carry["gate"], k_gate, carry["buffer"], novice_state)
+            novice_state, gate_state, loss = self._train_and_update(params, carry["novice"], carry["gate"],
+                                                                    carry["buffer"], keys)
             trained = {"novice": novice_state, "gate": gate_state, "loss": loss}
 
         def save(episodes: Episodes, count: int) -> None:
@@ -327,22 +271,14 @@ class HostDriver:
                 save_progress(path, run_id=run_id, iteration=i, streak=streak, carry=carry, metrics=done,
                               trained=trained, episodes=episodes.arrays(), episodes_done=count)
 
-        out = self._episodes(trained["novice"], trained["gate"], params, i, k_roll, partial, save)
-        labels = self._labels(out)
-        holdout = jax.random.bernoulli(k_hold, self.gate.holdout_fraction, labels.shape)
-        m, a = self.spec.obs_size, self.spec.action_size
-        buffer = self._add(carry["buffer"], jnp.asarray(np.nan_to_num(out.obs).reshape(-1, m)),
-                           jnp.asarray(np.nan_to_num(out.expert_action).reshape(-1, a)),
-                           jnp.asarray(labels.reshape(-1)), holdout.reshape(-1))
-        metrics = self._metrics(out.reward, out.alive, out.expert_acts, out.switched, out.failed, out.score, labels,
-                                out.nonfinite_obs, out.nonfinite_score, out.nonfinite_action)
+        out = self._episodes(trained["novice"], trained["gate"], params, i, keys.rollout, partial, save)
+        record = StepRecord(**{name: getattr(out, name) for name in StepRecord.__dataclass_fields__})
+        buffer, metrics = self._add_episodes(carry["buffer"], record, keys.holdout, trained["loss"])
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
         calls = int(out.queries[self.collect].sum())
         if calls != int(metrics["collect/expert_queries"]):
             raise RuntimeError(f"iteration {i}: the expert was called {calls} times in the collection episodes, "
                                f"but collect/expert_queries counts {int(metrics['collect/expert_queries'])}")
-        metrics["train/loss"] = np.asarray(jnp.mean(trained["loss"]))
-        metrics["data/size"] = np.asarray(buffer.size)
         metrics["data/demo_queries"] = np.asarray(carry["demo_calls"])
         metrics["iteration/active"] = np.asarray(True)
         carry = {"novice": trained["novice"], "gate": trained["gate"], "buffer": buffer,
@@ -351,8 +287,8 @@ class HostDriver:
 
     def _restore(self, saved: dict, novice_key, gate_key):
         """(carry, finished metrics, streak, next iteration, its finished episodes, its trained states)."""
-        buffer = buffer_init(capacity=self.capacity, obs_size=self.spec.obs_size, action_size=self.spec.action_size)
-        novice_state = self.novice.init(novice_key)
+        buffer = self.core.empty_buffer()
+        novice_state = self.core.novice.init(novice_key)
         gate_state = self.gate.init(gate_key, spec=self.spec, buffer=buffer, obs_mean=novice_state.obs_mean,
                                     obs_std=novice_state.obs_std)
         template = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
@@ -362,12 +298,8 @@ class HostDriver:
         partial = trained = None
         if meta["episodes_done"] > 0 and saved["trained"] is not None:
             trained = from_bytes({"novice": novice_state, "gate": gate_state,
-                                  "loss": jnp.zeros((self.novice.members,), jnp.float32)}, saved["trained"])
+                                  "loss": jnp.zeros((self.core.novice.members,), jnp.float32)}, saved["trained"])
             fields = saved["episodes"]
             partial = Episodes(**{name: fields[name] for name in Episodes.__dataclass_fields__})
         return carry, saved["metrics"], int(meta["streak"]), int(meta["iteration"]), partial, trained
 
-
-def _finite_rows(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """(...,) bool: rows whose observation and action are finite (a NaN row would poison the novice)."""
-    return np.all(np.isfinite(obs), axis=-1) & np.all(np.isfinite(actions), axis=-1)

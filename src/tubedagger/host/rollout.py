@@ -2,9 +2,9 @@
 
 Per env step, for a batch of N envs (N = 1 for a plain `gymnasium.Env`,
 N = num_envs for a `gymnasium.vector` env), one call of the compiled
-`step_fn` (a vmap of `loop.step.decide` + `executed_action`, the same
-functions the compiled loop's scan calls) decides who acts and returns the
-action; the env is stepped on the host.
+`step_fn` (a vmap of `loop.core.IterationCore.policy_step`, the function the
+compiled loop's scan calls) decides who acts and returns the action; the env
+is stepped on the host.
 
 The expert is asked only when the gate needs its answer:
 
@@ -44,9 +44,9 @@ import numpy as np
 from tubedagger.host.expert import ExpertFn, ask
 from tubedagger.host.spaces import ActionBox
 from tubedagger.host.state import StateReader
-from tubedagger.loop.gates import Gate, LoopSpec, StepContext
-from tubedagger.loop.novice import Novice
-from tubedagger.loop.step import decide, episode_randomness, episode_start, executed_action, reset_seed
+from tubedagger.loop.core import IterationCore
+from tubedagger.loop.gates import LoopSpec
+from tubedagger.loop.step import episode_randomness, episode_start, reset_seed
 
 ROW_FIELDS = ("expert_acts", "switched", "score", "nonfinite_score", "nonfinite_action", "supervised_next")
 """The scalar outputs of one step, packed in front of the action in one float32 row (one device→host copy)."""
@@ -137,20 +137,16 @@ class StepFunctions:
     traces: dict
 
 
-def make_step_functions(gate: Gate, novice: Novice, spec: LoopSpec, horizon: int) -> StepFunctions:
-    """Jit the loop's step logic for a batch of envs (compiled once per batch size)."""
+def make_step_functions(core: IterationCore, horizon: int) -> StepFunctions:
+    """Jit the loop's step (`IterationCore.policy_step`) for a batch of envs (compiled once per batch size)."""
     traces = {"step": 0, "keys": 0}
-    low, high = spec.action_low, spec.action_high
+    gate, spec = core.gate, core.spec
 
     def one(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, key, noise, gated,
             state):
-        members = novice.member_actions(novice_state, obs)
-        proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
-        ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
-                          expert_action=expert_action, key=key, state=state if gate.needs_state else None)
-        episode_state, decision = decide(gate, params, gate_state, episode_state, ctx, spec=spec, gated=gated)
-        action, bad = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=noise,
-                                      sigma=params.loop.sigma, low=low, high=high)
+        episode_state, decision, action, bad = core.policy_step(
+            novice_state, gate_state, params, episode_state, obs=obs, expert_action=expert_action, t=t,
+            iteration=iteration, key=key, unit_noise=noise, gated=gated, state=state)
         flags = jnp.stack([decision.expert_acts, decision.switched, decision.score, decision.nonfinite_score, bad,
                            episode_state.mode.supervised])
         return episode_state, jnp.concatenate([flags.astype(jnp.float32), action.astype(jnp.float32)])

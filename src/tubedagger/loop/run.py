@@ -45,13 +45,14 @@ from tubedagger.envs.registry import env_name_of, env_spec, observation_size
 from tubedagger.envs.rollout import Policy, Trajectory, episode
 from tubedagger.envs.state import physical_state, state_size
 from tubedagger.experts.checkpoint import Expert
-from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
+from tubedagger.loop.buffer import Buffer
 from tubedagger.loop.config import LoopConfig
-from tubedagger.loop.gates import Gate, LoopSpec, StepContext
-from tubedagger.loop.metrics import iteration_metrics, run_totals
-from tubedagger.loop.novice import NOVICE_KEEP, Novice, NoviceState, input_scaling
+from tubedagger.loop.core import IterationCore, IterationKeys, check_demo_shapes, run_keys, stopped
+from tubedagger.loop.gates import Gate, LoopSpec
+from tubedagger.loop.metrics import run_totals
+from tubedagger.loop.novice import NOVICE_KEEP, NoviceState
 from tubedagger.loop.params import RunParams
-from tubedagger.loop.step import StepRecord, decide, episode_randomness, episode_start, executed_action
+from tubedagger.loop.step import StepRecord, episode_randomness, episode_start
 
 Run = Callable[[jax.Array, RunParams], dict]
 
@@ -63,21 +64,27 @@ class _Setup:
     env: Env
     expert: Expert
     expert_policy: Policy
-    gate: Gate
-    config: LoopConfig
-    spec: LoopSpec
-    novice: Novice
+    core: IterationCore
+    """The pieces of Algorithm 1 both drivers share (gate, novice, config, spec, the collect mask)."""
     horizon: int
-    solved_reward: float
     demos: Trajectory | None
-    demo_rows: int
-    capacity: int
-    collect: np.ndarray
-    """(B,) bool: the first `collect_episodes` episodes of a rollout are gated, the rest evaluate."""
     unsafe: np.ndarray | None = None
     """(U, 2k) unsafe boxes [lo_1..lo_k, hi_1..hi_k] over the first k observation entries, or None."""
     slice_meets: np.ndarray | None = None
     """(T_tube,) bool: tube slice s meets an unsafe box (a gate with a tube only), or None."""
+
+
+    @property
+    def gate(self) -> Gate:
+        return self.core.gate
+
+    @property
+    def config(self) -> LoopConfig:
+        return self.core.config
+
+    @property
+    def spec(self) -> LoopSpec:
+        return self.core.spec
 
 
 @struct.dataclass(kw_only=True)
@@ -136,15 +143,6 @@ def _solved_reward(expert: Expert, config: LoopConfig) -> float:
     return float(env_spec(expert.env_name).solved_reward)
 
 
-def _check_demos(demos: Trajectory, obs_size: int, action_size: int) -> None:
-    if demos.obs.ndim != 3 or demos.obs.shape[-1] != obs_size:
-        raise ValueError(f"demos.obs has shape {demos.obs.shape}; expected (N, T, {obs_size})")
-    if demos.action.shape[:2] != demos.obs.shape[:2] or demos.action.shape[-1] != action_size:
-        raise ValueError(f"demos.action has shape {demos.action.shape}; expected {demos.obs.shape[:2] + (action_size,)}")
-    if demos.alive.shape != demos.obs.shape[:2]:
-        raise ValueError(f"demos.alive has shape {demos.alive.shape}; expected {demos.obs.shape[:2]}")
-
-
 def _state_size(env: Env) -> int | None:
     """n of the env's physical state, or None for an env outside the env protocol (no state tubes then)."""
     try:
@@ -162,14 +160,12 @@ def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Traj
     gate.check(spec)
     horizon = _episode_length(env, config)
     if demos is not None:
-        _check_demos(demos, obs_size, action_size)
+        check_demo_shapes(demos.obs, demos.action, demos.alive, spec)
         demo_rows = int(np.prod(demos.obs.shape[:2]))
     else:
         demo_rows = config.expert_episodes * horizon
-    if not gate.interactive and demo_rows == 0:
-        raise ValueError(f"gate {gate.name!r} learns from the expert demonstrations only, but the dataset is empty "
-                         f"(expert_episodes = {config.expert_episodes}); allowed: expert_episodes >= 1 or non-empty demos")
-    label_rows = config.iterations * config.collect_episodes * horizon if gate.interactive else 0
+    core = IterationCore.build(gate, config, spec, solved_reward=_solved_reward(expert, config), demo_rows=demo_rows,
+                               horizon=horizon)
     boxes = meets = None
     if unsafe is not None:
         boxes = check_unsafe(unsafe, obs_size)
@@ -177,65 +173,38 @@ def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Traj
             from tubedagger.tube.containment import boxes_intersect
 
             meets = np.asarray(boxes_intersect(gate.tube, boxes)).any(axis=1)  # exact, on the host, once
-    return _Setup(
-        unsafe=boxes, slice_meets=meets,
-        env=env, expert=expert, expert_policy=expert.policy(deterministic=True), gate=gate, config=config, spec=spec,
-        novice=Novice(obs_size=obs_size, action_size=action_size, hidden_sizes=config.hidden_sizes,
-                      members=gate.members, learning_rate=config.learning_rate),
-        horizon=horizon, solved_reward=_solved_reward(expert, config), demos=demos, demo_rows=demo_rows,
-        capacity=config.buffer_capacity or max(demo_rows + label_rows, 1),
-        collect=np.arange(config.collect_episodes + config.eval_episodes) < config.collect_episodes,
-    )
+    return _Setup(unsafe=boxes, slice_meets=meets, env=env, expert=expert,
+                  expert_policy=expert.policy(deterministic=True), core=core, horizon=horizon, demos=demos)
 
 
 def _seed_buffer(s: _Setup, key: jax.Array) -> Buffer:
     """The dataset before the first iteration: the demonstrations, labelled by the (deterministic) expert."""
-    buffer = buffer_init(capacity=s.capacity, obs_size=s.spec.obs_size, action_size=s.spec.action_size)
     if s.demos is not None:
         trajs = s.demos
     elif s.config.expert_episodes > 0:
         keys = jax.random.split(key, s.config.expert_episodes)
         trajs = jax.vmap(lambda k: episode(s.env, s.expert_policy, k, s.horizon))(keys)
     else:
-        return buffer
+        return s.core.empty_buffer()
     obs = trajs.obs.reshape(-1, s.spec.obs_size)
     labels = jax.vmap(lambda o: s.expert_policy(o, key))(obs)
-    mask = (trajs.alive.reshape(-1) > 0) & _finite_rows(obs, labels)
-    holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), s.gate.holdout_fraction, mask.shape)
-    return buffer_add(buffer, obs, labels, mask, holdout)
-
-
-def _finite_rows(obs: jax.Array, actions: jax.Array) -> jax.Array:
-    """(N,) bool: rows whose observation and action are finite. A NaN row must never reach the dataset:
-    one would turn the novice's parameters into NaN at its first gradient step."""
-    return jnp.all(jnp.isfinite(obs), axis=-1) & jnp.all(jnp.isfinite(actions), axis=-1)
-
-
-def _input_scaling(s: _Setup, buffer: Buffer) -> tuple[jax.Array, jax.Array]:
-    """(obs_mean, obs_std), (obs_size,) each, per `config.obs_normalizer`."""
-    stats = (s.expert.normalizer.mean, s.expert.normalizer.std) if s.config.obs_normalizer == "expert" else None
-    return input_scaling(s.config.obs_normalizer, buffer.obs, buffer.valid(), stats)
+    return s.core.seed(key, obs, labels, trajs.alive.reshape(-1))
 
 
 def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunParams, iteration: jax.Array,
              episode_key: jax.Array, is_collect: jax.Array) -> StepRecord:
     """One episode of T steps (gated when `is_collect`); a StepRecord with a leading (T,) axis."""
-    low, high = s.config.action_low, s.config.action_high
     reset_key, gate_keys, unit_noise = episode_randomness(episode_key, s.horizon, s.spec.action_size)
 
     def step(carry, inputs):
         env_state, episode_state, alive = carry
         t, k_gate, noise = inputs
         obs = env_state.obs
-        members = s.novice.member_actions(novice_state, obs)
-        proposed = jnp.clip(jnp.mean(members, axis=0), low, high)
         expert_action = s.expert_policy(obs, k_gate)  # deterministic: the key is unused
-        ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
-                          expert_action=expert_action, key=k_gate,
-                          state=physical_state(s.env, env_state) if s.gate.needs_state else None)
-        episode_state, decision = decide(s.gate, params, gate_state, episode_state, ctx, spec=s.spec, gated=is_collect)
-        action, bad_action = executed_action(decision, proposed=proposed, expert_action=expert_action,
-                                             unit_noise=noise, sigma=params.loop.sigma, low=low, high=high)
+        episode_state, decision, action, bad_action = s.core.policy_step(
+            novice_state, gate_state, params, episode_state, obs=obs, expert_action=expert_action, t=t,
+            iteration=iteration, key=k_gate, unit_noise=noise, gated=is_collect,
+            state=physical_state(s.env, env_state) if s.gate.needs_state else None)
         next_state = s.env.step(env_state, action)
         live = alive > 0
         extra = {} if s.unsafe is None else _unsafe_flags(s, obs, episode_state, t, live)
@@ -300,43 +269,23 @@ def _unpack_like(s: _Setup) -> Callable[[jax.Array], StepRecord]:
 
 def _rollout(s: _Setup, key, novice_state, gate_state, params: RunParams, iteration) -> StepRecord:
     """All B episodes of an iteration in parallel; every field with a leading (B, T) shape."""
-    keys = jax.random.split(key, s.collect.shape[0])
+    keys = jax.random.split(key, s.core.collect.shape[0])
     return jax.vmap(lambda k, c: _episode(s, novice_state, gate_state, params, iteration, k, c))(
-        keys, jnp.asarray(s.collect))
+        keys, jnp.asarray(s.core.collect))
 
 
 def _iteration(s: _Setup, params: RunParams, carry, inputs):
     """One iteration of Algorithm 1 (see the module docstring); a `lax.scan` body."""
     novice_state, gate_state, buffer = carry
     i, k = inputs
-    k_init, k_train, k_gate, k_roll, k_hold = jax.random.split(k, 5)
-    low, high = s.config.action_low, s.config.action_high
-    if not s.config.warm_start:
-        novice_state = s.novice.reinit(novice_state, k_init)
-    novice_state, loss = s.novice.train(novice_state, k_train, buffer, steps=s.config.train_steps,
-                                        batch_size=s.config.batch_size)
-    novice_fn = lambda o: jnp.clip(s.novice.action(novice_state, o), low, high)  # noqa: E731
-    gate_state = s.gate.update(params.gate, gate_state, k_gate, buffer=buffer, novice_fn=novice_fn, spec=s.spec)
-    out = _rollout(s, k_roll, novice_state, gate_state, params, i)
-    labels = out.alive > 0
-    labels &= jnp.asarray(s.collect)[:, None]
-    labels &= (out.expert_acts | s.config.label_all) if s.gate.interactive else False
-    labels &= _finite_rows(out.obs, out.expert_action)
-    holdout = jax.random.bernoulli(k_hold, s.gate.holdout_fraction, labels.shape)
-    buffer = buffer_add(buffer, out.obs.reshape(-1, s.spec.obs_size), out.expert_action.reshape(-1, s.spec.action_size),
-                        labels.reshape(-1), holdout.reshape(-1))
-    metrics = iteration_metrics(reward=out.reward, alive=out.alive, expert_acts=out.expert_acts,
-                                switched=out.switched, failed=out.failed, score=out.score, labels=labels,
-                                collect=s.collect, solved_reward=s.solved_reward,
-                                queries_every_step=s.gate.interactive and (s.gate.oracle or s.config.label_all),
-                                nonfinite={"obs": out.nonfinite_obs, "scores": out.nonfinite_score,
-                                           "actions": out.nonfinite_action})
-    metrics["train/loss"] = jnp.mean(loss)
+    keys = IterationKeys.of(k)
+    novice_state, gate_state, loss = s.core.train_and_update(params, novice_state, gate_state, buffer, keys)
+    out = _rollout(s, keys.rollout, novice_state, gate_state, params, i)
+    buffer, metrics = s.core.add_episodes(buffer, out, keys.holdout, loss)
     if s.unsafe is not None:  # collection steps only: what the gated loop met
-        gated = jnp.asarray(s.collect)[:, None]
+        gated = jnp.asarray(s.core.collect)[:, None]
         metrics["collect/unsafe_states"] = jnp.sum(out.unsafe_state & gated).astype(jnp.int32)
         metrics["collect/unsafe_slices"] = jnp.sum(out.unsafe_slice & gated).astype(jnp.int32)
-    metrics["data/size"] = buffer.size
     return (novice_state, gate_state, buffer), metrics
 
 
@@ -356,9 +305,8 @@ def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs):
 
 
 def _stopped(s: _Setup, streak: jax.Array) -> jax.Array:
-    """() bool: the stop rule has ended the run (solved `stop_after_solved` evaluations in a row)."""
-    patience = s.config.stop_after_solved
-    return jnp.asarray(False) if patience is None else streak >= patience
+    """() bool: the stop rule has ended the run (`loop.core.stopped`)."""
+    return jnp.asarray(stopped(s.config, streak))
 
 
 def _keep_best(s: _Setup, params: RunParams, carry, inputs):
@@ -411,13 +359,11 @@ def _start(s: _Setup, key: jax.Array, params: RunParams):
     """((novice, gate, buffer) before the first iteration, (iterations, 2) per-iteration keys)."""
     if not isinstance(params, RunParams):
         raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
-    params = params.as_arrays()
-    demo_key, novice_key, gate_key, loop_key = jax.random.split(key, 4)
+    demo_key, novice_key, gate_key, iteration_keys = run_keys(key, s.config.iterations)
     buffer = _seed_buffer(s, demo_key)
-    obs_mean, obs_std = _input_scaling(s, buffer)
-    novice_state = s.novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
-    gate_state = s.gate.init(gate_key, spec=s.spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
-    return (novice_state, gate_state, buffer), jax.random.split(loop_key, s.config.iterations)
+    novice_state, gate_state = s.core.init(novice_key, gate_key, buffer,
+                                           (s.expert.normalizer.mean, s.expert.normalizer.std))
+    return (novice_state, gate_state, buffer), iteration_keys
 
 
 def _kept_novice(novice_state: NoviceState, params) -> dict:

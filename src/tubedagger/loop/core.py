@@ -1,0 +1,216 @@
+"""The iteration core of Algorithm 1: the pure pieces both drivers call, in one order, with one key schedule.
+
+    core = IterationCore(gate=gate, novice=novice, config=config, spec=spec, collect=collect,
+                         solved_reward=solved_reward)
+    demo_key, novice_key, gate_key, iteration_keys = run_keys(key, config.iterations)
+    buffer = core.seed(demo_key, obs, labels, alive)                  # the demonstrations into D
+    novice_state, gate_state = core.init(novice_key, gate_key, buffer, expert_stats)
+    for i, k in enumerate(iteration_keys):                            # until `stopped(config, streak)`
+        keys = IterationKeys.of(k)
+        novice_state, gate_state, loss = core.train_and_update(params, novice_state, gate_state, buffer, keys)
+        episodes = ...   # the driver's B episodes, each step through core.policy_step, keyed by keys.rollout
+        buffer, metrics = core.add_episodes(buffer, episodes, keys.holdout, loss)
+
+The compiled loop (`loop.run`) calls these inside its traced scan; the host
+driver (`host.driver`) calls them jitted, around episodes it steps in
+Python. What differs between the two is only where the episodes come from
+(a traced Brax env, or an env and an expert the host steps) and how the
+horizon and the solved reward are found. tests/loop/test_drivers_agree.py
+checks that the two give the same metrics for the same keys, for every gate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
+from tubedagger.loop.config import LoopConfig
+from tubedagger.loop.gates import Gate, LoopSpec, StepContext
+from tubedagger.loop.metrics import iteration_metrics
+from tubedagger.loop.novice import Novice, NoviceState, input_scaling
+from tubedagger.loop.params import RunParams
+from tubedagger.loop.step import Decision, EpisodeState, decide, executed_action
+
+
+def run_keys(key: jax.Array, iterations: int) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """(demonstrations key, novice key, gate key, per-iteration keys (iterations, 2)) of a run's key."""
+    demo_key, novice_key, gate_key, loop_key = jax.random.split(key, 4)
+    return demo_key, novice_key, gate_key, jax.random.split(loop_key, iterations)
+
+
+@struct.dataclass
+class IterationKeys:
+    """The keys of one iteration: the novice's re-init (without warm start), its training, the gate's
+    update, the episodes (one key per episode, split from `rollout`), the holdout draw of the new labels."""
+
+    init: jax.Array
+    train: jax.Array
+    gate: jax.Array
+    rollout: jax.Array
+    holdout: jax.Array
+
+    @classmethod
+    def of(cls, key: jax.Array) -> "IterationKeys":
+        return cls(*jax.random.split(key, 5))
+
+
+def stopped(config: LoopConfig, streak):
+    """Whether the stop rule has ended the run: solved in `stop_after_solved` evaluations in a row
+    (`streak`: a Python int or a traced () int; the answer is of the same kind)."""
+    patience = config.stop_after_solved
+    return False if patience is None else streak >= patience
+
+
+def finite_rows(obs, actions) -> jax.Array:
+    """(...,) bool: rows whose observation and action are finite. A NaN row must never reach the dataset:
+    one would turn the novice's parameters into NaN at its first gradient step."""
+    return jnp.all(jnp.isfinite(obs), axis=-1) & jnp.all(jnp.isfinite(actions), axis=-1)
+
+
+def check_demo_shapes(obs, actions, alive, spec: LoopSpec) -> None:
+    """ValueError naming the array whose shape is not (N, T, obs_size), (N, T, action_size), (N, T)."""
+    m, a = spec.obs_size, spec.action_size
+    obs_shape, action_shape, alive_shape = (tuple(np.shape(x)) for x in (obs, actions, alive))
+    if len(obs_shape) != 3 or obs_shape[-1] != m:
+        raise ValueError(f"demos.obs has shape {obs_shape}; expected (N, T, {m}) for the env's {m} observations")
+    if action_shape != obs_shape[:2] + (a,):
+        raise ValueError(f"demos.actions has shape {action_shape}; expected {obs_shape[:2] + (a,)}")
+    if alive_shape != obs_shape[:2]:
+        raise ValueError(f"demos.alive has shape {alive_shape}; expected {obs_shape[:2]}")
+
+
+def check_dataset(gate: Gate, config: LoopConfig, demo_rows: int) -> None:
+    """ValueError for a gate that learns from the demonstrations only (BC) with none to learn from."""
+    if not gate.interactive and demo_rows == 0:
+        raise ValueError(f"gate {gate.name!r} learns from the expert demonstrations only, but the dataset is empty "
+                         f"(expert_episodes = {config.expert_episodes}); allowed: expert_episodes >= 1 or non-empty "
+                         "demos")
+
+
+def dataset_capacity(gate: Gate, config: LoopConfig, *, demo_rows: int, horizon: int) -> int:
+    """Rows of D: the demonstrations' and every collection step's label (or `config.buffer_capacity`)."""
+    label_rows = config.iterations * config.collect_episodes * horizon if gate.interactive else 0
+    return config.buffer_capacity or max(demo_rows + label_rows, 1)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class IterationCore:
+    """The static pieces of Algorithm 1 that do not depend on how episodes are stepped."""
+
+    gate: Gate
+    novice: Novice
+    config: LoopConfig
+    spec: LoopSpec
+    collect: np.ndarray
+    """(B,) bool: the first `collect_episodes` episodes of an iteration are gated, the rest evaluate."""
+    solved_reward: float
+    capacity: int
+
+    @classmethod
+    def build(cls, gate: Gate, config: LoopConfig, spec: LoopSpec, *, solved_reward: float, demo_rows: int,
+              horizon: int) -> "IterationCore":
+        check_dataset(gate, config, demo_rows)
+        return cls(gate=gate, config=config, spec=spec, solved_reward=solved_reward,
+                   novice=Novice(obs_size=spec.obs_size, action_size=spec.action_size,
+                                 hidden_sizes=config.hidden_sizes, members=gate.members,
+                                 learning_rate=config.learning_rate),
+                   collect=np.arange(config.collect_episodes + config.eval_episodes) < config.collect_episodes,
+                   capacity=dataset_capacity(gate, config, demo_rows=demo_rows, horizon=horizon))
+
+    @property
+    def queries_every_step(self) -> bool:
+        """The expert is asked at every live collection step: an oracle gate, or label-all (DAgger)."""
+        return bool(self.gate.interactive and (self.gate.oracle or self.config.label_all))
+
+    def empty_buffer(self) -> Buffer:
+        return buffer_init(capacity=self.capacity, obs_size=self.spec.obs_size, action_size=self.spec.action_size)
+
+    def seed(self, key: jax.Array, obs, labels, alive) -> Buffer:
+        """D before the first iteration: demonstrations obs (N, obs_size), their expert labels (N, action_size)
+        in [-1, 1] units, alive (N,); rows that are not alive or not finite are left out."""
+        mask = (jnp.asarray(alive) > 0) & finite_rows(obs, labels)
+        holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), self.gate.holdout_fraction, mask.shape)
+        return buffer_add(self.empty_buffer(), jnp.asarray(obs), jnp.asarray(labels), mask, holdout)
+
+    def init(self, novice_key: jax.Array, gate_key: jax.Array, buffer: Buffer,
+             expert_stats: tuple[Any, Any] | None) -> tuple[NoviceState, Any]:
+        """(novice state, gate state) before the first iteration; the novice's input scaling is fixed here
+        from `config.obs_normalizer` (`expert_stats`: the expert's (obs_mean, obs_std), for 'expert')."""
+        stats = expert_stats if self.config.obs_normalizer == "expert" else None
+        obs_mean, obs_std = input_scaling(self.config.obs_normalizer, buffer.obs, buffer.valid(), stats)
+        novice_state = self.novice.init(novice_key, obs_mean=obs_mean, obs_std=obs_std)
+        gate_state = self.gate.init(gate_key, spec=self.spec, buffer=buffer, obs_mean=obs_mean, obs_std=obs_std)
+        return novice_state, gate_state
+
+    def train_and_update(self, params: RunParams, novice_state: NoviceState, gate_state: Any, buffer: Buffer,
+                         keys: IterationKeys) -> tuple[NoviceState, Any, jax.Array]:
+        """Steps 1-2 of an iteration: train the novice on D (re-initialised first without warm start), then
+        update the gate (LazyDAgger/SafeDAgger retrain their classifier); returns the loss (members,)."""
+        c = self.config
+        if not c.warm_start:
+            novice_state = self.novice.reinit(novice_state, keys.init)
+        novice_state, loss = self.novice.train(novice_state, keys.train, buffer, steps=c.train_steps,
+                                               batch_size=c.batch_size)
+        novice_fn = lambda o: jnp.clip(self.novice.action(novice_state, o), c.action_low, c.action_high)  # noqa: E731
+        gate_state = self.gate.update(params.gate, gate_state, keys.gate, buffer=buffer, novice_fn=novice_fn,
+                                      spec=self.spec)
+        return novice_state, gate_state, loss
+
+    def policy_step(self, novice_state: NoviceState, gate_state: Any, params: RunParams, episode: EpisodeState, *,
+                    obs, expert_action, t, iteration, key, unit_noise, gated, state=None
+                    ) -> tuple[EpisodeState, Decision, jax.Array, jax.Array]:
+        """One step of an episode: the novice's proposal, the gate's decision, the executed action.
+
+        Returns (next episode state, decision, the action to execute (action_size,), bool () whether the
+        chosen action was not finite and a fallback is executed). `state`: the env's physical state (n,)
+        for a gate that reads it, else ignored.
+        """
+        members = self.novice.member_actions(novice_state, obs)
+        proposed = jnp.clip(jnp.mean(members, axis=0), self.spec.action_low, self.spec.action_high)
+        ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
+                          expert_action=expert_action, key=key, state=state if self.gate.needs_state else None)
+        episode, decision = decide(self.gate, params, gate_state, episode, ctx, spec=self.spec, gated=gated)
+        action, bad = executed_action(decision, proposed=proposed, expert_action=expert_action,
+                                      unit_noise=unit_noise, sigma=params.loop.sigma, low=self.spec.action_low,
+                                      high=self.spec.action_high)
+        return episode, decision, action, bad
+
+    def labels(self, episodes) -> jax.Array:
+        """(B, T) bool: the steps whose expert action enters D: live collection steps where the expert
+        acted (every live collection step with label-all), finite; none for a gate that is not interactive."""
+        labels = (jnp.asarray(episodes.alive) > 0) & jnp.asarray(self.collect)[:, None]
+        if not self.gate.interactive:
+            return labels & False
+        labels &= jnp.asarray(episodes.expert_acts) | self.config.label_all
+        return labels & finite_rows(episodes.obs, episodes.expert_action)
+
+    def add_episodes(self, buffer: Buffer, episodes, holdout_key: jax.Array, loss: jax.Array
+                     ) -> tuple[Buffer, dict]:
+        """Step 4 of an iteration: the episodes' labels into D, and the iteration's metrics.
+
+        `episodes` has the fields of `loop.step.StepRecord` with a leading (B, T) shape (obs, expert_action,
+        reward, alive, expert_acts, switched, failed, score, nonfinite_obs/score/action). Returns (D with the
+        new labels, `loop.metrics.iteration_metrics` + train/loss and data/size).
+        """
+        m, a = self.spec.obs_size, self.spec.action_size
+        labels = self.labels(episodes)
+        holdout = jax.random.bernoulli(holdout_key, self.gate.holdout_fraction, labels.shape)
+        # Rows that are not labels never reach D (`buffer_add` drops them), whatever they hold (NaN included).
+        buffer = buffer_add(buffer, jnp.asarray(episodes.obs).reshape(-1, m),
+                            jnp.asarray(episodes.expert_action).reshape(-1, a), labels.reshape(-1),
+                            holdout.reshape(-1))
+        metrics = iteration_metrics(
+            reward=episodes.reward, alive=episodes.alive, expert_acts=episodes.expert_acts,
+            switched=episodes.switched, failed=episodes.failed, score=episodes.score, labels=labels,
+            collect=self.collect, solved_reward=self.solved_reward, queries_every_step=self.queries_every_step,
+            nonfinite={"obs": episodes.nonfinite_obs, "scores": episodes.nonfinite_score,
+                       "actions": episodes.nonfinite_action})
+        metrics["train/loss"] = jnp.mean(loss)
+        metrics["data/size"] = buffer.size
+        return buffer, metrics
