@@ -94,3 +94,32 @@ def test_the_host_driver_and_the_compiled_loop_compute_the_same_metrics(name, na
         else:
             np.testing.assert_array_equal(got, want, err_msg=f"{name}: {key}")
     assert host["collect/expert_actions"].sum() > 0 or not gate.interactive
+
+
+def test_a_noisy_expert_tube_rolls_out_what_the_loops_supervisor_mode_executes(nav2d, nav2d_expert):
+    """The same episode key gives the same trajectory in the loop's supervisor mode (the expert acting at
+    every step: the distance oracle with (β−, β+) = (0, 0): it takes over at any distance, never hands back) and in a noisy-expert tube's rollout
+    (`tube.systems.env_rollout`, the primitive `env_closed_loop` rolls out) from the loop's reset key and noise."""
+    from tubedagger.loop import run as loop_run
+    from tubedagger.loop.gates import DistanceGate, DistanceParams
+    from tubedagger.loop.step import episode_randomness
+    from tubedagger.tube.systems import env_rollout
+
+    horizon = 60
+    s = loop_run._setup(nav2d, nav2d_expert, DistanceGate(), LoopConfig(episode_length=horizon, iterations=1), None)
+    params = RunParams(gate=DistanceParams(beta_minus=0.0, beta_plus=0.0)).as_arrays()
+    novice_state, gate_state = s.core.init(jax.random.PRNGKey(1), jax.random.PRNGKey(2), s.core.empty_buffer(), None)
+    episode_key = jax.random.PRNGKey(5)
+    record = jax.jit(lambda k: loop_run._episode(s, novice_state, gate_state, params, jnp.int32(0), k,
+                                                 jnp.asarray(True)))(episode_key)
+    alive = np.asarray(record.alive) > 0
+    assert alive.sum() > 10 and np.asarray(record.expert_acts)[alive].all()
+
+    reset_key, _, unit_noise = episode_randomness(episode_key, horizon, s.spec.action_size)
+    policy = nav2d_expert.policy(deterministic=True)
+    tube_obs = jax.jit(lambda: env_rollout(nav2d, policy, nav2d.reset(reset_key), params.loop.sigma * unit_noise,
+                                           noisy=True))()
+    np.testing.assert_allclose(np.asarray(tube_obs)[alive], np.asarray(record.obs)[alive], rtol=1e-5, atol=1e-5)
+    # Without the noise the trajectories part: the test sees the noise.
+    plain = jax.jit(lambda: env_rollout(nav2d, policy, nav2d.reset(reset_key), 0.0 * unit_noise, noisy=False))()
+    assert np.abs(np.asarray(plain)[alive] - np.asarray(record.obs)[alive]).max() > 1e-3

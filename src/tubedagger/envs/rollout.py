@@ -46,6 +46,17 @@ def rollout_from(env: Env, policy: Policy, state: State, key: jax.Array, num_ste
     return final, Trajectory(obs, actions, rewards, alives, 1.0 - alive)
 
 
+def noisy_expert_action(expert_action: jax.Array, noise: jax.Array, *, low: float, high: float) -> jax.Array:
+    """clip(a* + σ z, low, high) (action_size,), `noise` = σ z: the expert's executed action in the loop's
+    supervisor mode.
+
+    The one definition: the interactive loop's supervised steps (`loop.step.executed_action`), the noisy
+    expert's tubes (`tube.systems.env_rollout`) and their diagnosis run it, so a tube of the noisy expert
+    is a tube of what the loop executes (tests/loop/test_drivers_agree.py rolls both out from one key).
+    """
+    return jnp.clip(expert_action + noise, low, high)
+
+
 def episode_keys(key: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(the env's reset key, the policy's key) of `episode`'s key: the host driver's demonstrations reset
     from the same key (its seed), so that both drivers of the loop start their demonstrations alike."""

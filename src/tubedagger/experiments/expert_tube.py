@@ -399,6 +399,7 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
     import jax
     import jax.numpy as jnp
 
+    from tubedagger.envs.rollout import noisy_expert_action
     from tubedagger.tube.tube import ratio
 
     settings = settings or DiagnoseSettings()
@@ -436,8 +437,8 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
                 def step(carry, inputs):
                     state, alive = carry
                     t, eps = inputs
-                    action = jnp.clip(policy(state.obs, k) + settings.sigma * eps, settings.action_low,
-                                      settings.action_high)
+                    action = noisy_expert_action(policy(state.obs, k), settings.sigma * eps,
+                                                 low=settings.action_low, high=settings.action_high)
                     value = jnp.where(alive > 0, ratio(tube, t, coordinates(state, state.obs, action)), jnp.nan)
                     stepped = env.step(state, action)
                     return (stepped, alive * (1.0 - stepped.done)), value

@@ -424,6 +424,22 @@ def unsafe_lines(runs: pd.DataFrame) -> list[str]:
     return lines + [""]
 
 
+def diagnostics_lines(runs: pd.DataFrame) -> list[str]:
+    """The report's "Gate diagnostics" section: each `diagnostics/<name>` metric a gate emits
+    (`Gate.diagnostics`), at each run's last active iteration, median ± std over the runs of an algorithm
+    (all settings); nothing when no gate emitted one."""
+    columns = [c for c in runs.columns if c.startswith("diagnostics/") and runs[c].notna().any()]
+    if not columns:
+        return []
+    lines = ["## Gate diagnostics", "", "What the gates report of their own state (`Gate.diagnostics`), at each "
+             "run's last active iteration: median ± std over the runs of an algorithm, all settings.", ""]
+    for entry, group in runs.groupby("entry", sort=False):
+        shown = [f"{c.split('/', 1)[1]} {_median_std(group[c].dropna())}" for c in columns if group[c].notna().any()]
+        if shown:
+            lines.append(f"- {entry}: {'; '.join(shown)}")
+    return lines + [""]
+
+
 def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Path:
     """Regenerate RUN_DIR/report from the store; return the path of report.md."""
     run_dir = Path(run_dir)
@@ -445,7 +461,7 @@ def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Pat
         from tubedagger.experiments.verdict import verdict
 
         lines += ["## What this run shows", ""] + [line.strip() and f"- {line.strip()}" for line in verdict(best)] + [""]
-        lines += certificate_lines(run_dir) + unsafe_lines(runs)
+        lines += certificate_lines(run_dir) + unsafe_lines(runs) + diagnostics_lines(runs)
         went_nan = nan_runs(rows)
         lines += ["## Runs that went NaN", ""] + (
             [f"- {line}" for line in went_nan] + ["", "Their NaN rewards rank last when the best setting is "

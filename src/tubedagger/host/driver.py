@@ -273,7 +273,8 @@ class HostDriver:
 
         out = self._episodes(trained["novice"], trained["gate"], params, i, keys.rollout, partial, save)
         record = StepRecord(**{name: getattr(out, name) for name in StepRecord.__dataclass_fields__})
-        buffer, metrics = self._add_episodes(carry["buffer"], record, keys.holdout, trained["loss"])
+        gate_state, buffer, metrics = self._add_episodes(params, trained["gate"], carry["buffer"], record, keys,
+                                                         trained["loss"])
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
         calls = int(out.queries[self.collect].sum())
         if calls != int(metrics["collect/expert_queries"]):
@@ -281,7 +282,7 @@ class HostDriver:
                                f"but collect/expert_queries counts {int(metrics['collect/expert_queries'])}")
         metrics["data/demo_queries"] = np.asarray(carry["demo_calls"])
         metrics["iteration/active"] = np.asarray(True)
-        carry = {"novice": trained["novice"], "gate": trained["gate"], "buffer": buffer,
+        carry = {"novice": trained["novice"], "gate": gate_state, "buffer": buffer,
                  "demo_calls": carry["demo_calls"]}
         return metrics, carry, bool(metrics["eval/solved"])
 

@@ -9,7 +9,7 @@
         keys = IterationKeys.of(k)
         novice_state, gate_state, loss = core.train_and_update(params, novice_state, gate_state, buffer, keys)
         episodes = ...   # the driver's B episodes, each step through core.policy_step, keyed by keys.rollout
-        buffer, metrics = core.add_episodes(buffer, episodes, keys.holdout, loss)
+        gate_state, buffer, metrics = core.add_episodes(params, gate_state, buffer, episodes, keys, loss)
 
 The compiled loop (`loop.run`) calls these inside its traced scan; the host
 driver (`host.driver`) calls them jitted, around episodes it steps in
@@ -58,6 +58,11 @@ class IterationKeys:
     @classmethod
     def of(cls, key: jax.Array) -> "IterationKeys":
         return cls(*jax.random.split(key, 5))
+
+    @property
+    def observe(self) -> jax.Array:
+        """The gate's key after the episodes (`Gate.observe`), folded from its update key."""
+        return jax.random.fold_in(self.gate, 1)
 
 
 def stopped(config: LoopConfig, streak):
@@ -190,17 +195,19 @@ class IterationCore:
         labels &= jnp.asarray(episodes.expert_acts) | self.config.label_all
         return labels & finite_rows(episodes.obs, episodes.expert_action)
 
-    def add_episodes(self, buffer: Buffer, episodes, holdout_key: jax.Array, loss: jax.Array
-                     ) -> tuple[Buffer, dict]:
-        """Step 4 of an iteration: the episodes' labels into D, and the iteration's metrics.
+    def add_episodes(self, params: RunParams, gate_state: Any, buffer: Buffer, episodes, keys: IterationKeys,
+                     loss: jax.Array) -> tuple[Any, Buffer, dict]:
+        """Step 4 of an iteration: the episodes' labels into D, the gate's look at the episodes
+        (`Gate.observe`), and the iteration's metrics.
 
         `episodes` has the fields of `loop.step.StepRecord` with a leading (B, T) shape (obs, expert_action,
-        reward, alive, expert_acts, switched, failed, score, nonfinite_obs/score/action). Returns (D with the
-        new labels, `loop.metrics.iteration_metrics` + train/loss and data/size).
+        reward, alive, expert_acts, switched, failed, score, nonfinite_obs/score/action). Returns (gate state,
+        D with the new labels, `loop.metrics.iteration_metrics` + train/loss, data/size and the gate's
+        `diagnostics/<name>`).
         """
         m, a = self.spec.obs_size, self.spec.action_size
         labels = self.labels(episodes)
-        holdout = jax.random.bernoulli(holdout_key, self.gate.holdout_fraction, labels.shape)
+        holdout = jax.random.bernoulli(keys.holdout, self.gate.holdout_fraction, labels.shape)
         # Rows that are not labels never reach D (`buffer_add` drops them), whatever they hold (NaN included).
         buffer = buffer_add(buffer, jnp.asarray(episodes.obs).reshape(-1, m),
                             jnp.asarray(episodes.expert_action).reshape(-1, a), labels.reshape(-1),
@@ -213,4 +220,8 @@ class IterationCore:
                        "actions": episodes.nonfinite_action})
         metrics["train/loss"] = jnp.mean(loss)
         metrics["data/size"] = buffer.size
-        return buffer, metrics
+        gate_state = self.gate.observe(params.gate, gate_state, keys.observe, episodes=episodes,
+                                       collect=jnp.asarray(self.collect), buffer=buffer, spec=self.spec)
+        for name, value in self.gate.diagnostics(params.gate, gate_state).items():
+            metrics[f"diagnostics/{name}"] = jnp.asarray(value, jnp.float32).reshape(())
+        return gate_state, buffer, metrics

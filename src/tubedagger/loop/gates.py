@@ -11,7 +11,9 @@ per-step state carried through an episode (an aligner's):
     step_state = gate.init_step()                                # at each episode start
     score, step_state = gate.score(params, state, step_state, ctx, spec=spec)  # per step: GateScore(enter, leave)
     enter_thr, leave_thr = gate.thresholds(params)               # fed to `hysteresis.mode_step`
-    state = gate.update(params, state, key, buffer=..., novice_fn=..., spec=...)  # per iteration
+    state = gate.update(params, state, key, buffer=..., novice_fn=..., spec=...)  # per iteration, before its episodes
+    state = gate.observe(params, state, key, episodes=..., collect=..., buffer=..., spec=...)  # after them
+    gate.diagnostics(params, state)                              # {name: ()}: metrics "diagnostics/<name>"
 
 `score` and `thresholds` are pure and jittable; the loop's step function
 (`loop.step`) hands both to `hysteresis.mode_step`, so a host-side driver
@@ -184,7 +186,26 @@ class Gate:
 
     def update(self, params, state, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn,
                spec: LoopSpec) -> Any:
+        """Gate state for this iteration's episodes, after the novice was trained on `buffer`."""
         return state
+
+    def observe(self, params, state, key: jax.Array, *, episodes: Any, collect: jax.Array, buffer: Buffer,
+                spec: LoopSpec) -> Any:
+        """Gate state after this iteration's episodes: a gate may learn from what they met (a risk or value
+        estimate of the rollouts).
+
+        `episodes` is a `loop.step.StepRecord` with a leading (B, T) shape: obs, expert_action (the label;
+        in the host driver NaN where the expert was not asked), reward, alive (1 while the episode runs),
+        expert_acts, switched, failed (1 at a failing end), score; `collect` (B,) bool marks the gated
+        episodes (the rest evaluate the novice alone); `buffer` is the dataset with this iteration's labels.
+        Both drivers call it (`loop.core.IterationCore.add_episodes`).
+        """
+        return state
+
+    def diagnostics(self, params, state) -> dict[str, jax.Array]:
+        """Named () numbers of the gate's state after an iteration: metrics `diagnostics/<name>` of every
+        iteration in both drivers, the results store and the report's table of diagnostics."""
+        return {}
 
 
 @struct.dataclass(kw_only=True)

@@ -281,7 +281,7 @@ def _iteration(s: _Setup, params: RunParams, carry, inputs):
     keys = IterationKeys.of(k)
     novice_state, gate_state, loss = s.core.train_and_update(params, novice_state, gate_state, buffer, keys)
     out = _rollout(s, keys.rollout, novice_state, gate_state, params, i)
-    buffer, metrics = s.core.add_episodes(buffer, out, keys.holdout, loss)
+    gate_state, buffer, metrics = s.core.add_episodes(params, gate_state, buffer, out, keys, loss)
     if s.unsafe is not None:  # collection steps only: what the gated loop met
         gated = jnp.asarray(s.core.collect)[:, None]
         metrics["collect/unsafe_states"] = jnp.sum(out.unsafe_state & gated).astype(jnp.int32)

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from tubedagger.envs.rollout import noisy_expert_action
 from tubedagger.loop.gates import Gate, LoopSpec, StepContext
 from tubedagger.loop.hysteresis import ModeState, mode_init, mode_step
 from tubedagger.loop.params import RunParams
@@ -94,17 +95,6 @@ def reset_seed(reset_key: jax.Array) -> jax.Array:
     return jax.random.randint(reset_key, (), 0, 2 ** 31 - 1)
 
 
-def noisy_expert_action(expert_action: jax.Array, unit_noise: jax.Array, *, sigma, low: float,
-                        high: float) -> jax.Array:
-    """clip(a* + σ z, low, high) (action_size,): the expert's executed action in supervisor mode.
-
-    The one definition: the loop's supervised steps, the noisy expert's
-    tubes (`tube.systems.env_closed_loop`) and their diagnosis run it, so a
-    tube of the noisy expert is a tube of what the loop executes.
-    """
-    return jnp.clip(expert_action + sigma * unit_noise, low, high)
-
-
 def executed_action(decision: Decision, *, proposed: jax.Array, expert_action: jax.Array, unit_noise: jax.Array,
                     sigma: jax.Array, low: float, high: float) -> tuple[jax.Array, jax.Array]:
     """(the action sent to the env (action_size,), bool () whether the chosen action was not finite).
@@ -114,7 +104,7 @@ def executed_action(decision: Decision, *, proposed: jax.Array, expert_action: j
     falls back to the novice's proposal if that is finite, and otherwise
     (a non-finite observation) the zero action, the middle of the box.
     """
-    noisy = noisy_expert_action(expert_action, unit_noise, sigma=sigma, low=low, high=high)
+    noisy = noisy_expert_action(expert_action, sigma * unit_noise, low=low, high=high)
     chosen = jnp.where(decision.expert_acts, noisy, proposed)
     bad = ~jnp.all(jnp.isfinite(chosen))
     fallback = jnp.where(jnp.all(jnp.isfinite(proposed)), proposed, jnp.zeros_like(proposed))

@@ -192,6 +192,34 @@ def start_keys(start_key: jax.Array) -> tuple[jax.Array, jax.Array]:
     return reset_key, noise_key
 
 
+def env_rollout(env, policy, start, noise: jax.Array, *, noisy: bool, space: str = "obs",
+                action_low: float = -1.0, action_high: float = 1.0) -> jax.Array:
+    """y_t (T, m) of the policy's closed loop from the env state `start` for T = len(noise) steps.
+
+    `noisy`: the executed action is the noisy expert's `envs.rollout.noisy_expert_action(a_t, noise_t)`
+    (noise (T, action_size) = σ z_t), else a_t itself. y_t is the observation, the observation and a_t,
+    or the physical state (`space`, see `env_closed_loop`); after a done the state is held (Brax physics
+    stepped past an end can diverge).
+    """
+    from tubedagger.envs.rollout import noisy_expert_action
+    from tubedagger.envs.state import physical_state
+
+    key = jax.random.PRNGKey(0)  # a deterministic policy ignores it
+
+    def step(state, w):
+        action = policy(state.obs, key)
+        if space == "state":
+            y = physical_state(env, state)
+        else:
+            y = jnp.concatenate([state.obs, action]) if space == "obs+action" else state.obs
+        executed = noisy_expert_action(action, w, low=action_low, high=action_high) if noisy else action
+        stepped = env.step(state, executed)
+        ended = state.done > 0
+        return jax.tree_util.tree_map(lambda old, new: jnp.where(ended, old, new), state, stepped), y
+
+    return jax.lax.scan(step, start, noise)[1]
+
+
 def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, name: str | None = None,
                     env_name: str | None = None, metadata: dict | None = None, action_noise: float = 0.0,
                     action_low: float = -1.0, action_high: float = 1.0, space: str | None = None,
@@ -225,7 +253,7 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     bounds are added here. None (the default): the tube's programs are never kept on disk.
     """
     from tubedagger.envs.registry import env_dt
-    from tubedagger.envs.state import nominal_state, physical_state, reset_to
+    from tubedagger.envs.state import nominal_state, reset_to
     from tubedagger.tube.tube import ENV_COORDINATES
 
     space = space or ("obs+action" if with_action else "obs")
@@ -238,20 +266,8 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
 
     def rollout(start, noise_key=key, noisy=False):
         noise = action_noise * jax.random.normal(noise_key, (horizon, int(env.action_size)))
-        noise = jnp.where(noisy, noise, 0.0)
-
-        def step(state, z):
-            action = policy(state.obs, key)
-            if space == "state":
-                y = physical_state(env, state)
-            else:
-                y = jnp.concatenate([state.obs, action]) if space == "obs+action" else state.obs
-            executed = jnp.clip(action + z, action_low, action_high) if action_noise > 0 else action
-            stepped = env.step(state, executed)
-            ended = state.done > 0
-            return jax.tree_util.tree_map(lambda old, new: jnp.where(ended, old, new), state, stepped), y
-
-        return jax.lax.scan(step, start, noise)[1]
+        return env_rollout(env, policy, start, jnp.where(noisy, noise, 0.0), noisy=action_noise > 0, space=space,
+                           action_low=action_low, action_high=action_high)
 
     def trajectory(x0):
         return rollout(reset_to(env, x0))
