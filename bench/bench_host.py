@@ -81,7 +81,8 @@ def call_times(driver: HostDriver, n: int, state, repeats: int = 300) -> tuple[f
     novice_state, gate_state, params = state
     fixed = jax.device_put((novice_state.replace(opt_state=()), gate_state, params))  # as run_chunk passes them
     args = (*fixed, f.start(n), np.zeros((n, driver.spec.obs_size), np.float32),
-            np.zeros((n, driver.spec.action_size), np.float32), np.zeros(n, np.int32), np.int32(0),
+            np.zeros((n, driver.spec.action_size), np.float32), np.full(n, np.nan, np.float32),
+            np.zeros(n, np.int32), np.int32(0),
             np.asarray(jax.random.split(jax.random.PRNGKey(0), n)), np.zeros((n, driver.spec.action_size), np.float32),
             np.ones(n, bool))
     trivial = jax.jit(lambda x: x + 1)

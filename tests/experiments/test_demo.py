@@ -56,3 +56,18 @@ def test_an_interrupted_overwrite_keeps_the_previous_run(tmp_path, monkeypatch):
 def test_a_user_out_with_a_missing_parent_is_refused(tmp_path, capsys):
     assert main(["demo", "--quick", "--out", str(tmp_path / "typo" / "demo")]) == 2
     assert "does not exist" in capsys.readouterr().err and not (tmp_path / "typo").exists()
+
+
+def test_the_newer_baselines_sweep_file_is_the_demo_with_two_more_algorithms():
+    """docs/demo-newer-baselines.toml (the README's command that adds HG-DAgger and ThriftyDAgger to the demo)
+    stays the demo's sweep in everything but its name and algorithm list."""
+    import dataclasses
+    from pathlib import Path
+
+    from tubedagger.experiments.config import load_sweep_config
+    from tubedagger.experiments.demo import demo_config
+
+    path = Path(__file__).resolve().parents[2] / "docs" / "demo-newer-baselines.toml"
+    newer, demo = load_sweep_config(path), demo_config()
+    assert newer.algorithms == (*demo.algorithms, "hg", "thrifty")
+    assert dataclasses.replace(newer, name=demo.name, algorithms=demo.algorithms) == demo

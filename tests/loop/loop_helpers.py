@@ -34,7 +34,8 @@ GOLDEN_CONFIG_FIELDS = dict(iterations=2, episode_length=60, eval_episodes=2, ex
 """The golden run's budget; it scaled the novice's inputs by the expert's statistics (the default then)."""
 GOLDEN_SETUPS = {"tube": ("tube", {}), "lazy": ("lazy", {}), "lazy-distance": ("lazy-distance", {}),
                  "safe": ("safe", {}), "ensemble": ("ensemble-hysteresis", {}), "distance": ("distance", {}),
-                 "dagger": ("dagger", {"schedule": "exponential"}), "bc": ("bc", {})}
+                 "dagger": ("dagger", {"schedule": "exponential"}), "bc": ("bc", {}), "hg": ("hg", {}),
+                 "thrifty": ("thrifty", {"critic_steps": 20})}
 """Golden name -> (algorithm, options): the settings of the golden run where a default changed on purpose since
 (issue 11: DAgger's linear schedule, Menda et al.'s independent ensemble thresholds)."""
 

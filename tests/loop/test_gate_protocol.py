@@ -47,7 +47,7 @@ class ValueGate(Gate):
     def thresholds(self, params):
         return jnp.float32(1.0), jnp.float32(0.5)
 
-    def observe(self, params, state, key, *, episodes, collect, buffer, spec):
+    def observe(self, params, state, key, *, episodes, collect, buffer, spec, member_actions):
         returns = jnp.sum(episodes.reward, axis=1)  # (B,): rewards are 0 after an episode's end
         n = jnp.sum(collect)
         total = state.value * state.episodes + jnp.sum(jnp.where(collect, returns, 0.0))

@@ -185,8 +185,22 @@ def test_dagger_beta_schedules_and_frequency():
     scores = jax.vmap(lambda k: gate.score(hp, None, None, ctx(iteration=2).replace(key=k), spec=SPEC)[0].enter)(keys)
     # Binomial(4000, 0.25): std 0.0068; 5 sigma.
     assert abs(float(jnp.mean(scores > 0.5)) - 0.25) < 0.035
-    with pytest.raises(ValueError, match="allowed: linear, exponential"):
+    with pytest.raises(ValueError, match="allowed: linear, exponential or a callable"):
         DAggerGate(schedule="cosine")
+
+
+def test_a_dagger_schedule_may_be_any_callable_and_runs_in_the_loop(nav2d, nav2d_expert):
+    """imitation's BetaSchedule: β_i from a callable; here the expert acts in iteration 0 only."""
+    from tubedagger.loop import LoopConfig, make_run
+
+    first_only = lambda params, i: jnp.where(i == 0, 1.0, 0.0)  # noqa: E731
+    gate = DAggerGate(schedule=first_only)
+    assert float(gate.beta(gate.params(), 0)) == 1.0 and float(gate.beta(gate.params(), 3)) == 0.0
+    config = LoopConfig(iterations=2, episode_length=30, eval_episodes=1, expert_episodes=1, train_steps=5,
+                        stop_after_solved=None, label_all=True)
+    out = jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=config))(jax.random.PRNGKey(0),
+                                                                          RunParams(gate=gate.params()))
+    np.testing.assert_array_equal(out["collect/expert_actions"], [30, 0])
 
 
 def test_bc_never_lets_the_expert_act():

@@ -273,8 +273,8 @@ class HostDriver:
 
         out = self._episodes(trained["novice"], trained["gate"], params, i, keys.rollout, partial, save)
         record = StepRecord(**{name: getattr(out, name) for name in StepRecord.__dataclass_fields__})
-        gate_state, buffer, metrics = self._add_episodes(params, trained["gate"], carry["buffer"], record, keys,
-                                                         trained["loss"])
+        gate_state, buffer, metrics = self._add_episodes(params, trained["novice"], trained["gate"], carry["buffer"],
+                                                         record, keys, trained["loss"])
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
         calls = int(out.queries[self.collect].sum())
         if calls != int(metrics["collect/expert_queries"]):
@@ -301,6 +301,8 @@ class HostDriver:
             trained = from_bytes({"novice": novice_state, "gate": gate_state,
                                   "loss": jnp.zeros((self.core.novice.members,), jnp.float32)}, saved["trained"])
             fields = saved["episodes"]
-            partial = Episodes(**{name: fields[name] for name in Episodes.__dataclass_fields__})
+            # Progress saved before episodes kept their executed actions: zeros (only `Gate.observe` reads them).
+            partial = Episodes(**{name: fields[name] if name in fields else np.zeros_like(fields["expert_action"])
+                                  for name in Episodes.__dataclass_fields__})
         return carry, saved["metrics"], int(meta["streak"]), int(meta["iteration"]), partial, trained
 

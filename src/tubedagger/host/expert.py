@@ -17,6 +17,11 @@ An expert may carry `obs_mean` and `obs_std` attributes ((obs_size,) each,
 the observation statistics it was trained with): the driver then scales the
 novice's inputs with them (`HostConfig.obs_normalizer = "expert"`).
 
+An expert that decides itself when to take over (HG-DAgger's human,
+`loop.hg`) answers `Intervention(action, take_over)` (or a plain
+`(action, bool)` tuple): `take_over` True means "I act at this step",
+False "the novice may act". Gates other than HG-DAgger's ignore the flag.
+
 Every answer is checked (`checked_action`): its shape must be the action
 space's, its values finite and inside the bounds. An expert that raises is
 wrapped in an `ExpertError` naming the step, so a run stops with the cause.
@@ -27,7 +32,7 @@ from __future__ import annotations
 import importlib
 import os
 import sys
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -38,6 +43,20 @@ ExpertFn = Callable[[np.ndarray], np.ndarray]
 BOUND_TOLERANCE = 1e-6
 """Relative slack (of high − low) allowed outside the bounds: float32 round-off of an expert that clips
 (`ActionBox.accept_low/accept_high` hold the bounds with it)."""
+
+
+class Intervention(NamedTuple):
+    """An expert's answer with its own decision: its action, and whether it takes over (acts) at this step."""
+
+    action: Any
+    take_over: bool
+
+
+def split_answer(answer: Any) -> tuple[Any, bool | None]:
+    """(the action, the expert's take-over flag or None) of an expert's answer."""
+    if isinstance(answer, tuple) and len(answer) == 2 and isinstance(answer[1], (bool, np.bool_)):
+        return answer[0], bool(answer[1])
+    return answer, None
 
 
 class ExpertError(RuntimeError):
@@ -135,15 +154,22 @@ def checked_action(action: Any, box: ActionBox, *, where: str) -> np.ndarray:
 
 def ask(expert: ExpertFn, obs: np.ndarray, box: ActionBox, *, where: str) -> np.ndarray:
     """One expert query: the checked action in env units (action_size,). ExpertError when the expert raises
-    or answers with something that does not fit the action space."""
+    or answers with something that does not fit the action space. A take-over flag is dropped (`ask_flagged`
+    keeps it)."""
+    return ask_flagged(expert, obs, box, where=where)[0]
+
+
+def ask_flagged(expert: ExpertFn, obs: np.ndarray, box: ActionBox, *, where: str) -> tuple[np.ndarray, bool | None]:
+    """One expert query: (the checked action, the expert's take-over flag or None: see `Intervention`)."""
     try:
         answer = expert(np.array(obs, copy=True))  # a copy: an expert may keep or change what it is given
     except KeyboardInterrupt:
         raise
     except Exception as error:
         raise ExpertError(f"the expert raised {where}: {type(error).__name__}: {error}") from error
+    action, take_over = split_answer(answer)
     try:
-        return checked_action(answer, box, where=where)
+        return checked_action(action, box, where=where), take_over
     except ValueError as error:
         raise ExpertError(str(error)) from None
 

@@ -41,7 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tubedagger.host.expert import ExpertFn, ask
+from tubedagger.envs.rollout import noisy_expert_action
+from tubedagger.host.expert import ExpertFn, ask, ask_flagged
 from tubedagger.host.spaces import ActionBox
 from tubedagger.host.state import StateReader
 from tubedagger.loop.core import IterationCore
@@ -58,6 +59,8 @@ class Episodes:
 
     obs: np.ndarray
     """(B, T, obs_size) float32 s_t."""
+    action: np.ndarray
+    """(B, T, action_size) float32 the executed action in [-1, 1] units."""
     expert_action: np.ndarray
     """(B, T, action_size) float32 π*(s_t) in [-1, 1] units; NaN where the expert was not asked."""
     reward: np.ndarray
@@ -78,7 +81,7 @@ class Episodes:
     def empty(cls, episodes: int, horizon: int, obs_size: int, action_size: int) -> "Episodes":
         shape = (episodes, horizon)
         zeros = lambda dtype=np.float32: np.zeros(shape, dtype)  # noqa: E731
-        return cls(obs=np.zeros(shape + (obs_size,), np.float32),
+        return cls(obs=np.zeros(shape + (obs_size,), np.float32), action=np.zeros(shape + (action_size,), np.float32),
                    expert_action=np.full(shape + (action_size,), np.nan, np.float32),
                    reward=zeros(), alive=zeros(), expert_acts=zeros(bool), switched=zeros(bool), failed=zeros(),
                    score=zeros(), nonfinite_obs=zeros(bool), nonfinite_score=zeros(bool),
@@ -127,8 +130,8 @@ class StepFunctions:
     """The compiled per-step program and a counter of its traces (a retrace is a recompile)."""
 
     step: Callable
-    """step(novice_state, gate_state, params, episode_state, obs (N, m), expert (N, a), t (N,), iteration (),
-    key (N, 2), noise (N, a), gated (N,), state (N, n) = None) -> (episode_state, rows (N, 6 + a): `ROW_FIELDS`,
+    """step(novice_state, gate_state, params, episode_state, obs (N, m), expert (N, a), take_over (N,), t (N,),
+    iteration (), key (N, 2), noise (N, a), gated (N,), state (N, n) = None) -> (episode_state, rows (N, 6 + a): `ROW_FIELDS`,
     then the action). `state` is the physical state for a gate that reads it, else None."""
     keys: Callable
     """keys(episode_keys (N, 2)) -> (reset seeds (N,), gate keys (N, T, 2), unit noise (N, T, a))."""
@@ -142,22 +145,22 @@ def make_step_functions(core: IterationCore, horizon: int) -> StepFunctions:
     traces = {"step": 0, "keys": 0}
     gate, spec = core.gate, core.spec
 
-    def one(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, key, noise, gated,
-            state):
+    def one(novice_state, gate_state, params, episode_state, obs, expert_action, take_over, t, iteration, key,
+            noise, gated, state):
         episode_state, decision, action, bad = core.policy_step(
             novice_state, gate_state, params, episode_state, obs=obs, expert_action=expert_action, t=t,
-            iteration=iteration, key=key, unit_noise=noise, gated=gated, state=state)
+            iteration=iteration, key=key, unit_noise=noise, gated=gated, state=state, expert_take_over=take_over)
         flags = jnp.stack([decision.expert_acts, decision.switched, decision.score, decision.nonfinite_score, bad,
                            episode_state.mode.supervised])
         return episode_state, jnp.concatenate([flags.astype(jnp.float32), action.astype(jnp.float32)])
 
-    def step(novice_state, gate_state, params, episode_state, obs, expert_action, t, iteration, keys, noise, gated,
-             state=None):
+    def step(novice_state, gate_state, params, episode_state, obs, expert_action, take_over, t, iteration, keys,
+             noise, gated, state=None):
         traces["step"] += 1  # runs once per trace
         state = None if state is None else state.astype(jnp.float32)
-        return jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0, None, 0, 0, 0, 0))(
-            novice_state, gate_state, params, episode_state, obs.astype(jnp.float32), expert_action, t, iteration,
-            keys, noise, gated, state)
+        return jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0, 0, None, 0, 0, 0, 0))(
+            novice_state, gate_state, params, episode_state, obs.astype(jnp.float32), expert_action, take_over, t,
+            iteration, keys, noise, gated, state)
 
     def keys(episode_keys):
         traces["keys"] += 1
@@ -232,24 +235,23 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
         obs32 = obs_t[t]
         obs32[:] = obs
         expert = np.zeros((big_n, a), np.float32)
+        take_over = np.full(big_n, np.nan, np.float32)  # the expert's own flag where it gave one
         asked = np.zeros(big_n, bool)
         # Rows whose answer is needed before the step: every live gated row for an oracle, else the
         # supervised ones (the expert acts there whatever the score says).
         first = np.flatnonzero(gated_all & alive & (True if r.query_every_step else supervised))
         if first.size:
-            expert[first] = r.box.to_unit([ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t))
-                                           for i in first])
+            _ask_rows(r, obs, first, expert, take_over, first_episode, t)
             asked[first] = True
         rest = (np.full(big_n, t, np.int32), it, gate_keys[t], noise[t], gated_all, physical)
-        next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
+        next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, take_over, *rest)
         rows = np.asarray(rows)
         need = (rows[:, 0] > 0.5) & alive & gated_all & ~asked
         if need.any():  # a take-over: the expert acts from this step on, and its answer enters the step
             rows_needed = np.flatnonzero(need)
-            expert[rows_needed] = r.box.to_unit([ask(r.expert, obs[i], r.box, where=_where(first_episode + i, t))
-                                                 for i in rows_needed])
+            _ask_rows(r, obs, rows_needed, expert, take_over, first_episode, t)
             asked[rows_needed] = True
-            next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, *rest)
+            next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, take_over, *rest)
             rows = np.asarray(rows)
             if not np.all(rows[need, 0] > 0.5):
                 raise RuntimeError("the gate's take-over decision changed with the expert's answer: it reads "
@@ -272,6 +274,16 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
     return out.rows(np.arange(n))
 
 
+def _ask_rows(r: Rollout, obs: np.ndarray, rows: np.ndarray, expert: np.ndarray, take_over: np.ndarray,
+              first_episode: int, t: int) -> None:
+    """Ask the expert at `rows` (indices): its actions into expert (N, a) in [-1, 1] units, its take-over
+    flags (1/0, NaN where it gave none) into take_over (N,)."""
+    for i in rows:
+        action, flag = ask_flagged(r.expert, obs[i], r.box, where=_where(first_episode + i, t))
+        expert[i] = r.box.to_unit(action)
+        take_over[i] = np.nan if flag is None else float(flag)
+
+
 def _read_states(r: Rollout, physical: np.ndarray | None, rows: np.ndarray, t: int, first_episode: int) -> None:
     """Fill physical (N, n) at the `rows` (N,) bool with the state function's answers for step t (no-op
     without a state reader)."""
@@ -289,6 +301,7 @@ def _fill(out: Episodes, r: Rollout, obs, expert, rows, alive, reward, terminate
     live = swap(alive)
     flags = swap(rows) > 0.5
     out.obs[:, :steps] = swap(obs)
+    out.action[:, :steps] = swap(rows)[..., len(ROW_FIELDS):]
     out.expert_action[:, :steps] = swap(expert)
     out.reward[:, :steps] = np.where(live, swap(reward), 0.0)
     out.alive[:, :steps] = live
@@ -354,7 +367,9 @@ def _expert_episodes(r: Rollout, seeds: list[int], *, noise: float, rng: np.rand
                     actions[i] = answer
                     if noise > 0:
                         z = rng.standard_normal(r.box.size)
-                        actions[i] = r.box.from_unit(np.clip(part.expert_action[i, t] + noise * z, -1.0, 1.0))
+                        actions[i] = r.box.from_unit(np.asarray(noisy_expert_action(
+                            part.expert_action[i, t], noise * z, low=-1.0, high=1.0)))
+                    part.action[i, t] = r.box.to_unit(actions[i])
                     part.queries[i] += 1
                 else:  # a finished or padding row: any valid action (its step is not recorded)
                     actions[i] = (r.box.low + r.box.high) / 2

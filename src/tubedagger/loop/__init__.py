@@ -47,6 +47,8 @@ from tubedagger.loop.gates import (
     discrepancy,
     member_spread,
 )
+from tubedagger.loop.hg import HGGate, HGParams, ensemble_doubt
+from tubedagger.loop.thrifty import ThriftyGate, ThriftyParams
 from tubedagger.loop.hysteresis import ModeOutput, ModeState, mode_init, mode_step
 from tubedagger.loop.metrics import NOT_SOLVED, iteration_metrics, run_totals, until_solved_nan
 from tubedagger.loop.novice import MLP, Novice, NoviceState
@@ -56,7 +58,7 @@ from tubedagger.loop.run import Program, make_program, make_run, vmap_grid
 from tubedagger.loop.step import Decision, EpisodeState, StepRecord, decide, episode_start, executed_action
 
 __all__ = [
-    "Algorithm", "ALGORITHMS", "CompiledBatch", "compile_batch", "make_program", "Program", "run_batch", "BCGate", "Buffer", "buffer_add", "buffer_init", "DAGGER_SCHEDULES", "DAggerGate",
+    "Algorithm", "ALGORITHMS", "HGGate", "HGParams", "ensemble_doubt", "ThriftyGate", "ThriftyParams", "CompiledBatch", "compile_batch", "make_program", "Program", "run_batch", "BCGate", "Buffer", "buffer_add", "buffer_init", "DAGGER_SCHEDULES", "DAggerGate",
     "DAggerParams", "decide", "Decision", "discrepancy", "DistanceGate", "DistanceParams", "DoubtClassifier",
     "DoubtState", "EmptyParams", "ENSEMBLE_DOUBTS", "EnsembleGate", "EnsembleHysteresisGate",
     "EnsembleHysteresisParams", "EnsembleParams", "episode_start", "EpisodeState", "executed_action", "Gate",

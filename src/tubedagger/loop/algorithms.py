@@ -30,6 +30,8 @@ from tubedagger.loop.gates import (
     SafeGate,
     TubeGate,
 )
+from tubedagger.loop.hg import HGGate
+from tubedagger.loop.thrifty import ThriftyGate
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -168,6 +170,13 @@ for _entry in (
     Algorithm(name="dagger", label="DAgger", gate=DAggerGate, label_all=True,
               summary="the expert acts with probability β_i, linear decay by default (Ross et al. 2011), every "
                       "visited state labelled"),
+    Algorithm(name="hg", label="HG-DAgger", gate=HGGate,
+              summary="Kelly et al. 2019: the expert takes over and hands back itself (a host expert's "
+                      "Intervention flag; else a simulated expert: ‖π̂ - π*‖ against (β−, β+)); reports the "
+                      "ensemble doubt threshold τ it learns"),
+    Algorithm(name="thrifty", label="ThriftyDAgger", gate=ThriftyGate,
+              summary="Hoque et al. 2021: take over on ensemble novelty or critic risk, thresholds fitted for a "
+                      "target intervention rate α_h; hand back on low discrepancy and low risk"),
     Algorithm(name="bc", label="BC", gate=BCGate, summary="behavioural cloning from the demonstrations alone"),
 ):
     register(_entry)

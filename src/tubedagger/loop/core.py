@@ -9,7 +9,8 @@
         keys = IterationKeys.of(k)
         novice_state, gate_state, loss = core.train_and_update(params, novice_state, gate_state, buffer, keys)
         episodes = ...   # the driver's B episodes, each step through core.policy_step, keyed by keys.rollout
-        gate_state, buffer, metrics = core.add_episodes(params, gate_state, buffer, episodes, keys, loss)
+        gate_state, buffer, metrics = core.add_episodes(params, novice_state, gate_state, buffer, episodes, keys,
+                                                        loss)
 
 The compiled loop (`loop.run`) calls these inside its traced scan; the host
 driver (`host.driver`) calls them jitted, around episodes it steps in
@@ -164,22 +165,25 @@ class IterationCore:
                                                batch_size=c.batch_size)
         novice_fn = lambda o: jnp.clip(self.novice.action(novice_state, o), c.action_low, c.action_high)  # noqa: E731
         gate_state = self.gate.update(params.gate, gate_state, keys.gate, buffer=buffer, novice_fn=novice_fn,
-                                      spec=self.spec)
+                                      spec=self.spec,
+                                      member_actions=lambda o: self.novice.member_actions(novice_state, o))
         return novice_state, gate_state, loss
 
     def policy_step(self, novice_state: NoviceState, gate_state: Any, params: RunParams, episode: EpisodeState, *,
-                    obs, expert_action, t, iteration, key, unit_noise, gated, state=None
+                    obs, expert_action, t, iteration, key, unit_noise, gated, state=None, expert_take_over=None
                     ) -> tuple[EpisodeState, Decision, jax.Array, jax.Array]:
         """One step of an episode: the novice's proposal, the gate's decision, the executed action.
 
         Returns (next episode state, decision, the action to execute (action_size,), bool () whether the
         chosen action was not finite and a fallback is executed). `state`: the env's physical state (n,)
-        for a gate that reads it, else ignored.
+        for a gate that reads it, else ignored; `expert_take_over`: the expert's own flag, () float32 or
+        None (`loop.gates.StepContext`).
         """
         members = self.novice.member_actions(novice_state, obs)
         proposed = jnp.clip(jnp.mean(members, axis=0), self.spec.action_low, self.spec.action_high)
         ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
-                          expert_action=expert_action, key=key, state=state if self.gate.needs_state else None)
+                          expert_action=expert_action, key=key, state=state if self.gate.needs_state else None,
+                          expert_take_over=expert_take_over)
         episode, decision = decide(self.gate, params, gate_state, episode, ctx, spec=self.spec, gated=gated)
         action, bad = executed_action(decision, proposed=proposed, expert_action=expert_action,
                                       unit_noise=unit_noise, sigma=params.loop.sigma, low=self.spec.action_low,
@@ -195,8 +199,8 @@ class IterationCore:
         labels &= jnp.asarray(episodes.expert_acts) | self.config.label_all
         return labels & finite_rows(episodes.obs, episodes.expert_action)
 
-    def add_episodes(self, params: RunParams, gate_state: Any, buffer: Buffer, episodes, keys: IterationKeys,
-                     loss: jax.Array) -> tuple[Any, Buffer, dict]:
+    def add_episodes(self, params: RunParams, novice_state: NoviceState, gate_state: Any, buffer: Buffer, episodes,
+                     keys: IterationKeys, loss: jax.Array) -> tuple[Any, Buffer, dict]:
         """Step 4 of an iteration: the episodes' labels into D, the gate's look at the episodes
         (`Gate.observe`), and the iteration's metrics.
 
@@ -221,7 +225,8 @@ class IterationCore:
         metrics["train/loss"] = jnp.mean(loss)
         metrics["data/size"] = buffer.size
         gate_state = self.gate.observe(params.gate, gate_state, keys.observe, episodes=episodes,
-                                       collect=jnp.asarray(self.collect), buffer=buffer, spec=self.spec)
+                                       collect=jnp.asarray(self.collect), buffer=buffer, spec=self.spec,
+                                       member_actions=lambda o: self.novice.member_actions(novice_state, o))
         for name, value in self.gate.diagnostics(params.gate, gate_state).items():
             metrics[f"diagnostics/{name}"] = jnp.asarray(value, jnp.float32).reshape(())
         return gate_state, buffer, metrics

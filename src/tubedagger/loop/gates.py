@@ -11,7 +11,7 @@ per-step state carried through an episode (an aligner's):
     step_state = gate.init_step()                                # at each episode start
     score, step_state = gate.score(params, state, step_state, ctx, spec=spec)  # per step: GateScore(enter, leave)
     enter_thr, leave_thr = gate.thresholds(params)               # fed to `hysteresis.mode_step`
-    state = gate.update(params, state, key, buffer=..., novice_fn=..., spec=...)  # per iteration, before its episodes
+    state = gate.update(params, state, key, buffer=..., novice_fn=..., spec=..., member_actions=...)  # before episodes
     state = gate.observe(params, state, key, episodes=..., collect=..., buffer=..., spec=...)  # after them
     gate.diagnostics(params, state)                              # {name: ()}: metrics "diagnostics/<name>"
 
@@ -83,6 +83,9 @@ class StepContext:
       key: a PRNG key for gates that draw (DAgger).
       state: (state_size,) the env's physical state (q, qd), for gates that ask for it (`Gate.needs_state`:
         a tube over the state); None otherwise.
+      expert_take_over: () float32, the expert's own request (host experts answering
+        `host.expert.Intervention`): 1 take over / keep acting, 0 hand back, NaN where it gave none; None in
+        drivers whose expert never flags (the compiled loop). HG-DAgger's gate reads it.
     """
 
     step: jax.Array
@@ -93,6 +96,7 @@ class StepContext:
     expert_action: jax.Array
     key: jax.Array
     state: jax.Array | None = None
+    expert_take_over: jax.Array | None = None
 
 
 @struct.dataclass(kw_only=True)
@@ -184,20 +188,22 @@ class Gate:
         """(enter threshold, leave threshold): Algorithm 1's (β+, β−) by default."""
         return params.beta_plus, params.beta_minus
 
-    def update(self, params, state, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn,
-               spec: LoopSpec) -> Any:
-        """Gate state for this iteration's episodes, after the novice was trained on `buffer`."""
+    def update(self, params, state, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn, spec: LoopSpec,
+               member_actions: Callable[[jax.Array], jax.Array]) -> Any:
+        """Gate state for this iteration's episodes, after the novice was trained on `buffer`: `novice_fn`
+        its clipped action, `member_actions(obs) -> (K, action_size)` its members' actions."""
         return state
 
     def observe(self, params, state, key: jax.Array, *, episodes: Any, collect: jax.Array, buffer: Buffer,
-                spec: LoopSpec) -> Any:
+                spec: LoopSpec, member_actions: Callable[[jax.Array], jax.Array]) -> Any:
         """Gate state after this iteration's episodes: a gate may learn from what they met (a risk or value
         estimate of the rollouts).
 
         `episodes` is a `loop.step.StepRecord` with a leading (B, T) shape: obs, expert_action (the label;
         in the host driver NaN where the expert was not asked), reward, alive (1 while the episode runs),
         expert_acts, switched, failed (1 at a failing end), score; `collect` (B,) bool marks the gated
-        episodes (the rest evaluate the novice alone); `buffer` is the dataset with this iteration's labels.
+        episodes (the rest evaluate the novice alone); `buffer` is the dataset with this iteration's labels;
+        `member_actions(obs (obs_size,)) -> (K, action_size)` is the novice that acted in these episodes.
         Both drivers call it (`loop.core.IterationCore.add_episodes`).
         """
         return state
@@ -289,6 +295,14 @@ class TubeGate(Gate):
         return GateScore(enter=g, leave=g), step_state
 
 
+def check_int_options(gate: "Gate", lowest: dict[str, int]) -> None:
+    """ValueError naming the first static option of `gate` that is not an int >= its lowest value."""
+    for name, low in lowest.items():
+        value = getattr(gate, name)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+            raise ValueError(f"{gate.name} {name} = {value!r}; allowed: an int >= {low}")
+
+
 def discrepancy(novice_action: jax.Array, expert_action: jax.Array) -> jax.Array:
     """||π̂(s) − π*(s)||₂², shape (...) for actions (..., action_size)."""
     return jnp.sum((novice_action - expert_action) ** 2, axis=-1)
@@ -364,7 +378,7 @@ class LazyGate(Gate):
         return params.beta_plus, params.tau_auto
 
     def update(self, params, state: DoubtState, key: jax.Array, *, buffer: Buffer, novice_fn: NoviceFn,
-               spec: LoopSpec) -> DoubtState:
+               spec: LoopSpec, member_actions=None) -> DoubtState:
         label = discrepancy(jax.vmap(novice_fn)(buffer.obs), buffer.action) > self.deviation_threshold(params, spec)
         weight = (buffer.valid() & buffer.holdout).astype(jnp.float32)
         state, _ = self.classifier(spec).train(state, key, buffer.obs, label, weight,
@@ -558,7 +572,18 @@ class DistanceGate(Gate):
         return GateScore(enter=g, leave=g), step_state
 
 
-DAGGER_SCHEDULES = ("linear", "exponential")
+def linear_schedule(params, iteration: jax.Array) -> jax.Array:
+    """β_i = max(0, β_0 − step · i), shape ()."""
+    return jnp.maximum(params.beta0 - params.step * jnp.asarray(iteration, jnp.float32), 0.0)
+
+
+def exponential_schedule(params, iteration: jax.Array) -> jax.Array:
+    """β_i = β_0 decay^i (Ross et al.'s β_i = p^(i−1)), shape ()."""
+    return params.beta0 * params.decay ** jnp.asarray(iteration, jnp.float32)
+
+
+DAGGER_SCHEDULES: dict[str, Callable] = {"linear": linear_schedule, "exponential": exponential_schedule}
+"""DAgger's named schedules (what a sweep file can spell): `schedule(params, iteration) -> β_i`."""
 
 
 @struct.dataclass(kw_only=True)
@@ -581,7 +606,9 @@ class DAggerGate(Gate):
     `schedule` "linear" (the default: the paper, §2.1, describes DAgger's
     novice probability as increasing linearly) gives β_i = max(0, β_0 −
     step · i); "exponential" gives β_i = β_0 decay^i, Ross et al.'s
-    β_i = p^(i−1). Classic DAgger labels every visited state: its registry
+    β_i = p^(i−1). Any callable `schedule(params, iteration) -> β_i` (traced,
+    shape ()) works too, as imitation's `BetaSchedule` (the API's; a sweep
+    file names one of `DAGGER_SCHEDULES`). Classic DAgger labels every visited state: its registry
     entry sets `label_all`. As in every algorithm of this loop, an expert
     action that is executed carries the loop's noise σ (`LoopParams.sigma`;
     Ross et al. execute the expert's action unperturbed: set σ = 0 for that).
@@ -589,18 +616,17 @@ class DAggerGate(Gate):
 
     name: ClassVar[str] = "dagger"
     Params: ClassVar[type] = DAggerParams
-    schedule: str = "linear"
+    schedule: str | Callable = "linear"
 
     def __post_init__(self):
-        if self.schedule not in DAGGER_SCHEDULES:
-            raise ValueError(f"dagger schedule {self.schedule!r}; allowed: {', '.join(DAGGER_SCHEDULES)}")
+        if not callable(self.schedule) and self.schedule not in DAGGER_SCHEDULES:
+            raise ValueError(f"dagger schedule {self.schedule!r}; allowed: {', '.join(DAGGER_SCHEDULES)} or a "
+                             "callable schedule(params, iteration) -> beta")
 
     def beta(self, params, iteration: jax.Array) -> jax.Array:
         """β_i, shape ()."""
-        i = jnp.asarray(iteration, jnp.float32)
-        if self.schedule == "exponential":
-            return params.beta0 * params.decay ** i
-        return jnp.maximum(params.beta0 - params.step * i, 0.0)
+        schedule = self.schedule if callable(self.schedule) else DAGGER_SCHEDULES[self.schedule]
+        return jnp.asarray(schedule(params, iteration), jnp.float32)
 
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         g = (jax.random.uniform(ctx.key) < self.beta(params, ctx.iteration)).astype(jnp.float32)

@@ -209,7 +209,7 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
         live = alive > 0
         extra = {} if s.unsafe is None else _unsafe_flags(s, obs, episode_state, t, live)
         record = (StepRecord if s.unsafe is None else _UnsafeRecord)(**extra,
-            obs=obs, expert_action=expert_action,
+            obs=obs, action=action, expert_action=expert_action,
             # where, not alive * reward: a finished nav2d episode can report an
             # infinite reward (its potential inside a wall), and 0 * inf is NaN.
             reward=jnp.where(live, next_state.reward, 0.0), alive=alive,
@@ -244,7 +244,8 @@ def _record_example(s: _Setup) -> StepRecord:
     zero, no = jnp.zeros((), jnp.float32), jnp.zeros((), bool)
     extra = {} if s.unsafe is None else {"unsafe_state": no, "unsafe_slice": no}
     return (StepRecord if s.unsafe is None else _UnsafeRecord)(
-        **extra, obs=jnp.zeros(s.spec.obs_size), expert_action=jnp.zeros(s.spec.action_size), reward=zero,
+        **extra, obs=jnp.zeros(s.spec.obs_size), action=jnp.zeros(s.spec.action_size),
+        expert_action=jnp.zeros(s.spec.action_size), reward=zero,
         alive=zero, expert_acts=no, switched=no, failed=zero, score=zero, nonfinite_obs=no,
         nonfinite_score=no, nonfinite_action=no)
 
@@ -281,7 +282,7 @@ def _iteration(s: _Setup, params: RunParams, carry, inputs):
     keys = IterationKeys.of(k)
     novice_state, gate_state, loss = s.core.train_and_update(params, novice_state, gate_state, buffer, keys)
     out = _rollout(s, keys.rollout, novice_state, gate_state, params, i)
-    gate_state, buffer, metrics = s.core.add_episodes(params, gate_state, buffer, out, keys, loss)
+    gate_state, buffer, metrics = s.core.add_episodes(params, novice_state, gate_state, buffer, out, keys, loss)
     if s.unsafe is not None:  # collection steps only: what the gated loop met
         gated = jnp.asarray(s.core.collect)[:, None]
         metrics["collect/unsafe_states"] = jnp.sum(out.unsafe_state & gated).astype(jnp.int32)

@@ -117,6 +117,8 @@ class StepRecord:
 
     obs: jax.Array
     """(obs_size,) s_t."""
+    action: jax.Array
+    """(action_size,) the executed action (the novice's proposal or the noisy expert's action)."""
     expert_action: jax.Array
     """(action_size,) π*(s_t), the label."""
     reward: jax.Array

@@ -1,4 +1,7 @@
-"""Rewrite golden/nav2d_metrics.npz from the current code: `python tests/loop/golden/regenerate.py`.
+"""Rewrite golden/nav2d_metrics.npz from the current code: `python tests/loop/golden/regenerate.py [GATE ...]`.
+
+With gate names (keys of `loop_helpers.GOLDEN_SETUPS`) only those gates' arrays are rewritten (a new gate's
+are added) and every other gate's recorded arrays are kept as they are.
 
 Only for a change whose effect on the golden numbers is understood and
 explained in its commit: the golden test exists to catch the others. Every
@@ -21,15 +24,21 @@ from tubedagger.envs import make_env  # noqa: E402
 from tubedagger.experts import load_shipped_expert  # noqa: E402
 
 
-def main() -> None:
+def main(names: list[str]) -> None:
+    unknown = sorted(set(names) - set(GOLDEN_SETUPS))
+    if unknown:
+        raise SystemExit(f"unknown golden gate {unknown[0]!r}; allowed: {', '.join(GOLDEN_SETUPS)}")
+    target = HERE / "nav2d_metrics.npz"
+    arrays = {}
+    if names and target.is_file():
+        with np.load(target) as old:
+            arrays = {key: old[key] for key in old.files if key.split("|", 1)[0] not in names}
     env, expert = make_env("nav2d"), load_shipped_expert("nav2d")
     tube = golden_tube(env, expert)
-    arrays = {}
-    for name in GOLDEN_SETUPS:
+    for name in names or GOLDEN_SETUPS:
         print(f"golden run: {name}", flush=True)
         arrays.update({f"{name}|{key}": np.asarray(value) for key, value in golden_metrics(name, env, expert,
                                                                                            tube).items()})
-    target = HERE / "nav2d_metrics.npz"
     handle, tmp = tempfile.mkstemp(dir=HERE, prefix=".nav2d_metrics.", suffix=".npz")
     with os.fdopen(handle, "wb") as file:
         np.savez(file, **arrays)
@@ -38,4 +47,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
