@@ -113,7 +113,8 @@ def test_presets_cover_the_papers_envs_with_its_grids():
         assert preset is PRESETS[env] and preset.env == env and len(preset.seeds) == 5
         tube_grid = PAPER_TUBE_GRID + (((0.2, 0.7),) if env == "nav2d" else ())
         assert preset.thresholds["tube"] == tube_grid and preset.thresholds["distance"] == PAPER_DISTANCE_GRID
-        assert preset.tube_variants == ("obs", "obs+action")
+        # The paper's two variants; where the observations leave out the root position also the state tube.
+        assert preset.tube_variants == ("obs", "obs+action") + (("state",) if env in ("ant", "halfcheetah") else ())
         assert (preset.tube.gamma, preset.tube.mu, preset.tube.radius, preset.tube.batch_size) == (0.2, 1.1, 0.1, 512)
         assert (preset.tube.bound, preset.tube.statement, preset.tube.initial_set) == ("order", "joint", None)
         # The raw observations where they were measured to serve (the demo's env, nav2d); the expert's statistics

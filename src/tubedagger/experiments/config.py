@@ -393,6 +393,12 @@ NAV2D_FIGURE_PAIR = (0.2, 0.7)
 """The (β−, β+) boundaries of the paper's nav2d figure."""
 
 
+STATE_TUBE_ENVS = ("ant", "halfcheetah")
+"""Envs whose observations leave out the root position, where the presets also run a tube over the physical
+state: on halfcheetah it is the only tube construction measured at the baselines' reward (7582 against 5674
+over observations; BENCHMARKS "Which tube"), on ant it matches the observation tube (7706 against 7832)."""
+
+
 def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepConfig:
     tube_grid = PAPER_TUBE_GRID + ((NAV2D_FIGURE_PAIR,) if env == "nav2d" else ())
     return SweepConfig(
@@ -401,7 +407,7 @@ def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepC
         # (β_H, β_R) = (β+, β−), each over its distance grid.
         algorithms=("tube", "lazy", "lazy-distance", "ensemble", "distance", "dagger", "bc"),
         thresholds={"tube": tube_grid, "distance": PAPER_DISTANCE_GRID, "lazy-distance": PAPER_DISTANCE_GRID},
-        tube_variants=PAPER_TUBE_VARIANTS, loop=loop,
+        tube_variants=PAPER_TUBE_VARIANTS + (("state",) if env in STATE_TUBE_ENVS else ()), loop=loop,
         # The GoTube defaults: starts from the env's reset distribution, the joint
         # (whole-trajectory) order-statistics bound (see tubedagger.tube.gotube).
         tube=TubeSettings(),
@@ -420,6 +426,6 @@ PRESETS: dict[str, SweepConfig] = {
         "hopper")},
 }
 """The paper's sweeps by env name: its threshold grids (nav2d also its figure's (0.2, 0.7)),
-both tube variants, 5 seeds, the paper's gamma, mu and batch, with tubes from the
-reset distribution under the joint order-statistics bound. Envs
+both tube variants (ant and halfcheetah also the state tube, `STATE_TUBE_ENVS`), 5 seeds, the paper's
+gamma, mu and batch, with tubes from the reset distribution under the joint order-statistics bound. Envs
 without a shipped expert need `expert` (a checkpoint path: `tubedagger sweep ENV --expert PATH`)."""
