@@ -85,7 +85,7 @@ def test_a_gate_that_learns_from_rollouts_runs_in_a_sweep_and_reports_its_diagno
                            rows["collect/reward"].to_numpy(), rows["collect/expert_actions"].to_numpy(),
                            rows["collect/steps"].to_numpy())
     report = write_report(run_dir).read_text()
-    assert "## Gate diagnostics" in report and "- ValueGate: episodes_seen 2.0; value " in report
+    assert "## Gate diagnostics" in report and "- ValueGate: episodes_seen 2; value " in report
 
 
 def test_a_gate_that_learns_from_rollouts_runs_in_the_host_driver():

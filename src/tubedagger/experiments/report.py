@@ -113,6 +113,12 @@ def _median_std(values: pd.Series) -> str:
     return f"{values.median():.1f} ± {std:.1f}" if np.isfinite(std) else f"{values.median():.1f}"
 
 
+def _median_std_g(values: pd.Series) -> str:
+    """median ± std in 4 significant digits: diagnostics span many scales (a novelty threshold of 0.0065)."""
+    std = values.std(ddof=1) if len(values) > 1 else float("nan")
+    return f"{values.median():.4g} ± {std:.2g}" if np.isfinite(std) else f"{values.median():.4g}"
+
+
 def _until_solved(group: pd.DataFrame, column: str) -> str:
     solved = group[group["run/solved"] > 0]
     if solved.empty:
@@ -434,7 +440,8 @@ def diagnostics_lines(runs: pd.DataFrame) -> list[str]:
     lines = ["## Gate diagnostics", "", "What the gates report of their own state (`Gate.diagnostics`), at each "
              "run's last active iteration: median ± std over the runs of an algorithm, all settings.", ""]
     for entry, group in runs.groupby("entry", sort=False):
-        shown = [f"{c.split('/', 1)[1]} {_median_std(group[c].dropna())}" for c in columns if group[c].notna().any()]
+        shown = [f"{c.split('/', 1)[1]} {_median_std_g(group[c].dropna())}" for c in columns
+                 if group[c].notna().any()]
         if shown:
             lines.append(f"- {entry}: {'; '.join(shown)}")
     return lines + [""]

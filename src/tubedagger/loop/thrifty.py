@@ -22,10 +22,13 @@ novice visits alone exceed each take-over threshold.
 
 Choices the original leaves open or makes differently here (our reading):
 
-* `risk = "failure"` (the default): the critic estimates the discounted
-  probability of *not failing*: a failing end (the env protocol's failure:
-  a fall, a crash) backs up 0, an end without failure (a truncation, a
-  goal) 1, other steps γ Q(s', π̂(s')). `risk = "success"` is Hoque et al.'s
+* `risk = "failure"` (the default): the critic estimates 1 − the discounted
+  probability of failing, Q = 1 − E[γ^k] for a failure k steps ahead (1 for
+  a novice that never fails): a failing end (the env protocol's failure: a
+  fall, a crash) backs up 0, an end without failure (a truncation, a goal)
+  1, other steps (1 − γ) + γ Q(s', π̂(s')). (A success-style backup γ Q'
+  with 1 at the horizon would measure the time left to the horizon on a
+  survival task, not its risk.) `risk = "success"` is Hoque et al.'s
   critic of the discounted probability of success: a goal reached (an
   episode end that is not a failure, before the horizon) backs up 1, every
   other end 0. Use "success" where an env has a goal (nav2d), "failure"
@@ -268,7 +271,10 @@ class ThriftyGate(Gate):
             s, a, s2, end = ring.obs[idx], ring.action[idx], ring.next_obs[idx], ring.target[idx]
             q = jax.vmap(lambda o, u: self._q(critic, o, u, state))(s, a)  # (batch, 2)
             q_next = jax.vmap(lambda o: jnp.min(self._q(target_critic, o, novice_fn(o), state)))(s2)
-            backup = jax.lax.stop_gradient(jnp.where(jnp.isnan(end), self.gamma * q_next, end))
+            # Failure risk: Q is 1 − the discounted probability of failing, so a step that goes on backs up
+            # (1 − γ) + γ Q' (a novice that never fails has Q = 1); success: Hoque et al.'s γ Q'.
+            carry_on = (1.0 - self.gamma) + self.gamma * q_next if self.risk == "failure" else self.gamma * q_next
+            backup = jax.lax.stop_gradient(jnp.where(jnp.isnan(end), carry_on, end))
             return jnp.mean((q - backup[:, None]) ** 2)
 
         def body(carry, step_key):
