@@ -77,6 +77,18 @@ def test_the_fitted_thresholds_meet_the_target_rate_on_held_out_states(alpha):
     assert abs(float(jnp.mean(safety > fitted.safety_back)) - 0.5) < 0.05  # β_r: the median
 
 
+def test_members_that_agree_exactly_give_no_nan_doubt():
+    gate = ThriftyGate()
+    same = lambda o: jnp.zeros((5, 1))  # noqa: E731
+    buffer = buffer_add(buffer_init(capacity=8, obs_size=2, action_size=1), jnp.ones((8, 2)), jnp.zeros((8, 1)),
+                        jnp.ones(8, bool))
+    state = gate.init(jax.random.PRNGKey(0), spec=SPEC, buffer=buffer, obs_mean=jnp.zeros(2), obs_std=jnp.ones(2))
+    state = gate.update(gate.params(), state, jax.random.PRNGKey(1), buffer=buffer, novice_fn=lambda o: jnp.zeros(1),
+                        spec=SPEC, member_actions=same)
+    assert float(state.thresholds.novelty) == pytest.approx(1e-12)
+    assert float(take_over_score(novelty(same(None)), jnp.float32(1.0), state.thresholds)) <= 1.0  # the novice acts
+
+
 def one_step_episodes(obs, failed):
     """B episodes of one step each (every step an episode end) as a StepRecord (B, 1)."""
     b = obs.shape[0]

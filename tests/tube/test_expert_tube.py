@@ -122,6 +122,30 @@ def test_diagnose_counts_takeovers_of_the_noisy_expert(tmp_path, nav):
     assert noisy["diagnose/noisy_takeover_episodes"] >= quiet["diagnose/noisy_takeover_episodes"]
 
 
+def test_diagnose_compares_an_obs_action_tube_with_the_policys_own_action(tmp_path, nav):
+    """The noisy expert's diagnosed episodes put the policy's proposal beside the observation, as the tube's
+    y_t and the gate do, not the executed noisy action: step 0's ratios are those of (reset obs, π*(obs))."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from tubedagger.tube.tube import ratio
+
+    tube, info = ensure_tube(tmp_path / "a.npz", nav, SMALL, with_action=True, horizon=10, check_resets=False)
+    settings = DiagnoseSettings(resets=4, episodes=8, sigma=0.5, seed=3)
+    got = diagnose(tube, info.metadata, nav, settings).episode_ratios[:, 0]
+    env, policy = expert_tube._env(nav), nav.expert.policy(deterministic=True)
+    episode_key = jax.random.split(jax.random.PRNGKey(3))[1]
+    starts = [env.reset(jax.random.split(k)[0]) for k in jax.random.split(episode_key, 8)]
+    keys = jax.random.split(episode_key, 8)
+    want = [float(ratio(tube, 0, jnp.concatenate([s.obs, policy(s.obs, k)]))) for s, k in zip(starts, keys)]
+    np.testing.assert_allclose(got, want, rtol=1e-3)  # eager vs the jitted, vmapped diagnosis: float rounding
+    # The executed noisy action in its place gives other ratios: the test sees which action is compared.
+    executed = [float(ratio(tube, 0, jnp.concatenate([s.obs, jnp.clip(policy(s.obs, k) + 0.5 * jax.random.normal(
+        jax.random.split(k)[1], (10, nav.expert.action_size))[0], -1.0, 1.0)]))) for s, k in zip(starts, keys)]
+    assert np.max(np.abs(np.asarray(executed) - got)) > 1e-2
+
+
 @pytest.mark.parametrize("field, value", [("sigma", -0.1), ("beta_minus", 0.9), ("episodes", -1), ("resets", 0)])
 def test_bad_diagnose_settings_name_the_value(field, value):
     with pytest.raises(ValueError, match=rf"^{field} = "):

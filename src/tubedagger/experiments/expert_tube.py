@@ -437,9 +437,12 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
                 def step(carry, inputs):
                     state, alive = carry
                     t, eps = inputs
-                    action = noisy_expert_action(policy(state.obs, k), settings.sigma * eps,
-                                                 low=settings.action_low, high=settings.action_high)
-                    value = jnp.where(alive > 0, ratio(tube, t, coordinates(state, state.obs, action)), jnp.nan)
+                    proposal = policy(state.obs, k)
+                    action = noisy_expert_action(proposal, settings.sigma * eps, low=settings.action_low,
+                                                 high=settings.action_high)
+                    # An obs+action tube's y_t holds the policy's own action (`tube.systems.env_rollout`), as the
+                    # gate compares the proposal, not the executed noisy action.
+                    value = jnp.where(alive > 0, ratio(tube, t, coordinates(state, state.obs, proposal)), jnp.nan)
                     stepped = env.step(state, action)
                     return (stepped, alive * (1.0 - stepped.done)), value
 

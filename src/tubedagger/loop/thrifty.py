@@ -217,7 +217,8 @@ class ThriftyGate(Gate):
         alpha = params.alpha_h
         critic_ready = state.transitions.count > 0
         thresholds = Thresholds(
-            novelty=jnp.where(jnp.any(weight), _quantile(nu, weight, 1.0 - alpha), jnp.inf),
+            # Floored: ν / 0 would be NaN (maximal doubt) where the members agree exactly.
+            novelty=jnp.where(jnp.any(weight), jnp.maximum(_quantile(nu, weight, 1.0 - alpha), 1e-12), jnp.inf),
             safety=jnp.where(critic_ready, _quantile(safety, weight, alpha), -jnp.inf),
             safety_back=jnp.where(critic_ready, _quantile(safety, weight, 0.5), -jnp.inf),
             discrepancy=jnp.where(jnp.any(rows), jnp.maximum(delta_r, 1e-12), jnp.inf))
