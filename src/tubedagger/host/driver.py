@@ -166,7 +166,6 @@ class HostDriver:
         self.core = IterationCore.build(gate, config, self.spec, solved_reward=_solved(env, config),
                                         demo_rows=_demo_rows(self.demos, config, self.horizon),
                                         horizon=self.horizon)
-        self.collect = self.core.collect
         self.functions = make_step_functions(self.core, self.horizon)
         reader = StateReader(state_fn, size=self.spec.state_size) if gate.needs_state else None
         self.rollout = Rollout(env=self.env, expert=expert, box=self.box, spec=self.spec, horizon=self.horizon,
@@ -197,7 +196,7 @@ class HostDriver:
     def _episodes(self, novice_state, gate_state, params, iteration: int, key, done: Episodes | None,
                   save: Callable[[Episodes, int], None]) -> Episodes:
         """All B episodes of an iteration, N at a time; `done` holds the first episodes of a resumed iteration."""
-        total = len(self.collect)
+        total = len(self.core.collect)
         keys = np.asarray(jax.random.split(key, total))
         out = Episodes.empty(total, self.horizon, self.spec.obs_size, self.spec.action_size)
         start = 0
@@ -210,7 +209,7 @@ class HostDriver:
             stop = min(start + big_n, total)
             index = np.arange(start, stop)
             part = run_chunk(self.rollout, novice_state, gate_state, params, iteration, keys[index],
-                             self.collect[index], first_episode=start)
+                             self.core.collect[index], first_episode=start)
             out.put(index, part)
             start = stop
             save(out.rows(np.arange(start)), start)
@@ -276,7 +275,7 @@ class HostDriver:
         gate_state, buffer, metrics = self._add_episodes(params, trained["novice"], trained["gate"], carry["buffer"],
                                                          record, keys, trained["loss"])
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
-        calls = int(out.queries[self.collect].sum())
+        calls = int(out.queries[self.core.collect].sum())
         if calls != int(metrics["collect/expert_queries"]):
             raise RuntimeError(f"iteration {i}: the expert was called {calls} times in the collection episodes, "
                                f"but collect/expert_queries counts {int(metrics['collect/expert_queries'])}")
