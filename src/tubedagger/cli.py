@@ -146,6 +146,73 @@ def eval_expert(
     )
 
 
+def play(
+    policy: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT|MODULE:CALLABLE")],
+    /,
+    env: Annotated[Optional[str], tyro.conf.arg(metavar="ENV")] = None,
+    episodes: int = 10,
+    seed: int = 0,
+    figure: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH")] = None,
+    frames: int = 200,
+    overwrite: bool = False,
+) -> None:
+    """Run a saved policy (an expert, or a novice a run kept) for N episodes: return mean ± std, failures, and
+    optionally a picture of what it did.
+
+    Args:
+        policy: A shipped expert's name, a checkpoint directory (an expert, or a novice from RUN_DIR/novices/),
+            or a host expert 'module:callable' (then --env is a Gymnasium id).
+        env: For a checkpoint: its env (checked against the checkpoint's own). For 'module:callable': the
+            Gymnasium env id.
+        episodes: Number of episodes (deterministic policy, the env's reset distribution).
+        seed: Seed of the resets (the same episodes as `eval-expert --seed`).
+        figure: nav2d: a .png of every episode's path; MuJoCo-based Brax envs: a .gif of the first episode
+            (MuJoCo's offscreen renderer through EGL, or MUJOCO_GL=osmesa).
+        frames: At most this many frames of the first episode in the .gif.
+        overwrite: Replace an existing --figure file.
+    """
+    from tubedagger.experiments.play import draw, play_brax, play_gym, use_offscreen_gl
+
+    if figure is not None:
+        use_offscreen_gl()
+    if frames < 1:
+        raise ValueError(f"--frames {frames}; allowed: an int >= 1")
+    if figure is not None:
+        from tubedagger.io_utils import refuse_existing
+
+        refuse_existing(figure, overwrite=overwrite)  # before the episodes run
+    if ":" in policy and not Path(policy).exists():
+        if env is None:
+            raise ValueError(f"policy {policy!r} is a host callable; give its Gymnasium env id with --env ENV_ID")
+        if figure is not None:
+            raise ValueError("--figure draws Brax envs (nav2d, the MuJoCo tasks); a Gymnasium env draws itself "
+                             "(gymnasium.make(..., render_mode='rgb_array'))")
+        from tubedagger.host.expert import load_expert_callable
+        from tubedagger.host.spaces import make_gym_env
+
+        gym_env = make_gym_env(env)
+        result = play_gym(gym_env, load_expert_callable(policy, gym_env), episodes=episodes, seed=seed)
+    else:
+        from tubedagger.experts import load_expert
+
+        with collected_warnings() as caught:
+            expert = load_expert(expert_path(policy), env_name=env)
+        print_warnings(caught)
+        result = play_brax(expert, episodes=episodes, seed=seed,
+                           keep_frames=figure is not None and expert.env_name != "nav2d")
+    print(result.summary())
+    if figure is not None:
+        if result.pipeline_states is not None:  # the GIF's frames: the first episode's first --frames states
+            import dataclasses
+
+            import jax
+            import numpy as np
+
+            result = dataclasses.replace(result, pipeline_states=jax.tree_util.tree_map(
+                lambda x: x[:frames], result.pipeline_states), lengths=np.minimum(result.lengths, frames))
+        print(f"saved {draw(result, figure, overwrite=overwrite)}")
+
+
 def import_expert(
     pickle_path: Annotated[Path, tyro.conf.arg(metavar="PICKLE")],
     out: OutDir,
@@ -180,7 +247,10 @@ def _print_summary(run_dir: Path) -> None:
 DEMO_OUT = Path("runs/demo")
 
 
-def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False) -> None:
+def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False,
+         seeds: Annotated[Optional[tuple[int, ...]], tyro.conf.arg(metavar="SEED ...")] = None,
+         iterations: Annotated[Optional[int], tyro.conf.arg(metavar="N")] = None,
+         novice: Literal["best", "final", "none"] = "best") -> None:
     """Show what TubeDAgger is for: inverted_pendulum, TubeDAgger against LazyDAgger, the distance oracle,
     EnsembleDAgger, DAgger and BC over 5 seeds; ends with a summary and, in words, where TubeDAgger helped and
     where not.
@@ -193,6 +263,10 @@ def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False) -> 
         quick: A pipeline smoke test for tests, on nav2d (2 seeds, 2 iterations, small tube budget).
         overwrite: Replace an existing run folder, only once the new one is complete (only a tubedagger run
             folder is ever replaced).
+        seeds: Seeds instead of the demo's 0 1 2 3 4 (the README's numbers are of those).
+        iterations: Iterations at most instead of the demo's 8.
+        novice: Keep each single-novice gate's best (or final) novice in OUT/novices/<cell>/, in the expert
+            checkpoint format (`tubedagger play OUT/novices/<cell>`); none keeps none.
     """
     from tubedagger.experiments.demo import run_demo
 
@@ -201,7 +275,8 @@ def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False) -> 
     from tubedagger.experiments.verdict import verdict
 
     start = time.monotonic()
-    report = run_demo(out, quick=quick, overwrite=overwrite, parents=out == DEMO_OUT)
+    report = run_demo(out, quick=quick, overwrite=overwrite, parents=out == DEMO_OUT, seeds=seeds,
+                      iterations=iterations, novice=None if novice == "none" else novice)
     _print_summary(out)
     print("\nWhat this run shows:")
     for line in verdict(best_thresholds(final_rows(ResultsStore(out).read()))):
@@ -225,6 +300,7 @@ def sweep(
     address: Annotated[Optional[str], tyro.conf.arg(metavar="ADDRESS")] = None,
     parents: bool = False,
     aligner: Annotated[Optional[str], tyro.conf.arg(metavar="NAME[:P=V,...]")] = None,
+    novice: Optional[Literal["best", "final"]] = None,
 ) -> None:
     """Run a sweep (a .toml/.yaml file or a preset name: an env of the paper) into a run folder; resumes if interrupted.
 
@@ -239,6 +315,8 @@ def sweep(
             no tree).
         aligner: The tube gate's time alignment, overriding the config's options.tube.aligner: step, window,
             filter, with parameters as window:w=8,slack=0.05 (see docs/alignment.md).
+        novice: Keep each single-novice gate's best or final novice in OUT/novices/<cell>/ (the config's
+            `novice` key; `tubedagger play OUT/novices/<cell>` runs it).
     """
     import dataclasses
 
@@ -250,6 +328,8 @@ def sweep(
         sweep_config = dataclasses.replace(sweep_config, expert=str(expert_path(expert)))
     if aligner is not None:
         sweep_config = with_aligner(sweep_config, aligner)
+    if novice is not None:
+        sweep_config = dataclasses.replace(sweep_config, novice=novice)
     ran = [0]
     # The bars (and their "started" line) open at run_sweep's first event, after it has validated everything.
     with progress_ui.sweep_progress(f"sweep {sweep_config.name}") as progress:
@@ -332,6 +412,7 @@ COMMANDS = {
     "envs": envs,
     "train-expert": train_expert,
     "eval-expert": eval_expert,
+    "play": play,
     "import-expert": import_expert,
     "tube": tube,
     "certify-run": certify_run,

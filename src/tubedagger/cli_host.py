@@ -135,27 +135,36 @@ def host_run(
     written = write_report(out) if report else None
     header, body = summary_table(out)
     print_table(header, body, title=f"{out}: per algorithm (median ± std over seeds)")
-    print_table(*_asked_and_acted(out), title="expert asked vs acted until solved, env steps (mean over solved runs)")
+    print_table(*_asked_and_acted(out), title="expert calls: demonstrations, the tube, and the loop until solved "
+                                                "(asked vs acted, env steps, mean over solved runs)")
     runs = len(store.cells())
     print(f"{runs} run{'s' if runs != 1 else ''} in {out / 'results'}" + (f"; report {written}" if written else ""))
     return 0
 
 
 def _asked_and_acted(run_dir: Path) -> tuple[list[str], list[list[str]]]:
-    """(header, rows): per algorithm at its best setting, the expert's queries and actions until solved."""
-    from tubedagger.experiments.report import best_thresholds, final_rows
+    """(header, rows): per algorithm at its best setting (the summary's order), what the expert was asked.
+
+    The demonstrations' and the tube's calls (`experiments.expert_calls`), the loop's queries and actions until
+    solved (mean over the solved runs), and the total until solved.
+    """
+    from tubedagger.experiments.expert_calls import with_totals
+    from tubedagger.experiments.report import _entry_order, best_thresholds, final_rows
     from tubedagger.experiments.store import ResultsStore
 
-    runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
+    runs = with_totals(best_thresholds(final_rows(ResultsStore(run_dir).read())))
     body = []
-    for entry, group in runs.groupby("entry", sort=False):
+    for entry in _entry_order(runs):
+        group = runs[runs["entry"] == entry]
         solved = group[group["run/solved"] > 0]
+        paid = [f"{group['calls/demos'].mean():.0f}", f"{group['calls/tube'].max():.0f}"]
         if solved.empty:
-            body.append([entry, "not solved", "not solved", f"0/{len(group)}"])
+            body.append([entry, *paid, "not solved", "not solved", "not solved", f"0/{len(group)}"])
             continue
-        body.append([entry, f"{solved['run/expert_queries_until_solved'].mean():.1f}",
-                     f"{solved['run/expert_actions_until_solved'].mean():.1f}", f"{len(solved)}/{len(group)}"])
-    return ["algorithm", "asked", "acted", "solved"], body
+        body.append([entry, *paid, f"{solved['run/expert_queries_until_solved'].mean():.1f}",
+                     f"{solved['run/expert_actions_until_solved'].mean():.1f}",
+                     f"{solved['calls/total_until_solved'].mean():.1f}", f"{len(solved)}/{len(group)}"])
+    return ["algorithm", "demos", "tube", "asked", "acted", "total asked", "solved"], body
 
 
 def host_collect(

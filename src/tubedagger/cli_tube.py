@@ -249,6 +249,8 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
     resolved = resolve_for_tube(meta, expert)
     result = run_diagnosis(tube, meta, resolved, settings).summary()
     print(f"{path}: {_statement(meta)}")
+    if meta.get("expert_calls") is not None:
+        print(f"the tube cost {int(meta['expert_calls']):,} expert calls (one per step of its rollouts), paid once")
     gamma = meta.get("gamma")
     print(f"reset states inside slice 0: {result['diagnose/reset_inside']:.1%} at ratio <= 1, "
           f"{result['diagnose/reset_inside_beta_plus']:.1%} at ratio <= beta_plus = {settings.beta_plus:g} "
@@ -262,7 +264,8 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
               f"back below {settings.beta_minus:g} afterwards in {result['diagnose/noisy_never_hand_back_episodes']:.1%}; "
               f"{result['diagnose/noisy_steps_above_beta_plus']:.1%} of steps above beta_plus, "
               f"{result['diagnose/noisy_steps_outside']:.1%} outside the tube; ratio median "
-              f"{result['diagnose/noisy_ratio_median']:.3g}, max {result['diagnose/noisy_ratio_max']:.3g}")
+              f"{result['diagnose/noisy_ratio_median']:.3g}, max {result['diagnose/noisy_ratio_max']:.3g}; "
+              f"{int(result['diagnose/expert_calls']):,} expert calls")
         if result["diagnose/noisy_takeover_episodes"] > (gamma if gamma is not None else 0.2):
             print(_leaving_hint(meta, settings))
     if quality:

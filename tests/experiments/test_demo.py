@@ -1,5 +1,7 @@
 """`tubedagger demo --quick` end to end, and the sweep/report commands' errors."""
 
+import pytest
+
 from tubedagger.cli import main
 
 
@@ -15,6 +17,12 @@ def test_quick_demo_end_to_end(tmp_path, capsys):
     assert "## What this run shows" in report and "vs LazyDAgger" in report
     assert (out / "report" / "figures" / "tube-obs-nav2d.png").is_file()
     assert (out / "tubes" / "obs.npz").is_file() and any((out / "tensorboard").iterdir())
+    assert "Expert calls" in report and "expert calls until solved, all" in printed
+    # The best novice of each single-novice gate is kept, and plays like an expert.
+    kept = sorted((out / "novices").iterdir())
+    assert any(p.name.startswith("tube") for p in kept) and not any(p.name.startswith("ensemble") for p in kept)
+    assert main(["play", str(kept[0]), "--episodes", "2"]) == 0
+    assert "nav2d: return " in capsys.readouterr().out
     # Rerunning into the same folder is refused without --overwrite; the report regenerates from the store.
     assert main(["demo", "--quick", "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
@@ -71,3 +79,14 @@ def test_the_newer_baselines_sweep_file_is_the_demo_with_two_more_algorithms():
     newer, demo = load_sweep_config(path), demo_config()
     assert newer.algorithms == (*demo.algorithms, "hg", "thrifty")
     assert dataclasses.replace(newer, name=demo.name, algorithms=demo.algorithms) == demo
+
+
+def test_the_demo_takes_seeds_iterations_and_which_novice_to_keep():
+    from tubedagger.experiments.demo import demo_config
+
+    demo = demo_config()
+    assert demo.novice == "best" and demo.seeds == (0, 1, 2, 3, 4) and demo.loop["iterations"] == 8
+    short = demo_config(seeds=(7,), iterations=3, novice=None)
+    assert short.seeds == (7,) and short.loop == {**demo.loop, "iterations": 3} and short.novice is None
+    with pytest.raises(ValueError, match="iterations"):
+        demo_config(iterations=0)

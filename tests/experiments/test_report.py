@@ -182,3 +182,25 @@ def test_curves_bands_stay_within_the_returns_with_the_solved_line_and_integer_t
     assert len(solved) == 1 and solved[0].get_ydata()[0] == 150.0  # nav2d's solved reward
     assert not [line for line in share.get_lines() if line.get_label().startswith("solved")]
     __import__("matplotlib.pyplot").pyplot.close(fig)
+
+
+def test_the_expert_call_table_adds_demonstrations_tube_and_loop(run_dir, tmp_path):
+    rows = ResultsStore(run_dir).read()
+    assert not [c for c, _, _ in tables(rows) if c.startswith("Expert calls")]  # a store without the counts
+    tube = rows["algorithm"] == "tube"
+    counted = rows.assign(**{"run/demo_queries": 2000.0, "run/expert_queries": 300.0,
+                             "run/expert_queries_until_solved": rows["run/expert_actions_until_solved"],
+                             "tube/expert_calls": np.where(tube, 1_536_000.0, np.nan)})
+    found = [(header, body) for caption, header, body in tables(counted) if caption.startswith("Expert calls")]
+    assert len(found) == 1
+    header, body = found[0]
+    assert header == ["env", "algorithm", "demos", "tube (once)", "loop until solved", "loop, whole run",
+                      "total until solved", "total, whole run"]
+    # TubeDAgger's best pair solved at iterations 1 and 2: 10 and 20 queries until solved, mean 15.
+    assert body == [["nav2d", "TubeDAgger (obs)", "2,000", "1,536,000", "15", "300", "1,538,015", "1,538,300"],
+                    ["nav2d", "BC", "2,000", "0", "not solved", "300", "not solved", "2,300"]]
+    store = ResultsStore(tmp_path / "counted", create=True)
+    for cell_id, part in counted.groupby("cell_id"):
+        store.write(cell_id, part.reset_index(drop=True))
+    header, body = summary_table(tmp_path / "counted")
+    assert header[-1] == "expert calls until solved, all" and [r[-1] for r in body] == ["1,538,015", "not solved"]

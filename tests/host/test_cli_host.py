@@ -37,7 +37,7 @@ def test_collect_tube_run_report_and_resume_after_the_expert_failed(tmp_path, ca
     assert list((out / "host").glob("*.progress.npz")), "the running cell's progress is kept"
     code, text, _ = run(capsys, *argv)
     assert code == 0 and "2 runs in" in text and "TubeDAgger" in text and "BC" in text
-    assert "expert asked vs acted until solved" in text
+    assert "expert calls: demonstrations, the tube, and the loop until solved" in text
     assert not list((out / "host").glob("*.progress.npz"))  # the cells are in the store now
     import pandas as pd
 
@@ -45,6 +45,15 @@ def test_collect_tube_run_report_and_resume_after_the_expert_failed(tmp_path, ca
     assert set(rows["algorithm"]) == {"tube", "bc"} and set(rows["env"]) == {TOY_ID}
     assert {"collect/expert_queries", "run/expert_queries_until_solved"} <= set(rows.columns)
     np.testing.assert_array_equal(rows[rows["algorithm"] == "bc"]["collect/expert_queries"], 0)
+    # What each run cost the expert: the tube's recorded steps (tube cells only) and the demonstrations' calls.
+    from tubedagger.tube.io import load_tube
+
+    recorded_steps = load_tube(tube)[1]["expert_calls"]
+    assert 0 < recorded_steps <= 80 * 30
+    np.testing.assert_array_equal(rows[rows["algorithm"] == "tube"]["tube/expert_calls"], recorded_steps)
+    assert rows[rows["algorithm"] == "bc"]["tube/expert_calls"].isna().all()
+    np.testing.assert_array_equal(rows["run/demo_queries"], rows["data/demo_queries"])
+    assert (rows["run/demo_queries"] > 0).all()
     code, _, _ = run(capsys, "report", out)
     assert code == 0 and "Expert queries" in (out / "report" / "report.md").read_text()
     calls = flaky_expert.calls

@@ -57,8 +57,9 @@ def test_a_joint_tube_is_wider_than_a_per_step_one_and_episodes_that_end_hold_th
     alive = np.ones(ys.shape[:2])
     alive[5, 10:] = 0.0  # episode 5 ended after 10 steps
     rec = make_recordings(obs=ys, alive=alive)
-    joint, _ = recorded_tube(rec, RecordedTubeConfig(statement="joint"))
+    joint, joint_meta = recorded_tube(rec, RecordedTubeConfig(statement="joint"))
     per_step, _ = recorded_tube(rec, RecordedTubeConfig(statement="per-step"))
+    assert joint_meta["expert_calls"] == 100 * 25 - 15  # every recorded live step cost one call; episode 5 has 10
     assert np.all(np.asarray(joint.radius) >= np.asarray(per_step.radius) - 1e-6)
     held = rec.obs.copy()
     held[5, 10:] = held[5, 9]

@@ -130,6 +130,12 @@ def test_baselines_reach_the_solved_reward(nav2d, nav2d_expert, gate, demos):
     # Oracle gates (the ensemble's distance) and label-all DAgger ask the expert at every step; lazy only when it acts.
     asked = metrics["collect/steps"] if gate.name in ("ensemble", "dagger") else metrics["collect/expert_actions"]
     np.testing.assert_array_equal(metrics["collect/expert_queries"], asked)
+    # The demonstrations' calls: one per live step of each fresh expert episode, the same every iteration.
+    demo_calls = metrics["data/demo_queries"]
+    assert (demo_calls == demo_calls[0]).all() and int(metrics["run/demo_queries"]) == demo_calls[0]
+    assert (demo_calls[0] == 0) if demos == 0 else (0 < demo_calls[0] <= demos * CONFIG.episode_length)
+    assert int(metrics["run/expert_queries"]) == int(np.sum(np.where(metrics["iteration/active"],
+                                                                     metrics["collect/expert_queries"], 0)))
 
 
 def test_run_totals_hand_worked():
@@ -165,6 +171,11 @@ def test_run_totals_hand_worked():
     assert int(solved_first["run/paper_switches_until_solved"]) == 3
     assert int(solved_first["run/paper_switches_until_solved_flag_diff"]) == 2
     assert int(never["run/paper_solved_index"]) == NOT_SOLVED == int(never["run/paper_switches_until_solved"])
+    # The whole run's cost to the expert: every active iteration's queries, and the demonstrations' calls.
+    assert int(totals["run/expert_queries"]) == 165 and "run/demo_queries" not in totals
+    stopped = jax.device_get(run_totals({**per, "data/demo_queries": jnp.full(4, 2000),
+                                         "iteration/active": jnp.array([True, True, True, False])}))
+    assert int(stopped["run/expert_queries"]) == 155 and int(stopped["run/demo_queries"]) == 2000
 
 
 def test_flag_diff_leaves_out_a_take_over_at_t0():

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -148,6 +149,11 @@ def test_diagnose_an_env_tube(nav_tube, capsys):
     assert "reset states inside slice 0: 100.0% at ratio <= 1" in out
     assert "noisy expert (sigma 0.1, 8 episodes)" in out
     assert "gate at beta_plus 0.8: false alarms in " in out and "missed failures in " in out
+    meta = load_tube(nav_tube)[1]  # what the tube and this diagnosis cost the expert
+    assert meta["expert_calls"] == meta["rollouts"] * load_tube(nav_tube)[0].horizon
+    assert f"the tube cost {meta['expert_calls']:,} expert calls" in out
+    steps = int(re.search(r"; ([\d,]+) expert calls\n", out).group(1).replace(",", ""))
+    assert 0 < steps <= 8 * load_tube(nav_tube)[0].horizon  # one per live step of the 8 noisy episodes
 
 
 def test_diagnose_needs_an_env_tube(vdp_tube, capsys):

@@ -18,13 +18,16 @@ two readings of the paper's "LazyDAgger" column (the action-distance oracle,
 action distance, `lazy-distance`), EnsembleDAgger (Menda et al.),
 DAgger and BC, over 5 seeds, each algorithm one vmapped program. The run
 stops once solved in 3 consecutive evaluations. It writes a run folder
-(results store, tube, TensorBoard logs, report with figures) and ends with
+(results store, tube, TensorBoard logs, report with figures, and each
+single-novice gate's best novice under novices/, which `tubedagger play`
+runs) and ends with
 `experiments.verdict`: sentences with numbers that say where TubeDAgger helped and
 where it did not, and whether that agrees with the paper.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from tubedagger.experiments.config import SweepConfig, TubeSettings
@@ -36,25 +39,45 @@ DEMO_SIGMA = 0.1
 """σ of the noise on the expert's executed actions: the loop's, and the tube's rollouts' (so that the tube
 bounds the states the noisy expert visits in supervisor mode)."""
 
-def demo_config(*, quick: bool = False) -> SweepConfig:
+DEMO_NOVICE = "best"
+"""The demo keeps each single-novice gate's best novice (RUN_DIR/novices/<cell>/, `tubedagger play` runs it)."""
+
+
+def demo_config(*, quick: bool = False, seeds: tuple[int, ...] | None = None, iterations: int | None = None,
+                novice: str | None = DEMO_NOVICE) -> SweepConfig:
     """The demo's sweep; `quick` is a smoke test of the same pipeline for tests, on nav2d (whose programs
-    compile several times faster than inverted_pendulum's), with 2 seeds, 2 iterations and a small tube."""
+    compile several times faster than inverted_pendulum's), with 2 seeds, 2 iterations and a small tube.
+
+    `seeds`, `iterations` replace the demo's 5 seeds (0-4) and 8 iterations; `novice` ("best", "final" or
+    None) is the sweep's `novice` key.
+    """
     if quick:
-        return SweepConfig(
+        config = SweepConfig(
             name="demo-quick", env="nav2d", seeds=(0, 1), algorithms=("tube", "lazy", "ensemble", "dagger", "bc"),
             thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(batch_size=64),
-            loop={"iterations": 2, "eval_episodes": 2, "train_steps": 50, "expert_episodes": 2},
+            loop={"iterations": 2, "eval_episodes": 2, "train_steps": 50, "expert_episodes": 2}, novice=novice,
         )
-    return SweepConfig(
-        name="demo", env=DEMO_ENV, seeds=(0, 1, 2, 3, 4), algorithms=DEMO_ALGORITHMS,
-        thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(),  # the chosen construction: the loop's sigma
-        loop={"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2},
-        loop_params={"sigma": DEMO_SIGMA},
-    )
+    else:
+        config = SweepConfig(
+            name="demo", env=DEMO_ENV, seeds=(0, 1, 2, 3, 4), algorithms=DEMO_ALGORITHMS,
+            thresholds={"tube": (DEMO_PAIR,)}, tube=TubeSettings(),  # the chosen construction: the loop's sigma
+            loop={"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2},
+            loop_params={"sigma": DEMO_SIGMA}, novice=novice,
+        )
+    changes = {}
+    if seeds is not None:
+        changes["seeds"] = tuple(seeds)
+    if iterations is not None:
+        changes["loop"] = {**config.loop, "iterations": iterations}
+    return dataclasses.replace(config, **changes) if changes else config
 
 
-def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, parents: bool = False) -> Path:
+def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, parents: bool = False,
+             seeds: tuple[int, ...] | None = None, iterations: int | None = None,
+             novice: str | None = DEMO_NOVICE) -> Path:
     """Run the demo into `out` (refused if it exists, unless overwrite); return the report's path.
+
+    `seeds`, `iterations`, `novice` as `demo_config`'s (checked before anything is written).
 
     With overwrite, the new run is written beside the old one and swapped in
     only when it is complete: an interrupted demo leaves the old run intact.
@@ -67,12 +90,12 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, p
     from tubedagger.io_utils import atomic_directory, refuse_existing
 
     out = Path(out)
+    config = demo_config(quick=quick, seeds=seeds, iterations=iterations, novice=novice)
     refuse_existing(out, overwrite=overwrite)
     if not parents and not out.parent.is_dir():
         raise ValueError(f"the parent folder of {out} does not exist ({out.parent}); create it first")
     if out.exists() and not (out / "store.json").is_file():
         raise ValueError(f"{out} is not a tubedagger run folder; refusing to replace it")
-    config = demo_config(quick=quick)
     with atomic_directory(out, overwrite=overwrite, parents=parents) as tmp:
         run_dir = tmp / "run"  # run_sweep wants a new folder; moved into place below
         with progress_ui.sweep_progress(f"demo ({config.env}, {len(config.seeds)} seeds)") as progress:

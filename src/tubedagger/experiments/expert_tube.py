@@ -353,6 +353,7 @@ class Diagnosis:
                 "diagnose/noisy_steps_outside": float(np.where(alive, ratios > 1.0, False).sum() / max(alive.sum(), 1)),
                 "diagnose/noisy_ratio_median": float(np.median(ratios[alive])),
                 "diagnose/noisy_ratio_max": float(np.max(ratios[alive])),
+                "diagnose/expert_calls": float(alive.sum()),  # one per live step of the noisy episodes
             })
         return out
 

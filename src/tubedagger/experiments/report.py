@@ -33,6 +33,9 @@ Conventions (the paper's where it states them, and which reading we chose where 
   pendulums, whose sphere tube holds no reset state at slice 0, so the
   expert takes over at t = 0 and the novice never gets the flag) or
   "handovers" (every novice → expert hand-over, t = 0 included, as ours).
+* Expert calls: the paper's measures leave out the demonstrations and the
+  tube's rollouts; the "Expert calls" table and the summary's last column
+  add them (`experiments.expert_calls` says how the tube is attributed).
 * The paper's main-text tables give means; its appendix tables give
   medians ("0.00 ± 7.08" cannot be a mean of counts ≥ 0). Every
   until-solved cell gives both: "mean (median m; solved/total)".
@@ -58,6 +61,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from tubedagger.experiments.expert_calls import cost_table, total_until_solved_cell
 from tubedagger.experiments.store import ResultsStore, StoreError
 from tubedagger.io_utils import atomic_directory
 from tubedagger.plotting import pyplot
@@ -237,6 +241,7 @@ def tables(rows: pd.DataFrame, *, switch_count: str = "flag-diff") -> list[tuple
         *optional("run/expert_queries_until_solved",
                   "Expert queries until solved, in env steps (ours: steps at which the expert had to be asked; "
                   "every step for oracle gates), at the best setting: mean (median) over solved runs."),
+        *([costs] if (costs := cost_table(best, _entry_order(best))) is not None else []),
         ("Highest novice-acting percentage over training (the paper's measure) at the best setting: median ± "
          "std over seeds.", *_pivot(best, "entry", lambda g: _median_std(g["highest_novice_pct"]))),
         ("Final novice-acting percentage at the best setting: median ± std over seeds.",
@@ -489,14 +494,14 @@ def summary_table(run_dir: str | Path) -> tuple[list[str], list[list[str]]]:
     """(header, body) of a short per-algorithm summary for the terminal, in registry order."""
     runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
     header = ["algorithm", "best eval reward", "switches until solved", "iterations until solved",
-              "expert actions until solved", "highest novice acting %"]
+              "expert actions until solved", "highest novice acting %", "expert calls until solved, all"]
     body = []
     for entry in _entry_order(runs):
         group = runs[runs["entry"] == entry]
         body.append([entry, _median_std(group["best_eval_reward"]), _until_solved(group, "run/switches_until_solved"),
                      _until_solved(group, "run/solved_iteration"),
                      _until_solved(group, "run/expert_actions_until_solved"),
-                     f"{group['highest_novice_pct'].median():.0f}"])
+                     f"{group['highest_novice_pct'].median():.0f}", total_until_solved_cell(group)])
     return header, body
 
 

@@ -23,7 +23,7 @@ the tube) and the rollout passes its answers to the gate.
 
 `collect/expert_queries` counts the expert calls of the collection episodes
 (every live step for oracle gates and label-all, else the steps it acted);
-`data/expert_queries` adds the demonstrations' calls and the driver checks
+`data/demo_queries` counts the demonstrations' calls and the driver checks
 that its own count of calls agrees with the metric.
 """
 

@@ -152,8 +152,12 @@ def _variant(spec: HostRunSpec, entry) -> str | None:
     return "obs+action" if meta.get("with_action") else "obs"
 
 
-def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float) -> pd.DataFrame:
-    """The cell's rows: one per iteration, the columns of a sweep's cells (`experiments.sweep._rows`)."""
+def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float, *,
+         tube_calls: float | None = None) -> pd.DataFrame:
+    """The cell's rows: one per iteration, the columns of a sweep's cells (`experiments.sweep._rows`).
+
+    `tube_calls`: the expert calls of the cell's tube (its metadata's `expert_calls`), as `tube/expert_calls`.
+    """
     from tubedagger import __version__
 
     per_iteration = {k: np.asarray(v) for k, v in metrics.items() if not k.startswith("run/")}
@@ -162,6 +166,8 @@ def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float) -> pd.Dat
     for key, value in metrics.items():
         if key.startswith("run/"):
             frame[key] = float(np.asarray(value))
+    if tube_calls is not None:
+        frame["tube/expert_calls"] = float(tube_calls)
     meta = {"sweep": spec.name, "env": spec.env_id, "algorithm": cell.algorithm, "variant": cell.variant or "",
             "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
             "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
@@ -253,11 +259,11 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     fn = expert if expert is not None else load_expert_callable(spec.expert, env)
     if spec.state_fn is not None:
         load_state_fn(spec.state_fn)  # an import error stops here, even where no gate calls the function
-    tube = None
+    tube, tube_meta = None, {}
     if spec.tube is not None and any(get_algorithm(a).needs_tube for a in spec.algorithms):
         from tubedagger.tube.io import load_tube
 
-        tube, _ = load_tube(spec.tube)
+        tube, tube_meta = load_tube(spec.tube)
     demos = load_demos(spec.demos, env) if spec.demos is not None else None
     for algorithm in spec.algorithms:
         entry = get_algorithm(algorithm)
@@ -284,7 +290,8 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
         progress_path = run_dir / HOST_FOLDER / f"{cell.cell_id}.progress.npz"
         start = time.perf_counter()
         metrics = driver.run(cell.seed, params, progress_path=progress_path, run_id=cell.cell_id, progress_fn=report)
-        store.write(cell.cell_id, rows(spec, cell, metrics, time.perf_counter() - start))
+        tube_calls = tube_meta.get("expert_calls") if entry.needs_tube else None
+        store.write(cell.cell_id, rows(spec, cell, metrics, time.perf_counter() - start, tube_calls=tube_calls))
         progress_path.unlink(missing_ok=True)  # the cell is in the store now
         if progress_fn is not None:
             progress_fn("stored", {"label": cell.label})

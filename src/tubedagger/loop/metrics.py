@@ -21,6 +21,7 @@ Per iteration i (arrays with a leading (iterations,) axis in the run's output):
 | eval/nonfinite_obs, eval/nonfinite_actions | the same over the evaluation episodes |
 | train/loss | the novice's last minibatch MSE (mean over members) |
 | data/size | dataset rows after this iteration's collection |
+| data/demo_queries | expert calls the demonstrations that seeded the dataset took (one per live step of a fresh expert episode; 0 for recorded demonstrations, paid when they were recorded); the same in every iteration |
 | iteration/active | 1 while the run runs; 0 for the iterations masked by the stop rule, which repeat the last active iteration's metrics |
 
 Iteration i trains θ_i on the dataset (demonstrations + collections 0..i−1),
@@ -40,10 +41,16 @@ those of collections j < i, and the "until solved" totals sum exactly those:
 | run/highest_novice_fraction | max over active iterations of collect/novice_fraction (the paper's `highest_acting_percent`) |
 | run/final_novice_fraction | collect/novice_fraction of the last active iteration |
 | run/iterations_used | active iterations (the stop rule ends a run early) |
+| run/demo_queries | data/demo_queries (the demonstrations' expert calls) |
+| run/expert_queries | Σ over the active iterations of collect/expert_queries: the loop's expert calls of the whole run |
 | run/nonfinite | 1 when any step of the run saw a non-finite observation, score or action, or a reward went NaN |
 
 The until-solved totals sum iterations before the first solved one, so they
 do not depend on the budget or the stop rule.
+
+What a run cost the expert in all is run/demo_queries + run/expert_queries,
+plus the calls of the tube it used (`tube/expert_calls` in a tube's
+metadata, paid once per tube); the report's "Expert calls" table adds them.
 
 The paper's Algorithm 1 orders an iteration the other way: collect, train,
 evaluate. Its "expert actions until solved" (values 0 to 3.5, next to
@@ -159,6 +166,9 @@ def run_totals(per_iteration: dict[str, jax.Array]) -> dict[str, jax.Array]:
         "run/final_novice_fraction": per_iteration["collect/novice_fraction"][last],
         "run/iterations_used": jnp.sum(active).astype(jnp.int32),
         "run/nonfinite": _any_nonfinite(per_iteration),
+        "run/expert_queries": jnp.sum(jnp.where(active, per_iteration["collect/expert_queries"], 0)).astype(jnp.int32),
+        **({"run/demo_queries": per_iteration["data/demo_queries"][0].astype(jnp.int32)}
+           if "data/demo_queries" in per_iteration else {}),
     }
 
 

@@ -177,18 +177,25 @@ def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Traj
                   expert_policy=expert.policy(deterministic=True), core=core, horizon=horizon, demos=demos)
 
 
-def _seed_buffer(s: _Setup, key: jax.Array) -> Buffer:
-    """The dataset before the first iteration: the demonstrations, labelled by the (deterministic) expert."""
+def _seed_buffer(s: _Setup, key: jax.Array) -> tuple[Buffer, jax.Array]:
+    """(the dataset before the first iteration, () int32 the expert calls it took).
+
+    The demonstrations are labelled by the (deterministic) expert. Fresh
+    expert episodes cost one call per live step; given `demos` were paid for
+    when they were recorded and cost the loop none.
+    """
+    no_calls = jnp.zeros((), jnp.int32)
     if s.demos is not None:
-        trajs = s.demos
+        trajs, calls = s.demos, no_calls
     elif s.config.expert_episodes > 0:
         keys = jax.random.split(key, s.config.expert_episodes)
         trajs = jax.vmap(lambda k: episode(s.env, s.expert_policy, k, s.horizon))(keys)
+        calls = jnp.sum(trajs.alive > 0).astype(jnp.int32)
     else:
-        return s.core.empty_buffer()
+        return s.core.empty_buffer(), no_calls
     obs = trajs.obs.reshape(-1, s.spec.obs_size)
     labels = jax.vmap(lambda o: s.expert_policy(o, key))(obs)
-    return s.core.seed(key, obs, labels, trajs.alive.reshape(-1))
+    return s.core.seed(key, obs, labels, trajs.alive.reshape(-1)), calls
 
 
 def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunParams, iteration: jax.Array,
@@ -277,17 +284,18 @@ def _rollout(s: _Setup, key, novice_state, gate_state, params: RunParams, iterat
 
 def _iteration(s: _Setup, params: RunParams, carry, inputs):
     """One iteration of Algorithm 1 (see the module docstring); a `lax.scan` body."""
-    novice_state, gate_state, buffer = carry
+    novice_state, gate_state, buffer, demo_calls = carry
     i, k = inputs
     keys = IterationKeys.of(k)
     novice_state, gate_state, loss = s.core.train_and_update(params, novice_state, gate_state, buffer, keys)
     out = _rollout(s, keys.rollout, novice_state, gate_state, params, i)
     gate_state, buffer, metrics = s.core.add_episodes(params, novice_state, gate_state, buffer, out, keys, loss)
+    metrics["data/demo_queries"] = demo_calls
     if s.unsafe is not None:  # collection steps only: what the gated loop met
         gated = jnp.asarray(s.core.collect)[:, None]
         metrics["collect/unsafe_states"] = jnp.sum(out.unsafe_state & gated).astype(jnp.int32)
         metrics["collect/unsafe_slices"] = jnp.sum(out.unsafe_slice & gated).astype(jnp.int32)
-    return (novice_state, gate_state, buffer), metrics
+    return (novice_state, gate_state, buffer, demo_calls), metrics
 
 
 def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs):
@@ -357,14 +365,14 @@ class Program:
 
 
 def _start(s: _Setup, key: jax.Array, params: RunParams):
-    """((novice, gate, buffer) before the first iteration, (iterations, 2) per-iteration keys)."""
+    """((novice, gate, buffer, the demonstrations' expert calls) before the first iteration, (iterations, 2) keys)."""
     if not isinstance(params, RunParams):
         raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
     demo_key, novice_key, gate_key, iteration_keys = run_keys(key, s.config.iterations)
-    buffer = _seed_buffer(s, demo_key)
+    buffer, demo_calls = _seed_buffer(s, demo_key)
     novice_state, gate_state = s.core.init(novice_key, gate_key, buffer,
                                            (s.expert.normalizer.mean, s.expert.normalizer.std))
-    return (novice_state, gate_state, buffer), iteration_keys
+    return (novice_state, gate_state, buffer, demo_calls), iteration_keys
 
 
 def _kept_novice(novice_state: NoviceState, params) -> dict:

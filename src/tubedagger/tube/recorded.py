@@ -39,6 +39,11 @@ actions: `with_action`) or over the recorded physical states (`space`
 "state", `Tube.coordinates` "state": what the tube gate compares where the
 driver gives it the state, `host-run --state-fn`).
 
+The metadata's `expert_calls` is what the tube cost the expert: one call per
+recorded live step (all N episodes, probe included), paid when the
+recordings were made (`host-collect`), as a compiled tube's counts its
+rollouts' steps.
+
 `minari_recordings` reads a Minari dataset (optional extra `minari`).
 """
 
@@ -378,7 +383,7 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
         "quantile": config.quantile, "joint_quantile": joint, "claim": claim, "samples": samples, "probe_samples": config.probe,
         "recorded_episodes": rec.episodes, "metric_type": config.metric, "center_type": "mean",
         "min_coverage": confidence, "target": 1.0 - config.delta, "converged": converged,
-        "package_version": __version__,
+        "expert_calls": int(np.sum(np.asarray(rec.alive) > 0)), "package_version": __version__,
     }
     if config.space == "state":  # the function that read the states: host-run's --state-fn should be the same
         meta["state_fn"] = rec.metadata.get("state_fn")
