@@ -1,6 +1,6 @@
 """Benchmark: which tube construction makes TubeDAgger's gate work, measured against the baselines.
 
-Usage:  python bench/bench_tube_factorial.py [--env inverted_pendulum] [--expert CKPT] [--out DIR]
+Usage:  python bench/bench_tube_factorial.py [--env inverted_pendulum] [--expert CKPT] [--out DIR] [--gamma G]
                                             [--variants LABEL ...] [--no-baselines] [--seeds 0 1 2 3 4]
 
 The factorial of tube constructions (issue "Tubes tight where the expert goes"):
@@ -107,15 +107,20 @@ def _loop(budget: str, obs_normalizer: str) -> dict:
 
 
 def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, ...],
-                   budget: str = "demo", obs_normalizer: str = "expert") -> SweepConfig:
+                   budget: str = "demo", obs_normalizer: str = "expert", gamma: float | None = None) -> SweepConfig:
     levels = parse(label)
     tube = TubeSettings(action_noise=DEMO_SIGMA if levels["expert"] == "noisy" else 0.0,
                         statement=levels["statement"], initial_set=levels["initial"], quantile=levels["quantile"],
-                        radius=0.1)
-    return SweepConfig(name=f"{env}-factorial-{label}", env=env, expert=expert, seeds=seeds, algorithms=("tube",),
+                        radius=0.1, **({} if gamma is None else {"gamma": gamma}))
+    return SweepConfig(name=f"{env}-factorial-{label}{gamma_suffix(gamma)}", env=env, expert=expert, seeds=seeds, algorithms=("tube",),
                        thresholds={"tube": PAPER_TUBE_GRID if budget == "demo" else LARGE_PAIRS["tube"]},
                        tube_variants=(levels["space"],), tube=tube, loop=_loop(budget, obs_normalizer),
                        loop_params={"sigma": DEMO_SIGMA})
+
+
+def gamma_suffix(gamma: float | None) -> str:
+    """The run folder's and the row's mark of a γ other than the tube's default (none: the default)."""
+    return "" if gamma is None else f"-gamma{gamma:g}"
 
 
 def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...], budget: str = "demo",
@@ -236,6 +241,9 @@ def main() -> None:
     parser.add_argument("--budget", choices=("demo", "large"), default="demo",
                         help="demo: the demo's loop, the paper's tube grid; large: bench_paper's cpu budget for "
                              "halfcheetah and ant (6 iterations, one pair per gate)")
+    parser.add_argument("--gamma", type=float, default=None,
+                        help="the tubes' γ (the claim P >= 1 - γ; default: the tube's 0.2); rows and run folders "
+                             "of another γ are marked -gamma<γ>")
     parser.add_argument("--obs-normalizer", choices=("expert", "demos", "none"), default="expert",
                         help="the novice's input scaling (default expert: the rows BENCHMARKS records were measured "
                              "with the expert's statistics, the loop's default until 2026-12-18)")
@@ -257,11 +265,11 @@ def main() -> None:
         print("\n".join(table), flush=True)
     for label in variants:
         started = time.perf_counter()
-        run_dir = args.out / args.env / label
-        run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget, args.obs_normalizer), run_dir,
-                  parents=True)
+        run_dir = args.out / args.env / (label + gamma_suffix(args.gamma))
+        run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget, args.obs_normalizer, args.gamma),
+                  run_dir, parents=True)
         seconds = time.perf_counter() - started
-        name = label + (" (the paper's literal tube)" if label == LITERAL else "")
+        name = label + gamma_suffix(args.gamma) + (" (the paper's literal tube)" if label == LITERAL else "")
         best = chosen_runs(final_rows(ResultsStore(run_dir).read()), None)
         best_plus = float(best.iloc[0]["beta_plus"])
         space = parse(label)["space"]

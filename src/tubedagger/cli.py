@@ -160,10 +160,11 @@ def play(
     optionally a picture of what it did.
 
     Args:
-        policy: A shipped expert's name, a checkpoint directory (an expert, or a novice from RUN_DIR/novices/),
-            or a host expert 'module:callable' (then --env is a Gymnasium id).
-        env: For a checkpoint: its env (checked against the checkpoint's own). For 'module:callable': the
-            Gymnasium env id.
+        policy: A shipped expert's name, a checkpoint directory (an expert, or a novice from RUN_DIR/novices/ of
+            a sweep, the demo or a host run), or a host expert 'module:callable' (then --env is a Gymnasium id).
+        env: For a checkpoint: its env (checked against the checkpoint's own), or a Gymnasium id to run it
+            there (observations as they are, actions scaled from [-1, 1] to the env's box; a host run's novice
+            names its Gymnasium id itself). For 'module:callable': the Gymnasium env id.
         episodes: Number of episodes (deterministic policy, the env's reset distribution).
         seed: Seed of the resets (the same episodes as `eval-expert --seed`).
         figure: nav2d: a .png of every episode's path; MuJoCo-based Brax envs: a .gif of the first episode
@@ -193,13 +194,28 @@ def play(
         gym_env = make_gym_env(env)
         result = play_gym(gym_env, load_expert_callable(policy, gym_env), episodes=episodes, seed=seed)
     else:
+        from tubedagger.envs.registry import ENV_NAMES
         from tubedagger.experts import load_expert
 
+        path = expert_path(policy)
         with collected_warnings() as caught:
-            expert = load_expert(expert_path(policy), env_name=env)
+            expert = load_expert(path)
         print_warnings(caught)
-        result = play_brax(expert, episodes=episodes, seed=seed,
-                           keep_frames=figure is not None and expert.env_name != "nav2d")
+        target = env or expert.env_name
+        if target is not None and target not in ENV_NAMES:  # a Gymnasium id: a host run's novice, or a transfer
+            if figure is not None:
+                raise ValueError(f"--figure draws Brax envs (nav2d, the MuJoCo tasks); {target!r} is a Gymnasium "
+                                 "env id")
+            from tubedagger.host.experts import BraxPolicyExpert
+            from tubedagger.host.spaces import make_gym_env
+
+            gym_env = make_gym_env(target)
+            result = play_gym(gym_env, BraxPolicyExpert(path, gym_env), episodes=episodes, seed=seed)
+        else:
+            if env is not None:
+                expert = load_expert(path, env_name=env)  # refuses a checkpoint of another env, naming both
+            result = play_brax(expert, episodes=episodes, seed=seed,
+                               keep_frames=figure is not None and expert.env_name != "nav2d")
     print(result.summary())
     if figure is not None:
         if result.pipeline_states is not None:  # the GIF's frames: the first episode's first --frames states

@@ -54,6 +54,8 @@ def host_run(
     name: str = "host",
     parents: bool = False,
     report: bool = True,
+    novice: Optional[Literal["best", "final"]] = None,
+    terminated_is_failure: bool = True,
 ) -> int:
     """Run TubeDAgger and baselines on a Gymnasium env with a host-side expert into a run folder (resumable).
 
@@ -89,6 +91,10 @@ def host_run(
         parents: Create missing parent folders of OUT.
         report: Write OUT/report (tables and figures) at the end; --no-report prints the summary only (then
             `tubedagger report OUT` writes it).
+        novice: Keep each single-novice gate's best or final novice in OUT/novices/<cell>/ (the expert
+            checkpoint format; `tubedagger play OUT/novices/<cell>` runs it on the env).
+        terminated_is_failure: An episode that ends by `terminated` is a failure (MuJoCo tasks end on a
+            fall); --no-terminated-is-failure for envs that end on success (e.g. MountainCarContinuous).
     """
     from tubedagger.experiments.report import write_report
     from tubedagger.host.expert import ExpertError
@@ -113,7 +119,7 @@ def host_run(
     spec = HostRunSpec(env_id=env_id, expert=expert, algorithms=tuple(algorithms), seeds=tuple(seeds),
                        tube=str(tube) if tube else None, demos=str(demos) if demos else None, loop=loop, sigma=sigma,
                        params=params, vector_envs=vector_envs, name=name,
-                       state_fn=state_fn)
+                       state_fn=state_fn, novice=novice, terminated_is_failure=terminated_is_failure)
 
     def progress(event: str, info: dict) -> None:
         if event == "cell":

@@ -192,3 +192,19 @@ def test_host_run_and_the_compiled_loop_share_the_novice_input_default():
     assert default == "none"
     assert inspect.signature(host_run).parameters["obs_normalizer"].default == default
     assert HostRunSpec.__dataclass_fields__["loop"].default.obs_normalizer == default
+
+
+def test_host_run_keeps_its_novice_writes_tensorboard_logs_and_play_runs_the_novice(tmp_path, capsys):
+    out = tmp_path / "run"
+    code, _, _ = run(capsys, "host-run", TOY_ID, out, *TOY_EXPERT, "--algorithms", "distance", "bc", *SMALL,
+                     "--novice", "best", "--no-terminated-is-failure", "--no-report")
+    assert code == 0
+    kept = sorted((out / "novices").iterdir())
+    assert [p.name for p in kept] == ["distance_seed0"]  # BC learns from the demonstrations only
+    assert sorted(p.name for p in (out / "tensorboard").iterdir()) == ["bc_seed0", "distance_seed0"]
+    assert all(any(f.name.startswith("events.") for f in p.iterdir()) for p in (out / "tensorboard").iterdir())
+    import json
+
+    assert json.loads((out / "host.json").read_text())["terminated_is_failure"] is False
+    code, text, _ = run(capsys, "play", kept[0], "--episodes", "2")
+    assert code == 0 and "PointMass-v0: return " in text and "over 2 episodes" in text

@@ -90,6 +90,33 @@ def test_an_expert_that_raises_stops_the_run_and_the_rerun_resumes_to_the_same_r
     assert expert.calls == calls - 30 - int(metrics["collect/expert_queries"][0])
 
 
+def test_the_kept_novice_is_the_best_or_final_one_and_survives_a_resume(tube_driver, tube_run, tmp_path):
+    import jax
+
+    driver, expert = tube_driver
+    metrics, _ = tube_run
+    final = driver.run(0, TUBE_PARAMS, keep_novice="final")
+    best = driver.run(0, TUBE_PARAMS, keep_novice="best")
+    for name in ("eval/reward", "collect/switches", "data/size"):  # keeping a novice changes nothing else
+        np.testing.assert_array_equal(best[name], metrics[name], err_msg=name)
+    leaves = lambda kept: [np.asarray(x) for x in jax.tree_util.tree_leaves(kept["params"])]  # noqa: E731
+    first_best = int(np.argmax(metrics["eval/reward"]))
+    same = all(np.array_equal(a, b) for a, b in zip(leaves(best["novice"]), leaves(final["novice"])))
+    assert same == (first_best == len(metrics["eval/reward"]) - 1)
+    assert np.shape(leaves(best["novice"])[0])[0] == 1 and best["novice"]["obs_mean"].shape == (driver.spec.obs_size,)
+    # Interrupted in iteration 1's collection and resumed: the same best novice.
+    progress = tmp_path / "keep.progress.npz"
+    expert.calls, expert.fail_at = 0, 30 + int(metrics["collect/expert_queries"][0]) + 2
+    with pytest.raises(ExpertError):
+        driver.run(0, TUBE_PARAMS, progress_path=progress, run_id="keep", keep_novice="best")
+    expert.fail_at = None
+    resumed = driver.run(0, TUBE_PARAMS, progress_path=progress, run_id="keep", keep_novice="best")
+    for a, b in zip(leaves(resumed["novice"]), leaves(best["novice"])):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="keep_novice = 'first'; allowed: None, final, best"):
+        driver.run(0, TUBE_PARAMS, keep_novice="first")
+
+
 def test_a_vector_env_runs_the_same_episodes_as_a_plain_env(toy_tube, tube_run):
     metrics, _ = tube_run
     expert = CountingExpert()

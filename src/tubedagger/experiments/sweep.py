@@ -190,7 +190,7 @@ def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: f
     return frame
 
 
-def _tensorboard(run_dir: Path, rows: pd.DataFrame, label: str) -> Path:
+def write_tensorboard_log(run_dir: Path, rows: pd.DataFrame, label: str) -> Path:
     """Write the cell's TensorBoard log to RUN_DIR/tensorboard/<label>/, whole: built in a temporary folder and
     swapped in, so a killed sweep leaves either no log or a complete one, and a cell computed again replaces
     its log instead of appending a second copy of its events."""
@@ -400,7 +400,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     store = ResultsStore(run_dir)
     for cell in cells:  # a kill between a cell's store write and its log write left the cell without its log
         if store.has(cell.cell_id) and not _has_tensorboard(run_dir, cell.label):
-            _tensorboard(run_dir, store.read_cell(cell.cell_id), cell.label)
+            write_tensorboard_log(run_dir, store.read_cell(cell.cell_id), cell.label)
     tubes = {v: tube for v, (tube, _) in built.items()}
     tube_scalars = {v: info.scalars for v, (_, info) in built.items()}
     # A group with any cell missing runs whole (see the module docstring: bit-identical resumes).
@@ -422,7 +422,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             if cell.cell_id not in pending_ids:
                 continue  # stored before; recomputed only so that the group keeps its width
             rows = rows_by_cell[cell.cell_id]
-            _tensorboard(run_dir, rows, cell.label)  # first: a cell in the store always has its log
+            write_tensorboard_log(run_dir, rows, cell.label)  # first: a cell in the store always has its log
             if cell.cell_id in novices:  # before the store: a stored cell always has its kept novice
                 from tubedagger.experiments.certify_run import NOVICES
                 from tubedagger.experts import save_expert

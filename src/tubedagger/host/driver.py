@@ -48,6 +48,7 @@ from tubedagger.loop.config import LoopConfig
 from tubedagger.loop.core import IterationCore, IterationKeys, check_dataset, check_demo_shapes, run_keys, stopped
 from tubedagger.loop.gates import Gate, LoopSpec
 from tubedagger.loop.metrics import run_totals
+from tubedagger.loop.novice import NOVICE_KEEP
 from tubedagger.loop.params import RunParams
 from tubedagger.loop.step import StepRecord, reset_seed
 
@@ -218,15 +219,22 @@ class HostDriver:
     # -- a whole run -----------------------------------------------------------------------------------------
 
     def run(self, seed: int, params: RunParams, *, progress_path: str | Path | None = None, run_id: str = "",
-            progress_fn: ProgressFn | None = None) -> dict[str, np.ndarray]:
+            progress_fn: ProgressFn | None = None, keep_novice: str | None = None) -> dict[str, np.ndarray]:
         """Run Algorithm 1; returns per-iteration metrics (iterations,) and run/* totals, as `make_run`'s run.
 
         With `progress_path`, progress is saved there (see `host.checkpoint`) and a saved progress of the
         same `run_id` is resumed: finished iterations and episodes are not run again. An `ExpertError`
         (the expert raised) propagates after the last finished chunk of episodes was saved.
+
+        `keep_novice` "final" / "best" adds "novice" as `make_run`'s does: {"params" (a leading (1,) member
+        axis), "obs_mean", "obs_std"} of the last active iteration's novice, or of the first iteration with
+        the best evaluation reward (kept in the saved progress, so a resumed run keeps the same one).
         """
         if not isinstance(params, RunParams):
             raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
+        if keep_novice is not None and keep_novice not in NOVICE_KEEP:
+            raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
+        self._keep = keep_novice
         params = params.as_arrays()
         demo_key, novice_key, gate_key, keys = run_keys(jax.random.PRNGKey(seed), self.config.iterations)
         path = Path(progress_path) if progress_path is not None else None
@@ -236,7 +244,7 @@ class HostDriver:
             stats = normalizer_of(self.expert, self.spec.obs_size) if self.config.obs_normalizer == "expert" else None
             novice_state, gate_state = self.core.init(novice_key, gate_key, buffer, stats)  # stats checked before
             carry = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
-                     "demo_calls": jnp.asarray(demo_calls, jnp.int32)}
+                     "demo_calls": jnp.asarray(demo_calls, jnp.int32), **self._best_init(novice_state)}
             done, streak, start, partial, trained = [], 0, 0, None, None
             if path is not None:
                 save_progress(path, run_id=run_id, iteration=0, streak=0, carry=carry, metrics=[])
@@ -256,7 +264,18 @@ class HostDriver:
                 progress_fn(i, {k: float(v) for k, v in metrics.items()})
         per_iteration = {k: np.stack([np.asarray(m[k]) for m in done]) for k in done[0]}
         totals = {k: np.asarray(v) for k, v in run_totals({k: jnp.asarray(v) for k, v in per_iteration.items()}).items()}
-        return {**per_iteration, **totals}
+        out = {**per_iteration, **totals}
+        if keep_novice is not None:
+            novice = carry["novice"]
+            kept = carry["best"]["params"] if keep_novice == "best" else novice.params
+            out["novice"] = jax.device_get({"params": kept, "obs_mean": novice.obs_mean, "obs_std": novice.obs_std})
+        return out
+
+    def _best_init(self, novice_state) -> dict:
+        """The carry's "best" entry for keep_novice "best": (best eval reward so far, its novice's params)."""
+        if self._keep != "best":
+            return {}
+        return {"best": {"reward": jnp.asarray(-jnp.inf, jnp.float32), "params": novice_state.params}}
 
     def _iteration(self, i, key, params, carry, done, streak, path, run_id, partial, trained):
         keys = IterationKeys.of(key)
@@ -281,8 +300,13 @@ class HostDriver:
                                f"but collect/expert_queries counts {int(metrics['collect/expert_queries'])}")
         metrics["data/demo_queries"] = np.asarray(carry["demo_calls"])
         metrics["iteration/active"] = np.asarray(True)
+        best = {}
+        if "best" in carry:  # the first best iteration wins ties, as in the compiled loop
+            better = float(metrics["eval/reward"]) > float(carry["best"]["reward"])
+            best = {"best": {"reward": jnp.asarray(metrics["eval/reward"], jnp.float32),
+                             "params": trained["novice"].params} if better else carry["best"]}
         carry = {"novice": trained["novice"], "gate": gate_state, "buffer": buffer,
-                 "demo_calls": carry["demo_calls"]}
+                 "demo_calls": carry["demo_calls"], **best}
         return metrics, carry, bool(metrics["eval/solved"])
 
     def _restore(self, saved: dict, novice_key, gate_key):
@@ -292,7 +316,7 @@ class HostDriver:
         gate_state = self.gate.init(gate_key, spec=self.spec, buffer=buffer, obs_mean=novice_state.obs_mean,
                                     obs_std=novice_state.obs_std)
         template = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
-                    "demo_calls": jnp.zeros((), jnp.int32)}
+                    "demo_calls": jnp.zeros((), jnp.int32), **self._best_init(novice_state)}
         carry = from_bytes(template, saved["carry"])
         meta = saved["meta"]
         partial = trained = None

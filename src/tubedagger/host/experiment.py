@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from tubedagger.experiments.store import ResultsStore
-from tubedagger.experiments.sweep import Cell
+from tubedagger.experiments.sweep import Cell, write_tensorboard_log
 from tubedagger.loop.config import LoopConfig
 
 HOST_FOLDER = "host"
@@ -70,6 +70,9 @@ class HostRunSpec:
     terminated_is_failure: bool = True
     state_fn: str | None = None
     """The env's physical state as 'module:callable' (`host.state`), for a tube over the state; None: none."""
+    novice: str | None = None
+    """"best" / "final": keep each single-novice gate's novice in RUN_DIR/novices/<cell label>/ (the expert
+    checkpoint format; `tubedagger play` runs it on the Gymnasium env); None keeps none."""
 
     def __post_init__(self):
         from tubedagger.loop import get_algorithm
@@ -93,6 +96,10 @@ class HostRunSpec:
             raise ValueError(f"sigma = {self.sigma!r}; allowed: a finite number >= 0")
         if self.state_fn is not None and not isinstance(self.state_fn, str):
             raise ValueError(f"state_fn = {self.state_fn!r}; allowed: 'module:callable' or None")
+        from tubedagger.loop.novice import NOVICE_KEEP
+
+        if self.novice is not None and self.novice not in NOVICE_KEEP:
+            raise ValueError(f"novice = {self.novice!r}; allowed: {', '.join(NOVICE_KEEP)}, or none")
 
 
 def file_sha256(path: str | None) -> str | None:
@@ -133,6 +140,8 @@ def plan(spec: HostRunSpec) -> list[Cell]:
                    "vector_envs": spec.vector_envs, "terminated_is_failure": spec.terminated_is_failure}
             if variant == "state":  # only where it is called: other cells keep the ids they had before
                 key["state_fn"] = spec.state_fn
+            if spec.novice is not None:  # likewise: a run that keeps no novice keeps its earlier ids
+                key["novice"] = spec.novice
             cell_id = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
             cells.append(Cell(algorithm=algorithm, variant=variant, params=params, swept=False,
                               seed=seed, cell_id=cell_id))
@@ -182,8 +191,9 @@ def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float, *,
 def spec_dict(spec: HostRunSpec) -> dict:
     out = dataclasses.asdict(spec)
     out["loop"] = dataclasses.asdict(spec.loop)
-    if out["state_fn"] is None:  # as before state functions: a run folder written then still resumes
-        del out["state_fn"]
+    for key in ("state_fn", "novice"):  # absent when unused: a run folder written before they existed resumes
+        if out[key] is None:
+            del out[key]
     return out
 
 
@@ -201,6 +211,19 @@ def load_demos(path: str, env):
                          f"observation size {obs_size} and action size {box.size}; expected (N, T, {obs_size}) and "
                          f"(N, T, {box.size})")
     return Demos(obs=rec.obs, actions=rec.actions, alive=rec.alive)
+
+
+def _save_novice(spec: HostRunSpec, cell: Cell, kept: dict, run_dir: Path) -> Path:
+    """RUN_DIR/novices/<cell label>/: the kept novice in the expert checkpoint format, its env the Gymnasium id."""
+    from tubedagger.experiments.certify_run import NOVICES
+    from tubedagger.experts import save_expert
+    from tubedagger.loop.novice import novice_expert
+
+    novice = novice_expert(kept["params"], kept["obs_mean"], kept["obs_std"], metadata={
+        "env": spec.env_id, "driver": "host", "cell_id": cell.cell_id,
+        "source": f"host run {spec.name}, cell {cell.label} ({spec.novice} novice)"})
+    (run_dir / NOVICES).mkdir(exist_ok=True)
+    return save_expert(novice, run_dir / NOVICES / cell.label, overwrite=True)
 
 
 SPEC_FILE = "host.json"
@@ -289,9 +312,16 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
                                                                                "metrics": m})
         progress_path = run_dir / HOST_FOLDER / f"{cell.cell_id}.progress.npz"
         start = time.perf_counter()
-        metrics = driver.run(cell.seed, params, progress_path=progress_path, run_id=cell.cell_id, progress_fn=report)
+        keep = spec.novice if gate.members == 1 and gate.interactive else None
+        metrics = driver.run(cell.seed, params, progress_path=progress_path, run_id=cell.cell_id, progress_fn=report,
+                             keep_novice=keep)
+        kept = metrics.pop("novice", None)
+        if kept is not None:  # before the store: a stored cell always has its kept novice
+            _save_novice(spec, cell, kept, run_dir)
         tube_calls = tube_meta.get("expert_calls") if entry.needs_tube else None
-        store.write(cell.cell_id, rows(spec, cell, metrics, time.perf_counter() - start, tube_calls=tube_calls))
+        cell_rows = rows(spec, cell, metrics, time.perf_counter() - start, tube_calls=tube_calls)
+        write_tensorboard_log(run_dir, cell_rows, cell.label)  # first: a stored cell always has its log
+        store.write(cell.cell_id, cell_rows)
         progress_path.unlink(missing_ok=True)  # the cell is in the store now
         if progress_fn is not None:
             progress_fn("stored", {"label": cell.label})
