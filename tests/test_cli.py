@@ -240,6 +240,7 @@ def test_known_warnings_are_dropped_and_ours_kept(capfd):
 def test_sweep_refused_while_validated_prints_only_its_error(capsys, tmp_path):
     code, out, err = run(capsys, "sweep", "ant", str(tmp_path / "x"))
     assert code == 2 and "has no shipped expert" in err and len(err.strip().splitlines()) == 1
+    assert "FranzKnut/jax_rl_util" in err and "import-expert" in err  # where a user gets the paper's experts
     assert "started" not in out and out.strip() == ""
     assert not (tmp_path / "x").exists()
 

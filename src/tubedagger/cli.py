@@ -30,6 +30,7 @@ from tubedagger.cli_common import (
     collected_warnings,
     console,
     expert_path,
+    in_flags,
     print_table,
     print_warnings,
 )
@@ -440,6 +441,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     """Entry point: the one error path. Bad input exits 2, a failed operation (OSError) 1, Ctrl-C 130, each
     with a one-line message."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    invoked = None  # the command function, whose flags name the bad values in an error
     try:
         if argv[:1] == ["tube"]:  # nested: tubedagger tube <command> ...
             from tubedagger.cli_tube import TUBE_COMMANDS
@@ -448,13 +450,14 @@ def main(argv: Optional[list[str]] = None) -> int:
         else:
             commands, prog, args = COMMANDS, "tubedagger", argv
         prepared = {name: prepare(command) for name, command in commands.items()}
+        invoked = commands.get(args[0]) if args else None
         result = tyro.extras.subcommand_cli_from_dict(prepared, prog=prog, args=args)
     except KeyboardInterrupt:
         print("tubedagger: interrupted; rerun the same command to resume a sweep or a host run from its finished "
               "runs (a demo, a tube or an expert starts again)", file=sys.stderr)
         return 130
     except (ValueError, FileExistsError) as e:  # bad input (CheckpointError, StoreError, ... are ValueErrors)
-        print(f"tubedagger: error: {e}", file=sys.stderr)
+        print(f"tubedagger: error: {in_flags(str(e), invoked)}", file=sys.stderr)
         return 2
     except OSError as e:  # a failed operation: permission denied, a full disk, a folder where a file belongs
         where = f"{e.filename}: " if e.filename else ""

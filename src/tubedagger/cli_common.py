@@ -8,10 +8,13 @@ import circle.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import inspect
+import re
 import sys
 import warnings
 from pathlib import Path
-from typing import Annotated, Iterator, Optional, Sequence
+from typing import Annotated, Callable, Iterator, Optional, Sequence
 
 import tyro
 
@@ -30,6 +33,28 @@ def collected_warnings() -> Iterator[list[warnings.WarningMessage]]:
         warnings.filterwarnings("always", category=DeprecationWarning, module=r"tubedagger")
         ignore_noise()
         yield caught
+
+
+def in_flags(message: str, command: Callable | None) -> str:
+    """An error message in the command's own words: `sigma = -1.0; allowed: ...` -> `--sigma -1.0; allowed: ...`.
+
+    Rewrites `name = ` where `name` is one of the command's parameters (or a field of the settings it flattens
+    into its own flags) and starts the message or follows ": ", "; ", "> ", "< " or "( ", or is a field of a
+    parameter class (`DistanceParams.beta_plus = nan`); after a table (`[loop] iterations = 0`, a sweep file's
+    words) it stays as it is.
+    """
+    if command is None:
+        return message
+    names = set()
+    for parameter in inspect.signature(command).parameters.values():
+        names.add(parameter.name)
+        if dataclasses.is_dataclass(parameter.default):  # settings flattened with tyro.conf.arg(name="")
+            names.update(f.name for f in dataclasses.fields(parameter.default))
+    for name in sorted(names, key=len, reverse=True):
+        flag = f"--{name.replace('_', '-')} "
+        message = re.sub(rf"(?:^|(?<=[:;<>(] )){re.escape(name)} = ", flag, message)
+        message = re.sub(rf"\b[A-Z]\w*(?:Params|Config|Settings)\.{re.escape(name)} = ", flag, message)
+    return message
 
 
 def print_warnings(caught: Sequence[warnings.WarningMessage]) -> None:

@@ -74,11 +74,11 @@ def test_compute_env_tube_over_observations_and_actions(tmp_path, capsys):
 
 @pytest.mark.parametrize("args, message", [
     (["--system", "van_der_pol", "--initial-set", "reset"],
-     "initial_set = 'reset': system 'van_der_pol' has no reset distribution; allowed for it: sphere, ball"),
+     "--initial-set 'reset': system 'van_der_pol' has no reset distribution; allowed for it: sphere, ball"),
     (["--env", "nav2d", "--bound", "lipschitz", "--initial-set", "sphere"], "needs a flow"),
     (["--system", "van_der_pol", "--bound", "lipschitz", "--initial-set", "ball"], "is not a sphere"),
-    (["--system", "van_der_pol", "--gamma", "1.5"], "gamma = 1.5; it must be a number in (0, 1)"),
-    (["--system", "van_der_pol", "--delta", "0"], "delta = 0.0; it must be a number in (0, 1)"),
+    (["--system", "van_der_pol", "--gamma", "1.5"], "--gamma 1.5; it must be a number in (0, 1)"),
+    (["--system", "van_der_pol", "--delta", "0"], "--delta 0.0; it must be a number in (0, 1)"),
     (["--system", "lorenz"], "--system 'lorenz'; allowed: van_der_pol, nn_pendulum"),
     (["--env", "nav2d", "--system", "van_der_pol"], "exactly one"),
     (["--env", "ant"], "env 'ant' has no shipped expert"),

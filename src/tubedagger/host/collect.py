@@ -47,6 +47,8 @@ def collect_recordings(env, expert: ExpertFn, *, episodes: int, seed: int = 0, h
     """
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes = {episodes!r}; allowed: an int >= 1")
+    if isinstance(seed, bool) or not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise ValueError(f"seed = {seed!r}; allowed: an int >= 0")
     if not (np.isfinite(action_noise) and action_noise >= 0):
         raise ValueError(f"action_noise = {action_noise!r}; allowed: a finite number >= 0")
     if horizon is not None and not (isinstance(horizon, (int, np.integer)) and horizon >= 1):

@@ -9,6 +9,7 @@ them (and of seeds) runs as one compiled program.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 
 OBS_NORMALIZERS = ("none", "demos", "expert")
@@ -85,3 +86,11 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.learning_rate = {self.learning_rate}; must be > 0")
         if not all(_is_int(h) and h >= 1 for h in self.hidden_sizes):
             raise ValueError(f"LoopConfig.hidden_sizes = {self.hidden_sizes!r}; must be ints >= 1")
+        if self.solved_reward is not None and (isinstance(self.solved_reward, bool)
+                                               or not isinstance(self.solved_reward, (int, float))
+                                               or not math.isfinite(self.solved_reward)):
+            raise ValueError(f"LoopConfig.solved_reward = {self.solved_reward!r}; must be None or a finite number")
+        for name in ("learning_rate", "action_low", "action_high"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"LoopConfig.{name} = {value!r}; must be a finite number")
