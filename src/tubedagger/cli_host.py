@@ -36,7 +36,7 @@ def host_run(
     algorithms: tuple[str, ...] = ("tube",),
     seeds: tuple[int, ...] = (0,),
     tube: Annotated[Optional[Path], tyro.conf.arg(metavar="TUBE")] = None,
-    demos: Annotated[Optional[Path], tyro.conf.arg(metavar="RECORDINGS")] = None,
+    demos: Annotated[Optional[str], tyro.conf.arg(metavar="RECORDINGS.npz|minari:DATASET")] = None,
     iterations: int = 10,
     eval_episodes: int = 8,
     expert_episodes: int = 4,
@@ -69,7 +69,8 @@ def host_run(
         algorithms: Registered algorithms to run (tube, lazy, safe, ensemble, distance, dagger, bc, ...).
         seeds: Seeds, one run per algorithm and seed.
         tube: Tube file for tube algorithms (e.g. from `tubedagger host-tube`).
-        demos: Recordings that seed the dataset instead of fresh expert episodes (no expert calls).
+        demos: Recordings (a .npz, or minari:DATASET_ID) that seed the dataset instead of fresh expert episodes
+            (no expert calls in the run; they were paid when recorded).
         iterations: Iteration budget of Algorithm 1.
         eval_episodes: Episodes of the novice alone per iteration.
         expert_episodes: Expert demonstrations that seed the dataset (without --demos).
@@ -275,15 +276,14 @@ def host_tube(
     from tubedagger.io_utils import check_output
     from tubedagger.tube.gotube import CoverageWarning
     from tubedagger.tube.io import save_tube
-    from tubedagger.tube.recorded import RecordedTubeConfig, load_recordings, minari_recordings, recorded_tube
+    from tubedagger.tube.recorded import RecordedTubeConfig, read_recordings, recorded_tube
 
     config = RecordedTubeConfig(gamma=gamma, mu=mu, delta=delta, statement=statement, quantile=quantile,
                                 metric=metric, probe=probe, with_action=with_action, space=space)
     if out.is_dir():
         raise ValueError(f"OUT {out} is a folder; give a file path ending in .npz")
     check_output(out, kind="file", overwrite=overwrite, what="OUT")
-    rec = minari_recordings(recordings[len("minari:"):]) if recordings.startswith("minari:") else \
-        load_recordings(recordings)
+    rec = read_recordings(recordings)
     if space == "state" and rec.state is None:  # the choice: an obs tube, said, rather than nothing
         print(f"tubedagger: warning: {recordings} holds no states, so the tube is over the observations; to record "
               "states, run host-collect with --state-fn MODULE:CALLABLE (e.g. tubedagger.host.experts:mujoco_state)",

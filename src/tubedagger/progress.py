@@ -30,6 +30,11 @@ PLAIN_EVERY_S = 10.0
 """Seconds between two plain progress lines of one stage (off a terminal)."""
 
 
+
+def runs_words(count: int) -> str:
+    """"1 run", "5 runs"."""
+    return f"{count} run{'s' if count != 1 else ''}"
+
 def _console() -> Console:
     # log_path=False: no "progress.py:NN" after every logged line.
     return Console(log_path=False, highlight=False, file=sys.stdout)
@@ -187,13 +192,13 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
             text = compiling_words(info)
             if label not in tasks:
                 tasks[label] = bar.add_task(escape(f"{label} (compiling)"), total=info["total"], info=escape(text))
-                log(f"{label}: {info['cells']} runs, {text}")
+                log(f"{label}: {runs_words(info['cells'])}, {text}")
             else:
                 bar.update(tasks[label], info=escape(text))
                 if info.get("elapsed") is not None:  # a queued program's "waiting" is logged once, not every tick
                     plain.line(label, f"{label}: {text}")
         elif event == "group":
-            text = f"{info['cells']} runs in one vmapped batch, compiled in {info['compile_seconds']:.0f} s"
+            text = f"{runs_words(info['cells'])} in one vmapped batch, compiled in {info['compile_seconds']:.0f} s"
             if info["label"] not in tasks:
                 tasks[info["label"]] = bar.add_task(escape(info["label"]), total=info["total"], info=escape(text))
             bar.update(tasks[info["label"]], description=escape(info["label"]), info=escape(text))

@@ -161,3 +161,46 @@ def test_a_minari_dataset_made_here_reads_as_recordings(tmp_path, monkeypatch, t
     out = tmp_path / "tube.npz"  # 3 episodes, 1 counted: far from the 31 that confidence 1 - delta needs
     assert main(["host-tube", "minari:tubedagger/pointmass-test-v0", str(out), "--probe", "2"]) == 1
     assert not out.exists()
+
+
+def test_a_minari_hdf5_dataset_gives_a_tube_and_the_demonstrations_of_a_host_run_by_its_id(tmp_path, monkeypatch,
+                                                                                            toy_env, capsys):
+    """Minari's own DataCollector writes the dataset in its hdf5 storage (h5py, the `minari` extra); the tube and
+    the host run read it by id, as a user's `minari:ID` would."""
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    from conftest import TOY_ID
+
+    from tubedagger.cli import main
+    from tubedagger.host.toy import point_mass_expert
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    collector = minari.DataCollector(toy_env, data_format="hdf5")
+    rng = np.random.default_rng(0)
+    for seed in range(40):  # 4 probe + 36 counted episodes: confidence 1 - 0.8^36 > 1 - 1e-3
+        obs, _ = collector.reset(seed=seed)
+        while True:
+            action = point_mass_expert(obs) + 0.1 * rng.standard_normal(1)
+            obs, _, terminated, truncated, _ = collector.step(np.clip(action, -2, 2).astype(np.float32))
+            if terminated or truncated:
+                break
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dataset = collector.create_dataset(dataset_id="tubedagger/pointmass-hdf5-v0", algorithm_name="PD",
+                                           author="tests", author_email="tests@example.com",
+                                           code_permalink="https://example.com", eval_env=None)
+    assert type(dataset.storage).__name__ == "HDF5Storage"
+    tube = tmp_path / "tube.npz"
+    assert main(["host-tube", "minari:tubedagger/pointmass-hdf5-v0", str(tube), "--probe", "4"]) == 0
+    meta = load_tube(tube)[1]
+    assert meta["samples"] == 36 and meta["converged"] and meta["source"] == "minari:tubedagger/pointmass-hdf5-v0"
+    out = tmp_path / "run"
+    code = main(["host-run", TOY_ID, str(out), "--expert", "tubedagger.host.toy:point_mass_expert", "--algorithms",
+                 "tube", "--tube", str(tube), "--demos", "minari:tubedagger/pointmass-hdf5-v0", "--iterations", "1",
+                 "--eval-episodes", "1", "--train-steps", "20", "--no-report"])
+    assert code == 0, capsys.readouterr().err
+    import pandas as pd
+
+    rows = pd.concat(pd.read_parquet(p) for p in (out / "results").glob("*.parquet"))
+    assert (rows["run/demo_queries"] == 0).all()  # recorded demonstrations: paid when recorded, none in the run
+    assert (rows["data/size"] > 40 * 25).all()  # the 40 recorded episodes seeded the dataset

@@ -467,7 +467,8 @@ def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Pat
         written = _figures(rows, runs, best, figures, run_dir)
         seeds = sorted(int(s) for s in runs["seed"].unique())
         lines = [f"# Results of {', '.join(sorted(runs['sweep'].unique()))}", "",
-                 f"{len(runs)} runs ({rows['cell_id'].nunique()} cells), seeds {seeds}, "
+                 f"{len(runs)} run{'s' if len(runs) != 1 else ''} ({rows['cell_id'].nunique()} "
+                 f"cell{'s' if rows['cell_id'].nunique() != 1 else ''}), seeds {seeds}, "
                  f"{int(rows['iteration'].max()) + 1} iterations; envs: {', '.join(sorted(runs['env'].unique()))}.",
                  "", "Conventions: see `tubedagger.experiments.report`.", ""]
         from tubedagger.experiments.verdict import verdict

@@ -103,6 +103,15 @@ class HostRunSpec:
 
 
 def file_sha256(path: str | None) -> str | None:
+    """The sha256 of a file's bytes (a cell id's part); a Minari dataset id ("minari:ID") stands for itself."""
+    from tubedagger.tube.recorded import MINARI_PREFIX
+
+    if path is not None and str(path).startswith(MINARI_PREFIX):
+        return str(path)
+    return _bytes_sha256(path)
+
+
+def _bytes_sha256(path: str | None) -> str | None:
     if path is None:
         return None
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
@@ -201,10 +210,10 @@ def load_demos(path: str, env):
     """The recorded trajectories at `path` as driver demos (checked against the env's sizes)."""
     from tubedagger.host.driver import Demos
     from tubedagger.host.spaces import env_sizes
-    from tubedagger.tube.recorded import load_recordings
+    from tubedagger.tube.recorded import read_recordings
 
     obs_size, box = env_sizes(env)
-    rec = load_recordings(path)
+    rec = read_recordings(path)
     if rec.obs.shape[-1] != obs_size or rec.actions is None or rec.actions.shape[-1] != box.size:
         actions = None if rec.actions is None else rec.actions.shape
         raise ValueError(f"demos {path}: obs {rec.obs.shape} and actions {actions} do not fit the env's "
@@ -272,8 +281,10 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     # Everything that can be refused is checked before the run folder is made: the input files, the env id,
     # the expert's import, the output location, and every algorithm's gate against the env, the tube and
     # the demos (`check_inputs`).
+    from tubedagger.tube.recorded import MINARI_PREFIX
+
     for name, path in (("--tube", spec.tube), ("--demos", spec.demos)):
-        if path is not None and not Path(path).is_file():
+        if path is not None and not str(path).startswith(MINARI_PREFIX) and not Path(path).is_file():
             raise ValueError(f"{name} {path}: no such file")
     cells = plan(spec)
     run_dir = Path(run_dir)

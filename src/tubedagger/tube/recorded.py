@@ -208,6 +208,15 @@ def load_recordings(path: str | Path) -> Recordings:
                            rewards=data.get("rewards"), state=data.get("state"), metadata=meta, where=str(path))
 
 
+MINARI_PREFIX = "minari:"
+
+
+def read_recordings(source: str | Path) -> Recordings:
+    """A recordings .npz file, or "minari:DATASET_ID" (a local Minari dataset, `minari_recordings`)."""
+    text = str(source)
+    return minari_recordings(text[len(MINARI_PREFIX):]) if text.startswith(MINARI_PREFIX) else load_recordings(text)
+
+
 def minari_recordings(dataset_id: str, *, horizon: int | None = None) -> Recordings:
     """A Minari dataset (already local: `minari.load_dataset(dataset_id)`) as Recordings.
 
