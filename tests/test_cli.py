@@ -35,6 +35,16 @@ def test_help_lists_every_subcommand(capsys):
     out = capsys.readouterr().out
     for command in TUBE_COMMANDS:
         assert command in out, command
+    from tubedagger.cli import tube
+
+    assert all(name in tube.__doc__ for name in TUBE_COMMANDS)  # the top-level summary names every tube command
+
+
+def test_version_prints_the_package_version(capsys):
+    from tubedagger import __version__
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out == f"tubedagger {__version__}\n"
 
 
 def test_train_expert_help_documents_every_option(capsys):

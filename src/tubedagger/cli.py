@@ -318,6 +318,7 @@ def sweep(
     parents: bool = False,
     aligner: Annotated[Optional[str], tyro.conf.arg(metavar="NAME[:P=V,...]")] = None,
     novice: Optional[Literal["best", "final"]] = None,
+    plan: bool = False,
 ) -> None:
     """Run a sweep (a .toml/.yaml file or a preset name: an env of the paper) into a run folder; resumes if interrupted.
 
@@ -334,6 +335,8 @@ def sweep(
             filter, with parameters as window:w=8,slack=0.05 (see docs/alignment.md).
         novice: Keep each single-novice gate's best or final novice in OUT/novices/<cell>/ (the config's
             `novice` key; `tubedagger play OUT/novices/<cell>` runs it).
+        plan: Print what the sweep would run (groups, cells, stored cells, tubes to build and their expert
+            calls, compile times measured here before) and exit; nothing is written.
     """
     import dataclasses
 
@@ -347,6 +350,12 @@ def sweep(
         sweep_config = with_aligner(sweep_config, aligner)
     if novice is not None:
         sweep_config = dataclasses.replace(sweep_config, novice=novice)
+    if plan:
+        from tubedagger.experiments.sweep_plan import plan_lines
+
+        for line in plan_lines(sweep_config, out):
+            print(line)
+        return
     ran = [0]
     # The bars (and their "started" line) open at run_sweep's first event, after it has validated everything.
     with progress_ui.sweep_progress(f"sweep {sweep_config.name}") as progress:
@@ -419,7 +428,7 @@ def certify_run(
 
 
 def tube() -> None:
-    """Reach-tubes: `tubedagger tube compute|show|plot|certify|check` (see `tubedagger tube --help`)."""
+    """Reach-tubes: `tubedagger tube compute|show|diagnose|plot|certify|check` (see `tubedagger tube --help`)."""
 
 
 COMMANDS = {
@@ -442,6 +451,11 @@ def main(argv: Optional[list[str]] = None) -> int:
     with a one-line message."""
     argv = sys.argv[1:] if argv is None else list(argv)
     invoked = None  # the command function, whose flags name the bad values in an error
+    if argv[:1] == ["--version"]:
+        from tubedagger import __version__
+
+        print(f"tubedagger {__version__}")
+        return 0
     try:
         if argv[:1] == ["tube"]:  # nested: tubedagger tube <command> ...
             from tubedagger.cli_tube import TUBE_COMMANDS

@@ -31,9 +31,13 @@ PLAIN_EVERY_S = 10.0
 
 
 
+def counted(count: int, noun: str) -> str:
+    """"1 run", "5 runs": a count with its noun in the right number (nouns that take an s)."""
+    return f"{count:,} {noun}{'s' if count != 1 else ''}"
+
+
 def runs_words(count: int) -> str:
-    """"1 run", "5 runs"."""
-    return f"{count} run{'s' if count != 1 else ''}"
+    return counted(count, "run")
 
 def _console() -> Console:
     # log_path=False: no "progress.py:NN" after every logged line.

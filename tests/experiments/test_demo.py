@@ -90,3 +90,25 @@ def test_the_demo_takes_seeds_iterations_and_which_novice_to_keep():
     assert short.seeds == (7,) and short.loop == {**demo.loop, "iterations": 3} and short.novice is None
     with pytest.raises(ValueError, match="iterations"):
         demo_config(iterations=0)
+
+
+def test_sweep_plan_says_what_would_run_and_writes_nothing(tmp_path, capsys):
+    import pandas as pd
+
+    from tubedagger.experiments import ResultsStore, load_sweep_config
+    from tubedagger.experiments.sweep import plan, resolve_expert
+
+    out = tmp_path / "run"
+    assert main(["sweep", "nav2d", str(out), "--plan"]) == 0
+    printed = capsys.readouterr().out
+    config = load_sweep_config("nav2d")
+    cells = plan(config, resolve_expert(config)[2])
+    assert f"{len(cells)} cells in " in printed and f"0 stored, {len(cells)} to run" in printed
+    batches = 3 if config.tube.statement == "joint" else 2
+    assert f"at least {batches * config.tube.batch_size:,} rollouts of 200 steps" in printed
+    assert not out.exists()
+    store = ResultsStore(out, create=True)  # one cell stored: the plan skips it
+    store.write(cells[0].cell_id, pd.DataFrame({"iteration": [0], "eval/reward": [1.0]}))
+    assert main(["sweep", "nav2d", str(out), "--plan"]) == 0
+    assert f"1 stored, {len(cells) - 1} to run" in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["results", "store.json"]  # the plan wrote nothing

@@ -511,6 +511,12 @@ def group_workers(groups: int) -> int:
     return max(1, min(wanted, groups))
 
 
+def group_key(cells: list[Cell]) -> str:
+    """The key of a group's program in `compile_cache.program_seconds`: what makes the program is the cells'
+    plan (their ids cover env, expert, loop, gate)."""
+    return _hash({"cells": [c.cell_id for c in cells]})
+
+
 def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, novices=None) -> Iterable:
     """Compile and run the groups on `group_workers` threads; yield (rows, cells) per group, in order.
 
@@ -546,8 +552,8 @@ def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, n
     def total_of(index):
         return len(order[index][1]) * config.loop_config(order[index][0][0]).iterations
 
-    def key_of(index):  # what makes the program: the cells' plan (their ids cover env, expert, loop, gate)
-        return _hash({"cells": [c.cell_id for c in order[index][1]]})
+    def key_of(index):
+        return group_key(order[index][1])
 
     def task(index):
         (algorithm, variant), cells = order[index]
