@@ -298,11 +298,9 @@ def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False,
     print("\nWhat this run shows:")
     for line in verdict(best_thresholds(final_rows(ResultsStore(out).read()))):
         print(line)
-    if not quick:
-        from tubedagger.experiments.demo import tube_diagnosis
+    from tubedagger.experiments.report import TUBE_DIAGNOSIS_FILE
 
-        for line in tube_diagnosis(out):
-            print(line)
+    print((out / TUBE_DIAGNOSIS_FILE).read_text(), end="")
     print(f"done in {time.monotonic() - start:.0f} s: report {report}, figures {report.parent / 'figures'}, "
           f"results {out / 'results'}, TensorBoard logs {out / 'tensorboard'} (view them with "
           f"`tensorboard --logdir {out / 'tensorboard'}`, from pip install -e \".[tensorboard]\")")

@@ -18,6 +18,10 @@ def test_quick_demo_end_to_end(tmp_path, capsys):
     assert (out / "report" / "figures" / "tube-obs-nav2d.png").is_file()
     assert (out / "tubes" / "obs.npz").is_file() and any((out / "tensorboard").iterdir())
     assert "Expert calls" in report and "expert calls until solved, all" in printed
+    # The tube's diagnosis, printed and in the report; the configuration and the conventions in words.
+    assert "Tube obs (joint, from the reset set): " in printed and "Tube obs (joint, from the reset set): " in report
+    assert "## Configuration" in report and "- env: nav2d" in report and "## The tube" in report
+    assert "## Conventions" in report and "Context switches are novice → expert hand-overs." in report
     # The best novice of each single-novice gate is kept, and plays like an expert.
     kept = sorted((out / "novices").iterdir())
     assert any(p.name.startswith("tube") for p in kept) and not any(p.name.startswith("ensemble") for p in kept)

@@ -85,7 +85,7 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, p
     sets it for its default `runs/demo` only, so a typo in --out builds no tree).
     """
     from tubedagger import progress as progress_ui
-    from tubedagger.experiments.report import write_report
+    from tubedagger.experiments.report import TUBE_DIAGNOSIS_FILE, write_report
     from tubedagger.experiments.sweep import run_sweep
     from tubedagger.io_utils import atomic_directory, refuse_existing
 
@@ -103,23 +103,26 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, p
         for item in run_dir.iterdir():
             item.rename(tmp / item.name)
         run_dir.rmdir()
+        # The report and the command print it; written inside the staging folder, swapped in whole.
+        (tmp / TUBE_DIAGNOSIS_FILE).write_text("\n".join(tube_diagnosis(tmp, config=config)) + "\n")
     return write_report(out)
 
 
-def tube_diagnosis(out: str | Path, *, episodes: int = 32) -> list[str]:
+def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig | None = None) -> list[str]:
     """Sentences on how the demo's tube meets the states the loop visits (`expert_tube.diagnose`).
 
     The tube bounds the deterministic expert's trajectories from the reset
     distribution; the loop's supervisor mode executes the expert's action
     with noise σ. This measures both: resets inside slice 0, and how often
-    the noisy expert alone leaves the tube or never gets back below β−.
+    the noisy expert alone leaves the tube or never gets back below β−,
+    at `config`'s (the demo's) TubeDAgger pair and σ.
     """
     from tubedagger.experiments.expert_tube import DiagnoseSettings, diagnose, resolve_for_tube
     from tubedagger.loop import LoopParams, get_algorithm
     from tubedagger.tube.io import load_tube
 
     out = Path(out)
-    config = demo_config()
+    config = config or demo_config()
     lines = []
     for path in sorted((out / "tubes").glob("*.npz")):
         tube, metadata = load_tube(path)

@@ -452,6 +452,66 @@ def diagnostics_lines(runs: pd.DataFrame) -> list[str]:
     return lines + [""]
 
 
+TUBE_DIAGNOSIS_FILE = "tube-diagnosis.txt"
+"""Sentences on how a run folder's tubes meet the loop's states (the demo writes them; the report shows them)."""
+
+
+def conventions_lines() -> list[str]:
+    """The conventions of this module's docstring, in words, one bullet each."""
+    text = __doc__.split("reading we chose where it is ambiguous):", 1)[1].split("Writes RUN_DIR/report/", 1)[0]
+    bullets = [" ".join(part.split()) for part in text.split("\n* ") if part.strip()]
+    return ["## Conventions", ""] + [f"- {b.lstrip('* ')}" for b in bullets] + [""]
+
+
+def _setting_words(value) -> str:
+    return json.dumps(value, sort_keys=True, ensure_ascii=False) if isinstance(value, (dict, list)) else str(value)
+
+
+def configuration_lines(run_dir: Path) -> list[str]:
+    """## Configuration: the settings the runs were made with (a sweep's config.json or a host run's host.json)."""
+    for name in ("config.json", "host.json"):
+        path = run_dir / name
+        if path.is_file():
+            try:
+                saved = json.loads(path.read_text())
+            except (OSError, ValueError):
+                return ["## Configuration", "", f"{path} cannot be read.", ""]
+            lines = ["## Configuration", "", f"From {name} (fields left out take their defaults: "
+                     "`tubedagger.experiments.config.SweepConfig`, `tubedagger.loop.LoopConfig`, "
+                     "`tubedagger.experiments.config.TubeSettings`; the sweep's σ is `loop_params.sigma`, "
+                     "default 0.1).", ""]
+            defaults = {"initial_set": "reset", "quantile": "claim", "action_noise": "the loop's σ",
+                        "horizon": "the episode length"}
+            for key in sorted(saved):
+                if key == "tube" and isinstance(saved[key], dict):
+                    settings = {k: (v if v is not None else defaults.get(k)) for k, v in saved[key].items()}
+                    lines.append(f"- tube: {_setting_words({k: v for k, v in settings.items() if v is not None})}")
+                elif key == "expert" and saved[key] is None and saved.get("env"):
+                    lines.append(f"- expert: the shipped expert of {saved['env']}")
+                elif saved[key] not in (None, {}, []):
+                    lines.append(f"- {key}: {_setting_words(saved[key])}")
+            return lines + [""]
+    return []
+
+
+def tube_lines(run_dir: Path, runs: pd.DataFrame) -> list[str]:
+    """## The tube: each tube variant's claim and cost, and the demo's diagnosis where the folder holds one."""
+    lines = []
+    if "tube/claim" in runs:
+        for variant, group in runs[runs["tube/claim"].notna()].groupby("variant", sort=True):
+            row = group.iloc[0]
+            calls = row.get("tube/expert_calls")
+            cost = f"; it cost {float(calls):,.0f} expert calls" if pd.notna(calls) else ""
+            lines.append(f"- {variant}: {row['tube/claim']}{cost}.")
+            warnings = row.get("tube/warnings")
+            if isinstance(warnings, str) and warnings:
+                lines.append(f"  Warnings: {warnings}.")
+    diagnosis = run_dir / TUBE_DIAGNOSIS_FILE
+    if diagnosis.is_file():
+        lines += [f"- {line}" for line in diagnosis.read_text().splitlines() if line.strip()]
+    return ["## The tube", ""] + lines + [""] if lines else []
+
+
 def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Path:
     """Regenerate RUN_DIR/report from the store; return the path of report.md."""
     run_dir = Path(run_dir)
@@ -470,10 +530,12 @@ def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Pat
                  f"{len(runs)} run{'s' if len(runs) != 1 else ''} ({rows['cell_id'].nunique()} "
                  f"cell{'s' if rows['cell_id'].nunique() != 1 else ''}), seeds {seeds}, "
                  f"{int(rows['iteration'].max()) + 1} iterations; envs: {', '.join(sorted(runs['env'].unique()))}.",
-                 "", "Conventions: see `tubedagger.experiments.report`.", ""]
+                 "", "The conventions (what each number counts, and the reading chosen where the paper is ambiguous) "
+                 "are at the end.", ""]
         from tubedagger.experiments.verdict import verdict
 
         lines += ["## What this run shows", ""] + [line.strip() and f"- {line.strip()}" for line in verdict(best)] + [""]
+        lines += configuration_lines(run_dir) + tube_lines(run_dir, runs)
         lines += certificate_lines(run_dir) + unsafe_lines(runs) + diagnostics_lines(runs)
         went_nan = nan_runs(rows)
         lines += ["## Runs that went NaN", ""] + (
@@ -484,6 +546,7 @@ def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Pat
         for caption, header, body in all_tables:
             lines += [f"**{caption}**", "", markdown_table(header, body), ""]
         lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in written] + [""]
+        lines += conventions_lines()
         (tmp / "report.md").write_text("\n".join(lines))
         (tmp / "tables.tex").write_text(
             LATEX_NEEDS + "\n\n" + "\n\n".join(latex_table(h, b, c) for c, h, b in all_tables) + "\n",
