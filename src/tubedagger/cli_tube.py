@@ -304,9 +304,10 @@ def plot(path: TubePath, /, out_dir: Annotated[Optional[Path], tyro.conf.arg(met
         path: Tube file.
         out_dir: Folder for the figures (default: beside the tube file).
         dims: The two dimensions to draw.
-        rings: Scaled boundaries beta * r_t to draw in the nav2d view (default: TubeDAgger's 0.7 and 0.2, the paper's figure).
+        rings: Scaled boundaries beta * r_t to draw in the nav2d view (default: the tube gate's default beta+ and
+            beta-; the paper's figure drew 0.7 and 0.2).
     """
-    from tubedagger.experiments.expert_tube import NAV2D_RINGS, write_figures
+    from tubedagger.experiments.expert_tube import write_figures
     from tubedagger.tube import load_tube_extras
 
     tube, meta = _load(path)
@@ -316,7 +317,7 @@ def plot(path: TubePath, /, out_dir: Annotated[Optional[Path], tyro.conf.arg(met
         if not scale > 0:
             raise ValueError(f"--rings {scale}; every ring must be > 0")
     written = write_figures(tube, path, meta, farthest=load_tube_extras(path).get("farthest"), out_dir=out_dir,
-                            dims=tuple(dims), rings=NAV2D_RINGS if rings is None else tuple(rings))
+                            dims=tuple(dims), rings=None if rings is None else tuple(rings))
     for figure in written:
         print(f"wrote {figure}")
 

@@ -98,7 +98,7 @@ def test_report_writes_markdown_latex_and_figures(run_dir):
     assert latex.isascii() and latex.splitlines()[0].startswith("% ") and r"\usepackage{booktabs}" in latex
     assert r"(\ensuremath{\beta}\ensuremath{-}, \ensuremath{\beta}+)" in latex
     figures = sorted(p.name for p in (run_dir / "report" / "figures").iterdir())
-    assert figures == ["nav2d-curves.png", "nav2d-novice-fraction-boxplots.png", "nav2d-validation-reward-boxplots.png",
+    assert figures == ["nav2d-curves.png", "nav2d-evaluation-reward-boxplots.png", "nav2d-novice-fraction-boxplots.png",
                        "novice-acting-aggregated.png"]
     write_report(run_dir)  # regenerating replaces the report
     assert path.read_text() == text

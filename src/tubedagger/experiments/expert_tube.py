@@ -65,8 +65,13 @@ import numpy as np
 
 from tubedagger.tube.config import GoTubeConfig
 
-NAV2D_RINGS = (0.7, 0.2)
-"""TubeDAgger boundaries beta * r_t drawn in the nav2d figure (the paper's figure: 0.7 and 0.2)."""
+def gate_rings() -> tuple[float, float]:
+    """(β+, β−) of the tube gate's defaults: the TubeDAgger boundaries β r_t the nav2d figure draws (the
+    paper's figure drew 0.7 and 0.2; `tube plot --rings 0.7 0.2` draws those)."""
+    from tubedagger.loop import get_algorithm
+
+    params = get_algorithm("tube").params()
+    return float(params.beta_plus), float(params.beta_minus)
 VARIANTS = {False: "obs", True: "obs+action"}
 SPACES = ("obs", "obs+action", "state")
 """An env tube's space (its variant): observations, observations + the expert's action, or the physical
@@ -260,12 +265,12 @@ def _image_paths(path: Path, env: str | None) -> dict[str, Path]:
 
 
 def write_figures(tube, path, metadata: dict, *, farthest: np.ndarray | None = None, out_dir: Path | None = None,
-                  dims: tuple[int, int] = (0, 1), rings: tuple[float, ...] = NAV2D_RINGS) -> list[Path]:
+                  dims: tuple[int, int] = (0, 1), rings: tuple[float, ...] | None = None) -> list[Path]:
     """Write the tube's PNG figures beside `path` (or into `out_dir`); return their paths.
 
     Every tube: the paper's 3-D view and the volume plot of `tube.plot`.
     nav2d tubes also get the top-down arena view with TubeDAgger's
-    boundaries beta * r_t for each beta in `rings`.
+    boundaries beta * r_t for each beta in `rings` (None: the tube gate's defaults, `gate_rings`).
     """
     from tubedagger.tube.plot import plot_top_down, plot_tube_3d, plot_volume
 
@@ -275,6 +280,7 @@ def write_figures(tube, path, metadata: dict, *, farthest: np.ndarray | None = N
     written = [plot_tube_3d(tube, images["3d"], dims=dims, metadata=metadata),
                plot_volume(tube, images["volume"], dims=dims, metadata=metadata, farthest=farthest)]
     if "nav2d" in images:
+        rings = gate_rings() if rings is None else rings
         from tubedagger.envs.nav2d import Nav2DConfig
         from tubedagger.envs.nav2d_plot import draw_arena
 
@@ -584,7 +590,7 @@ def ensure_tube(path, resolved: ResolvedExpert, settings: GoTubeConfig, *, with_
 
 
 __all__ = [
-    "NAV2D_RINGS", "DiagnoseSettings", "Diagnosis", "ResolvedExpert", "TubeInfo", "TubeNotConverged",
+    "gate_rings", "DiagnoseSettings", "Diagnosis", "ResolvedExpert", "TubeInfo", "TubeNotConverged",
     "build_tube", "check_stored", "checkpoint_hash", "diagnose", "ensure_tube", "expert_closed_loop",
     "gotube_config", "resolve_expert", "resolve_for_tube", "settings_hash", "settings_record", "tube_info",
     "write_figures",

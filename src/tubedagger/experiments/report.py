@@ -258,6 +258,30 @@ def tables(rows: pd.DataFrame, *, switch_count: str = "flag-diff") -> list[tuple
     return out
 
 
+def entry_color(algorithm: str, variant: str = "") -> tuple:
+    """One colour per (algorithm, tube variant) in every figure of every run: tab10 then Dark2 by registry
+    order (18 distinct colours); a tube variant other than the first is the same colour, lighter."""
+    from matplotlib import colormaps
+
+    from tubedagger.experiments.config import TUBE_VARIANTS
+    from tubedagger.loop import ALGORITHMS
+
+    palette = list(colormaps["tab10"].colors) + list(colormaps["Dark2"].colors)
+    names = list(ALGORITHMS)
+    index = names.index(algorithm) if algorithm in names else len(names) + sum(map(ord, algorithm))
+    base = palette[index % len(palette)]
+    if variant and variant != TUBE_VARIANTS[0]:
+        shade = 0.45 if variant == TUBE_VARIANTS[1] else 0.25
+        return tuple((1 - shade) * c + shade for c in base)
+    return tuple(base)
+
+
+def _entry_colors(frame: pd.DataFrame) -> dict[str, object]:
+    """{entry: colour} for the entries of `frame` (columns entry, algorithm, variant)."""
+    pairs = frame.drop_duplicates("entry")
+    return {e: entry_color(a, v or "") for e, a, v in zip(pairs["entry"], pairs["algorithm"], pairs["variant"])}
+
+
 def _save(fig, path: Path) -> None:
     fig.savefig(path, dpi=110)
     pyplot().close(fig)
@@ -266,23 +290,29 @@ def _save(fig, path: Path) -> None:
 def _boxplot_figure(runs: pd.DataFrame, column: str, ylabel: str, title: str, scale: float = 1.0):
     """One panel per algorithm, one box per setting; an algorithm without thresholds has one unlabelled box."""
     plt = pyplot()
-    entries = list(dict.fromkeys(runs["entry"]))
-    fig, axes = plt.subplots(1, len(entries), figsize=(3.2 * len(entries), 3.6), squeeze=False, sharey=True)
+    entries = _entry_order(runs)
+    colors = _entry_colors(runs)
+    widths = [max(1.0, 0.45 * runs[runs["entry"] == e]["setting"].nunique()) for e in entries]
+    fig, axes = plt.subplots(1, len(entries), figsize=(max(2.6 * sum(widths), 6.0), 4.6), squeeze=False,
+                             sharey=True, gridspec_kw={"width_ratios": widths}, layout="constrained")
     for ax, entry in zip(axes[0], entries):
         part = runs[runs["entry"] == entry]
         settings = list(dict.fromkeys(part.sort_values(["beta_minus", "beta_plus"])["setting"]))
         data = [scale * part[part["setting"] == setting][column].to_numpy() for setting in settings]
         swept = any(settings)
-        ax.boxplot(data, tick_labels=[setting or "-" for setting in settings] if swept else None)
+        boxes = ax.boxplot(data, tick_labels=[setting or "-" for setting in settings] if swept else None,
+                           patch_artist=True, medianprops={"color": "black"})
+        for box in boxes["boxes"]:
+            box.set(facecolor=colors[entry], alpha=0.7)
         if swept:
-            ax.set_xlabel("(β−, β+)")
-            ax.tick_params(axis="x", rotation=45, labelsize=7)
+            ax.set_xlabel("(β−, β+)", fontsize=10)
+            ax.tick_params(axis="x", rotation=60, labelsize=9)
         else:  # BC, DAgger, LazyDAgger, ...: no thresholds, nothing to label
             ax.set_xticks([])
-        ax.set_title(entry, fontsize=9)
-    axes[0][0].set_ylabel(ylabel)
-    fig.suptitle(title)
-    fig.tight_layout()
+        ax.tick_params(axis="y", labelsize=10)
+        ax.set_title(entry, fontsize=10, wrap=True)
+    axes[0][0].set_ylabel(ylabel, fontsize=11)
+    fig.suptitle(title, fontsize=12)
     return fig
 
 
@@ -300,20 +330,22 @@ def _curves_figure(rows: pd.DataFrame, best: pd.DataFrame, env: str):
     plt = pyplot()
     chosen = rows[rows["cell_id"].isin(best[best["env"] == env]["cell_id"])]
     chosen = chosen.assign(entry=[algorithm_label(a, v) for a, v in zip(chosen["algorithm"], chosen["variant"])])
-    if "iteration/active" in chosen:  # iterations after the stop rule ended a run hold no measurement
-        chosen = chosen[chosen["iteration/active"] > 0]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    # A run the stop rule ended (solved in a row) keeps its last active iteration's values in the masked
+    # iterations (the stored rows repeat them): every seed counts at every iteration, none drops out.
+    colors = _entry_colors(chosen)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
     panels = (("eval/reward", axes[0], "return", "the novice alone"),
               ("collect/reward", axes[1], "return", "the combined agent (collection)"),
               ("collect/novice_fraction", axes[2], "novice acting [% of steps]", "novice acting"))
     spec = ENV_SPECS.get(env)
     for column, ax, ylabel, title in panels:
         scale = 100.0 if column == "collect/novice_fraction" else 1.0
-        for entry, part in chosen.groupby("entry", sort=False):
+        for entry in _entry_order(chosen):
+            part = chosen[chosen["entry"] == entry]
             by_iteration = part.groupby("iteration")[column]
             median = by_iteration.median() * scale
             low, high = by_iteration.quantile(0.25) * scale, by_iteration.quantile(0.75) * scale
-            (line,) = ax.plot(median.index, median.to_numpy(), label=entry)
+            (line,) = ax.plot(median.index, median.to_numpy(), label=entry, color=colors[entry])
             ax.fill_between(median.index, low.to_numpy(), high.to_numpy(), alpha=0.15, color=line.get_color())
         if spec is not None and column != "collect/novice_fraction":
             ax.axhline(spec.solved_reward, color="0.3", linestyle="--", linewidth=1,
@@ -322,9 +354,10 @@ def _curves_figure(rows: pd.DataFrame, best: pd.DataFrame, env: str):
         ax.set_xlabel("iteration")
         ax.set_ylabel(ylabel)
         ax.set_title(title, fontsize=10)
-    axes[0].legend(fontsize=7)
-    fig.suptitle(f"{env}, best thresholds per algorithm: median and 25-75% quantiles over seeds")
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize=9)
+    fig.suptitle(f"{env}, best thresholds per algorithm: median and 25-75% quantiles over seeds\n(a run that "
+                 "stopped, solved in a row, is carried at its last value)", fontsize=11)
     return fig
 
 
@@ -340,17 +373,18 @@ def _novice_acting_figure(rows: pd.DataFrame):
     plt = pyplot()
     active = rows[rows["iteration/active"] > 0] if "iteration/active" in rows else rows
     active = active.assign(entry=[algorithm_label(a, v) for a, v in zip(active["algorithm"], active["variant"])])
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(9, 4.2), layout="constrained")
+    colors = _entry_colors(active)
     for entry in _entry_order(active.drop_duplicates("entry")):
         part = active[active["entry"] == entry]
         mean = 100 * part.groupby("iteration")["collect/novice_fraction"].mean()
-        ax.plot(mean.index, mean.to_numpy(), marker="o", ms=3, label=f"{entry} ({part['cell_id'].nunique()} runs)")
+        ax.plot(mean.index, mean.to_numpy(), marker="o", ms=3, color=colors[entry],
+                label=f"{entry} ({part['cell_id'].nunique()} runs)")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("iteration")
     ax.set_ylabel("novice acting [% of collection steps]")
     ax.set_title("Mean novice-acting share over all runs", fontsize=10)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+    fig.legend(loc="outside right upper", fontsize=9)
     return fig
 
 
@@ -360,7 +394,7 @@ def _figures(rows: pd.DataFrame, runs: pd.DataFrame, best: pd.DataFrame, folder:
     written = [path]
     for env in sorted(runs["env"].unique()):
         env_runs = runs[runs["env"] == env]
-        for column, ylabel, stem, scale in (("best_eval_reward", "best validation reward", "validation-reward", 1.0),
+        for column, ylabel, stem, scale in (("best_eval_reward", "best evaluation reward", "evaluation-reward", 1.0),
                                             ("highest_novice_pct", "highest novice acting [%]",
                                              "novice-fraction", 1.0)):
             path = folder / f"{env}-{stem}-boxplots.png"
