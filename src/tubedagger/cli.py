@@ -173,7 +173,8 @@ def play(
         frames: At most this many frames of the first episode in the .gif.
         overwrite: Replace an existing --figure file.
     """
-    from tubedagger.experiments.play import draw, play_brax, play_gym, use_offscreen_gl
+    from tubedagger.experiments.play import draw, play_brax, use_offscreen_gl
+    from tubedagger.host.play import play_gym
 
     if figure is not None:
         use_offscreen_gl()

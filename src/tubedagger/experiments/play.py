@@ -8,10 +8,8 @@ A kept novice is stored in the expert checkpoint format (`loop.novice.novice_exp
 novices play alike: the deterministic policy from the env's reset distribution, each episode from
 `envs.rollout.episode`'s keys (the same episodes `eval-expert` scores, seed for seed).
 
-On a Gymnasium env the policy is a host callable (`module:callable`, `host.expert`), rolled out by
-`host.collect.collect_recordings` (reset seeds from numpy's generator of `seed`). Gymnasium does not say
-which early ends are failures, so an episode that ended before the env's TimeLimit counts as terminated
-early.
+On a Gymnasium env the policy is a host callable (`module:callable`, `host.expert`): `host.play.play_gym`
+rolls it out into the same `PlayResult`.
 
 Pictures: nav2d draws its arena and the trajectories (PNG). The MuJoCo-based Brax envs render the first
 episode's frames with MuJoCo's renderer (`Env.render`, offscreen through EGL unless MUJOCO_GL says
@@ -67,7 +65,7 @@ class PlayResult:
                 f"{self.failure_words}; length {self.lengths.mean():.0f} steps on average")
 
 
-def _check_counts(episodes: int, seed: int) -> None:
+def check_counts(episodes: int, seed: int) -> None:
     if not (isinstance(episodes, (int, np.integer)) and episodes >= 1):
         raise ValueError(f"--episodes {episodes!r}; allowed: an int >= 1")
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
@@ -84,7 +82,7 @@ def play_brax(expert, *, episodes: int = 10, seed: int = 0, keep_frames: bool = 
     from tubedagger.envs.rollout import episode_keys
     from tubedagger.experts.train import expert_env
 
-    _check_counts(episodes, seed)
+    check_counts(episodes, seed)
     env = expert_env(expert)
     steps = int(env.episode_length) if hasattr(env, "episode_length") else env_spec(expert.env_name).episode_length
     policy = expert.policy(deterministic=True)
@@ -107,20 +105,6 @@ def play_brax(expert, *, episodes: int = 10, seed: int = 0, keep_frames: bool = 
     frames = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), outs[4]) if keep_frames else None
     return PlayResult(env=expert.env_name, returns=reward.sum(axis=1), lengths=alive.sum(axis=1).astype(int),
                       failures=failed.sum(axis=1) > 0, obs=obs, pipeline_states=frames, env_object=env)
-
-
-def play_gym(env, expert, *, episodes: int = 10, seed: int = 0) -> PlayResult:
-    """Roll a host expert callable out on a Gymnasium env (`host.collect.collect_recordings`, no noise)."""
-    from tubedagger.host.collect import collect_recordings
-    from tubedagger.host.spaces import env_id_of, max_episode_steps
-
-    _check_counts(episodes, seed)
-    rec = collect_recordings(env, expert, episodes=int(episodes), seed=int(seed))
-    lengths = rec.alive.sum(axis=1).astype(int)
-    limit = max_episode_steps(env)
-    return PlayResult(env=env_id_of(env), returns=rec.rewards.sum(axis=1), lengths=lengths,
-                      failures=lengths < (limit if limit is not None else rec.obs.shape[1]), obs=rec.obs,
-                      failure_words="ended before the TimeLimit")
 
 
 def draw(result: PlayResult, path: str | Path, *, overwrite: bool = False, width: int = 320,
@@ -166,4 +150,4 @@ def _frames(env, pipeline_states, length: int, width: int, height: int) -> list[
                           "MUJOCO_GL=osmesa), or leave out --figure") from None
 
 
-__all__ = ["PlayResult", "RenderError", "draw", "play_brax", "play_gym", "use_offscreen_gl"]
+__all__ = ["PlayResult", "RenderError", "check_counts", "draw", "play_brax", "use_offscreen_gl"]
