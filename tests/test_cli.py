@@ -188,7 +188,7 @@ print("HEAVY", heavy)
     assert "{None}" not in done.stdout
     assert "--expert NAME|PATH" in done.stdout and "NAME|CHECKPOINT" in done.stdout
     assert "--timesteps STEPS" in done.stdout and "--obs-mask MASK" in done.stdout
-    assert "--initial-set {None,sphere,ball,reset}" in done.stdout and "--statement {joint,per-step}" in done.stdout
+    assert "--initial-set {sphere,ball,reset}" in done.stdout and "--statement {joint,per-step}" in done.stdout
 
 
 def test_third_party_noise_is_silenced_at_the_cli_edge_only():

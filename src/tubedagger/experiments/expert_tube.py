@@ -306,9 +306,11 @@ class DiagnoseSettings:
     beta_minus: float = 0.5
     """Hand-back threshold on the tube ratio."""
     action_low: float = -1.0
+    """Lower bound of the executed action (clipped to [action_low, action_high], as in the loop)."""
     action_high: float = 1.0
-    """The executed action is clipped to [action_low, action_high], as in the loop."""
+    """Upper bound of the executed action."""
     seed: int = 0
+    """Seed of the resets and of the noisy episodes (keys no tube build uses)."""
 
     def __post_init__(self):
         checks = [

@@ -9,7 +9,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import TYPE_CHECKING, Literal, Optional
+from typing import TYPE_CHECKING, Annotated, Literal, Optional
+
+import tyro
 
 if TYPE_CHECKING:
     from tubedagger.tube.systems import ClosedLoop
@@ -48,7 +50,8 @@ class GoTubeConfig:
     text 1.1), > 1 for the Lipschitz bound."""
     radius: float = 0.1
     """r0, the radius of the sphere/ball of initial states (unused for initial_set "reset")."""
-    initial_set: Optional[Literal["sphere", "ball", "reset"]] = None
+    initial_set: Annotated[Optional[Literal["sphere", "ball", "reset"]],
+                           tyro.conf.arg(metavar="{sphere,ball,reset}")] = None
     """Where initial states are drawn: "sphere" (|x0 - c0| = r0, GoTube's), "ball"
     (uniform in |x0 - c0| <= r0) or "reset" (the env's reset distribution);
     None: "reset" for systems that have one (envs), "sphere" otherwise (ODEs)."""
@@ -60,7 +63,7 @@ class GoTubeConfig:
     delta: float = 1e-3
     """Bound "order": the claim's confidence is >= 1 - delta; stop once N samples allow it ((1 - gamma)^N <=
     delta), in (0, 1)."""
-    quantile: Optional[Literal["claim", "max"]] = None
+    quantile: Annotated[Optional[Literal["claim", "max"]], tyro.conf.arg(metavar="{claim,max}")] = None
     """Which counted score sets the radius (`tube.order`): "claim" (the k-th smallest, k the smallest index
     with P(Binomial(N, 1 - gamma) >= k) <= delta: the 438th of 512 at gamma 0.2, delta 1e-3) or "max" (the
     largest, which covers ~1 - 1/N where the claim asks 1 - gamma). None: "claim" for bound "order", "max"
