@@ -156,6 +156,11 @@ def play(
     figure: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH")] = None,
     frames: int = 200,
     overwrite: bool = False,
+    tube: Annotated[Optional[Path], tyro.conf.arg(metavar="TUBE.npz")] = None,
+    expert: ExpertRef = None,
+    beta_minus: Optional[float] = None,
+    beta_plus: Optional[float] = None,
+    sigma: float = 0.1,
 ) -> None:
     """Run a saved policy (an expert, or a novice a run kept) for N episodes: return mean ± std, failures, and
     optionally a picture of what it did.
@@ -172,6 +177,13 @@ def play(
             (MuJoCo's offscreen renderer through EGL, or MUJOCO_GL=osmesa).
         frames: At most this many frames of the first episode in the .gif.
         overwrite: Replace an existing --figure file.
+        tube: Play the policy as the novice of TubeDAgger's gate over this env tube, the tube's expert taking
+            over (each step the loop's collection step): prints how often and where it hands over; with
+            --figure on nav2d, a .png of the tube, the paths (who acted where) and the take-over points.
+        expert: With --tube: the tube's expert, if its recorded checkpoint moved (its sha256 must match).
+        beta_minus: With --tube: the hand-back threshold (default: the tube gate's).
+        beta_plus: With --tube: the take-over threshold (default: the tube gate's).
+        sigma: With --tube: the noise on the expert's executed actions, as the loop's.
     """
     from tubedagger.experiments.play import draw, play_brax, use_offscreen_gl
     from tubedagger.host.play import play_gym
@@ -184,6 +196,9 @@ def play(
         from tubedagger.io_utils import refuse_existing
 
         refuse_existing(figure, overwrite=overwrite)  # before the episodes run
+    if tube is not None:
+        return _play_gated(policy, tube, expert=expert, episodes=episodes, seed=seed, beta_minus=beta_minus,
+                           beta_plus=beta_plus, sigma=sigma, figure=figure, overwrite=overwrite)
     if ":" in policy and not Path(policy).exists():
         if env is None:
             raise ValueError(f"policy {policy!r} is a host callable; give its Gymnasium env id with --env ENV_ID")
@@ -229,6 +244,29 @@ def play(
             result = dataclasses.replace(result, pipeline_states=jax.tree_util.tree_map(
                 lambda x: x[:frames], result.pipeline_states), lengths=np.minimum(result.lengths, frames))
         print(f"saved {draw(result, figure, overwrite=overwrite)}")
+
+
+def _play_gated(policy: str, tube_path: Path, *, expert, episodes, seed, beta_minus, beta_plus, sigma, figure,
+                overwrite) -> None:
+    """`play --tube`: the policy as the gate's novice (`experiments.play.play_gated`)."""
+    from tubedagger.experiments.expert_tube import resolve_for_tube
+    from tubedagger.experiments.play import draw_gated, play_gated
+    from tubedagger.experts import load_expert
+    from tubedagger.tube.io import load_tube
+
+    tube, meta = load_tube(tube_path)
+    if not meta.get("env"):
+        raise ValueError(f"--tube {tube_path} is not an env tube (built by `tube compute --env` or a sweep)")
+    with collected_warnings() as caught:
+        novice = load_expert(expert_path(policy))
+        supervisor = resolve_for_tube(meta, expert_path(expert) if expert is not None else None).expert
+    print_warnings(caught)
+    gated = play_gated(novice, tube, supervisor, episodes=episodes, seed=seed, beta_minus=beta_minus,
+                       beta_plus=beta_plus, sigma=sigma)
+    print(gated.result.summary())
+    print(gated.summary())
+    if figure is not None:
+        print(f"saved {draw_gated(gated, figure, overwrite=overwrite)}")
 
 
 def import_expert(

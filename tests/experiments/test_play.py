@@ -86,3 +86,48 @@ def test_a_mujoco_env_renders_a_gif_of_the_first_episode(tmp_path):
             image.seek(i)
             frames.append(np.asarray(image.convert("RGB"), np.float32))
     assert np.ptp(frames[0]) > 50  # a drawn scene, not a blank frame
+
+
+@pytest.fixture(scope="module")
+def nav_tube(tmp_path_factory):
+    path = tmp_path_factory.mktemp("tube") / "nav.npz"
+    assert main(["tube", "compute", "--env", "nav2d", "--batch-size", "64", "--out", str(path)]) == 0
+    return path
+
+
+def random_novice(folder):
+    """An untrained single-network novice for nav2d, in the checkpoint format a run keeps its novice in."""
+    from tubedagger.experts import load_shipped_expert, save_expert
+    from tubedagger.loop.novice import novice_expert
+
+    rng = np.random.default_rng(0)
+    params = {"params": {"Dense_0": {"kernel": rng.normal(0, 1, (1, 4, 16)).astype(np.float32),
+                                     "bias": np.zeros((1, 16), np.float32)},
+                         "Dense_1": {"kernel": rng.normal(0, 1, (1, 16, 2)).astype(np.float32),
+                                     "bias": np.zeros((1, 2), np.float32)}}}
+    meta = {k: load_shipped_expert("nav2d").metadata.get(k) for k in ("env", "backend", "obs_mask")}
+    return save_expert(novice_expert(params, np.zeros(4, np.float32), np.ones(4, np.float32), metadata=meta), folder)
+
+
+def test_a_policy_gated_by_the_tube_is_rescued_by_the_expert_where_it_leaves(tmp_path, capsys, nav_tube):
+    from tubedagger.experiments.expert_tube import resolve_for_tube
+    from tubedagger.experiments.play import play_brax, play_gated
+    from tubedagger.experts import load_expert
+    from tubedagger.tube import load_tube
+
+    tube, meta = load_tube(nav_tube)
+    expert = resolve_for_tube(meta).expert
+    bad = load_expert(random_novice(tmp_path / "bad"))
+    alone = play_brax(bad, episodes=4, seed=0)
+    gated = play_gated(bad, tube, expert, episodes=4, seed=0)
+    assert alone.failures.all() and alone.returns.mean() < 0  # the untrained novice crashes on its own
+    assert gated.switched.sum() >= 4 and gated.expert_acts.sum() > gated.result.lengths.sum() / 2
+    assert gated.result.returns.mean() > 150 and not gated.result.failures.any()  # the expert took over in time
+    assert (gated.switched <= gated.expert_acts).all()  # a take-over step is an expert step
+    itself = play_gated(expert, tube, expert, episodes=4, seed=0)  # the expert as its own novice: inside its tube
+    assert itself.expert_acts.sum() == 0 and np.nanmax(itself.ratio) < gated.beta[1]
+    picture = tmp_path / "gated.png"
+    code, out, _ = run(capsys, "play", tmp_path / "bad", "--tube", nav_tube, "--episodes", "4", "--figure", picture)
+    assert code == 0 and "the expert took over " in out and picture.read_bytes()[:4] == b"\x89PNG"
+    code, _, err = run(capsys, "play", tmp_path / "bad", "--tube", nav_tube, "--figure", tmp_path / "x.gif")
+    assert code == 2 and "allowed: a .png path on nav2d" in err

@@ -34,6 +34,10 @@ import numpy as np
 from brax.envs.base import Env, State
 
 
+OBS_NAMES = ("x [m]", "y [m]", "vx [m/s]", "vy [m/s]")
+"""nav2d's observation (= its physical state): position, then velocity."""
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Nav2DConfig:
     """Geometry and dynamics of the navigation task (all lengths in metres)."""

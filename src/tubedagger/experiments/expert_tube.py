@@ -65,6 +65,13 @@ import numpy as np
 
 from tubedagger.tube.config import GoTubeConfig
 
+def dim_names_nav2d(dim: int) -> list[str]:
+    """Axis names of a nav2d tube's coordinates: the observation (x, y, vx, vy), then any action entries."""
+    from tubedagger.envs.nav2d import OBS_NAMES
+
+    return list(OBS_NAMES) + [f"action {i}" for i in range(dim - len(OBS_NAMES))]
+
+
 def gate_rings() -> tuple[float, float]:
     """(β+, β−) of the tube gate's defaults: the TubeDAgger boundaries β r_t the nav2d figure draws (the
     paper's figure drew 0.7 and 0.2; `tube plot --rings 0.7 0.2` draws those)."""
@@ -277,6 +284,8 @@ def write_figures(tube, path, metadata: dict, *, farthest: np.ndarray | None = N
     path = Path(path)
     target = (Path(out_dir) / path.name) if out_dir is not None else path
     images = _image_paths(target, metadata.get("env"))
+    if metadata.get("env") == "nav2d" and not metadata.get("dim_names"):
+        metadata = {**metadata, "dim_names": dim_names_nav2d(tube.dim)}
     written = [plot_tube_3d(tube, images["3d"], dims=dims, metadata=metadata),
                plot_volume(tube, images["volume"], dims=dims, metadata=metadata, farthest=farthest)]
     if "nav2d" in images:

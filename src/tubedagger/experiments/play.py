@@ -11,6 +11,11 @@ novices play alike: the deterministic policy from the env's reset distribution, 
 On a Gymnasium env the policy is a host callable (`module:callable`, `host.expert`): `host.play.play_gym`
 rolls it out into the same `PlayResult`.
 
+With a tube (`play_gated`), the policy plays as the novice of TubeDAgger's gate, the tube's expert
+taking over where the gate says so, each step the loop's collection step: how often and where a run's
+kept novice would hand over; on nav2d `draw_gated` draws the tube, the paths (who acted where) and the
+take-over points.
+
 Pictures: nav2d draws its arena and the trajectories (PNG). The MuJoCo-based Brax envs render the first
 episode's frames with MuJoCo's renderer (`Env.render`, offscreen through EGL unless MUJOCO_GL says
 otherwise) into an animated GIF (Pillow, a matplotlib dependency). Where no offscreen OpenGL can be made,
@@ -107,6 +112,135 @@ def play_brax(expert, *, episodes: int = 10, seed: int = 0, keep_frames: bool = 
                       failures=failed.sum(axis=1) > 0, obs=obs, pipeline_states=frames, env_object=env)
 
 
+@dataclasses.dataclass(frozen=True)
+class GatedPlay:
+    """A policy played as the novice of TubeDAgger's gate: who acted at each step of each episode."""
+
+    result: PlayResult
+    """The combined agent's returns, lengths, failures and observations."""
+    expert_acts: np.ndarray
+    """(episodes, T) bool: the expert acted (its noisy action executed)."""
+    switched: np.ndarray
+    """(episodes, T) bool: a novice → expert hand-over at this step."""
+    ratio: np.ndarray
+    """(episodes, T) the gate's enter score (the tube ratio), NaN after an episode's end."""
+    tube: object
+    beta: tuple[float, float]
+    """(β−, β+)."""
+
+    def summary(self) -> str:
+        steps, acted = int(self.result.lengths.sum()), int(self.expert_acts.sum())
+        ratio = self.ratio[np.isfinite(self.ratio)]
+        return (f"gated by the tube at (β−, β+) = ({self.beta[0]:g}, {self.beta[1]:g}): the expert took over "
+                f"{int(self.switched.sum())} times in {len(self.result.returns)} episodes and acted on {acted} of "
+                f"{steps} steps ({100 * acted / max(steps, 1):.1f}%); tube ratio median "
+                f"{np.median(ratio):.3g}, max {np.max(ratio):.3g}")
+
+
+def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_minus: float | None = None,
+               beta_plus: float | None = None, sigma: float = 0.1) -> GatedPlay:
+    """Play `policy` (a checkpoint: the novice) with TubeDAgger's gate over `tube` and `expert` taking over.
+
+    Each step is the loop's collection step (`loop.step.decide`, `executed_action`: the gate's hysteresis
+    and the noisy expert's clip(a* + σz)) with the checkpoint's deterministic action as the proposal, and
+    each episode's randomness the loop's (`loop.step.episode_randomness`). What it shows is what a
+    collection episode of that novice would do; nothing is trained.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from tubedagger.envs.protocol import failure
+    from tubedagger.envs.state import physical_state, state_size
+    from tubedagger.experts.train import expert_env
+    from tubedagger.loop import LoopParams, RunParams, get_algorithm
+    from tubedagger.loop.gates import LoopSpec, StepContext
+    from tubedagger.loop.step import decide, episode_randomness, episode_start, executed_action
+
+    check_counts(episodes, seed)
+    env = expert_env(policy)
+    if expert.env_name != policy.env_name:
+        raise ValueError(f"the policy is for {policy.env_name!r} but the tube's expert for {expert.env_name!r}")
+    entry = get_algorithm("tube")
+    gate = entry.make_gate(tube=tube)
+    defaults = entry.params()
+    beta = (float(defaults.beta_minus if beta_minus is None else beta_minus),
+            float(defaults.beta_plus if beta_plus is None else beta_plus))
+    params = RunParams(gate=entry.params(beta_minus=beta[0], beta_plus=beta[1]),
+                       loop=LoopParams(sigma=sigma)).as_arrays()
+    spec = LoopSpec(obs_size=policy.obs_size, action_size=policy.action_size,
+                    state_size=state_size(env) if gate.needs_state else None)
+    gate.check(spec)  # a tube of another dimension or space: refused, naming both
+    gate_state = gate.init(jax.random.PRNGKey(0), spec=spec, buffer=None, obs_mean=None, obs_std=None)
+    novice, supervisor = policy.policy(deterministic=True), expert.policy(deterministic=True)
+    steps = int(env.episode_length)
+
+    def one(key):
+        reset_key, gate_keys, unit_noise = episode_randomness(key, steps, spec.action_size)
+
+        def step(carry, inputs):
+            state, episode, alive = carry
+            t, k, z = inputs
+            obs = state.obs
+            proposed, expert_action = novice(obs, k), supervisor(obs, k)
+            ctx = StepContext(step=t, iteration=jnp.int32(0), obs=obs, novice_action=proposed,
+                              member_actions=proposed[None], expert_action=expert_action, key=k,
+                              state=physical_state(env, state) if gate.needs_state else None)
+            episode, decision = decide(gate, params, gate_state, episode, ctx, spec=spec)
+            action, _ = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=z,
+                                        sigma=params.loop.sigma, low=spec.action_low, high=spec.action_high)
+            nxt = env.step(state, action)
+            live = alive > 0
+            out = (obs, alive * nxt.reward, alive, alive * failure(env, nxt), decision.expert_acts & live,
+                   decision.switched & live, jnp.where(live, decision.score, jnp.nan))
+            return (nxt, episode, alive * (1.0 - nxt.done)), out
+
+        carry = (env.reset(reset_key), episode_start(gate), jnp.ones(()))
+        return jax.lax.scan(step, carry, (jnp.arange(steps, dtype=jnp.int32), gate_keys, unit_noise))[1]
+
+    outs = jax.device_get(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(seed), episodes)))
+    obs, reward, alive, failed, acts, switched, ratio = (np.asarray(x) for x in outs)
+    result = PlayResult(env=policy.env_name, returns=reward.sum(axis=1), lengths=alive.sum(axis=1).astype(int),
+                        failures=failed.sum(axis=1) > 0, obs=obs, env_object=env)
+    return GatedPlay(result=result, expert_acts=acts, switched=switched, ratio=ratio, tube=tube, beta=beta)
+
+
+def draw_gated(gated: GatedPlay, path: str | Path, *, overwrite: bool = False) -> Path:
+    """nav2d: the tube with its β boundaries, each episode's path (blue where the novice acted, red where the
+    expert did) and its take-over points."""
+    from tubedagger.envs.nav2d import Nav2DConfig
+    from tubedagger.envs.nav2d_plot import draw_arena
+    from tubedagger.io_utils import refuse_existing
+    from tubedagger.tube.plot import plot_top_down
+
+    path = Path(path)
+    refuse_existing(path, overwrite=overwrite)
+    if gated.result.env != "nav2d" or path.suffix.lower() != ".png":
+        raise ValueError(f"--figure {path} with --tube: the gated picture is drawn for nav2d as a .png; "
+                         f"allowed: a .png path on nav2d (this policy is for {gated.result.env})")
+    result = gated.result
+
+    def paths(ax):
+        draw_arena(ax, Nav2DConfig())
+        for i, length in enumerate(np.maximum(result.lengths, 1)):
+            xy, acts = result.obs[i, :length, :2], gated.expert_acts[i, :length]
+            for t in range(length - 1):
+                ax.plot(xy[t:t + 2, 0], xy[t:t + 2, 1], color="tab:red" if acts[t] else "tab:blue", lw=1.2,
+                        alpha=0.8, zorder=5)
+            takes = np.flatnonzero(gated.switched[i, :length])
+            ax.scatter(xy[takes, 0], xy[takes, 1], marker="x", color="black", s=30, zorder=6,
+                       label="take-over" if i == 0 and len(takes) else None)
+        ax.plot([], [], color="tab:blue", label="novice acts")
+        ax.plot([], [], color="tab:red", label="expert acts")
+
+    beta_minus, beta_plus = gated.beta
+    from tubedagger.experiments.expert_tube import dim_names_nav2d
+
+    return plot_top_down(gated.tube, path, rings=(beta_plus, beta_minus),  # written to a temporary file, renamed
+                         ring_labels=(rf"$\beta_+ = {beta_plus:g}$", rf"$\beta_- = {beta_minus:g}$"),
+                         background=paths, metadata={"dim_names": dim_names_nav2d(gated.tube.dim)},
+                         title=f"nav2d: the policy gated by the tube, {len(result.returns)} episodes")
+
+
 def draw(result: PlayResult, path: str | Path, *, overwrite: bool = False, width: int = 320,
          height: int = 240, fps: int = 30) -> Path:
     """nav2d: a PNG of every episode's path; MuJoCo-based Brax envs: a GIF of the first episode's frames."""
@@ -150,4 +284,5 @@ def _frames(env, pipeline_states, length: int, width: int, height: int) -> list[
                           "MUJOCO_GL=osmesa), or leave out --figure") from None
 
 
-__all__ = ["PlayResult", "RenderError", "check_counts", "draw", "play_brax", "use_offscreen_gl"]
+__all__ = ["GatedPlay", "PlayResult", "RenderError", "check_counts", "draw", "draw_gated", "play_brax",
+           "play_gated", "use_offscreen_gl"]
