@@ -378,6 +378,7 @@ def sweep(
     import dataclasses
 
     from tubedagger.experiments import load_sweep_config, run_sweep, write_report
+    from tubedagger.progress import counted
     from tubedagger.experiments.config import with_aligner
 
     sweep_config = load_sweep_config(config)
@@ -403,10 +404,10 @@ def sweep(
         store = run_sweep(sweep_config, out, executor=executor, address=address, progress=counting, parents=parents)
     cells = len(store.cells())
     if ran[0] == 0:
-        print(f"all {cells} cells done: nothing left to run in {out}")
+        print(f"all {counted(cells, 'cell')} done: nothing left to run in {out}")
     report = write_report(out)
     _print_summary(out)
-    print(f"{cells} cells in {out / 'results'} ({ran[0]} run now); report {report}")
+    print(f"{counted(cells, 'cell')} in {out / 'results'} ({ran[0]} run now); report {report}")
     if sweep_config.certify:
         from tubedagger.experiments.sweep import certify_best
 
