@@ -198,7 +198,10 @@ class SweepConfig:
         if self.certify and not any(get_algorithm(a).needs_tube for a in algorithms):
             raise ValueError(f"certify = true needs an algorithm built from a tube (tube); algorithms are "
                              f"{', '.join(algorithms)}")
-        LoopParams(**self.loop_params)
+        try:
+            LoopParams(**self.loop_params)
+        except ValueError as error:
+            raise ValueError(str(error).replace("LoopParams.", "[loop_params] ", 1)) from None
         for algorithm in algorithms:  # every cell's parameters and options, before anything runs
             entry = get_algorithm(algorithm)
             entry.check_options(self.options.get(algorithm))
@@ -208,7 +211,22 @@ class SweepConfig:
             if not entry.needs_tube:
                 entry.make_gate(self.options.get(algorithm))
             for setting in self.settings(algorithm):
-                entry.params(**setting)
+                try:
+                    entry.params(**setting)
+                except ValueError as error:  # in the file's words: the table that holds the value
+                    raise ValueError(self._in_tables(str(error), algorithm)) from None
+
+    def _in_tables(self, message: str, algorithm: str) -> str:
+        """`TubeParams.beta_plus = inf; ...` -> `[params.tube] beta_plus = inf; ...` (or `[thresholds] tube: ...`
+        for a value of the threshold grid)."""
+        import re
+
+        found = re.match(r"(\w+Params)[.:] ?(\w+)", message)
+        if found is None:
+            return f"algorithm {algorithm!r}: {message}"
+        field = found.group(2)
+        table = f"[params.{algorithm}] " if field in self.params.get(algorithm, {}) else f"[thresholds] {algorithm}: "
+        return table + message[len(found.group(1)) + 1:].lstrip()
 
     def _grids(self, algorithms: tuple[str, ...]) -> dict:
         from tubedagger.loop import get_algorithm
@@ -357,7 +375,12 @@ def sweep_from_dict(data: dict) -> SweepConfig:
             raise ValueError(f"the sweep config lacks {required!r}; required keys: name, env")
     tube = data.get("tube", {})
     _check_keys("tube", tube, [f.name for f in dataclasses.fields(TubeSettings)])
-    return SweepConfig(**{**data, "tube": TubeSettings(**tube)})
+    try:
+        settings = TubeSettings(**tube)
+    except ValueError as error:  # in the file's words: the table, then the key
+        message = str(error)
+        raise ValueError(message if message.startswith("tube.") else f"[tube] {message}") from None
+    return SweepConfig(**{**data, "tube": settings})
 
 
 def load_sweep_config(path: str | Path) -> SweepConfig:

@@ -56,7 +56,7 @@ class Params:
     """Base of the traced parameter types (see the module docstring)."""
 
     RANGES: ClassVar[dict[str, tuple[float, float]]] = {}
-    """field -> (low, high), both inclusive; NaN is never allowed."""
+    """field -> (low, high), both inclusive; NaN and ±inf are never allowed (a value must be finite)."""
     ORDERED: ClassVar[tuple[tuple[str, str], ...]] = ()
     """(a, b) pairs with a <= b required."""
 
@@ -70,10 +70,11 @@ class Params:
             _check_type(owner, name, value)
         for name, value in values.items():
             low, high = self.RANGES.get(name, (-INF, INF))
-            bad = np.isnan(value) | (value < low) | (value > high)
+            bad = ~np.isfinite(value) | (value < low) | (value > high)  # inf is no threshold: never reached
             if bad.any():
                 shown = value.flat[int(np.argmax(bad.reshape(-1)))]
-                raise ValueError(f"{owner}.{name} = {shown:g}; allowed: {_range_text(name, low, high)}")
+                finite = ", finite" if np.isinf(shown) else ""
+                raise ValueError(f"{owner}.{name} = {shown:g}; allowed: {_range_text(name, low, high)}{finite}")
         for a, b in self.ORDERED:
             lo, hi = values[a], values[b]
             bad = np.broadcast_to(lo > hi, np.broadcast_shapes(lo.shape, hi.shape))
