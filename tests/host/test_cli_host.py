@@ -73,7 +73,7 @@ def test_collect_tube_run_report_and_resume_after_the_expert_failed(tmp_path, ca
     (["host-run", "CartPole-v1", "OUT", "--expert", "tubedagger.host.toy:point_mass_expert", "--algorithms", "bc"],
      "discrete: not supported"),
     (["host-collect", TOY_ID, "OUT.npz", "--expert", "tubedagger.host.toy:point_mass_expert", "--episodes", "0"],
-     "episodes = 0"),
+     "--episodes 0"),
 ])
 def test_bad_input_exits_2_with_one_line_naming_it(tmp_path, capsys, argv, words):
     argv = [a.replace("OUT", str(tmp_path / "out")) for a in argv]
