@@ -169,8 +169,6 @@ def test_a_minari_hdf5_dataset_gives_a_tube_and_the_demonstrations_of_a_host_run
     the host run read it by id, as a user's `minari:ID` would."""
     minari = pytest.importorskip("minari")
     pytest.importorskip("h5py")
-    from conftest import TOY_ID
-
     from tubedagger.cli import main
     from tubedagger.host.toy import point_mass_expert
 
@@ -195,7 +193,7 @@ def test_a_minari_hdf5_dataset_gives_a_tube_and_the_demonstrations_of_a_host_run
     meta = load_tube(tube)[1]
     assert meta["samples"] == 36 and meta["converged"] and meta["source"] == "minari:tubedagger/pointmass-hdf5-v0"
     out = tmp_path / "run"
-    code = main(["host-run", TOY_ID, str(out), "--expert", "tubedagger.host.toy:point_mass_expert", "--algorithms",
+    code = main(["host-run", "tubedagger.host.toy:PointMass-v0", str(out), "--expert", "tubedagger.host.toy:point_mass_expert", "--algorithms",
                  "tube", "--tube", str(tube), "--demos", "minari:tubedagger/pointmass-hdf5-v0", "--iterations", "1",
                  "--eval-episodes", "1", "--train-steps", "20", "--no-report"])
     assert code == 0, capsys.readouterr().err
