@@ -175,7 +175,7 @@ class FarGate(Gate):
 
 @pytest.fixture
 def far_algorithm():
-    register(Algorithm(name="far", label="FarGate", gate=FarGate, summary="distance from the start"))
+    register(Algorithm(label="FarGate", gate=FarGate, summary="distance from the start"))
     yield
     unregister("far")
 

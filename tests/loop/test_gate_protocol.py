@@ -59,7 +59,7 @@ class ValueGate(Gate):
 
 @pytest.fixture
 def value_algorithm():
-    register(Algorithm(name="value", label="ValueGate", gate=ValueGate, summary="a value learned from rollouts"))
+    register(Algorithm(label="ValueGate", gate=ValueGate, summary="a value learned from rollouts"))
     yield
     unregister("value")
 

@@ -38,8 +38,6 @@ from tubedagger.loop.thrifty import ThriftyGate
 class Algorithm:
     """One registry entry."""
 
-    name: str
-    """Short name used in sweep files, results and the CLI ("tube")."""
     label: str
     """Display name in reports ("TubeDAgger")."""
     gate: type[Gate]
@@ -50,6 +48,12 @@ class Algorithm:
     """Label every visited state of a collection episode (classic DAgger), not only the supervised ones."""
     needs_tube: bool = False
     """The gate is built from the expert's reach-tube (one cell per tube variant)."""
+
+    @property
+    def name(self) -> str:
+        """Short name used in sweep files, results and the CLI ("tube"): the gate's own `Gate.name`, stated
+        once, on the gate."""
+        return self.gate.name
 
     @property
     def option_names(self) -> tuple[str, ...]:
@@ -151,32 +155,32 @@ def get_algorithm(name: str) -> Algorithm:
 
 
 for _entry in (
-    Algorithm(name="tube", label="TubeDAgger", gate=TubeGate, needs_tube=True,
+    Algorithm(label="TubeDAgger", gate=TubeGate, needs_tube=True,
               summary="the state's tube ratio ‖A_t (x - c_t)‖ / r_t against (β−, β+)"),
-    Algorithm(name="lazy", label="LazyDAgger", gate=LazyGate,
+    Algorithm(label="LazyDAgger", gate=LazyGate,
               summary="a learned doubt classifier (Hoque et al. 2021), hand-back on the measured discrepancy"),
-    Algorithm(name="lazy-distance", label="LazyDAgger (β on the action distance)", gate=LazyDistanceGate,
+    Algorithm(label="LazyDAgger (β on the action distance)", gate=LazyDistanceGate,
               summary="LazyDAgger's classifier with (β_H, β_R) = (β+, β−) on ‖π̂ - π*‖ (a reading of the paper's "
                       "LazyDAgger sweep)"),
-    Algorithm(name="safe", label="SafeDAgger", gate=SafeGate,
+    Algorithm(label="SafeDAgger", gate=SafeGate,
               summary="a learned doubt classifier with one threshold (Zhang & Cho 2017)"),
-    Algorithm(name="ensemble", label="EnsembleDAgger", gate=EnsembleGate,
+    Algorithm(label="EnsembleDAgger", gate=EnsembleGate,
               summary="Menda et al. 2019: the novice acts iff its distance to the expert <= τ and the ensemble "
                       "variance <= χ"),
-    Algorithm(name="ensemble-hysteresis", label="EnsembleDAgger (hysteresis)", gate=EnsembleHysteresisGate,
+    Algorithm(label="EnsembleDAgger (hysteresis)", gate=EnsembleHysteresisGate,
               summary="the ensemble's spread and distance coupled into one score with (β−, β+) hysteresis"),
-    Algorithm(name="distance", label="LazyDAgger (distance expert)", gate=DistanceGate,
+    Algorithm(label="LazyDAgger (distance expert)", gate=DistanceGate,
               summary="the true action distance ‖π̂ - π*‖ (an oracle; the paper's LazyDAgger sweep)"),
-    Algorithm(name="dagger", label="DAgger", gate=DAggerGate, label_all=True,
+    Algorithm(label="DAgger", gate=DAggerGate, label_all=True,
               summary="the expert acts with probability β_i, linear decay by default (Ross et al. 2011), every "
                       "visited state labelled"),
-    Algorithm(name="hg", label="HG-DAgger", gate=HGGate,
+    Algorithm(label="HG-DAgger", gate=HGGate,
               summary="Kelly et al. 2019: the expert takes over and hands back itself (a host expert's "
                       "Intervention flag; else a simulated expert: ‖π̂ - π*‖ against (β−, β+)); reports the "
                       "ensemble doubt threshold τ it learns"),
-    Algorithm(name="thrifty", label="ThriftyDAgger", gate=ThriftyGate,
+    Algorithm(label="ThriftyDAgger", gate=ThriftyGate,
               summary="Hoque et al. 2021: take over on ensemble novelty or critic risk, thresholds fitted for a "
                       "target intervention rate α_h; hand back on low discrepancy and low risk"),
-    Algorithm(name="bc", label="BC", gate=BCGate, summary="behavioural cloning from the demonstrations alone"),
+    Algorithm(label="BC", gate=BCGate, summary="behavioural cloning from the demonstrations alone"),
 ):
     register(_entry)
