@@ -235,15 +235,7 @@ def play(
                                keep_frames=figure is not None and expert.env_name != "nav2d")
     print(result.summary())
     if figure is not None:
-        if result.pipeline_states is not None:  # the GIF's frames: the first episode's first --frames states
-            import dataclasses
-
-            import jax
-            import numpy as np
-
-            result = dataclasses.replace(result, pipeline_states=jax.tree_util.tree_map(
-                lambda x: x[:frames], result.pipeline_states), lengths=np.minimum(result.lengths, frames))
-        print(f"saved {draw(result, figure, overwrite=overwrite)}")
+        print(f"saved {draw(result, figure, overwrite=overwrite, frames=frames)}")
 
 
 def _play_gated(policy: str, tube_path: Path, *, expert, episodes, seed, beta_minus, beta_plus, sigma, figure,

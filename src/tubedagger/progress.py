@@ -35,10 +35,6 @@ def counted(count: int, noun: str) -> str:
     """"1 run", "5 runs": a count with its noun in the right number (nouns that take an s)."""
     return f"{count:,} {noun}{'s' if count != 1 else ''}"
 
-
-def runs_words(count: int) -> str:
-    return counted(count, "run")
-
 def _console() -> Console:
     # log_path=False: no "progress.py:NN" after every logged line.
     return Console(log_path=False, highlight=False, file=sys.stdout)
@@ -196,13 +192,13 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
             text = compiling_words(info)
             if label not in tasks:
                 tasks[label] = bar.add_task(escape(f"{label} (compiling)"), total=info["total"], info=escape(text))
-                log(f"{label}: {runs_words(info['cells'])}, {text}")
+                log(f"{label}: {counted(info['cells'], 'run')}, {text}")
             else:
                 bar.update(tasks[label], info=escape(text))
                 if info.get("elapsed") is not None:  # a queued program's "waiting" is logged once, not every tick
                     plain.line(label, f"{label}: {text}")
         elif event == "group":
-            text = f"{runs_words(info['cells'])} in one vmapped batch, compiled in {info['compile_seconds']:.0f} s"
+            text = f"{counted(info['cells'], 'run')} in one vmapped batch, compiled in {info['compile_seconds']:.0f} s"
             if info["label"] not in tasks:
                 tasks[info["label"]] = bar.add_task(escape(info["label"]), total=info["total"], info=escape(text))
             bar.update(tasks[info["label"]], description=escape(info["label"]), info=escape(text))

@@ -133,7 +133,7 @@ class GatedPlay:
         ratio = self.ratio[np.isfinite(self.ratio)]
         return (f"gated by the tube at (β−, β+) = ({self.beta[0]:g}, {self.beta[1]:g}): the expert took over "
                 f"{int(self.switched.sum())} times in {len(self.result.returns)} episodes and acted on {acted} of "
-                f"{steps} steps ({100 * acted / max(steps, 1):.1f}%); tube ratio median "
+                f"{steps} steps ({100 * acted / max(steps, 1):.1f}%: {acted} expert calls); tube ratio median "
                 f"{np.median(ratio):.3g}, max {np.max(ratio):.3g}")
 
 
@@ -242,8 +242,9 @@ def draw_gated(gated: GatedPlay, path: str | Path, *, overwrite: bool = False) -
 
 
 def draw(result: PlayResult, path: str | Path, *, overwrite: bool = False, width: int = 320,
-         height: int = 240, fps: int = 30) -> Path:
-    """nav2d: a PNG of every episode's path; MuJoCo-based Brax envs: a GIF of the first episode's frames."""
+         height: int = 240, fps: int = 30, frames: int | None = None) -> Path:
+    """nav2d: a PNG of every episode's path; MuJoCo-based Brax envs: a GIF of the first episode's frames (at
+    most `frames` of them)."""
     from tubedagger.io_utils import refuse_existing
 
     path = Path(path)
@@ -260,7 +261,8 @@ def draw(result: PlayResult, path: str | Path, *, overwrite: bool = False, width
         raise ValueError(f"--figure {path}: {result.env} is drawn as an animated GIF; allowed: a .gif path")
     if result.pipeline_states is None or env is None or not hasattr(env, "render"):
         raise RenderError(f"{result.env}: no frames to render (only Brax envs built on MuJoCo models are drawn)")
-    frames = _frames(env, result.pipeline_states, int(result.lengths[0]), width, height)
+    length = int(result.lengths[0]) if frames is None else min(int(result.lengths[0]), frames)
+    frames = _frames(env, result.pipeline_states, length, width, height)
     from PIL import Image
 
     images = [Image.fromarray(np.asarray(f, np.uint8)) for f in frames]

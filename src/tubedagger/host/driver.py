@@ -138,6 +138,13 @@ def _demo_rows(demos: Demos | None, config: LoopConfig, horizon: int) -> int:
     return demos.obs.shape[0] * demos.obs.shape[1] if demos is not None else config.expert_episodes * horizon
 
 
+def _best_init(novice_state, keep_novice: str | None) -> dict:
+    """The carry's "best" entry for keep_novice "best": (best eval reward so far, its novice's params)."""
+    if keep_novice != "best":
+        return {}
+    return {"best": {"reward": jnp.asarray(-jnp.inf, jnp.float32), "params": novice_state.params}}
+
+
 class HostDriver:
     """Algorithm 1 with a host-stepped env and a host-side expert (see the module docstring)."""
 
@@ -234,7 +241,6 @@ class HostDriver:
             raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
         if keep_novice is not None and keep_novice not in NOVICE_KEEP:
             raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
-        self._keep = keep_novice
         params = params.as_arrays()
         demo_key, novice_key, gate_key, keys = run_keys(jax.random.PRNGKey(seed), self.config.iterations)
         path = Path(progress_path) if progress_path is not None else None
@@ -244,12 +250,12 @@ class HostDriver:
             stats = normalizer_of(self.expert, self.spec.obs_size) if self.config.obs_normalizer == "expert" else None
             novice_state, gate_state = self.core.init(novice_key, gate_key, buffer, stats)  # stats checked before
             carry = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
-                     "demo_calls": jnp.asarray(demo_calls, jnp.int32), **self._best_init(novice_state)}
+                     "demo_calls": jnp.asarray(demo_calls, jnp.int32), **_best_init(novice_state, keep_novice)}
             done, streak, start, partial, trained = [], 0, 0, None, None
             if path is not None:
                 save_progress(path, run_id=run_id, iteration=0, streak=0, carry=carry, metrics=[])
         else:
-            carry, done, streak, start, partial, trained = self._restore(saved, novice_key, gate_key)
+            carry, done, streak, start, partial, trained = self._restore(saved, novice_key, gate_key, keep_novice)
         for i in range(start, self.config.iterations):
             if stopped(self.config, streak):
                 done.append({**done[-1], "iteration/active": np.asarray(False)})
@@ -270,12 +276,6 @@ class HostDriver:
             kept = carry["best"]["params"] if keep_novice == "best" else novice.params
             out["novice"] = jax.device_get({"params": kept, "obs_mean": novice.obs_mean, "obs_std": novice.obs_std})
         return out
-
-    def _best_init(self, novice_state) -> dict:
-        """The carry's "best" entry for keep_novice "best": (best eval reward so far, its novice's params)."""
-        if self._keep != "best":
-            return {}
-        return {"best": {"reward": jnp.asarray(-jnp.inf, jnp.float32), "params": novice_state.params}}
 
     def _iteration(self, i, key, params, carry, done, streak, path, run_id, partial, trained):
         keys = IterationKeys.of(key)
@@ -309,14 +309,14 @@ class HostDriver:
                  "demo_calls": carry["demo_calls"], **best}
         return metrics, carry, bool(metrics["eval/solved"])
 
-    def _restore(self, saved: dict, novice_key, gate_key):
+    def _restore(self, saved: dict, novice_key, gate_key, keep_novice: str | None):
         """(carry, finished metrics, streak, next iteration, its finished episodes, its trained states)."""
         buffer = self.core.empty_buffer()
         novice_state = self.core.novice.init(novice_key)
         gate_state = self.gate.init(gate_key, spec=self.spec, buffer=buffer, obs_mean=novice_state.obs_mean,
                                     obs_std=novice_state.obs_std)
         template = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
-                    "demo_calls": jnp.zeros((), jnp.int32), **self._best_init(novice_state)}
+                    "demo_calls": jnp.zeros((), jnp.int32), **_best_init(novice_state, keep_novice)}
         carry = from_bytes(template, saved["carry"])
         meta = saved["meta"]
         partial = trained = None
