@@ -64,7 +64,8 @@ def test_envs_lists_static_facts_without_building_an_env(capsys, monkeypatch):
         raise AssertionError("tubedagger envs built an env")
 
     monkeypatch.setattr(registry, "make_env", no_build)
-    monkeypatch.setattr(registry.brax_envs, "get_environment", no_build)
+    monkeypatch.setattr("brax.envs.get_environment", no_build)
+    monkeypatch.setattr(registry.EnvSpec, "build", no_build)
     code, out, _ = run(capsys, "envs")
     assert code == 0
     lines = out.splitlines()

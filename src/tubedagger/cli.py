@@ -58,9 +58,10 @@ def prepare(command: Callable) -> Callable:
 def envs() -> None:
     """List the environments with observation/action/state sizes, dt, episode length, solved reward and shipped
     expert (static facts: nothing is built)."""
-    from tubedagger.envs.registry import ENV_SPECS, SOLVED_SOURCES
+    from tubedagger.envs.registry import ENV_SPECS, SOLVED_SOURCES, load_plugin_envs
     from tubedagger.experts import SHIPPED_EXPERTS
 
+    load_plugin_envs()  # the envs other packages register (entry-point group tubedagger.envs)
     rows = [(name, str(spec.obs_size), str(spec.action_size), str(spec.state_size), f"{spec.dt:.4g}",
              str(spec.episode_length), f"{spec.solved_reward:g}", spec.solved_source,
              "shipped" if name in SHIPPED_EXPERTS else "-")
@@ -211,7 +212,7 @@ def play(
         gym_env = make_gym_env(env)
         result = play_gym(gym_env, load_expert_callable(policy, gym_env), episodes=episodes, seed=seed)
     else:
-        from tubedagger.envs.registry import ENV_NAMES
+        from tubedagger.envs.registry import registered_names
         from tubedagger.experts import load_expert
 
         path = expert_path(policy)
@@ -219,7 +220,7 @@ def play(
             expert = load_expert(path)
         print_warnings(caught)
         target = env or expert.env_name
-        if target is not None and target not in ENV_NAMES:  # a Gymnasium id: a host run's novice, or a transfer
+        if target is not None and target not in registered_names():  # a Gymnasium id: a host run's novice, or a transfer
             if figure is not None:
                 raise ValueError(f"--figure draws Brax envs (nav2d, the MuJoCo tasks); {target!r} is a Gymnasium "
                                  "env id")

@@ -79,19 +79,13 @@ def test_bad_masks_name_the_value(mask):
         make_env("nav2d", obs_mask=mask)
 
 
-def _built_facts(env):
-    """(obs, action, state, dt) of a built env; tracing reset is enough for the observation's shape."""
-    from tubedagger.envs import env_dt, state_size
-    from tubedagger.envs.registry import observation_size
-
-    return observation_size(env), env.action_size, state_size(env), env_dt(env)
-
-
 def _check_facts(name, env):
-    spec = env_spec(name)
-    obs, action, state, dt = _built_facts(env)
-    assert (spec.obs_size, spec.action_size, spec.state_size) == (obs, action, state), name
-    assert spec.dt == pytest.approx(dt, rel=1e-6), name  # Brax's dt is a float32 product
+    from tubedagger.envs.registry import derived_facts
+
+    spec, facts = env_spec(name), derived_facts(env)  # what register_env measures on a user's env
+    assert (spec.obs_size, spec.action_size, spec.state_size) == (
+        facts["obs_size"], facts["action_size"], facts["state_size"]), name
+    assert spec.dt == pytest.approx(facts["dt"], rel=1e-6), name  # Brax's dt is a float32 product
 
 
 def test_static_facts_match_the_built_envs(nav2d, pendulum):

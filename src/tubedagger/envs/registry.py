@@ -1,30 +1,47 @@
-"""Environment names, their static facts (sizes, dt, solved rewards), and `make_env`.
+"""Environment names, their static facts (sizes, dt, solved rewards), `make_env`, and `register_env`.
 
-The sizes and dt of an `EnvSpec` are facts of the env as built by
+Each env is one `EnvSpec`: its facts and a factory that builds it. The
+sizes and dt of the built-in specs are facts of the env as built by
 `make_env(name)` (full observation, the default backend), written down so
-that listing them (`tubedagger envs`) builds nothing;
-`tests/envs/test_registry.py` checks them against the built envs.
+that listing them (`tubedagger envs`) builds nothing; `derived_facts`
+measures them from the built env, and `tests/envs/test_registry.py` checks
+that both agree. A user's env is one call, which derives its facts:
+
+    register_env("cart1d", Cart1D, solved_reward=-50.0, episode_length=100)
+    make_env("cart1d")                      # sweeps, tubes, experts and the CLI take the name from here on
+
+The env is any Brax-API `Env`: a Brax `PipelineEnv` works as it is, any
+other implements `envs.protocol.PhysicalEnv`. For the command line (and for
+the processes a sweep may start), a package names a function that
+registers its envs as an entry point of the group `tubedagger.envs`; the
+registry calls every such function the first time it meets a name it does
+not know.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+import sys
+from typing import Callable
 
-from brax import envs as brax_envs
 from brax.envs.base import Env
 from brax.envs.wrappers.training import EpisodeWrapper
 
 from tubedagger.envs.masks import ObservationMask, validate_mask
-from tubedagger.envs.nav2d import Nav2D
 
 DEFAULT_BACKEND = "generalized"
 """Brax backend of the paper's experts."""
+BRAX_BACKENDS = (DEFAULT_BACKEND, "positional", "spring", "mjx")
+"""The physics backends of a Brax task, its default first."""
+PLUGIN_GROUP = "tubedagger.envs"
+"""Entry-point group of functions that register a package's envs (called with no arguments)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class EnvSpec:
-    """What the project knows about an environment besides its dynamics."""
+    """What the project knows about an environment besides its dynamics, and how to build it."""
 
     name: str
     solved_reward: float
@@ -41,6 +58,30 @@ class EnvSpec:
     """Length of the physical state (q, qd) that tubes start from."""
     dt: float
     """Control time step in seconds (Brax: sys.opt.timestep * n_frames)."""
+    factory: Callable[..., Env]
+    """factory(**kwargs) -> the bare env; with `backend=` as well where `backends` is not empty."""
+    env_class: str
+    """"module:Class" of the env the factory builds: how `env_name_of` names a built env (imported only then)."""
+    backends: tuple[str, ...] = ()
+    """Physics backends the factory takes (`backend=`), the default first; () for an env with its own dynamics."""
+
+    def backend(self, backend: str | None) -> str | None:
+        """The backend a build of this env uses (None: its own dynamics); ValueError naming the allowed ones."""
+        if not self.backends:
+            if backend not in (None, self.name):
+                raise ValueError(f"{self.name} has its own dynamics; backend must be None or {self.name!r}, "
+                                 f"got {backend!r}")
+            return None
+        if backend is None:
+            return self.backends[0]
+        if backend not in self.backends:
+            raise ValueError(f"unknown backend {backend!r} for {self.name}; allowed: {', '.join(self.backends)}")
+        return backend
+
+    def build(self, backend: str | None = None, **kwargs) -> Env:
+        """The bare env (no wrapper) on `backend` (default: the spec's first)."""
+        backend = self.backend(backend)
+        return self.factory(**kwargs) if backend is None else self.factory(backend=backend, **kwargs)
 
 
 SOLVED_SOURCES = {
@@ -49,44 +90,139 @@ SOLVED_SOURCES = {
     "expert/0.8": "our choice: the paper authors' expert return / 0.8 (the returns are negative)",
     "goal": "our choice: only reachable by reaching the goal (bonus 100 + route progress)",
     "provisional": "our choice, provisional: no paper threshold and no published expert",
+    "user": "set by whoever registered the env (`tubedagger.envs.register_env`)",
 }
 _PAPER, _ANCHOR, _ANCHOR_NEG = "paper", "expert80", "expert/0.8"
+
+
+def _nav2d(**kwargs) -> Env:
+    from tubedagger.envs.nav2d import Nav2D
+
+    return Nav2D(**kwargs)
+
+
+def _brax_task(name: str) -> Callable[..., Env]:
+    def factory(*, backend: str, **kwargs) -> Env:
+        from brax import envs as brax_envs
+
+        return brax_envs.get_environment(name, backend=backend, **kwargs)
+
+    return factory
+
+
+def _brax_spec(name: str, env_class: str, **facts) -> EnvSpec:
+    return EnvSpec(name=name, episode_length=1000, factory=_brax_task(name), env_class=env_class,
+                   backends=BRAX_BACKENDS, **facts)
+
 
 ENV_SPECS: dict[str, EnvSpec] = {
     s.name: s
     for s in [
         EnvSpec(name="nav2d", solved_reward=150.0, episode_length=200, solved_source="goal",
-                obs_size=4, action_size=2, state_size=4, dt=0.05),
-        EnvSpec(name="inverted_pendulum", solved_reward=1000.0, solved_source=_PAPER, episode_length=1000,
-                obs_size=4, action_size=1, state_size=4, dt=0.04),
-        EnvSpec(name="inverted_double_pendulum", solved_reward=5000.0, solved_source=_PAPER, episode_length=1000,
-                obs_size=8, action_size=1, state_size=6, dt=0.02),
-        EnvSpec(name="hopper", solved_reward=2500.0, solved_source=_PAPER, episode_length=1000,
-                obs_size=11, action_size=3, state_size=12, dt=0.008),
-        EnvSpec(name="halfcheetah", solved_reward=8000.0, solved_source=_PAPER, episode_length=1000,
-                obs_size=17, action_size=6, state_size=18, dt=0.05),
-        EnvSpec(name="ant", solved_reward=7000.0, solved_source=_PAPER, episode_length=1000,
-                obs_size=27, action_size=8, state_size=29, dt=0.05),
-        EnvSpec(name="humanoid", solved_reward=7750.0, solved_source=_ANCHOR, episode_length=1000,
-                obs_size=244, action_size=17, state_size=47, dt=0.015),
-        EnvSpec(name="humanoidstandup", solved_reward=39500.0, solved_source=_ANCHOR, episode_length=1000,
-                obs_size=244, action_size=17, state_size=47, dt=0.015),
-        EnvSpec(name="pusher", solved_reward=-340.0, solved_source=_ANCHOR_NEG, episode_length=1000,
-                obs_size=23, action_size=7, state_size=22, dt=0.05),
-        EnvSpec(name="reacher", solved_reward=-11.4, solved_source=_ANCHOR_NEG, episode_length=1000,
-                obs_size=11, action_size=2, state_size=8, dt=0.02),
-        EnvSpec(name="walker2d", solved_reward=3000.0, episode_length=1000, solved_source="provisional",
-                obs_size=17, action_size=6, state_size=18, dt=0.008),
+                obs_size=4, action_size=2, state_size=4, dt=0.05, factory=_nav2d,
+                env_class="tubedagger.envs.nav2d:Nav2D"),
+        _brax_spec("inverted_pendulum", "brax.envs.inverted_pendulum:InvertedPendulum", solved_reward=1000.0,
+                   solved_source=_PAPER, obs_size=4, action_size=1, state_size=4, dt=0.04),
+        _brax_spec("inverted_double_pendulum", "brax.envs.inverted_double_pendulum:InvertedDoublePendulum",
+                   solved_reward=5000.0, solved_source=_PAPER, obs_size=8, action_size=1, state_size=6, dt=0.02),
+        _brax_spec("hopper", "brax.envs.hopper:Hopper", solved_reward=2500.0, solved_source=_PAPER,
+                   obs_size=11, action_size=3, state_size=12, dt=0.008),
+        _brax_spec("halfcheetah", "brax.envs.half_cheetah:Halfcheetah", solved_reward=8000.0, solved_source=_PAPER,
+                   obs_size=17, action_size=6, state_size=18, dt=0.05),
+        _brax_spec("ant", "brax.envs.ant:Ant", solved_reward=7000.0, solved_source=_PAPER,
+                   obs_size=27, action_size=8, state_size=29, dt=0.05),
+        _brax_spec("humanoid", "brax.envs.humanoid:Humanoid", solved_reward=7750.0, solved_source=_ANCHOR,
+                   obs_size=244, action_size=17, state_size=47, dt=0.015),
+        _brax_spec("humanoidstandup", "brax.envs.humanoidstandup:HumanoidStandup", solved_reward=39500.0,
+                   solved_source=_ANCHOR, obs_size=244, action_size=17, state_size=47, dt=0.015),
+        _brax_spec("pusher", "brax.envs.pusher:Pusher", solved_reward=-340.0, solved_source=_ANCHOR_NEG,
+                   obs_size=23, action_size=7, state_size=22, dt=0.05),
+        _brax_spec("reacher", "brax.envs.reacher:Reacher", solved_reward=-11.4, solved_source=_ANCHOR_NEG,
+                   obs_size=11, action_size=2, state_size=8, dt=0.02),
+        _brax_spec("walker2d", "brax.envs.walker2d:Walker2d", solved_reward=3000.0, solved_source="provisional",
+                   obs_size=17, action_size=6, state_size=18, dt=0.008),
     ]
 }
+"""Every registered env by name: the built-in ones, then those `register_env` added."""
 ENV_NAMES: tuple[str, ...] = tuple(ENV_SPECS)
+"""The built-in envs' names (`registered_names()` adds the users')."""
+_plugins_loaded = False
+
+
+def load_plugin_envs() -> None:
+    """Call every function of the entry-point group `tubedagger.envs` (once per process)."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    from importlib.metadata import entry_points
+
+    for point in entry_points(group=PLUGIN_GROUP):
+        try:
+            point.load()()
+        except Exception as error:  # a broken plugin names itself; the built-in envs still work
+            raise ValueError(f"entry point {point.name} = {point.value} of group {PLUGIN_GROUP!r} failed: "
+                             f"{type(error).__name__}: {error}") from error
+
+
+def registered_names() -> tuple[str, ...]:
+    """The names of every registered env, the plugins' included."""
+    load_plugin_envs()
+    return tuple(ENV_SPECS)
 
 
 def env_spec(name: str) -> EnvSpec:
     """The spec of `name`; unknown names raise a ValueError listing the valid ones."""
     if name not in ENV_SPECS:
-        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENV_NAMES)}")
+        load_plugin_envs()
+    if name not in ENV_SPECS:
+        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENV_SPECS)} (or register one: "
+                         "tubedagger.envs.register_env)")
     return ENV_SPECS[name]
+
+
+def derived_facts(env: Env) -> dict:
+    """{obs_size, action_size, state_size, dt} measured on a built env (shapes traced, nothing stepped)."""
+    from tubedagger.envs.state import state_size
+
+    return {"obs_size": observation_size(env), "action_size": int(env.action_size), "state_size": state_size(env),
+            "dt": env_dt(env)}
+
+
+def register_env(name: str, factory: Callable[..., Env], *, solved_reward: float, episode_length: int,
+                 solved_source: str = "user", backends: tuple[str, ...] = (), replace: bool = False) -> EnvSpec:
+    """Register an env under `name` and return its spec; its sizes and dt are measured on `factory()`.
+
+    `factory(**kwargs)` builds the bare env (with `backend=` too when
+    `backends` names any); the env implements `envs.protocol.PhysicalEnv`
+    or is a Brax `PipelineEnv`. ValueError naming the bad argument: a name
+    taken (a built-in always, a registered one unless `replace`), a non-finite
+    solved reward, an episode length < 1, an unknown solved source, an env
+    without a physical state.
+    """
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"env name {name!r}; allowed: a Python identifier such as 'cart1d'")
+    if name in ENV_NAMES or (name in ENV_SPECS and not replace):
+        raise ValueError(f"env name {name!r} is taken ({'built in' if name in ENV_NAMES else 'registered'}); "
+                         "allowed: a new name" + ("" if name in ENV_NAMES else ", or replace=True"))
+    if isinstance(solved_reward, bool) or not isinstance(solved_reward, (int, float)) or not math.isfinite(solved_reward):
+        raise ValueError(f"solved_reward {solved_reward!r}; allowed: a finite number")
+    if isinstance(episode_length, bool) or not isinstance(episode_length, int) or episode_length < 1:
+        raise ValueError(f"episode_length {episode_length!r}; allowed: an integer >= 1")
+    if solved_source not in SOLVED_SOURCES:
+        raise ValueError(f"solved_source {solved_source!r}; allowed: {', '.join(SOLVED_SOURCES)}")
+    draft = EnvSpec(name=name, solved_reward=float(solved_reward), solved_source=solved_source,
+                    episode_length=episode_length, obs_size=0, action_size=0, state_size=0, dt=0.0,
+                    factory=factory, env_class="", backends=tuple(backends))
+    env = draft.build()
+    try:
+        facts = derived_facts(env)
+    except TypeError as error:  # no physical state: envs.protocol names the five methods
+        raise ValueError(f"env {name!r}: {error}") from None
+    base = type(env.unwrapped)
+    spec = dataclasses.replace(draft, env_class=f"{base.__module__}:{base.__qualname__}", **facts)
+    ENV_SPECS[name] = spec
+    return spec
 
 
 def make_env(
@@ -100,10 +236,10 @@ def make_env(
     """Build an environment with Brax's `Env` API.
 
     Args:
-      name: one of `ENV_NAMES`.
-      backend: Brax physics backend; default `generalized` (the paper's
-        experts were trained on it). nav2d has its own dynamics and accepts
-        only None or "nav2d".
+      name: a registered env (`ENV_NAMES`, or one `register_env` added).
+      backend: Brax physics backend; default the spec's first (`generalized`
+        for the Brax tasks: the paper's experts were trained on it). An env
+        with its own dynamics (nav2d) accepts only None or its own name.
       episode_length: wrap in Brax's `EpisodeWrapper` (no auto-reset) with this
         many steps; -1 takes the env's default (1000 for the Brax tasks as in
         the paper, 200 for nav2d); None returns the bare env, e.g. for
@@ -113,15 +249,7 @@ def make_env(
       kwargs: passed to the environment's constructor.
     """
     spec = env_spec(name)
-    if name == "nav2d":
-        if backend not in (None, "nav2d"):
-            raise ValueError(f"nav2d has its own dynamics; backend must be None or 'nav2d', got {backend!r}")
-        env: Env = Nav2D(**kwargs)
-    else:
-        backend = backend or DEFAULT_BACKEND
-        if backend not in ("generalized", "positional", "spring", "mjx"):
-            raise ValueError(f"unknown backend {backend!r}; allowed: generalized, positional, spring, mjx")
-        env = brax_envs.get_environment(name, backend=backend, **kwargs)
+    env = spec.build(backend, **kwargs)
     if obs_mask is not None:
         validate_mask(obs_mask, env)
         env = ObservationMask(env, obs_mask)
@@ -134,30 +262,19 @@ def make_env(
     return env
 
 
-BRAX_CLASSES = {
-    "inverted_pendulum": ("brax.envs.inverted_pendulum", "InvertedPendulum"),
-    "inverted_double_pendulum": ("brax.envs.inverted_double_pendulum", "InvertedDoublePendulum"),
-    "hopper": ("brax.envs.hopper", "Hopper"),
-    "halfcheetah": ("brax.envs.half_cheetah", "Halfcheetah"),
-    "ant": ("brax.envs.ant", "Ant"),
-    "humanoid": ("brax.envs.humanoid", "Humanoid"),
-    "humanoidstandup": ("brax.envs.humanoidstandup", "HumanoidStandup"),
-    "pusher": ("brax.envs.pusher", "Pusher"),
-    "reacher": ("brax.envs.reacher", "Reacher"),
-    "walker2d": ("brax.envs.walker2d", "Walker2d"),
-}
-"""Registry name -> (module, class) of the Brax task behind it (public Brax modules)."""
+def _env_class(spec: EnvSpec) -> type | None:
+    module, _, qualname = spec.env_class.partition(":")
+    target = sys.modules.get(module) or importlib.import_module(module)
+    for part in qualname.split("."):
+        target = getattr(target, part, None)
+    return target if isinstance(target, type) else None
 
 
 def env_name_of(env: Env) -> str | None:
-    """The registry name of an env's innermost class (nav2d or a Brax task), or None if unknown."""
-    import importlib
-
+    """The registry name of an env's innermost class, or None if no spec builds that class."""
     base = type(env.unwrapped)
-    if base is Nav2D:
-        return "nav2d"
-    for name, (module, cls) in BRAX_CLASSES.items():
-        if base.__name__ == cls and base is getattr(importlib.import_module(module), cls, None):
+    for name, spec in ENV_SPECS.items():
+        if spec.env_class.rpartition(":")[2].rpartition(".")[2] == base.__name__ and _env_class(spec) is base:
             return name
     return None
 

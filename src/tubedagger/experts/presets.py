@@ -137,10 +137,19 @@ PRESETS: dict[str, PPOPreset] = {
 }
 
 
+GENERIC_PRESET = PPOPreset(num_timesteps=2_000_000, source=_OURS + " (generic: an env registered without a preset)")
+"""The preset of an env that has none: Brax's PPO defaults above, 2M steps."""
+
+
 def preset_for(env_name: str, **overrides) -> PPOPreset:
-    """The preset of an env, with fields replaced by `overrides` (None values are ignored)."""
-    env_spec(env_name)
-    preset = PRESETS[env_name]
+    """The preset of an env, with fields replaced by `overrides` (None values are ignored).
+
+    An env registered by a user (`envs.register_env`) has no preset of its
+    own: it gets `GENERIC_PRESET` at its episode length, and its
+    `num_timesteps` wants setting (`--timesteps`).
+    """
+    spec = env_spec(env_name)
+    preset = PRESETS.get(env_name) or dataclasses.replace(GENERIC_PRESET, episode_length=spec.episode_length)
     overrides = {k: v for k, v in overrides.items() if v is not None}
     known = {f.name for f in dataclasses.fields(PPOPreset)}
     unknown = set(overrides) - known

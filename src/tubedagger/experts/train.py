@@ -34,7 +34,7 @@ def expert_env(expert: Expert, *, episode_length: int | None = -1):
     meta = expert.metadata
     if not meta.get("env"):
         raise ValueError("expert metadata names no env; build the env yourself and call expert.check_env(env)")
-    backend = meta.get("backend") if meta["env"] != "nav2d" else None
+    backend = meta.get("backend") if env_spec(meta["env"]).backends else None
     env = make_env(meta["env"], backend=backend, obs_mask=meta.get("obs_mask"), episode_length=episode_length)
     expert.check_env(env)
     return env
@@ -120,7 +120,7 @@ def train_expert(
     )
     metadata = {
         "env": env_name,
-        "backend": None if env_name == "nav2d" else (backend or "generalized"),
+        "backend": env_spec(env_name).backend(backend),
         "obs_mask": obs_mask,
         "obs_size": network.obs_size,
         "action_size": network.action_size,
