@@ -9,12 +9,13 @@ kept; rerunning the same command resumes.
 
 from __future__ import annotations
 
-import re
 import sys
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
 import tyro
+
+from tubedagger.loop.config import LoopConfig  # no jax: `--help` stays quick
 
 EnvId = Annotated[str, tyro.conf.arg(metavar="ENV_ID")]
 Expert = Annotated[str, tyro.conf.arg(metavar="MODULE:CALLABLE")]
@@ -37,15 +38,7 @@ def host_run(
     seeds: tuple[int, ...] = (0,),
     tube: Annotated[Optional[Path], tyro.conf.arg(metavar="TUBE")] = None,
     demos: Annotated[Optional[str], tyro.conf.arg(metavar="RECORDINGS.npz|minari:DATASET")] = None,
-    iterations: int = 10,
-    eval_episodes: int = 8,
-    expert_episodes: int = 4,
-    collect_episodes: int = 1,
-    train_steps: int = 200,
-    episode_length: Int = None,
-    solved_reward: Annotated[Optional[float], tyro.conf.arg(metavar="RETURN")] = None,
-    stop_after_solved: Int = 3,
-    obs_normalizer: Literal["none", "demos", "expert"] = "none",
+    loop: Annotated[LoopConfig, tyro.conf.arg(name="")] = LoopConfig(),
     sigma: float = 0.1,
     beta_minus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
     beta_plus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
@@ -71,16 +64,9 @@ def host_run(
         tube: Tube file for tube algorithms (e.g. from `tubedagger host-tube`).
         demos: Recordings (a .npz, or minari:DATASET_ID) that seed the dataset instead of fresh expert episodes
             (no expert calls in the run; they were paid when recorded).
-        iterations: Iteration budget of Algorithm 1.
-        eval_episodes: Episodes of the novice alone per iteration.
-        expert_episodes: Expert demonstrations that seed the dataset (without --demos).
-        collect_episodes: Gated episodes per iteration.
-        train_steps: Adam steps per iteration.
-        episode_length: Steps per episode (default: the env's TimeLimit).
-        solved_reward: Evaluation return that counts as solved (default: the env's reward_threshold).
-        stop_after_solved: Stop after this many solved evaluations in a row.
-        obs_normalizer: Novice input scaling: none (the default, as the compiled loop's), demos (their
-            mean/std) or expert (the expert's obs_mean/obs_std attributes).
+        loop: The loop's budget, network and optimiser (`tubedagger.loop.LoopConfig`, its defaults and checks:
+            --iterations, --eval-episodes, --expert-episodes, --train-steps, --obs-normalizer, ...); here
+            --episode-length and --solved-reward default to the env's TimeLimit and reward_threshold.
         sigma: Noise on executed expert actions, in the loop's [-1, 1] action units.
         beta_minus: beta- of algorithms with (beta-, beta+) thresholds (default: each gate's own).
         beta_plus: beta+ of algorithms with (beta-, beta+) thresholds.
@@ -100,15 +86,8 @@ def host_run(
     from tubedagger.experiments.report import write_report
     from tubedagger.host.expert import ExpertError
     from tubedagger.host.experiment import HostRunSpec, run_host_experiment
-    from tubedagger.loop import LoopConfig, get_algorithm
+    from tubedagger.loop import get_algorithm
 
-    try:
-        loop = LoopConfig(iterations=iterations, eval_episodes=eval_episodes, expert_episodes=expert_episodes,
-                          collect_episodes=collect_episodes, train_steps=train_steps, episode_length=episode_length,
-                          solved_reward=solved_reward, stop_after_solved=stop_after_solved,
-                          obs_normalizer=obs_normalizer)
-    except ValueError as error:  # in the user's words: the option, not the dataclass field
-        raise ValueError(re.sub(r"LoopConfig\.(\w+)", lambda m: "--" + m.group(1).replace("_", "-"), str(error)))
     thresholds = {k: v for k, v in (("beta_minus", beta_minus), ("beta_plus", beta_plus)) if v is not None}
     params = {a: thresholds for a in algorithms if thresholds and get_algorithm(a).thresholds}
     if thresholds and not params:

@@ -77,8 +77,8 @@ def test_register_env_derives_the_facts_and_the_registry_builds_and_names_it(car
         registry.env_spec("ant").backend("warp")
     from tubedagger.experts.presets import preset_for
 
-    preset = preset_for("cart1d", num_timesteps=1000)  # no preset of its own: the generic one at its episode length
-    assert (preset.episode_length, preset.num_timesteps) == (40, 1000) and "generic" in preset.source
+    preset = preset_for("cart1d", num_timesteps=400_000)  # no preset of its own: the generic one at its length
+    assert (preset.episode_length, preset.num_timesteps) == (40, 400_000) and "generic" in preset.source
 
 
 @pytest.mark.parametrize("name, kwargs, message", [

@@ -136,9 +136,9 @@ TOY_EXPERT = ["--expert", "tubedagger.host.toy:point_mass_expert"]
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--beta-plus", "0.2"],
      "--beta-minus/--beta-plus given, but none of --algorithms bc has (beta-, beta+) thresholds; allowed with: "),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--iterations", "0"],
-     "--iterations = 0; must be an int >= 1"),
+     "--iterations 0; must be an int >= 1"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--stop-after-solved", "0"],
-     "--stop-after-solved = 0; must be None or an int >= 1"),
+     "--stop-after-solved 0; must be None or an int >= 1"),
     (["host-collect", TOY_ID, "OUT.npz", "--expert", "flaky_expert:broken_factory"], "raised OSError"),
     (["host-collect", "nosuchmod_xyz:Foo-v0", "OUT.npz", *TOY_EXPERT], "module 'nosuchmod_xyz' does not import"),
     (["host-collect", TOY_ID, "OUT.npz", *TOY_EXPERT, "--horizon", "0"], "--horizon 0; allowed: an integer >= 1"),
@@ -153,11 +153,15 @@ TOY_EXPERT = ["--expert", "tubedagger.host.toy:point_mass_expert"]
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--sigma", "inf"],
      "--sigma inf; allowed: a finite number >= 0"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--seeds", "0", "-1"],
-     "--seeds (0, -1); allowed: one or more ints >= 0"),
+     "seeds entry -1; allowed: integers >= 0"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--seeds", "0", "0"],  # one cell id twice
+     "--seeds [0, 0]; expected distinct integers, at least one"),
+    (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "bc"],
+     "--algorithms ['bc', 'bc'] lists one twice"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--vector-envs", "0"],
      "--vector-envs 0; allowed: an int >= 1"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "bc", "--solved-reward", "nan"],
-     "--solved-reward = nan; must be None or a finite number"),
+     "--solved-reward nan; must be None or a finite number"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "distance", "--beta-minus", "0.9", "--beta-plus", "0.5"],
      "--beta-minus 0.9 > --beta-plus 0.5"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "distance", "--beta-plus", "nan"], "--beta-plus nan"),
@@ -201,18 +205,37 @@ def test_an_expert_module_in_the_working_folder_resolves_like_python_m(tmp_path)
     assert (tmp_path / "rec.npz").is_file() and "wrote rec.npz: 2 episodes" in done.stdout
 
 
-def test_host_run_and_the_compiled_loop_share_the_novice_input_default():
-    """One default, no privileged inputs (the observations as they are), in the CLI, the spec and LoopConfig."""
+def _help(command: str) -> tuple[int, str]:
+    import contextlib
+    import io
+
+    from tubedagger.cli import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        try:
+            code = main([command, "--help"])
+        except SystemExit as exit:
+            code = exit.code
+    return code, out.getvalue()
+
+
+def test_host_run_options_are_the_loop_config_with_its_defaults():
+    """host-run's loop options are LoopConfig's fields (generated, not copied): one default each, no privileged
+    novice inputs (the observations as they are), in the CLI, the spec and the compiled loop."""
+    import dataclasses
     import inspect
 
     from tubedagger.cli_host import host_run
     from tubedagger.host.experiment import HostRunSpec
     from tubedagger.loop import LoopConfig
 
-    default = LoopConfig().obs_normalizer
-    assert default == "none"
-    assert inspect.signature(host_run).parameters["obs_normalizer"].default == default
-    assert HostRunSpec.__dataclass_fields__["loop"].default.obs_normalizer == default
+    assert LoopConfig().obs_normalizer == "none"
+    assert inspect.signature(host_run).parameters["loop"].default == LoopConfig()
+    assert HostRunSpec.__dataclass_fields__["loop"].default == LoopConfig()
+    flags = {f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(LoopConfig)}
+    code, out = _help("host-run")
+    assert code == 0 and all(flag in out for flag in flags), sorted(f for f in flags if f not in out)
 
 
 def test_host_run_keeps_its_novice_writes_tensorboard_logs_and_play_runs_the_novice(tmp_path, capsys):

@@ -50,6 +50,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from tubedagger.experiments.spec_checks import (check_algorithms, check_list, check_novice, check_per_algorithm,
+                                                 check_seeds)
 from tubedagger.tube.config import GoTubeConfig
 
 TUBE_VARIANTS = ("obs", "obs+action", "state")
@@ -147,20 +149,8 @@ class SweepConfig:
         env_spec(self.env)  # unknown env: ValueError naming the valid ones
         if self.expert is not None and not isinstance(self.expert, str):
             raise ValueError(f"expert = {self.expert!r}; allowed: a checkpoint path (a string) or none")
-        seeds = _sequence("seeds", self.seeds)
-        for seed in seeds:
-            if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
-                raise ValueError(f"seeds entry {seed!r}; allowed: integers >= 0")
-        if not seeds or len(set(seeds)) != len(seeds):
-            raise ValueError(f"seeds = {list(seeds)}; expected distinct integers, at least one")
-        algorithms = _sequence("algorithms", self.algorithms)
-        if not algorithms:
-            raise ValueError("algorithms is empty; give at least one registered algorithm")
-        for algorithm in algorithms:
-            get_algorithm(algorithm)  # unknown: ValueError listing the registered ones
-        if len(set(algorithms)) != len(algorithms):
-            raise ValueError(f"algorithms = {list(algorithms)} lists one twice")
-        variants = _sequence("tube_variants", self.tube_variants)
+        seeds, algorithms = check_seeds(self.seeds), check_algorithms(self.algorithms)
+        variants = check_list("tube_variants", self.tube_variants)
         for variant in variants:
             if variant not in TUBE_VARIANTS:
                 raise ValueError(f"unknown tube variant {variant!r}; allowed: {', '.join(TUBE_VARIANTS)}")
@@ -179,10 +169,7 @@ class SweepConfig:
             LoopConfig(**self.loop)  # validates the values
         except ValueError as error:  # in the file's words: the table and key, not the dataclass field
             raise ValueError(str(error).replace("LoopConfig.", "[loop] ", 1)) from None
-        from tubedagger.loop.novice import NOVICE_KEEP
-
-        if self.novice is not None and self.novice not in NOVICE_KEEP:
-            raise ValueError(f"novice = {self.novice!r}; allowed: {', '.join(NOVICE_KEEP)}, or none")
+        check_novice(self.novice)
         if not isinstance(self.certify, bool):
             raise ValueError(f"certify = {self.certify!r}; allowed: true or false")
         if self.certify and self.novice is None:
@@ -242,7 +229,7 @@ class SweepConfig:
                 raise ValueError(f"thresholds for {algorithm!r}, which has no (beta_minus, beta_plus); "
                       f"allowed: {', '.join(takes) or 'none of the chosen algorithms'}")
             pairs = []
-            for pair in _sequence(f"thresholds.{algorithm}", grid):
+            for pair in check_list(f"thresholds.{algorithm}", grid):
                 if not isinstance(pair, (list, tuple)) or len(pair) != 2:
                     raise ValueError(f"thresholds.{algorithm} entry {pair!r}; expected [beta_minus, beta_plus]")
                 low, high = (_real(f"thresholds.{algorithm} entry", v) for v in pair)
@@ -258,16 +245,7 @@ class SweepConfig:
         return grids
 
     def _per_algorithm(self, what: str, algorithms: tuple[str, ...]) -> dict:
-        table = getattr(self, what)
-        if not isinstance(table, dict):
-            raise ValueError(f"{what} must be a table algorithm -> {{name: value}}, got {table!r}")
-        out = {}
-        for algorithm, values in table.items():
-            if algorithm not in algorithms:
-                raise ValueError(f"{what} for {algorithm!r}, which is not in algorithms {list(algorithms)}")
-            if not isinstance(values, dict):
-                raise ValueError(f"{what}.{algorithm} must be a table of name = value, got {values!r}")
-            out[algorithm] = dict(values)
+        out = check_per_algorithm(what, getattr(self, what), algorithms)
         for algorithm, values in out.items():
             if what == "params" and algorithm in self.thresholds:
                 both = sorted(set(values) & set(THRESHOLD_NAMES))
@@ -339,12 +317,6 @@ def with_aligner(config: SweepConfig, aligner) -> SweepConfig:
                          "has an aligner option; allowed with: tube")
     options = {**config.options, **{a: {**config.options.get(a, {}), "aligner": spec} for a in takers}}
     return dataclasses.replace(config, options=options)
-
-
-def _sequence(where: str, value) -> tuple:
-    if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple)):
-        raise ValueError(f"{where} = {value!r}; allowed: a list")
-    return tuple(value)
 
 
 def _real(where: str, value) -> float:

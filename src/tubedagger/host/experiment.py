@@ -75,31 +75,28 @@ class HostRunSpec:
     checkpoint format; `tubedagger play` runs it on the Gymnasium env); None keeps none."""
 
     def __post_init__(self):
+        from tubedagger.experiments.spec_checks import (check_algorithms, check_novice, check_per_algorithm,
+                                                        check_seeds)
         from tubedagger.loop import get_algorithm
 
-        if not self.algorithms:
-            raise ValueError("algorithms is empty; allowed: one or more registered algorithm names")
-        for name in self.algorithms:
-            entry = get_algorithm(name)  # ValueError listing the registered ones
-            entry.check_options(self.options.get(name))
-            entry.params(**self.params.get(name, {}))
+        algorithms, seeds = check_algorithms(self.algorithms), check_seeds(self.seeds)
+        params = check_per_algorithm("params", self.params, algorithms)
+        options = check_per_algorithm("options", self.options, algorithms)
+        for name in algorithms:
+            entry = get_algorithm(name)
+            entry.check_options(options.get(name))
+            entry.params(**params.get(name, {}))
             if entry.needs_tube and self.tube is None:
                 raise ValueError(f"algorithm {name!r} needs a tube; pass --tube TUBE.npz (a file from `tubedagger host-tube`)")
-        unknown = sorted((set(self.params) | set(self.options)) - set(self.algorithms))
-        if unknown:
-            raise ValueError(f"params/options for {unknown[0]!r}, which is not in algorithms {list(self.algorithms)}")
-        if not self.seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in self.seeds):
-            raise ValueError(f"seeds = {self.seeds!r}; allowed: one or more ints >= 0")
+        for field, value in (("algorithms", algorithms), ("seeds", seeds), ("params", params), ("options", options)):
+            object.__setattr__(self, field, value)
         if not (isinstance(self.vector_envs, int) and self.vector_envs >= 1):
             raise ValueError(f"vector_envs = {self.vector_envs!r}; allowed: an int >= 1")
         if not (np.isfinite(self.sigma) and self.sigma >= 0):
             raise ValueError(f"sigma = {self.sigma!r}; allowed: a finite number >= 0")
         if self.state_fn is not None and not isinstance(self.state_fn, str):
             raise ValueError(f"state_fn = {self.state_fn!r}; allowed: 'module:callable' or None")
-        from tubedagger.loop.novice import NOVICE_KEEP
-
-        if self.novice is not None and self.novice not in NOVICE_KEEP:
-            raise ValueError(f"novice = {self.novice!r}; allowed: {', '.join(NOVICE_KEEP)}, or none")
+        check_novice(self.novice)
 
 
 def file_sha256(path: str | None) -> str | None:

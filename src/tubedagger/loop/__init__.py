@@ -12,60 +12,47 @@ shared by the compiled loop and host-side drivers), `hysteresis` (the mode
 logic), `buffer` (the dataset), `novice` (MLP / ensemble, MSE + Adam),
 `doubt` (the doubt classifier), `metrics`, `run` (the run as one pure function, and its
 pieces), `drive` (the pieces compiled and called from the host, with progress).
+
+The names below are imported on first use (PEP 562), so that `tubedagger.loop.config` (LoopConfig,
+no jax) can be read by the command line's help without importing jax.
 """
 
-from tubedagger.loop.algorithms import ALGORITHMS, Algorithm, get_algorithm, register, unregister
-from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init, sample_indices
-from tubedagger.loop.config import LoopConfig
-from tubedagger.loop.doubt import DoubtClassifier, DoubtState
-from tubedagger.loop.gates import (
-    DAGGER_SCHEDULES,
-    ENSEMBLE_DOUBTS,
-    BCGate,
-    DAggerGate,
-    DAggerParams,
-    DistanceGate,
-    DistanceParams,
-    EnsembleGate,
-    EnsembleHysteresisGate,
-    EnsembleHysteresisParams,
-    EnsembleParams,
-    Gate,
-    GateScore,
-    HysteresisParams,
-    LazyDistanceGate,
-    LazyDistanceParams,
-    LazyGate,
-    LazyParams,
-    LoopSpec,
-    NoState,
-    SafeGate,
-    SafeParams,
-    StepContext,
-    TubeGate,
-    TubeParams,
-    discrepancy,
-    member_spread,
-)
-from tubedagger.loop.hg import HGGate, HGParams, ensemble_doubt
-from tubedagger.loop.thrifty import ThriftyGate, ThriftyParams
-from tubedagger.loop.hysteresis import ModeOutput, ModeState, mode_init, mode_step
-from tubedagger.loop.metrics import NOT_SOLVED, iteration_metrics, run_totals, until_solved_nan
-from tubedagger.loop.novice import MLP, Novice, NoviceState
-from tubedagger.loop.params import EmptyParams, LoopParams, Params, RunParams, stack
-from tubedagger.loop.drive import CompiledBatch, ProgressFn, compile_batch, run_batch
-from tubedagger.loop.run import Program, make_program, make_run, vmap_grid
-from tubedagger.loop.step import Decision, EpisodeState, StepRecord, decide, episode_start, executed_action
+from __future__ import annotations
 
-__all__ = [
-    "Algorithm", "ALGORITHMS", "HGGate", "HGParams", "ensemble_doubt", "ThriftyGate", "ThriftyParams", "CompiledBatch", "compile_batch", "make_program", "Program", "run_batch", "BCGate", "Buffer", "buffer_add", "buffer_init", "DAGGER_SCHEDULES", "DAggerGate",
-    "DAggerParams", "decide", "Decision", "discrepancy", "DistanceGate", "DistanceParams", "DoubtClassifier",
-    "DoubtState", "EmptyParams", "ENSEMBLE_DOUBTS", "EnsembleGate", "EnsembleHysteresisGate",
-    "EnsembleHysteresisParams", "EnsembleParams", "episode_start", "EpisodeState", "executed_action", "Gate",
-    "GateScore", "get_algorithm", "HysteresisParams", "iteration_metrics", "LazyDistanceGate", "LazyDistanceParams",
-    "LazyGate", "LazyParams", "LoopConfig",
-    "LoopParams", "LoopSpec", "make_run", "member_spread", "MLP", "mode_init", "mode_step", "ModeOutput",
-    "ModeState", "NoState", "NOT_SOLVED", "Novice", "NoviceState", "Params", "ProgressFn", "register",
-    "run_totals", "RunParams", "SafeGate", "SafeParams", "sample_indices", "stack", "StepContext", "StepRecord",
-    "TubeGate", "TubeParams", "unregister", "until_solved_nan", "vmap_grid",
-]
+import importlib
+
+_EXPORTS = {
+    **dict.fromkeys(("ALGORITHMS", "Algorithm", "get_algorithm", "register", "unregister"), "algorithms"),
+    **dict.fromkeys(("Buffer", "buffer_add", "buffer_init", "sample_indices"), "buffer"),
+    **dict.fromkeys(("LoopConfig",), "config"),
+    **dict.fromkeys(("DoubtClassifier", "DoubtState"), "doubt"),
+    **dict.fromkeys(("CompiledBatch", "ProgressFn", "compile_batch", "run_batch"), "drive"),
+    **dict.fromkeys((
+        "BCGate", "DAGGER_SCHEDULES", "DAggerGate", "DAggerParams", "DistanceGate", "DistanceParams",
+        "ENSEMBLE_DOUBTS", "EnsembleGate", "EnsembleHysteresisGate", "EnsembleHysteresisParams",
+        "EnsembleParams", "Gate", "GateScore", "HysteresisParams", "LazyDistanceGate", "LazyDistanceParams",
+        "LazyGate", "LazyParams", "LoopSpec", "NoState", "SafeGate", "SafeParams", "StepContext", "TubeGate",
+        "TubeParams", "discrepancy", "member_spread"), "gates"),
+    **dict.fromkeys(("HGGate", "HGParams", "ensemble_doubt"), "hg"),
+    **dict.fromkeys(("ModeOutput", "ModeState", "mode_init", "mode_step"), "hysteresis"),
+    **dict.fromkeys(("NOT_SOLVED", "iteration_metrics", "run_totals", "until_solved_nan"), "metrics"),
+    **dict.fromkeys(("MLP", "Novice", "NoviceState"), "novice"),
+    **dict.fromkeys(("EmptyParams", "LoopParams", "Params", "RunParams", "stack"), "params"),
+    **dict.fromkeys(("Program", "make_program", "make_run", "vmap_grid"), "run"),
+    **dict.fromkeys(("Decision", "EpisodeState", "StepRecord", "decide", "episode_start", "executed_action"), "step"),
+    **dict.fromkeys(("ThriftyGate", "ThriftyParams"), "thrifty"),
+}
+"""Exported name -> the module of tubedagger.loop that defines it."""
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'tubedagger.loop' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"tubedagger.loop.{_EXPORTS[name]}"), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

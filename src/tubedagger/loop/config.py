@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Annotated, Literal, Optional
 
+import tyro  # field metavars only: the command line builds its options from these fields
+
+OptionalInt = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
 
 OBS_NORMALIZERS = ("none", "demos", "expert")
 
@@ -25,11 +29,11 @@ class LoopConfig:
 
     iterations: int = 10
     """Iteration budget of Algorithm 1; each trains the novice, evaluates it, then collects."""
-    stop_after_solved: int | None = 3
+    stop_after_solved: OptionalInt = 3
     """Algorithm 1's "while not converged": stop once the novice alone has reached the solved reward in this
     many consecutive evaluations (later iterations are masked inside the compiled program); None runs the
     whole budget. 3, so that one lucky evaluation does not end a run."""
-    episode_length: int | None = None
+    episode_length: OptionalInt = None
     """T, steps per collection and evaluation episode; None takes `env.episode_length`."""
     collect_episodes: int = 1
     """Gated episodes collected per iteration, in parallel (Algorithm 1: one)."""
@@ -37,13 +41,13 @@ class LoopConfig:
     """E, episodes of the novice alone per evaluation, from the env's reset distribution."""
     expert_episodes: int = 4
     """Expert demonstrations that seed the dataset (ignored when `make_run` gets `demos`)."""
-    buffer_capacity: int | None = None
+    buffer_capacity: OptionalInt = None
     """Dataset capacity in (state, expert action) pairs; None fits every label the run can make."""
     label_all: bool = False
     """Label every visited state of a collection episode (classic DAgger), not only the supervised ones."""
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the novice MLP."""
-    obs_normalizer: str = "none"
+    obs_normalizer: Literal["none", "demos", "expert"] = "none"
     """Input scaling of the novice and the doubt classifier: "none" (the default: the observations as
     the env gives them), "demos" (mean/std of the demonstration states, std floored at 1e-3) or
     "expert" (the expert's running observation statistics from its PPO training: privileged
@@ -64,7 +68,7 @@ class LoopConfig:
     """Lower action bound (Brax actions live in [-1, 1]); executed actions are clipped to it."""
     action_high: float = 1.0
     """Upper action bound."""
-    solved_reward: float | None = None
+    solved_reward: Annotated[Optional[float], tyro.conf.arg(metavar="RETURN")] = None
     """Evaluation reward that counts as solved; None takes the expert's env spec."""
 
     def __post_init__(self):
