@@ -50,8 +50,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from tubedagger.experiments.spec_checks import (check_algorithms, check_list, check_novice, check_per_algorithm,
-                                                 check_seeds)
+from tubedagger.experiments.spec import ExperimentSpec, check_list
 from tubedagger.tube.config import GoTubeConfig
 
 TUBE_VARIANTS = ("obs", "obs+action", "state")
@@ -100,8 +99,9 @@ class TubeSettings(GoTubeConfig):
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class SweepConfig:
-    """One sweep: every (algorithm, tube variant, parameter setting) cell over every seed."""
+class SweepConfig(ExperimentSpec):
+    """One sweep: every (algorithm, tube variant, parameter setting) cell over every seed (the fields an
+    `ExperimentSpec` shares with a host run, then the sweep's own)."""
 
     name: str
     """Name of the sweep (a label in the results)."""
@@ -115,10 +115,6 @@ class SweepConfig:
     """Algorithms to run: names in the registry (`tubedagger.loop.ALGORITHMS`)."""
     thresholds: dict = dataclasses.field(default_factory=dict)
     """algorithm -> ((beta_minus, beta_plus), ...): a grid, for algorithms whose parameters include both."""
-    params: dict = dataclasses.field(default_factory=dict)
-    """algorithm -> {parameter: value}: fixed traced parameters over the gate's defaults."""
-    options: dict = dataclasses.field(default_factory=dict)
-    """algorithm -> {option: value}: static gate options (e.g. ensemble members, DAgger schedule)."""
     tube_variants: tuple[str, ...] = ("obs",)
     """Tube variants for algorithms built from a tube; see TUBE_VARIANTS."""
     tube: TubeSettings = TubeSettings()
@@ -143,24 +139,23 @@ class SweepConfig:
         from tubedagger.envs.registry import env_spec
         from tubedagger.loop import LoopConfig, LoopParams, get_algorithm
 
-        for name in ("name", "env"):
-            if not isinstance(getattr(self, name), str) or not getattr(self, name):
-                raise ValueError(f"{name} = {getattr(self, name)!r}; allowed: a non-empty string")
+        if not isinstance(self.env, str) or not self.env:
+            raise ValueError(f"env = {self.env!r}; allowed: a non-empty string")
+        super().__post_init__()  # name, seeds, algorithms, the params and options tables, novice
+        algorithms = self.algorithms
         env_spec(self.env)  # unknown env: ValueError naming the valid ones
         if self.expert is not None and not isinstance(self.expert, str):
             raise ValueError(f"expert = {self.expert!r}; allowed: a checkpoint path (a string) or none")
-        seeds, algorithms = check_seeds(self.seeds), check_algorithms(self.algorithms)
         variants = check_list("tube_variants", self.tube_variants)
         for variant in variants:
             if variant not in TUBE_VARIANTS:
                 raise ValueError(f"unknown tube variant {variant!r}; allowed: {', '.join(TUBE_VARIANTS)}")
         if not variants:
             raise ValueError(f"tube_variants is empty; allowed: {', '.join(TUBE_VARIANTS)}")
-        for name, value in (("seeds", seeds), ("algorithms", algorithms), ("tube_variants", variants)):
-            object.__setattr__(self, name, value)
+        object.__setattr__(self, "tube_variants", variants)
         object.__setattr__(self, "thresholds", self._grids(algorithms))
-        object.__setattr__(self, "params", self._per_algorithm("params", algorithms))
-        object.__setattr__(self, "options", _canonical_aligners(self._per_algorithm("options", algorithms)))
+        self._one_route_for_beta()
+        object.__setattr__(self, "options", _canonical_aligners(self.options))
         if not isinstance(self.tube, TubeSettings):
             raise ValueError(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
         _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
@@ -169,7 +164,6 @@ class SweepConfig:
             LoopConfig(**self.loop)  # validates the values
         except ValueError as error:  # in the file's words: the table and key, not the dataclass field
             raise ValueError(str(error).replace("LoopConfig.", "[loop] ", 1)) from None
-        check_novice(self.novice)
         if not isinstance(self.certify, bool):
             raise ValueError(f"certify = {self.certify!r}; allowed: true or false")
         if self.certify and self.novice is None:
@@ -244,15 +238,13 @@ class SweepConfig:
             grids[algorithm] = tuple(pairs)
         return grids
 
-    def _per_algorithm(self, what: str, algorithms: tuple[str, ...]) -> dict:
-        out = check_per_algorithm(what, getattr(self, what), algorithms)
-        for algorithm, values in out.items():
-            if what == "params" and algorithm in self.thresholds:
+    def _one_route_for_beta(self) -> None:
+        for algorithm, values in self.params.items():
+            if algorithm in self.thresholds:
                 both = sorted(set(values) & set(THRESHOLD_NAMES))
                 if both:
                     raise ValueError(f"params.{algorithm}.{both[0]} and thresholds.{algorithm} both set β; "
                           "use one route: the grid in thresholds, or fixed values in params")
-        return out
 
     def settings(self, algorithm: str) -> list[dict[str, float]]:
         """The parameter settings of an algorithm's cells: its fixed params, with each grid pair if it has a grid."""

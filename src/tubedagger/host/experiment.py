@@ -31,6 +31,7 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
+from tubedagger.experiments.spec import ExperimentSpec
 from tubedagger.experiments.store import ResultsStore
 from tubedagger.experiments.sweep import Cell, write_tensorboard_log
 from tubedagger.loop.config import LoopConfig
@@ -40,20 +41,14 @@ HOST_FOLDER = "host"
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class HostRunSpec:
-    """What a host experiment runs (see the module docstring)."""
+class HostRunSpec(ExperimentSpec):
+    """What a host experiment runs (see the module docstring): the fields an `ExperimentSpec` shares with a
+    sweep (name, seeds, algorithms, params, options, novice), then the host run's own."""
 
     env_id: str
     """A Gymnasium id ('InvertedPendulum-v5'; 'module:Id' imports the module that registers it first)."""
     expert: str
     """The expert as 'module:callable' (see `host.expert`)."""
-    algorithms: tuple[str, ...] = ("tube",)
-    """Registered algorithm names (`tubedagger.loop.ALGORITHMS`)."""
-    seeds: tuple[int, ...] = (0,)
-    params: dict = dataclasses.field(default_factory=dict)
-    """algorithm -> {parameter: value} over the gate's defaults."""
-    options: dict = dataclasses.field(default_factory=dict)
-    """algorithm -> {option: value}: the gate's static options."""
     loop: LoopConfig = LoopConfig()
     sigma: float = 0.1
     """σ, the noise on executed expert actions, in the loop's [-1, 1] action units."""
@@ -70,33 +65,23 @@ class HostRunSpec:
     terminated_is_failure: bool = True
     state_fn: str | None = None
     """The env's physical state as 'module:callable' (`host.state`), for a tube over the state; None: none."""
-    novice: str | None = None
-    """"best" / "final": keep each single-novice gate's novice in RUN_DIR/novices/<cell label>/ (the expert
-    checkpoint format; `tubedagger play` runs it on the Gymnasium env); None keeps none."""
 
     def __post_init__(self):
-        from tubedagger.experiments.spec_checks import (check_algorithms, check_novice, check_per_algorithm,
-                                                        check_seeds)
         from tubedagger.loop import get_algorithm
 
-        algorithms, seeds = check_algorithms(self.algorithms), check_seeds(self.seeds)
-        params = check_per_algorithm("params", self.params, algorithms)
-        options = check_per_algorithm("options", self.options, algorithms)
-        for name in algorithms:
+        super().__post_init__()  # name, seeds, algorithms, the params and options tables, novice
+        for name in self.algorithms:
             entry = get_algorithm(name)
-            entry.check_options(options.get(name))
-            entry.params(**params.get(name, {}))
+            entry.check_options(self.options.get(name))
+            entry.params(**self.params.get(name, {}))
             if entry.needs_tube and self.tube is None:
                 raise ValueError(f"algorithm {name!r} needs a tube; pass --tube TUBE.npz (a file from `tubedagger host-tube`)")
-        for field, value in (("algorithms", algorithms), ("seeds", seeds), ("params", params), ("options", options)):
-            object.__setattr__(self, field, value)
         if not (isinstance(self.vector_envs, int) and self.vector_envs >= 1):
             raise ValueError(f"vector_envs = {self.vector_envs!r}; allowed: an int >= 1")
         if not (np.isfinite(self.sigma) and self.sigma >= 0):
             raise ValueError(f"sigma = {self.sigma!r}; allowed: a finite number >= 0")
         if self.state_fn is not None and not isinstance(self.state_fn, str):
             raise ValueError(f"state_fn = {self.state_fn!r}; allowed: 'module:callable' or None")
-        check_novice(self.novice)
 
 
 def file_sha256(path: str | None) -> str | None:

@@ -1,12 +1,45 @@
-"""The checks every experiment spec shares: a sweep's `SweepConfig` and a host run's `HostRunSpec`.
+"""`ExperimentSpec`: what a sweep's `SweepConfig` and a host run's `HostRunSpec` share, checked once.
 
 Both name seeds, registered algorithms, per-algorithm parameters and
-options, and a novice to keep; each value is checked here, once, with one
-message for each mistake (naming the value and what is allowed), whichever
-spec the user wrote. No jax is imported until an algorithm is looked up.
+options, and a novice to keep. Each value is checked here, with one message
+for each mistake (naming the value and what is allowed), whichever spec the
+user wrote; the two specs add what differs (a named env and a checkpoint, or
+a Gymnasium id and a callable expert; a tube to build, or a tube file).
+No jax is imported until an algorithm is looked up.
 """
 
 from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ExperimentSpec:
+    """The runs of one experiment: every algorithm over every seed, with its parameters and options."""
+
+    name: str = "experiment"
+    """The experiment's name (a label in the results: the store's `sweep` column)."""
+    seeds: tuple[int, ...] = (0,)
+    """Seeds of the runs, one run per algorithm (setting) and seed."""
+    algorithms: tuple[str, ...] = ("tube",)
+    """Registered algorithm names (`tubedagger.loop.ALGORITHMS`)."""
+    params: dict = dataclasses.field(default_factory=dict)
+    """algorithm -> {parameter: value}: fixed traced parameters over the gate's defaults."""
+    options: dict = dataclasses.field(default_factory=dict)
+    """algorithm -> {option: value}: static gate options (e.g. ensemble members, DAgger schedule)."""
+    novice: str | None = None
+    """"best" / "final": keep each single-novice gate's novice in RUN_DIR/novices/<cell label>/ (the expert
+    checkpoint format; `tubedagger play` runs it); None keeps none."""
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name = {self.name!r}; allowed: a non-empty string")
+        algorithms, seeds = check_algorithms(self.algorithms), check_seeds(self.seeds)
+        object.__setattr__(self, "algorithms", algorithms)
+        object.__setattr__(self, "seeds", seeds)
+        object.__setattr__(self, "params", check_per_algorithm("params", self.params, algorithms))
+        object.__setattr__(self, "options", check_per_algorithm("options", self.options, algorithms))
+        check_novice(self.novice)
 
 
 def check_list(where: str, value) -> tuple:
