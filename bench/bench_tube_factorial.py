@@ -1,6 +1,6 @@
 """Benchmark: which tube construction makes TubeDAgger's gate work, measured against the baselines.
 
-Usage:  python bench/bench_tube_factorial.py [--env inverted_pendulum] [--expert CKPT] [--out DIR] [--gamma G]
+Usage:  python bench/bench_tube_factorial.py [--env inverted_pendulum] [--expert CKPT] [--out DIR] [--gamma G] [--mu M]
                                             [--variants LABEL ...] [--no-baselines] [--seeds 0 1 2 3 4]
 
 The factorial of tube constructions (issue "Tubes tight where the expert goes"):
@@ -107,20 +107,26 @@ def _loop(budget: str, obs_normalizer: str) -> dict:
 
 
 def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, ...],
-                   budget: str = "demo", obs_normalizer: str = "expert", gamma: float | None = None) -> SweepConfig:
+                   budget: str = "demo", obs_normalizer: str = "expert", gamma: float | None = None,
+                   mu: float | None = None) -> SweepConfig:
     levels = parse(label)
     tube = TubeSettings(action_noise=DEMO_SIGMA if levels["expert"] == "noisy" else 0.0,
                         statement=levels["statement"], initial_set=levels["initial"], quantile=levels["quantile"],
-                        radius=0.1, **({} if gamma is None else {"gamma": gamma}))
-    return SweepConfig(name=f"{env}-factorial-{label}{gamma_suffix(gamma)}", env=env, expert=expert, seeds=seeds, algorithms=("tube",),
+                        radius=0.1, **tube_overrides(gamma, mu))
+    return SweepConfig(name=f"{env}-factorial-{label}{override_suffix(gamma, mu)}", env=env, expert=expert, seeds=seeds, algorithms=("tube",),
                        thresholds={"tube": PAPER_TUBE_GRID if budget == "demo" else LARGE_PAIRS["tube"]},
                        tube_variants=(levels["space"],), tube=tube, loop=_loop(budget, obs_normalizer),
                        loop_params={"sigma": DEMO_SIGMA})
 
 
-def gamma_suffix(gamma: float | None) -> str:
-    """The run folder's and the row's mark of a γ other than the tube's default (none: the default)."""
-    return "" if gamma is None else f"-gamma{gamma:g}"
+def tube_overrides(gamma: float | None, mu: float | None) -> dict:
+    """The TubeSettings fields `--gamma` / `--mu` replace (none: the tube's defaults, γ 0.2 and μ 1.1)."""
+    return {name: value for name, value in (("gamma", gamma), ("mu", mu)) if value is not None}
+
+
+def override_suffix(gamma: float | None, mu: float | None) -> str:
+    """The run folder's and the row's mark of a γ or μ other than the tube's default (none: the defaults)."""
+    return "".join(f"-{name}{value:g}" for name, value in tube_overrides(gamma, mu).items())
 
 
 def baseline_config(env: str, expert: str | None, seeds: tuple[int, ...], budget: str = "demo",
@@ -244,6 +250,9 @@ def main() -> None:
     parser.add_argument("--gamma", type=float, default=None,
                         help="the tubes' γ (the claim P >= 1 - γ; default: the tube's 0.2); rows and run folders "
                              "of another γ are marked -gamma<γ>")
+    parser.add_argument("--mu", type=float, default=None,
+                        help="the tubes' μ (radius = μ × the order statistic; default: the tube's 1.1, the paper's "
+                             "text; 1.0 is its appendix table and the claim's own radius); marked -mu<μ>")
     parser.add_argument("--obs-normalizer", choices=("expert", "demos", "none"), default="expert",
                         help="the novice's input scaling (default expert: the rows BENCHMARKS records were measured "
                              "with the expert's statistics, the loop's default until 2026-12-18)")
@@ -265,11 +274,11 @@ def main() -> None:
         print("\n".join(table), flush=True)
     for label in variants:
         started = time.perf_counter()
-        run_dir = args.out / args.env / (label + gamma_suffix(args.gamma))
-        run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget, args.obs_normalizer, args.gamma),
-                  run_dir, parents=True)
+        run_dir = args.out / args.env / (label + override_suffix(args.gamma, args.mu))
+        run_sweep(variant_config(args.env, args.expert, label, seeds, args.budget, args.obs_normalizer, args.gamma,
+                                 args.mu), run_dir, parents=True)
         seconds = time.perf_counter() - started
-        name = label + gamma_suffix(args.gamma) + (" (the paper's literal tube)" if label == LITERAL else "")
+        name = label + override_suffix(args.gamma, args.mu) + (" (the paper's literal tube)" if label == LITERAL else "")
         best = chosen_runs(final_rows(ResultsStore(run_dir).read()), None)
         best_plus = float(best.iloc[0]["beta_plus"])
         space = parse(label)["space"]
