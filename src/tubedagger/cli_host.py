@@ -213,7 +213,7 @@ def host_tube(
     out: Annotated[Path, tyro.conf.arg(metavar="TUBE.npz")],
     /,
     gamma: float = 0.2,
-    mu: float = 1.1,
+    mu: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
     delta: float = 1e-3,
     statement: Literal["joint", "per-step"] = "joint",
     quantile: Literal["claim", "max"] = "claim",
@@ -235,7 +235,8 @@ def host_tube(
             pip install -e ".[minari]").
         out: Tube file to write (refused if it exists, unless --overwrite).
         gamma: Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step).
-        mu: Radius factor over the counted order statistic (>= 1).
+        mu: Radius factor over the counted order statistic (>= 1; default 1.0 under --quantile claim: the
+            radius the claim needs, not more; 1.1 under max).
         delta: Target: the claim's confidence >= 1 - delta over the N counted episodes.
         statement: joint (every slice at once) or per-step.
         quantile: claim (the k-th smallest counted score the claim needs, k the smallest with

@@ -125,7 +125,7 @@ def test_presets_cover_the_papers_envs_with_its_grids():
         assert preset.thresholds["tube"] == tube_grid and preset.thresholds["distance"] == PAPER_DISTANCE_GRID
         # The paper's two variants; where the observations leave out the root position also the state tube.
         assert preset.tube_variants == ("obs", "obs+action") + (("state",) if env in ("ant", "halfcheetah") else ())
-        assert (preset.tube.gamma, preset.tube.mu, preset.tube.radius, preset.tube.batch_size) == (0.2, 1.1, 0.1, 512)
+        assert (preset.tube.gamma, preset.tube.mu_used, preset.tube.radius, preset.tube.batch_size) == (0.2, 1.0, 0.1, 512)
         assert (preset.tube.bound, preset.tube.statement, preset.tube.initial_set) == ("order", "joint", None)
         # The raw observations where they were measured to serve (the demo's env, nav2d); the expert's statistics
         # beyond, where the raw ones fail (BENCHMARKS "The novice's inputs").

@@ -34,7 +34,8 @@ def nav_tube(tmp_path_factory):
 def test_compute_writes_tube_metadata_and_extras(vdp_tube):
     tube, meta = load_tube(vdp_tube)
     assert tube.horizon == 11 and tube.dim == 2
-    for key, value in {"system": "van_der_pol", "gamma": 0.1, "mu": 1.1, "r0": 0.01, "batch_size": 64,
+    # No --mu: under the quantile "claim" the radius is the order statistic the claim needs (mu 1.0), not more.
+    for key, value in {"system": "van_der_pol", "gamma": 0.1, "mu": 1.0, "r0": 0.01, "batch_size": 64,
                        "metric_type": "pca", "seed": 0, "bound": "order", "statement": "joint",
                        "initial_set": "sphere", "delta": 1e-3, "converged": True}.items():
         assert meta[key] == value, key

@@ -64,7 +64,10 @@ def test_ensure_tube_computes_saves_with_figures_then_loads(tmp_path, nav):
     assert (tmp_path / "tubes" / "obs-3d.png").is_file() and (tmp_path / "tubes" / "obs-volume.png").is_file()
     scalars = info.scalars
     assert (scalars["tube/statement"], scalars["tube/initial_set"], scalars["tube/bound"]) == ("joint", "reset", "order")
-    assert scalars["tube/converged"] and scalars["tube/samples"] == 64 and scalars["tube/reset_inside"] == 1.0
+    assert scalars["tube/converged"] and scalars["tube/samples"] == 64
+    # The claim (a whole trajectory inside with P >= 0.8) holds slice 0 alone at least as often; the radius is
+    # the claim's own (mu 1.0), so some fresh resets fall outside it (0.965 of 200 inside when measured).
+    assert 0.8 <= scalars["tube/reset_inside"] < 1.0
     assert scalars["tube/warnings"] == "" and info.warnings == ()
     assert 0 < info.reset_inside(0.8) <= 1.0 and info.reset_ratios.shape == (200,)
     # Which order statistic, what the joint statement costs, and every expert call of the tube's rollouts:
@@ -115,8 +118,9 @@ def test_a_slice_0_that_misses_the_resets_is_a_warning(tmp_path, nav):
 def test_diagnose_counts_takeovers_of_the_noisy_expert(tmp_path, nav):
     tube, info = ensure_tube(tmp_path / "d.npz", nav, SMALL, with_action=False, horizon=30, check_resets=False)
     quiet = diagnose(tube, info.metadata, nav, DiagnoseSettings(resets=100, episodes=16, sigma=0.0)).summary()
-    # sigma 0: the expert's own deterministic episodes from resets, which the joint tube holds.
-    assert quiet["diagnose/noisy_steps_outside"] <= 0.2 and quiet["diagnose/reset_inside"] == 1.0
+    # sigma 0: the expert's own deterministic episodes from resets, which the joint tube holds (P >= 0.8 of
+    # whole episodes; its radius is the claim's own, so a rare reset falls outside slice 0: 0.99 measured).
+    assert quiet["diagnose/noisy_steps_outside"] <= 0.2 and quiet["diagnose/reset_inside"] >= 0.8
     noisy = diagnose(tube, info.metadata, nav, DiagnoseSettings(resets=100, episodes=16, sigma=0.5)).summary()
     assert noisy["diagnose/noisy_ratio_median"] > quiet["diagnose/noisy_ratio_median"]
     assert noisy["diagnose/noisy_takeover_episodes"] >= quiet["diagnose/noisy_takeover_episodes"]

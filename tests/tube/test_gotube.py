@@ -96,18 +96,19 @@ def test_linear_system_terminates_with_the_analytic_radius(key):
 
 def test_sensitivity_metric_is_exact_for_linear_systems(key):
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=10)
-    tube, _ = compute_tube(system, GoTubeConfig(metric="sensitivity", batch_size=64), key=key)
+    tube, _ = compute_tube(system, GoTubeConfig(metric="sensitivity", batch_size=64, mu=1.1), key=key)
     # Every sample lies on the boundary of the linearised ellipsoid: radius = mu.
     np.testing.assert_allclose(np.asarray(tube.radius), 1.1, rtol=1e-4)
 
 
 def test_farthest_sample_sits_at_one_over_mu(key):
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=8)
-    tube, report = compute_tube(system, GoTubeConfig(metric="pca", batch_size=32, statement="per-step"), key=key)
+    tube, report = compute_tube(system, GoTubeConfig(metric="pca", batch_size=32, statement="per-step", mu=1.1),
+                                  key=key)
     ratios = jax.vmap(lambda t, y: ratio(tube, t, y))(jnp.arange(8), jnp.asarray(report.farthest))
     np.testing.assert_allclose(np.asarray(ratios), 1 / 1.1, rtol=1e-4)
     # Joint: one score per trajectory, so only the step where the largest score is reached touches 1 / mu.
-    tube, report = compute_tube(system, GoTubeConfig(metric="pca", batch_size=32), key=key)
+    tube, report = compute_tube(system, GoTubeConfig(metric="pca", batch_size=32, mu=1.1), key=key)
     ratios = np.asarray(jax.vmap(lambda t, y: ratio(tube, t, y))(jnp.arange(8), jnp.asarray(report.farthest)))
     assert ratios.max() == pytest.approx(1 / 1.1, rel=1e-4) and (ratios <= 1 / 1.1 + 1e-5).all()
 
@@ -129,15 +130,18 @@ def test_vectorised_tube_equals_a_python_loop(key):
     np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * largest, rtol=1e-5)
 
 
+@pytest.mark.parametrize("mu, factor", [(1.3, {"claim": 1.3, "max": 1.3}), (None, {"claim": 1.0, "max": 1.1})])
 @pytest.mark.parametrize("joint_scale, quantile, batch", [("probe", "max", 6), ("calibrated", "claim", 64)])
-def test_joint_tube_equals_a_python_loop(key, joint_scale, quantile, batch):
+def test_joint_tube_equals_a_python_loop(key, joint_scale, quantile, batch, mu, factor):
     """The joint radius: mu * the rank-k joint score S_(k) (k = N for "max") times s_t, with s_t the probe's
-    largest distance ("probe") or the calibration batch's (1 - gamma)-quantile ("calibrated")."""
+    largest distance ("probe") or the calibration batch's (1 - gamma)-quantile ("calibrated"). Without a mu,
+    a "claim" tube's radius is the order statistic the claim needs, not more (mu 1.0); a "max" tube's is the
+    paper's 1.1 times the largest."""
     from tubedagger.tube.gotube import CALIBRATION_STREAM
     from tubedagger.tube.order import claim_rank
 
     system = linear_closed_loop(MATRIX, [1.0, 2.0], horizon=5)
-    config = GoTubeConfig(metric="ball", batch_size=batch, max_samples=batch, mu=1.3, radius=0.2,
+    config = GoTubeConfig(metric="ball", batch_size=batch, max_samples=batch, mu=mu, radius=0.2,
                           joint_scale=joint_scale, quantile=quantile)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CoverageWarning)  # 6 samples do not converge; not the point here
@@ -165,7 +169,8 @@ def test_joint_tube_equals_a_python_loop(key, joint_scale, quantile, batch):
     scores = np.sort((distances(batch_of(jax.random.fold_in(key, 1))) / scale).max(axis=1))
     k = batch if quantile == "max" else claim_rank(batch, 0.2, 1e-3)[0]
     assert (k < batch) == (quantile == "claim")
-    np.testing.assert_allclose(np.asarray(tube.radius), 1.3 * scores[k - 1] * scale, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(tube.radius), factor[quantile] * scores[k - 1] * scale, rtol=1e-5)
+    assert config.mu_used == factor[quantile]
     assert report.joint_quantile == pytest.approx(scores[k - 1], rel=1e-5)
     assert report.order_rank == k
 
@@ -297,6 +302,7 @@ def warnings_allowed():
 
 def test_mu_one_is_accepted_for_the_order_bound_only():
     assert GoTubeConfig(mu=1.0).mu == 1.0  # the paper's appendix table
+    assert GoTubeConfig(bound="lipschitz", statement="per-step", initial_set="sphere").mu_used == 1.1
     with pytest.raises(ValueError, match=r"mu = 1.0.*> 1 for bound 'lipschitz'"):
         GoTubeConfig(mu=1.0, bound="lipschitz", statement="per-step", initial_set="sphere")
     with pytest.raises(ValueError, match=r"mu = 0.9"):

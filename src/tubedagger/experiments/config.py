@@ -69,7 +69,7 @@ THRESHOLD_NAMES = ("beta_minus", "beta_plus")
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TubeSettings(GoTubeConfig):
     """How the sweep's tube is computed: every `GoTubeConfig` field (the paper's
-    gamma 0.2, mu 1.1, r0 0.1, batch 512, PCA metric by default), plus its horizon."""
+    gamma 0.2, r0 0.1, batch 512, PCA metric by default; mu 1.0, the radius the claim needs), plus its horizon."""
 
     horizon: int | None = None
     """Tube steps; None: the loop's episode length."""
@@ -414,5 +414,5 @@ PRESETS: dict[str, SweepConfig] = {
 }
 """The paper's sweeps by env name: its threshold grids (nav2d also its figure's (0.2, 0.7)),
 both tube variants (ant and halfcheetah also the state tube, `STATE_TUBE_ENVS`), 5 seeds, the paper's
-gamma, mu and batch, with tubes from the reset distribution under the joint order-statistics bound. Envs
+gamma and batch (mu 1.0: the radius the claim needs), with tubes from the reset distribution under the joint order-statistics bound. Envs
 without a shipped expert need `expert` (a checkpoint path: `tubedagger sweep ENV --expert PATH`)."""

@@ -29,6 +29,9 @@ BOUNDS = ("order", "lipschitz")
 STATEMENTS = ("joint", "per-step")
 QUANTILES = ("claim", "max")
 """Which counted score sets the radius: the order statistic the claim needs ("claim"), or the largest ("max")."""
+MU_CLAIM, MU_PAPER = 1.0, 1.1
+"""μ when none is given: 1.0 under the quantile "claim" (the radius is the order statistic the claim needs,
+not more; the paper's appendix table), 1.1 under "max" and GoTube's Lipschitz caps (the paper's text)."""
 JOINT_SCALES = ("calibrated", "probe")
 """Where a joint tube's per-slice scale s_t comes from: a calibration batch's (1 - gamma)-quantile per slice
 ("calibrated"), or the probe batch's largest distance ("probe", the scale before calibration existed)."""
@@ -36,7 +39,7 @@ JOINT_SCALES = ("calibrated", "probe")
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class GoTubeConfig:
-    """Settings of a tube computation (the paper's gamma 0.2, mu 1.1, r0 0.1, batch 512).
+    """Settings of a tube computation (the paper's gamma 0.2, r0 0.1, batch 512; mu 1.0 for the claim's radius).
 
     Defaults give a whole-trajectory ("joint") tube under the
     distribution-free order bound, from the system's reset distribution
@@ -45,9 +48,10 @@ class GoTubeConfig:
 
     gamma: float = 0.2
     """Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step), in (0, 1)."""
-    mu: float = 1.1
-    """Tightness factor: radius = mu * the largest sample distance; >= 1 (the paper's appendix uses 1.0, its
-    text 1.1), > 1 for the Lipschitz bound."""
+    mu: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None
+    """Tightness factor: radius = mu * the counted order statistic (`quantile`); >= 1, > 1 for the Lipschitz
+    bound. None: 1.0 under the quantile "claim" (the radius the claim needs, not more; the paper's appendix
+    table), 1.1 under "max" and the Lipschitz bound (the paper's text, GoTube's). `mu_used` is the value."""
     radius: float = 0.1
     """r0, the radius of the sphere/ball of initial states (unused for initial_set "reset")."""
     initial_set: Annotated[Optional[Literal["sphere", "ball", "reset"]],
@@ -97,8 +101,9 @@ class GoTubeConfig:
             ("gamma", _number(self.gamma) and 0.0 < self.gamma < 1.0, "a number in (0, 1)"),
             # mu = 1 (the paper's appendix table) is the plain largest distance, which the order
             # bound covers; GoTube's Lipschitz caps need mu > 1 for a cap of positive radius.
-            ("mu", _number(self.mu) and (self.mu > 1.0 if self.bound == "lipschitz" else self.mu >= 1.0),
-             "a number > 1 for bound 'lipschitz', >= 1 otherwise"),
+            ("mu", self.mu is None or _number(self.mu) and (self.mu > 1.0 if self.bound == "lipschitz"
+                                                            else self.mu >= 1.0),
+             "None, or a number > 1 for bound 'lipschitz', >= 1 otherwise"),
             ("radius", _number(self.radius) and 0.0 < self.radius < math.inf, "a finite number > 0"),
             ("initial_set", self.initial_set is None or self.initial_set in INITIAL_SETS,
              f"None or one of {INITIAL_SETS}"),
@@ -139,6 +144,11 @@ class GoTubeConfig:
         return self.quantile or ("max" if self.bound == "lipschitz" else "claim")
 
     @property
+    def mu_used(self) -> float:
+        """The μ used: `mu`, or its default for the quantile rule (`MU_CLAIM` / `MU_PAPER`)."""
+        return default_mu(self.quantile_rule) if self.mu is None else float(self.mu)
+
+    @property
     def order_samples(self) -> int:
         """The fewest samples N with (1 - gamma)^N <= delta: what the order bound needs."""
         return math.ceil(math.log(self.delta) / math.log1p(-self.gamma))
@@ -175,3 +185,8 @@ def _number(value) -> bool:
 def _integer(value) -> bool:
     # A float (64.0) or a bool is refused: a batch of 64.0 samples is a typo, not a size.
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def default_mu(quantile_rule: str) -> float:
+    """μ when none is given (`MU_CLAIM` for "claim", `MU_PAPER` for "max")."""
+    return MU_CLAIM if quantile_rule == "claim" else MU_PAPER

@@ -467,7 +467,7 @@ def _host_distances(center: np.ndarray, metric: np.ndarray, ys: np.ndarray) -> n
 def _log_uncovered(dist: np.ndarray, lam: np.ndarray, mbar: np.ndarray, dlam: np.ndarray, *,
                    config: GoTubeConfig, dim: int) -> np.ndarray:
     """Sum over samples of log(1 - cap): dist, lam (N, T) -> (T,) per step, or (1,) for the joint statement."""
-    radius = cap_radius(config.mu * mbar - dist, lam, dlam, 2.0 * config.radius)
+    radius = cap_radius(config.mu_used * mbar - dist, lam, dlam, 2.0 * config.radius)
     if config.statement == "joint":
         radius = radius.min(axis=1, keepdims=True)  # the cap where every step holds
     with np.errstate(divide="ignore"):  # a cap of the whole sphere: log(0) = -inf, the sphere is covered
@@ -573,8 +573,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     per_step = order.kth_smallest(counted, rank)  # (T,) the per-step statement's quantile
     joint_quantile = float(order.kth_smallest((counted / scale).max(axis=1), rank)) if joint else None
     largest = joint_quantile * scale if joint else per_step
-    radius = tube_radius(largest, config.mu)
-    per_step_radius = tube_radius(per_step, config.mu)
+    radius = tube_radius(largest, config.mu_used)
+    per_step_radius = tube_radius(per_step, config.mu_used)
     inflation = np.asarray(radius, np.float64) / np.asarray(per_step_radius, np.float64)
     converged = bool(cover.min() >= config.target)
     if not converged:
@@ -619,7 +619,7 @@ def tube_metadata(system: ClosedLoop, config: GoTubeConfig, report: TubeReport, 
         "statement": report.statement, "initial_set": report.initial_set, "bound": config.bound,
         "bound_status": "distribution-free (order statistics)" if config.bound == "order"
         else "heuristic (GoTube's Lipschitz caps; dlam has no stated confidence)",
-        "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu,
+        "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu_used,
         "r0": config.radius if report.initial_set != "reset" else None,
         "delta": config.delta if config.bound == "order" else None,
         "order_confidence": report.order_confidence, "order_miss": report.order_miss,

@@ -269,8 +269,9 @@ class RecordedTubeConfig:
 
     gamma: float = 0.2
     """Allowed probability of a fresh trajectory outside the tube (joint) or a slice (per-step), in (0, 1)."""
-    mu: float = 1.1
-    """Radius = mu * the counted order statistic (see `quantile`); >= 1."""
+    mu: float | None = None
+    """Radius = mu * the counted order statistic (see `quantile`); >= 1. None: 1.0 under "claim" (the radius
+    the claim needs, not more), 1.1 under "max" (`tube.config.default_mu`); `mu_used` is the value."""
     quantile: str = "claim"
     """"claim" (the k-th smallest counted score that the claim needs, `tube.order`) or "max" (the largest)."""
     delta: float = 1e-3
@@ -290,8 +291,15 @@ class RecordedTubeConfig:
     dt: float | None = None
     """Seconds per step for the tube's t (None: the recordings' metadata "dt", else 1)."""
 
+    @property
+    def mu_used(self) -> float:
+        """The μ used: `mu`, or its default for the quantile (`tube.config.default_mu`)."""
+        from tubedagger.tube.config import default_mu
+
+        return default_mu(self.quantile) if self.mu is None else float(self.mu)
+
     def __post_init__(self):
-        checks = [("gamma", 0.0 < self.gamma < 1.0, "in (0, 1)"), ("mu", self.mu >= 1.0, ">= 1"),
+        checks = [("gamma", 0.0 < self.gamma < 1.0, "in (0, 1)"), ("mu", self.mu is None or self.mu >= 1.0, "None or >= 1"),
                   ("delta", 0.0 < self.delta < 1.0, "in (0, 1)"),
                   ("statement", self.statement in STATEMENTS, f"one of {STATEMENTS}"),
                   ("quantile", self.quantile in QUANTILES, f"one of {QUANTILES}"),
@@ -365,7 +373,7 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
     per_step = order.kth_smallest(dist, rank)
     joint = float(order.kth_smallest((dist / scale).max(axis=1), rank)) if config.statement == "joint" else None
     largest = joint * scale if joint is not None else per_step
-    radius = tube_radius(largest, config.mu)
+    radius = tube_radius(largest, config.mu_used)
     confidence = 1.0 - miss
     converged = miss <= config.delta
     if not converged:
@@ -387,7 +395,7 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
         "coordinates": config.coordinates, "with_action": config.with_action,
         "state_dim": dim, "dt": dt, "statement": config.statement, "initial_set": "recorded",
         "bound": "order", "bound_status": "distribution-free (order statistics over recorded episodes)",
-        "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu, "r0": None,
+        "gamma": config.gamma, "probability": 1.0 - config.gamma, "mu": config.mu_used, "r0": None,
         "delta": config.delta, "order_confidence": confidence, "order_miss": miss, "order_rank": rank,
         "quantile": config.quantile, "joint_quantile": joint, "claim": claim, "samples": samples, "probe_samples": config.probe,
         "recorded_episodes": rec.episodes, "metric_type": config.metric, "center_type": "mean",
