@@ -327,3 +327,35 @@ def test_sweep_out_with_a_missing_parent_needs_parents(capsys, tmp_path):
     out = tmp_path / "runs" / "x"
     assert main(["sweep", "nav2d", str(out)]) == 2
     assert "does not exist; create it first" in capsys.readouterr().err and not (tmp_path / "runs").exists()
+
+
+def test_help_joins_each_argument_description_into_one_line(capsys):
+    """An Args entry wrapped in the source is one line for tyro, so --help wraps it at the terminal's width
+    (host-run's --terminated-is-failure broke after "end on a" before)."""
+    from tubedagger.cli_common import one_line_arguments
+
+    doc = """Title.
+
+    Args:
+        first: One sentence
+            that goes on.
+
+            A paragraph of its own.
+        second: Short.
+
+    Returns:
+        nothing
+          at all.
+    """
+    assert one_line_arguments(doc).splitlines() == [
+        "Title.", "", "Args:", "    first: One sentence that goes on.", "", "        A paragraph of its own.",
+        "    second: Short.", "", "Returns:", "    nothing", "      at all."]
+    import docstring_parser  # what tyro parses a command's docstring with
+
+    from tubedagger.cli import COMMANDS, prepare
+    from tubedagger.cli_tube import TUBE_COMMANDS
+
+    for name, command in {**COMMANDS, **{f"tube {n}": c for n, c in TUBE_COMMANDS.items()}}.items():
+        prepare(command)  # as main does before tyro reads it
+        for param in docstring_parser.parse(command.__doc__ or "").params:
+            assert "\n" not in (param.description or ""), (name, param.arg_name)

@@ -31,6 +31,7 @@ from tubedagger.cli_common import (
     console,
     expert_path,
     in_flags,
+    one_line_arguments,
     print_table,
     print_warnings,
 )
@@ -49,6 +50,9 @@ def prepare(command: Callable) -> Callable:
         quiet_third_party()
         return command(*args, **kwargs)
 
+    # tyro reads the wrapped function's docstring (through __wrapped__): its Args entries one line each, so
+    # that the terminal, not the source's line width, wraps them in --help.
+    command.__doc__ = prepared.__doc__ = one_line_arguments(command.__doc__)
     return prepared
 
 

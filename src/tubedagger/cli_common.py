@@ -35,6 +35,32 @@ def collected_warnings() -> Iterator[list[warnings.WarningMessage]]:
         yield caught
 
 
+def one_line_arguments(doc: str | None) -> str | None:
+    """A Google-style docstring with each `Args:` entry on one line, for the help text.
+
+    tyro prints an argument's description with its line breaks, so a description wrapped at the source's
+    width broke mid-sentence in `--help`; the terminal wraps the joined line instead. Blank lines and the
+    rest of the docstring stay as they are.
+    """
+    if not doc:
+        return doc
+    lines, out, in_args, indent = inspect.cleandoc(doc).splitlines(), [], False, None
+    for line in lines:
+        stripped = line.strip()
+        if stripped in ("Args:", "Arguments:"):
+            in_args, indent = True, None
+        elif in_args and stripped and not line.startswith(" "):
+            in_args = False  # the next section
+        elif in_args and stripped:
+            depth = len(line) - len(line.lstrip())
+            indent = depth if indent is None else indent
+            if depth > indent and out and out[-1].strip():  # a continuation of the entry above
+                out[-1] = f"{out[-1]} {stripped}"
+                continue
+        out.append(line)
+    return "\n".join(out)
+
+
 def in_flags(message: str, command: Callable | None) -> str:
     """An error message in the command's own words: `sigma = -1.0; allowed: ...` -> `--sigma -1.0; allowed: ...`.
 
