@@ -291,10 +291,13 @@ def import_expert(
 
 
 def _print_summary(run_dir: Path) -> None:
-    from tubedagger.experiments.report import summary_table
+    import textwrap
+
+    from tubedagger.experiments.report import SUMMARY_LEGEND, summary_table
 
     header, body = summary_table(run_dir)
-    print_table(header, body, title=f"{run_dir}: best thresholds per algorithm (median ± std over seeds)")
+    print_table(header, body, title=f"{run_dir}: best thresholds per algorithm")
+    print(textwrap.fill(SUMMARY_LEGEND, 100))
 
 
 DEMO_OUT = Path("runs/demo")

@@ -17,7 +17,7 @@ def test_quick_demo_end_to_end(tmp_path, capsys):
     assert "## What this run shows" in report and "vs LazyDAgger" in report
     assert (out / "report" / "figures" / "tube-obs-nav2d.png").is_file()
     assert (out / "tubes" / "obs.npz").is_file() and any((out / "tensorboard").iterdir())
-    assert "Expert calls" in report and "expert calls until solved, all" in printed
+    assert "Expert calls" in report and "expert calls (demonstrations + tube + loop): until solved" in " ".join(printed.split())
     # The tube's diagnosis, printed and in the report; the configuration and the conventions in words.
     assert "Tube obs (joint, from the reset set): " in printed and "Tube obs (joint, from the reset set): " in report
     assert "## Configuration" in report and "- env: nav2d" in report and "## The tube" in report

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from tubedagger.experiments import ResultsStore, StoreError, write_report
-from tubedagger.experiments.report import latex_table, summary_table, tables
+from tubedagger.experiments.report import SUMMARY_LEGEND, latex_table, summary_table, tables
 
 
 def cell_rows(algorithm, variant, low, high, seed, rewards, solved_at=None, switches=(1, 2, 3), at_t0=(1, 0, 0)):
@@ -203,4 +203,5 @@ def test_the_expert_call_table_adds_demonstrations_tube_and_loop(run_dir, tmp_pa
     for cell_id, part in counted.groupby("cell_id"):
         store.write(cell_id, part.reset_index(drop=True))
     header, body = summary_table(tmp_path / "counted")
-    assert header[-1] == "expert calls until solved, all" and [r[-1] for r in body] == ["1,538,015", "not solved"]
+    assert header[-1] == "expert calls" and [r[-1] for r in body] == ["1,538,015", "not solved"]
+    assert "expert calls (demonstrations + tube + loop): until solved" in SUMMARY_LEGEND

@@ -166,7 +166,7 @@ TOY_EXPERT = ["--expert", "tubedagger.host.toy:point_mass_expert"]
      "--beta-minus 0.9 > --beta-plus 0.5"),
     (["host-run", TOY_ID, "OUT", *TOY_EXPERT, "--algorithms", "distance", "--beta-plus", "nan"], "--beta-plus nan"),
     (["host-tube", "{five}/rec5.npz", "OUT.npz", "--gamma", "2"], "--gamma 2.0; allowed: in (0, 1)"),
-    (["host-tube", "{five}/rec5.npz", "OUT.npz", "--mu", "0.5"], "--mu 0.5; allowed: >= 1"),
+    (["host-tube", "{five}/rec5.npz", "OUT.npz", "--mu", "0.5"], "--mu 0.5; allowed: None or >= 1"),
     (["host-tube", "{five}/rec5.npz", "OUT.npz", "--probe", "-1"], "--probe -1; allowed: an int >= 2"),
     (["host-tube", "{five}/cut.npz", "OUT.npz"], "cannot read {five}/cut.npz as a recordings .npz file"),
     (["host-tube", "{five}/missing.npz", "OUT.npz"], "no recordings file at {five}/missing.npz"),

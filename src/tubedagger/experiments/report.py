@@ -123,11 +123,13 @@ def _median_std_g(values: pd.Series) -> str:
     return f"{values.median():.4g} ± {std:.2g}" if np.isfinite(std) else f"{values.median():.4g}"
 
 
-def _until_solved(group: pd.DataFrame, column: str) -> str:
+def _until_solved(group: pd.DataFrame, column: str, short: bool = False) -> str:
+    """"mean (median M; solved/total)" over the solved runs ("mean (M; s/t)" when `short`), or "not solved"."""
     solved = group[group["run/solved"] > 0]
     if solved.empty:
         return "not solved"
-    return f"{solved[column].mean():.1f} (median {solved[column].median():g}; {len(solved)}/{len(group)})"
+    median = f"{'' if short else 'median '}{solved[column].median():g}"
+    return f"{solved[column].mean():.1f} ({median}; {len(solved)}/{len(group)})"
 
 
 def _pivot(runs: pd.DataFrame, index: str, cell) -> tuple[list[str], list[list[str]]]:
@@ -588,17 +590,22 @@ def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Pat
     return target / "report.md"
 
 
+SUMMARY_LEGEND = ("best reward: median ± std over seeds; switches, iterations, expert actions and expert calls "
+                  "(demonstrations + tube + loop): until solved, mean (median; solved/total) over the solved runs; "
+                  "novice %: the highest novice-acting share, median over seeds")
+"""The line printed under `summary_table` (its cells are short; the report's tables name each in full)."""
+
+
 def summary_table(run_dir: str | Path) -> tuple[list[str], list[list[str]]]:
-    """(header, body) of a short per-algorithm summary for the terminal, in registry order."""
+    """(header, body) of a short per-algorithm summary for the terminal, in registry order (`SUMMARY_LEGEND`)."""
     runs = best_thresholds(final_rows(ResultsStore(run_dir).read()))
-    header = ["algorithm", "best eval reward", "switches until solved", "iterations until solved",
-              "expert actions until solved", "highest novice acting %", "expert calls until solved, all"]
+    header = ["algorithm", "best reward", "switches", "iterations", "expert actions", "novice %", "expert calls"]
     body = []
     for entry in _entry_order(runs):
         group = runs[runs["entry"] == entry]
-        body.append([entry, _median_std(group["best_eval_reward"]), _until_solved(group, "run/switches_until_solved"),
-                     _until_solved(group, "run/solved_iteration"),
-                     _until_solved(group, "run/expert_actions_until_solved"),
+        body.append([entry, _median_std(group["best_eval_reward"]),
+                     *(_until_solved(group, column, short=True) for column in (
+                         "run/switches_until_solved", "run/solved_iteration", "run/expert_actions_until_solved")),
                      f"{group['highest_novice_pct'].median():.0f}", total_until_solved_cell(group)])
     return header, body
 
@@ -613,5 +620,5 @@ def _entry_order(runs: pd.DataFrame) -> list[str]:
     return list(keyed.sort_values(["_order", "variant", "entry"])["entry"])
 
 
-__all__ = ["StoreError", "best_thresholds", "final_rows", "latex_table", "markdown_table", "summary_table",
+__all__ = ["SUMMARY_LEGEND", "StoreError", "best_thresholds", "final_rows", "latex_table", "markdown_table", "summary_table",
            "tables", "write_report"]
