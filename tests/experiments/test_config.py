@@ -131,3 +131,16 @@ def test_presets_cover_the_papers_envs_with_its_grids():
         # beyond, where the raw ones fail (BENCHMARKS "The novice's inputs").
         expected = "none" if env in ("inverted_pendulum", "nav2d") else "expert"
         assert preset.loop_config("tube").obs_normalizer == expected
+
+
+def test_the_shipped_sweep_files_are_valid_configs():
+    """docs/robustness/*.toml (BENCHMARKS "Threshold robustness") validate as printed."""
+    from pathlib import Path
+
+    from tubedagger.experiments import load_sweep_config
+
+    files = sorted((Path(__file__).resolve().parents[2] / "docs" / "robustness").glob("*.toml"))
+    assert len(files) == 2
+    for path in files:
+        config = load_sweep_config(path)
+        assert config.algorithms == ("tube", "distance", "lazy-distance") and len(config.thresholds["tube"]) == 4
