@@ -359,3 +359,18 @@ def test_help_joins_each_argument_description_into_one_line(capsys):
         prepare(command)  # as main does before tyro reads it
         for param in docstring_parser.parse(command.__doc__ or "").params:
             assert "\n" not in (param.description or ""), (name, param.arg_name)
+
+
+def test_help_states_each_default_once(capsys):
+    """An option whose None stands for a default in words says that default, once, not "(default: None)" too."""
+    import re
+
+    from tubedagger.cli import COMMANDS
+    from tubedagger.cli_tube import TUBE_COMMANDS
+
+    commands = [[name] for name in COMMANDS] + [["tube", name] for name in TUBE_COMMANDS]
+    for argv in commands:
+        with pytest.raises(SystemExit):
+            main([*argv, "--help"])
+        text = " ".join(capsys.readouterr().out.replace("│", " ").split())
+        assert not re.search(r"\(default: [^)]*\)\.? \(default: ", text), argv

@@ -28,6 +28,7 @@ from tubedagger.cli_common import (
     ExpertRef,
     OutDir,
     collected_warnings,
+    defaulting,
     console,
     expert_path,
     in_flags,
@@ -163,8 +164,8 @@ def play(
     overwrite: bool = False,
     tube: Annotated[Optional[Path], tyro.conf.arg(metavar="TUBE.npz")] = None,
     expert: ExpertRef = None,
-    beta_minus: Optional[float] = None,
-    beta_plus: Optional[float] = None,
+    beta_minus: defaulting("FLOAT", "the tube gate's") = None,
+    beta_plus: defaulting("FLOAT", "the tube gate's") = None,
     sigma: float = 0.1,
 ) -> None:
     """Run a saved policy (an expert, or a novice a run kept) for N episodes: return mean ± std, failures, and
@@ -186,8 +187,8 @@ def play(
             over (each step the loop's collection step): prints how often and where it hands over; with
             --figure on nav2d, a .png of the tube, the paths (who acted where) and the take-over points.
         expert: With --tube: the tube's expert, if its recorded checkpoint moved (its sha256 must match).
-        beta_minus: With --tube: the hand-back threshold (default: the tube gate's).
-        beta_plus: With --tube: the take-over threshold (default: the tube gate's).
+        beta_minus: With --tube: the hand-back threshold.
+        beta_plus: With --tube: the take-over threshold.
         sigma: With --tube: the noise on the expert's executed actions, as the loop's.
     """
     from tubedagger.experiments.play import draw, play_brax, use_offscreen_gl

@@ -129,6 +129,12 @@ def print_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, title: 
 EnvName = Annotated[str, tyro.conf.arg(metavar="ENV")]
 OutDir = Annotated[Path, tyro.conf.arg(metavar="OUT")]
 ExpertRef = Annotated[Optional[str], tyro.conf.arg(metavar="NAME|PATH")]
+
+
+def defaulting(metavar: str, default: str, kind=float):
+    """An optional option whose None means `default` (in words): --help says "(default: <default>)", not None."""
+    return Annotated[Optional[kind], tyro.conf.arg(metavar=metavar, help_behavior_hint=f"(default: {default})")]
+
 """A shipped expert's name (an env name, see `tubedagger envs`) or a checkpoint path."""
 
 

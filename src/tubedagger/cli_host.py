@@ -15,6 +15,7 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
+from tubedagger.cli_common import defaulting
 from tubedagger.loop.config import LoopConfig  # no jax: `--help` stays quick
 
 EnvId = Annotated[str, tyro.conf.arg(metavar="ENV_ID")]
@@ -40,8 +41,8 @@ def host_run(
     demos: Annotated[Optional[str], tyro.conf.arg(metavar="RECORDINGS.npz|minari:DATASET")] = None,
     loop: Annotated[LoopConfig, tyro.conf.arg(name="")] = LoopConfig(),
     sigma: float = 0.1,
-    beta_minus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
-    beta_plus: Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")] = None,
+    beta_minus: defaulting("FLOAT", "each gate's own") = None,
+    beta_plus: defaulting("FLOAT", "each gate's own") = None,
     vector_envs: int = 1,
     state_fn: StateFnArg = None,
     name: str = "host",
@@ -68,7 +69,7 @@ def host_run(
             --iterations, --eval-episodes, --expert-episodes, --train-steps, --obs-normalizer, ...); here
             --episode-length and --solved-reward default to the env's TimeLimit and reward_threshold.
         sigma: Noise on executed expert actions, in the loop's [-1, 1] action units.
-        beta_minus: beta- of algorithms with (beta-, beta+) thresholds (default: each gate's own).
+        beta_minus: beta- of algorithms with (beta-, beta+) thresholds.
         beta_plus: beta+ of algorithms with (beta-, beta+) thresholds.
         vector_envs: Run episodes this many at a time in a gymnasium SyncVectorEnv.
         state_fn: The env's physical state, 'module:callable' env -> (n,) (e.g.
@@ -163,7 +164,7 @@ def host_collect(
     expert: Expert,
     episodes: int = 600,
     seed: int = 0,
-    horizon: Int = None,
+    horizon: defaulting("INT", "the env's TimeLimit", int) = None,
     action_noise: float = 0.0,
     state_fn: StateFnArg = None,
     overwrite: bool = False,
@@ -178,7 +179,7 @@ def host_collect(
         episodes: Episodes to record (a joint tube at gamma 0.2, delta 1e-3 needs 31 counted ones beyond the
             probe's 32).
         seed: Seed of the reset seeds.
-        horizon: Steps per episode (default: the env's TimeLimit).
+        horizon: Steps per episode.
         action_noise: Execute clip(a* + sigma z) in [-1, 1] action units (the loop's noisy expert; the recorded
             action is a*), so that a tube from the file holds the noisy expert's states.
         state_fn: Also record the env's physical state at every step, 'module:callable' env -> (n,) (e.g.

@@ -18,7 +18,7 @@ from typing import Annotated, Optional
 import tyro
 
 from tubedagger import progress as progress_ui
-from tubedagger.cli_common import ExpertRef, collected_warnings, console, expert_path, print_table, print_warnings
+from tubedagger.cli_common import collected_warnings, defaulting, console, expert_path, print_table, print_warnings
 from tubedagger.experiments.expert_tube import DiagnoseSettings
 from tubedagger.tube.config import GoTubeConfig
 
@@ -43,7 +43,7 @@ def compute(
     out: Annotated[Path, tyro.conf.arg(metavar="TUBE.npz")],
     settings: Settings = GoTubeConfig(),
     env: Annotated[Optional[str], tyro.conf.arg(metavar="ENV")] = None,
-    expert: ExpertRef = None,
+    expert: defaulting("NAME|PATH", "the shipped expert of --env: nav2d and inverted_pendulum have one", str) = None,
     system: Annotated[Optional[str], tyro.conf.arg(metavar="SYSTEM")] = None,
     horizon: Int = None,
     with_action: bool = False,
@@ -66,8 +66,7 @@ def compute(
         out: Tube file to write (refused if it exists, unless --overwrite).
         settings: GoTube settings.
         env: Environment name; the tube is over its observations.
-        expert: Expert checkpoint, or a shipped expert's name (default: the shipped expert of --env: nav2d and
-            inverted_pendulum have one).
+        expert: Expert checkpoint, or a shipped expert's name.
         system: Built-in continuous-time system instead of an env: van_der_pol or nn_pendulum.
         horizon: Steps (env: default its episode length).
         with_action: Tube over observation + expert action (env only; the same as --space obs+action).
@@ -295,17 +294,17 @@ def _leaving_hint(meta: dict, settings: DiagnoseSettings) -> str:
             "tube's boundary) or a larger mu widens what the gate accepts")
 
 
-def plot(path: TubePath, /, out_dir: Annotated[Optional[Path], tyro.conf.arg(metavar="DIR")] = None,
+def plot(path: TubePath, /, out_dir: defaulting("DIR", "beside the tube file", Path) = None,
          dims: tuple[int, int] = (0, 1),
-         rings: Annotated[Optional[tuple[float, ...]], tyro.conf.arg(metavar="SCALE ...")] = None) -> None:
+         rings: defaulting("SCALE ...", "the tube gate's default beta+ and beta-; the paper's figure drew 0.7 and "
+                           "0.2", tuple[float, ...]) = None) -> None:
     """Write PNG figures of a tube: 3-D view over time, volume and dims over time, nav2d top-down.
 
     Args:
         path: Tube file.
-        out_dir: Folder for the figures (default: beside the tube file).
+        out_dir: Folder for the figures.
         dims: The two dimensions to draw.
-        rings: Scaled boundaries beta * r_t to draw in the nav2d view (default: the tube gate's default beta+ and
-            beta-; the paper's figure drew 0.7 and 0.2).
+        rings: Scaled boundaries beta * r_t to draw in the nav2d view.
     """
     from tubedagger.experiments.expert_tube import write_figures
     from tubedagger.tube import load_tube_extras
