@@ -33,6 +33,7 @@ from tubedagger.cli_common import (
     expert_path,
     in_flags,
     one_line_arguments,
+    print_summary,
     print_table,
     print_warnings,
 )
@@ -292,13 +293,7 @@ def import_expert(
 
 
 def _print_summary(run_dir: Path) -> None:
-    import textwrap
-
-    from tubedagger.experiments.report import SUMMARY_LEGEND, summary_table
-
-    header, body = summary_table(run_dir)
-    print_table(header, body, title=f"{run_dir}: best thresholds per algorithm")
-    print(textwrap.fill(SUMMARY_LEGEND, 100))
+    print_summary(run_dir, f"{run_dir}: best thresholds per algorithm")
 
 
 DEMO_OUT = Path("runs/demo")

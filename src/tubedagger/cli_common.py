@@ -95,6 +95,16 @@ def console(**kwargs):
     return Console(width=None if sys.stdout.isatty() else 100_000, **kwargs)
 
 
+def print_summary(run_dir, title: str) -> None:
+    """The run folder's per-algorithm summary (`experiments.report.summary_table`) and its legend."""
+    import textwrap
+
+    from tubedagger.experiments.report import SUMMARY_LEGEND, summary_table
+
+    print_table(*summary_table(run_dir), title=title)
+    print(textwrap.fill(SUMMARY_LEGEND, 100))
+
+
 def print_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, title: str | None = None,
                 keep: Sequence[int] = (0,), justify: str = "left", out=None) -> None:
     """Print a table with every header and cell taken literally (no rich markup: `dt [s]` stays `dt [s]`).

@@ -116,15 +116,10 @@ def host_run(
     except ExpertError as error:
         return _expert_failed(error, f"finished runs are in {out / 'results'}, the running one's collected "
                                      f"episodes in {out / 'host'}")
-    from tubedagger.cli_common import print_table
-    import textwrap
-
-    from tubedagger.experiments.report import SUMMARY_LEGEND, summary_table
+    from tubedagger.cli_common import print_summary, print_table
 
     written = write_report(out) if report else None
-    header, body = summary_table(out)
-    print_table(header, body, title=f"{out}: per algorithm")
-    print(textwrap.fill(SUMMARY_LEGEND, 100))
+    print_summary(out, f"{out}: per algorithm")
     print_table(*_asked_and_acted(out), title="expert calls: demonstrations, the tube, and the loop until solved "
                                                 "(asked vs acted, env steps, mean over solved runs)")
     runs = len(store.cells())
