@@ -2,7 +2,7 @@
 
 Usage:  python bench/bench_tube.py [--cases vdp2 vdp40 vdp2-cli vdp2-phases vdp2-options vdp2-starts vdp40-starts
                                             imports ip-before ip-after halfcheetah ant
-                                            inverted_pendulum-cost ant-cost halfcheetah-cost]
+                                            inverted_pendulum-cost ant-cost halfcheetah-cost growth]
                                    [--fresh 1000] [--vdp-batch 100] [--brax-horizon 100] [--rounds 2]
                                    [--gotube ../shared/anchor-gotube] [--gotube-work /tmp/bench-gotube]
                                    [--anchor-dir ../shared/anchor-experts]
@@ -56,6 +56,16 @@ Cases:
   env + expert + noise in one jitted vmapped scan) in the same process,
   cold (compilation included) and warm (called again): the ratio is the
   figure.
+
+* growth: how a build's time and memory grow with the horizon, the sample
+  count and the state dimension, one measured point per fresh process
+  (compilation included, cache off; peak RSS from the process's own
+  rusage, and its RSS after the imports, before the build). Horizon: the
+  demo's tube construction of the shipped inverted_pendulum expert (σ 0.1)
+  over 100-800 steps, batch 512; samples: the same over 200 steps with
+  batches of 128-2048; dimension: a linear map x' = 0.99 Q x (Q a random
+  rotation) of n = 4-256 from a sphere of radius 0.1, 200 steps, batch 512
+  (the tube's statistics alone: no env, no policy).
 
 Every figure against GoTube comes from `vdp2-cli`: GoTube run in the same
 bench run on the same machine, alternated with ours; never a stored constant.
@@ -397,6 +407,62 @@ def rollout_cost_case(name, args):
           flush=True)
 
 
+GROWTH_POINTS = [("horizon", h) for h in (100, 200, 400, 800)] + [("samples", b) for b in (128, 512, 2048)] + \
+    [("dimension", n) for n in (4, 16, 64, 256)]
+"""(what grows, its value) of the growth case: see the module docstring."""
+
+
+def growth_point(kind: str, value: int) -> dict:
+    """One build of the growth case in this process: its seconds, samples, slices and memory (MiB)."""
+    import resource
+
+    from tubedagger.experiments.config import TubeSettings
+    from tubedagger.experiments.expert_tube import build_tube, resolve_expert
+    from tubedagger.tube.gotube import GoTubeConfig, compute_tube
+    from tubedagger.tube.systems import linear_closed_loop
+
+    def rss_mib():
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+    if kind == "dimension":
+        rotation, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(value, value)))
+        system = linear_closed_loop(0.99 * rotation, np.ones(value), horizon=200)
+        config = GoTubeConfig(initial_set="sphere", radius=0.1, batch_size=512)
+        before = rss_mib()
+        start = time.perf_counter()
+        tube, report = compute_tube(system, config, key=jax.random.PRNGKey(0))
+    else:
+        resolved = resolve_expert("inverted_pendulum", None)
+        settings = TubeSettings(batch_size=value if kind == "samples" else 512)
+        before = rss_mib()
+        start = time.perf_counter()
+        tube, report, _ = build_tube(resolved, settings, horizon=value if kind == "horizon" else 200,
+                                     action_noise=0.1)
+    jax.block_until_ready(tube)
+    seconds = time.perf_counter() - start
+    return {"kind": kind, "value": value, "seconds": seconds, "samples": int(report.samples),
+            "steps": int(np.shape(tube.center)[0]), "state": int(np.shape(tube.center)[1]),
+            "rss_before_mib": before, "rss_peak_mib": rss_mib()}
+
+
+def growth_case(args):
+    """Every growth point in its own process (cache off), one table row each."""
+    import json
+
+    env = {**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"}
+    print("| grows | value | steps | state size | counted samples | build [s] | build per (counted sample x step) [us] | "
+          "RSS after imports [MiB] | peak RSS [MiB] | peak - after imports [MiB] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for kind, value in GROWTH_POINTS:
+        done = subprocess.run([sys.executable, __file__, "--growth-point", kind, str(value)], env=env,
+                              capture_output=True, text=True, check=True)
+        row = json.loads(done.stdout.strip().splitlines()[-1])
+        per = row["seconds"] / (row["samples"] * row["steps"]) * 1e6
+        print(f"| {kind} | {value} | {row['steps']} | {row['state']} | {row['samples']} | {row['seconds']:.1f} | "
+              f"{per:.2f} | {row['rss_before_mib']:.0f} | {row['rss_peak_mib']:.0f} | "
+              f"{row['rss_peak_mib'] - row['rss_before_mib']:.0f} |", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", nargs="+", default=["vdp2", "vdp40", "vdp2-cli", "ip-before", "ip-after"])
@@ -408,7 +474,13 @@ def main() -> None:
                         help="an unmodified GoTube (its src/main.py); absent: our times alone, no ratio")
     parser.add_argument("--gotube-work", default="/tmp/bench-gotube", help="GoTube's writable copy and venv")
     parser.add_argument("--anchor-dir", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "anchor-experts")
+    parser.add_argument("--growth-point", nargs=2, metavar=("KIND", "VALUE"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.growth_point is not None:  # one point of the growth case, in the process growth_case started
+        import json
+
+        print(json.dumps(growth_point(args.growth_point[0], int(args.growth_point[1]))))
+        return
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores")
     for name in args.cases:
@@ -429,6 +501,8 @@ def main() -> None:
         elif name in ("inverted_pendulum-cost", "ant-cost", "halfcheetah-cost"):
             print("| env | steps | rollouts | build cold / warm [s] | raw rollouts cold / warm [s] | ratio cold / warm |")
             rollout_cost_case(name, args)
+        elif name == "growth":
+            growth_case(args)
         else:
             raise SystemExit(f"unknown case {name!r}")
 

@@ -1,5 +1,6 @@
 """Sweeps on nav2d: cells, resume after an interruption, bad input, the Ray executor."""
 
+import dataclasses
 import shutil
 
 import pandas as pd
@@ -27,7 +28,7 @@ def comparable(frame: pd.DataFrame) -> pd.DataFrame:
 def test_plan_ids_are_stable_and_ignore_the_sweep_name():
     cells = plan(SMALL, "hash")
     assert len(cells) == 4 and len({c.cell_id for c in cells}) == 4
-    renamed = SweepConfig(**{**SMALL.__dict__, "name": "other"})
+    renamed = dataclasses.replace(SMALL, name="other")
     assert [c.cell_id for c in plan(renamed, "hash")] == [c.cell_id for c in cells]
     assert [c.cell_id for c in plan(SMALL, "other-expert")] != [c.cell_id for c in cells]
 
@@ -83,7 +84,7 @@ def test_a_failed_start_leaves_no_run_folder(tmp_path, monkeypatch):
         raise ValueError("tube did not converge")
 
     monkeypatch.setattr(sweep_module, "_tube_for", broken_tube)
-    config = SweepConfig(**{**SMALL.__dict__, "algorithms": ("tube",), "thresholds": {}})
+    config = dataclasses.replace(SMALL, algorithms=("tube",), thresholds={})
     with pytest.raises(ValueError, match="did not converge"):
         run_sweep(config, tmp_path / "run")
     assert list(tmp_path.iterdir()) == []
@@ -102,7 +103,7 @@ def test_a_folder_with_another_config_is_refused(tmp_path):
 
     ResultsStore(tmp_path / "run", create=True)
     _check_config_file(tmp_path / "run", SMALL)  # what the first run_sweep writes
-    other = SweepConfig(**{**SMALL.__dict__, "seeds": (5,)})
+    other = dataclasses.replace(SMALL, seeds=(5,))
     with pytest.raises(ValueError, match="another config .*seeds"):
         run_sweep(other, tmp_path / "run")
 
@@ -110,7 +111,7 @@ def test_a_folder_with_another_config_is_refused(tmp_path):
 def test_an_expert_for_another_env_is_refused():
     from tubedagger.experts import shipped_expert_path
 
-    config = SweepConfig(**{**SMALL.__dict__, "expert": str(shipped_expert_path("inverted_pendulum"))})
+    config = dataclasses.replace(SMALL, expert=str(shipped_expert_path("inverted_pendulum")))
     with pytest.raises(ValueError, match="inverted_pendulum"):
         resolve_expert(config)
     with pytest.raises(ValueError, match="no shipped expert"):
@@ -122,7 +123,7 @@ def test_ray_executor_on_a_local_instance(tmp_path):
     ray = pytest.importorskip("ray")  # installed by the test extra; skipped only without it
     ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
     try:
-        one = SweepConfig(**{**SMALL.__dict__, "thresholds": {"distance": ((0.1, 0.5),)}, "seeds": (0,)})
+        one = dataclasses.replace(SMALL, thresholds={"distance": ((0.1, 0.5),)}, seeds=(0,))
         store = run_sweep(one, tmp_path / "ray", executor="ray", address="auto")
         local = run_sweep(one, tmp_path / "local")
     finally:
@@ -138,7 +139,7 @@ def test_bad_executor():
 
 # --- adding a gate: one definition in this file is enough --------------------
 
-import dataclasses  # noqa: E402
+
 from typing import ClassVar  # noqa: E402
 
 import jax  # noqa: E402
@@ -199,7 +200,7 @@ def test_a_gate_defined_in_a_test_runs_in_a_sweep(tmp_path, far_algorithm):
 def test_groups_on_threads_give_the_results_of_groups_one_by_one(tmp_path, monkeypatch):
     """Two groups compiled and run on two threads store what one thread stores, bit for bit, and every
     group reports its compilation before its iterations."""
-    config = SweepConfig(**{**SMALL.__dict__, "algorithms": ("distance", "bc"), "seeds": (0,)})
+    config = dataclasses.replace(SMALL, algorithms=("distance", "bc"), seeds=(0,))
     frames, events = [], []
     for workers in ("1", "2"):
         monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", workers)

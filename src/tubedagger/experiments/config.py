@@ -180,7 +180,7 @@ class SweepConfig(ExperimentSpec):
             raise ValueError(f"certify = true needs an algorithm built from a tube (tube); algorithms are "
                              f"{', '.join(algorithms)}")
         try:
-            LoopParams(**self.loop_params)
+            loop_params = LoopParams(**self.loop_params)
         except ValueError as error:
             raise ValueError(str(error).replace("LoopParams.", "[loop_params] ", 1)) from None
         for algorithm in algorithms:  # every cell's parameters and options, before anything runs
@@ -191,11 +191,7 @@ class SweepConfig(ExperimentSpec):
                                  "loop.expert_episodes = 0; allowed: expert_episodes >= 1")
             if not entry.needs_tube:
                 entry.make_gate(self.options.get(algorithm))
-            for setting in self.settings(algorithm):
-                try:
-                    entry.params(**setting)
-                except ValueError as error:  # in the file's words: the table that holds the value
-                    raise ValueError(self._in_tables(str(error), algorithm)) from None
+        self._build_run_params(loop_params, self._in_tables)  # in the file's words: the table holding a bad value
 
     def _in_tables(self, message: str, algorithm: str) -> str:
         """`TubeParams.beta_plus = inf; ...` -> `[params.tube] beta_plus = inf; ...` (or `[thresholds] tube: ...`

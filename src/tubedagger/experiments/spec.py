@@ -41,6 +41,30 @@ class ExperimentSpec:
         object.__setattr__(self, "options", check_per_algorithm("options", self.options, algorithms))
         check_novice(self.novice)
 
+    def settings(self, algorithm: str) -> list[dict[str, float]]:
+        """The parameter settings of an algorithm's runs: its fixed params (a sweep adds its threshold grid)."""
+        return [dict(self.params.get(algorithm, {}))]
+
+    def run_params(self, algorithm: str) -> list:
+        """The `loop.RunParams` of each of `settings(algorithm)`, in that order: built once, when the spec is
+        checked (`_build_run_params`); every plan and run consumes these objects."""
+        return self._run_params[algorithm]
+
+    def _build_run_params(self, loop_params, in_words=lambda message, algorithm: message) -> None:
+        """Build and keep every algorithm's RunParams over `loop_params` (a `LoopParams`); a bad value raises
+        ValueError with `in_words(message, algorithm)` (the spec's own words for where the value came from)."""
+        from tubedagger.loop import RunParams, get_algorithm
+
+        built = {}
+        for algorithm in self.algorithms:
+            entry = get_algorithm(algorithm)
+            try:
+                built[algorithm] = [RunParams(gate=entry.params(**setting), loop=loop_params)
+                                    for setting in self.settings(algorithm)]
+            except ValueError as error:
+                raise ValueError(in_words(str(error), algorithm)) from None
+        object.__setattr__(self, "_run_params", built)  # not a field: to_dict, equality and replace ignore it
+
 
 def check_list(where: str, value) -> tuple:
     """`value` as a tuple; ValueError when it is no list (a string or a table)."""

@@ -66,6 +66,12 @@ class Cell:
     """The (β−, β+) pair comes from the sweep's threshold grid."""
     seed: int
     cell_id: str
+    run_params: object = dataclasses.field(default=None, compare=False, repr=False)
+    """The `loop.RunParams` the cell runs with: the spec's object (`ExperimentSpec.run_params`), built once."""
+
+    def to_dict(self) -> dict:
+        """The cell as JSON-ready values (its `run_params` are `params` and the spec's loop parameters)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "run_params"}
 
     @property
     def group(self) -> tuple[str, str | None]:
@@ -99,12 +105,12 @@ def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
     sweep's name nor its other cells, so cells shared by two configs have
     the same id.
     """
-    from tubedagger.loop import LoopParams, get_algorithm
+    from tubedagger.loop import get_algorithm
 
-    loop_params = LoopParams(**config.loop_params).to_dict()
     cells = []
     for algorithm in config.algorithms:
         entry = get_algorithm(algorithm)
+        loop_params = config.run_params(algorithm)[0].loop.to_dict()
         shared = {"env": config.env, "expert": expert_hash, "loop": dataclasses.asdict(config.loop_config(algorithm)),
                   "loop_params": loop_params, "algorithm": algorithm, "options": config.options.get(algorithm, {})}
         if entry.needs_tube:
@@ -114,12 +120,13 @@ def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
         if config.unsafe is not None:  # so do unsafe boxes
             shared["unsafe"] = config.unsafe
         for variant in config.tube_variants if entry.needs_tube else (None,):
-            for setting in config.settings(algorithm):
-                params = entry.params(**setting).to_dict()
+            for run_params in config.run_params(algorithm):
+                params = run_params.gate.to_dict()
                 for seed in config.seeds:
                     key = {**shared, "variant": variant, "params": params, "seed": seed}
                     cells.append(Cell(algorithm=algorithm, variant=variant, params=params,
-                                      swept=algorithm in config.thresholds, seed=seed, cell_id=_hash(key)))
+                                      swept=algorithm in config.thresholds, seed=seed, cell_id=_hash(key),
+                                      run_params=run_params))
     return cells
 
 
@@ -184,7 +191,7 @@ def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: f
             "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
             "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
             "label": cell.label, "group_seconds": seconds, "package_version": __version__,
-            "config_json": json.dumps({"sweep": config.to_dict(), "cell": dataclasses.asdict(cell)}, sort_keys=True)}
+            "config_json": json.dumps({"sweep": config.to_dict(), "cell": cell.to_dict()}, sort_keys=True)}
     for i, (key, value) in enumerate(meta.items()):
         frame.insert(i, key, value)
     return frame
@@ -242,7 +249,7 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
     import jax
 
     from tubedagger.experts.train import expert_env
-    from tubedagger.loop import LoopParams, RunParams, compile_batch, get_algorithm, make_program, stack
+    from tubedagger.loop import compile_batch, get_algorithm, make_program, stack
 
     expert = expert if expert is not None else resolve_expert(config)[0]
     algorithm = cells[0].algorithm
@@ -251,8 +258,7 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
     keep = config.novice if keep_novices and gate.members == 1 and gate.interactive else None
     program = make_program(expert_env(expert), expert, gate=gate, config=config.loop_config(algorithm),
                            keep_novice=keep, unsafe=config.unsafe)
-    loop_params = LoopParams(**config.loop_params)
-    params = stack([RunParams(gate=entry.params(**cell.params), loop=loop_params) for cell in cells])
+    params = stack([cell.run_params for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
     from tubedagger.compile_cache import program_store
     from tubedagger.exported import program_key

@@ -67,19 +67,19 @@ class HostRunSpec(ExperimentSpec):
     """The env's physical state as 'module:callable' (`host.state`), for a tube over the state; None: none."""
 
     def __post_init__(self):
-        from tubedagger.loop import get_algorithm
+        from tubedagger.loop import LoopParams, get_algorithm
 
         super().__post_init__()  # name, seeds, algorithms, the params and options tables, novice
         for name in self.algorithms:
             entry = get_algorithm(name)
             entry.check_options(self.options.get(name))
-            entry.params(**self.params.get(name, {}))
             if entry.needs_tube and self.tube is None:
                 raise ValueError(f"algorithm {name!r} needs a tube; pass --tube TUBE.npz (a file from `tubedagger host-tube`)")
         if not (isinstance(self.vector_envs, int) and self.vector_envs >= 1):
             raise ValueError(f"vector_envs = {self.vector_envs!r}; allowed: an int >= 1")
         if not (np.isfinite(self.sigma) and self.sigma >= 0):
             raise ValueError(f"sigma = {self.sigma!r}; allowed: a finite number >= 0")
+        self._build_run_params(LoopParams(sigma=self.sigma))
         if self.state_fn is not None and not isinstance(self.state_fn, str):
             raise ValueError(f"state_fn = {self.state_fn!r}; allowed: 'module:callable' or None")
 
@@ -114,18 +114,19 @@ def make_env(spec: HostRunSpec):
 
 def plan(spec: HostRunSpec) -> list[Cell]:
     """Every cell of the spec (algorithm-major, then seed)."""
-    from tubedagger.loop import LoopParams, get_algorithm
+    from tubedagger.loop import get_algorithm
 
     hashes = {"tube": file_sha256(spec.tube), "demos": file_sha256(spec.demos)}
     cells = []
     for algorithm in spec.algorithms:
         entry = get_algorithm(algorithm)
-        params = entry.params(**spec.params.get(algorithm, {})).to_dict()
+        (run_params,) = spec.run_params(algorithm)
+        params = run_params.gate.to_dict()
         variant = _variant(spec, entry)
         for seed in spec.seeds:
             key = {"host": 1, "env_id": spec.env_id, "env_kwargs": spec.env_kwargs, "expert": spec.expert,
                    "loop": dataclasses.asdict(entry.loop_config(spec.loop)),
-                   "loop_params": LoopParams(sigma=spec.sigma).to_dict(), "algorithm": algorithm,
+                   "loop_params": run_params.loop.to_dict(), "algorithm": algorithm,
                    "options": spec.options.get(algorithm, {}), "params": params, "seed": seed,
                    "tube": hashes["tube"] if entry.needs_tube else None, "demos": hashes["demos"],
                    "vector_envs": spec.vector_envs, "terminated_is_failure": spec.terminated_is_failure}
@@ -135,7 +136,7 @@ def plan(spec: HostRunSpec) -> list[Cell]:
                 key["novice"] = spec.novice
             cell_id = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
             cells.append(Cell(algorithm=algorithm, variant=variant, params=params, swept=False,
-                              seed=seed, cell_id=cell_id))
+                              seed=seed, cell_id=cell_id, run_params=run_params))
     return cells
 
 
@@ -172,7 +173,7 @@ def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float, *,
             "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
             "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
             "label": cell.label, "group_seconds": seconds, "package_version": __version__,
-            "config_json": json.dumps({"host": spec_dict(spec), "cell": dataclasses.asdict(cell)}, sort_keys=True,
+            "config_json": json.dumps({"host": spec_dict(spec), "cell": cell.to_dict()}, sort_keys=True,
                                       default=str)}
     for i, (key, value) in enumerate(meta.items()):
         frame.insert(i, key, value)
@@ -258,7 +259,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     from tubedagger.host.driver import HostDriver, check_inputs
     from tubedagger.host.expert import load_expert_callable
     from tubedagger.host.state import load_state_fn
-    from tubedagger.loop import LoopParams, RunParams, get_algorithm
+    from tubedagger.loop import get_algorithm
 
     # Everything that can be refused is checked before the run folder is made: the input files, the env id,
     # the expert's import, the output location, and every algorithm's gate against the env, the tube and
@@ -281,10 +282,12 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
 
         tube, tube_meta = load_tube(spec.tube)
     demos = load_demos(spec.demos, env) if spec.demos is not None else None
+    gates = {}  # each algorithm's gate, built once: checked here, then run by each of its cells
     for algorithm in spec.algorithms:
         entry = get_algorithm(algorithm)
-        gate = entry.make_gate(spec.options.get(algorithm), tube=tube if entry.needs_tube else None)
-        check_inputs(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos, state_fn=spec.state_fn)
+        gates[algorithm] = entry.make_gate(spec.options.get(algorithm), tube=tube if entry.needs_tube else None)
+        check_inputs(env, fn, gate=gates[algorithm], config=entry.loop_config(spec.loop), demos=demos,
+                     state_fn=spec.state_fn)
     _check_spec_file(run_dir, spec)
     store = ResultsStore(run_dir, create=True, parents=parents)
     _check_spec_file(run_dir, spec, write=True)
@@ -292,11 +295,10 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     if not pending:
         return store
     for cell in pending:
-        entry = get_algorithm(cell.algorithm)
-        gate = entry.make_gate(spec.options.get(cell.algorithm), tube=tube if entry.needs_tube else None)
+        entry, gate = get_algorithm(cell.algorithm), gates[cell.algorithm]
         driver = HostDriver(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos,
                             terminated_is_failure=spec.terminated_is_failure, state_fn=spec.state_fn)
-        params = RunParams(gate=entry.params(**cell.params), loop=LoopParams(sigma=spec.sigma))
+        params = cell.run_params
         if progress_fn is not None:
             progress_fn("cell", {"label": cell.label, "cell_id": cell.cell_id})
         report = None
