@@ -55,6 +55,23 @@ FREE_JOINT, BALL_JOINT = 0, 1
 """MuJoCo joint types whose positions hold a unit quaternion (free: 3 + 4 entries, ball: 4)."""
 
 
+def quaternion_starts(joint_types, joint_qpos_addresses) -> np.ndarray:
+    """(k,) int32: where each free or ball joint's unit quaternion starts in q, from a MuJoCo model's
+    `jnt_type` and `jnt_qposadr` (both (n_joints,))."""
+    types, starts = np.asarray(joint_types), np.asarray(joint_qpos_addresses)
+    quats = [start + 3 for start in starts[types == FREE_JOINT]] + list(starts[types == BALL_JOINT])
+    return np.asarray(sorted(int(q) for q in quats), dtype=np.int32)
+
+
+def normalise_quaternions(q: jax.Array, starts: np.ndarray) -> jax.Array:
+    """q (nq,) with the quaternion at each of `starts` scaled to unit length (a perturbed q is otherwise no
+    valid pose)."""
+    for start in starts:
+        part = q[start:start + 4]
+        q = q.at[start:start + 4].set(part / jnp.linalg.norm(part))
+    return q
+
+
 class BraxPipelineEnv:
     """The protocol for a Brax `PipelineEnv`: x = (q, qd) of its pipeline state.
 
@@ -65,10 +82,7 @@ class BraxPipelineEnv:
 
     def __init__(self, env: PipelineEnv):
         self.env = env
-        types = np.asarray(env.sys.jnt_type)
-        starts = np.asarray(env.sys.jnt_qposadr)
-        quats = [start + 3 for start in starts[types == FREE_JOINT]] + list(starts[types == BALL_JOINT])
-        self._quaternions = np.asarray(sorted(int(q) for q in quats), dtype=np.int32)
+        self._quaternions = quaternion_starts(env.sys.jnt_type, env.sys.jnt_qposadr)
 
     def state_sizes(self) -> tuple[int, int]:
         return self.env.sys.q_size(), self.env.sys.qd_size()
@@ -82,10 +96,7 @@ class BraxPipelineEnv:
 
     def normalise_quaternions(self, q: jax.Array) -> jax.Array:
         """q (nq,) with every free/ball joint's quaternion scaled to unit length."""
-        for start in self._quaternions:
-            part = q[start:start + 4]
-            q = q.at[start:start + 4].set(part / jnp.linalg.norm(part))
-        return q
+        return normalise_quaternions(q, self._quaternions)
 
     def reset_to(self, x: jax.Array, key: jax.Array) -> State:
         nq = self.env.sys.q_size()

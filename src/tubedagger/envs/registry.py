@@ -271,7 +271,13 @@ def _env_class(spec: EnvSpec) -> type | None:
 
 
 def env_name_of(env: Env) -> str | None:
-    """The registry name of an env's innermost class, or None if no spec builds that class."""
+    """The registry name of an env's innermost class, or None if no spec builds that class.
+
+    An adapter class that serves several registered envs (`envs.playground.PlaygroundEnv`) says its own
+    name in a `registry_name` attribute instead."""
+    own = getattr(env.unwrapped, "registry_name", None)
+    if own in ENV_SPECS:
+        return own
     base = type(env.unwrapped)
     for name, spec in ENV_SPECS.items():
         if spec.env_class.rpartition(":")[2].rpartition(".")[2] == base.__name__ and _env_class(spec) is base:

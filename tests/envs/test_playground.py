@@ -1,0 +1,163 @@
+"""MuJoCo Playground's env interface through `envs.playground.PlaygroundEnv`: registry, protocol, a sweep.
+
+The default suite drives the adapter with `Slider`, an MJX env written to Playground's `MjxEnv` interface
+(Playground itself is not in the test extra: its `warp-lang` requirement adds ~4 s to every import of MJX).
+`-m slow`: a sweep of TubeDAgger and DAgger on that env, and Playground's own CartpoleBalance through the
+README's example.
+"""
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from flax import struct
+from mujoco import mjx
+
+from tubedagger.envs import make_env, register_env, registry
+from tubedagger.envs.playground import PlaygroundEnv
+from tubedagger.envs.state import nominal_state, physical_state, reset_to
+
+SLIDER = """<mujoco><option timestep="0.05"/><worldbody>
+  <body><joint name="x" type="slide" axis="1 0 0" damping="0.5"/><geom type="sphere" size="0.1" mass="1"/></body>
+  <body pos="0 1 0"><joint name="spin" type="ball"/><geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.05"/></body>
+</worldbody><actuator><motor joint="x" gear="5" ctrllimited="true" ctrlrange="-1 1"/></actuator></mujoco>"""
+
+
+@struct.dataclass
+class PlaygroundState:
+    """Playground's `State` layout."""
+
+    data: Any
+    obs: Any
+    reward: Any
+    done: Any
+    metrics: dict
+    info: dict
+
+
+class Slider:
+    """A slider pushed to x = 0 beside a free-spinning ball joint, with the `MjxEnv` members the adapter reads."""
+
+    dt = 0.05
+    action_size = 1
+
+    def __init__(self):
+        self.mj_model = mujoco.MjModel.from_xml_string(SLIDER)
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+
+    def reset(self, rng):
+        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32).at[0].set(jax.random.uniform(rng, (), minval=0.5,
+                                                                                          maxval=1.0))
+        data = mjx.forward(self.mjx_model, mjx.make_data(self.mj_model, impl="jax").replace(qpos=qpos))
+        zero = jnp.zeros((), jnp.float32)
+        return PlaygroundState(data, self._get_obs(data, {}), zero, zero, {"reward/x": zero}, {"rng": rng})
+
+    def step(self, state, action):
+        data = mjx.step(self.mjx_model, state.data.replace(ctrl=action))
+        done = (jnp.abs(data.qpos[0]) > 3.0).astype(jnp.float32)
+        metrics = {**state.metrics, "reward/x": -data.qpos[0] ** 2}
+        return state.replace(data=data, obs=self._get_obs(data, state.info), reward=1.0 - data.qpos[0] ** 2,
+                             done=done, metrics=metrics)
+
+    def _get_obs(self, data, info):
+        return jnp.concatenate([data.qpos[:1], data.qvel[:1], data.xpos[1]])
+
+
+@pytest.fixture
+def slider():
+    spec = register_env("playground_slider", lambda: PlaygroundEnv(Slider(), registry_name="playground_slider"),
+                        solved_reward=10.0, episode_length=30)
+    yield spec
+    registry.ENV_SPECS.pop("playground_slider", None)
+
+
+def test_the_adapter_is_a_brax_env_with_mujocos_physical_state(slider):
+    assert (slider.obs_size, slider.action_size, slider.state_size, slider.dt) == (5, 1, 1 + 4 + 1 + 3, 0.05)
+    assert slider.env_class == "tubedagger.envs.playground:PlaygroundEnv"
+    env = make_env("playground_slider")
+    assert registry.env_name_of(env) == "playground_slider" and env.episode_length == 30
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    x = physical_state(env, state)
+    assert x.shape == (9,) and np.allclose(x, np.concatenate([state.pipeline_state.qpos, state.pipeline_state.qvel]))
+    assert np.allclose(nominal_state(env), np.r_[0.0, 1.0, 0.0, 0.0, 0.0, np.zeros(4)])
+    stepped = jax.jit(env.step)(state, jnp.ones(1))
+    assert stepped.pipeline_state.qvel[0] > 0 and set(stepped.info) >= {"rng", "steps", "truncation"}
+    assert float(stepped.reward) == pytest.approx(1.0 - float(stepped.pipeline_state.qpos[0]) ** 2)
+
+
+def test_reset_to_sets_the_state_runs_kinematics_and_recomputes_the_observation(slider):
+    env = make_env("playground_slider")
+    target = np.r_[-0.4, 2.0, 0.0, 0.0, 0.0, 0.7, 0.0, 0.0, 0.0].astype(np.float32)  # an unnormalised quaternion
+    state = jax.jit(lambda x, k: reset_to(env, x, k))(target, jax.random.PRNGKey(3))
+    x = np.asarray(physical_state(env, state))
+    assert x[0] == pytest.approx(-0.4) and x[5] == pytest.approx(0.7)
+    assert np.allclose(x[1:5], [1.0, 0.0, 0.0, 0.0])  # the ball joint's quaternion scaled to unit length
+    assert np.allclose(state.obs, [-0.4, 0.7, -0.4, 0.0, 0.0], atol=1e-6)  # xpos of the slider: kinematics ran
+
+
+def test_a_vision_env_is_refused():
+    class Pixels(Slider):
+        def _get_obs(self, data, info):
+            return {"pixels/view_0": jnp.zeros((8, 8, 3))}
+
+    with pytest.raises(ValueError, match=r"observes \{'pixels/view_0': \(8, 8, 3\)\}; allowed: envs with one "
+                                         "observation vector"):
+        PlaygroundEnv(Pixels())
+
+
+@pytest.mark.slow  # ~280 s on a CPU core: MJX's programs compile slowly inside the loop's
+def test_a_sweep_runs_tubedagger_on_a_playground_env(slider, tmp_path):
+    from brax.training.acme import running_statistics, specs
+
+    from tubedagger.experiments import SweepConfig, TubeSettings, load_results, run_sweep
+    from tubedagger.experts import Expert, NetworkConfig, save_expert
+
+    network = NetworkConfig(obs_size=5, action_size=1, policy_hidden_layer_sizes=(8,))
+    normalizer = running_statistics.init_state(specs.Array((5,), jnp.dtype("float32")))
+    expert = Expert(network=network, normalizer=normalizer,
+                    policy_params=network.make_networks().policy_network.init(jax.random.PRNGKey(0)),
+                    metadata={"env": "playground_slider", "obs_size": 5, "action_size": 1, "backend": None})
+    path = save_expert(expert, tmp_path / "expert")
+    config = SweepConfig(name="slider", env="playground_slider", expert=str(path), seeds=(0,),
+                         algorithms=("tube", "dagger"), thresholds={"tube": ((0.5, 0.8),)},
+                         tube=TubeSettings(bound="order", batch_size=64), tube_variants=("state",),
+                         loop={"iterations": 2, "eval_episodes": 2, "train_steps": 20, "expert_episodes": 1})
+    rows = load_results(run_sweep(config, tmp_path / "run").root)
+    assert set(rows["algorithm"]) == {"tube", "dagger"} and set(rows["env"]) == {"playground_slider"}
+    assert np.isfinite(rows["eval/reward"]).all() and (rows["run/expert_queries"] > 0).all()
+    from tubedagger.tube import load_tube
+
+    tube, metadata = load_tube(next((tmp_path / "run" / "tubes").glob("state*.npz")))
+    assert tube.dim == 9 and metadata["env"] == "playground_slider"  # over MuJoCo's (qpos, qvel)
+
+
+@pytest.mark.slow
+def test_cartpole_balance_of_playground_itself():
+    pytest.importorskip("mujoco_playground", reason="MuJoCo Playground is not installed (pip install playground)")
+    import re
+    import textwrap
+    from pathlib import Path
+
+    from tubedagger.envs.playground import register_playground_env
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = next(b for b in re.findall(r"```python\n(.*?)```", readme, flags=re.S) if "register_playground_env(" in b)
+    scope = {}
+    registry.ENV_SPECS.pop("playground_CartpoleBalance", None)
+    exec(compile(textwrap.dedent(block), "README.md (Playground)", "exec"), scope)  # the README's example as printed
+    spec = scope["spec"]
+    try:
+        assert (spec.name, spec.episode_length, spec.obs_size, spec.state_size) == (
+            "playground_CartpoleBalance", 1000, 5, 4)
+        env = make_env(spec.name)
+        state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+        again = jax.jit(lambda x, k: reset_to(env, x, k))(physical_state(env, state), jax.random.PRNGKey(1))
+        assert np.allclose(again.obs, state.obs, atol=1e-6)  # the same physical state observes the same
+        assert float(jax.jit(env.step)(state, jnp.zeros(1)).reward) > 0.9  # upright and centred
+        with pytest.raises(ValueError, match="Playground has no env 'Cartpole'; allowed: .*CartpoleBalance"):
+            register_playground_env("Cartpole", solved_reward=1.0)
+    finally:
+        registry.ENV_SPECS.pop(spec.name, None)
