@@ -108,6 +108,28 @@ def test_a_vision_env_is_refused():
         PlaygroundEnv(Pixels())
 
 
+def test_without_playground_the_entry_point_registers_nothing(monkeypatch):
+    import sys
+
+    from tubedagger.envs import playground
+
+    monkeypatch.setitem(sys.modules, "mujoco_playground", None)  # `import mujoco_playground` raises ImportError
+    before = dict(registry.ENV_SPECS)
+    playground.register_known()
+    assert registry.ENV_SPECS == before
+    with pytest.raises(ImportError, match=r"install it with: pip install 'playground==0.2.0'"):
+        playground.playground_factory("CartpoleBalance")
+
+
+def test_the_package_declares_the_playground_entry_point():
+    import tomllib
+    from pathlib import Path
+
+    project = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]
+    assert project["entry-points"]["tubedagger.envs"] == {"playground": "tubedagger.envs.playground:register_known"}
+    assert project["optional-dependencies"]["playground"] == ["playground==0.2.0"]
+
+
 @pytest.mark.slow  # ~280 s on a CPU core: MJX's programs compile slowly inside the loop's
 def test_a_sweep_runs_tubedagger_on_a_playground_env(slider, tmp_path):
     from brax.training.acme import running_statistics, specs
@@ -135,23 +157,27 @@ def test_a_sweep_runs_tubedagger_on_a_playground_env(slider, tmp_path):
 
 
 @pytest.mark.slow
-def test_cartpole_balance_of_playground_itself():
+def test_cartpole_balance_of_playground_itself(monkeypatch):
     pytest.importorskip("mujoco_playground", reason="MuJoCo Playground is not installed (pip install playground)")
     import re
     import textwrap
     from pathlib import Path
 
-    from tubedagger.envs.playground import register_playground_env
+    from mujoco_playground.config import dm_control_suite_params
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    from tubedagger.envs.playground import register_playground_env
+    from tubedagger.experiments.config import load_sweep_config
+    from tubedagger.experts.presets import preset_for
+
+    root = Path(__file__).resolve().parents[2]
+    readme = (root / "README.md").read_text()
     block = next(b for b in re.findall(r"```python\n(.*?)```", readme, flags=re.S) if "register_playground_env(" in b)
     scope = {}
-    registry.ENV_SPECS.pop("playground_CartpoleBalance", None)
-    exec(compile(textwrap.dedent(block), "README.md (Playground)", "exec"), scope)  # the README's example as printed
-    spec = scope["spec"]
     try:
-        assert (spec.name, spec.episode_length, spec.obs_size, spec.state_size) == (
-            "playground_CartpoleBalance", 1000, 5, 4)
+        exec(compile(textwrap.dedent(block), "README.md (Playground)", "exec"), scope)  # the README's example as printed
+        spec = scope["spec"]
+        assert (spec.name, spec.solved_reward, spec.episode_length, spec.obs_size, spec.state_size) == (
+            "cartpole_900", 900.0, 1000, 5, 4)
         env = make_env(spec.name)
         state = jax.jit(env.reset)(jax.random.PRNGKey(0))
         again = jax.jit(lambda x, k: reset_to(env, x, k))(physical_state(env, state), jax.random.PRNGKey(1))
@@ -159,5 +185,16 @@ def test_cartpole_balance_of_playground_itself():
         assert float(jax.jit(env.step)(state, jnp.zeros(1)).reward) > 0.9  # upright and centred
         with pytest.raises(ValueError, match="Playground has no env 'Cartpole'; allowed: .*CartpoleBalance"):
             register_playground_env("Cartpole", solved_reward=1.0)
+        published, preset = dm_control_suite_params.brax_ppo_config("CartpoleBalance"), preset_for(spec.name)
+        assert (preset.num_timesteps, preset.unroll_length, preset.discounting, preset.num_updates_per_batch) == (
+            published.num_timesteps, published.unroll_length, published.discounting, published.num_updates_per_batch)
+        assert "Playground's published Brax PPO config" in preset.source
+        registry.ENV_SPECS.pop("playground_CartpoleBalance", None)
+        monkeypatch.setattr(registry, "_plugins_loaded", False)  # the entry point registers it by name
+        known = registry.env_spec("playground_CartpoleBalance")
+        assert (known.solved_reward, known.solved_source) == (800.0, "provisional")
+        config = load_sweep_config(root / "docs" / "playground-cartpole.toml")  # the documented sweep is valid
+        assert config.env == "playground_CartpoleBalance" and "tube" in config.algorithms
     finally:
-        registry.ENV_SPECS.pop(spec.name, None)
+        registry.ENV_SPECS.pop("cartpole_900", None)
+        registry.ENV_SPECS.pop("playground_CartpoleBalance", None)

@@ -81,6 +81,25 @@ def test_register_env_derives_the_facts_and_the_registry_builds_and_names_it(car
     assert (preset.episode_length, preset.num_timesteps) == (40, 400_000) and "generic" in preset.source
 
 
+def test_an_env_registered_with_published_ppo_hyperparameters_trains_with_them(cart1d):
+    from tubedagger.experts.presets import preset_for
+
+    spec = register_env("cart1d_ppo", Cart1D, solved_reward=-5.0, episode_length=40,
+                        ppo_preset={"num_timesteps": 500_000, "unroll_length": 7, "episode_length": 40, "source": "mine"})
+    try:
+        preset = preset_for("cart1d_ppo", num_envs=16)
+        assert (preset.num_timesteps, preset.unroll_length, preset.num_envs, preset.source) == (500_000, 7, 16, "mine")
+        assert spec.ppo_preset["unroll_length"] == 7 and "generic" in preset_for("cart1d").source
+        register_env("cart1d_ppo", Cart1D, solved_reward=-5.0, episode_length=40, replace=True,
+                     ppo_preset={"unrolls": 7})
+        with pytest.raises(ValueError, match="env 'cart1d_ppo': its ppo_preset has no PPOPreset field 'unrolls'"):
+            preset_for("cart1d_ppo")
+        with pytest.raises(ValueError, match="ppo_preset 7; allowed: a dict of PPOPreset fields"):
+            register_env("cart1d_ppo", Cart1D, solved_reward=-5.0, episode_length=40, replace=True, ppo_preset=7)
+    finally:
+        registry.ENV_SPECS.pop("cart1d_ppo", None)
+
+
 @pytest.mark.parametrize("name, kwargs, message", [
     ("ant", {}, "env name 'ant' is taken \\(built in\\); allowed: a new name$"),
     ("cart1d", {}, "env name 'cart1d' is taken \\(registered\\); allowed: a new name, or replace=True"),

@@ -134,15 +134,39 @@ def playground_factory(playground_name: str, *, registry_name: str | None = None
     return factory
 
 
+PPO_FIELDS = ("num_timesteps", "num_evals", "reward_scaling", "episode_length", "normalize_observations",
+              "action_repeat", "unroll_length", "num_minibatches", "num_updates_per_batch", "discounting",
+              "learning_rate", "entropy_cost", "num_envs", "batch_size")
+"""Fields of Playground's published Brax PPO configs that `experts.presets.PPOPreset` has too."""
+
+
+def published_ppo(playground_name: str) -> dict:
+    """Playground's published Brax PPO hyperparameters of an env (`mujoco_playground.config.*_params.
+    brax_ppo_config`) as `PPOPreset` fields, with its network widths where the config sets them."""
+    from mujoco_playground._src import dm_control_suite, locomotion
+    from mujoco_playground.config import dm_control_suite_params, locomotion_params, manipulation_params
+
+    suite = (dm_control_suite_params if playground_name in dm_control_suite.ALL_ENVS else
+             locomotion_params if playground_name in locomotion.ALL_ENVS else manipulation_params)
+    config = suite.brax_ppo_config(playground_name)
+    preset = {field: config[field] for field in PPO_FIELDS if field in config}
+    network = config.get("network_factory", {})
+    for field in ("policy_hidden_layer_sizes", "value_hidden_layer_sizes"):
+        if field in network:
+            preset[field] = tuple(network[field])
+    preset["source"] = f"MuJoCo Playground's published Brax PPO config ({suite.__name__}.brax_ppo_config)"
+    return preset
+
+
 def register_playground_env(playground_name: str, *, solved_reward: float, name: str | None = None,
                             episode_length: int | None = None, config_overrides: dict[str, Any] | None = None,
-                            replace: bool = False):
+                            replace: bool = False, solved_source: str = "user"):
     """Register Playground's env `playground_name` (e.g. "CartpoleBalance") and return its `EnvSpec`.
 
     `name`: the registered name (default PREFIX + `playground_name`); `episode_length`: default the env's
     own (`episode_length` of its Playground config); `solved_reward`: the return that counts as solved
-    (Playground states none; yours to choose). Errors as `register_env`'s, and the allowed names for an
-    unknown Playground env.
+    (Playground states none; yours to choose). `train_expert` trains it with Playground's published PPO
+    config (`published_ppo`). Errors as `register_env`'s, and the allowed names for an unknown Playground env.
     """
     from tubedagger.envs.registry import register_env
 
@@ -151,7 +175,28 @@ def register_playground_env(playground_name: str, *, solved_reward: float, name:
     if episode_length is None:
         episode_length = int(_playground_registry().get_default_config(playground_name).episode_length)
     return register_env(name, factory, solved_reward=solved_reward, episode_length=episode_length,
-                        replace=replace)
+                        replace=replace, solved_source=solved_source, ppo_preset=published_ppo(playground_name))
 
 
-__all__ = ["INSTALL", "PREFIX", "PlaygroundEnv", "playground_factory", "register_playground_env"]
+KNOWN = {"CartpoleBalance": 800.0}
+"""The Playground envs every command knows by name when Playground is installed (`register_known`), with
+their solved return: provisional, 80% of the 1000 an episode earns with the pole upright and centred
+(DM Control's balance reward is at most 1 per step); our expert's return is in BENCHMARKS."""
+
+
+def register_known() -> None:
+    """Register every env of KNOWN (as PREFIX + name) if Playground is installed; otherwise nothing.
+
+    The entry point `playground` of the group `tubedagger.envs` (pyproject.toml): the command line calls it
+    on the first env name it does not know, and `tubedagger envs` lists what it registered.
+    """
+    try:
+        _playground_registry()
+    except ImportError:
+        return
+    for playground_name, solved in KNOWN.items():
+        register_playground_env(playground_name, solved_reward=solved, solved_source="provisional", replace=True)
+
+
+__all__ = ["INSTALL", "KNOWN", "PREFIX", "PlaygroundEnv", "playground_factory", "published_ppo", "register_known",
+           "register_playground_env"]

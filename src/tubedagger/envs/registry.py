@@ -64,6 +64,9 @@ class EnvSpec:
     """"module:Class" of the env the factory builds: how `env_name_of` names a built env (imported only then)."""
     backends: tuple[str, ...] = ()
     """Physics backends the factory takes (`backend=`), the default first; () for an env with its own dynamics."""
+    ppo_preset: dict | None = None
+    """PPO hyperparameters published with the env (`experts.presets.PPOPreset` fields, with their `source`), the
+    preset `train_expert` uses for it; None: the project's own or the generic preset."""
 
     def backend(self, backend: str | None) -> str | None:
         """The backend a build of this env uses (None: its own dynamics); ValueError naming the allowed ones."""
@@ -190,7 +193,8 @@ def derived_facts(env: Env) -> dict:
 
 
 def register_env(name: str, factory: Callable[..., Env], *, solved_reward: float, episode_length: int,
-                 solved_source: str = "user", backends: tuple[str, ...] = (), replace: bool = False) -> EnvSpec:
+                 solved_source: str = "user", backends: tuple[str, ...] = (), replace: bool = False,
+                 ppo_preset: dict | None = None) -> EnvSpec:
     """Register an env under `name` and return its spec; its sizes and dt are measured on `factory()`.
 
     `factory(**kwargs)` builds the bare env (with `backend=` too when
@@ -198,7 +202,7 @@ def register_env(name: str, factory: Callable[..., Env], *, solved_reward: float
     or is a Brax `PipelineEnv`. ValueError naming the bad argument: a name
     taken (a built-in always, a registered one unless `replace`), a non-finite
     solved reward, an episode length < 1, an unknown solved source, an env
-    without a physical state.
+    without a physical state, a `ppo_preset` that is no dict (its fields are checked where a preset is made).
     """
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"env name {name!r}; allowed: a Python identifier such as 'cart1d'")
@@ -211,9 +215,13 @@ def register_env(name: str, factory: Callable[..., Env], *, solved_reward: float
         raise ValueError(f"episode_length {episode_length!r}; allowed: an integer >= 1")
     if solved_source not in SOLVED_SOURCES:
         raise ValueError(f"solved_source {solved_source!r}; allowed: {', '.join(SOLVED_SOURCES)}")
+    if ppo_preset is not None and not isinstance(ppo_preset, dict):
+        raise ValueError(f"ppo_preset {ppo_preset!r}; allowed: a dict of PPOPreset fields (checked by "
+                         "experts.presets.preset_for), or None")
     draft = EnvSpec(name=name, solved_reward=float(solved_reward), solved_source=solved_source,
                     episode_length=episode_length, obs_size=0, action_size=0, state_size=0, dt=0.0,
-                    factory=factory, env_class="", backends=tuple(backends))
+                    factory=factory, env_class="", backends=tuple(backends),
+                    ppo_preset=None if ppo_preset is None else dict(ppo_preset))
     env = draft.build()
     try:
         facts = derived_facts(env)

@@ -144,12 +144,19 @@ GENERIC_PRESET = PPOPreset(num_timesteps=2_000_000, source=_OURS + " (generic: a
 def preset_for(env_name: str, **overrides) -> PPOPreset:
     """The preset of an env, with fields replaced by `overrides` (None values are ignored).
 
-    An env registered by a user (`envs.register_env`) has no preset of its
-    own: it gets `GENERIC_PRESET` at its episode length, and its
-    `num_timesteps` wants setting (`--timesteps`).
+    An env registered with published hyperparameters (`register_env(..., ppo_preset=)`, e.g. a MuJoCo
+    Playground env's) gets those; any other registered env gets `GENERIC_PRESET` at its episode length,
+    and its `num_timesteps` wants setting (`--timesteps`).
     """
     spec = env_spec(env_name)
-    preset = PRESETS.get(env_name) or dataclasses.replace(GENERIC_PRESET, episode_length=spec.episode_length)
+    preset = PRESETS.get(env_name)
+    if preset is None and spec.ppo_preset is not None:
+        unknown = sorted(set(spec.ppo_preset) - {f.name for f in dataclasses.fields(PPOPreset)})
+        if unknown:
+            raise ValueError(f"env {env_name!r}: its ppo_preset has no PPOPreset field {unknown[0]!r}")
+        preset = PPOPreset(**spec.ppo_preset)
+    if preset is None:
+        preset = dataclasses.replace(GENERIC_PRESET, episode_length=spec.episode_length)
     overrides = {k: v for k, v in overrides.items() if v is not None}
     known = {f.name for f in dataclasses.fields(PPOPreset)}
     unknown = set(overrides) - known
