@@ -132,17 +132,11 @@ def test_the_package_declares_the_playground_entry_point():
 
 @pytest.mark.slow  # ~280 s on a CPU core: MJX's programs compile slowly inside the loop's
 def test_a_sweep_runs_tubedagger_on_a_playground_env(slider, tmp_path):
-    from brax.training.acme import running_statistics, specs
+    from test_register_env import saved_random_expert
 
     from tubedagger.experiments import SweepConfig, TubeSettings, load_results, run_sweep
-    from tubedagger.experts import Expert, NetworkConfig, save_expert
 
-    network = NetworkConfig(obs_size=5, action_size=1, policy_hidden_layer_sizes=(8,))
-    normalizer = running_statistics.init_state(specs.Array((5,), jnp.dtype("float32")))
-    expert = Expert(network=network, normalizer=normalizer,
-                    policy_params=network.make_networks().policy_network.init(jax.random.PRNGKey(0)),
-                    metadata={"env": "playground_slider", "obs_size": 5, "action_size": 1, "backend": None})
-    path = save_expert(expert, tmp_path / "expert")
+    path = saved_random_expert("playground_slider", 5, 1, tmp_path / "expert")
     config = SweepConfig(name="slider", env="playground_slider", expert=str(path), seeds=(0,),
                          algorithms=("tube", "dagger"), thresholds={"tube": ((0.5, 0.8),)},
                          tube=TubeSettings(bound="order", batch_size=64), tube_variants=("state",),
@@ -157,7 +151,7 @@ def test_a_sweep_runs_tubedagger_on_a_playground_env(slider, tmp_path):
 
 
 @pytest.mark.slow
-def test_cartpole_balance_of_playground_itself(monkeypatch):
+def test_cartpole_balance_of_playground_itself(monkeypatch, tmp_path):
     pytest.importorskip("mujoco_playground", reason="MuJoCo Playground is not installed (pip install playground)")
     import re
     import textwrap
@@ -195,6 +189,32 @@ def test_cartpole_balance_of_playground_itself(monkeypatch):
         assert (known.solved_reward, known.solved_source) == (800.0, "provisional")
         config = load_sweep_config(root / "docs" / "playground-cartpole.toml")  # the documented sweep is valid
         assert config.env == "playground_CartpoleBalance" and "tube" in config.algorithms
+        _play_draws_a_gif(tmp_path)
     finally:
         registry.ENV_SPECS.pop("cartpole_900", None)
         registry.ENV_SPECS.pop("playground_CartpoleBalance", None)
+
+
+def _play_draws_a_gif(tmp_path):
+    """`tubedagger play` of a (random-weight) expert on the env by name, with a GIF, in a fresh process (MuJoCo
+    picks its GL platform on import)."""
+    import os
+    import subprocess
+    import sys
+
+    from test_register_env import saved_random_expert
+
+    path = saved_random_expert("playground_CartpoleBalance", 5, 1, tmp_path / "expert")
+    gif = tmp_path / "cartpole.gif"
+    done = subprocess.run([sys.executable, "-m", "tubedagger.cli", "play", str(path), "--env",
+                           "playground_CartpoleBalance", "--episodes", "1", "--figure", str(gif), "--frames", "4"],
+                          capture_output=True, text=True, timeout=600,
+                          env={k: v for k, v in os.environ.items() if k != "MUJOCO_GL"})
+    if done.returncode == 1 and "could not render offscreen" in done.stderr:
+        pytest.skip(f"no offscreen OpenGL on this machine: {done.stderr.strip()}")
+    assert done.returncode == 0, done.stderr
+    assert "playground_CartpoleBalance: return" in done.stdout
+    from PIL import Image
+
+    with Image.open(gif) as image:
+        assert image.n_frames == 4 and image.size == (320, 240)

@@ -136,19 +136,26 @@ def test_an_entry_point_registers_envs_on_the_first_unknown_name(monkeypatch):
         registry.ENV_SPECS.pop("cart1d_plugin", None)
 
 
-def test_a_sweep_runs_on_a_registered_env_with_a_checkpointed_expert(cart1d, tmp_path, capsys):
+def saved_random_expert(env: str, obs_size: int, action_size: int, folder):
+    """The checkpoint folder of an untrained expert of `env` (random weights; tests/envs/test_playground.py too)."""
     from brax.training.acme import running_statistics, specs
 
-    from tubedagger.cli import envs
-    from tubedagger.experiments import SweepConfig, TubeSettings, load_results, run_sweep
-    from tubedagger.experts import Expert, NetworkConfig, expert_env, load_expert, save_expert
+    from tubedagger.experts import Expert, NetworkConfig, save_expert
 
-    network = NetworkConfig(obs_size=2, action_size=1, policy_hidden_layer_sizes=(8,))
-    normalizer = running_statistics.init_state(specs.Array((2,), jnp.dtype("float32")))
+    network = NetworkConfig(obs_size=obs_size, action_size=action_size, policy_hidden_layer_sizes=(8,))
+    normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
     expert = Expert(network=network, normalizer=normalizer,
                     policy_params=network.make_networks().policy_network.init(jax.random.PRNGKey(0)),
-                    metadata={"env": "cart1d", "obs_size": 2, "action_size": 1, "backend": None})
-    path = save_expert(expert, tmp_path / "expert")
+                    metadata={"env": env, "obs_size": obs_size, "action_size": action_size, "backend": None})
+    return save_expert(expert, folder)
+
+
+def test_a_sweep_runs_on_a_registered_env_with_a_checkpointed_expert(cart1d, tmp_path, capsys):
+    from tubedagger.cli import envs
+    from tubedagger.experiments import SweepConfig, TubeSettings, load_results, run_sweep
+    from tubedagger.experts import expert_env, load_expert
+
+    path = saved_random_expert("cart1d", 2, 1, tmp_path / "expert")
     assert isinstance(expert_env(load_expert(path)).unwrapped, Cart1D)  # the checkpoint's env, rebuilt by name
 
     config = SweepConfig(name="cart", env="cart1d", expert=str(path), seeds=(0,), algorithms=("tube", "dagger"),

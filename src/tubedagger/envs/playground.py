@@ -19,6 +19,7 @@ It implements the env protocol (`envs.protocol`) over MuJoCo's generalised coord
 | `reset_to(x, key)` | the env's reset under `key` with qpos, qvel = x (free/ball quaternions normalised), forward kinematics run and the observation recomputed by the env's own `_get_obs` |
 | `success(state)` | 0: a DM Control task has no goal state, every early done is a failure |
 
+`render` draws MJX states with Playground's renderer, so `tubedagger play --figure` makes its GIF.
 Only envs with vector observations are accepted (a vision env's dict of pixels is refused by name). The
 MJX implementation defaults to "jax", which runs on every device; pass `config_overrides={"impl": "warp"}`
 for Warp on a GPU.
@@ -102,6 +103,13 @@ class PlaygroundEnv(Env):
 
     def success(self, state: State) -> jax.Array:
         return jnp.zeros_like(state.done)
+
+    def render(self, pipeline_states, height: int = 240, width: int = 320) -> list[np.ndarray]:
+        """(height, width, 3) frames of a list of MJX Data, drawn by Playground's own renderer (what
+        `tubedagger play --figure` calls, as for Brax's envs)."""
+        from types import SimpleNamespace
+
+        return list(self.env.render([SimpleNamespace(data=d) for d in pipeline_states], height=height, width=width))
 
 
 def _to_brax(state) -> State:
