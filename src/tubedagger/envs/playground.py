@@ -2,8 +2,10 @@
 
     from tubedagger.envs.playground import register_playground_env
 
-    spec = register_playground_env("CartpoleBalance", solved_reward=900.0)  # registered as "playground_CartpoleBalance"
-    env = make_env(spec.name)                                              # a Brax Env: PPO, tubes, the loop
+    spec = register_playground_env("WalkerWalk", solved_reward=700.0)  # registered as "playground_WalkerWalk"
+    env = make_env(spec.name)                                         # a Brax Env: PPO, tubes, the loop
+
+(`playground_CartpoleBalance` is registered already, through the package's entry point: `register_known`.)
 
 Playground (`pip install playground==0.2.0`; its `warp-lang` requirement is only needed for the Warp
 backend, see README) builds MJX envs whose state is a `mujoco_playground.State(data, obs, reward, done,
