@@ -374,3 +374,22 @@ def test_help_states_each_default_once(capsys):
             main([*argv, "--help"])
         text = " ".join(capsys.readouterr().out.replace("│", " ").split())
         assert not re.search(r"\(default: [^)]*\)\.? \(default: ", text), argv
+
+
+def test_help_prints_each_field_docstring_paragraph_on_one_line():
+    """Dataclass fields (host-run's LoopConfig options) read as sentences, not broken where the source broke
+    them (tyro kept the breaks of indented continuation lines); in a fresh process, as tyro caches them."""
+    import os
+    import subprocess
+    import sys
+
+    from tubedagger.cli_common import one_line_paragraphs
+
+    assert one_line_paragraphs("One\n    line.\n\n    Two:\n    - a\n      b\n    | c |") == \
+        "One line.\n\nTwo:\n- a b\n| c |"
+    done = subprocess.run([sys.executable, "-m", "tubedagger.cli", "host-run", "--help"], capture_output=True,
+                          text=True, timeout=300, env={**os.environ, "COLUMNS": "400"})
+    assert done.returncode == 0, done.stderr
+    text = " ".join(done.stdout.split())  # the help's own box drawing aside, one line per option at 400 columns
+    assert "has reached the solved reward in this many consecutive evaluations" in done.stdout, text[:2000]
+    assert '"none" (the default: the observations as the env gives them), "demos"' in done.stdout

@@ -33,6 +33,7 @@ from tubedagger.cli_common import (
     expert_path,
     in_flags,
     one_line_arguments,
+    one_line_field_docstrings,
     print_summary,
     print_table,
     print_warnings,
@@ -497,6 +498,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             commands, prog, args = TUBE_COMMANDS, "tubedagger tube", argv[1:]
         else:
             commands, prog, args = COMMANDS, "tubedagger", argv
+        one_line_field_docstrings()  # before tyro reads a settings dataclass's field docstrings
         prepared = {name: prepare(command) for name, command in commands.items()}
         invoked = commands.get(args[0]) if args else None
         result = tyro.extras.subcommand_cli_from_dict(prepared, prog=prog, args=args)

@@ -61,6 +61,46 @@ def one_line_arguments(doc: str | None) -> str | None:
     return "\n".join(out)
 
 
+def one_line_paragraphs(text: str) -> str:
+    """`text` with each paragraph on one line (lines joined by a space, their indentation dropped); blank lines
+    between paragraphs and lines that start a list item ("- ", "* ") or a table row ("|") stay."""
+    out: list[str] = []
+    for line in text.split("\n"):
+        stripped = line.strip()
+        joins = out and out[-1] and stripped and not stripped.startswith(("- ", "* ", "|"))
+        if joins:
+            out[-1] = f"{out[-1]} {stripped}"
+        else:
+            out.append(stripped)
+    return "\n".join(out)
+
+
+def one_line_field_docstrings() -> None:
+    """Make tyro print each dataclass field's docstring (LoopConfig's, GoTubeConfig's, ...) one paragraph per
+    line, so the terminal wraps it.
+
+    tyro 1.0.17 joins a field docstring's lines only where the next line starts with a letter, and it does
+    so before dedenting: the indented continuation lines of a docstring in a class body kept their breaks,
+    and --help broke sentences where the source did. This wraps tyro's field-docstring parser
+    (`tyro._docstrings.parse_docstring_from_object`, which `get_field_docstring` looks up at call time) once
+    per process; a tyro without that function is left alone (the help then keeps the source's breaks).
+    """
+    import functools
+
+    from tyro import _docstrings
+
+    original = getattr(_docstrings, "parse_docstring_from_object", None)
+    if original is None or getattr(original, "one_line", False):
+        return
+
+    @functools.lru_cache(maxsize=1024)
+    def parse(obj: object) -> dict[str, str]:
+        return {name: one_line_paragraphs(text) for name, text in original(obj).items()}
+
+    parse.one_line = True
+    _docstrings.parse_docstring_from_object = parse
+
+
 def in_flags(message: str, command: Callable | None) -> str:
     """An error message in the command's own words: `sigma = -1.0; allowed: ...` -> `--sigma -1.0; allowed: ...`.
 
