@@ -1,9 +1,13 @@
 """Benchmark: MuJoCo Playground's CartpoleBalance on a CPU through `envs.playground` (needs `.[playground]`).
 
-Usage:  python bench/bench_playground.py [--envs 1024] [--ppo-steps 0]
+Usage:  python bench/bench_playground.py [--envs 1024] [--ppo-steps 0] [--warp-dir DIR] [--rounds 3]
 
-Prints, in one process:
+Prints, in one run:
 
+* with `--warp-dir DIR` (a folder holding warp-lang, e.g. `pip install --no-deps --target DIR
+  warp-lang==1.20.1`, the version Playground 0.2.0 pulls in): the seconds of `import brax.envs, mujoco.mjx`
+  in fresh processes with DIR on PYTHONPATH and without it, alternated `--rounds` times (MJX imports Warp
+  when it finds it), and the ratio of the medians;
 * the adapter's vmapped step rate: `--envs` envs of `make_env("playground_CartpoleBalance")`, 100 steps in
   one jitted scan, after a compiling call;
 * the return of a zero action, of a PD controller on the pole angle (gains 10, 1, 1, 1 on angle, angular
@@ -20,6 +24,10 @@ from __future__ import annotations
 
 import argparse
 import functools
+import os
+import statistics
+import subprocess
+import sys
 import time
 
 import jax
@@ -85,11 +93,35 @@ def playground_ppo(steps: int) -> None:
     print(f"  PPO (Playground's path): {steps} steps in {time.perf_counter() - start:.0f} s", flush=True)
 
 
+def import_seconds(warp_dir: str | None) -> float:
+    """Wall seconds of a fresh `python -c "import brax.envs, mujoco.mjx"`, with `warp_dir` on PYTHONPATH if given."""
+    env = dict(os.environ)
+    if warp_dir is not None:
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (warp_dir, env.get("PYTHONPATH")) if p)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import brax.envs, mujoco.mjx"], env=env, check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+def import_case(warp_dir: str, rounds: int) -> None:
+    with_warp, without = [], []
+    for _ in range(rounds):
+        with_warp.append(import_seconds(warp_dir))
+        without.append(import_seconds(None))
+    ratio = statistics.median(with_warp) / statistics.median(without)
+    print(f"  import brax.envs, mujoco.mjx: with warp-lang {', '.join(f'{t:.2f}' for t in with_warp)} s; without "
+          f"{', '.join(f'{t:.2f}' for t in without)} s; median ratio {ratio:.2f}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", type=int, default=1024)
     parser.add_argument("--ppo-steps", type=int, default=0)
+    parser.add_argument("--warp-dir", default=None, help="a folder holding warp-lang: import times with and without")
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
+    if args.warp_dir is not None:
+        import_case(args.warp_dir, args.rounds)
     from tubedagger.envs import make_env
     from tubedagger.envs.playground import register_known
 

@@ -1,7 +1,7 @@
 """MuJoCo Playground's env interface through `envs.playground.PlaygroundEnv`: registry, protocol, a sweep.
 
 The default suite drives the adapter with `Slider`, an MJX env written to Playground's `MjxEnv` interface
-(Playground itself is not in the test extra: its `warp-lang` requirement adds ~4 s to every import of MJX).
+(Playground itself is not in the test extra: its `warp-lang` requirement adds ~3 s to every import of MJX).
 `-m slow`: a sweep of TubeDAgger and DAgger on that env, and Playground's own CartpoleBalance through the
 README's example.
 """

@@ -151,9 +151,11 @@ def preset_for(env_name: str, **overrides) -> PPOPreset:
     spec = env_spec(env_name)
     preset = PRESETS.get(env_name)
     if preset is None and spec.ppo_preset is not None:
-        unknown = sorted(set(spec.ppo_preset) - {f.name for f in dataclasses.fields(PPOPreset)})
+        known = {f.name for f in dataclasses.fields(PPOPreset)}
+        unknown = sorted(set(spec.ppo_preset) - known)
         if unknown:
-            raise ValueError(f"env {env_name!r}: its ppo_preset has no PPOPreset field {unknown[0]!r}")
+            raise ValueError(f"env {env_name!r}: its ppo_preset has no PPOPreset field {unknown[0]!r}; allowed: "
+                             f"{', '.join(sorted(known))}")
         preset = PPOPreset(**spec.ppo_preset)
     if preset is None:
         preset = dataclasses.replace(GENERIC_PRESET, episode_length=spec.episode_length)
