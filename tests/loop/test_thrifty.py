@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tubedagger.loop.buffer import buffer_add, buffer_init
-from tubedagger.loop.gates import LoopSpec
+from tubedagger.loop.gates import LoopSpec, StepContext
 from tubedagger.loop.hysteresis import mode_init, mode_step
 from tubedagger.loop.step import StepRecord
 from tubedagger.loop.thrifty import ThriftyGate, Thresholds, hand_back_score, novelty, take_over_score
@@ -125,7 +125,10 @@ def test_the_critic_learns_the_terminal_values_of_its_risk(risk):
 
 @pytest.mark.parametrize("bad, message", [({"risk": "value"}, "thrifty risk 'value'; allowed: failure, success"),
                                           ({"members": 1}, "thrifty members = 1; allowed: an int >= 2"),
-                                          ({"gamma": 1.0}, r"thrifty gamma = 1.0; allowed: a float in \(0, 1\)")])
+                                          ({"gamma": 1.0}, r"thrifty gamma = 1.0; allowed: a float in \(0, 1\)"),
+                                          ({"rate_control": "pid"},
+                                           "thrifty rate_control 'pid'; allowed: track, refit"),
+                                          ({"rate_step": 0.0}, r"thrifty rate_step = 0.0; allowed: a float in \(0, 1\]")])
 def test_bad_options_are_named(bad, message):
     with pytest.raises(ValueError, match=message):
         ThriftyGate(**bad)
@@ -147,3 +150,91 @@ def test_thrifty_and_hg_run_in_a_sweep_with_their_diagnostics(tmp_path):
     hg = rows[rows["algorithm"] == "hg"]
     assert (hg["collect/expert_queries"] == hg["collect/steps"]).all()
     assert (hg["collect/labels"] == hg["collect/expert_actions"]).all()
+
+
+def members_with_novelty(nu):
+    """(5, 1) member actions whose novelty ν (the mean per-dimension variance) is `nu`: ±x, ±x, 0."""
+    x = jnp.sqrt(nu / 0.8)
+    return jnp.stack([x, -x, x, -x, 0.0 * x])[:, None]
+
+
+def drifting_run(gate, state, params, *, steps, expert_steps=20, seed=0):
+    """Hoque et al.'s loop over one long collection episode whose novelty grows along each autonomous run
+    (ν = 0.01 t' + noise, t' the steps since the novice last took control) and restarts after the expert
+    has acted `expert_steps` steps: the case a refitted quantile misses. Returns (per-step records
+    (expert_acts, switched), the final step state)."""
+    rng = np.random.default_rng(seed)
+    mode, step_state, run, held, records = mode_init(), gate.init_step(), 0, 0, []
+    score = jax.jit(lambda s, ctx: gate.score(params, state, s, ctx, spec=SPEC))
+    for t in range(steps):
+        nu = 0.01 * run + 0.02 * rng.random()
+        ctx = StepContext(step=jnp.int32(t), iteration=jnp.int32(1), obs=jnp.zeros(2), novice_action=jnp.zeros(1),
+                          member_actions=members_with_novelty(jnp.float32(nu)), expert_action=jnp.zeros(1),
+                          key=jax.random.PRNGKey(t), autonomous=~mode.supervised)
+        out, step_state = score(step_state, ctx)
+        leave = jnp.where(held + 1 >= expert_steps, 0.0, 2.0)  # the expert hands back after expert_steps
+        mode, flags = mode_step(mode, out.enter, leave, enter_threshold=jnp.float32(1.0),
+                                leave_threshold=jnp.float32(1.0))
+        records.append((bool(flags.expert_acts), bool(flags.switched)))
+        held = held + 1 if bool(flags.expert_acts) else 0
+        run = 0 if bool(flags.expert_acts) else run + 1
+    return records, step_state
+
+
+def drifting_state(gate, alpha):
+    """A gate state whose reference is the previous run's novelty ν = 0.01 t, t < 100 (critic off)."""
+    buffer = buffer_init(capacity=4, obs_size=2, action_size=1)
+    state = gate.init(jax.random.PRNGKey(0), spec=SPEC, buffer=buffer, obs_mean=jnp.zeros(2), obs_std=jnp.ones(2))
+    reference = 0.01 * jnp.arange(100.0) + 0.01
+    thresholds = state.thresholds.replace(novelty=jnp.quantile(reference, 1.0 - alpha))
+    combined = reference / thresholds.novelty
+    full = jnp.full((gate.autonomous_capacity,), jnp.inf).at[:100].set(jnp.sort(combined))
+    return state.replace(thresholds=thresholds, reference=full, reference_count=jnp.int32(100))
+
+
+@pytest.mark.parametrize("alpha", [0.05, 0.1])
+def test_rate_tracking_meets_the_target_where_a_refitted_quantile_misses_it(alpha):
+    """Adaptive conformal inference on the take-over test: over T decisions the share that fired is within
+    (1 + η) / (η T) of α_h for any sequence, and here within ±25%; the refit rule, fixed between refits,
+    fires near the end of each autonomous run instead (a share far below α_h)."""
+    shares = {}
+    for control in ("track", "refit"):
+        gate = ThriftyGate(rate_control=control, autonomous_capacity=128)
+        params = gate.params(alpha_h=alpha)
+        state = drifting_state(gate, alpha)
+        records, step_state = drifting_run(gate, state, params, steps=4000)
+        decisions = sum(1 for acts, switched in records if not acts or switched)
+        fired = sum(1 for _, switched in records if switched)
+        shares[control] = fired / decisions
+        if control == "track":
+            bound = (1 + gate.rate_step) / (gate.rate_step * decisions)
+            assert abs(shares[control] - alpha) <= bound, (shares, bound)
+            # α_t moved by exactly η (α_h − fired) per decision (no take-over follows a hand-back at once here).
+            assert float(step_state.delta) == pytest.approx(gate.rate_step * (alpha * decisions - fired), abs=1e-3)
+    assert abs(shares["track"] - alpha) <= 0.25 * alpha, shares
+    assert shares["refit"] < 0.5 * alpha, shares
+
+
+def test_observe_carries_the_tracked_level_to_the_next_episode():
+    """The level α_t − α_h after a collection episode is recounted from its recorded switches, so the next
+    episode starts where this one ended; an evaluation episode moves nothing."""
+    gate = ThriftyGate(autonomous_capacity=128, critic_steps=1)
+    params = gate.params(alpha_h=0.1)
+    state = drifting_state(gate, 0.1)
+    records, step_state = drifting_run(gate, state, params, steps=600)
+    acts = jnp.array([[a for a, _ in records]] * 2)
+    switched = jnp.array([[s for _, s in records]] * 2)
+    t = acts.shape[1]
+    episodes = StepRecord(obs=jnp.zeros((2, t, 2)), action=jnp.zeros((2, t, 1)), expert_action=jnp.zeros((2, t, 1)),
+                          reward=jnp.zeros((2, t)), alive=jnp.ones((2, t)), expert_acts=acts, switched=switched,
+                          failed=jnp.zeros((2, t)), score=jnp.zeros((2, t)), nonfinite_obs=acts & False,
+                          nonfinite_score=acts & False, nonfinite_action=acts & False)
+    after = gate.observe(params, state, jax.random.PRNGKey(1), episodes=episodes, collect=jnp.array([True, False]),
+                         buffer=buffer_init(capacity=4, obs_size=2, action_size=1), spec=SPEC,
+                         member_actions=lambda o: jnp.zeros((5, 1)))
+    assert float(after.level_offset) == pytest.approx(float(step_state.delta), abs=1e-4)
+    decisions = sum(1 for a, s in records if not a or s)
+    assert float(after.decisions) == decisions and float(after.fired) == sum(s for _, s in records)
+    diagnostics = gate.diagnostics(params, after)
+    assert float(diagnostics["intervention_rate"]) == pytest.approx(float(after.fired) / decisions)
+    assert float(diagnostics["rate_level"]) == pytest.approx(0.1 + float(step_state.delta), abs=1e-4)

@@ -86,6 +86,9 @@ class StepContext:
       expert_take_over: () float32, the expert's own request (host experts answering
         `host.expert.Intervention`): 1 take over / keep acting, 0 hand back, NaN where it gave none; None in
         drivers whose expert never flags (the compiled loop). HG-DAgger's gate reads it.
+      autonomous: () bool, the novice is in control as this step starts in a gated (collection) episode: the
+        step's take-over test decides (set by `loop.step.decide`; None outside it). ThriftyDAgger's rate
+        tracking reads it.
     """
 
     step: jax.Array
@@ -97,6 +100,7 @@ class StepContext:
     key: jax.Array
     state: jax.Array | None = None
     expert_take_over: jax.Array | None = None
+    autonomous: jax.Array | None = None
 
 
 @struct.dataclass(kw_only=True)

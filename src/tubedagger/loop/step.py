@@ -66,11 +66,12 @@ def decide(gate: Gate, params: RunParams, gate_state, episode: EpisodeState, ctx
     `gated` False (evaluation episodes) keeps the novice in control and the
     mode unchanged; a gate that is not interactive (BC) is never gated.
     """
+    gated = jnp.asarray(gated) & gate.interactive
+    ctx = ctx.replace(autonomous=~episode.mode.supervised & gated)
     score, gate_step = gate.score(params.gate, gate_state, episode.gate, ctx, spec=spec)
     enter_threshold, leave_threshold = gate.thresholds(params.gate)
     next_mode, out = mode_step(episode.mode, score.enter, score.leave,
                                enter_threshold=enter_threshold, leave_threshold=leave_threshold)
-    gated = jnp.asarray(gated) & gate.interactive
     next_mode = jax.tree_util.tree_map(lambda a, b: jnp.where(gated, a, b), next_mode, episode.mode)
     decision = Decision(expert_acts=out.expert_acts & gated, switched=out.switched & gated,
                         score=jnp.asarray(score.enter, jnp.float32), nonfinite_score=jnp.isnan(score.enter))

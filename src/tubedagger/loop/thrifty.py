@@ -44,8 +44,38 @@ Choices the original leaves open or makes differently here (our reading):
 * δ_r is fitted on the training rows of the dataset (the original: its
   replay buffer).
 
+Meeting the target rate (`rate_control`). The rate α_h asks for is the
+share of the novice's decisions (the steps it starts in control of a
+collection episode) at which the take-over test fires. Refitting quantiles
+does not deliver it: a novice's novelty grows along its own run, so the
+(1 − α_h) quantile of one run's states fires near that run's 90% point, the
+next run is shorter, and a take-over that lasts leaves one decision sequence
+per episode (measured on inverted_pendulum: 1.45% for α_h 0.1; BENCHMARKS
+"The newer baselines"). Two rules:
+
+* `"track"` (the default; our addition, not in Hoque et al.): adaptive
+  conformal inference (Gibbs & Candès, NeurIPS 2021) on the combined score
+  c(s) = max(ν/δ_h, 1 + β_h − Q) of the refitted thresholds. At a decision
+  the test fires when c(s) exceeds the (1 − α_t) quantile of c over the
+  reference states, and α_t ← α_t + η (α_h − 1[fired]), carried from step to
+  step and, through `observe`, from episode to episode and iteration to
+  iteration (the mean over an iteration's parallel collection episodes).
+  Then for any sequence of states, over the T decisions of a run,
+  |fired share − α_h| ≤ B (1 + η) / (η T) (B the collection episodes per
+  iteration): the target is met as the run grows, whatever the novice does.
+  At α_t = α_h the test is the quantile rule on the union of both tests.
+* `"refit"`: Hoque et al.'s rule as above, the thresholds fixed between
+  refits (the original refits after every episode; with one collection
+  episode per iteration, as here, that is once per iteration).
+
+The achieved share is a diagnostic either way (`intervention_rate`: fired
+decisions / decisions so far in the run, from the recorded switches; a
+take-over right after a hand-back, which the switch count does not count,
+is left out of both).
+
 Diagnostics: `novelty_threshold` (δ_h), `safety_threshold` (β_h),
-`safety_back` (β_r), `discrepancy_threshold` (δ_r), `critic_loss`.
+`safety_back` (β_r), `discrepancy_threshold` (δ_r), `critic_loss`,
+`intervention_rate`, `rate_level` (α_t at the iteration's end; "track").
 """
 
 from __future__ import annotations
@@ -63,6 +93,7 @@ from tubedagger.loop.novice import MLP
 from tubedagger.loop.params import Params
 
 THRIFTY_RISKS = ("failure", "success")
+THRIFTY_RATE_CONTROLS = ("track", "refit")
 
 
 def novelty(member_actions: jax.Array) -> jax.Array:
@@ -130,6 +161,23 @@ class ThriftyState:
     obs_mean: jax.Array
     """(obs_size,) the loop's input scaling: the critic sees the novice's inputs."""
     obs_std: jax.Array
+    reference: jax.Array
+    """(S,) the combined scores c of the reference states, ascending, +inf past `reference_count`."""
+    reference_count: jax.Array
+    """() int32 valid entries of `reference`."""
+    level_offset: jax.Array
+    """() α_t − α_h carried between episodes ("track")."""
+    decisions: jax.Array
+    """() float32 the novice's decisions so far in the run (collection episodes)."""
+    fired: jax.Array
+    """() float32 the decisions at which the expert took over."""
+
+
+@struct.dataclass
+class TrackingStep:
+    """Per-episode state of the rate tracking: α_t − α_h − `level_offset`, moved at each decision."""
+
+    delta: jax.Array
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -150,10 +198,19 @@ class ThriftyGate(Gate):
     """Polyak factor of the target critic, per step."""
     risk_capacity: int = 65536
     autonomous_capacity: int = 4096
+    rate_control: str = "track"
+    """How the target rate α_h is met: "track" (adaptive conformal inference) or "refit" (Hoque et al.)."""
+    rate_step: float = 0.05
+    """η of the tracking: the step of α_t per decision."""
 
     def __post_init__(self):
         if self.risk not in THRIFTY_RISKS:
             raise ValueError(f"thrifty risk {self.risk!r}; allowed: {', '.join(THRIFTY_RISKS)}")
+        if self.rate_control not in THRIFTY_RATE_CONTROLS:
+            raise ValueError(f"thrifty rate_control {self.rate_control!r}; allowed: "
+                             f"{', '.join(THRIFTY_RATE_CONTROLS)}")
+        if not (isinstance(self.rate_step, float) and 0.0 < self.rate_step <= 1.0):
+            raise ValueError(f"thrifty rate_step = {self.rate_step!r}; allowed: a float in (0, 1]")
         check_int_options(self, {"members": 2, "critic_steps": 1, "critic_batch": 1, "risk_capacity": 16,
                                  "autonomous_capacity": 16})
         for name in ("gamma", "target_rate"):
@@ -190,13 +247,26 @@ class ThriftyGate(Gate):
             transitions=Transitions(obs=jnp.zeros((c, m)), action=jnp.zeros((c, a)), next_obs=jnp.zeros((c, m)),
                                     target=jnp.full((c,), jnp.nan), count=jnp.zeros((), jnp.int32)),
             autonomous=jnp.full((self.autonomous_capacity, m), jnp.nan), critic_loss=jnp.asarray(jnp.nan),
-            obs_mean=jnp.asarray(obs_mean, jnp.float32), obs_std=jnp.asarray(obs_std, jnp.float32))
+            obs_mean=jnp.asarray(obs_mean, jnp.float32), obs_std=jnp.asarray(obs_std, jnp.float32),
+            reference=jnp.full((self.autonomous_capacity,), jnp.inf), reference_count=jnp.zeros((), jnp.int32),
+            level_offset=jnp.zeros(()), decisions=jnp.zeros(()), fired=jnp.zeros(()))
+
+    def init_step(self):
+        return TrackingStep(delta=jnp.zeros(()))
 
     def score(self, params, state, step_state, ctx: StepContext, *, spec: LoopSpec):
         nu = novelty(ctx.member_actions)
         safety = self.safety(state, ctx.obs, ctx.novice_action)
         enter = take_over_score(nu, safety, state.thresholds)
         leave = hand_back_score(discrepancy(ctx.novice_action, ctx.expert_action), safety, state.thresholds)
+        if self.rate_control == "track":
+            level = params.alpha_h + state.level_offset + step_state.delta
+            # > 1 exactly when c exceeds the (1 − α_t) quantile (NaN: take over, as every gate fails).
+            enter = enter - level_cut(state.reference, state.reference_count, level) + 1.0
+            fired = ~(enter <= 1.0)
+            decides = jnp.asarray(True) if ctx.autonomous is None else ctx.autonomous
+            move = self.rate_step * (params.alpha_h - fired.astype(jnp.float32))
+            step_state = TrackingStep(delta=step_state.delta + jnp.where(decides, move, 0.0))
         return GateScore(enter=enter, leave=leave), step_state
 
     def thresholds(self, params):
@@ -222,18 +292,30 @@ class ThriftyGate(Gate):
             safety=jnp.where(critic_ready, _quantile(safety, weight, alpha), -jnp.inf),
             safety_back=jnp.where(critic_ready, _quantile(safety, weight, 0.5), -jnp.inf),
             discrepancy=jnp.where(jnp.any(rows), jnp.maximum(delta_r, 1e-12), jnp.inf))
-        return state.replace(thresholds=thresholds)
+        combined = jax.vmap(lambda n, q: take_over_score(n, q, thresholds))(nu, safety)
+        valid = weight & ~jnp.isnan(combined)
+        return state.replace(thresholds=thresholds, reference=jnp.sort(jnp.where(valid, combined, jnp.inf)),
+                             reference_count=jnp.sum(valid).astype(jnp.int32))
 
     def observe(self, params, state, key, *, episodes, collect, buffer, spec, member_actions):
         novice_fn = lambda o: jnp.clip(jnp.mean(member_actions(o), axis=0), spec.action_low, spec.action_high)  # noqa: E731
+        decisions, fired = _decisions(episodes, collect)  # (B,) each
+        # The tracking's α_t at each episode's end, recounted from what the episodes recorded; the level
+        # goes on from their mean (which keeps α_t in [−η, 1 + η] and the rate bound of the docstring).
+        moved = self.rate_step * (params.alpha_h * decisions - fired)
+        offset = state.level_offset + jnp.sum(moved) / jnp.maximum(jnp.sum(collect), 1)
         state = state.replace(transitions=self._add(state.transitions, episodes),
-                              autonomous=_autonomous(episodes, collect, state.autonomous.shape[0]))
+                              autonomous=_autonomous(episodes, collect, state.autonomous.shape[0]),
+                              level_offset=offset if self.rate_control == "track" else state.level_offset,
+                              decisions=state.decisions + jnp.sum(decisions), fired=state.fired + jnp.sum(fired))
         return self._train_critic(state, key, novice_fn)
 
     def diagnostics(self, params, state):
         t = state.thresholds
+        rate = jnp.where(state.decisions > 0, state.fired / jnp.maximum(state.decisions, 1.0), jnp.nan)
         return {"novelty_threshold": t.novelty, "safety_threshold": t.safety, "safety_back": t.safety_back,
-                "discrepancy_threshold": t.discrepancy, "critic_loss": state.critic_loss}
+                "discrepancy_threshold": t.discrepancy, "critic_loss": state.critic_loss,
+                "intervention_rate": rate, "rate_level": params.alpha_h + state.level_offset}
 
     # -- pieces ----------------------------------------------------------------------------------------------
 
@@ -308,6 +390,24 @@ def _autonomous(episodes, collect: jax.Array, capacity: int) -> jax.Array:
     rows &= jnp.all(jnp.isfinite(episodes.obs), axis=-1).reshape(-1)
     index = jnp.where(rows, jnp.cumsum(rows) - 1, capacity)  # past the capacity: dropped
     return jnp.full((capacity, m), jnp.nan).at[index].set(episodes.obs.reshape(-1, m), mode="drop")
+
+
+def level_cut(reference: jax.Array, count: jax.Array, level: jax.Array) -> jax.Array:
+    """The (1 − level) quantile of the first `count` entries of `reference` (S,) (ascending): +inf for
+    level ≤ 0 (never fire), −inf for level ≥ 1 (always), 1 (the refit rule's cut) when count is 0."""
+    n = jnp.maximum(count, 1)
+    index = jnp.clip(jnp.floor((1.0 - level) * n).astype(jnp.int32), 0, n - 1)
+    cut = jnp.where(level <= 0.0, jnp.inf, jnp.where(level >= 1.0, -jnp.inf, reference[index]))
+    return jnp.where(count > 0, cut, 1.0)
+
+
+def _decisions(episodes, collect: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(B,) float32 each: the novice's decisions in each collection episode (live steps it started in
+    control of: where the expert did not act, or took over) and those that fired (the switches)."""
+    live = (episodes.alive > 0) & collect[:, None]
+    fired = live & episodes.switched
+    decided = live & (~episodes.expert_acts | episodes.switched)
+    return jnp.sum(decided, axis=1).astype(jnp.float32), jnp.sum(fired, axis=1).astype(jnp.float32)
 
 
 def _quantile(values: jax.Array, weight: jax.Array, q) -> jax.Array:
