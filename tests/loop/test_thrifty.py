@@ -170,7 +170,8 @@ def drifting_run(gate, state, params, *, steps, expert_steps=20, seed=0):
         nu = 0.01 * run + 0.02 * rng.random()
         ctx = StepContext(step=jnp.int32(t), iteration=jnp.int32(1), obs=jnp.zeros(2), novice_action=jnp.zeros(1),
                           member_actions=members_with_novelty(jnp.float32(nu)), expert_action=jnp.zeros(1),
-                          key=jax.random.PRNGKey(t), autonomous=~mode.supervised)
+                          key=jax.random.PRNGKey(t), autonomous=~mode.supervised,
+                          expert_acted_before=mode.expert_acted)
         out, step_state = score(step_state, ctx)
         leave = jnp.where(held + 1 >= expert_steps, 0.0, 2.0)  # the expert hands back after expert_steps
         mode, flags = mode_step(mode, out.enter, leave, enter_threshold=jnp.float32(1.0),
@@ -209,7 +210,7 @@ def test_rate_tracking_meets_the_target_where_a_refitted_quantile_misses_it(alph
         if control == "track":
             bound = (1 + gate.rate_step) / (gate.rate_step * decisions)
             assert abs(shares[control] - alpha) <= bound, (shares, bound)
-            # α_t moved by exactly η (α_h − fired) per decision (no take-over follows a hand-back at once here).
+            # α_t moved by exactly η (α_h − fired) per counted decision: the recount from the records.
             assert float(step_state.delta) == pytest.approx(gate.rate_step * (alpha * decisions - fired), abs=1e-3)
     assert abs(shares["track"] - alpha) <= 0.25 * alpha, shares
     assert shares["refit"] < 0.5 * alpha, shares

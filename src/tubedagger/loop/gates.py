@@ -89,6 +89,8 @@ class StepContext:
       autonomous: () bool, the novice is in control as this step starts in a gated (collection) episode: the
         step's take-over test decides (set by `loop.step.decide`; None outside it). ThriftyDAgger's rate
         tracking reads it.
+      expert_acted_before: () bool, the expert acted at the step before (a take-over now continues its
+        control, no new context switch; set by `loop.step.decide`; None outside it).
     """
 
     step: jax.Array
@@ -101,6 +103,7 @@ class StepContext:
     state: jax.Array | None = None
     expert_take_over: jax.Array | None = None
     autonomous: jax.Array | None = None
+    expert_acted_before: jax.Array | None = None
 
 
 @struct.dataclass(kw_only=True)

@@ -67,7 +67,7 @@ def decide(gate: Gate, params: RunParams, gate_state, episode: EpisodeState, ctx
     mode unchanged; a gate that is not interactive (BC) is never gated.
     """
     gated = jnp.asarray(gated) & gate.interactive
-    ctx = ctx.replace(autonomous=~episode.mode.supervised & gated)
+    ctx = ctx.replace(autonomous=~episode.mode.supervised & gated, expert_acted_before=episode.mode.expert_acted)
     score, gate_step = gate.score(params.gate, gate_state, episode.gate, ctx, spec=spec)
     enter_threshold, leave_threshold = gate.thresholds(params.gate)
     next_mode, out = mode_step(episode.mode, score.enter, score.leave,

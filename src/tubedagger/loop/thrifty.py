@@ -68,10 +68,12 @@ per episode (measured on inverted_pendulum: 1.45% for α_h 0.1; BENCHMARKS
   refits (the original refits after every episode; with one collection
   episode per iteration, as here, that is once per iteration).
 
-The achieved share is a diagnostic either way (`intervention_rate`: fired
-decisions / decisions so far in the run, from the recorded switches; a
-take-over right after a hand-back, which the switch count does not count,
-is left out of both).
+The achieved share is a diagnostic either way (`intervention_rate`: context
+switches / decisions so far in the run, from the recorded episodes). A
+decision is a step the novice starts in control of a collection episode
+where it acts or a context switch happens; a take-over at once after a
+hand-back only continues the expert's control (the switch count does not
+count it) and is no decision, for the tracking as for the rate.
 
 Diagnostics: `novelty_threshold` (δ_h), `safety_threshold` (β_h),
 `safety_back` (β_r), `discrepancy_threshold` (δ_r), `critic_loss`,
@@ -264,7 +266,7 @@ class ThriftyGate(Gate):
             # > 1 exactly when c exceeds the (1 − α_t) quantile (NaN: take over, as every gate fails).
             enter = enter - level_cut(state.reference, state.reference_count, level) + 1.0
             fired = ~(enter <= 1.0)
-            decides = jnp.asarray(True) if ctx.autonomous is None else ctx.autonomous
+            decides = _counted_decision(ctx, fired)
             move = self.rate_step * (params.alpha_h - fired.astype(jnp.float32))
             step_state = TrackingStep(delta=step_state.delta + jnp.where(decides, move, 0.0))
         return GateScore(enter=enter, leave=leave), step_state
@@ -399,6 +401,16 @@ def level_cut(reference: jax.Array, count: jax.Array, level: jax.Array) -> jax.A
     index = jnp.clip(jnp.floor((1.0 - level) * n).astype(jnp.int32), 0, n - 1)
     cut = jnp.where(level <= 0.0, jnp.inf, jnp.where(level >= 1.0, -jnp.inf, reference[index]))
     return jnp.where(count > 0, cut, 1.0)
+
+
+def _counted_decision(ctx: StepContext, fired: jax.Array) -> jax.Array:
+    """() bool: this step is a decision the rate counts: the novice starts it in control of a collection
+    episode and either acts or takes a context switch. A take-over at once after a hand-back only continues
+    the expert's control (no switch is counted), so it counts neither way: then the recorded episodes
+    (`_decisions`) recount exactly what the tracking saw."""
+    autonomous = jnp.asarray(True) if ctx.autonomous is None else ctx.autonomous
+    before = jnp.asarray(False) if ctx.expert_acted_before is None else ctx.expert_acted_before
+    return autonomous & (~fired | ~before)
 
 
 def _decisions(episodes, collect: jax.Array) -> tuple[jax.Array, jax.Array]:
