@@ -1,6 +1,7 @@
 """Benchmark: the command line's persistent compilation cache (`tubedagger.compile_cache`).
 
 Usage:  python bench/bench_cache.py [--cases vdp2-compute vdp2 ip-order]
+        python bench/bench_cache.py --before REV [--rounds 3]
 
 Per case, one `tubedagger` command run three times, each in a fresh process:
 with the cache off (every compile paid), then twice with a new, empty cache
@@ -21,6 +22,12 @@ bench/bench_tube.py times) for Van der Pol at the settings below; `vdp2`,
 `tubedagger tube compute` for Van der Pol at the tube benchmark's settings (gamma 0.1, mu
 1.1, r0 0.01, dt 0.01, 2 s; GoTube took 366 s on this CPU); `ip-order`, the
 inverted_pendulum expert's 1000-step tube under the order bound.
+
+`--before REV`: the warm `nav2d-sweep` of git revision REV (a worktree in a
+temporary folder, this venv's packages) and of this checkout side by side:
+each warms its own cache folder once, then the two alternate for
+`--rounds` fresh processes each; printed: every time and the ratio of the
+medians.
 """
 
 from __future__ import annotations
@@ -93,10 +100,54 @@ def timed_run(args: list[str] | str | None, out: Path, cache: str) -> tuple[floa
     return (float(result.stdout.split()[-1]) if args is None else seconds), len(result.stderr.encode())
 
 
+CLI = "import sys; from tubedagger.cli import main; sys.exit(main())"
+"""The `tubedagger` entry point, run from whatever tree PYTHONPATH names first."""
+
+
+def warm_sweep_side_by_side(before: str, rounds: int) -> None:
+    """The warm nav2d sweep of revision `before` and of this checkout, alternated (see module docstring)."""
+    import statistics
+
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        tree = tmp / "before"
+        subprocess.run(["git", "worktree", "add", "--detach", str(tree), before], cwd=root, check=True,
+                       capture_output=True)
+        try:
+            (tmp / "bench.toml").write_text(SWEEP_TOML)
+            sources = {"before": tree / "src", "this checkout": root / "src"}
+            times = {name: [] for name in sources}
+            for round_ in range(rounds + 1):  # round 0 fills each cache folder
+                for name, src in sources.items():
+                    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+                    env.update(TUBEDAGGER_COMPILATION_CACHE=str(tmp / f"cache-{src.parent.name}"),
+                               PYTHONPATH=str(src))
+                    out = tmp / f"out-{src.parent.name}-{round_}"
+                    start = time.perf_counter()
+                    done = subprocess.run([sys.executable, "-c", CLI, "sweep", str(tmp / "bench.toml"), str(out)],
+                                          env=env, capture_output=True, text=True)
+                    if done.returncode != 0:
+                        raise SystemExit(f"{name}: sweep failed:\n{done.stderr[-2000:]}")
+                    if round_:
+                        times[name].append(time.perf_counter() - start)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=root, capture_output=True)
+    for name, values in times.items():
+        print(f"{name:14s} warm nav2d sweep [s]: {', '.join(f'{v:.2f}' for v in values)}")
+    ratio = statistics.median(times["before"]) / statistics.median(times["this checkout"])
+    print(f"before {before} / this checkout (medians): {ratio:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--before", default=None, help="a git revision: its warm nav2d sweep beside this checkout's")
+    parser.add_argument("--rounds", type=int, default=3, help="with --before: processes per version")
     args = parser.parse_args()
+    if args.before is not None:
+        warm_sweep_side_by_side(args.before, args.rounds)
+        return
     print("| case | cache off [s] | first run, empty cache [s] | second run, warm cache [s] | off / warm "
           "| warm stderr [bytes] |")
     print("|---|---|---|---|---|---|")

@@ -186,7 +186,9 @@ def _template(network: NetworkConfig):
     from brax.training.acme import running_statistics
 
     normalizer = running_statistics.init_state(specs.Array((network.obs_size,), jnp.dtype("float32")))
-    policy = network.make_networks().policy_network.init(jax.random.PRNGKey(0))
+    # Shapes only (the restored bytes replace every leaf): an eager init runs each layer's ops one by one,
+    # ~2 s of a warm sweep's start.
+    policy = jax.eval_shape(network.make_networks().policy_network.init, jax.random.PRNGKey(0))
     return normalizer, policy
 
 
