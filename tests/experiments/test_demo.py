@@ -20,6 +20,9 @@ def test_quick_demo_end_to_end(tmp_path, capsys):
     assert "Expert calls" in report and "expert calls (demonstrations + tube + loop): until solved" in " ".join(printed.split())
     # The tube's diagnosis, printed and in the report; the configuration and the conventions in words.
     assert "Tube obs (joint, from the reset set): " in printed and "Tube obs (joint, from the reset set): " in report
+    flat = " ".join(printed.split())
+    assert "As a gate at β+ 0.8: a false alarm in " in flat and "% of the noisy expert's episodes;" in flat
+    assert "These checks asked the expert " in flat
     assert "## Configuration" in report and "- env: nav2d" in report and "## The tube" in report
     assert "## Conventions" in report and "Context switches are novice → expert hand-overs." in report
     # The best novice of each single-novice gate is kept, and plays like an expert.

@@ -31,6 +31,21 @@ def test_a_huge_tube_misses_every_failure_and_a_tiny_one_alarms_on_the_expert(bu
     assert huge["gate/expert_calls"] == (16 + 2) * 40
 
 
+def test_noisy_ratios_of_a_diagnose_give_the_same_rates_without_rolling_the_expert_again(built):
+    """The demo passes `diagnose`'s noisy episodes (same σ, seed and count): the same operating point, and
+    only the demonstrations' expert calls are new."""
+    from tubedagger.experiments.expert_tube import DiagnoseSettings, diagnose
+
+    resolved, tube, meta = built
+    own = gate_quality(tube, meta, resolved, SETTINGS).summary()
+    ratios = diagnose(tube, meta, resolved, DiagnoseSettings(resets=1, episodes=16, sigma=SETTINGS.sigma,
+                                                             beta_plus=SETTINGS.beta_plus, beta_minus=0.0)).episode_ratios
+    given = gate_quality(tube, meta, resolved, SETTINGS, noisy_ratios=ratios).summary()
+    assert {k: v for k, v in given.items() if k != "gate/expert_calls"} == pytest.approx(
+        {k: v for k, v in own.items() if k != "gate/expert_calls"}, nan_ok=True)
+    assert given["gate/expert_calls"] == 2 * 40
+
+
 def test_bad_settings_name_the_value():
     with pytest.raises(ValueError, match=r"bad_fraction = 1.5; it must be in \(0, 1\]"):
         GateQualitySettings(bad_fraction=1.5)

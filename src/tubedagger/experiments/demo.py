@@ -108,6 +108,12 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, p
     return write_report(out)
 
 
+def _missed(quality: dict) -> str:
+    if not quality["gate/bad_novice_episodes"] > 0:
+        return "no novice episode failed, so missed failures are not measured"
+    return f"it misses {100 * quality['gate/missed_failure']:.0f}% of the failing novice episodes"
+
+
 def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig | None = None) -> list[str]:
     """Sentences on how the demo's tube meets the states the loop visits (`expert_tube.diagnose`).
 
@@ -115,10 +121,14 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig |
     distribution; the loop's supervisor mode executes the expert's action
     with noise σ. This measures both: resets inside slice 0, and how often
     the noisy expert alone leaves the tube or never gets back below β−,
-    at `config`'s (the demo's) TubeDAgger pair and σ.
+    at `config`'s (the demo's) TubeDAgger pair and σ; and the tube's
+    operating point as a gate (`experiments.gate_quality`: false alarms of
+    the noisy expert, missed failures of novices rolled out alone).
     """
     from tubedagger.experiments.expert_tube import DiagnoseSettings, diagnose, resolve_for_tube
+    from tubedagger.experiments.gate_quality import GateQualitySettings, gate_quality
     from tubedagger.loop import LoopParams, get_algorithm
+    from tubedagger.loop.config import LoopConfig
     from tubedagger.tube.io import load_tube
 
     out = Path(out)
@@ -128,9 +138,17 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig |
         tube, metadata = load_tube(path)
         params = get_algorithm("tube").params(**config.settings("tube")[0])
         sigma = LoopParams(**config.loop_params).sigma
+        loop = LoopConfig(**config.loop)
         settings = DiagnoseSettings(episodes=episodes, sigma=float(sigma), beta_plus=float(params.beta_plus),
                                     beta_minus=float(params.beta_minus))
-        s = diagnose(tube, metadata, resolve_for_tube(metadata), settings).summary()
+        resolved = resolve_for_tube(metadata)
+        diagnosis = diagnose(tube, metadata, resolved, settings)
+        s = diagnosis.summary()
+        # The gate's operating point (`tube diagnose --quality`), from the same noisy episodes.
+        q = gate_quality(tube, metadata, resolved, GateQualitySettings(
+            episodes=episodes, sigma=float(sigma), beta_plus=float(params.beta_plus), demos=loop.expert_episodes,
+            train_steps=loop.train_steps, obs_normalizer=loop.obs_normalizer),
+            noisy_ratios=diagnosis.episode_ratios).summary()
         lines.append(
             f"Tube {path.stem} ({metadata.get('statement')}, from the {metadata.get('initial_set')} set): "
             f"{100 * s['diagnose/reset_inside']:.0f}% of reset states inside slice 0; the noisy expert alone "
@@ -139,5 +157,9 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig |
             f"{settings.beta_minus:g} in {100 * s['diagnose/noisy_never_hand_back_episodes']:.0f}% of episodes. "
             + ("The tube was built with that noise on the expert's actions."
                if metadata.get("action_noise") else "The tube bounds the deterministic expert from the resets; it "
-               "says nothing about the noise the loop adds to the expert's actions."))
+               "says nothing about the noise the loop adds to the expert's actions.")
+            + f" As a gate at β+ {settings.beta_plus:g}: a false alarm in {100 * q['gate/false_alarm']:.0f}% of the "
+            f"noisy expert's episodes; {_missed(q)} (novices alone: an untrained one and the BC novice of the "
+            f"demonstrations). These checks asked the expert "
+            f"{int(s['diagnose/expert_calls'] + q['gate/expert_calls']):,} times.")
     return lines

@@ -100,8 +100,14 @@ def _rate(hits: np.ndarray, of: np.ndarray) -> float:
     return float(hits.sum() / of.sum()) if of.any() else float("nan")
 
 
-def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings | None = None) -> GateQuality:
-    """False-alarm and missed-failure episodes of `tube` as a gate at `settings.beta_plus`."""
+def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings | None = None, *,
+                 noisy_ratios: np.ndarray | None = None) -> GateQuality:
+    """False-alarm and missed-failure episodes of `tube` as a gate at `settings.beta_plus`.
+
+    `noisy_ratios` (episodes, T): the noisy expert's per-step ratios of a `diagnose` already run at
+    `settings.sigma` (its `episode_ratios`, NaN after an episode's end), so that they are not rolled out
+    again; its expert calls are then that run's, not counted here.
+    """
     import jax
     import jax.numpy as jnp
 
@@ -122,9 +128,10 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
                          f"{space_dim(resolved, space)}")
     env, expert = _env(resolved), resolved.expert
     horizon = tube.horizon
-    noisy = diagnose(tube, metadata, resolved, DiagnoseSettings(
+    noisy = noisy_ratios if noisy_ratios is not None else diagnose(tube, metadata, resolved, DiagnoseSettings(
         resets=1, episodes=settings.episodes, sigma=settings.sigma, beta_plus=settings.beta_plus,
         beta_minus=0.0, seed=settings.seed)).episode_ratios
+    noisy = np.asarray(noisy)
     noisy_alarm = np.any(np.where(np.isfinite(noisy), noisy > settings.beta_plus, False), axis=1)
 
     key = jax.random.fold_in(jax.random.PRNGKey(settings.seed), 0x67617465)  # "gate": apart from diagnose's keys
@@ -167,4 +174,5 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     return GateQuality(settings=settings, noisy_alarm=noisy_alarm,
                        novice_bad=np.stack([np.asarray(r[0]) for r in results]),
                        novice_alarm=np.stack([np.asarray(r[1]) for r in results]),
-                       expert_calls=(settings.episodes + settings.demos) * horizon)
+                       expert_calls=((0 if noisy_ratios is not None else settings.episodes) + settings.demos)
+                       * horizon)
