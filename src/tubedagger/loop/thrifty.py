@@ -45,13 +45,13 @@ Choices the original leaves open or makes differently here (our reading):
   replay buffer).
 
 Meeting the target rate (`rate_control`). The rate α_h asks for is the
-share of the novice's decisions (the steps it starts in control of a
-collection episode) at which the take-over test fires. Refitting quantiles
-does not deliver it: a novice's novelty grows along its own run, so the
-(1 − α_h) quantile of one run's states fires near that run's 90% point, the
-next run is shorter, and a take-over that lasts leaves one decision sequence
-per episode (measured on inverted_pendulum: 1.45% for α_h 0.1; BENCHMARKS
-"The newer baselines"). Two rules:
+share of the novice's decisions (defined below) at which the take-over test
+fires. Refitting quantiles does not deliver it: a novice's novelty grows
+along its own run, so the (1 − α_h) quantile of one run's states fires near
+that run's 90% point, the next run is shorter, and a take-over that lasts
+leaves one decision sequence per episode (measured for α_h 0.1: 1.6% on
+inverted_pendulum, 2.5% on inverted_double_pendulum, 14.7% on ant;
+BENCHMARKS "ThriftyDAgger's target rate"). Two rules:
 
 * `"track"` (the default; our addition, not in Hoque et al.): adaptive
   conformal inference (Gibbs & Candès, NeurIPS 2021) on the combined score
@@ -60,9 +60,12 @@ per episode (measured on inverted_pendulum: 1.45% for α_h 0.1; BENCHMARKS
   reference states, and α_t ← α_t + η (α_h − 1[fired]), carried from step to
   step and, through `observe`, from episode to episode and iteration to
   iteration (the mean over an iteration's parallel collection episodes).
-  Then for any sequence of states, over the T decisions of a run,
+  Then for any sequence of finite scores, over the T decisions of a run,
   |fired share − α_h| ≤ B (1 + η) / (η T) (B the collection episodes per
-  iteration): the target is met as the run grows, whatever the novice does.
+  iteration; α_t stays in [−η, 1 + η], as nothing fires at α_t ≤ 0 and
+  everything at α_t ≥ 1): the target is met as the run grows, whatever the
+  novice does. A NaN score always fires (every gate fails towards the
+  expert) and falls outside the bound.
   At α_t = α_h the test is the quantile rule on the union of both tests.
 * `"refit"`: Hoque et al.'s rule as above, the thresholds fixed between
   refits (the original refits after every episode; with one collection
@@ -115,7 +118,8 @@ def hand_back_score(distance_sq, safety, thresholds) -> jax.Array:
 
 @struct.dataclass(kw_only=True)
 class ThriftyParams(Params):
-    """α_h, the target intervention rate: the share of autonomous states beyond each take-over threshold."""
+    """α_h, the target intervention rate: the share of the novice's decisions at which the take-over test
+    fires (see the module docstring: met by `rate_control = "track"`)."""
 
     RANGES: ClassVar = {"alpha_h": (0.0, 1.0)}
     alpha_h: jax.Array | float = 0.1
