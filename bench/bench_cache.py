@@ -100,13 +100,11 @@ def timed_run(args: list[str] | str | None, out: Path, cache: str) -> tuple[floa
     return (float(result.stdout.split()[-1]) if args is None else seconds), len(result.stderr.encode())
 
 
-CLI = "import sys; from tubedagger.cli import main; sys.exit(main())"
-"""The `tubedagger` entry point, run from whatever tree PYTHONPATH names first."""
-
-
 def warm_sweep_side_by_side(before: str, rounds: int) -> None:
     """The warm nav2d sweep of revision `before` and of this checkout, alternated (see module docstring)."""
     import statistics
+
+    from bench_demo import CLI  # the entry point run from whatever tree PYTHONPATH names first
 
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:

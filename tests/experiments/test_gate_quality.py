@@ -44,6 +44,8 @@ def test_noisy_ratios_of_a_diagnose_give_the_same_rates_without_rolling_the_expe
     assert {k: v for k, v in given.items() if k != "gate/expert_calls"} == pytest.approx(
         {k: v for k, v in own.items() if k != "gate/expert_calls"}, nan_ok=True)
     assert given["gate/expert_calls"] == 2 * 40
+    with pytest.raises(ValueError, match=r"noisy_ratios has shape \(40,\); allowed: \(episodes, T\)"):
+        gate_quality(tube, meta, resolved, SETTINGS, noisy_ratios=ratios[0])
 
 
 def test_bad_settings_name_the_value():

@@ -132,6 +132,9 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
         resets=1, episodes=settings.episodes, sigma=settings.sigma, beta_plus=settings.beta_plus,
         beta_minus=0.0, seed=settings.seed)).episode_ratios
     noisy = np.asarray(noisy)
+    if noisy.ndim != 2 or noisy.shape[1] > horizon:
+        raise ValueError(f"noisy_ratios has shape {noisy.shape}; allowed: (episodes, T) with T <= the tube's "
+                         f"horizon {horizon} (a diagnose run's episode_ratios)")
     noisy_alarm = np.any(np.where(np.isfinite(noisy), noisy > settings.beta_plus, False), axis=1)
 
     key = jax.random.fold_in(jax.random.PRNGKey(settings.seed), 0x67617465)  # "gate": apart from diagnose's keys
