@@ -147,10 +147,12 @@ def tube_progress(description: str, max_samples: int, target: float) -> Iterator
 
 
 def compiling_words(info: dict) -> str:
-    """'compiling program 2 of 6: 41 s (about 300 s)' from a sweep's "compile" event (elapsed None: queued)."""
+    """'compiling program 2 of 6: 41 s (about 300 s)' from a sweep's "compile" event (elapsed None: queued, for
+    its tube when info["waiting"] is "tube", else for a core)."""
     head = f"compiling program {info['index']} of {info['count']}"
     if info.get("elapsed") is None:
-        return f"{head}: waiting for a compile thread"
+        return f"{head}: waiting for its tube" if info.get("waiting") == "tube" else \
+            f"{head}: waiting for a compile thread"
     estimate = info.get("estimate")
     return f"{head}: {info['elapsed']:.0f} s" + (f" (about {estimate:.0f} s)" if estimate else "")
 
@@ -220,6 +222,8 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
             log(f"{name}: done" + (f", {info['samples']} samples" if info["samples"] else " (stored)"))
         elif event == "warning":
             log(f"warning: tube {info['variant']}: {info['message']}")
+        elif event == "task":  # the caller's work beside the groups
+            log(f"{info['label']}: {info['state']}")
         elif event == "cell":
             pass
 

@@ -215,10 +215,66 @@ def test_groups_on_threads_give_the_results_of_groups_one_by_one(tmp_path, monke
 
 
 def test_group_workers_refuses_a_bad_count(monkeypatch):
-    from tubedagger.experiments.sweep import group_workers
+    from tubedagger.experiments.group_runner import group_workers
 
     monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", "two")
     with pytest.raises(ValueError, match="TUBEDAGGER_GROUP_WORKERS = 'two'; allowed: a whole number >= 1"):
         group_workers(3)
     monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", "8")
     assert group_workers(3) == 3
+
+
+def test_a_group_without_a_tube_runs_while_the_tubes_are_built(tmp_path, monkeypatch):
+    """On two cores the tube build holds one and a group that needs no tube compiles on the other: the tube
+    build here waits until that group has compiled (it would wait for ever if the groups started after the
+    tubes). The tube's group waits for its tube, and says so."""
+    import threading
+
+    from tubedagger.experiments import sweep
+
+    monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", "2")
+    config = dataclasses.replace(SMALL, algorithms=("tube", "bc"), seeds=(0,), thresholds={"tube": ((0.5, 0.8),)})
+    compiled_bc, reported_wait = threading.Event(), threading.Event()
+    real_compile, real_tube = sweep.compile_group, sweep._tube_for
+
+    def compile_group(config, cells, tube, **kwargs):
+        assert (tube is None) == (cells[0].algorithm == "bc")  # the tube's group gets its tube
+        program = real_compile(config, cells, tube, **kwargs)
+        if cells[0].algorithm == "bc":
+            compiled_bc.set()
+        return program
+
+    def tube_for(*args, **kwargs):
+        assert compiled_bc.wait(timeout=120), "the bc group did not compile while the tube was being built"
+        assert reported_wait.wait(timeout=30), "no progress event said that the tube's group waits for its tube"
+        return real_tube(*args, **kwargs)
+
+    monkeypatch.setattr(sweep, "compile_group", compile_group)
+    monkeypatch.setattr(sweep, "_tube_for", tube_for)
+    events = []
+
+    def progress(event, info):
+        events.append((event, dict(info)))
+        if event == "compile" and info["label"] == "tube-obs" and info["waiting"] == "tube":
+            assert info["elapsed"] is None
+            reported_wait.set()
+
+    seen = []
+    store = run_sweep(config, tmp_path / "run", progress=progress,
+                      beside=lambda folder: seen.append(sorted(p.name for p in (folder / "tubes").glob("*.npz"))))
+    assert len(load_results(store.root).cell_id.unique()) == 2
+    assert seen == [["obs.npz"]]  # called once, with the placed run folder and its tube
+    assert [info["state"] for event, info in events if event == "task"] == ["running", "done"]
+    kinds = [(event, info.get("label")) for event, info in events]
+    assert kinds.index(("group", "bc")) < kinds.index(("group", "tube-obs"))
+
+
+def test_an_error_beside_the_groups_ends_the_sweep_after_its_cells_are_stored(tmp_path):
+    config = dataclasses.replace(SMALL, algorithms=("bc",), seeds=(0,), thresholds={})
+
+    def beside(folder):
+        raise RuntimeError(f"diagnosis of {folder.name} failed")
+
+    with pytest.raises(RuntimeError, match="diagnosis of run failed"):
+        run_sweep(config, tmp_path / "run", beside=beside)
+    assert len(load_results(tmp_path / "run").cell_id.unique()) == 1

@@ -98,13 +98,16 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, p
         raise ValueError(f"{out} is not a tubedagger run folder; refusing to replace it")
     with atomic_directory(out, overwrite=overwrite, parents=parents) as tmp:
         run_dir = tmp / "run"  # run_sweep wants a new folder; moved into place below
+        diagnosis: list[str] = []
         with progress_ui.sweep_progress(f"demo ({config.env}, {len(config.seeds)} seeds)") as progress:
-            run_sweep(config, run_dir, progress=progress)
+            # The diagnosis needs only the tube: it runs on a core beside the algorithms' groups.
+            run_sweep(config, run_dir, progress=progress,
+                      beside=lambda folder: diagnosis.extend(tube_diagnosis(folder, config=config)))
         for item in run_dir.iterdir():
             item.rename(tmp / item.name)
         run_dir.rmdir()
         # The report and the command print it; written inside the staging folder, swapped in whole.
-        (tmp / TUBE_DIAGNOSIS_FILE).write_text("\n".join(tube_diagnosis(tmp, config=config)) + "\n")
+        (tmp / TUBE_DIAGNOSIS_FILE).write_text("\n".join(diagnosis) + "\n")
     return write_report(out)
 
 

@@ -28,6 +28,7 @@ Run folder:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -41,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from tubedagger.experiments.config import SweepConfig
+from tubedagger.experiments.group_runner import GroupRunner
 from tubedagger.experiments.store import ResultsStore, StoreError
 from tubedagger.io_utils import atomic_output
 
@@ -334,7 +336,7 @@ def _check_config_file(run_dir: Path, config: SweepConfig, *, write: bool = True
 
 def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "local", address: str | None = None,
               progress: SweepProgress | None = None, after_cell: Callable[[Cell], None] | None = None,
-              parents: bool = False) -> ResultsStore:
+              parents: bool = False, beside: Callable[[Path], object] | None = None) -> ResultsStore:
     """Run every unfinished cell of `config` into `run_dir`; return its store.
 
     executor "local" runs the groups one after another in this process;
@@ -350,6 +352,11 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     A cell file that is there but unreadable is moved aside
     (`ResultsStore.quarantine`) and computed again; a stored cell without
     its TensorBoard log gets it written from its rows.
+
+    `beside(run_dir)` is the caller's work that needs the run folder's tubes
+    (the demo's tube diagnosis): called once they are in place, on a core of
+    its own beside the groups (the local executor) or after them (Ray); the
+    sweep returns once it has returned and raises what it raised.
     """
     from tubedagger.envs.registry import env_spec
     from tubedagger.experiments.expert_tube import resolve_expert as resolve
@@ -389,17 +396,31 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
         if parents:
             run_dir.parent.mkdir(parents=True, exist_ok=True)  # asked for
         folder = _new_folder(run_dir)
+    pending = [c for c in cells if not store.has(c.cell_id)] if existing else list(cells)
+    # A group with any cell missing runs whole (see the module docstring: bit-identical resumes).
+    missing_groups = {c.group for c in pending}
+    groups: dict[tuple, list[Cell]] = {}
+    for cell in cells:
+        if cell.group in missing_groups:
+            groups.setdefault(cell.group, []).append(cell)
+    runner = None
     try:
         if not existing:  # the new folder's store and config first, while it is empty; its tubes next
             ResultsStore(folder, create=True)
             _check_config_file(folder, config)
-        pending = [c for c in cells if not store.has(c.cell_id)] if existing else list(cells)
-        built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
-                 for v in sorted({c.variant for c in pending if c.variant})}
+        if executor == "local":  # groups that need no tube compile and run while the tubes are built
+            runner = GroupRunner(config, groups, report=progress, expert=expert, key_of=group_key,
+                                 keep_novices=config.novice is not None)
+            progress = runner.report  # one lock for the events of every thread
+        with runner.core_for_tubes() if runner is not None else contextlib.nullcontext():
+            built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
+                     for v in sorted({c.variant for c in pending if c.variant})}
         if not existing:
             fsync_tree(folder)
             _place(folder, run_dir)
     except BaseException:
+        if runner is not None:
+            runner.close()
         if not existing:
             shutil.rmtree(folder, ignore_errors=True)
         raise
@@ -407,23 +428,35 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     for cell in cells:  # a kill between a cell's store write and its log write left the cell without its log
         if store.has(cell.cell_id) and not _has_tensorboard(run_dir, cell.label):
             write_tensorboard_log(run_dir, store.read_cell(cell.cell_id), cell.label)
-    tubes = {v: tube for v, (tube, _) in built.items()}
-    tube_scalars = {v: info.scalars for v, (_, info) in built.items()}
-    # A group with any cell missing runs whole (see the module docstring: bit-identical resumes).
-    missing_groups = {c.group for c in pending}
-    novices: dict = {}
-    groups: dict[tuple, list[Cell]] = {}
-    for cell in cells:
-        if cell.group in missing_groups:
-            groups.setdefault(cell.group, []).append(cell)
-    if executor == "ray":
-        from tubedagger.experiments.ray_executor import run_groups_on_ray
+    try:
+        if runner is None:
+            from tubedagger.experiments.ray_executor import run_groups_on_ray
 
-        results = run_groups_on_ray(config, groups, tubes, tube_scalars, address=address)
-    else:
-        results = _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, novices)
-    pending_ids = {c.cell_id for c in pending}
-    for rows_by_cell, group_cells in results:
+            results = ((rows, cells, {}) for rows, cells in run_groups_on_ray(
+                config, groups, {v: tube for v, (tube, _) in built.items()},
+                {v: info.scalars for v, (_, info) in built.items()}, address=address))
+        else:
+            for variant, (tube, info) in built.items():
+                runner.give_tube(variant, tube, info.scalars)
+            if beside is not None:
+                runner.beside("tube diagnosis", lambda: beside(run_dir))
+            results = runner.results()
+        _store_results(run_dir, store, results, {c.cell_id for c in pending}, progress, after_cell)
+    finally:
+        if runner is not None:
+            runner.close()
+    if runner is None and beside is not None:
+        beside(run_dir)
+    if config.certify:
+        certify_best(run_dir)
+    return store
+
+
+def _store_results(run_dir: Path, store: ResultsStore, results: Iterable, pending_ids: set,
+                   progress: SweepProgress | None, after_cell: Callable[[Cell], None] | None) -> None:
+    """Write each finished group's pending cells: TensorBoard log, kept novice, then the store (in that order,
+    so that a stored cell always has both)."""
+    for rows_by_cell, group_cells, novices in results:
         for cell in group_cells:
             if cell.cell_id not in pending_ids:
                 continue  # stored before; recomputed only so that the group keeps its width
@@ -440,9 +473,6 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
                 progress("cell", {"label": cell.label})
             if after_cell is not None:
                 after_cell(cell)
-    if config.certify:
-        certify_best(run_dir)
-    return store
 
 
 def certify_best(run_dir: Path):
@@ -497,127 +527,10 @@ def _place(folder: Path, run_dir: Path) -> None:
     fsync_path(run_dir.parent)
 
 
-COMPILE_TICK_S = 1.0
-"""Seconds between two "compile" progress events while a group's programs compile."""
-
-
-def group_workers(groups: int) -> int:
-    """Groups compiled and run at once, each on its own thread: one per core (tracing holds Python's lock, but
-    XLA compiles and runs without it, mostly on one core each), at most 4 (memory) and one per group;
-    $TUBEDAGGER_GROUP_WORKERS overrides it."""
-    import os
-
-    given = os.environ.get("TUBEDAGGER_GROUP_WORKERS")
-    if given:
-        wanted = int(given) if given.strip().isdigit() else 0
-        if wanted < 1:
-            raise ValueError(f"TUBEDAGGER_GROUP_WORKERS = {given!r}; allowed: a whole number >= 1")
-    else:
-        wanted = min(os.cpu_count() or 1, 4)
-    return max(1, min(wanted, groups))
-
-
 def group_key(cells: list[Cell]) -> str:
     """The key of a group's program in `compile_cache.program_seconds`: what makes the program is the cells'
     plan (their ids cover env, expert, loop, gate)."""
     return _hash({"cells": [c.cell_id for c in cells]})
-
-
-def _run_groups_locally(config, groups, tubes, tube_scalars, progress, expert, novices=None) -> Iterable:
-    """Compile and run the groups on `group_workers` threads; yield (rows, cells) per group, in order.
-
-    Each thread compiles a group's programs (`compile_group`) and runs them
-    (`run_group`), so one group's compilation overlaps another's tracing or
-    run. The results are those of running the groups one by one: each
-    program computes the same numbers whatever runs beside it. Every
-    COMPILE_TICK_S, a "compile" event for each group still compiling says
-    which program of how many, its seconds so far, and an estimate (the
-    seconds it took the last time on this machine, else the mean of this
-    run's compiled groups).
-    """
-    import threading
-    from concurrent.futures import ThreadPoolExecutor, wait
-
-    from tubedagger.compile_cache import program_seconds, record_program_seconds
-
-    order = list(groups.items())
-    began: dict[int, float] = {}
-    took: dict[int, float] = {}
-    lock = threading.Lock()
-    stop = threading.Event()  # set when the sweep ends early (an error, Ctrl-C): the threads stop at the next step
-
-    def report(event, info):
-        if progress is not None:
-            with lock:  # events come from every group's thread
-                progress(event, info)
-
-    def label_of(index):
-        algorithm, variant = order[index][0]
-        return algorithm + (f"-{variant}" if variant else "")
-
-    def total_of(index):
-        return len(order[index][1]) * config.loop_config(order[index][0][0]).iterations
-
-    def key_of(index):
-        return group_key(order[index][1])
-
-    def task(index):
-        (algorithm, variant), cells = order[index]
-        if stop.is_set():
-            raise _Stopped
-        began[index] = time.perf_counter()
-        compiled = compile_group(config, cells, tubes.get(variant), expert=expert,
-                                 keep_novices=config.novice is not None)
-        took[index] = time.perf_counter() - began[index]
-        record_program_seconds(key_of(index), took[index])
-        label, total = label_of(index), total_of(index)
-        report("group", {"label": label, "cells": len(cells), "total": total, "compile_seconds": took[index]})
-        done = [0]
-
-        def tick():
-            if stop.is_set():
-                raise _Stopped  # leaves the run at the next iteration instead of finishing it
-            done[0] += 1
-            report("iteration", {"label": label, "done": done[0], "total": total})
-
-        kept: dict = {}
-        rows = run_group(config, cells, tubes.get(variant), expert=expert, tube_scalars=tube_scalars.get(variant),
-                         iteration_fn=tick, compiled=compiled, novices=kept if config.novice is not None else None)
-        return rows, kept
-
-    def compiling_events():
-        for index in range(len(order)):
-            if index in took:
-                continue
-            estimate = program_seconds(key_of(index))
-            if estimate is None and took:
-                estimate = sum(took.values()) / len(took)
-            started = began.get(index)
-            report("compile", {"label": label_of(index), "index": index + 1, "count": len(order),
-                               "cells": len(order[index][1]), "total": total_of(index), "estimate": estimate,
-                               "elapsed": None if started is None else time.perf_counter() - started})
-
-    pool = ThreadPoolExecutor(group_workers(len(order)), thread_name_prefix="group")
-    futures = [pool.submit(task, index) for index in range(len(order))]
-    try:
-        for index, future in enumerate(futures):
-            while not wait([future], timeout=COMPILE_TICK_S).done:
-                if progress is not None:
-                    compiling_events()
-            rows, kept = future.result()
-            if novices is not None:
-                novices.update(kept)
-            futures[index] = None  # its programs and rows can go once stored
-            yield rows, order[index][1]
-    finally:
-        # On an early end the running threads leave at their next iteration (a compile in progress ends
-        # first); groups not started never start. Waiting for them here would hold Ctrl-C for minutes.
-        stop.set()
-        pool.shutdown(wait=False, cancel_futures=True)
-
-
-class _Stopped(Exception):
-    """A group's thread left because the sweep ended early."""
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:
