@@ -225,31 +225,51 @@ def test_group_workers_refuses_a_bad_count(monkeypatch):
 
 
 def test_a_group_without_a_tube_runs_while_the_tubes_are_built(tmp_path, monkeypatch):
-    """On two cores the tube build holds one and a group that needs no tube compiles on the other: the tube
-    build here waits until that group has compiled (it would wait for ever if the groups started after the
-    tubes). The tube's group waits for its tube, and says so."""
+    """On two cores the tube build holds one and the groups that need no tube compile and run on the other,
+    one at a time: the tube build here waits until one has compiled (it would wait for ever if the groups
+    started after the tubes). The tube's group waits for its tube, and says so."""
     import threading
 
     from tubedagger.experiments import sweep
 
     monkeypatch.setenv("TUBEDAGGER_GROUP_WORKERS", "2")
-    config = dataclasses.replace(SMALL, algorithms=("tube", "bc"), seeds=(0,), thresholds={"tube": ((0.5, 0.8),)})
-    compiled_bc, reported_wait = threading.Event(), threading.Event()
-    real_compile, real_tube = sweep.compile_group, sweep._tube_for
+    config = dataclasses.replace(SMALL, algorithms=("tube", "bc", "dagger"), seeds=(0,),
+                                 thresholds={"tube": ((0.5, 0.8),)})
+    compiled, reported_wait, lock = threading.Event(), threading.Event(), threading.Lock()
+    state = {"busy": 0, "finished": 0, "building": False, "most_busy_while_building": 0}
+    real_compile, real_run, real_tube = sweep.compile_group, sweep.run_group, sweep._tube_for
 
     def compile_group(config, cells, tube, **kwargs):
-        assert (tube is None) == (cells[0].algorithm == "bc")  # the tube's group gets its tube
+        assert (tube is None) == (cells[0].algorithm != "tube")  # the tube's group gets its tube
+        with lock:
+            state["busy"] += 1
+            if state["building"]:
+                state["most_busy_while_building"] = max(state["most_busy_while_building"], state["busy"])
         program = real_compile(config, cells, tube, **kwargs)
-        if cells[0].algorithm == "bc":
-            compiled_bc.set()
+        if tube is None:
+            compiled.set()
         return program
 
+    def run_group(*args, **kwargs):
+        rows = real_run(*args, **kwargs)
+        with lock:
+            state["busy"] -= 1
+            state["finished"] += 1
+        return rows
+
     def tube_for(*args, **kwargs):
-        assert compiled_bc.wait(timeout=120), "the bc group did not compile while the tube was being built"
+        with lock:
+            assert state["finished"] == 0, "a group finished before the tube build began"
+            state["building"] = True
+        assert compiled.wait(timeout=120), "no group compiled while the tube was being built"
         assert reported_wait.wait(timeout=30), "no progress event said that the tube's group waits for its tube"
-        return real_tube(*args, **kwargs)
+        try:
+            return real_tube(*args, **kwargs)
+        finally:
+            state["building"] = False
 
     monkeypatch.setattr(sweep, "compile_group", compile_group)
+    monkeypatch.setattr(sweep, "run_group", run_group)
     monkeypatch.setattr(sweep, "_tube_for", tube_for)
     events = []
 
@@ -262,11 +282,10 @@ def test_a_group_without_a_tube_runs_while_the_tubes_are_built(tmp_path, monkeyp
     seen = []
     store = run_sweep(config, tmp_path / "run", progress=progress,
                       beside=lambda folder: seen.append(sorted(p.name for p in (folder / "tubes").glob("*.npz"))))
-    assert len(load_results(store.root).cell_id.unique()) == 2
+    assert len(load_results(store.root).cell_id.unique()) == 3
+    assert state["most_busy_while_building"] == 1  # the tube build kept its core
     assert seen == [["obs.npz"]]  # called once, with the placed run folder and its tube
     assert [info["state"] for event, info in events if event == "task"] == ["running", "done"]
-    kinds = [(event, info.get("label")) for event, info in events]
-    assert kinds.index(("group", "bc")) < kinds.index(("group", "tube-obs"))
 
 
 def test_an_error_beside_the_groups_ends_the_sweep_after_its_cells_are_stored(tmp_path):

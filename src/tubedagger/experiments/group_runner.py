@@ -1,8 +1,8 @@
 """A sweep's groups compiled and run on threads, one core each, beside the tube builds they do not need.
 
-    runner = GroupRunner(config, groups, report=progress, expert=expert, keep_novices=True)
-    with runner.core_for_tubes():                  # the tubes are built on this thread, holding one core
-        tubes = build the tubes ...                 # groups that need no tube compile and run meanwhile
+    runner = GroupRunner(config, groups, report=progress, expert=expert, keep_novices=True, building_tubes=True)
+    tubes = build the tubes ...                    # on this thread, holding one core; groups that need no
+    runner.tubes_built()                           # tube compile and run meanwhile on the others
     runner.give_tube(variant, tube, scalars)       # the groups of that variant may start
     for rows, cells, novices in runner.results():   # each group as it finishes
         store them
@@ -25,7 +25,6 @@ of this run's compiled groups).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import threading
 import time
@@ -57,7 +56,7 @@ class GroupRunner:
     """The groups {(algorithm, variant): cells} of one sweep, started at construction (module docstring)."""
 
     def __init__(self, config, groups: dict, *, report: Callable[[str, dict], None] | None, expert,
-                 keep_novices: bool, key_of: Callable[[list], str]):
+                 keep_novices: bool, key_of: Callable[[list], str], building_tubes: bool = False):
         from tubedagger.compile_cache import program_seconds
 
         self._config, self._expert, self._keep = config, expert, keep_novices
@@ -70,6 +69,7 @@ class GroupRunner:
         self._began: dict[int, float] = {}
         self._took: dict[int, float] = {}
         self._cores = threading.Semaphore(group_workers(len(self._order)))
+        self._tube_core = building_tubes and self._cores.acquire()  # taken before any group can take it
         # A thread for each group that may wait for its tube too: a waiting thread holds no core.
         waiting = sum(1 for (_, variant), _ in self._order if variant)
         self._pool = ThreadPoolExecutor(group_workers(len(self._order)) + waiting, thread_name_prefix="group")
@@ -89,13 +89,10 @@ class GroupRunner:
             with self._lock:
                 self._report_fn(event, info)
 
-    @contextlib.contextmanager
-    def core_for_tubes(self) -> Iterator[None]:
-        """Hold one core slot while the caller builds the tubes on its own thread."""
-        self._cores.acquire()
-        try:
-            yield
-        finally:
+    def tubes_built(self) -> None:
+        """The caller's thread has built the tubes (`building_tubes`): its core slot goes to the groups."""
+        if self._tube_core:
+            self._tube_core = False
             self._cores.release()
 
     def give_tube(self, variant: str, tube, scalars: dict) -> None:

@@ -28,7 +28,6 @@ Run folder:
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
@@ -410,11 +409,12 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             _check_config_file(folder, config)
         if executor == "local":  # groups that need no tube compile and run while the tubes are built
             runner = GroupRunner(config, groups, report=progress, expert=expert, key_of=group_key,
-                                 keep_novices=config.novice is not None)
+                                 keep_novices=config.novice is not None, building_tubes=True)
             progress = runner.report  # one lock for the events of every thread
-        with runner.core_for_tubes() if runner is not None else contextlib.nullcontext():
-            built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
-                     for v in sorted({c.variant for c in pending if c.variant})}
+        built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
+                 for v in sorted({c.variant for c in pending if c.variant})}
+        if runner is not None:
+            runner.tubes_built()
         if not existing:
             fsync_tree(folder)
             _place(folder, run_dir)
