@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from tubedagger.loop import LoopConfig, RunParams, TubeGate, make_program, make_run, stack
-from tubedagger.loop.drive import compile_batch
+from tubedagger.loop.drive import compile_batch, demonstrate_batch
 
 # 6 iterations with a stop rule of 1: runs stop at different iterations, so the batch mixes active and
 # masked runs, and its last iterations are skipped on the host once every run has stopped.
@@ -50,7 +50,7 @@ def test_driven_batch_computes_the_one_program_run(nav2d, nav2d_expert, nav2d_tu
     whole, driven, calls, batch = _both(nav2d, nav2d_expert, gate, params, CONFIG, keys, "best")
     _assert_same(whole, driven)
     assert [i for i, _ in calls] == list(range(CONFIG.iterations))
-    assert set(batch.seconds) == {"start", "iterate", "finish"}
+    assert set(batch.seconds) == {"demonstrate", "start", "iterate", "finish"}
     # A solved reward of -1e9: every run solves at once and stops after its first iteration.
     active = np.asarray(driven["iteration/active"])
     assert active[:, 0].all() and not active[:, 1:].any()
@@ -90,7 +90,31 @@ def test_stored_programs_of_two_groups_with_one_signature_stay_apart(nav2d, nav2
         alone = compile_batch(program, keys, params).run(keys, params)
         _assert_same(alone, stored)
         results[name] = stored
-    assert sorted(p.name.split("-")[1] for p in tmp_path.iterdir()) == ["narrow"] * 3 + ["wide"] * 3
+    assert sorted(p.name.split("-")[1] for p in tmp_path.iterdir()) == ["narrow"] * 4 + ["wide"] * 4
     # The wide tube (50 times the radius) never takes over; the narrow one does.
     acted = {name: int(np.sum(result["collect/expert_actions"])) for name, result in results.items()}
     assert acted["wide"] < acted["narrow"], acted
+
+
+def test_demonstrations_shared_by_two_gates_give_each_batch_its_own_numbers(nav2d, nav2d_expert, nav2d_tube):
+    """The demonstrations involve no gate: one `demonstrate_batch` (of the tube gate's program) seeds the
+    distance oracle's batch too, bit for bit what that batch computes with its own; compiling the batch then
+    compiles no demonstrations."""
+    from tubedagger.loop import get_algorithm
+
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (3, 4)])
+    tube_program = make_program(nav2d, nav2d_expert, gate=TubeGate(tube=nav2d_tube), config=CONFIG)
+    shared = demonstrate_batch(tube_program, keys)
+    assert np.asarray(shared[0]).shape == (2, CONFIG.expert_episodes * CONFIG.episode_length, nav2d.observation_size)
+    entry = get_algorithm("distance")
+    gate = entry.make_gate(None)
+    program = make_program(nav2d, nav2d_expert, gate=gate, config=CONFIG)
+    assert program.demonstrations_id == tube_program.demonstrations_id
+    params = stack([RunParams(gate=entry.params())] * 2)
+    own = compile_batch(program, keys, params)
+    given = compile_batch(program, keys, params, demonstrations=shared)
+    assert "demonstrate" not in given.seconds
+    for a, b in zip(jax.tree_util.tree_leaves(own.run(keys, params)), jax.tree_util.tree_leaves(given.run(keys, params))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = make_program(nav2d, nav2d_expert, gate=gate, config=dataclasses.replace(CONFIG, expert_episodes=2))
+    assert other.demonstrations_id != program.demonstrations_id

@@ -21,6 +21,10 @@ While a group waits or compiles, a ticker thread reports a "compile" event
 every COMPILE_TICK_S: which program of how many, its seconds so far, and an
 estimate (the seconds it took the last time on this machine, else the mean
 of this run's compiled groups).
+
+The groups share their demonstrations: they involve no gate, so the first
+group that needs them computes them for every seed of the sweep
+(`loop.drive.demonstrate_batch`), and each group takes its cells' rows.
 """
 
 from __future__ import annotations
@@ -77,6 +81,8 @@ class GroupRunner:
         # waiting, not behind every group queued for a thread.
         self._beside_pool = ThreadPoolExecutor(1, thread_name_prefix="beside")
         self._besides: list = []
+        self._demonstrations: dict = {}
+        self._demonstrations_lock = threading.Lock()
         self._futures = {self._pool.submit(self._task, index): index for index in range(len(self._order))}
         self._ticker = threading.Thread(target=self._tick, name="group-ticker", daemon=True)
         self._ticker.start()
@@ -156,7 +162,8 @@ class GroupRunner:
                 raise Stopped
             tube, scalars = self._tubes.get(variant, (None, None))
             self._began[index] = time.perf_counter()
-            compiled = compile_group(self._config, cells, tube, expert=self._expert, keep_novices=self._keep)
+            compiled = compile_group(self._config, cells, tube, expert=self._expert, keep_novices=self._keep,
+                                     demonstrations=self._demonstrations_of)
             label, total = self._label(index), self._total(index)
             with self._lock:  # no "compile" event of this group after its "group" event
                 self._took[index] = time.perf_counter() - self._began[index]
@@ -175,6 +182,30 @@ class GroupRunner:
             rows = run_group(self._config, cells, tube, expert=self._expert, tube_scalars=scalars,
                              iteration_fn=tick, compiled=compiled, novices=kept if self._keep else None)
             return rows, kept
+
+    def _demonstrations_of(self, program, cells: list):
+        """The demonstrations of `cells` (leaves with a leading (C,) axis, one row per cell's seed), computed
+        once per `program.demonstrations_id` for every seed of the sweep's groups."""
+        import jax
+        import numpy as np
+
+        from tubedagger.compile_cache import program_store
+        from tubedagger.exported import program_key
+        from tubedagger.loop import demonstrate_batch
+
+        with self._demonstrations_lock:  # a second group waits for the first's
+            if program.demonstrations_id not in self._demonstrations:
+                every = [c for _, group in self._order for c in group]
+                seeds = sorted({c.seed for c in every})
+                keys = jax.numpy.stack([jax.random.PRNGKey(seed) for seed in seeds])
+                # The cells' ids name the env, the expert and the loop settings the demonstrations close over.
+                key = program_key("demonstrations", {"cells": sorted(c.cell_id for c in every),
+                                                     "id": list(program.demonstrations_id)})
+                rows = demonstrate_batch(program, keys, store=program_store(), key=key)
+                self._demonstrations[program.demonstrations_id] = (seeds, rows)
+        seeds, rows = self._demonstrations[program.demonstrations_id]
+        index = np.array([seeds.index(cell.seed) for cell in cells])
+        return None if rows is None else jax.tree_util.tree_map(lambda x: x[index], rows)
 
     def _tick(self) -> None:
         while not self._stop.wait(COMPILE_TICK_S) and len(self._took) < len(self._order):

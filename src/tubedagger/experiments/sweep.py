@@ -240,12 +240,15 @@ class GroupProgram:
 
 
 def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
-                  on_compile: Callable[[str, float], None] | None = None, keep_novices: bool = False) -> GroupProgram:
+                  on_compile: Callable[[str, float], None] | None = None, keep_novices: bool = False,
+                  demonstrations: Callable | None = None) -> GroupProgram:
     """Build and compile one group's vmapped programs (start, iteration, finish) without running them.
 
     `expert` is the sweep's loaded expert; None loads it (a Ray worker).
     With `keep_novices` and `config.novice`, the programs keep each cell's
     novice (gates of one member that learn interactively).
+    `demonstrations(program, cells)` gives the cells' demonstrations when
+    several groups share them (`GroupRunner`); None: the group's own.
     """
     import jax
 
@@ -270,7 +273,9 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
         np.ascontiguousarray(np.asarray(leaf)).tobytes() for leaf in jax.tree_util.tree_leaves(tube))).hexdigest()
     key = program_key(f"group-{algorithm}", {"cells": [c.cell_id for c in cells], "keep": keep,
                                              "unsafe": config.unsafe, "tube": tube_digest})
-    batch = compile_batch(program, keys, params, on_compile=on_compile, store=program_store(), key=key)
+    shared = "own" if demonstrations is None else demonstrations(program, cells)
+    batch = compile_batch(program, keys, params, on_compile=on_compile, store=program_store(), key=key,
+                          demonstrations=shared)
     return GroupProgram(cells=cells, batch=batch, keys=keys, params=params, keep=keep)
 
 

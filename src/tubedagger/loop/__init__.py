@@ -26,7 +26,7 @@ _EXPORTS = {
     **dict.fromkeys(("Buffer", "buffer_add", "buffer_init", "sample_indices"), "buffer"),
     **dict.fromkeys(("LoopConfig",), "config"),
     **dict.fromkeys(("DoubtClassifier", "DoubtState"), "doubt"),
-    **dict.fromkeys(("CompiledBatch", "ProgressFn", "compile_batch", "run_batch"), "drive"),
+    **dict.fromkeys(("CompiledBatch", "ProgressFn", "compile_batch", "demonstrate_batch", "run_batch"), "drive"),
     **dict.fromkeys((
         "BCGate", "DAGGER_SCHEDULES", "DAggerGate", "DAggerParams", "DistanceGate", "DistanceParams",
         "ENSEMBLE_DOUBTS", "EnsembleGate", "EnsembleHysteresisGate", "EnsembleHysteresisParams",

@@ -5,10 +5,11 @@
     metrics = batch.run(keys, params, progress_fn=lambda i, out: ...)
 
 The same numbers as `jax.jit(jax.vmap(make_run(...)))(keys, params)`
-(tests/loop/test_drive.py), computed by three compiled programs of the
-vmapped `Program` pieces instead of one: start (the demonstrations, the
-first novice and gate), one iteration (called `iterations` times from
-Python), finish (the run/* totals). Why:
+(tests/loop/test_drive.py), computed by four compiled programs of the
+vmapped `Program` pieces instead of one: demonstrate (the expert episodes
+that seed the dataset), start (the dataset, the first novice and gate),
+one iteration (called `iterations` times from Python), finish (the run/*
+totals). Why:
 
 - progress: `progress_fn` runs on the host between two calls, so no program
   carries a host callback, and XLA's persistent compilation cache can keep
@@ -18,7 +19,10 @@ Python), finish (the run/* totals). Why:
   the seeding rollouts around it;
 - early stop: once the stop rule has ended every run of the batch, the
   remaining iterations are not computed; their outputs repeat the last one
-  with iteration/active 0, which is what the masked scan computes.
+  with iteration/active 0, which is what the masked scan computes;
+- shared demonstrations: they involve no gate, so batches of several gates
+  over the same seeds can take them from one `demonstrate_batch` instead of
+  each compiling and running the expert's episodes (a sweep does).
 
 `compile_batch` lowers and compiles ahead of running (`on_compile` hears
 each program's name and seconds), so a caller can compile several batches
@@ -52,15 +56,20 @@ class CompiledBatch:
     """The compiled pieces of one `Program` over a batch of C runs (see the module docstring)."""
 
     program: Program
+    demonstrate: Any
+    """The compiled demonstrations of the batch, or None when they were given (`demonstrations`)."""
+    demonstrations: Any
     start: Any
     iterate: Any
     finish: Any
     seconds: dict
-    """{program name: seconds to lower and compile it}: "start", "iterate", "finish"."""
+    """{program name: seconds to lower and compile it}: "demonstrate" (unless given), "start", "iterate",
+    "finish"."""
 
     def run(self, keys: jax.Array, params: RunParams, progress_fn: ProgressFn | None = None) -> dict:
         """{name: array with a leading (C,) axis}: the metrics of `jax.vmap(make_run(...))(keys, params)`."""
-        carry, iteration_keys = self.start(keys, params)
+        demonstrations = self.demonstrations if self.demonstrate is None else self.demonstrate(keys)
+        carry, iteration_keys = self.start(keys, params, demonstrations)
         iteration_keys = np.asarray(iteration_keys)  # (C, iterations, 2): sliced on the host, no op per slice
         outs: list[dict] = []
         stopped = np.zeros(iteration_keys.shape[0], bool)
@@ -87,20 +96,13 @@ def _along(flags: np.ndarray, value: np.ndarray) -> np.ndarray:
     return flags.reshape(flags.shape + (1,) * (np.ndim(value) - 1))
 
 
-def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
-                  on_compile: CompileFn | None = None, store: Path | None = None,
-                  key: str | None = None) -> CompiledBatch:
-    """Lower and compile `program`'s pieces for `keys` (C, 2) and `params` (leaves with a leading (C,) axis).
+OWN = "own"
+"""`compile_batch(demonstrations=OWN)`: the batch compiles and runs its own demonstrations."""
 
-    Each program goes through JAX's persistent compilation cache when it is
-    on (`tubedagger.compile_cache.enable_compilation_cache`). With a `store`
-    folder and a `key` that names everything the program closes over (the
-    sweep's cell ids do), each piece is also kept there traced
-    (`tubedagger.exported`): a later call with the same key traces nothing.
-    """
+
+def _compiler(store: Path | None, key: str | None, seconds: dict, on_compile: CompileFn | None):
+    """compiled(name, fn, *args) -> (executable, out_info): through the kept programs when `store` and `key`."""
     from tubedagger.exported import exported_program
-
-    seconds: dict[str, float] = {}
 
     def compiled(name: str, fn, *args):
         begin = time.perf_counter()
@@ -114,7 +116,40 @@ def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
             on_compile(name, seconds[name])
         return result, out_info
 
-    start, (carry, iteration_keys) = compiled("start", jax.vmap(program.start), keys, params)
+    return compiled
+
+
+def demonstrate_batch(program: Program, keys: jax.Array, *, on_compile: CompileFn | None = None,
+                      store: Path | None = None, key: str | None = None):
+    """`program.demonstrate` vmapped over `keys` (C, 2), compiled and run: leaves with a leading (C,) axis (or
+    None: nothing seeds the dataset). Any program with the same env, expert and `demonstrations_id` gives the
+    same; `store` and `key` (naming all of that) keep the traced program as `compile_batch` does."""
+    compiled = _compiler(store, key, {}, on_compile)
+    demonstrate, _ = compiled("demonstrate", jax.vmap(program.demonstrate), keys)
+    return demonstrate(keys)
+
+
+def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
+                  on_compile: CompileFn | None = None, store: Path | None = None,
+                  key: str | None = None, demonstrations=OWN) -> CompiledBatch:
+    """Lower and compile `program`'s pieces for `keys` (C, 2) and `params` (leaves with a leading (C,) axis).
+
+    `demonstrations`: OWN (the default) compiles `program.demonstrate` into
+    the batch; else the `demonstrate_batch` of these keys (from a program
+    with the same `demonstrations_id`), which the batch then uses as given.
+
+    Each program goes through JAX's persistent compilation cache when it is
+    on (`tubedagger.compile_cache.enable_compilation_cache`). With a `store`
+    folder and a `key` that names everything the program closes over (the
+    sweep's cell ids do), each piece is also kept there traced
+    (`tubedagger.exported`): a later call with the same key traces nothing.
+    """
+    seconds: dict[str, float] = {}
+    compiled = _compiler(store, key, seconds, on_compile)
+    demonstrate = None
+    if isinstance(demonstrations, str) and demonstrations == OWN:
+        demonstrate, demonstrations = compiled("demonstrate", jax.vmap(program.demonstrate), keys)
+    start, (carry, iteration_keys) = compiled("start", jax.vmap(program.start), keys, params, demonstrations)
     index = jax.ShapeDtypeStruct((), jnp.int32)
     # Not `key`: that names this group's programs in the store, and each of the three must be stored under it.
     iteration_key = jax.ShapeDtypeStruct(iteration_keys.shape[:1] + iteration_keys.shape[2:], iteration_keys.dtype)
@@ -124,7 +159,8 @@ def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
     per_iteration = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(x.shape[:1] + (program.iterations,) + x.shape[1:], x.dtype), out)
     finish, _ = compiled("finish", jax.vmap(program.finish), carry, per_iteration)
-    return CompiledBatch(program=program, start=start, iterate=iterate, finish=finish, seconds=seconds)
+    return CompiledBatch(program=program, demonstrate=demonstrate, demonstrations=None if demonstrate is not None else demonstrations,
+                         start=start, iterate=iterate, finish=finish, seconds=seconds)
 
 
 def run_batch(program: Program, keys: jax.Array, params: RunParams, progress_fn: ProgressFn | None = None) -> dict:

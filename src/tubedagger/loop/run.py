@@ -177,25 +177,39 @@ def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Traj
                   expert_policy=expert.policy(deterministic=True), core=core, horizon=horizon, demos=demos)
 
 
-def _seed_buffer(s: _Setup, key: jax.Array) -> tuple[Buffer, jax.Array]:
-    """(the dataset before the first iteration, () int32 the expert calls it took).
+Demonstrations = tuple
+"""(obs (R, obs_size), expert labels (R, action_size), alive (R,), () int32 expert calls they took) of one run:
+the R = episodes x T rows that seed its dataset; or None when nothing seeds it."""
 
-    The demonstrations are labelled by the (deterministic) expert. Fresh
-    expert episodes cost one call per live step; given `demos` were paid for
-    when they were recorded and cost the loop none.
+
+def _demonstrate(s: _Setup, key: jax.Array) -> Demonstrations | None:
+    """The demonstrations of the run with key `key` (its demonstrations key, `run_keys`); no gate in them.
+
+    Labelled by the (deterministic) expert. Fresh expert episodes cost one
+    call per live step; given `demos` were paid for when they were recorded
+    and cost the loop none.
     """
+    demo_key = run_keys(key, s.config.iterations)[0]
     no_calls = jnp.zeros((), jnp.int32)
     if s.demos is not None:
         trajs, calls = s.demos, no_calls
     elif s.config.expert_episodes > 0:
-        keys = jax.random.split(key, s.config.expert_episodes)
+        keys = jax.random.split(demo_key, s.config.expert_episodes)
         trajs = jax.vmap(lambda k: episode(s.env, s.expert_policy, k, s.horizon))(keys)
         calls = jnp.sum(trajs.alive > 0).astype(jnp.int32)
     else:
-        return s.core.empty_buffer(), no_calls
+        return None
     obs = trajs.obs.reshape(-1, s.spec.obs_size)
-    labels = jax.vmap(lambda o: s.expert_policy(o, key))(obs)
-    return s.core.seed(key, obs, labels, trajs.alive.reshape(-1)), calls
+    labels = jax.vmap(lambda o: s.expert_policy(o, demo_key))(obs)
+    return obs, labels, trajs.alive.reshape(-1), calls
+
+
+def _seed_buffer(s: _Setup, key: jax.Array, demonstrations: Demonstrations | None) -> tuple[Buffer, jax.Array]:
+    """(the dataset before the first iteration, () int32 the expert calls it took), from `_demonstrate`'s."""
+    if demonstrations is None:
+        return s.core.empty_buffer(), jnp.zeros((), jnp.int32)
+    obs, labels, alive, calls = demonstrations
+    return s.core.seed(key, obs, labels, alive), calls
 
 
 def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunParams, iteration: jax.Array,
@@ -340,9 +354,10 @@ def _totals(s: _Setup, per_iteration: dict) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class Program:
-    """One run of Algorithm 1 as three pure pieces for a host-driven loop, each jittable and vmappable:
+    """One run of Algorithm 1 as four pure pieces for a host-driven loop, each jittable and vmappable:
 
-        carry, keys = program.start(key, params)                   # keys: (iterations, 2)
+        demonstrations = program.demonstrate(key)                  # no gate: the same for every gate
+        carry, keys = program.start(key, params, demonstrations)   # keys: (iterations, 2)
         for i in range(program.iterations):
             carry, metrics, active, stopped = program.iterate(carry, params, i, keys[i])
             out[i] = {**metrics, "iteration/active": active} if active else {**out[i - 1], inactive}
@@ -357,22 +372,37 @@ class Program:
     so building it traces the iteration once, not twice.
     """
 
-    start: Callable[[jax.Array, RunParams], tuple[Any, jax.Array]]
+    demonstrate: Callable[[jax.Array], Demonstrations | None]
+    """key -> the run's demonstrations (`_demonstrate`): they depend on the env, the expert, T, the number of
+    expert episodes (or the given demos) and the key only, so programs of several gates can share them."""
+    start: Callable[[jax.Array, RunParams, Demonstrations | None], tuple[Any, jax.Array]]
     iterate: Callable[[Any, RunParams, jax.Array, jax.Array], tuple[Any, dict, jax.Array, jax.Array]]
     """(carry, params, i, key) -> (carry, this iteration's metrics, () bool active, () bool stopped after it)."""
     finish: Callable[[Any, dict], dict]
     iterations: int
+    demonstrations_id: tuple = ()
+    """What `demonstrate` depends on besides its key and the env and expert (T, the expert episodes, or the
+    given demos' digest): two programs of one env and expert with equal ids demonstrate the same."""
 
 
-def _start(s: _Setup, key: jax.Array, params: RunParams):
+def _start(s: _Setup, key: jax.Array, params: RunParams, demonstrations: Demonstrations | None):
     """((novice, gate, buffer, the demonstrations' expert calls) before the first iteration, (iterations, 2) keys)."""
     if not isinstance(params, RunParams):
         raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
     demo_key, novice_key, gate_key, iteration_keys = run_keys(key, s.config.iterations)
-    buffer, demo_calls = _seed_buffer(s, demo_key)
+    buffer, demo_calls = _seed_buffer(s, demo_key, demonstrations)
     novice_state, gate_state = s.core.init(novice_key, gate_key, buffer,
                                            (s.expert.normalizer.mean, s.expert.normalizer.std))
     return (novice_state, gate_state, buffer, demo_calls), iteration_keys
+
+
+def _demonstrations_id(s: _Setup) -> tuple:
+    if s.demos is None:
+        return ("episodes", s.horizon, s.config.expert_episodes)
+    import hashlib
+
+    return ("given", hashlib.sha256(b"".join(np.ascontiguousarray(np.asarray(leaf)).tobytes()
+                                            for leaf in jax.tree_util.tree_leaves(s.demos))).hexdigest())
 
 
 def _kept_novice(novice_state: NoviceState, params) -> dict:
@@ -385,8 +415,8 @@ def make_program(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = L
     s = _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe)
     best = keep_novice == "best"
 
-    def start(key: jax.Array, params: RunParams):
-        state, keys = _start(s, key, params)
+    def start(key: jax.Array, params: RunParams, demonstrations: Demonstrations | None):
+        state, keys = _start(s, key, params, demonstrations)
         kept = (jnp.asarray(-jnp.inf, jnp.float32), state[0].params) if best else ()
         return (state, jnp.zeros((), jnp.int32), kept), keys
 
@@ -412,7 +442,8 @@ def make_program(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = L
             out["novice"] = _kept_novice(state[0], kept[1] if best else state[0].params)
         return out
 
-    return Program(start=start, iterate=iterate, finish=finish, iterations=config.iterations)
+    return Program(demonstrate=lambda key: _demonstrate(s, key), start=start, iterate=iterate, finish=finish,
+                   iterations=config.iterations, demonstrations_id=_demonstrations_id(s))
 
 
 def _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe) -> _Setup:
@@ -464,7 +495,7 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
     s = _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe)
 
     def run(key: jax.Array, params: RunParams) -> dict:
-        state, keys = _start(s, key, params)
+        state, keys = _start(s, key, params, _demonstrate(s, key))
         params = params.as_arrays()
         iters = jnp.arange(config.iterations, dtype=jnp.int32)
         # The metrics' structure, for the carry of the last active iteration's metrics.
