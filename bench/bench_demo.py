@@ -12,9 +12,10 @@ same command again with the cache the cold run filled).
 
 Printed: the wall time of each (process start to exit), the ratios
 before / after, each run's own timestamped progress lines when asked
-(`--lines`), and every run's per-algorithm results (runs solved, medians of
-switches and expert actions until solved, mean best reward), to show
-whether the numbers changed.
+(`--lines`), every run's per-algorithm results (runs solved, medians of
+switches and expert actions until solved, mean best reward), and whether
+each run's whole results store equals the first run's (every row and
+column but the wall times).
 """
 
 from __future__ import annotations
@@ -58,6 +59,24 @@ def _summary(run_dir: Path) -> str:
     return "\n".join(lines) if lines else str(pd.DataFrame())
 
 
+def _comparable(run_dir: Path):
+    from tubedagger.experiments.store import ResultsStore
+
+    rows = ResultsStore(run_dir).read()
+    return rows.drop(columns=[c for c in rows.columns if c.endswith("seconds")]).sort_values(
+        ["cell_id", "iteration"], ignore_index=True)
+
+
+def _same(a, b) -> str:
+    import pandas as pd
+
+    try:
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+    except AssertionError as error:
+        return f"differs: {str(error).splitlines()[0]}"
+    return "identical"
+
+
 def _worktree(tmp: Path, name: str, rev: str) -> Path:
     tree = tmp / name
     subprocess.run(["git", "worktree", "add", "--detach", str(tree), rev], cwd=ROOT, check=True, capture_output=True)
@@ -94,12 +113,16 @@ def main() -> None:
         if not args.skip_before:
             for phase in ("cold", "warm"):
                 print(f"ratio before / after, {phase}: {times[('before', phase)] / times[('after', phase)]:.2f}")
+        first = None
         for (name, phase), text in logs.items():
             if args.lines:
                 print(f"--- {name} {phase}: progress lines")
                 print("\n".join(line for line in text.splitlines() if line.startswith("[")))
             folder = tmp / f"demo-{name}-{phase}"
-            print(f"{name} {phase}:\n{_summary(folder)}")
+            rows = _comparable(folder)
+            verdict = "(the reference)" if first is None else f"results store against {first[0]}: {_same(first[1], rows)}"
+            first = first or (f"{name} {phase}", rows)
+            print(f"{name} {phase} {verdict}:\n{_summary(folder)}")
 
 
 if __name__ == "__main__":

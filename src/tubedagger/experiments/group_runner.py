@@ -25,6 +25,9 @@ of this run's compiled groups).
 The groups share their demonstrations: they involve no gate, so the first
 group that needs them computes them for every seed of the sweep
 (`loop.drive.demonstrate_batch`), and each group takes its cells' rows.
+They are computed at the width of the sweep's seeds, whatever groups run,
+so a group's demonstrations do not depend on its own width and a resumed
+sweep computes the same ones.
 """
 
 from __future__ import annotations
@@ -196,7 +199,8 @@ class GroupRunner:
         with self._demonstrations_lock:  # a second group waits for the first's
             if program.demonstrations_id not in self._demonstrations:
                 every = [c for _, group in self._order for c in group]
-                seeds = sorted({c.seed for c in every})
+                # Every seed of the sweep, whichever groups run: a resumed sweep computes the same rows.
+                seeds = sorted(set(self._config.seeds))
                 keys = jax.numpy.stack([jax.random.PRNGKey(seed) for seed in seeds])
                 # The cells' ids name the env, the expert and the loop settings the demonstrations close over.
                 key = program_key("demonstrations", {"cells": sorted(c.cell_id for c in every),
