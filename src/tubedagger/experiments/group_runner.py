@@ -76,7 +76,9 @@ class GroupRunner:
         self._began: dict[int, float] = {}
         self._took: dict[int, float] = {}
         self._cores = threading.Semaphore(group_workers(len(self._order)))
-        self._tube_core = building_tubes and self._cores.acquire()  # taken before any group can take it
+        self._tube_core = building_tubes
+        if building_tubes:
+            self._cores.acquire()  # the caller's, taken before any group can take it
         # A thread for each group that may wait for its tube too: a waiting thread holds no core.
         waiting = sum(1 for (_, variant), _ in self._order if variant)
         self._pool = ThreadPoolExecutor(group_workers(len(self._order)) + waiting, thread_name_prefix="group")

@@ -242,7 +242,8 @@ class GroupProgram:
 def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
                   on_compile: Callable[[str, float], None] | None = None, keep_novices: bool = False,
                   demonstrations: Callable | None = None) -> GroupProgram:
-    """Build and compile one group's vmapped programs (start, iteration, finish) without running them.
+    """Build and compile one group's vmapped programs (demonstrate unless given, start, iteration, finish)
+    without running them.
 
     `expert` is the sweep's loaded expert; None loads it (a Ray worker).
     With `keep_novices` and `config.novice`, the programs keep each cell's
@@ -254,6 +255,7 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
 
     from tubedagger.experts.train import expert_env
     from tubedagger.loop import compile_batch, get_algorithm, make_program, stack
+    from tubedagger.loop.drive import OWN
 
     expert = expert if expert is not None else resolve_expert(config)[0]
     algorithm = cells[0].algorithm
@@ -273,7 +275,7 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
         np.ascontiguousarray(np.asarray(leaf)).tobytes() for leaf in jax.tree_util.tree_leaves(tube))).hexdigest()
     key = program_key(f"group-{algorithm}", {"cells": [c.cell_id for c in cells], "keep": keep,
                                              "unsafe": config.unsafe, "tube": tube_digest})
-    shared = "own" if demonstrations is None else demonstrations(program, cells)
+    shared = OWN if demonstrations is None else demonstrations(program, cells)
     batch = compile_batch(program, keys, params, on_compile=on_compile, store=program_store(), key=key,
                           demonstrations=shared)
     return GroupProgram(cells=cells, batch=batch, keys=keys, params=params, keep=keep)

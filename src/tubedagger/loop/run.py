@@ -19,8 +19,8 @@ The run stops (Algorithm 1's "while not converged") once the novice has
 been solved in `LoopConfig.stop_after_solved` consecutive evaluations: the
 remaining iterations of the budget are masked (iteration/active = 0).
 
-The same run split into its pieces (`make_program`: start, one iteration,
-finish) is what `loop.drive` compiles and calls from the host, iteration by
+The same run split into its pieces (`make_program`: demonstrate, start, one
+iteration, finish) is what `loop.drive` compiles and calls from the host, iteration by
 iteration, with progress between the calls and no host callback inside any
 program (so every program can be kept in the persistent compilation cache).
 
