@@ -190,7 +190,7 @@ class GroupRunner:
 
     def _demonstrations_of(self, program, cells: list):
         """The demonstrations of `cells` (leaves with a leading (C,) axis, one row per cell's seed), computed
-        once per `program.demonstrations_id` for every seed of the sweep's groups."""
+        once per `program.demonstrations_id` for every seed of the sweep."""
         import jax
         import numpy as np
 
