@@ -439,7 +439,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
         if runner is None:
             from tubedagger.experiments.ray_executor import run_groups_on_ray
 
-            results = ((rows, cells, {}) for rows, cells in run_groups_on_ray(
+            results = ((rows, group_cells, {}) for rows, group_cells in run_groups_on_ray(
                 config, groups, {v: tube for v, (tube, _) in built.items()},
                 {v: info.scalars for v, (_, info) in built.items()}, address=address))
         else:
