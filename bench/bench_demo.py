@@ -77,7 +77,8 @@ def _same(a, b) -> str:
     return "identical"
 
 
-def _worktree(tmp: Path, name: str, rev: str) -> Path:
+def worktree(tmp: Path, name: str, rev: str) -> Path:
+    """A detached git worktree of `rev` at tmp/name (the caller removes it)."""
     tree = tmp / name
     subprocess.run(["git", "worktree", "add", "--detach", str(tree), rev], cwd=ROOT, check=True, capture_output=True)
     return tree
@@ -96,7 +97,7 @@ def main() -> None:
     versions = ([("before", args.before)] if not args.skip_before else []) + [("after", args.after)]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        trees = {name: _worktree(tmp, name, rev) for name, rev in versions}
+        trees = {name: worktree(tmp, name, rev) for name, rev in versions}
         times, logs = {}, {}
         try:
             for phase in ("cold", "warm"):

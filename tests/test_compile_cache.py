@@ -138,3 +138,46 @@ def test_a_second_process_traces_and_compiles_no_loop_program(tmp_path):
     assert int(first[first.index("misses") + 1]) >= 3  # start, iterate, finish compiled and written
     assert int(second[second.index("misses") + 1]) == 0
     assert first[-1] == second[-1]  # the same metrics from the cached programs
+
+
+def test_program_seconds_keep_the_first_and_the_again_reading_and_estimate_by_them(tmp_path, monkeypatch):
+    """The first reading is the compile, every later one a read-back from the cache: a warm estimate is the
+    "again" reading, or the first scaled by the other programs' again/first ratio; none without a record."""
+    import json
+
+    from tubedagger import compile_cache
+
+    record = tmp_path / compile_cache.PROGRAM_SECONDS_FILE
+    monkeypatch.setattr(compile_cache, "_seconds_file", lambda: record)
+    assert compile_cache.program_seconds("lazy") == {} and compile_cache.expected_seconds("lazy") is None
+    compile_cache.record_program_seconds("lazy", 40.0)
+    assert compile_cache.program_seconds("lazy") == {"first": 40.0}
+    assert compile_cache.expected_seconds("lazy") is None  # no program here was ever read back: no ratio
+    compile_cache.record_program_seconds("lazy", 4.0)
+    compile_cache.record_program_seconds("lazy", 5.0)
+    assert compile_cache.program_seconds("lazy") == {"first": 40.0, "again": 5.0}
+    assert compile_cache.expected_seconds("lazy") == 5.0
+    compile_cache.record_program_seconds("tube", 20.0)
+    assert compile_cache.expected_seconds("tube") == 20.0 * 5.0 / 40.0
+    # The one-number record of earlier versions reads as a first reading.
+    record.write_text(json.dumps({"old": 30.0, "torn": "x"}))
+    assert compile_cache.program_seconds("old") == {"first": 30.0} and compile_cache.program_seconds("torn") == {}
+
+
+def test_the_command_compiles_at_llvm_level_1_unless_xla_flags_name_a_level(monkeypatch):
+    """`tubedagger` sets XLA_FLAGS before jax loads (XLA reads them once, then); a user's level is kept."""
+    script = ("import os, sys\n"
+              "from tubedagger import cli\n"
+              "cli.main(['--version'])\n"
+              "print(os.environ.get('XLA_FLAGS'), 'jaxlib._jax' in sys.modules)\n")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    plain = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+    assert plain.returncode == 0, plain.stderr
+    assert plain.stdout.split()[-2:] == ["--xla_backend_optimization_level=1", "False"], plain.stdout
+    mine = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                          env={**env, "XLA_FLAGS": "--xla_backend_optimization_level=2 --xla_cpu_enable_fast_math=false"})
+    assert mine.stdout.split()[-3:-1] == ["--xla_backend_optimization_level=2", "--xla_cpu_enable_fast_math=false"]
+    from tubedagger.compile_cache import use_fast_compile
+
+    monkeypatch.delenv("XLA_FLAGS")
+    assert not use_fast_compile() and "XLA_FLAGS" not in os.environ  # jax is loaded here: too late, and it says so

@@ -146,9 +146,36 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_seco
     return folder
 
 
+FAST_COMPILE_OPTION = "--xla_backend_optimization_level"
+FAST_COMPILE_LEVEL = 1
+"""LLVM's optimization level for XLA:CPU's generated code in the `tubedagger` command and the test suite.
+
+XLA's default is 2. At 1 the demo's loop programs compile in about two thirds of the time and run as fast
+(`python bench/bench_xla_level.py`, BENCHMARKS "A fast daily loop"); their floats may differ from level 2's in
+the last bits, which long episodes can amplify into other trajectories, so the command's numbers are those of
+level 1. Level 0 compiles little faster and runs the loop several times slower."""
+
+
+def use_fast_compile() -> bool:
+    """Compile at LLVM level `FAST_COMPILE_LEVEL` (XLA_FLAGS) unless the user's XLA_FLAGS names a level.
+
+    XLA reads XLA_FLAGS once, when jaxlib's extension loads (`import jax`): call this before that. Returns
+    whether this process compiles at that level: False where jaxlib was loaded already or the user chose a
+    level other than it. Subprocesses inherit the variable.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if FAST_COMPILE_OPTION in flags:
+        return f"{FAST_COMPILE_OPTION}={FAST_COMPILE_LEVEL}" in flags.split()
+    if "jaxlib._jax" in sys.modules:
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_OPTION}={FAST_COMPILE_LEVEL}".strip()
+    return True
+
+
 PROGRAM_SECONDS_FILE = "program-seconds.json"
-"""{program key: seconds} in the cache folder: how long a sweep group's programs took to be ready the last
-time on this machine (compiled, or read from the cache), for the estimate on the progress line."""
+"""{program key: {"first": s, "again": s}} in the cache folder: how long a sweep group's programs took to be
+ready on this machine the first time (compiled) and the last time after that (read back from this cache),
+for the estimate on the progress line."""
 
 
 def _seconds_file() -> Path | None:
@@ -168,15 +195,46 @@ def _read_seconds(path: Path) -> dict:
     return data if isinstance(data, dict) else {}
 
 
-def program_seconds(key: str) -> float | None:
-    """The seconds recorded for program `key` on this machine, or None (none recorded, or the cache is off)."""
+def _readings(value) -> dict[str, float]:
+    if isinstance(value, (int, float)):  # the record of earlier versions: one reading, taken as the first
+        return {"first": float(value)}
+    if not isinstance(value, dict):
+        return {}
+    return {k: float(v) for k, v in value.items() if k in ("first", "again") and isinstance(v, (int, float))}
+
+
+def program_seconds(key: str) -> dict[str, float]:
+    """The seconds recorded for program `key` on this machine: {"first": compiled, "again": read back from
+    the cache}, either absent ({} when none is recorded or the cache is off)."""
     path = _seconds_file()
-    value = _read_seconds(path).get(key) if path is not None else None
-    return float(value) if isinstance(value, (int, float)) else None
+    return _readings(_read_seconds(path).get(key)) if path is not None else {}
+
+
+def expected_seconds(key: str) -> float | None:
+    """How long program `key` should take to be ready now, or None when nothing recorded says.
+
+    The record lives in the cache folder, so a record means the cache held the program's compiled form the
+    last time: this time it is read back, and "again" is the estimate. With only a "first" reading, the
+    first-to-again ratio of the other programs recorded here scales it. Without a record the program
+    compiles afresh, which no record of this machine predicts (None).
+    """
+    path = _seconds_file()
+    data = _read_seconds(path) if path is not None else {}
+    mine = _readings(data.get(key))
+    if "again" in mine:
+        return mine["again"]
+    if "first" not in mine:
+        return None
+    both = [r for r in map(_readings, data.values()) if {"first", "again"} <= set(r) and r["first"] > 0]
+    if not both:
+        return None
+    ratios = sorted(r["again"] / r["first"] for r in both)
+    return mine["first"] * ratios[len(ratios) // 2]
 
 
 def record_program_seconds(key: str, seconds: float) -> None:
-    """Record `seconds` for program `key` (written to a temporary file, then renamed; nothing when off)."""
+    """Record `seconds` for program `key`: its "first" reading when none is recorded, else its "again" (written
+    to a temporary file, then renamed; nothing when the cache is off)."""
     import json
 
     from tubedagger.io_utils import atomic_output
@@ -185,7 +243,9 @@ def record_program_seconds(key: str, seconds: float) -> None:
     if path is None or not path.parent.is_dir():
         return
     data = _read_seconds(path)
-    data[key] = round(float(seconds), 3)
+    readings = _readings(data.get(key))
+    readings["again" if readings else "first"] = round(float(seconds), 3)
+    data[key] = readings
     try:
         with atomic_output(path) as tmp:
             Path(tmp).write_text(json.dumps(data, sort_keys=True))

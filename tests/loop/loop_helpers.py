@@ -8,8 +8,10 @@ as GoTube's r_t = mu * max distance with an identity metric.
 
 import jax
 import jax.numpy as jnp
+from brax.envs.base import Wrapper
 
 from tubedagger.envs import nominal_state, reset_to, rollout_from
+from tubedagger.loop.step import reset_seed
 from tubedagger.tube import ball_tube
 
 
@@ -40,17 +42,35 @@ GOLDEN_SETUPS = {"tube": ("tube", {}), "lazy": ("lazy", {}), "lazy-distance": ("
 (issue 11: DAgger's linear schedule, Menda et al.'s independent ensemble thresholds)."""
 
 
+class SeededReset(Wrapper):
+    """reset(key) = env.reset(PRNGKey(the host driver's seed of key)): the reset a host env with
+    `reset(seed=s) = env.reset(PRNGKey(s))` makes (test_drivers_agree's `BraxAsHostEnv`), traced. The golden
+    run resets through it, so that the host driver's run of the same keys can be checked against the golden
+    numbers without compiling the loop a second time."""
+
+    def reset(self, rng):
+        return self.env.reset(jax.random.PRNGKey(reset_seed(rng)))
+
+
+def golden_config(algorithm):
+    """The golden run's loop config for `algorithm` (an `Algorithm`): the budget, nav2d's solved reward."""
+    from tubedagger.envs.registry import env_spec
+    from tubedagger.loop import LoopConfig
+
+    return algorithm.loop_config(LoopConfig(**GOLDEN_CONFIG_FIELDS, solved_reward=env_spec("nav2d").solved_reward))
+
+
 def golden_tube(env, expert):
     return rollout_tube(env, expert, jax.random.PRNGKey(7), horizon=60)
 
 
 def golden_metrics(name: str, env, expert, tube) -> dict:
-    """The golden run of one gate on nav2d: fixed key 3, the gate's default parameters; metrics as numpy."""
-    from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
+    """The golden run of one gate on nav2d (`env`, reset through `SeededReset`): fixed key 3, the gate's
+    default parameters; metrics as numpy."""
+    from tubedagger.loop import RunParams, get_algorithm, make_run
 
     algorithm_name, options = GOLDEN_SETUPS[name]
     algorithm = get_algorithm(algorithm_name)
     gate = algorithm.make_gate(options, tube=tube if algorithm.needs_tube else None)
-    config = algorithm.loop_config(LoopConfig(**GOLDEN_CONFIG_FIELDS))
-    run = jax.jit(make_run(env, expert, gate=gate, config=config))
+    run = jax.jit(make_run(SeededReset(env), expert, gate=gate, config=golden_config(algorithm)))
     return jax.device_get(run(jax.random.PRNGKey(3), RunParams(gate=algorithm.default_params())))

@@ -76,7 +76,9 @@ def test_stored_programs_of_two_groups_with_one_signature_stay_apart(nav2d, nav2
     """Two tube gates whose programs take the same input shapes, one store: each group runs its own programs.
 
     A tube is closed over, not an input: a program stored under a key that does not name its group would run
-    the other group's tube (every start, iterate and finish program is stored under its group's key).
+    the other group's tube (every start, iterate and finish program is stored under its group's key), and the
+    two groups would then count the same expert actions. (That a stored program computes what the same
+    program unstored computes is `test_exported`'s.)
     """
     config = dataclasses.replace(CONFIG, iterations=2, stop_after_solved=None)
     wide = dataclasses.replace(nav2d_tube, radius=nav2d_tube.radius * 50.0)
@@ -86,10 +88,7 @@ def test_stored_programs_of_two_groups_with_one_signature_stay_apart(nav2d, nav2
         gate = TubeGate(tube=tube)
         params = stack([RunParams(gate=gate.params())] * 2)
         program = make_program(nav2d, nav2d_expert, gate=gate, config=config)
-        stored = compile_batch(program, keys, params, store=tmp_path, key=f"group-{name}").run(keys, params)
-        alone = compile_batch(program, keys, params).run(keys, params)
-        _assert_same(alone, stored)
-        results[name] = stored
+        results[name] = compile_batch(program, keys, params, store=tmp_path, key=f"group-{name}").run(keys, params)
     assert sorted(p.name.split("-")[1] for p in tmp_path.iterdir()) == ["narrow"] * 4 + ["wide"] * 4
     # The wide tube (50 times the radius) never takes over; the narrow one does.
     acted = {name: int(np.sum(result["collect/expert_actions"])) for name, result in results.items()}

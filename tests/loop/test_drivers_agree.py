@@ -1,12 +1,14 @@
 """The two drivers of Algorithm 1 are one algorithm: the host driver on a Brax env stepped from Python and the
 compiled loop on the same env give the same metrics for the same keys, for every gate of the golden runs.
 
-The Brax env is wrapped twice, so that both drivers draw the same reset states:
+The compiled side is the golden run (`loop_helpers.golden_metrics`), which `test_golden` checks against
+`golden/nav2d_metrics.npz`: the host driver is checked against that file, so the loop is compiled once per gate
+in the suite, not twice. The Brax env is wrapped twice, so that both drivers draw the same reset states:
 
 * host side (`BraxAsHostEnv`): a Gymnasium-style env whose `reset(seed=s)` is `env.reset(PRNGKey(s))` and whose
   `step` reports a failed done as `terminated`, any other done (nav2d's goal) as `truncated`;
-* compiled side (`SeededReset`): `reset(key)` is `env.reset(PRNGKey(randint(key)))`, the seed the host driver
-  draws from the same key (`loop.step.reset_seed`).
+* compiled side (`loop_helpers.SeededReset`): `reset(key)` is `env.reset(PRNGKey(randint(key)))`, the seed the
+  host driver draws from the same key (`loop.step.reset_seed`).
 
 Only the float rounding may differ (the pieces are compiled separately): counts must agree exactly, floats to
 float32 tolerance.
@@ -16,23 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import Wrapper
 from gymnasium import spaces
-from loop_helpers import GOLDEN_CONFIG_FIELDS, GOLDEN_SETUPS, golden_tube
+from loop_helpers import GOLDEN_SETUPS, golden_config, golden_tube
+from test_golden import golden_run
 
 from tubedagger.envs.protocol import failure
-from tubedagger.envs.registry import env_spec
 from tubedagger.host.driver import HostDriver
-from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
-from tubedagger.loop.step import reset_seed
-
-
-
-class SeededReset(Wrapper):
-    """reset(key) = env.reset(PRNGKey(the host driver's seed of key)): the host env's reset, traced."""
-
-    def reset(self, rng):
-        return self.env.reset(jax.random.PRNGKey(reset_seed(rng)))
+from tubedagger.loop import LoopConfig, RunParams, get_algorithm
 
 
 class BraxAsHostEnv:
@@ -80,11 +72,10 @@ def test_the_host_driver_and_the_compiled_loop_compute_the_same_metrics(name, na
     algorithm_name, options = GOLDEN_SETUPS[name]
     algorithm = get_algorithm(algorithm_name)
     gate = algorithm.make_gate(options, tube=tube if algorithm.needs_tube else None)
-    config = algorithm.loop_config(LoopConfig(**GOLDEN_CONFIG_FIELDS, solved_reward=env_spec("nav2d").solved_reward))
     params = RunParams(gate=algorithm.default_params())
-    compiled = jax.device_get(jax.jit(make_run(SeededReset(nav2d), nav2d_expert, gate=gate, config=config))(
-        jax.random.PRNGKey(3), params))
-    host = HostDriver(BraxAsHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate, config=config).run(3, params)
+    compiled = golden_run(name)
+    host = HostDriver(BraxAsHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate,
+                      config=golden_config(algorithm)).run(3, params)
     shared = sorted(set(compiled) & set(host))
     assert {"eval/reward", "collect/expert_actions", "collect/switches", "run/expert_actions_until_solved"} <= set(shared)
     for key in shared:

@@ -7,7 +7,10 @@ have matched since; `python tests/loop/golden/regenerate.py` rewrites the
 file from the current code, for a change whose effect on these numbers is
 explained in its commit. Integers must match exactly; floats to float32
 rounding of one machine to another (rtol 1e-5). Each gate is its own
-compiled program (~15 s here).
+compiled program (~10 s here). The run resets through
+`loop_helpers.SeededReset`, the host driver's reset, so that
+`test_drivers_agree` checks the host driver against the same file
+(`golden_run`) without compiling the loop again.
 """
 
 from pathlib import Path
@@ -17,6 +20,14 @@ import pytest
 from loop_helpers import GOLDEN_SETUPS, golden_metrics, golden_tube
 
 GOLDEN = Path(__file__).parent / "golden" / "nav2d_metrics.npz"
+
+
+def golden_run(name: str) -> dict:
+    """The recorded metrics of golden setup `name` ({metric: array})."""
+    with np.load(GOLDEN) as data:
+        run = {key.split("|", 1)[1]: data[key] for key in data.files if key.startswith(f"{name}|")}
+    assert run, f"no golden metrics for {name}"
+    return run
 
 
 @pytest.fixture(scope="module")
@@ -40,11 +51,9 @@ def test_every_registered_gate_has_a_golden_run(golden):
 
 
 @pytest.mark.parametrize("name", list(GOLDEN_SETUPS))
-def test_metrics_match_the_golden_run(name, golden, nav2d, nav2d_expert, short_tube):
+def test_metrics_match_the_golden_run(name, nav2d, nav2d_expert, short_tube):
     metrics = golden_metrics(name, nav2d, nav2d_expert, short_tube)
-    expected = {key.split("|", 1)[1]: value for key, value in golden.items() if key.startswith(f"{name}|")}
-    assert expected, f"no golden metrics for {name}"
-    for key, value in expected.items():
+    for key, value in golden_run(name).items():
         got = np.asarray(metrics[key])
         if np.issubdtype(value.dtype, np.floating):
             np.testing.assert_allclose(got, value, rtol=1e-5, atol=1e-5, err_msg=f"{name}: {key}")

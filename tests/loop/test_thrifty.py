@@ -162,24 +162,32 @@ def drifting_run(gate, state, params, *, steps, expert_steps=20, seed=0):
     """Hoque et al.'s loop over one long collection episode whose novelty grows along each autonomous run
     (ν = 0.01 t' + noise, t' the steps since the novice last took control) and restarts after the expert
     has acted `expert_steps` steps: the case a refitted quantile misses. Returns (per-step records
-    (expert_acts, switched), the final step state)."""
-    rng = np.random.default_rng(seed)
-    mode, step_state, run, held, records = mode_init(), gate.init_step(), 0, 0, []
-    score = jax.jit(lambda s, ctx: gate.score(params, state, s, ctx, spec=SPEC))
-    for t in range(steps):
-        nu = 0.01 * run + 0.02 * rng.random()
-        ctx = StepContext(step=jnp.int32(t), iteration=jnp.int32(1), obs=jnp.zeros(2), novice_action=jnp.zeros(1),
-                          member_actions=members_with_novelty(jnp.float32(nu)), expert_action=jnp.zeros(1),
+    (expert_acts, switched), the final step state). One compiled scan over the steps (the step loop is
+    sequential: ν depends on who acted before)."""
+    noise = jnp.asarray(np.random.default_rng(seed).random(steps), jnp.float32)
+
+    def step(carry, inputs):
+        mode, step_state, run, held = carry
+        t, u = inputs
+        ctx = StepContext(step=t, iteration=jnp.int32(1), obs=jnp.zeros(2), novice_action=jnp.zeros(1),
+                          member_actions=members_with_novelty(0.01 * run + 0.02 * u), expert_action=jnp.zeros(1),
                           key=jax.random.PRNGKey(t), autonomous=~mode.supervised,
                           expert_acted_before=mode.expert_acted)
-        out, step_state = score(step_state, ctx)
+        out, step_state = gate.score(params, state, step_state, ctx, spec=SPEC)
         leave = jnp.where(held + 1 >= expert_steps, 0.0, 2.0)  # the expert hands back after expert_steps
         mode, flags = mode_step(mode, out.enter, leave, enter_threshold=jnp.float32(1.0),
                                 leave_threshold=jnp.float32(1.0))
-        records.append((bool(flags.expert_acts), bool(flags.switched)))
-        held = held + 1 if bool(flags.expert_acts) else 0
-        run = 0 if bool(flags.expert_acts) else run + 1
-    return records, step_state
+        held = jnp.where(flags.expert_acts, held + 1, 0)
+        run = jnp.where(flags.expert_acts, 0.0, run + 1.0)
+        return (mode, step_state, run, held), (flags.expert_acts, flags.switched)
+
+    @jax.jit
+    def scan():
+        carry = (mode_init(), gate.init_step(), jnp.float32(0.0), jnp.int32(0))
+        return jax.lax.scan(step, carry, (jnp.arange(steps, dtype=jnp.int32), noise))
+
+    (_, step_state, _, _), (acts, switched) = scan()
+    return list(zip(np.asarray(acts).tolist(), np.asarray(switched).tolist())), step_state
 
 
 def drifting_state(gate, alpha):

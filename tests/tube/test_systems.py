@@ -49,7 +49,9 @@ def test_ode_starts_roll_out_one_after_another_on_a_cpu_with_the_vmapped_numbers
     ys = [np.asarray(jax.jit(lambda k, s=s: initial_trajectories(s, "ball", 0.1, k, 8))(key)) for s in (one_by_one,
                                                                                                          vmapped)]
     assert ys[0].shape == ys[1].shape == (8, system.horizon, 2)
-    np.testing.assert_allclose(ys[0], ys[1], rtol=1e-5, atol=1e-6)
+    # The controller holds each step's error to rtol 1e-6 of a state of size ~1; programs that round differently
+    # take other steps, so over the 40 steps the two agree to ~1e-5 of that scale, not to the last bit.
+    np.testing.assert_allclose(ys[0], ys[1], rtol=1e-5, atol=1e-5)
     # Both bounds evaluate through map_starts; the tubes agree to the solver's tolerance.
     for bound in ("order", "lipschitz"):
         config = GoTubeConfig(radius=0.01, batch_size=16, bound=bound, statement="per-step", initial_set="sphere")

@@ -28,13 +28,14 @@ def test_noise_keys_are_independent_of_the_envs_reset_keys(pendulum):
     keys = jax.random.split(jax.random.PRNGKey(11), 4000)
     init_q = np.asarray(pendulum.sys.init_q)
 
+    # Jitted: a vmapped Brax reset run op by op compiles each of its operations on its own.
     def offsets(reset_keys):
-        return np.asarray(jax.vmap(lambda k: pendulum.reset(k).pipeline_state.q)(reset_keys)) - init_q
+        return np.asarray(jax.jit(jax.vmap(lambda k: pendulum.reset(k).pipeline_state.q))(reset_keys)) - init_q
 
     def first_draws(noise_keys):
-        return np.asarray(jax.vmap(lambda k: jax.random.normal(k, (1000, 1)))(noise_keys))[:, :2, 0]
+        return np.asarray(jax.jit(jax.vmap(lambda k: jax.random.normal(k, (1000, 1))[:2, 0]))(noise_keys))
 
-    reset_keys, noise_keys = jax.vmap(start_keys)(keys)
+    reset_keys, noise_keys = jax.jit(jax.vmap(start_keys))(keys)
     assert _correlation(offsets(reset_keys), first_draws(noise_keys)) < 4 / math.sqrt(len(keys))
     # The derivation before the fix, fold_in(reset_key, 1), is the key Brax's reset splits off: the test sees it.
     old = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)

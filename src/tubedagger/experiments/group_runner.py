@@ -19,8 +19,9 @@ program computes the same numbers whatever runs beside it.
 
 While a group waits or compiles, a ticker thread reports a "compile" event
 every COMPILE_TICK_S: which program of how many, its seconds so far, and an
-estimate (the seconds it took the last time on this machine, else the mean
-of this run's compiled groups).
+estimate (`compile_cache.expected_seconds`: read back from the cache, as
+it was the last time on this machine; else the mean of this run's compiled
+groups).
 
 The groups share their demonstrations: they involve no gate, so the first
 group that needs them computes them for every seed of the sweep
@@ -64,10 +65,10 @@ class GroupRunner:
 
     def __init__(self, config, groups: dict, *, report: Callable[[str, dict], None] | None, expert,
                  keep_novices: bool, key_of: Callable[[list], str], building_tubes: bool = False):
-        from tubedagger.compile_cache import program_seconds
+        from tubedagger.compile_cache import expected_seconds
 
         self._config, self._expert, self._keep = config, expert, keep_novices
-        self._report_fn, self._key_of, self._estimate = report, key_of, program_seconds
+        self._report_fn, self._key_of, self._estimate = report, key_of, expected_seconds
         self._order = list(groups.items())
         self._tubes: dict = {}
         self._tube_ready = {variant: threading.Event() for (_, variant), _ in self._order if variant}

@@ -536,8 +536,11 @@ def _place(folder: Path, run_dir: Path) -> None:
 
 def group_key(cells: list[Cell]) -> str:
     """The key of a group's program in `compile_cache.program_seconds`: what makes the program is the cells'
-    plan (their ids cover env, expert, loop, gate)."""
-    return _hash({"cells": [c.cell_id for c in cells]})
+    plan (their ids cover env, expert, loop, gate) and this code (`exported.code_digest`: another version
+    compiles its programs afresh, so its readings start again)."""
+    from tubedagger.exported import code_digest
+
+    return _hash({"cells": [c.cell_id for c in cells], "code": code_digest()})
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:

@@ -42,7 +42,8 @@ def plan_lines(config: SweepConfig, run_dir: str | Path | None = None) -> list[s
     known = []
     for (algorithm, variant), group in groups.items():
         done = sum(c.cell_id in stored for c in group)
-        seconds = program_seconds(group_key(group))
+        readings = program_seconds(group_key(group))
+        seconds = readings.get("again", readings.get("first"))
         known.append(seconds)
         ready = f"ready in {seconds:.0f} s the last time here" if seconds is not None else "never compiled here"
         label = algorithm + (f"-{variant}" if variant else "")
