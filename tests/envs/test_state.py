@@ -1,4 +1,7 @@
-"""Physical state get/set: round trips through wrappers and masks, for nav2d and Brax."""
+"""Physical state get/set: round trips through wrappers and masks, for nav2d and Brax.
+
+Brax's physics run jitted here: eager, every op of a reset or a step compiles on its own (seconds each).
+"""
 
 import jax
 import jax.numpy as jnp
@@ -11,35 +14,37 @@ from tubedagger.envs import make_env, nominal_state, physical_state, reset_to, s
 @pytest.mark.parametrize("name", ["nav2d", "inverted_pendulum"])
 def test_round_trip(name, key, request):
     env = request.getfixturevalue({"nav2d": "nav2d", "inverted_pendulum": "pendulum"}[name])
-    state = env.reset(key)
-    x = physical_state(env, state)
+    state = jax.jit(env.reset)(key)
+    physical = jax.jit(lambda s: physical_state(env, s))
+    x = physical(state)
     assert x.shape == (state_size(env),)
     again = jax.jit(lambda x: reset_to(env, x))(x)
-    np.testing.assert_allclose(physical_state(env, again), x, atol=1e-6)
+    np.testing.assert_allclose(physical(again), x, atol=1e-6)
     np.testing.assert_allclose(again.obs, state.obs, atol=1e-6)
     assert again.info["steps"] == 0  # the EpisodeWrapper counter restarts
-    # Stepping from the set state equals stepping from the original one.
+    # Stepping from the set state equals stepping from the original one (one compiled step for both).
     action = jnp.full((env.action_size,), 0.3)
-    np.testing.assert_allclose(env.step(again, action).obs, env.step(state, action).obs, atol=1e-5)
+    step = jax.jit(env.step)
+    np.testing.assert_allclose(step(again, action).obs, step(state, action).obs, atol=1e-5)
 
 
 def test_set_state_is_vmappable_and_sets_what_it_is_given(pendulum):
     xs = nominal_state(pendulum) + jnp.array([[0.1, 0.02, 0.0, 0.0], [-0.1, 0.0, 0.3, -0.2]])
     states = jax.jit(jax.vmap(lambda x: reset_to(pendulum, x)))(xs)
-    np.testing.assert_allclose(jax.vmap(lambda s: physical_state(pendulum, s))(states), xs, atol=1e-6)
+    np.testing.assert_allclose(jax.jit(jax.vmap(lambda s: physical_state(pendulum, s)))(states), xs, atol=1e-6)
     # inverted_pendulum observes (q, qd) directly.
     np.testing.assert_allclose(states.obs, xs, atol=1e-6)
 
 
 def test_set_state_recomputes_masked_observations():
     env = make_env("nav2d", obs_mask="qd")
-    state = reset_to(env, jnp.array([1.0, 2.0, 3.0, 4.0]))
+    state = jax.jit(lambda x: reset_to(env, x))(jnp.array([1.0, 2.0, 3.0, 4.0]))
     np.testing.assert_array_equal(state.obs, [3.0, 4.0])
 
 
 def test_nominal_state_is_the_centre_of_the_reset_noise(nav2d, pendulum, key):
     for env in (nav2d, pendulum):
-        xs = jax.vmap(lambda k: physical_state(env, env.reset(k)))(jax.random.split(key, 512))
+        xs = jax.jit(jax.vmap(lambda k: physical_state(env, env.reset(k))))(jax.random.split(key, 512))
         np.testing.assert_allclose(xs.mean(0), nominal_state(env), atol=0.01)
 
 
@@ -111,11 +116,16 @@ def test_an_env_without_the_protocol_is_refused_with_the_methods_to_write():
 
 
 def test_nav2d_crash_is_a_failure_and_the_goal_is_not(nav2d):
-    crash = nav2d.step(reset_to(nav2d, jnp.array([1.80, 0.0, -3.0, 0.0])), jnp.zeros(2))
-    assert float(crash.done) == 1.0 and float(failure(nav2d, crash)) == 1.0
+    @jax.jit
+    def done_and_failed(x):  # one step with no action from the physical state x
+        state = nav2d.step(reset_to(nav2d, x), jnp.zeros(2))
+        return state.done, failure(nav2d, state)
+
+    done, failed = done_and_failed(jnp.array([1.80, 0.0, -3.0, 0.0]))
+    assert float(done) == 1.0 and float(failed) == 1.0
     gx, gy = nav2d.unwrapped.config.goal
-    goal = nav2d.step(reset_to(nav2d, jnp.array([gx + 0.42, gy, -1.0, 0.0])), jnp.zeros(2))
-    assert float(goal.done) == 1.0 and float(failure(nav2d, goal)) == 0.0
+    done, failed = done_and_failed(jnp.array([gx + 0.42, gy, -1.0, 0.0]))
+    assert float(done) == 1.0 and float(failed) == 0.0
 
 
 def test_free_joint_quaternions_are_normalised_on_ant():

@@ -2,6 +2,7 @@
 
 import dataclasses
 import shutil
+import threading
 
 import pandas as pd
 import pytest
@@ -88,6 +89,11 @@ def test_a_failed_start_leaves_no_run_folder(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="did not converge"):
         run_sweep(config, tmp_path / "run")
     assert list(tmp_path.iterdir()) == []
+    # The tube's group, which waited for the tube, has left: the process can exit (it hung at exit before).
+    waiting = [t for t in threading.enumerate() if t.name.startswith("group_")]
+    for thread in waiting:
+        thread.join(timeout=30)
+    assert not [t.name for t in waiting if t.is_alive()]
     with pytest.raises(MissingParentError, match=f"folder {tmp_path / 'typo'} does not exist"):
         run_sweep(SMALL, tmp_path / "typo" / "run")
     assert list(tmp_path.iterdir()) == []

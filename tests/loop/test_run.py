@@ -1,7 +1,9 @@
 """The compiled loop on nav2d: reproducibility, vmap, progress, bad input, and end-to-end learning.
 
 Budgets are small (episodes of 110 steps, 4 iterations); compiling a run
-(~5 s on 2 cores) dominates, so runs are built once per module.
+(~5-10 s on 2 cores) dominates and running one takes ~0.2 s, so each program is compiled once per module: the
+tube run's host-driven pieces (`tube_batch`, compiled for a batch of one run, then run for any key and gate
+parameters) and the state-tube run (`state_tube_run`) serve several tests.
 """
 
 import dataclasses
@@ -22,10 +24,10 @@ from tubedagger.loop import (
     LoopParams,
     RunParams,
     TubeGate,
+    compile_batch,
     iteration_metrics,
     make_program,
     make_run,
-    run_batch,
     run_totals,
     stack,
     until_solved_nan,
@@ -41,20 +43,34 @@ SOLVED = 150.0
 
 
 @pytest.fixture(scope="module")
-def tube_run(nav2d, nav2d_expert, nav2d_tube):
+def tube_batch(nav2d, nav2d_expert, nav2d_tube):
+    """The tube run's programs (`loop.drive`) compiled once for a batch of one run; `one_run` runs them."""
     gate = TubeGate(tube=nav2d_tube)
-    return jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG)), RunParams(gate=gate.params())
+    program = make_program(nav2d, nav2d_expert, gate=gate, config=CONFIG)
+    return compile_batch(program, jax.random.PRNGKey(0)[None], stack([RunParams(gate=gate.params())])), gate
+
+
+def one_run(batch, key, hparams, progress_fn=None):
+    """The metrics of one run (key, RunParams) through a batch of one compiled run (`tube_batch`)."""
+    metrics = batch.run(key[None], stack([hparams]), progress_fn=progress_fn)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[0], metrics)
 
 
 @pytest.fixture(scope="module")
-def tube_metrics(nav2d, nav2d_expert, nav2d_tube):
+def tube_metrics(tube_batch):
     """One run driven from the host (`loop.drive`), with its progress calls."""
-    gate = TubeGate(tube=nav2d_tube)
+    batch, gate = tube_batch
     calls = []
-    program = make_program(nav2d, nav2d_expert, gate=gate, config=CONFIG)
-    metrics = run_batch(program, jax.random.PRNGKey(0)[None], stack([RunParams(gate=gate.params())]),
-                        progress_fn=lambda i, out: calls.append((i, out)))
-    return jax.tree_util.tree_map(lambda x: x[0], metrics), calls
+    metrics = one_run(batch, jax.random.PRNGKey(0), RunParams(gate=gate.params()),
+                      progress_fn=lambda i, out: calls.append((i, out)))
+    return metrics, calls
+
+
+@pytest.fixture(scope="module")
+def state_tube_run(nav2d, nav2d_expert, nav2d_tube):
+    """The one-program run (`jax.jit(make_run(...))`) of the tube read over the physical state."""
+    gate = TubeGate(tube=nav2d_tube.replace(coordinates="state"))
+    return jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG)), RunParams(gate=gate.params()), gate
 
 
 def test_metrics_shapes_and_progress(tube_metrics):
@@ -85,18 +101,27 @@ def test_tube_reaches_the_solved_reward(tube_metrics):
     assert metrics["collect/failures"][0] == 0  # the expert kept the combined agent safe
 
 
-def test_same_key_same_metrics(tube_run, tube_metrics):
-    run, hparams = tube_run
-    first = jax.device_get(run(jax.random.PRNGKey(0), hparams))
-    again = jax.device_get(run(jax.random.PRNGKey(0), hparams))
-    for name, value in first.items():
-        np.testing.assert_array_equal(np.asarray(again[name]), np.asarray(value), err_msg=name)
-    other = jax.device_get(run(jax.random.PRNGKey(1), hparams))
-    assert not np.array_equal(np.asarray(other["collect/score_mean"]), np.asarray(tube_metrics[0]["collect/score_mean"]))
+def test_same_key_same_metrics(tube_batch, tube_metrics, state_tube_run):
+    # Both drivers: the host-driven pieces (the tube run; its first run, with progress calls, is the fixture's)
+    # and the one program (the state-tube run).
+    batch, gate = tube_batch
+    run, hparams, _ = state_tube_run
+    drivers = {"driven": lambda key: one_run(batch, key, RunParams(gate=gate.params())),
+               "one program": lambda key: jax.device_get(run(key, hparams))}
+    for driver, run_one in drivers.items():
+        first = tube_metrics[0] if driver == "driven" else run_one(jax.random.PRNGKey(0))
+        again = run_one(jax.random.PRNGKey(0))
+        for name, value in first.items():
+            np.testing.assert_array_equal(np.asarray(again[name]), np.asarray(value), err_msg=f"{driver} {name}")
+        other = run_one(jax.random.PRNGKey(1))
+        assert not np.array_equal(np.asarray(other["collect/score_mean"]),
+                                  np.asarray(first["collect/score_mean"])), driver
 
 
-def test_vmapped_grid_equals_separate_runs(tube_run, nav2d, nav2d_expert, nav2d_tube):
-    run, _ = tube_run
+def test_vmapped_grid_equals_separate_runs(tube_batch, nav2d, nav2d_expert, nav2d_tube):
+    # The separate runs go through the host-driven pieces (compiled already; they compute the numbers of
+    # `jax.jit(make_run(...))`, test_drive.py), the grid through `jax.jit(vmap_grid(make_run(...)))`.
+    batch, _ = tube_batch
     gate = TubeGate(tube=nav2d_tube)
     hparams = [RunParams(gate=gate.params(beta_minus=0.5, beta_plus=0.8)),
                RunParams(gate=gate.params(beta_minus=0.2, beta_plus=0.5), loop=LoopParams(sigma=0.0))]
@@ -106,7 +131,7 @@ def test_vmapped_grid_equals_separate_runs(tube_run, nav2d, nav2d_expert, nav2d_
     assert np.shape(batched["eval/reward"]) == (2, 2, 4) and np.shape(batched["run/solved"]) == (2, 2)
     for s in range(2):
         for c in range(2):
-            single = jax.device_get(run(keys[s], hparams[c]))
+            single = one_run(batch, keys[s], hparams[c])
             for name, value in single.items():
                 np.testing.assert_allclose(np.asarray(batched[name][s, c]), np.asarray(value), rtol=1e-5, atol=1e-5,
                                            err_msg=f"{name} seed {s} config {c}")
@@ -207,8 +232,8 @@ def test_negative_sigma():
     assert float(jax.jit(lambda s: LoopParams(sigma=s).sigma)(jnp.float32(0.3))) == pytest.approx(0.3)
 
 
-def test_run_refuses_bare_gate_params(tube_run):
-    run, params = tube_run
+def test_run_refuses_bare_gate_params(state_tube_run):
+    run, params, _ = state_tube_run
     with pytest.raises(TypeError, match="RunParams"):
         run(jax.random.PRNGKey(0), params.gate)
 
@@ -290,7 +315,7 @@ class NaNObservationAt(__import__("brax").envs.base.Wrapper):
         return state.replace(obs=jnp.where(broken, jnp.nan, state.obs))
 
 
-def test_nan_observations_hand_over_to_the_expert_and_are_counted(nav2d, nav2d_expert, nav2d_tube):
+def test_nan_observations_hand_over_to_the_expert_and_are_counted(nav2d, nav2d_expert, nav2d_tube, tube_metrics):
     env = NaNObservationAt(nav2d, steps=[5, 6])
     gate = TubeGate(tube=nav2d_tube)
     config = dataclasses.replace(CONFIG, iterations=1, expert_episodes=1)
@@ -304,18 +329,21 @@ def test_nan_observations_hand_over_to_the_expert_and_are_counted(nav2d, nav2d_e
     # The demonstration's broken rows never reached the dataset: one would have made the novice (and its loss) NaN.
     assert np.isfinite(m["train/loss"]).all()
     assert np.isfinite(m["collect/reward"]).all() and np.isfinite(m["eval/reward"]).all()  # no NaN reached the physics
-    clean = jax.device_get(jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=config))(
-        jax.random.PRNGKey(0), RunParams(gate=gate.params())))
-    assert not bool(clean["run/nonfinite"]) and int(clean["collect/nonfinite_obs"][0]) == 0
+    # The control: the same gate, env and key without the broken sensor (the module's tube run, compiled already;
+    # 4 iterations without demonstrations instead of 1 with one) counts nothing.
+    clean = tube_metrics[0]
+    assert not bool(clean["run/nonfinite"])
+    for name in ("collect/nonfinite_obs", "collect/nonfinite_scores", "collect/nonfinite_actions",
+                 "eval/nonfinite_obs"):
+        assert np.all(np.asarray(clean[name]) == 0), name
 
 
-def test_a_state_tube_compares_the_physical_state(tube_metrics, nav2d, nav2d_expert, nav2d_tube):
+def test_a_state_tube_compares_the_physical_state(tube_metrics, state_tube_run, nav2d_tube):
     """nav2d observes its physical state (px, py, vx, vy): the same tube read as a tube over the state (the
     gate then compares `StepContext.state`, not the observation) gives the same run."""
-    gate = TubeGate(tube=nav2d_tube.replace(coordinates="state"))
+    run, hparams, gate = state_tube_run
     assert gate.needs_state and not TubeGate(tube=nav2d_tube).needs_state
-    run = jax.jit(make_run(nav2d, nav2d_expert, gate=gate, config=CONFIG))
-    metrics = jax.device_get(run(jax.random.PRNGKey(0), RunParams(gate=gate.params())))
+    metrics = jax.device_get(run(jax.random.PRNGKey(0), hparams))
     expected = tube_metrics[0]
     for name in ("collect/switches", "collect/expert_actions", "eval/reward"):
         np.testing.assert_allclose(metrics[name], expected[name], rtol=1e-5, err_msg=name)

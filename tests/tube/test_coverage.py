@@ -31,16 +31,24 @@ from tubedagger.tube.systems import van_der_pol
 FRESH = 1000
 
 
+_FLAGS = {}
+"""(id(system), kind, radius, num) -> (system, the compiled measurement): one program per system and initial
+set, the tube its argument, so that tubes of one shape (two configs, a tube and its shrunk copy) share it."""
+
+
 def inside(system, tube, kind, radius, key, num=FRESH):
     """(num, T) bool: fresh trajectories from the initial set `kind` inside each slice."""
-    steps = jnp.arange(system.horizon)
+    program = (id(system), kind, radius, num)
+    if program not in _FLAGS:
+        steps = jnp.arange(system.horizon)
 
-    @jax.jit
-    def flags(k):
-        ys = initial_trajectories(system, kind, radius, k, num)
-        return jax.vmap(lambda y: jax.vmap(lambda t, yt: ratio(tube, t, yt))(steps, y))(ys) <= 1.0
+        @jax.jit
+        def flags(tube, k):
+            ys = initial_trajectories(system, kind, radius, k, num)
+            return jax.vmap(lambda y: jax.vmap(lambda t, yt: ratio(tube, t, yt))(steps, y))(ys) <= 1.0
 
-    return np.asarray(flags(key))
+        _FLAGS[program] = (system, flags)  # the system is kept: its id is not reused while the entry lives
+    return np.asarray(_FLAGS[program][1](tube, key))
 
 
 def tolerance(gamma, num=FRESH):
@@ -78,9 +86,17 @@ def nav2d_system():
     return expert_closed_loop(resolve_expert("nav2d", None), horizon=200)
 
 
-def test_nav2d_joint_tube_from_resets_covers_fresh_resets(nav2d_system):
+@pytest.fixture(scope="module")
+def nav2d_reset_tube(nav2d_system):
+    """The defaults' tube (reset starts, joint, order bound, batch 512) with its report: built once, measured
+    as built and shrunk."""
+    return build(nav2d_system, GoTubeConfig())
+
+
+def test_nav2d_joint_tube_from_resets_covers_fresh_resets(nav2d_system, nav2d_reset_tube):
     config = GoTubeConfig()  # the defaults: reset starts, joint, order bound, batch 512
-    tube, report, measured = check(nav2d_system, config)
+    tube, report = nav2d_reset_tube
+    _, _, measured = check(nav2d_system, config, tube=tube)
     assert report.initial_set == "reset" and report.statement == "joint" and report.converged
     assert_covers(measured, config)
 
@@ -92,10 +108,10 @@ def test_nav2d_joint_tube_from_the_ball_covers_its_interior(nav2d_system):
     assert_covers(measured, config)
 
 
-def test_the_check_fails_on_a_tube_too_small(nav2d_system):
+def test_the_check_fails_on_a_tube_too_small(nav2d_system, nav2d_reset_tube):
     """The same measurement on the tube with radii at 40%: most fresh trajectories leave it, and the check says so."""
     config = GoTubeConfig()
-    tube, _ = build(nav2d_system, config)
+    tube, _ = nav2d_reset_tube
     _, _, measured = check(nav2d_system, config, tube=tube.replace(radius=0.4 * tube.radius))
     with pytest.raises(AssertionError, match="joint coverage"):
         assert_covers(measured, config)

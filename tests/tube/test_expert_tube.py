@@ -140,14 +140,20 @@ def test_diagnose_compares_an_obs_action_tube_with_the_policys_own_action(tmp_pa
     got = diagnose(tube, info.metadata, nav, settings).episode_ratios[:, 0]
     env, policy = expert_tube._env(nav), nav.expert.policy(deterministic=True)
     episode_key = jax.random.split(jax.random.PRNGKey(3))[1]
-    starts = [env.reset(jax.random.split(k)[0]) for k in jax.random.split(episode_key, 8)]
-    keys = jax.random.split(episode_key, 8)
-    want = [float(ratio(tube, 0, jnp.concatenate([s.obs, policy(s.obs, k)]))) for s, k in zip(starts, keys)]
-    np.testing.assert_allclose(got, want, rtol=1e-3)  # eager vs the jitted, vmapped diagnosis: float rounding
+
+    @jax.jit  # one episode's start at a time (not vmapped, as the diagnosis is); eager, each op would compile
+    def step_0_ratios(k):
+        obs = env.reset(jax.random.split(k)[0]).obs
+        proposal = policy(obs, k)
+        # The executed noisy action, the proposal with the diagnosis's noise of step 0, clipped.
+        executed = jnp.clip(proposal + 0.5 * jax.random.normal(jax.random.split(k)[1], (10, nav.expert.action_size))[0],
+                            -1.0, 1.0)
+        return ratio(tube, 0, jnp.concatenate([obs, proposal])), ratio(tube, 0, jnp.concatenate([obs, executed]))
+
+    want, executed = np.asarray([step_0_ratios(k) for k in jax.random.split(episode_key, 8)], np.float64).T
+    np.testing.assert_allclose(got, want, rtol=1e-3)  # one start vs the vmapped diagnosis: float rounding
     # The executed noisy action in its place gives other ratios: the test sees which action is compared.
-    executed = [float(ratio(tube, 0, jnp.concatenate([s.obs, jnp.clip(policy(s.obs, k) + 0.5 * jax.random.normal(
-        jax.random.split(k)[1], (10, nav.expert.action_size))[0], -1.0, 1.0)]))) for s, k in zip(starts, keys)]
-    assert np.max(np.abs(np.asarray(executed) - got)) > 1e-2
+    assert np.max(np.abs(executed - got)) > 1e-2
 
 
 @pytest.mark.parametrize("field, value", [("sigma", -0.1), ("beta_minus", 0.9), ("episodes", -1), ("resets", 0)])

@@ -29,9 +29,12 @@ def test_ode_jacobian_matches_finite_differences():
     system = van_der_pol(duration=1.0, dt=0.05)
     x0 = jnp.asarray(system.center0)
     ys, jac = jax.jit(system.trajectory_and_jacobian)(x0)  # (T, m), (T, m, n)
-    np.testing.assert_allclose(np.asarray(ys), np.asarray(system.trajectory(x0)), atol=1e-5)
+    # One compiled solve for the five trajectories: eager, each call would compile the solve again (diffrax
+    # jits it per vector field, and `trajectory` makes a new one per call).
+    trajectory = jax.jit(system.trajectory)
+    np.testing.assert_allclose(np.asarray(ys), np.asarray(trajectory(x0)), atol=1e-5)
     eps = 1e-3
-    columns = [(system.trajectory(x0 + eps * e) - system.trajectory(x0 - eps * e)) / (2 * eps) for e in jnp.eye(2)]
+    columns = [(trajectory(x0 + eps * e) - trajectory(x0 - eps * e)) / (2 * eps) for e in jnp.eye(2)]
     np.testing.assert_allclose(np.asarray(jac), np.stack(columns, axis=-1), rtol=2e-2, atol=1e-3)
     assert system.flow and system.initial_sets == ("sphere", "ball")
 
@@ -96,10 +99,10 @@ def test_env_system_outputs_observations_and_actions(nav2d):
     plain = env_closed_loop(nav2d, expert.policy(), horizon=7, env_name="nav2d")
     with_action = env_closed_loop(nav2d, expert.policy(), horizon=7, with_action=True, env_name="nav2d")
     assert (plain.state_dim, plain.output_dim, with_action.output_dim) == (4, 4, 6)
-    ys = np.asarray(with_action.trajectory(jnp.asarray(plain.center0)))
+    ys = np.asarray(jax.jit(with_action.trajectory)(jnp.asarray(plain.center0)))
     np.testing.assert_allclose(ys[0, :4], plain.center0, atol=1e-6)  # nav2d observes its state
     obs = jnp.asarray(ys[3, :4])
-    np.testing.assert_allclose(ys[3, 4:], expert.policy()(obs, jax.random.PRNGKey(0)), atol=1e-5)
+    np.testing.assert_allclose(ys[3, 4:], jax.jit(expert.policy())(obs, jax.random.PRNGKey(0)), atol=1e-5)
 
 
 def test_env_system_rolls_out_from_the_env_reset(nav2d):
@@ -108,13 +111,13 @@ def test_env_system_rolls_out_from_the_env_reset(nav2d):
     assert system.initial_sets == ("sphere", "ball", "reset") and not system.flow
     keys = jax.random.split(jax.random.PRNGKey(5), 4000)
     ys = np.asarray(jax.jit(jax.vmap(system.reset_trajectory, in_axes=(0, None)))(keys, False))
-    np.testing.assert_allclose(ys[7, 0], np.asarray(nav2d.reset(start_keys(keys[7])[0]).obs), atol=1e-6)
+    np.testing.assert_allclose(ys[7, 0], np.asarray(jax.jit(nav2d.reset)(start_keys(keys[7])[0]).obs), atol=1e-6)
     offsets = ys[:, 0] - system.center0
     assert np.abs(offsets).max() <= 0.05 + 1e-6 and np.abs(offsets).max() > 0.049
     # Uniform on [-0.05, 0.05] per entry: variance 0.05^2 / 3, within 5 standard errors.
     np.testing.assert_allclose(offsets.var(axis=0), 0.05**2 / 3, rtol=5 * math.sqrt(0.8 / 4000))
     nominal = np.asarray(jax.jit(system.reset_trajectory)(keys[7], True))
-    np.testing.assert_allclose(nominal, np.asarray(system.trajectory(jnp.asarray(system.center0))), atol=1e-6)
+    np.testing.assert_allclose(nominal, np.asarray(jax.jit(system.trajectory)(jnp.asarray(system.center0))), atol=1e-6)
 
 
 def test_ant_reset_starts_are_the_env_reset_not_a_reconstruction():
@@ -124,8 +127,13 @@ def test_ant_reset_starts_are_the_env_reset_not_a_reconstruction():
     env = make_env("ant", episode_length=None)
     system = env_closed_loop(env, lambda obs, key: jnp.zeros(env.action_size), horizon=1, env_name="ant")
     key = jax.random.PRNGKey(3)
-    first = np.asarray(jax.jit(system.reset_trajectory)(key, False))[0]
-    np.testing.assert_allclose(first, np.asarray(jax.jit(env.reset)(start_keys(key)[0]).obs), atol=1e-6)
+
+    @jax.jit  # one program (ant compiles slowly): the rollout's first output beside the env's own reset
+    def first_and_reset(key):
+        return system.reset_trajectory(key, False)[0], env.reset(start_keys(key)[0]).obs
+
+    first, reset_obs = first_and_reset(key)
+    np.testing.assert_allclose(np.asarray(first), np.asarray(reset_obs), atol=1e-6)
 
 
 def test_bad_systems_are_rejected():

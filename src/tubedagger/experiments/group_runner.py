@@ -141,6 +141,7 @@ class GroupRunner:
         """End early: running threads leave at their next iteration (a compile in progress ends first), groups
         not started never start. Not waited for: that would hold Ctrl-C for minutes."""
         self._stop.set()
+        self.tubes_built()  # a tube build that failed never gave its core slot back: a woken group needs it
         for event in self._tube_ready.values():
             event.set()
         self._pool.shutdown(wait=False, cancel_futures=True)
@@ -163,6 +164,8 @@ class GroupRunner:
         (_, variant), cells = self._order[index]
         if variant:
             self._tube_ready[variant].wait()
+            if self._stop.is_set():  # woken by `close`: no tube comes (its build failed, or Ctrl-C)
+                raise Stopped
         with self._cores:
             if self._stop.is_set():
                 raise Stopped
