@@ -1,6 +1,6 @@
 """Benchmark: the whole `tubedagger demo` process of two code versions, cold and warm, side by side.
 
-Usage:  python bench/bench_demo.py [--before REV] [--after REV] [--skip-before]
+Usage:  python bench/bench_demo.py [--before REV] [--after REV] [--skip-before] [--lines] [--output]
 
 In one run on this machine, each a fresh process, as a user types it:
 each version (`--before`, default a425129; `--after`, default this
@@ -12,7 +12,8 @@ same command again with the cache the cold run filled).
 
 Printed: the wall time of each (process start to exit), the ratios
 before / after, each run's own timestamped progress lines when asked
-(`--lines`), every run's per-algorithm results (runs solved, medians of
+(`--lines`), the after version's cold output, its table and verdict as
+a user sees them (`--output`), every run's per-algorithm results (runs solved, medians of
 switches and expert actions until solved, mean best reward), and whether
 each run's whole results store equals the first run's (every row and
 column but the wall times).
@@ -90,6 +91,8 @@ def main() -> None:
     parser.add_argument("--after", default="HEAD", help="the git revision measured (default: HEAD)")
     parser.add_argument("--skip-before", action="store_true", help="only --after, cold and warm")
     parser.add_argument("--lines", action="store_true", help="print each run's progress lines")
+    parser.add_argument("--output", action="store_true",
+                        help="print the after version's cold run's own output (its table and verdict)")
     args = parser.parse_args()
     base = {k: v for k, v in os.environ.items() if k not in ("TUBEDAGGER_COMPILATION_CACHE", "PYTHONPATH")}
     base["COLUMNS"] = "200"
@@ -114,6 +117,9 @@ def main() -> None:
         if not args.skip_before:
             for phase in ("cold", "warm"):
                 print(f"ratio before / after, {phase}: {times[('before', phase)] / times[('after', phase)]:.2f}")
+        if args.output:
+            print(f"--- after ({args.after}) cold: its output")
+            print("\n".join(line for line in logs[("after", "cold")].splitlines() if not line.startswith("[")))
         first = None
         for (name, phase), text in logs.items():
             if args.lines:
