@@ -1,6 +1,6 @@
 """Benchmark: the whole `tubedagger demo` process of two code versions, cold and warm, side by side.
 
-Usage:  python bench/bench_demo.py [--before REV] [--after REV] [--skip-before] [--lines] [--output]
+Usage:  python bench/bench_demo.py [--before REV] [--after REV] [--skip-before] [--lines] [--output] [--record FILE]
 
 In one run on this machine, each a fresh process, as a user types it:
 each version (`--before`, default a425129; `--after`, default this
@@ -16,7 +16,8 @@ before / after, each run's own timestamped progress lines when asked
 a user sees them (`--output`), every run's per-algorithm results (runs solved, medians of
 switches and expert actions until solved, mean best reward), and whether
 each run's whole results store equals the first run's (every row and
-column but the wall times).
+column but the wall times). `--record FILE` also writes all of it as JSON
+(with `tubedagger.provenance`: this command, the revision, the machine).
 """
 
 from __future__ import annotations
@@ -93,7 +94,10 @@ def main() -> None:
     parser.add_argument("--lines", action="store_true", help="print each run's progress lines")
     parser.add_argument("--output", action="store_true",
                         help="print the after version's cold run's own output (its table and verdict)")
+    parser.add_argument("--record", type=Path, help="also write the results as JSON to this file (a new file)")
     args = parser.parse_args()
+    if args.record is not None and args.record.exists():
+        raise SystemExit(f"--record {args.record} exists; choose a new file")
     base = {k: v for k, v in os.environ.items() if k not in ("TUBEDAGGER_COMPILATION_CACHE", "PYTHONPATH")}
     base["COLUMNS"] = "200"
     print(f"{os.cpu_count()} cores, load before: {os.getloadavg()[0]:.2f}")
@@ -120,7 +124,7 @@ def main() -> None:
         if args.output:
             print(f"--- after ({args.after}) cold: its output")
             print("\n".join(line for line in logs[("after", "cold")].splitlines() if not line.startswith("[")))
-        first = None
+        first, record = None, []
         for (name, phase), text in logs.items():
             if args.lines:
                 print(f"--- {name} {phase}: progress lines")
@@ -130,6 +134,17 @@ def main() -> None:
             verdict = "(the reference)" if first is None else f"results store against {first[0]}: {_same(first[1], rows)}"
             first = first or (f"{name} {phase}", rows)
             print(f"{name} {phase} {verdict}:\n{_summary(folder)}")
+            record.append({"version": name, "revision": dict(versions)[name], "phase": phase,
+                           "seconds": round(times[(name, phase)], 1), "results": verdict, "summary": _summary(folder),
+                           "progress": [line for line in text.splitlines() if line.startswith("[")],
+                           "output": [line for line in text.splitlines() if not line.startswith("[")]})
+    if args.record is not None:
+        import json
+
+        from tubedagger.provenance import provenance
+
+        args.record.write_text(json.dumps({"provenance": provenance(), "runs": record}, indent=1) + "\n")
+        print(f"recorded {args.record}")
 
 
 if __name__ == "__main__":

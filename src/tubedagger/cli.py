@@ -39,6 +39,7 @@ from tubedagger.cli_common import (
     print_warnings,
 )
 from tubedagger.cli_host import HOST_COMMANDS
+from tubedagger.io_utils import OperationFailed
 from tubedagger.noise import quiet_third_party
 
 
@@ -337,6 +338,9 @@ def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False,
     from tubedagger.experiments.report import TUBE_DIAGNOSIS_FILE
 
     print((out / TUBE_DIAGNOSIS_FILE).read_text(), end="")
+    from tubedagger.provenance import machine, machine_words, revision
+
+    print(f"Computed at revision {revision()} on {machine_words(machine())}.")
     print(f"done in {time.monotonic() - start:.0f} s: report {report}, figures {report.parent / 'figures'}, "
           f"results {out / 'results'}, TensorBoard logs {out / 'tensorboard'} (view them with "
           f"`tensorboard --logdir {out / 'tensorboard'}`, from pip install -e \".[tensorboard]\")")
@@ -506,12 +510,14 @@ def main(argv: Optional[list[str]] = None) -> int:
         invoked = commands.get(args[0]) if args else None
         result = tyro.extras.subcommand_cli_from_dict(prepared, prog=prog, args=args)
     except KeyboardInterrupt:
-        print("tubedagger: interrupted; rerun the same command to resume a sweep or a host run from its finished "
-              "runs (a demo, a tube or an expert starts again)", file=sys.stderr)
+        _report_interrupt()
         return 130
     except (ValueError, FileExistsError) as e:  # bad input (CheckpointError, StoreError, ... are ValueErrors)
         print(f"tubedagger: error: {in_flags(str(e), invoked)}", file=sys.stderr)
         return 2
+    except OperationFailed as e:  # a failed operation that says what was kept (a Ray group that kept failing)
+        print(f"tubedagger: error: {e}", file=sys.stderr)
+        return 1
     except OSError as e:  # a failed operation: permission denied, a full disk, a folder where a file belongs
         where = f"{e.filename}: " if e.filename else ""
         print(f"tubedagger: error: {where}{e.strerror or e}", file=sys.stderr)
@@ -520,26 +526,84 @@ def main(argv: Optional[list[str]] = None) -> int:
     return result if isinstance(result, int) else 0
 
 
-def script() -> NoReturn:
-    """The console script: `main`, then a quick exit where nothing else runs.
+INTERRUPTED = ("tubedagger: interrupted; rerun the same command to resume a sweep or a host run from its finished "
+               "runs (a demo, a tube or an expert starts again)")
+_interrupt_reported = threading.Event()
 
-    Tearing down an interpreter that loaded jax takes 0.2-0.4 s on these CPUs (its modules and XLA's
-    client are freed one by one), a tenth of a warm `tube compute`. Once the command has returned, its
-    output is flushed and no other Python thread is alive, the atexit handlers run and the process
-    ends without that teardown. With another thread still running (a compile an early end left behind),
-    the interpreter exits as usual and waits for it. `python -m tubedagger.cli` always exits as usual
-    (for profilers, which write their output after the program).
+INTERRUPT_GRACE_SECONDS = 3.0
+"""How long after Ctrl-C the main thread has to clean up (staging folders) and return, before the process ends
+anyway: a compile in progress (in any thread, XLA's C++ holds it) is not waited for."""
+
+
+def _report_interrupt() -> None:
+    if not _interrupt_reported.is_set():
+        _interrupt_reported.set()
+        print(INTERRUPTED, file=sys.stderr)
+
+
+def _watch_interrupts() -> threading.Thread:
+    """Start a daemon thread that ends the process `INTERRUPT_GRACE_SECONDS` after a Ctrl-C.
+
+    Python runs a signal handler only in the main thread and only between bytecodes, so a Ctrl-C during a
+    compile in the main thread (a tube build) waits for the compile, and one that the main thread handled
+    still waits at exit for the compiles of the sweep's group threads. The C-level handler writes each
+    signal's number to the wakeup fd at once, whatever the threads are doing; this thread reads it. What
+    an early end can leave (staging folders, a half-written cache entry) is what a kill leaves, and the
+    next run clears or ignores it (tests/failsafe/test_kill_stages.py).
     """
-    code = main()
+    import signal
+    import socket
+
+    reader, writer = socket.socketpair()
+    writer.setblocking(False)
+    signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False)
+
+    def watch() -> None:
+        while signal.SIGINT not in reader.recv(64):
+            pass
+        time.sleep(INTERRUPT_GRACE_SECONDS)
+        _report_interrupt()
+        _quick_exit(130)
+
+    thread = threading.Thread(target=watch, name="interrupt-watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def _quick_exit(code: int) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
-    if threading.active_count() == 1:
+    os._exit(code)
+
+
+def _exit(code: int, *, teardown: bool) -> NoReturn:
+    """End the process after `main` returned `code`.
+
+    A failed or interrupted command (code != 0) ends at once even while another thread still compiles (a
+    group an error or Ctrl-C left behind: waiting for it helps no one; nothing it writes is half-written in
+    a way the next run does not handle). A command that succeeded waits for its threads as usual; with none
+    left and not `teardown`, the atexit handlers run and the process ends without the interpreter's
+    teardown (0.2-0.4 s once jax is loaded).
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    others = [t for t in threading.enumerate() if t is not threading.main_thread() and t.name != "interrupt-watch"]
+    if code != 0 and any(not t.daemon for t in others):
+        _quick_exit(code)
+    if not teardown and not others:
         atexit._run_exitfuncs()  # what the interpreter would run before its teardown
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+        _quick_exit(code)
     sys.exit(code)
 
 
-if __name__ == "__main__":  # `python -m tubedagger.cli`: a plain exit, so that profilers and tracers see it end
-    sys.exit(main())
+def script() -> NoReturn:
+    """The console script: `main`, with Ctrl-C that ends the process within `INTERRUPT_GRACE_SECONDS`, then a
+    quick exit (`_exit`). `python -m tubedagger.cli` does the same but always tears the interpreter down after
+    a success (for profilers, which write their output after the program)."""
+    _watch_interrupts()
+    _exit(main(), teardown=False)
+
+
+if __name__ == "__main__":  # `python -m tubedagger.cli`: a plain exit after a success, for profilers and tracers
+    _watch_interrupts()
+    _exit(main(), teardown=True)

@@ -124,8 +124,10 @@ def compute(
     save_tube(tube, out, metadata, overwrite=overwrite,
               extras={"farthest": result.farthest, "coverage": result.coverage, "scale": result.scale,
                       "per_step_radius": result.per_step_radius})
+    from tubedagger.tube.gotube import bound_words
+
     print(f"saved {out}: {tube.horizon} steps, dim {tube.dim}, {result.samples} samples, "
-          f"bound {result.min_coverage:.4f} (target {result.target:.4f}), {result.seconds:.1f} s")
+          f"{bound_words(result.bound, result.min_coverage, result.target, result.gamma)}, {result.seconds:.1f} s")
     print(f"claim: {result.claim()}")
     return 0
 

@@ -78,6 +78,45 @@ def clear_debris(path: str | os.PathLike) -> list[Path]:
     return removed
 
 
+def one_line(error: BaseException) -> str:
+    """An exception's message on one line (pyarrow's and yaml's span several)."""
+    return " ".join(str(error).split()) or type(error).__name__
+
+
+def read_npz(path: str | os.PathLike, *, error: type[Exception], what: str) -> dict:
+    """Every array of the .npz file at `path` ({name: ndarray}), never unpickling anything.
+
+    `error` (the reader's own ValueError class) with a one-line message naming `path` and `what` it should
+    be, for a file that is missing, cut short or otherwise not a zip of .npy arrays, a single .npy array,
+    an object array, or an array whose header declares more memory than this machine can give.
+    """
+    import zipfile
+
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"no {what} at {path}")
+    try:
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise error(f"{path} is a single .npy array, not a {what}")
+        with loaded:
+            return {name: loaded[name] for name in loaded.files}
+    except error:
+        raise
+    except MemoryError as failure:  # a header that declares a huge shape: refused, never half-allocated
+        raise error(f"cannot read {path} as a {what}: an array declares more memory than there is "
+                    f"({one_line(failure)})") from None
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as failure:  # BadZipFile: cut short
+        raise error(f"cannot read {path} as a {what}: {one_line(failure)}") from None
+
+
+class OperationFailed(RuntimeError):
+    """An operation that failed for a reason other than bad input (a Ray group whose worker kept dying), with a
+    one-line message that says what is kept and what to do: the CLI prints it and exits 1."""
+
+
 class MissingParentError(ValueError):
     """An output path whose folder does not exist (a typo must not build a new tree)."""
 

@@ -284,23 +284,59 @@ def test_tube_certify_refuses_tubes_from_other_starts_or_horizons(tmp_path, caps
     assert main(["tube", "certify", str(same), str(outer)]) == 0
 
 
-def test_certify_run_refuses_before_it_writes_and_names_an_existing_certificate(tmp_path, capsys,
-                                                                              nav2d_expert_tube):
-    """A corrupt novice leaves no certificate folder; an existing certificate is named with its verdict."""
+def _run_folder(run, tube_path, novice_expert_, *, env="nav2d", stored="tube-obs_seed0"):
+    """A run folder as a sweep leaves it: a store with cell `stored`'s row, its tube, the novice of
+    tube-obs_seed0."""
     import shutil
 
-    from tubedagger.cli import main
+    import pandas as pd
 
-    run = tmp_path / "run"
-    (run / "tubes").mkdir(parents=True)
-    shutil.copy(nav2d_expert_tube, run / "tubes" / "obs.npz")
-    novice = run / "novices" / "tube-obs_seed0"
-    novice.parent.mkdir()
-    save_expert(novice_checkpoint(tmp_path)[-1], novice)
-    (novice / "expert.json").write_text("{not json")
+    from tubedagger.experiments import ResultsStore
+
+    ResultsStore(run, create=True).write(stored, pd.DataFrame({
+        "cell_id": [stored], "iteration": [0], "label": [stored], "env": [env], "variant": ["obs"],
+        "run/best_eval_reward": [1.0]}))
+    (run / "tubes").mkdir()
+    shutil.copy(tube_path, run / "tubes" / "obs.npz")
+    (run / "novices").mkdir()
+    save_expert(novice_expert_, run / "novices" / "tube-obs_seed0")
+    return run
+
+
+def _refused(main, capsys, run, *words):
+    """certify-run on `run` exits 2 with one line holding `words`, and writes no certificate folder."""
     assert main(["certify-run", str(run), "--cell", "tube-obs_seed0"]) == 2
-    assert "expert.json" in capsys.readouterr().err
-    assert not (run / "certificate").exists() or not any((run / "certificate").iterdir())  # no staging left
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and all(w in err for w in words), err
+    assert not (run / "certificate").exists()
+
+
+def test_certify_run_refuses_before_it_writes_and_names_an_existing_certificate(tmp_path, capsys,
+                                                                              nav2d_expert_tube):
+    """Each refusal is one line and leaves no certificate folder: a corrupt novice, a tube of another env, a
+    tube with no settings (from recordings), a tube of an ODE system, a run whose store lacks the cell; an
+    existing certificate is named with its verdict."""
+    from tubedagger.cli import main
+    from tubedagger.tube.io import load_tube, save_tube
+
+    novice = novice_checkpoint(tmp_path)[-1]
+    run = _run_folder(tmp_path / "corrupt", nav2d_expert_tube, novice)
+    (run / "novices" / "tube-obs_seed0" / "expert.json").write_text("{not json")
+    _refused(main, capsys, run, "expert.json")
+
+    tube, meta = load_tube(nav2d_expert_tube)
+    other = save_tube(tube, tmp_path / "other.npz", {**meta, "env": "inverted_pendulum",
+                                                      "settings": {**meta["settings"], "env": "inverted_pendulum"}})
+    _refused(main, capsys, _run_folder(tmp_path / "other", other, novice), "tube for env 'inverted_pendulum'",
+             "the run is on 'nav2d'")
+    recorded = save_tube(tube, tmp_path / "recorded.npz", {k: v for k, v in meta.items() if k != "settings"})
+    _refused(main, capsys, _run_folder(tmp_path / "recorded", recorded, novice), "records no settings")
+    vdp = save_tube(LINE, tmp_path / "vdp.npz", {**META, "env": None, "system": "vdp"})
+    _refused(main, capsys, _run_folder(tmp_path / "vdp", vdp, novice), "records no settings")
+    _refused(main, capsys, _run_folder(tmp_path / "elsewhere", nav2d_expert_tube, novice, stored="bc_seed0"),
+             "'tube-obs_seed0' has no results in the store")
+
+    run = _run_folder(tmp_path / "run", nav2d_expert_tube, novice)
     stored = run / "certificate" / "tube-obs_seed0"
     stored.mkdir(parents=True)
     (stored / "certificate.json").write_text(json.dumps({"certified": True, "statement": "All inside."}))

@@ -93,6 +93,7 @@ def test_report_writes_markdown_latex_and_figures(run_dir):
     path = write_report(run_dir)
     text = path.read_text()
     assert "| TubeDAgger (obs) | 187.5 ± 3.5 |" in text and "not solved" in text
+    assert "## Provenance\n\n- 6 cells: `" in text  # one command, revision and machine wrote them all
     latex = (run_dir / "report" / "tables.tex").read_text()
     assert r"187.5 \ensuremath{\pm} 3.5" in latex and latex.count(r"\begin{table}") == 11
     assert latex.isascii() and latex.splitlines()[0].startswith("% ") and r"\usepackage{booktabs}" in latex

@@ -136,6 +136,71 @@ def test_ray_executor_on_a_local_instance(tmp_path):
         ray.shutdown()
     pd.testing.assert_frame_equal(comparable(store.read()), comparable(local.read()), check_exact=False, rtol=1e-4,
                                   atol=1e-4)
+    from tubedagger.provenance import machine
+
+    assert {store.provenance(c)["machine"]["cpu"] for c in store.cells()} == {machine()["cpu"]}  # the worker's
+
+
+def _kill_group_workers(stop: threading.Event, kills: list, limit: int) -> None:
+    """SIGKILL each Ray worker process that runs a group (its title 'ray::_group_task'), at most `limit`."""
+    import os
+    import signal
+    import time
+    from pathlib import Path
+
+    while not stop.is_set() and len(kills) < limit:
+        for proc in Path("/proc").iterdir():
+            try:
+                title = (proc / "cmdline").read_bytes().split(b"\0")[0]
+            except OSError:
+                continue
+            if proc.name.isdigit() and title.startswith(b"ray::_group_task") and int(proc.name) not in kills:
+                time.sleep(2.0)  # inside the group: compiling or running
+                try:
+                    os.kill(int(proc.name), signal.SIGKILL)
+                    kills.append(int(proc.name))
+                except ProcessLookupError:
+                    pass
+        time.sleep(0.2)
+
+
+@pytest.mark.slow  # ~2 min: Ray's start-up, groups run again
+def test_a_ray_worker_killed_mid_group_loses_nothing(tmp_path, monkeypatch):
+    """A killed worker's group runs again (Ray's retries) to the same rows; a group whose retries are used up is
+    named in one error, the other group's cells are stored, and a rerun completes the rest."""
+    ray = pytest.importorskip("ray")
+    from tubedagger.experiments import ResultsStore, ray_executor
+    from tubedagger.experiments.ray_executor import GroupsFailed
+
+    two = dataclasses.replace(SMALL, algorithms=("distance", "bc"), seeds=(0,), thresholds={"distance": ((0.1, 0.5),)})
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        for retries, folder in ((ray_executor.RETRIES, "retried"), (0, "failed")):
+            monkeypatch.setattr(ray_executor, "RETRIES", retries)
+            stop, kills = threading.Event(), []
+            killer = threading.Thread(target=_kill_group_workers, args=(stop, kills, 1), daemon=True)
+            killer.start()
+            try:
+                if retries:
+                    run_sweep(two, tmp_path / folder, executor="ray", address="auto")
+                else:
+                    with pytest.raises(GroupsFailed, match=r"1 group\(s\) failed on Ray.*rerun the same sweep") as no:
+                        run_sweep(two, tmp_path / folder, executor="ray", address="auto")
+                    assert "\n" not in str(no.value)
+                    stored = ResultsStore(tmp_path / folder).cells()
+                    assert len(stored) == 1  # the group whose worker lived
+                    run_sweep(two, tmp_path / folder, executor="ray", address="auto")  # the rerun completes it
+                    assert set(stored) < set(ResultsStore(tmp_path / folder).cells())
+            finally:
+                stop.set()
+                killer.join()
+            assert len(kills) == 1 and len(ResultsStore(tmp_path / folder).cells()) == 2
+    finally:
+        ray.shutdown()
+    local = run_sweep(two, tmp_path / "local")
+    for folder in ("retried", "failed"):
+        pd.testing.assert_frame_equal(comparable(load_results(tmp_path / folder)), comparable(local.read()),
+                                      check_exact=False, rtol=1e-4, atol=1e-4)
 
 
 def test_bad_executor():

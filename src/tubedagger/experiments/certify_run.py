@@ -304,9 +304,45 @@ def certify_expert_shaped(outer, expert_meta: dict, resolved, *, novice_noise: f
     return cert, inner, meta, per_step
 
 
+@dataclasses.dataclass(frozen=True)
+class _Inputs:
+    """What a certificate is computed from, every part checked (`_checked_inputs`) before anything is written."""
+
+    expert_path: Path
+    outer: object  # the expert's Tube
+    expert_meta: dict
+    record: dict  # the expert tube's settings record (`ensure_tube`'s)
+    resolved: object  # the novice as `expert_tube.ResolvedExpert`
+    novice: Path
+
+
+def _checked_inputs(expert_tube: str | Path, novice: str | Path, *, shape: str, env: str | None = None) -> _Inputs:
+    """Load and check the expert tube and the novice; ValueError (one line naming the file and what is allowed)
+    for a bad shape, a missing or corrupt tube, a tube without settings (from recordings, an ODE system's), a
+    tube of another env than `env` (the run's; None: any), or a corrupt novice or one for another env."""
+    from tubedagger.experiments.expert_tube import resolve_expert
+    from tubedagger.tube.io import load_tube
+
+    if shape not in SHAPES:
+        raise ValueError(f"shape = {shape!r}; allowed: {', '.join(SHAPES)}")
+    expert_path = Path(expert_tube)
+    outer, expert_meta = load_tube(expert_path)  # TubeFileError (a ValueError) when missing or corrupt
+    record = expert_meta.get("settings")
+    if not isinstance(record, dict) or "gotube" not in record:
+        raise ValueError(f"{expert_path} records no settings (not an expert tube of `tubedagger tube compute --expert` "
+                         "or a sweep); allowed: a tube built from an expert checkpoint, whose settings the novice's repeats")
+    tube_envs = {record.get("env"), expert_meta.get("env")} - {None}
+    if env is not None and tube_envs != {env}:
+        raise ValueError(f"{expert_path} is a tube for env {', '.join(map(repr, sorted(tube_envs))) or 'None'}, but "
+                         f"the run is on {env!r}; allowed: the run's own expert tube, for {env!r}")
+    # A corrupt checkpoint or one for another env: ValueError naming the file (or both envs).
+    resolved = resolve_expert(record["env"], Path(novice))
+    return _Inputs(expert_path, outer, expert_meta, record, resolved, Path(novice))
+
+
 def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: str | Path | None = None,
                    tol: float = 1e-9, allow_unconverged: bool = False, novice_noise: float = 0.0,
-                   shape: str = "expert") -> Certificate:
+                   shape: str = "expert", env: str | None = None) -> Certificate:
     """Build (or verify, if stored) the novice checkpoint's tube with the expert tube's settings; certify.
 
     Args:
@@ -324,25 +360,25 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
       novice_tube: where the novice tube goes (default: <novice>_tube.npz beside the novice checkpoint
         folder, not inside it: the checkpoint's hash covers its files); for "own" a stored one is verified
         against the settings and reused, for "expert" it is written (overwriting a previous one of this shape).
+      env: the env the expert tube must be for (a run folder's); None accepts the tube's own.
 
-    Raises ValueError for tubes with different initial sets, horizons or variants, an expert tube
-    without a settings record (not built through `ensure_tube`), or a novice for another env.
+    Raises ValueError, before anything is written, for an expert tube without a settings record (not built
+    through `ensure_tube`), one for another env than `env`, or a novice that is corrupt or for another env;
+    and for tubes with different initial sets, horizons or variants.
     """
-    from tubedagger.experiments.expert_tube import ensure_tube, resolve_expert
+    return _certify(_checked_inputs(expert_tube, novice, shape=shape, env=env), novice_tube=novice_tube, tol=tol,
+                    allow_unconverged=allow_unconverged, novice_noise=novice_noise, shape=shape)
+
+
+def _certify(inputs: _Inputs, *, novice_tube: str | Path | None, tol: float, allow_unconverged: bool,
+             novice_noise: float, shape: str) -> Certificate:
+    """`certify_novice` on checked inputs."""
+    from tubedagger.experiments.expert_tube import ensure_tube
     from tubedagger.tube.gotube import GoTubeConfig
     from tubedagger.tube.io import load_tube
 
-    expert_path = Path(expert_tube)
-    outer, expert_meta = load_tube(expert_path)
-    record = expert_meta.get("settings")
-    if not isinstance(record, dict) or "gotube" not in record:
-        raise ValueError(f"{expert_path} records no settings (not an expert tube of `tubedagger tube compute --expert` "
-                         "or a sweep); allowed: a tube built from an expert checkpoint, whose settings the novice's repeats")
-    if shape not in SHAPES:
-        raise ValueError(f"shape = {shape!r}; allowed: {', '.join(SHAPES)}")
-    env_name = record["env"]
-    resolved = resolve_expert(env_name, Path(novice))  # a checkpoint for another env: ValueError naming both
-    novice = Path(novice)
+    outer, expert_meta, record, resolved = inputs.outer, inputs.expert_meta, inputs.record, inputs.resolved
+    novice, expert_path = inputs.novice, inputs.expert_path
     path = Path(novice_tube) if novice_tube is not None else novice.parent / f"{novice.name}_tube.npz"
     start = time.perf_counter()
     if shape == "expert":
@@ -359,7 +395,7 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
     build = time.perf_counter() - start
     _, novice_meta = load_tube(path)
     cert = certify_tubes(inner, novice_meta, outer, expert_meta, tol=tol)
-    return dataclasses.replace(cert, novice_tube=path, expert_tube=expert_path, novice=Path(novice),
+    return dataclasses.replace(cert, novice_tube=path, expert_tube=expert_path, novice=novice,
                                build_seconds=build)
 
 
@@ -384,13 +420,32 @@ def best_cell(run_dir: str | Path) -> tuple[str, str]:
     return label, str(per_cell["variant"].iloc[0])
 
 
+def _cell_env(run_dir: Path, cell: str) -> str:
+    """The env the run folder's results store names for cell label `cell`; ValueError without a store or a row."""
+    from tubedagger.experiments.store import ResultsStore, StoreError
+
+    try:
+        frame = ResultsStore(run_dir).read()
+    except StoreError as error:
+        raise ValueError(f"{error}; allowed: a run folder of `tubedagger sweep`, `demo` or `host-run`") from error
+    envs = sorted(set(frame.loc[frame["label"] == cell, "env"].astype(str))) if "label" in frame else []
+    if len(envs) != 1:
+        raise ValueError(f"cell {cell!r} has {'no results' if not envs else 'rows of several envs'} in the store of "
+                         f"{run_dir}; allowed: a cell of that run")
+    return envs[0]
+
+
 def certify_run(run_dir: str | Path, *, cell: str | None = None, tol: float = 1e-9, overwrite: bool = False,
                 allow_unconverged: bool = False, shape: str = "expert") -> Certificate:
     """Certify a run folder's best cell (or `cell`, a label under RUN_DIR/novices/) against its expert tube.
 
-    Writes RUN_DIR/certificate/<label>/novice_tube.npz and certificate.json; an existing certificate
-    is refused unless `overwrite` (then the novice tube is rebuilt too).
+    Writes RUN_DIR/certificate/<label>/novice_tube.npz and certificate.json (with its `provenance`); an
+    existing certificate is refused unless `overwrite` (then the novice tube is rebuilt too). Everything is
+    checked before a folder is made: the store, the cell, the tube's kind, settings and env (the run's), and
+    the novice; a refusal (ValueError, FileExistsError) writes nothing, and a failure later leaves nothing.
     """
+    from tubedagger.provenance import provenance
+
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ValueError(f"no run folder at {run_dir}")
@@ -407,14 +462,22 @@ def certify_run(run_dir: str | Path, *, cell: str | None = None, tol: float = 1e
         raise FileExistsError(f"{out / 'certificate.json'} exists ({_existing_verdict(out)}); pass --overwrite "
                               "to certify again")
     expert_tube = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
-    # Built in a hidden sibling folder and renamed into place: a refusal or a failure leaves no folder behind,
-    # and an earlier certificate stays until the new one is complete.
-    with atomic_directory(out, overwrite=overwrite) as staging:
-        cert = certify_novice(expert_tube, run_dir / NOVICES / cell, novice_tube=staging / "novice_tube.npz",
-                              tol=tol, allow_unconverged=allow_unconverged, shape=shape)
-        cert = dataclasses.replace(cert, novice_tube=out / "novice_tube.npz")
-        (staging / "certificate.json").write_text(json.dumps({"cell": cell, **cert.to_dict()}, indent=2,
-                                                             sort_keys=True, allow_nan=False) + "\n")
+    inputs = _checked_inputs(expert_tube, run_dir / NOVICES / cell, shape=shape, env=_cell_env(run_dir, cell))
+    # Built in a hidden sibling folder and renamed into place: a failure leaves no folder behind (nor the
+    # certificate/ folder made for it), and an earlier certificate stays until the new one is complete.
+    made_parent = not out.parent.exists()
+    try:
+        with atomic_directory(out, overwrite=overwrite) as staging:
+            cert = _certify(inputs, novice_tube=staging / "novice_tube.npz", tol=tol,
+                            allow_unconverged=allow_unconverged, novice_noise=0.0, shape=shape)
+            cert = dataclasses.replace(cert, novice_tube=out / "novice_tube.npz")
+            record = {"cell": cell, **cert.to_dict(), "provenance": provenance()}
+            (staging / "certificate.json").write_text(json.dumps(record, indent=2, sort_keys=True,
+                                                                 allow_nan=False) + "\n")
+    except BaseException:
+        if made_parent and out.parent.is_dir() and not any(out.parent.iterdir()):
+            out.parent.rmdir()
+        raise
     return cert
 
 

@@ -359,14 +359,14 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as error:
-            raise ValueError(f"{path} is not valid TOML: {error}")
+            raise ValueError(f"{path} is not valid TOML: {' '.join(str(error).split())}") from None
     elif path.suffix in (".yaml", ".yml"):
         import yaml
 
         try:
             data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ValueError(f"{path} is not valid YAML: {error}")
+        except yaml.YAMLError as error:  # its message spans lines (the mark, a caret): one line here
+            raise ValueError(f"{path} is not valid YAML: {' '.join(str(error).split())}") from None
     else:
         raise ValueError(f"{path} has suffix {path.suffix!r}; allowed: .toml, .yaml, .yml")
     return sweep_from_dict(data)

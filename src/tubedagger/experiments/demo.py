@@ -120,9 +120,10 @@ def _missed(quality: dict) -> str:
 def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig | None = None) -> list[str]:
     """Sentences on how the demo's tube meets the states the loop visits (`expert_tube.diagnose`).
 
-    The tube bounds the deterministic expert's trajectories from the reset
-    distribution; the loop's supervisor mode executes the expert's action
-    with noise σ. This measures both: resets inside slice 0, and how often
+    The demo's tube bounds the trajectories, from the reset distribution, of
+    the expert whose executed actions carry the loop's noise σ (the states
+    the supervisor mode visits; a tube built with `action_noise = 0` bounds
+    the deterministic expert only). This measures: resets inside slice 0, and how often
     the noisy expert alone leaves the tube or never gets back below β−,
     at `config`'s (the demo's) TubeDAgger pair and σ; and the tube's
     operating point as a gate (`experiments.gate_quality`: false alarms of

@@ -258,10 +258,17 @@ def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action:
 
 
 def not_converged_message(metadata: dict) -> str:
-    """Why an unconverged tube is refused, and what to do instead."""
-    return (f"the tube did not converge: its {metadata.get('bound')} bound reached {metadata.get('min_coverage', 0):.4f} "
-            f"(target {metadata.get('target', float('nan')):.4f}) after {metadata.get('samples')} samples; raise "
-            "max_samples, use bound 'order', or allow an unconverged tube (--allow-unconverged, allow_unconverged=True)")
+    """Why an unconverged tube is refused, and only what would help: more samples, a looser claim, or, for a
+    Lipschitz tube, the order bound (an order tube is refused only for want of samples)."""
+    from tubedagger.tube.gotube import bound_words
+
+    bound = metadata.get("bound")
+    reached = bound_words(bound, float(metadata.get("min_coverage", 0.0)), float(metadata.get("target", float("nan"))),
+                          float(metadata.get("gamma", float("nan"))))
+    looser = "a larger delta or gamma (a weaker claim)" if bound == "order" else "bound 'order'"
+    return (f"the tube did not converge: its {bound} bound reached {reached} after {metadata.get('samples')} "
+            f"samples; raise max_samples, use {looser}, or allow an unconverged tube (--allow-unconverged, "
+            "allow_unconverged=True)")
 
 
 def _image_paths(path: Path, env: str | None) -> dict[str, Path]:

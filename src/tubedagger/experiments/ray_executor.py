@@ -10,14 +10,17 @@ from __future__ import annotations
 
 from typing import Iterable
 
+from tubedagger.io_utils import OperationFailed
+
 
 def _group_task(config, cells, tube_leaves, tube_scalars):
     from tubedagger.experiments.sweep import run_group
+    from tubedagger.provenance import machine
     from tubedagger.tube import Tube
 
     tube = None if tube_leaves is None else Tube(**tube_leaves[0], horizon_rule=tube_leaves[1],
                                                  coordinates=tube_leaves[2])
-    return run_group(config, cells, tube, tube_scalars=tube_scalars)
+    return run_group(config, cells, tube, tube_scalars=tube_scalars), machine()  # the worker's machine
 
 
 def _leaves(tube):
@@ -29,8 +32,15 @@ def _leaves(tube):
     return arrays, tube.horizon_rule, tube.coordinates
 
 
+class GroupsFailed(OperationFailed):
+    """Groups whose Ray task failed (its worker died more often than Ray retries, or it raised): named, with
+    every other group's cells stored; a rerun of the sweep computes the failed ones."""
+
+
 def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, address: str | None) -> Iterable:
-    """Submit every group at once; yield (rows by cell id, cells) as they finish, in submission order."""
+    """Submit every group at once; yield (rows by cell id, cells, the worker's `provenance.machine()`) as each
+    finishes. A task whose worker dies is run again by Ray (its `max_retries`); a group that still fails
+    does not stop the others: once they are done, GroupsFailed names it."""
     try:
         import ray
     except ImportError as error:
@@ -38,8 +48,25 @@ def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, 
     if not address:
         raise ValueError("--executor ray needs --address (e.g. 'auto' or 'ray://host:10001' of a running cluster)")
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    task = ray.remote(_group_task)
-    futures = [(task.remote(config, cells, _leaves(tubes.get(variant)), tube_scalars.get(variant)), cells)
-               for (algorithm, variant), cells in groups.items()]
-    for future, cells in futures:
-        yield ray.get(future), cells
+    task = ray.remote(max_retries=RETRIES)(_group_task)
+    pending = {task.remote(config, cells, _leaves(tubes.get(variant)), tube_scalars.get(variant)):
+               (f"{algorithm}{'-' + variant if variant else ''}", cells)
+               for (algorithm, variant), cells in groups.items()}
+    failed = []
+    while pending:
+        (future,), _ = ray.wait(list(pending), num_returns=1)
+        label, cells = pending.pop(future)
+        try:
+            rows, worker = ray.get(future)
+        except ray.exceptions.RayError as error:
+            first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            failed.append(f"{label} ({len(cells)} cells: {type(error).__name__}: {first})")
+            continue
+        yield rows, cells, worker
+    if failed:
+        raise GroupsFailed(f"{len(failed)} group(s) failed on Ray, the other cells are stored: {'; '.join(failed)}; "
+                           "rerun the same sweep to compute them")
+
+
+RETRIES = 2
+"""How often Ray runs a group's task again when its worker dies (a group is deterministic: the same rows)."""

@@ -530,6 +530,28 @@ def configuration_lines(run_dir: Path) -> list[str]:
     return []
 
 
+def provenance_lines(run_dir: Path) -> list[str]:
+    """## Provenance: which command, revision and machine computed the cells (one line per distinct triple)."""
+    from tubedagger.provenance import machine_words
+
+    store = ResultsStore(run_dir)
+    seen: dict[tuple, list[str]] = {}
+    for cell_id in store.cells():
+        found = store.provenance(cell_id)
+        key = ("", "", "") if found is None else (
+            found.get("command", ""), found.get("revision", ""), machine_words(found.get("machine", {})))
+        seen.setdefault(key, []).append(found.get("date", "") if found else "")
+    lines = []
+    for (command, revision, machine), dates in sorted(seen.items()):
+        count = f"{len(dates)} cell{'s' if len(dates) != 1 else ''}"
+        if not command and not revision:
+            lines.append(f"- {count}: written before the store recorded provenance.")
+            continue
+        when = min(dates) if min(dates) == max(dates) else f"{min(dates)} to {max(dates)}"
+        lines.append(f"- {count}: `{command}` at revision {revision}, on {machine}; written {when}.")
+    return ["## Provenance", ""] + lines + [""] if lines else []
+
+
 def tube_lines(run_dir: Path, runs: pd.DataFrame) -> list[str]:
     """## The tube: each tube variant's claim and cost, and the demo's diagnosis where the folder holds one."""
     lines = []
@@ -571,7 +593,7 @@ def write_report(run_dir: str | Path, *, switch_count: str = "flag-diff") -> Pat
         from tubedagger.experiments.verdict import verdict
 
         lines += ["## What this run shows", ""] + [line.strip() and f"- {line.strip()}" for line in verdict(best)] + [""]
-        lines += configuration_lines(run_dir) + tube_lines(run_dir, runs)
+        lines += configuration_lines(run_dir) + provenance_lines(run_dir) + tube_lines(run_dir, runs)
         lines += certificate_lines(run_dir) + unsafe_lines(runs) + diagnostics_lines(runs)
         went_nan = nan_runs(rows)
         lines += ["## Runs that went NaN", ""] + (

@@ -3,7 +3,8 @@
 Layout of RUN_DIR:
 
     store.json              {"format": "tubedagger-results", "format_version": 1, ...}
-    results/<cell>.parquet  the rows of one finished cell (all its iterations)
+    results/<cell>.parquet  the rows of one finished cell (all its iterations); its schema metadata holds
+                            the cell's provenance (`tubedagger.provenance`: command, revision, machine, date)
 
 A cell is one run: (algorithm, tube variant, thresholds, seed) under one
 sweep config; its id is a hash of everything that determines it. Each cell
@@ -23,10 +24,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from tubedagger.io_utils import atomic_output, check_file_header, check_output, file_header, fsync_path
+from tubedagger.io_utils import atomic_output, check_file_header, check_output, file_header, fsync_path, one_line
 
 FORMAT = "tubedagger-results"
 FORMAT_VERSION = 1
+PROVENANCE_KEY = b"tubedagger.provenance"
+"""The Parquet schema metadata key of a cell's provenance (JSON)."""
 REQUIRED_COLUMNS = ("cell_id", "iteration")
 """Columns every cell file has (its rows name their cell)."""
 
@@ -90,7 +93,7 @@ class ResultsStore:
         try:
             frame = pd.read_parquet(path, engine="pyarrow")
         except Exception as error:  # pyarrow raises ArrowInvalid, OSError, ... on bad bytes
-            return None, f"is unreadable ({type(error).__name__}: {error})"
+            return None, f"is unreadable ({type(error).__name__}: {one_line(error)})"
         return frame, self._frame_problem(frame, cell_id)
 
     @staticmethod
@@ -124,15 +127,37 @@ class ResultsStore:
         """Ids of the cells with a file in the store (see `has` for whether each is whole)."""
         return sorted(p.stem for p in self.results.glob("*.parquet"))
 
-    def write(self, cell_id: str, rows: pd.DataFrame) -> Path:
-        """Store one finished cell's rows atomically; a cell is written once."""
+    def write(self, cell_id: str, rows: pd.DataFrame, *, provenance: dict | None = None) -> Path:
+        """Store one finished cell's rows atomically, with where they came from; a cell is written once.
+
+        `provenance` defaults to this process's (`tubedagger.provenance.provenance()`); a cell computed
+        elsewhere (a Ray worker) passes the machine it ran on.
+        """
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from tubedagger.provenance import provenance as current
+
         if rows.empty:
             raise ValueError(f"cell {cell_id} has no rows")
         path = self._path(cell_id)
         self.results.mkdir(exist_ok=True)
+        table = pa.Table.from_pandas(rows, preserve_index=False)
+        metadata = {**(table.schema.metadata or {}), PROVENANCE_KEY: json.dumps(provenance or current())}
         with atomic_output(path, overwrite=False) as tmp:
-            rows.to_parquet(tmp, index=False, engine="pyarrow")
+            pq.write_table(table.replace_schema_metadata(metadata), tmp)
         return path
+
+    def provenance(self, cell_id: str) -> dict | None:
+        """The provenance a cell file was written with; None for files written before it was recorded."""
+        import pyarrow.parquet as pq
+
+        try:
+            raw = (pq.read_schema(self._path(cell_id)).metadata or {}).get(PROVENANCE_KEY)
+            return json.loads(raw) if raw else None
+        except (OSError, ValueError) as error:  # pyarrow's ArrowInvalid is a ValueError
+            raise StoreError(f"{self._path(cell_id)} is unreadable ({type(error).__name__}: {one_line(error)})") \
+                from error
 
     def read_cell(self, cell_id: str) -> pd.DataFrame:
         """The rows of one stored cell (StoreError when it is missing or unreadable)."""

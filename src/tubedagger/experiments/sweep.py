@@ -439,7 +439,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
         if runner is None:
             from tubedagger.experiments.ray_executor import run_groups_on_ray
 
-            results = ((rows, group_cells, {}) for rows, group_cells in run_groups_on_ray(
+            results = ((rows, group_cells, {}, worker) for rows, group_cells, worker in run_groups_on_ray(
                 config, groups, {v: tube for v, (tube, _) in built.items()},
                 {v: info.scalars for v, (_, info) in built.items()}, address=address))
         else:
@@ -447,7 +447,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
                 runner.give_tube(variant, tube, info.scalars)
             if beside is not None:
                 runner.beside("tube diagnosis", lambda: beside(run_dir))
-            results = runner.results()
+            results = ((rows, group_cells, novices, None) for rows, group_cells, novices in runner.results())
         _store_results(run_dir, store, results, {c.cell_id for c in pending}, progress, after_cell)
     finally:
         if runner is not None:
@@ -462,8 +462,12 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
 def _store_results(run_dir: Path, store: ResultsStore, results: Iterable, pending_ids: set,
                    progress: SweepProgress | None, after_cell: Callable[[Cell], None] | None) -> None:
     """Write each finished group's pending cells: TensorBoard log, kept novice, then the store (in that order,
-    so that a stored cell always has both)."""
-    for rows_by_cell, group_cells, novices in results:
+    so that a stored cell always has both). `results` yields (rows by cell id, cells, kept novices, the machine
+    that computed them or None for this one)."""
+    from tubedagger.provenance import provenance
+
+    for rows_by_cell, group_cells, novices, worker in results:
+        origin = None if worker is None else {**provenance(), "machine": worker}
         for cell in group_cells:
             if cell.cell_id not in pending_ids:
                 continue  # stored before; recomputed only so that the group keeps its width
@@ -475,7 +479,7 @@ def _store_results(run_dir: Path, store: ResultsStore, results: Iterable, pendin
 
                 (run_dir / NOVICES).mkdir(exist_ok=True)
                 save_expert(novices.pop(cell.cell_id), run_dir / NOVICES / cell.label, overwrite=True)
-            store.write(cell.cell_id, rows)
+            store.write(cell.cell_id, rows, provenance=origin)
             if progress is not None:
                 progress("cell", {"label": cell.label})
             if after_cell is not None:

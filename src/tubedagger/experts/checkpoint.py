@@ -280,6 +280,11 @@ def load_expert(path: str | Path, *, env=None, env_name: str | None = None) -> E
             raise
         except Exception as e:  # msgpack raises several unrelated types on bad bytes
             raise CheckpointError(f"corrupt checkpoint {params_path}: {type(e).__name__}: {e}") from None
+        bad = [jax.tree_util.keystr(where) for where, leaf in jax.tree_util.tree_leaves_with_path(restored)
+               if not np.all(np.isfinite(np.asarray(leaf)))]
+        if bad:
+            raise CheckpointError(f"corrupt checkpoint {params_path}: NaN or inf in {', '.join(bad[:3])}"
+                                  f"{' and more' if len(bad) > 3 else ''}; a policy needs finite parameters")
         normalizer = normalizer.replace(**{k: jnp.asarray(v) for k, v in restored["normalizer"].items()})
         expert = Expert(network=network, normalizer=normalizer, policy_params=restored["policy"], metadata=config["metadata"])
         if env_name is not None and expert.env_name not in (None, env_name):

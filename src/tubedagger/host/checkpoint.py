@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from flax import serialization
 
-from tubedagger.io_utils import atomic_output, check_file_header, file_header
+from tubedagger.io_utils import atomic_output, check_file_header, file_header, one_line, read_npz
 
 FORMAT = "tubedagger-host-progress"
 FORMAT_VERSION = 1
@@ -65,23 +65,37 @@ def save_progress(path: Path, *, run_id: str, iteration: int, streak: int, carry
 
 def load_progress(path: Path, *, run_id: str) -> dict | None:
     """The saved progress of run `run_id` ({"meta", "carry", "trained", "episodes", "metrics"}), or None when
-    there is no file. ProgressError for a file of another run or format."""
+    there is no file. ProgressError (one line) for a file of another run or format, or one that is damaged:
+    cut short, with fields of the wrong type, or with fewer metric rows than finished iterations."""
     if not path.is_file():
         return None
+    afresh = "move it away to start the run afresh"
+    data = read_npz(path, error=ProgressError, what=f"host progress file ({afresh})")
+    raw = data.get("meta_json")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            meta = json.loads(str(npz["meta_json"]))
-            check_file_header(meta, where=path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=ProgressError)
-            data = {name: npz[name] for name in npz.files}
-    except ProgressError:
-        raise
-    except (OSError, ValueError, KeyError, EOFError) as error:
-        raise ProgressError(f"cannot read the host progress file {path}: {error}; move it away to start the run "
-                            "afresh") from None
+        if raw is None or raw.shape != () or raw.dtype.kind != "U":
+            raise ValueError("meta_json is missing or not one string")
+        meta = json.loads(str(raw))
+    except ValueError as error:  # JSONDecodeError is one
+        raise ProgressError(f"cannot read the host progress file {path}: {one_line(error)}; {afresh}") from None
+    check_file_header(meta, where=path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=ProgressError)
     if meta.get("run_id") != run_id:
         raise ProgressError(f"{path} holds the progress of run {meta.get('run_id')!r}, not of {run_id!r}")
+    for key in ("iteration", "episodes_done", "streak"):
+        if isinstance(meta.get(key), bool) or not isinstance(meta.get(key), int) or meta[key] < 0:
+            raise ProgressError(f"{path}: {key} = {meta.get(key)!r} in meta_json; expected an int >= 0; {afresh}")
+    for name in ["carry", "trained"]:
+        if name in data and (data[name].dtype != np.uint8 or data[name].ndim != 1):
+            raise ProgressError(f"{path}: {name} has dtype {data[name].dtype} and shape {data[name].shape}; "
+                                f"expected bytes (uint8, 1-d); {afresh}")
+    if "carry" not in data:
+        raise ProgressError(f"{path} has no carry; {afresh}")
     names = [n[len("metrics_"):] for n in data if n.startswith("metrics_")]
-    count = int(meta["iteration"])
+    count = meta["iteration"]
+    short = [n for n in names if data[f"metrics_{n}"].ndim == 0 or data[f"metrics_{n}"].shape[0] < count]
+    if short or (count > 0 and not names):
+        raise ProgressError(f"{path}: {count} finished iterations but the metrics {short or 'none'} hold fewer "
+                            f"rows; {afresh}")
     metrics = [{n: data[f"metrics_{n}"][i] for n in names} for i in range(count)]
     return {"meta": meta, "carry": data["carry"], "trained": data.get("trained"),
             "episodes": {n[len("episodes_"):]: data[n] for n in data if n.startswith("episodes_")},

@@ -117,7 +117,9 @@ class GoTubeConfig:
             ("joint_scale", self.joint_scale in JOINT_SCALES, f"one of {JOINT_SCALES}"),
             ("batch_size", _integer(self.batch_size) and self.batch_size >= 2 and self.batch_size % 2 == 0,
              "an even integer >= 2"),
-            ("max_samples", _integer(self.max_samples) and self.max_samples >= self.batch_size,
+            # batch_size compared only once it is an integer: its own check above names a bad one.
+            ("max_samples", _integer(self.max_samples) and (not _integer(self.batch_size)
+                                                            or self.max_samples >= self.batch_size),
              f"an integer >= batch_size ({self.batch_size})"),
             ("metric", self.metric in METRICS, f"one of {METRICS}"),
             ("center", self.center in CENTERS, f"one of {CENTERS}"),

@@ -194,6 +194,27 @@ class TubeReport:
                 f"the per-step claim P >= {self.probability:.4g} at confidence {at}")
 
 
+def _telling_apart(a: float, b: float) -> tuple[str, str]:
+    """`a` and `b` with the fewest decimals (4 to 12) at which they print differently: 0.99998 (0.99999)."""
+    for digits in range(4, 13):
+        left, right = f"{a:.{digits}f}", f"{b:.{digits}f}"
+        if left != right:
+            return left, right
+    return left, right
+
+
+def bound_words(bound: str, reached: float, target: float, gamma: float) -> str:
+    """What the bound reached, against what it needed, in words that keep probability and confidence apart.
+
+    'order': 'confidence 0.99982 (needed 0.99990) of the claim P >= 0.8'; 'lipschitz': 'Lipschitz coverage
+    0.9812 (target 0.9990)'. Enough digits to see the gap.
+    """
+    got, needed = _telling_apart(reached, target)
+    if bound == "order":
+        return f"confidence {got} (needed {needed}) of the claim P >= {1.0 - gamma:.4g}"
+    return f"Lipschitz coverage {got} (target {needed})"
+
+
 def sample_sphere(key: jax.Array, num: int, dim: int) -> jax.Array:
     """(num, dim) points uniform on the unit sphere in R^dim (normalised Gaussians)."""
     g = jax.random.normal(key, (num, dim))

@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from tubedagger.io_utils import atomic_output
+from tubedagger.io_utils import atomic_output, read_npz
 from tubedagger.tube.tube import COORDINATES, ENV_COORDINATES, Tube, validate_tube
 
 FORMAT = "tubedagger-tube"
@@ -39,7 +38,6 @@ _RESERVED = ("format", "format_version", "horizon_rule")
 _EXTRA = "extra_"
 # What numpy raises on a truncated, corrupt or non-npz file, or on a member
 # that would need pickle.
-_READ_ERRORS = (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile)
 
 
 class TubeFileError(ValueError):
@@ -141,17 +139,17 @@ def _read_arrays(npz, path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+class _Arrays(dict):
+    """{name: array} of a read .npz, with `files` as an NpzFile has."""
+
+    @property
+    def files(self) -> list[str]:
+        return list(self)
+
+
 def _read(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
-    try:
-        loaded = np.load(path, allow_pickle=False)
-        if not isinstance(loaded, np.lib.npyio.NpzFile):
-            raise TubeFileError(f"{path} is a single .npy array, not a tube .npz file")
-        with loaded as npz:
-            return _read_metadata(npz, path), _read_arrays(npz, path)
-    except TubeFileError:
-        raise
-    except _READ_ERRORS as error:
-        raise TubeFileError(f"cannot read {path} as a tube .npz file: {error}") from error
+    npz = _Arrays(read_npz(path, error=TubeFileError, what="tube .npz file"))
+    return _read_metadata(npz, path), _read_arrays(npz, path)
 
 
 def load_tube(path: str | os.PathLike, *, expect_env: str | None = None,
@@ -193,8 +191,5 @@ def load_tube_extras(path: str | os.PathLike) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise TubeFileError(f"no tube file at {path}")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            return {name[len(_EXTRA):]: npz[name] for name in npz.files if name.startswith(_EXTRA)}
-    except _READ_ERRORS as error:
-        raise TubeFileError(f"cannot read {path} as a tube .npz file: {error}") from error
+    arrays = read_npz(path, error=TubeFileError, what="tube .npz file")
+    return {name[len(_EXTRA):]: array for name, array in arrays.items() if name.startswith(_EXTRA)}

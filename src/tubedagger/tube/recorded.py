@@ -53,13 +53,12 @@ import dataclasses
 import json
 import math
 import warnings
-import zipfile
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from tubedagger.io_utils import atomic_output, file_header
+from tubedagger.io_utils import atomic_output, file_header, read_npz
 from tubedagger.tube import order
 from tubedagger.tube.config import QUANTILES, start_words
 from tubedagger.tube.gotube import CoverageWarning, _host_distances, calibrated_scale, pca_metric, tube_radius
@@ -157,10 +156,17 @@ def make_recordings(*, obs, alive=None, actions=None, action_low=None, action_hi
 
     `state` (N, T, n) stays float64: a physical state may hold large root positions next to small angles.
     """
-    obs = np.asarray(obs, np.float32)
-    alive = np.ones(obs.shape[:2], np.float32) if alive is None else np.asarray(alive, np.float32)
-    arrays = [None if x is None else np.asarray(x, np.float32) for x in (actions, action_low, action_high, rewards)]
-    state = None if state is None else np.asarray(state, np.float64)
+    def numbers(name, value, dtype):
+        value = np.asarray(value)
+        if value.dtype.kind not in "biuf":  # strings, objects, complex numbers: no float cast is right
+            raise RecordingsError(f"{where}: array {name!r} has dtype {value.dtype}; expected real numbers")
+        return value.astype(dtype)
+
+    obs = numbers("obs", obs, np.float32)
+    alive = np.ones(obs.shape[:2], np.float32) if alive is None else numbers("alive", alive, np.float32)
+    arrays = [None if x is None else numbers(name, x, np.float32) for name, x in
+              (("actions", actions), ("action_low", action_low), ("action_high", action_high), ("rewards", rewards))]
+    state = None if state is None else numbers("state", state, np.float64)
     _check(obs, alive, *arrays, where=where, state=state)
     return Recordings(obs=obs, alive=alive, actions=arrays[0], action_low=arrays[1], action_high=arrays[2],
                       rewards=arrays[3], state=state, metadata=dict(metadata or {}))
@@ -185,11 +191,7 @@ def load_recordings(path: str | Path) -> Recordings:
     path = Path(path)
     if not path.is_file():
         raise RecordingsError(f"no recordings file at {path}")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            data = {name: npz[name] for name in npz.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:  # BadZipFile: cut short
-        raise RecordingsError(f"cannot read {path} as a recordings .npz file: {error}") from None
+    data = read_npz(path, error=RecordingsError, what="recordings .npz file")
     if "obs" not in data:
         raise RecordingsError(f"{path} has no array 'obs' (expected shape (N, T, m)); it holds "
                               f"{sorted(data) or 'nothing'}")
