@@ -40,6 +40,22 @@ def test_the_gate_table_is_the_registry():
     assert table == registry_table(), "README's gate table is stale: paste registry_table()'s output over it"
 
 
+def test_the_demo_block_is_rendered_from_its_stored_record():
+    """Every number of the README's demo block comes from the bench record it names (bench/render.py), and
+    that record names the command, revision and machine that made it."""
+    import json
+    import sys
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    from render import DEMO_RECORD, demo_block, replace_block
+
+    text = (ROOT / "README.md").read_text()
+    assert replace_block(text, demo_block()) == text, "README's demo block is stale: python bench/render.py"
+    provenance = json.loads(DEMO_RECORD.read_text())["provenance"]
+    assert provenance["command"].startswith("python bench/bench_demo.py") and "--record" in provenance["command"]
+    assert provenance["revision"] and provenance["machine"]["cpu"] and "isa" in provenance["machine"]
+
+
 def test_sweep_toml_example_is_a_valid_config():
     """The README's sweep file parses and validates as printed."""
     import tomllib
