@@ -11,6 +11,8 @@ import sys
 import textwrap
 import time
 
+import numpy as np
+
 from tubedagger.cli import INTERRUPT_GRACE_SECONDS
 
 SLACK_SECONDS = 3.0
@@ -55,3 +57,47 @@ def test_ctrl_c_during_a_compile_in_the_main_thread_ends_the_command(tmp_path):
     assert code == 130 and rest.count("tubedagger: interrupted") == 1, rest
     assert elapsed < INTERRUPT_GRACE_SECONDS + SLACK_SECONDS, f"ended {elapsed:.1f} s after Ctrl-C"
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+TINY_SWEEP = """name = "tiny"
+env = "nav2d"
+seeds = [0]
+algorithms = ["tube", "bc"]
+[thresholds]
+tube = [[0.5, 0.8]]
+[tube]
+batch_size = 64
+[loop]
+iterations = 2
+eval_episodes = 2
+train_steps = 20
+expert_episodes = 1
+"""
+
+
+def test_a_resumed_sweep_that_refuses_its_stored_tube_exits_at_once(tmp_path):
+    """The issue's case: a run folder whose tubes/obs.npz is another env's. The resume prints one error line
+    and exits 2 while BC's group (which needs no tube) may still be compiling; it used to hang at exit."""
+    from tubedagger.experiments.config import load_sweep_config
+    from tubedagger.experiments.store import ResultsStore
+    from tubedagger.experiments.sweep import _check_config_file
+    from tubedagger.tube.io import save_tube
+    from tubedagger.tube.tube import ball_tube
+
+    config_path = tmp_path / "tiny.toml"
+    config_path.write_text(TINY_SWEEP)
+    run = tmp_path / "run"
+    ResultsStore(run, create=True)
+    _check_config_file(run, load_sweep_config(config_path))  # the folder as a killed first run left it
+    (run / "tubes").mkdir()
+    t = np.arange(3, dtype=np.float32)
+    save_tube(ball_tube(t, np.zeros((3, 4), np.float32), 1.0), run / "tubes" / "obs.npz",
+              {"env": "inverted_pendulum", "variant": "obs"})
+    begin = time.monotonic()
+    done = subprocess.run([sys.executable, "-m", "tubedagger.cli", "sweep", str(config_path), str(run)],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"})
+    errors = [line for line in done.stderr.splitlines() if line.startswith("tubedagger: error:")]
+    assert done.returncode == 2 and len(errors) == 1 and "is a tube for env 'inverted_pendulum'" in errors[0], \
+        done.stderr[-2000:]
+    assert time.monotonic() - begin < 120  # imports and the refusal; no compile is waited for
+    assert not list((run / "results").glob("*.parquet"))
