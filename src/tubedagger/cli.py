@@ -566,6 +566,7 @@ def _watch_interrupts() -> threading.Thread:
         _quick_exit(130)
 
     thread = threading.Thread(target=watch, name="interrupt-watch", daemon=True)
+    thread.wakeup = (reader, writer)  # kept alive: a collected socket closes the fd the C handler writes to
     thread.start()
     return thread
 

@@ -15,8 +15,9 @@ import numpy as np
 
 from tubedagger.cli import INTERRUPT_GRACE_SECONDS
 
-SLACK_SECONDS = 3.0
-"""What the process may take after the grace period to print and end (a loaded test machine)."""
+SLACK_SECONDS = 2.0
+"""What the process may take after the grace period to print and end (a loaded test machine). Without the
+watchdog the Ctrl-C below waited 6.5-11 s for the compile or the batch in progress (measured, 2 cores)."""
 
 
 def _python(code: str) -> subprocess.Popen:
@@ -49,6 +50,7 @@ def test_ctrl_c_during_a_compile_in_the_main_thread_ends_the_command(tmp_path):
         if "compiling" in line:
             break
     assert lines and "compiling" in lines[-1], "".join(lines)
+    time.sleep(4.0)  # inside XLA: compiling the closed loop or running its first batch, in the main thread
     sent = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)
     rest = proc.stdout.read()
