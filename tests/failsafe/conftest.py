@@ -20,4 +20,20 @@ def random_expert(obs_size=4, action_size=2, seed=0, env="nav2d") -> Expert:
                   metadata={"env": env, "obs_size": obs_size, "action_size": action_size})
 
 
-sys.modules["tests_failsafe_helpers"] = types.SimpleNamespace(random_expert=random_expert)
+TINY_SWEEP = """name = "tiny"
+env = "nav2d"
+seeds = [0]
+algorithms = ["tube", "bc"]
+[thresholds]
+tube = [[0.5, 0.8]]
+[tube]
+batch_size = 64
+[loop]
+iterations = 2
+eval_episodes = 2
+train_steps = 20
+expert_episodes = 1
+"""
+"""A nav2d sweep of two groups (the tube's and BC's) that runs in seconds."""
+
+sys.modules["tests_failsafe_helpers"] = types.SimpleNamespace(random_expert=random_expert, TINY_SWEEP=TINY_SWEEP)

@@ -12,22 +12,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from tests_failsafe_helpers import TINY_SWEEP  # the conftest's
 
 TUBE = ["tube", "compute", "--env", "nav2d", "--batch-size", "64"]
-TINY_SWEEP = """name = "tiny"
-env = "nav2d"
-seeds = [0]
-algorithms = ["tube", "bc"]
-[thresholds]
-tube = [[0.5, 0.8]]
-[tube]
-batch_size = 64
-[loop]
-iterations = 2
-eval_episodes = 2
-train_steps = 20
-expert_episodes = 1
-"""
 
 
 def command(argv, cwd: Path, env: dict, kill_at: str | None = None) -> tuple[int | None, str]:

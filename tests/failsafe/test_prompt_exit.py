@@ -20,6 +20,12 @@ SLACK_SECONDS = 2.0
 watchdog the Ctrl-C below waited 6.5-11 s for the compile or the batch in progress (measured, 2 cores)."""
 
 
+def _as_a_terminal_runs_it() -> None:
+    """Ctrl-C as a terminal delivers it: pytest-xdist's workers ignore SIGINT, and a child inherits an ignored
+    signal (then Python installs no handler, as it should for a command started under nohup)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _python(code: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -43,7 +49,8 @@ def test_ctrl_c_during_a_compile_in_the_main_thread_ends_the_command(tmp_path):
     out = tmp_path / "tube.npz"
     proc = subprocess.Popen([sys.executable, "-m", "tubedagger.cli", "tube", "compute", "--env", "inverted_pendulum",
                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True, env={**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"})
+                            start_new_session=True, env={**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"},
+                            preexec_fn=_as_a_terminal_runs_it)
     lines = []
     for line in proc.stdout:
         lines.append(line)
@@ -61,25 +68,12 @@ def test_ctrl_c_during_a_compile_in_the_main_thread_ends_the_command(tmp_path):
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
 
-TINY_SWEEP = """name = "tiny"
-env = "nav2d"
-seeds = [0]
-algorithms = ["tube", "bc"]
-[thresholds]
-tube = [[0.5, 0.8]]
-[tube]
-batch_size = 64
-[loop]
-iterations = 2
-eval_episodes = 2
-train_steps = 20
-expert_episodes = 1
-"""
 
 
 def test_a_resumed_sweep_that_refuses_its_stored_tube_exits_at_once(tmp_path):
     """The issue's case: a run folder whose tubes/obs.npz is another env's. The resume prints one error line
     and exits 2 while BC's group (which needs no tube) may still be compiling; it used to hang at exit."""
+    from tests_failsafe_helpers import TINY_SWEEP
     from tubedagger.experiments.config import load_sweep_config
     from tubedagger.experiments.store import ResultsStore
     from tubedagger.experiments.sweep import _check_config_file
