@@ -12,6 +12,9 @@ from typing import Iterable
 
 from tubedagger.io_utils import OperationFailed
 
+RETRIES = 2
+"""How often Ray runs a group's task again when its worker dies (a group is deterministic: the same rows)."""
+
 
 def _group_task(config, cells, tube_leaves, tube_scalars):
     from tubedagger.experiments.sweep import run_group
@@ -66,7 +69,3 @@ def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, 
     if failed:
         raise GroupsFailed(f"{len(failed)} group(s) failed on Ray, the other cells are stored: {'; '.join(failed)}; "
                            "rerun the same sweep to compute them")
-
-
-RETRIES = 2
-"""How often Ray runs a group's task again when its worker dies (a group is deterministic: the same rows)."""
