@@ -97,3 +97,48 @@ def test_a_resumed_sweep_that_refuses_its_stored_tube_exits_at_once(tmp_path):
         done.stderr[-2000:]
     assert time.monotonic() - begin < 120  # imports and the refusal; no compile is waited for
     assert not list((run / "results").glob("*.parquet"))
+
+
+def _sweep(config_text: str, tmp_path, kill_after: float | None = None) -> tuple[int, str, float]:
+    """(exit status, output, seconds from Ctrl-C, or from the start, to the end) of `tubedagger sweep`; with
+    `kill_after`, Ctrl-C that many seconds after the first group starts compiling."""
+    config = tmp_path / "sweep.toml"
+    config.write_text(config_text)
+    proc = subprocess.Popen([sys.executable, "-m", "tubedagger.cli", "sweep", str(config), str(tmp_path / "run")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            env={**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"},
+                            preexec_fn=_as_a_terminal_runs_it)
+    begin, lines = time.monotonic(), []
+    if kill_after is not None:
+        for line in proc.stdout:
+            lines.append(line)
+            if "compiling program" in line and " s" in line.rsplit(":", 1)[-1]:
+                break
+        time.sleep(kill_after)
+        begin = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+    rest = proc.stdout.read()
+    code = proc.wait(timeout=300)
+    return code, "".join(lines) + rest, time.monotonic() - begin
+
+
+def test_ctrl_c_while_a_sweep_group_compiles_in_its_thread_ends_the_sweep(tmp_path):
+    from tests_failsafe_helpers import TINY_SWEEP
+
+    code, out, seconds = _sweep(TINY_SWEEP, tmp_path, kill_after=2.0)
+    assert code == 130 and out.count("tubedagger: interrupted") == 1, out[-2000:]
+    assert seconds < INTERRUPT_GRACE_SECONDS + SLACK_SECONDS, f"ended {seconds:.1f} s after Ctrl-C"
+    assert not (tmp_path / "run").exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_sweep_whose_tube_build_fails_exits_at_once(tmp_path):
+    """The tube cannot reach its confidence with one batch (max_samples 64, delta 1e-9): one refusal line and
+    exit 2, while BC's group may still compile beside it; no run folder is left."""
+    from tests_failsafe_helpers import TINY_SWEEP
+
+    failing = TINY_SWEEP.replace("batch_size = 64\n", "batch_size = 64\nmax_samples = 64\ndelta = 1e-9\n")
+    code, out, _ = _sweep(failing, tmp_path)
+    errors = [line for line in out.splitlines() if line.startswith("tubedagger: error:")]
+    assert code == 2 and len(errors) == 1 and "did not converge" in errors[0], out[-2000:]
+    assert "reached confidence" in errors[0] and "bound 'order'" not in errors[0]
+    assert not (tmp_path / "run").exists()
