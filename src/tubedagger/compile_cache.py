@@ -150,8 +150,9 @@ FAST_COMPILE_OPTION = "--xla_backend_optimization_level"
 FAST_COMPILE_LEVEL = 1
 """LLVM's optimization level for XLA:CPU's generated code in the `tubedagger` command and the test suite.
 
-XLA's default is 2. At 1 the demo's loop programs compile in about two thirds of the time and run as fast
-(`python bench/bench_xla_level.py`, BENCHMARKS "A fast daily loop"); their floats may differ from level 2's in
+XLA's default is 2. At 1 the demo's programs run as fast and compile faster on some CPUs (in about two thirds
+of the time on an Intel Xeon, "Compile once, run at once"; about as fast on an AMD EPYC, "A fast daily loop";
+`python bench/bench_xla_level.py` measures both levels side by side); their floats may differ from level 2's in
 the last bits, which long episodes can amplify into other trajectories, so the command's numbers are those of
 level 1. Level 0 compiles little faster and runs the loop several times slower."""
 

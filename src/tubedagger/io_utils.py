@@ -95,8 +95,6 @@ def read_npz(path: str | os.PathLike, *, error: type[Exception], what: str) -> d
     import numpy as np
 
     path = Path(path)
-    if not path.is_file():
-        raise error(f"no {what} at {path}")
     try:
         loaded = np.load(path, allow_pickle=False)
         if not isinstance(loaded, np.lib.npyio.NpzFile):

@@ -72,11 +72,12 @@ def load_progress(path: Path, *, run_id: str) -> dict | None:
     afresh = "move it away to start the run afresh"
     data = read_npz(path, error=ProgressError, what=f"host progress file ({afresh})")
     raw = data.get("meta_json")
+    if raw is None or raw.shape != () or raw.dtype.kind != "U":
+        raise ProgressError(f"cannot read the host progress file {path}: meta_json is missing or not one string; "
+                            f"{afresh}")
     try:
-        if raw is None or raw.shape != () or raw.dtype.kind != "U":
-            raise ValueError("meta_json is missing or not one string")
         meta = json.loads(str(raw))
-    except ValueError as error:  # JSONDecodeError is one
+    except json.JSONDecodeError as error:
         raise ProgressError(f"cannot read the host progress file {path}: {one_line(error)}; {afresh}") from None
     check_file_header(meta, where=path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=ProgressError)
     if meta.get("run_id") != run_id:

@@ -36,8 +36,6 @@ READABLE_VERSIONS = (1, 2)
 ARRAYS = ("t", "center", "metric", "radius")
 _RESERVED = ("format", "format_version", "horizon_rule")
 _EXTRA = "extra_"
-# What numpy raises on a truncated, corrupt or non-npz file, or on a member
-# that would need pickle.
 
 
 class TubeFileError(ValueError):
@@ -107,7 +105,7 @@ def save_tube(tube: Tube, path: str | os.PathLike, metadata: dict, *, overwrite:
 
 
 def _read_metadata(npz, path: Path) -> dict:
-    if "metadata_json" not in npz.files:
+    if "metadata_json" not in npz:
         raise TubeFileError(f"{path} has no metadata_json; not a tube file ({FORMAT})")
     raw = npz["metadata_json"]
     if raw.shape != () or raw.dtype.kind != "U":
@@ -129,7 +127,7 @@ def _read_metadata(npz, path: Path) -> dict:
 
 
 def _read_arrays(npz, path: Path) -> dict[str, np.ndarray]:
-    missing = [name for name in ARRAYS if name not in npz.files]
+    missing = [name for name in ARRAYS if name not in npz]
     if missing:
         raise TubeFileError(f"{path} lacks the arrays {missing}; a tube file holds {list(ARRAYS)}")
     arrays = {name: npz[name] for name in ARRAYS}
@@ -139,16 +137,8 @@ def _read_arrays(npz, path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-class _Arrays(dict):
-    """{name: array} of a read .npz, with `files` as an NpzFile has."""
-
-    @property
-    def files(self) -> list[str]:
-        return list(self)
-
-
 def _read(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
-    npz = _Arrays(read_npz(path, error=TubeFileError, what="tube .npz file"))
+    npz = read_npz(path, error=TubeFileError, what="tube .npz file")
     return _read_metadata(npz, path), _read_arrays(npz, path)
 
 
