@@ -11,20 +11,24 @@ in the suite, not twice. The Brax env is wrapped twice, so that both drivers dra
   host driver draws from the same key (`loop.step.reset_seed`).
 
 Only the float rounding may differ (the pieces are compiled separately): counts must agree exactly, floats to
-float32 tolerance.
+float32 tolerance. The golden runs are 2 iterations, too short for the stop rule (solved in
+`stop_after_solved` evaluations in a row); one more run per driver takes the run skeleton past it, with the
+best novice kept.
 """
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from gymnasium import spaces
-from loop_helpers import GOLDEN_SETUPS, golden_config, golden_tube
+from loop_helpers import GOLDEN_SETUPS, SeededReset, golden_config, golden_tube
 from test_golden import golden_run
 
 from tubedagger.envs.protocol import failure
 from tubedagger.host.driver import HostDriver
-from tubedagger.loop import LoopConfig, RunParams, get_algorithm
+from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
 
 
 class BraxAsHostEnv:
@@ -76,7 +80,12 @@ def test_the_host_driver_and_the_compiled_loop_compute_the_same_metrics(name, na
     compiled = golden_run(name)
     host = HostDriver(BraxAsHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate,
                       config=golden_config(algorithm)).run(3, params)
-    shared = sorted(set(compiled) & set(host))
+    _assert_same_metrics(host, compiled, name)
+    assert host["collect/expert_actions"].sum() > 0 or not gate.interactive
+
+
+def _assert_same_metrics(host: dict, compiled: dict, name: str) -> None:
+    shared = sorted(set(compiled) & set(host) - {"novice"})
     assert {"eval/reward", "collect/expert_actions", "collect/switches", "run/expert_actions_until_solved"} <= set(shared)
     for key in shared:
         got, want = np.asarray(host[key]), np.asarray(compiled[key])
@@ -84,7 +93,27 @@ def test_the_host_driver_and_the_compiled_loop_compute_the_same_metrics(name, na
             np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4, err_msg=f"{name}: {key}")
         else:
             np.testing.assert_array_equal(got, want, err_msg=f"{name}: {key}")
-    assert host["collect/expert_actions"].sum() > 0 or not gate.interactive
+
+
+STOPPING = dict(iterations=4, stop_after_solved=2, solved_reward=50.0)
+"""A budget the tube gate's run solves (nav2d's evaluation reward is ~60 after an iteration) twice in a row
+before it ends: the stop rule masks the last iterations."""
+
+
+def test_both_drivers_stop_alike_and_keep_the_same_best_novice(nav2d, nav2d_expert, tube):
+    algorithm = get_algorithm("tube")
+    gate = algorithm.make_gate({}, tube=tube)
+    config = dataclasses.replace(golden_config(algorithm), **STOPPING)
+    params = RunParams(gate=algorithm.default_params())
+    run = make_run(SeededReset(nav2d), nav2d_expert, gate=gate, config=config, keep_novice="best")
+    compiled = jax.device_get(jax.jit(run)(jax.random.PRNGKey(3), params))
+    host = HostDriver(BraxAsHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate, config=config).run(
+        3, params, keep_novice="best")
+    active = np.asarray(compiled["iteration/active"])
+    assert active[0] and not active.all(), active  # the stop rule ended the run before its budget
+    _assert_same_metrics(host, compiled, "tube, stopped")
+    for got, want in zip(jax.tree_util.tree_leaves(host["novice"]), jax.tree_util.tree_leaves(compiled["novice"])):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-4)
 
 
 def test_a_noisy_expert_tube_rolls_out_what_the_loops_supervisor_mode_executes(nav2d, nav2d_expert):

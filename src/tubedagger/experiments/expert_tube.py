@@ -426,7 +426,7 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
     import jax
     import jax.numpy as jnp
 
-    from tubedagger.envs.rollout import noisy_expert_action
+    from tubedagger.envs.rollout import noisy_expert_action, unroll
     from tubedagger.tube.tube import ratio
 
     settings = settings or DiagnoseSettings()
@@ -461,8 +461,7 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
                 reset_k, noise_k = jax.random.split(k)
                 noise = jax.random.normal(noise_k, (horizon, expert.action_size))
 
-                def step(carry, inputs):
-                    state, alive = carry
+                def act(carry, state, alive, inputs):
                     t, eps = inputs
                     proposal = policy(state.obs, k)
                     action = noisy_expert_action(proposal, settings.sigma * eps, low=settings.action_low,
@@ -470,11 +469,9 @@ def diagnose(tube, metadata: dict, resolved: ResolvedExpert, settings: DiagnoseS
                     # An obs+action tube's y_t holds the policy's own action (`tube.systems.env_rollout`), as the
                     # gate compares the proposal, not the executed noisy action.
                     value = jnp.where(alive > 0, ratio(tube, t, coordinates(state, state.obs, proposal)), jnp.nan)
-                    stepped = env.step(state, action)
-                    return (stepped, alive * (1.0 - stepped.done)), value
+                    return carry, action, value
 
-                carry = (env.reset(reset_k), jnp.ones(()))
-                return jax.lax.scan(step, carry, (jnp.arange(horizon), noise))[1]
+                return unroll(env, env.reset(reset_k), act, (jnp.arange(horizon), noise))[1].extra
 
             return jax.vmap(one)(keys)
 

@@ -111,9 +111,8 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     import jax
     import jax.numpy as jnp
 
-    from tubedagger.envs.protocol import failure
     from tubedagger.envs.registry import env_spec
-    from tubedagger.envs.rollout import episode
+    from tubedagger.envs.rollout import episode, unroll
     from tubedagger.experiments.expert_tube import (DiagnoseSettings, _env, coordinates_fn, diagnose,
                                                     space_dim, tube_space)
     from tubedagger.loop.buffer import buffer_add, buffer_init
@@ -158,15 +157,13 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     @jax.jit
     def novice_episodes(tube, state, keys):  # the tube an argument: one compilation for tubes of one shape
         def one(k):
-            def step(carry, t):
-                env_state, live = carry
+            def act(carry, env_state, live, t):
                 action = jnp.clip(novice.action(state, env_state.obs), -1.0, 1.0)
                 alarm = (live > 0) & (ratio(tube, t, coordinates(env_state, env_state.obs, action)) > settings.beta_plus)
-                stepped = env.step(env_state, action)
-                return (stepped, live * (1.0 - stepped.done)), (alarm, live * stepped.reward,
-                                                                live * failure(env, stepped))
+                return carry, action, alarm
 
-            _, (alarms, rewards, failed) = jax.lax.scan(step, (env.reset(k), jnp.ones(())), jnp.arange(horizon))
+            steps = unroll(env, env.reset(k), act, jnp.arange(horizon), failures=True)[1]
+            alarms, rewards, failed = steps.extra, steps.reward, steps.failed
             bad = (failed.sum() > 0) | (rewards.sum() < settings.bad_fraction * solved)
             return bad, alarms.any()
 

@@ -82,28 +82,25 @@ def play_brax(expert, *, episodes: int = 10, seed: int = 0, keep_frames: bool = 
     import jax
     import jax.numpy as jnp
 
-    from tubedagger.envs.protocol import failure
     from tubedagger.envs.registry import env_spec
-    from tubedagger.envs.rollout import episode_keys
+    from tubedagger.envs.rollout import episode_keys, unroll
     from tubedagger.experts.train import expert_env
 
     check_counts(episodes, seed)
     env = expert_env(expert)
-    steps = int(env.episode_length) if hasattr(env, "episode_length") else env_spec(expert.env_name).episode_length
+    steps_per_episode = (int(env.episode_length) if hasattr(env, "episode_length")
+                         else env_spec(expert.env_name).episode_length)
     policy = expert.policy(deterministic=True)
 
     def one(key):
         reset_key, policy_key = episode_keys(key)
 
-        def step(carry, k):
-            state, alive = carry
-            nxt = env.step(state, policy(state.obs, k))
-            out = (state.obs, alive * nxt.reward, alive, alive * failure(env, nxt))
-            if keep_frames:
-                out = out + (state.pipeline_state,)
-            return (nxt, alive * (1.0 - nxt.done)), out
+        def act(carry, state, alive, k):
+            return carry, policy(state.obs, k), state.pipeline_state if keep_frames else None
 
-        return jax.lax.scan(step, (env.reset(reset_key), jnp.ones(())), jax.random.split(policy_key, steps))[1]
+        steps = unroll(env, env.reset(reset_key), act, jax.random.split(policy_key, steps_per_episode),
+                       failures=True)[1]
+        return steps.obs, steps.reward, steps.alive, steps.failed, steps.extra
 
     outs = jax.device_get(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(seed), episodes)))
     obs, reward, alive, failed = (np.asarray(x) for x in outs[:4])
@@ -141,7 +138,7 @@ def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_
                beta_plus: float | None = None, sigma: float = 0.1) -> GatedPlay:
     """Play `policy` (a checkpoint: the novice) with TubeDAgger's gate over `tube` and `expert` taking over.
 
-    Each step is the loop's collection step (`loop.step.decide`, `executed_action`: the gate's hysteresis
+    Each step is the loop's collection step (`loop.step.gated_step`: the gate's hysteresis
     and the noisy expert's clip(a* + σz)) with the checkpoint's deterministic action as the proposal, and
     each episode's randomness the loop's (`loop.step.episode_randomness`). What it shows is what a
     collection episode of that novice would do; nothing is trained.
@@ -149,12 +146,12 @@ def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_
     import jax
     import jax.numpy as jnp
 
-    from tubedagger.envs.protocol import failure
+    from tubedagger.envs.rollout import unroll
     from tubedagger.envs.state import physical_state, state_size
     from tubedagger.experts.train import expert_env
     from tubedagger.loop import LoopParams, RunParams, get_algorithm
-    from tubedagger.loop.gates import LoopSpec, StepContext
-    from tubedagger.loop.step import decide, episode_randomness, episode_start, executed_action
+    from tubedagger.loop.gates import LoopSpec
+    from tubedagger.loop.step import episode_randomness, episode_start, gated_step
 
     check_counts(episodes, seed)
     env = expert_env(policy)
@@ -177,25 +174,21 @@ def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_
     def one(key):
         reset_key, gate_keys, unit_noise = episode_randomness(key, steps, spec.action_size)
 
-        def step(carry, inputs):
-            state, episode, alive = carry
+        def act(episode, state, alive, inputs):
             t, k, z = inputs
             obs = state.obs
             proposed, expert_action = novice(obs, k), supervisor(obs, k)
-            ctx = StepContext(step=t, iteration=jnp.int32(0), obs=obs, novice_action=proposed,
-                              member_actions=proposed[None], expert_action=expert_action, key=k,
-                              state=physical_state(env, state) if gate.needs_state else None)
-            episode, decision = decide(gate, params, gate_state, episode, ctx, spec=spec)
-            action, _ = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=z,
-                                        sigma=params.loop.sigma, low=spec.action_low, high=spec.action_high)
-            nxt = env.step(state, action)
+            episode, decision, action, _ = gated_step(
+                gate, params, gate_state, episode, spec=spec, obs=obs, proposed=proposed, members=proposed[None],
+                expert_action=expert_action, t=t, iteration=jnp.int32(0), key=k, unit_noise=z,
+                state=physical_state(env, state) if gate.needs_state else None)
             live = alive > 0
-            out = (obs, alive * nxt.reward, alive, alive * failure(env, nxt), decision.expert_acts & live,
-                   decision.switched & live, jnp.where(live, decision.score, jnp.nan))
-            return (nxt, episode, alive * (1.0 - nxt.done)), out
+            return episode, action, (decision.expert_acts & live, decision.switched & live,
+                                     jnp.where(live, decision.score, jnp.nan))
 
-        carry = (env.reset(reset_key), episode_start(gate), jnp.ones(()))
-        return jax.lax.scan(step, carry, (jnp.arange(steps, dtype=jnp.int32), gate_keys, unit_noise))[1]
+        out = unroll(env, env.reset(reset_key), act, (jnp.arange(steps, dtype=jnp.int32), gate_keys, unit_noise),
+                     carry=episode_start(gate), failures=True)[1]
+        return (out.obs, out.reward, out.alive, out.failed) + out.extra
 
     outs = jax.device_get(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(seed), episodes)))
     obs, reward, alive, failed, acts, switched, ratio = (np.asarray(x) for x in outs)

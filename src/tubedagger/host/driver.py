@@ -45,10 +45,11 @@ from tubedagger.host.spaces import ActionBox, env_sizes, max_episode_steps, rewa
 from tubedagger.host.state import EXAMPLE as STATE_FN_EXAMPLE
 from tubedagger.host.state import StateFn, StateReader
 from tubedagger.loop.config import LoopConfig
-from tubedagger.loop.core import IterationCore, IterationKeys, check_dataset, check_demo_shapes, run_keys, stopped
+from tubedagger.loop.core import (IterationCore, IterationKeys, after_iteration, check_dataset, check_demo_shapes,
+                                  check_keep_novice, episode_length_of, kept_novice, kept_start, run_keys,
+                                  solved_reward_of, stopped)
 from tubedagger.loop.gates import Gate, LoopSpec
 from tubedagger.loop.metrics import run_totals
-from tubedagger.loop.novice import NOVICE_KEEP
 from tubedagger.loop.params import RunParams
 from tubedagger.loop.step import StepRecord, reset_seed
 
@@ -78,22 +79,14 @@ def _first(env):
 
 
 def _horizon(env, config: LoopConfig) -> int:
-    if config.episode_length is not None:
-        return config.episode_length
-    steps = max_episode_steps(env) or max_episode_steps(_first(env))
-    if steps is None:
-        raise ValueError("the env has no TimeLimit (spec.max_episode_steps); set LoopConfig.episode_length")
-    return steps
+    return episode_length_of(config, max_episode_steps(env) or max_episode_steps(_first(env)),
+                             missing="the env has no TimeLimit (spec.max_episode_steps)")
 
 
 def _solved(env, config: LoopConfig) -> float:
-    if config.solved_reward is not None:
-        return float(config.solved_reward)
     value = reward_threshold(env)
-    value = reward_threshold(_first(env)) if value is None else value
-    if value is None:
-        raise ValueError("the env has no reward_threshold in its spec; set LoopConfig.solved_reward")
-    return value
+    return solved_reward_of(config, reward_threshold(_first(env)) if value is None else value,
+                            missing="the env has no reward_threshold in its spec")
 
 
 def check_inputs(env, expert: ExpertFn, *, gate: Gate, config: LoopConfig, demos: Demos | None = None,
@@ -139,10 +132,9 @@ def _demo_rows(demos: Demos | None, config: LoopConfig, horizon: int) -> int:
 
 
 def _best_init(novice_state, keep_novice: str | None) -> dict:
-    """The carry's "best" entry for keep_novice "best": (best eval reward so far, its novice's params)."""
-    if keep_novice != "best":
-        return {}
-    return {"best": {"reward": jnp.asarray(-jnp.inf, jnp.float32), "params": novice_state.params}}
+    """The carry's "best" entry for keep_novice "best" (`loop.core.kept_start`), else nothing."""
+    kept = kept_start(novice_state.params, keep_novice)
+    return {"best": kept} if kept else {}
 
 
 class HostDriver:
@@ -239,8 +231,7 @@ class HostDriver:
         """
         if not isinstance(params, RunParams):
             raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
-        if keep_novice is not None and keep_novice not in NOVICE_KEEP:
-            raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
+        check_keep_novice(keep_novice)
         params = params.as_arrays()
         demo_key, novice_key, gate_key, keys = run_keys(jax.random.PRNGKey(seed), self.config.iterations)
         path = Path(progress_path) if progress_path is not None else None
@@ -260,10 +251,9 @@ class HostDriver:
             if stopped(self.config, streak):
                 done.append({**done[-1], "iteration/active": np.asarray(False)})
                 continue
-            metrics, carry, solved = self._iteration(i, keys[i], params, carry, done, streak, path, run_id,
+            metrics, carry, streak = self._iteration(i, keys[i], params, carry, done, streak, path, run_id,
                                                      partial if i == start else None, trained if i == start else None)
             done.append(metrics)
-            streak = streak + 1 if solved else 0
             if path is not None:
                 save_progress(path, run_id=run_id, iteration=i + 1, streak=streak, carry=carry, metrics=done)
             if progress_fn is not None:
@@ -271,11 +261,8 @@ class HostDriver:
         per_iteration = {k: np.stack([np.asarray(m[k]) for m in done]) for k in done[0]}
         totals = {k: np.asarray(v) for k, v in run_totals({k: jnp.asarray(v) for k, v in per_iteration.items()}).items()}
         out = {**per_iteration, **totals}
-        if keep_novice is not None:
-            novice = carry["novice"]
-            kept = carry["best"]["params"] if keep_novice == "best" else novice.params
-            out["novice"] = jax.device_get({"params": kept, "obs_mean": novice.obs_mean, "obs_std": novice.obs_std})
-        return out
+        novice = kept_novice(carry["novice"], carry.get("best", {}), keep_novice)
+        return out if novice is None else {**out, "novice": jax.device_get(novice)}
 
     def _iteration(self, i, key, params, carry, done, streak, path, run_id, partial, trained):
         keys = IterationKeys.of(key)
@@ -300,14 +287,11 @@ class HostDriver:
                                f"but collect/expert_queries counts {int(metrics['collect/expert_queries'])}")
         metrics["data/demo_queries"] = np.asarray(carry["demo_calls"])
         metrics["iteration/active"] = np.asarray(True)
-        best = {}
-        if "best" in carry:  # the first best iteration wins ties, as in the compiled loop
-            better = float(metrics["eval/reward"]) > float(carry["best"]["reward"])
-            best = {"best": {"reward": jnp.asarray(metrics["eval/reward"], jnp.float32),
-                             "params": trained["novice"].params} if better else carry["best"]}
+        streak, best = after_iteration(streak, carry.get("best", {}), active=True, metrics=metrics,
+                                       novice_params=trained["novice"].params)
         carry = {"novice": trained["novice"], "gate": gate_state, "buffer": buffer,
-                 "demo_calls": carry["demo_calls"], **best}
-        return metrics, carry, bool(metrics["eval/solved"])
+                 "demo_calls": carry["demo_calls"], **({"best": best} if best else {})}
+        return metrics, carry, int(streak)
 
     def _restore(self, saved: dict, novice_key, gate_key, keep_novice: str | None):
         """(carry, finished metrics, streak, next iteration, its finished episodes, its trained states)."""

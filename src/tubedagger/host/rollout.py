@@ -126,6 +126,58 @@ class BatchEnv:
 
 
 @dataclasses.dataclass
+class HostSteps:
+    """What `host_unroll` records of a batch of N episodes: (T, N, ...) arrays, the first `steps` in use."""
+
+    obs: np.ndarray
+    """(T, N, obs_size) float32 s_t."""
+    reward: np.ndarray
+    """(T, N) the step's reward, 0 once the episode has ended."""
+    alive: np.ndarray
+    """(T, N) bool: the episode had not ended before this step."""
+    failed: np.ndarray
+    """(T, N) 1.0 at the live step whose `terminated` counts as a failure."""
+    steps: int
+
+    def batch_first(self, name: str) -> np.ndarray:
+        """Field `name` as (N, steps, ...)."""
+        return np.swapaxes(getattr(self, name)[:self.steps], 0, 1)
+
+
+HostAct = Callable[[int, np.ndarray, np.ndarray], np.ndarray]
+"""act(t, obs (N, obs_size), alive (N,) bool) -> actions (N, action_size) in the env's units: one step's choice
+for every row (a finished row's action is not recorded, but must be valid)."""
+
+
+def host_unroll(env: BatchEnv, seeds: list[int], act: HostAct, *, horizon: int, obs_size: int, watch: int,
+                terminated_is_failure: bool = True) -> HostSteps:
+    """N episodes in lock-step on a host-stepped env: the Python twin of `envs.rollout.unroll`.
+
+    Resets row i with seeds[i] (len N), then per step t: actions = act(t, obs, alive), step, record, alive &=
+    ~(terminated | truncated), until the horizon or until the first `watch` rows have all ended (the rest are
+    padding). The done rule and what is recorded are written here once, for the gated episodes and the
+    expert's demonstrations alike.
+    """
+    n = env.num_envs
+    out = HostSteps(obs=np.zeros((horizon, n, obs_size), np.float32), reward=np.zeros((horizon, n)),
+                    alive=np.zeros((horizon, n), bool), failed=np.zeros((horizon, n), np.float32), steps=0)
+    obs = env.reset([int(s) for s in seeds])
+    alive = np.ones(n, bool)
+    for t in range(horizon):
+        out.obs[t] = obs
+        actions = act(t, obs, alive)
+        obs, reward, terminated, truncated = env.step(np.asarray(actions, np.float32))
+        terminated = np.asarray(terminated, bool)
+        out.alive[t], out.reward[t] = alive, np.where(alive, reward, 0.0)
+        out.failed[t] = alive & terminated if terminated_is_failure else 0.0
+        alive = alive & ~(terminated | np.asarray(truncated, bool))
+        out.steps = t + 1
+        if not alive[:watch].any():
+            break
+    return out
+
+
+@dataclasses.dataclass
 class StepFunctions:
     """The compiled per-step program and a counter of its traces (a retrace is a recompile)."""
 
@@ -209,31 +261,25 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
     seeds, gate_keys, noise = (np.asarray(a) for a in r.functions.keys(keys_in))
     # (T, N, ...) so that step t's rows are one contiguous block: a strided view costs jit a copy per call.
     gate_keys, noise = (np.ascontiguousarray(np.swapaxes(a, 0, 1)) for a in (gate_keys, noise))
-    out = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
-    obs = r.env.reset([int(s) for s in seeds])
     episode_state = r.functions.start(big_n)
-    alive = np.ones(big_n, bool)
     # The physical state of obs, (N, n) float32, for a gate that reads it (else None); rows not read hold zeros.
     physical = np.zeros((big_n, r.spec.state_size), np.float32) if r.state is not None else None
-    _read_states(r, physical, gated_all & alive, 0, first_episode)
     # Moved to the device once per chunk; the optimiser state stays behind (acting never reads it).
     fixed = jax.device_put((novice_state.replace(opt_state=()), gate_state, params))
     it = np.int32(iteration)
     a, width = r.spec.action_size, len(ROW_FIELDS) + r.spec.action_size
     # Per step only what the next step needs; the episode's records are filled in once, after it.
-    obs_t = np.zeros((r.horizon, big_n, r.spec.obs_size), np.float32)
     expert_t = np.full((r.horizon, big_n, a), np.nan, np.float32)
     rows_t = np.zeros((r.horizon, big_n, width), np.float32)
-    alive_t = np.zeros((r.horizon, big_n), bool)
-    reward_t = np.zeros((r.horizon, big_n))
-    terminated_t = np.zeros((r.horizon, big_n), bool)
+    queries = np.zeros(big_n, np.int64)
     supervised = np.zeros(big_n, bool)  # the mode at the start of the step, mirrored from the last step's rows
-    steps = 0
+
     # Only numpy arrays go into the compiled step: each jnp.asarray outside jit is a dispatch of its own
     # (~100 µs on 2 cores, more than the step program), while jit moves numpy inputs on its fast path.
-    for t in range(r.horizon):
-        obs32 = obs_t[t]
-        obs32[:] = obs
+    def act(t: int, obs: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        nonlocal episode_state, supervised
+        _read_states(r, physical, gated_all & alive, t, first_episode)
+        obs32 = np.asarray(obs, np.float32)
         expert = np.zeros((big_n, a), np.float32)
         take_over = np.full(big_n, np.nan, np.float32)  # the expert's own flag where it gave one
         asked = np.zeros(big_n, bool)
@@ -258,19 +304,16 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
                                    "π*(s) before the expert acts, so it must be marked as an oracle")
         episode_state = next_state
         supervised = rows[:, 5] > 0.5
-        next_obs, reward, terminated, truncated = r.env.step(
-            r.box.from_unit(rows[:, len(ROW_FIELDS):]).astype(np.float32))
         expert_t[t][asked] = expert[asked]
-        rows_t[t], alive_t[t], reward_t[t], terminated_t[t] = rows, alive, reward, terminated
-        out.queries += asked
-        alive = alive & ~(np.asarray(terminated, bool) | np.asarray(truncated, bool))
-        obs = next_obs
-        steps = t + 1
-        if not alive[:n].any():
-            break
-        if t + 1 < r.horizon:
-            _read_states(r, physical, gated_all & alive, t + 1, first_episode)
-    _fill(out, r, obs_t, expert_t, rows_t, alive_t, reward_t, terminated_t, steps)
+        rows_t[t] = rows
+        queries[:] += asked
+        return r.box.from_unit(rows[:, len(ROW_FIELDS):])
+
+    steps = host_unroll(r.env, [int(s) for s in seeds], act, horizon=r.horizon, obs_size=r.spec.obs_size, watch=n,
+                        terminated_is_failure=r.terminated_is_failure)
+    out = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
+    out.queries[:] = queries
+    _fill(out, steps, expert_t, rows_t)
     return out.rows(np.arange(n))
 
 
@@ -293,25 +336,26 @@ def _read_states(r: Rollout, physical: np.ndarray | None, rows: np.ndarray, t: i
     physical[index] = r.state.read(r.env.env, index, where=lambda i: _where(first_episode + i, t))
 
 
-def _fill(out: Episodes, r: Rollout, obs, expert, rows, alive, reward, terminated, steps: int) -> None:
-    """Write an episode batch's per-step arrays ((T, N, ...), the first `steps` in use) into `out` ((N, T, ...))."""
-    def swap(x):
-        return np.swapaxes(x[:steps], 0, 1)
-
-    live = swap(alive)
-    flags = swap(rows) > 0.5
-    out.obs[:, :steps] = swap(obs)
-    out.action[:, :steps] = swap(rows)[..., len(ROW_FIELDS):]
-    out.expert_action[:, :steps] = swap(expert)
-    out.reward[:, :steps] = np.where(live, swap(reward), 0.0)
-    out.alive[:, :steps] = live
-    out.expert_acts[:, :steps] = flags[..., 0] & live
-    out.switched[:, :steps] = flags[..., 1] & live
-    out.score[:, :steps] = swap(rows)[..., 2]
-    out.failed[:, :steps] = live * (swap(terminated) if r.terminated_is_failure else 0.0)
-    out.nonfinite_obs[:, :steps] = ~np.all(np.isfinite(swap(obs)), axis=-1) & live
-    out.nonfinite_score[:, :steps] = flags[..., 3] & live
-    out.nonfinite_action[:, :steps] = flags[..., 4] & live
+def _fill(out: Episodes, steps: HostSteps, expert: np.ndarray, rows: np.ndarray) -> None:
+    """Write an episode batch's records into `out` ((N, T, ...)): the env's (`steps`) and the step function's,
+    expert (T, N, a) and rows (T, N, width), the first `steps.steps` in use."""
+    used = steps.steps
+    live = steps.batch_first("alive")
+    flags = np.swapaxes(rows[:used], 0, 1) > 0.5
+    values = np.swapaxes(rows[:used], 0, 1)
+    obs = steps.batch_first("obs")
+    out.obs[:, :used] = obs
+    out.action[:, :used] = values[..., len(ROW_FIELDS):]
+    out.expert_action[:, :used] = np.swapaxes(expert[:used], 0, 1)
+    out.reward[:, :used] = steps.batch_first("reward")
+    out.alive[:, :used] = live
+    out.expert_acts[:, :used] = flags[..., 0] & live
+    out.switched[:, :used] = flags[..., 1] & live
+    out.score[:, :used] = values[..., 2]
+    out.failed[:, :used] = steps.batch_first("failed")
+    out.nonfinite_obs[:, :used] = ~np.all(np.isfinite(obs), axis=-1) & live
+    out.nonfinite_score[:, :used] = flags[..., 3] & live
+    out.nonfinite_action[:, :used] = flags[..., 4] & live
 
 
 def _where(episode: int, step: int) -> str:
@@ -347,15 +391,14 @@ def _expert_episodes(r: Rollout, seeds: list[int], *, noise: float, rng: np.rand
     for start in range(0, len(seeds), big_n):
         chunk = seeds[start:start + big_n]
         n = len(chunk)
-        padded = chunk + [chunk[-1]] * (big_n - n)
-        obs = r.env.reset(padded)
-        alive = np.ones(big_n, bool)
         part = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
         part_states = None
-        for t in range(r.horizon):
+
+        def act(t: int, obs: np.ndarray, alive: np.ndarray) -> np.ndarray:
+            nonlocal part_states
             if state is not None:  # the state of obs: after the reset, then after each step, at the live rows
                 live = np.flatnonzero(alive[:n])
-                read = state.read(r.env.env, live, where=lambda i, t=t: f"in demonstration {start + i}, step {t}")
+                read = state.read(r.env.env, live, where=lambda i: f"in demonstration {start + i}, step {t}")
                 if part_states is None:
                     part_states = np.zeros((big_n, r.horizon, read.shape[1]))
                 part_states[live, t] = read
@@ -373,16 +416,16 @@ def _expert_episodes(r: Rollout, seeds: list[int], *, noise: float, rng: np.rand
                     part.queries[i] += 1
                 else:  # a finished or padding row: any valid action (its step is not recorded)
                     actions[i] = (r.box.low + r.box.high) / 2
-            next_obs, reward, terminated, truncated = r.env.step(actions.astype(np.float32))
-            part.obs[:, t] = np.asarray(obs, np.float32)
-            part.alive[:, t] = alive
-            part.reward[:, t] = np.where(alive, reward, 0.0)
-            part.expert_acts[:, t] = alive
-            part.failed[:, t] = alive * (terminated if r.terminated_is_failure else 0.0)
-            alive = alive & ~(np.asarray(terminated, bool) | np.asarray(truncated, bool))
-            obs = next_obs
-            if not alive[:n].any():
-                break
+            return actions
+
+        steps = host_unroll(r.env, chunk + [chunk[-1]] * (big_n - n), act, horizon=r.horizon,
+                            obs_size=r.spec.obs_size, watch=n, terminated_is_failure=r.terminated_is_failure)
+        used = steps.steps
+        part.obs[:, :used] = steps.batch_first("obs")
+        part.alive[:, :used] = steps.batch_first("alive")
+        part.reward[:, :used] = steps.batch_first("reward")
+        part.expert_acts[:, :used] = steps.batch_first("alive")
+        part.failed[:, :used] = steps.batch_first("failed")
         episodes.put(np.arange(start, start + n), part.rows(np.arange(n)))
         if part_states is not None:
             states = np.zeros((len(seeds),) + part_states.shape[1:]) if states is None else states

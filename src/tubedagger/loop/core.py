@@ -32,11 +32,11 @@ from flax import struct
 
 from tubedagger.loop.buffer import Buffer, buffer_add, buffer_init
 from tubedagger.loop.config import LoopConfig
-from tubedagger.loop.gates import Gate, LoopSpec, StepContext
+from tubedagger.loop.gates import Gate, LoopSpec
 from tubedagger.loop.metrics import iteration_metrics
-from tubedagger.loop.novice import Novice, NoviceState, input_scaling
+from tubedagger.loop.novice import NOVICE_KEEP, Novice, NoviceState, input_scaling
 from tubedagger.loop.params import RunParams
-from tubedagger.loop.step import Decision, EpisodeState, decide, executed_action
+from tubedagger.loop.step import Decision, EpisodeState, gated_step
 
 
 def run_keys(key: jax.Array, iterations: int) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
@@ -71,6 +71,80 @@ def stopped(config: LoopConfig, streak):
     (`streak`: a Python int or a traced () int; the answer is of the same kind)."""
     patience = config.stop_after_solved
     return False if patience is None else streak >= patience
+
+
+# -- the run skeleton: what every driver does around the iterations -------------------------------------------
+#
+#     streak, kept = 0, kept_start(novice_state.params, keep_novice)
+#     for each iteration:                           # a lax.scan, a host-driven batch, or a Python loop
+#         active = not stopped(config, streak)      # once stopped, an iteration is masked: its outputs repeat
+#         ...the iteration, or the last outputs...  # the last active one's, iteration/active = 0
+#         streak, kept = after_iteration(streak, kept, active=..., metrics=..., novice_params=...)
+#     out["novice"] = kept_novice(final novice state, kept, keep_novice)
+#
+# The compiled loop (`loop.run`), its pieces (`loop.run.make_program`, driven by `loop.drive`) and the host
+# driver (`host.driver`) call these; tests/loop/test_drivers_agree.py runs both drivers past the stop rule.
+
+
+def check_keep_novice(keep_novice: str | None) -> None:
+    """ValueError unless `keep_novice` is None or one of `loop.novice.NOVICE_KEEP`."""
+    if keep_novice is not None and keep_novice not in NOVICE_KEEP:
+        raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
+
+
+def kept_start(novice_params, keep_novice: str | None) -> dict:
+    """What the skeleton carries for `keep_novice`: {} (nothing to track), or for "best" {"reward": () -inf,
+    "params": the novice's params} (the best evaluation reward so far and its novice)."""
+    if keep_novice != "best":
+        return {}
+    return {"reward": jnp.asarray(-jnp.inf, jnp.float32), "params": novice_params}
+
+
+def after_iteration(streak, kept: dict, *, active, metrics: dict, novice_params) -> tuple[Any, dict]:
+    """(solved streak, kept) after an iteration: the streak of solved evaluations in a row (the stop rule's),
+    and the best novice (the first iteration with the best evaluation reward wins ties). An inactive
+    (masked) iteration changes neither. Traced or on the host, batched or not (active () or (C,))."""
+    streak = jnp.where(active, jnp.where(metrics["eval/solved"], streak + 1, 0), streak)
+    if kept:
+        better = active & (metrics["eval/reward"] > kept["reward"])
+        kept = {"reward": jnp.where(better, metrics["eval/reward"], kept["reward"]),
+                "params": jax.tree_util.tree_map(lambda new, old: jnp.where(_along(better, new), new, old),
+                                                 novice_params, kept["params"])}
+    return streak, kept
+
+
+def _along(flags, value):
+    """(C,) or () flags shaped to broadcast against a (C, ...) or (...) value."""
+    return jnp.reshape(flags, jnp.shape(flags) + (1,) * (jnp.ndim(value) - jnp.ndim(flags)))
+
+
+def kept_novice(novice_state: NoviceState, kept: dict, keep_novice: str | None) -> dict | None:
+    """The run's "novice" output for `keep_novice` ("final": the last active iteration's, "best": the kept
+    one), or None: {"params" (a leading (members,) axis), "obs_mean", "obs_std" (obs_size,)}."""
+    if keep_novice is None:
+        return None
+    params = kept["params"] if keep_novice == "best" else novice_state.params
+    return {"params": params, "obs_mean": novice_state.obs_mean, "obs_std": novice_state.obs_std}
+
+
+def episode_length_of(config: LoopConfig, found, *, missing: str) -> int:
+    """The horizon T: `config.episode_length`, else the env's own (`found`, None where it has none: then a
+    ValueError that says `missing` and what to set)."""
+    if config.episode_length is not None:
+        return config.episode_length
+    if not isinstance(found, (int, np.integer)) or isinstance(found, bool):
+        raise ValueError(f"{missing}; set LoopConfig.episode_length")
+    return int(found)
+
+
+def solved_reward_of(config: LoopConfig, found, *, missing: str) -> float:
+    """The solved reward: `config.solved_reward`, else the env's own (`found`, None where it has none: then a
+    ValueError that says `missing` and what to set)."""
+    if config.solved_reward is not None:
+        return float(config.solved_reward)
+    if found is None:
+        raise ValueError(f"{missing}; set LoopConfig.solved_reward")
+    return float(found)
 
 
 def finite_rows(obs, actions) -> jax.Array:
@@ -181,14 +255,9 @@ class IterationCore:
         """
         members = self.novice.member_actions(novice_state, obs)
         proposed = jnp.clip(jnp.mean(members, axis=0), self.spec.action_low, self.spec.action_high)
-        ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
-                          expert_action=expert_action, key=key, state=state if self.gate.needs_state else None,
-                          expert_take_over=expert_take_over)
-        episode, decision = decide(self.gate, params, gate_state, episode, ctx, spec=self.spec, gated=gated)
-        action, bad = executed_action(decision, proposed=proposed, expert_action=expert_action,
-                                      unit_noise=unit_noise, sigma=params.loop.sigma, low=self.spec.action_low,
-                                      high=self.spec.action_high)
-        return episode, decision, action, bad
+        return gated_step(self.gate, params, gate_state, episode, spec=self.spec, obs=obs, proposed=proposed,
+                          members=members, expert_action=expert_action, t=t, iteration=iteration, key=key,
+                          unit_noise=unit_noise, gated=gated, state=state, expert_take_over=expert_take_over)
 
     def labels(self, episodes) -> jax.Array:
         """(B, T) bool: the steps whose expert action enters D: live collection steps where the expert

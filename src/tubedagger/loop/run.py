@@ -38,19 +38,18 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env
 from flax import struct
-from jax.flatten_util import ravel_pytree
 
-from tubedagger.envs.protocol import failure
 from tubedagger.envs.registry import env_name_of, env_spec, observation_size
-from tubedagger.envs.rollout import Policy, Trajectory, episode
+from tubedagger.envs.rollout import Policy, Trajectory, episode, unroll
 from tubedagger.envs.state import physical_state, state_size
 from tubedagger.experts.checkpoint import Expert
 from tubedagger.loop.buffer import Buffer
 from tubedagger.loop.config import LoopConfig
-from tubedagger.loop.core import IterationCore, IterationKeys, check_demo_shapes, run_keys, stopped
+from tubedagger.loop.core import (IterationCore, IterationKeys, after_iteration, check_demo_shapes, check_keep_novice,
+                                  episode_length_of, kept_novice, kept_start, run_keys, solved_reward_of, stopped)
 from tubedagger.loop.gates import Gate, LoopSpec
 from tubedagger.loop.metrics import run_totals
-from tubedagger.loop.novice import NOVICE_KEEP, NoviceState
+from tubedagger.loop.novice import NoviceState
 from tubedagger.loop.params import RunParams
 from tubedagger.loop.step import StepRecord, episode_randomness, episode_start
 
@@ -127,20 +126,14 @@ def _check_expert(env: Env, expert: Expert) -> None:
 
 
 def _episode_length(env: Env, config: LoopConfig) -> int:
-    if config.episode_length is not None:
-        return config.episode_length
     length = getattr(env, "episode_length", None)
-    if not isinstance(length, int):
-        raise ValueError("the env has no episode_length (not an EpisodeWrapper); set LoopConfig.episode_length")
-    return length
+    return episode_length_of(config, length if isinstance(length, int) else None,
+                             missing="the env has no episode_length (not an EpisodeWrapper)")
 
 
 def _solved_reward(expert: Expert, config: LoopConfig) -> float:
-    if config.solved_reward is not None:
-        return float(config.solved_reward)
-    if not expert.env_name:
-        raise ValueError("the expert names no env; set LoopConfig.solved_reward")
-    return float(env_spec(expert.env_name).solved_reward)
+    return solved_reward_of(config, env_spec(expert.env_name).solved_reward if expert.env_name else None,
+                            missing="the expert names no env")
 
 
 def _state_size(env: Env) -> int | None:
@@ -217,8 +210,7 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
     """One episode of T steps (gated when `is_collect`); a StepRecord with a leading (T,) axis."""
     reset_key, gate_keys, unit_noise = episode_randomness(episode_key, s.horizon, s.spec.action_size)
 
-    def step(carry, inputs):
-        env_state, episode_state, alive = carry
+    def act(episode_state, env_state, alive, inputs):
         t, k_gate, noise = inputs
         obs = env_state.obs
         expert_action = s.expert_policy(obs, k_gate)  # deterministic: the key is unused
@@ -226,26 +218,19 @@ def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunP
             novice_state, gate_state, params, episode_state, obs=obs, expert_action=expert_action, t=t,
             iteration=iteration, key=k_gate, unit_noise=noise, gated=is_collect,
             state=physical_state(s.env, env_state) if s.gate.needs_state else None)
-        next_state = s.env.step(env_state, action)
         live = alive > 0
         extra = {} if s.unsafe is None else _unsafe_flags(s, obs, episode_state, t, live)
-        record = (StepRecord if s.unsafe is None else _UnsafeRecord)(**extra,
-            obs=obs, action=action, expert_action=expert_action,
-            # where, not alive * reward: a finished nav2d episode can report an
-            # infinite reward (its potential inside a wall), and 0 * inf is NaN.
-            reward=jnp.where(live, next_state.reward, 0.0), alive=alive,
-            expert_acts=decision.expert_acts & live, switched=decision.switched & live,
-            failed=alive * failure(s.env, next_state), score=decision.score,
-            nonfinite_obs=~jnp.all(jnp.isfinite(obs)) & live, nonfinite_score=decision.nonfinite_score & live,
-            nonfinite_action=bad_action & live)
-        # One packed float row per step: XLA writes each scan output per step,
-        # and eight small outputs cost more than the nav2d physics.
-        return (next_state, episode_state, alive * (1.0 - next_state.done)), _pack(record)[0]
+        extra.update(expert_action=expert_action, expert_acts=decision.expert_acts & live,
+                     switched=decision.switched & live, score=decision.score,
+                     nonfinite_obs=~jnp.all(jnp.isfinite(obs)) & live,
+                     nonfinite_score=decision.nonfinite_score & live, nonfinite_action=bad_action & live)
+        return episode_state, action, extra
 
-    carry = (s.env.reset(reset_key), episode_start(s.gate), jnp.ones(()))
     steps = (jnp.arange(s.horizon, dtype=jnp.int32), gate_keys, unit_noise)
-    packed = jax.lax.scan(step, carry, steps)[1]
-    return jax.vmap(_unpack_like(s))(packed)
+    _, out = unroll(s.env, s.env.reset(reset_key), act, steps, carry=episode_start(s.gate), failures=True,
+                    pack=True)
+    return (StepRecord if s.unsafe is None else _UnsafeRecord)(
+        obs=out.obs, action=out.action, reward=out.reward, alive=out.alive, failed=out.failed, **out.extra)
 
 
 def _unsafe_flags(s: _Setup, obs: jax.Array, episode_state, t: jax.Array, live: jax.Array) -> dict:
@@ -259,34 +244,6 @@ def _unsafe_flags(s: _Setup, obs: jax.Array, episode_state, t: jax.Array, live: 
         table = jnp.asarray(s.slice_meets)
         meets = (index < table.shape[0]) & table[jnp.clip(index, 0, table.shape[0] - 1)]  # no slice past the horizon
     return {"unsafe_state": inside & live, "unsafe_slice": meets & live}
-
-
-def _record_example(s: _Setup) -> StepRecord:
-    zero, no = jnp.zeros((), jnp.float32), jnp.zeros((), bool)
-    extra = {} if s.unsafe is None else {"unsafe_state": no, "unsafe_slice": no}
-    return (StepRecord if s.unsafe is None else _UnsafeRecord)(
-        **extra, obs=jnp.zeros(s.spec.obs_size), action=jnp.zeros(s.spec.action_size),
-        expert_action=jnp.zeros(s.spec.action_size), reward=zero,
-        alive=zero, expert_acts=no, switched=no, failed=zero, score=zero, nonfinite_obs=no,
-        nonfinite_score=no, nonfinite_action=no)
-
-
-def _pack(record: StepRecord) -> tuple[jax.Array, Callable]:
-    """(one float32 row, the function that turns a row back into a StepRecord)."""
-    row, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), record))
-    return row, unravel
-
-
-def _unpack_like(s: _Setup) -> Callable[[jax.Array], StepRecord]:
-    unravel = _pack(_record_example(s))[1]
-
-    def unpack(row: jax.Array) -> StepRecord:
-        record = unravel(row)
-        flags = ("expert_acts", "switched", "nonfinite_obs", "nonfinite_score", "nonfinite_action")
-        flags += ("unsafe_state", "unsafe_slice") if s.unsafe is not None else ()
-        return record.replace(**{name: getattr(record, name) > 0.5 for name in flags})
-
-    return unpack
 
 
 def _rollout(s: _Setup, key, novice_state, gate_state, params: RunParams, iteration) -> StepRecord:
@@ -318,28 +275,18 @@ def _iteration_or_stopped(s: _Setup, params: RunParams, carry, inputs):
     A masked iteration trains nothing and collects nothing: it repeats the
     last active iteration's metrics (its novice is the run's final one) with
     iteration/active = 0. Under vmap `lax.cond` computes both branches; the
-    results are the same.
+    results are the same. The carry: (state, last metrics, streak, kept: `loop.core.kept_start`).
     """
-    state, last, streak = carry
+    state, last, streak, kept = carry
     active = ~_stopped(s, streak)
     state, metrics = jax.lax.cond(active, lambda: _iteration(s, params, state, inputs), lambda: (state, last))
-    streak = jnp.where(active, jnp.where(metrics["eval/solved"], streak + 1, 0), streak)
-    return (state, metrics, streak), {**metrics, "iteration/active": active}
+    streak, kept = after_iteration(streak, kept, active=active, metrics=metrics, novice_params=state[0].params)
+    return (state, metrics, streak, kept), {**metrics, "iteration/active": active}
 
 
 def _stopped(s: _Setup, streak: jax.Array) -> jax.Array:
     """() bool: the stop rule has ended the run (`loop.core.stopped`)."""
     return jnp.asarray(stopped(s.config, streak))
-
-
-def _keep_best(s: _Setup, params: RunParams, carry, inputs):
-    """`_iteration_or_stopped` on a carry that also holds (best eval reward, its novice params)."""
-    inner, best_reward, best_params = carry
-    inner, out = _iteration_or_stopped(s, params, inner, inputs)
-    novice_params = inner[0][0].params
-    better = out["iteration/active"] & (out["eval/reward"] > best_reward)  # the first best iteration wins ties
-    best_params = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), novice_params, best_params)
-    return (inner, jnp.where(better, out["eval/reward"], best_reward), best_params), out
 
 
 def _totals(s: _Setup, per_iteration: dict) -> dict:
@@ -405,20 +352,14 @@ def _demonstrations_id(s: _Setup) -> tuple:
                                             for leaf in jax.tree_util.tree_leaves(s.demos))).hexdigest())
 
 
-def _kept_novice(novice_state: NoviceState, params) -> dict:
-    return {"params": params, "obs_mean": novice_state.obs_mean, "obs_std": novice_state.obs_std}
-
-
 def make_program(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
                  demos: Trajectory | None = None, keep_novice: str | None = None, unsafe=None) -> Program:
     """The run of `make_run` (same arguments) as a `Program` for a host-driven loop (`loop.drive`)."""
     s = _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe)
-    best = keep_novice == "best"
 
     def start(key: jax.Array, params: RunParams, demonstrations: Demonstrations | None):
         state, keys = _start(s, key, params, demonstrations)
-        kept = (jnp.asarray(-jnp.inf, jnp.float32), state[0].params) if best else ()
-        return (state, jnp.zeros((), jnp.int32), kept), keys
+        return (state, jnp.zeros((), jnp.int32), kept_start(state[0].params, keep_novice)), keys
 
     def iterate(carry, params: RunParams, i: jax.Array, key: jax.Array):
         state, streak, kept = carry
@@ -426,30 +367,27 @@ def make_program(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = L
         new_state, metrics = _iteration(s, params.as_arrays(), state, (i, key))
         # What `lax.cond` computes under vmap: both branches, then a select per run.
         state = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old), new_state, state)
-        streak = jnp.where(active, jnp.where(metrics["eval/solved"], streak + 1, 0), streak)
-        if best:
-            best_reward, best_params = kept
-            better = active & (metrics["eval/reward"] > best_reward)  # the first best iteration wins ties
-            kept = (jnp.where(better, metrics["eval/reward"], best_reward),
-                    jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), state[0].params,
-                                           best_params))
+        streak, kept = after_iteration(streak, kept, active=active, metrics=metrics, novice_params=state[0].params)
         return (state, streak, kept), metrics, active, _stopped(s, streak)
 
     def finish(carry, per_iteration: dict) -> dict:
         state, _, kept = carry
-        out = {**per_iteration, **_totals(s, per_iteration)}
-        if keep_novice is not None:
-            out["novice"] = _kept_novice(state[0], kept[1] if best else state[0].params)
-        return out
+        return _outputs(s, per_iteration, state[0], kept, keep_novice)
 
     return Program(demonstrate=lambda key: _demonstrate(s, key), start=start, iterate=iterate, finish=finish,
                    iterations=config.iterations, demonstrations_id=_demonstrations_id(s))
 
 
 def _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe) -> _Setup:
-    if keep_novice is not None and keep_novice not in NOVICE_KEEP:
-        raise ValueError(f"keep_novice = {keep_novice!r}; allowed: None, {', '.join(NOVICE_KEEP)}")
+    check_keep_novice(keep_novice)
     return _setup(env, expert, gate, config, demos, unsafe)
+
+
+def _outputs(s: _Setup, per_iteration: dict, novice_state: NoviceState, kept: dict, keep_novice: str | None) -> dict:
+    """The run's output: per-iteration metrics, run/* totals, and "novice" with `keep_novice`."""
+    out = {**per_iteration, **_totals(s, per_iteration)}
+    novice = kept_novice(novice_state, kept, keep_novice)
+    return out if novice is None else {**out, "novice": novice}
 
 
 def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopConfig(),
@@ -501,17 +439,9 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         # The metrics' structure, for the carry of the last active iteration's metrics.
         shapes = jax.eval_shape(lambda: _iteration(s, params, state, (iters[0], keys[0]))[1])
         last = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
-        carry = (state, last, jnp.zeros((), jnp.int32))
-        if keep_novice == "best":
-            carry = (carry, jnp.asarray(-jnp.inf, jnp.float32), state[0].params)
-            (inner, _, best_params), per_iteration = jax.lax.scan(
-                lambda c, x: _keep_best(s, params, c, x), carry, (iters, keys))
-            return {**per_iteration, **_totals(s, per_iteration), "novice": _kept_novice(inner[0][0], best_params)}
+        carry = (state, last, jnp.zeros((), jnp.int32), kept_start(state[0].params, keep_novice))
         final, per_iteration = jax.lax.scan(lambda c, x: _iteration_or_stopped(s, params, c, x), carry, (iters, keys))
-        out = {**per_iteration, **_totals(s, per_iteration)}
-        if keep_novice == "final":
-            out["novice"] = _kept_novice(final[0][0], final[0][0].params)
-        return out
+        return _outputs(s, per_iteration, final[0][0], final[3], keep_novice)
 
     return run
 

@@ -8,10 +8,13 @@ Per step t of an episode, given what the gate may look at (`StepContext`):
 
 `decide` scores the state with the gate and runs the mode logic
 (`hysteresis.mode_step`); `executed_action` picks the novice's proposal or
-the expert's action with Gaussian noise, ã = clip(a* + σ z). Both are pure
-and jittable: the compiled loop (`loop.run`) calls them inside its
-`lax.scan`, and a driver for an env that is not traced calls a jitted
-`decide` once per env step. Neither knows the env.
+the expert's action with Gaussian noise, ã = clip(a* + σ z); `gated_step`
+is the two from the step's inputs, the per-step function of every gated
+episode (`loop.core.IterationCore.policy_step` for the novice being
+trained, `experiments.play.play_gated` for a saved policy). All are pure
+and jittable: the compiled loop (`loop.run`) calls them inside its episode
+(`envs.rollout.unroll`), and a driver for an env that is not traced calls a
+jitted `policy_step` once per env step. None knows the env.
 
 `StepRecord` names what the compiled loop keeps of each step.
 """
@@ -110,6 +113,26 @@ def executed_action(decision: Decision, *, proposed: jax.Array, expert_action: j
     bad = ~jnp.all(jnp.isfinite(chosen))
     fallback = jnp.where(jnp.all(jnp.isfinite(proposed)), proposed, jnp.zeros_like(proposed))
     return jnp.where(bad, fallback, chosen), bad
+
+
+def gated_step(gate: Gate, params: RunParams, gate_state, episode: EpisodeState, *, spec: LoopSpec, obs, proposed,
+               members, expert_action, t, iteration, key, unit_noise, gated=True, state=None,
+               expert_take_over=None) -> tuple[EpisodeState, Decision, jax.Array, jax.Array]:
+    """One gated step: what the gate sees (`StepContext`), its decision, the executed action.
+
+    obs (obs_size,), proposed (action_size,) the novice's action, members (members, action_size) its
+    ensemble's, expert_action (action_size,) π*(s), unit_noise z (action_size,); `state` (n,) the env's
+    physical state (passed on only to a gate that reads it); `expert_take_over` the expert's own flag, ()
+    float32 or None. Returns (next episode state, decision, the action to execute (action_size,), bool ()
+    whether the chosen action was not finite and a fallback is executed).
+    """
+    ctx = StepContext(step=t, iteration=iteration, obs=obs, novice_action=proposed, member_actions=members,
+                      expert_action=expert_action, key=key, state=state if gate.needs_state else None,
+                      expert_take_over=expert_take_over)
+    episode, decision = decide(gate, params, gate_state, episode, ctx, spec=spec, gated=gated)
+    action, bad = executed_action(decision, proposed=proposed, expert_action=expert_action, unit_noise=unit_noise,
+                                  sigma=params.loop.sigma, low=spec.action_low, high=spec.action_high)
+    return episode, decision, action, bad
 
 
 @struct.dataclass(kw_only=True)

@@ -201,23 +201,21 @@ def env_rollout(env, policy, start, noise: jax.Array, *, noisy: bool, space: str
     or the physical state (`space`, see `env_closed_loop`); after a done the state is held (Brax physics
     stepped past an end can diverge).
     """
-    from tubedagger.envs.rollout import noisy_expert_action
+    from tubedagger.envs.rollout import noisy_expert_action, unroll
     from tubedagger.envs.state import physical_state
 
     key = jax.random.PRNGKey(0)  # a deterministic policy ignores it
 
-    def step(state, w):
+    def act(carry, state, alive, w):
         action = policy(state.obs, key)
         if space == "state":
             y = physical_state(env, state)
         else:
             y = jnp.concatenate([state.obs, action]) if space == "obs+action" else state.obs
         executed = noisy_expert_action(action, w, low=action_low, high=action_high) if noisy else action
-        stepped = env.step(state, executed)
-        ended = state.done > 0
-        return jax.tree_util.tree_map(lambda old, new: jnp.where(ended, old, new), state, stepped), y
+        return carry, executed, y
 
-    return jax.lax.scan(step, start, noise)[1]
+    return unroll(env, start, act, noise, hold=True)[1].extra
 
 
 def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, name: str | None = None,
