@@ -342,9 +342,10 @@ def ip_case(name, args):
 
 
 def anchor_case(name, args):
-    from tubedagger.experiments.expert_tube import diagnose, expert_closed_loop, resolve_expert
+    from tubedagger.experiments.expert_tube import expert_closed_loop, resolve_expert
+    from tubedagger.experiments.tube_diagnosis import diagnose
     from tubedagger.tube.gotube import GoTubeConfig, tube_metadata
-    from tubedagger.experiments.expert_tube import DiagnoseSettings
+    from tubedagger.experiments.tube_diagnosis import DiagnoseSettings
 
     path = args.anchor_dir / "generalized" / f"{name}.ckpt"
     if not path.is_file():
@@ -368,7 +369,7 @@ def rollout_cost_case(name, args):
     compilation included; warm = a second identical call."""
     from tubedagger.envs.rollout import rollout_from
     from tubedagger.experiments.config import TubeSettings
-    from tubedagger.experiments.expert_tube import _env, build_tube, resolve_expert
+    from tubedagger.experiments.expert_tube import closed_loop_env, build_tube, resolve_expert
 
     env_name = name.removesuffix("-cost")
     path = None if env_name == "inverted_pendulum" else args.anchor_dir / "generalized" / f"{env_name}.ckpt"
@@ -385,7 +386,7 @@ def rollout_cost_case(name, args):
         times.append(time.perf_counter() - begin)
     batches = report.samples // settings.batch_size + 2  # the counted ones, the probe and the calibration batch
     steps = int(metadata["settings"]["horizon"])
-    env, policy = _env(resolved), resolved.expert.policy(deterministic=True)
+    env, policy = closed_loop_env(resolved), resolved.expert.policy(deterministic=True)
 
     def noisy(obs, key):
         return jnp.clip(policy(obs, key) + sigma * jax.random.normal(key, (env.action_size,)), -1.0, 1.0)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tubedagger.experiments.expert_tube import _env, build_tube, resolve_expert
+from tubedagger.experiments.expert_tube import closed_loop_env, build_tube, resolve_expert
 from tubedagger.tube.config import GoTubeConfig
 from tubedagger.tube.tube import ratio
 
@@ -34,7 +34,7 @@ def main() -> None:
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     resolved = resolve_expert(args.env, args.expert)
-    env, policy = _env(resolved), resolved.expert.policy(deterministic=True)
+    env, policy = closed_loop_env(resolved), resolved.expert.policy(deterministic=True)
     noise = np.random.default_rng(2026).normal(size=(args.fresh, args.horizon, resolved.expert.action_size))
     keys = jax.random.split(jax.random.PRNGKey(987654), args.fresh)
 

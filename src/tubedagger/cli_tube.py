@@ -1,7 +1,7 @@
 """`tubedagger tube ...`: compute, inspect, diagnose, plot and check reach-tubes.
 
 `compute` and `diagnose` take their settings straight from the config
-dataclasses (`tube.config.GoTubeConfig`, importable without jax, `experiments.expert_tube.DiagnoseSettings`):
+dataclasses (`tube.config.GoTubeConfig`, importable without jax, `experiments.tube_diagnosis.DiagnoseSettings`):
 every field is an option, with its default and docstring, and the
 dataclass validates the values (a ValueError: exit 2 with one line).
 Env tubes go through `experiments.expert_tube`, the one path from an
@@ -19,7 +19,7 @@ import tyro
 
 from tubedagger import progress as progress_ui
 from tubedagger.cli_common import collected_warnings, defaulting, console, expert_path, print_table, print_warnings
-from tubedagger.experiments.expert_tube import DiagnoseSettings
+from tubedagger.experiments.tube_diagnosis import DiagnoseSettings
 from tubedagger.tube.config import GoTubeConfig
 
 TubePath = Annotated[Path, tyro.conf.arg(metavar="TUBE")]
@@ -239,7 +239,7 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
             expert episodes with a take-over at beta_plus) and missed failures (episodes of an untrained and
             a BC novice that go wrong while the ratio never crossed beta_plus), over --episodes each.
     """
-    from tubedagger.experiments.expert_tube import diagnose as run_diagnosis
+    from tubedagger.experiments.tube_diagnosis import diagnose as run_diagnosis
     from tubedagger.experiments.expert_tube import resolve_for_tube
 
     tube, meta = _load(path)
@@ -308,7 +308,7 @@ def plot(path: TubePath, /, out_dir: defaulting("DIR", "beside the tube file", P
         dims: The two dimensions to draw.
         rings: Scaled boundaries beta * r_t to draw in the nav2d view.
     """
-    from tubedagger.experiments.expert_tube import write_figures
+    from tubedagger.experiments.tube_figures import write_figures
     from tubedagger.tube import load_tube_extras
 
     tube, meta = _load(path)

@@ -105,7 +105,7 @@ def test_an_expert_tube_without_settings_is_refused(tmp_path):
     from tubedagger.tube.io import save_tube
 
     path = save_tube(LINE, tmp_path / "t.npz", META)
-    with pytest.raises(ValueError, match="records no settings"):
+    with pytest.raises(ValueError, match="records no GoTube settings"):
         certify_novice(path, tmp_path / "novice")
 
 
@@ -141,11 +141,12 @@ def test_tube_compute_takes_a_novice_checkpoint(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def nav2d_expert_tube(tmp_path_factory):
-    from tubedagger.experiments.expert_tube import ensure_tube, resolve_expert
+    from tubedagger.experiments.expert_tube import resolve_expert
+    from tubedagger.experiments.tube_store import ensure_expert_tube
     from tubedagger.tube.gotube import GoTubeConfig
 
     path = tmp_path_factory.mktemp("tubes") / "expert.npz"
-    ensure_tube(path, resolve_expert("nav2d", None), GoTubeConfig(batch_size=128), with_action=False, horizon=60,
+    ensure_expert_tube(path, resolve_expert("nav2d", None), GoTubeConfig(batch_size=128), with_action=False, horizon=60,
                 check_resets=False)
     return path
 
@@ -242,13 +243,14 @@ def test_inverted_pendulum_a_converged_novice_certifies_and_a_different_policy_d
     """A novice trained to convergence (DAgger's labels, 12 iterations, 1000 Adam steps each: evaluation reward
     1000 and MSE ~1e-6) lies in the noisy expert's 1000-step tube (sigma 0.1, the loop's); an untrained network
     does not, and its first failing slice is named."""
-    from tubedagger.experiments.expert_tube import ensure_tube, resolve_expert
+    from tubedagger.experiments.expert_tube import resolve_expert
+    from tubedagger.experiments.tube_store import ensure_expert_tube
     from tubedagger.envs import make_env
     from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
     from tubedagger.tube.gotube import GoTubeConfig
 
     resolved = resolve_expert("inverted_pendulum", None)
-    ensure_tube(tmp_path / "expert.npz", resolved, GoTubeConfig(), with_action=False, horizon=1000,
+    ensure_expert_tube(tmp_path / "expert.npz", resolved, GoTubeConfig(), with_action=False, horizon=1000,
                 check_resets=False, action_noise=0.1)
     entry = get_algorithm("dagger")
     config = entry.loop_config(LoopConfig(iterations=12, episode_length=1000, eval_episodes=4, expert_episodes=4,
@@ -330,9 +332,9 @@ def test_certify_run_refuses_before_it_writes_and_names_an_existing_certificate(
     _refused(main, capsys, _run_folder(tmp_path / "other", other, novice), "tube for env 'inverted_pendulum'",
              "the run is on 'nav2d'")
     recorded = save_tube(tube, tmp_path / "recorded.npz", {k: v for k, v in meta.items() if k != "settings"})
-    _refused(main, capsys, _run_folder(tmp_path / "recorded", recorded, novice), "records no settings")
+    _refused(main, capsys, _run_folder(tmp_path / "recorded", recorded, novice), "records no GoTube settings")
     vdp = save_tube(LINE, tmp_path / "vdp.npz", {**META, "env": None, "system": "vdp"})
-    _refused(main, capsys, _run_folder(tmp_path / "vdp", vdp, novice), "records no settings")
+    _refused(main, capsys, _run_folder(tmp_path / "vdp", vdp, novice), "records no GoTube settings")
     _refused(main, capsys, _run_folder(tmp_path / "elsewhere", nav2d_expert_tube, novice, stored="bc_seed0"),
              "'tube-obs_seed0' has no results in the store")
 

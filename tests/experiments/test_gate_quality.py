@@ -34,7 +34,7 @@ def test_a_huge_tube_misses_every_failure_and_a_tiny_one_alarms_on_the_expert(bu
 def test_noisy_ratios_of_a_diagnose_give_the_same_rates_without_rolling_the_expert_again(built):
     """The demo passes `diagnose`'s noisy episodes (same σ, seed and count): the same operating point, and
     only the demonstrations' expert calls are new."""
-    from tubedagger.experiments.expert_tube import DiagnoseSettings, diagnose
+    from tubedagger.experiments.tube_diagnosis import DiagnoseSettings, diagnose
 
     resolved, tube, meta = built
     own = gate_quality(tube, meta, resolved, SETTINGS).summary()

@@ -6,16 +6,10 @@ import numpy as np
 import pytest
 
 from tubedagger.experiments import expert_tube
-from tubedagger.experiments.expert_tube import (
-    DiagnoseSettings,
-    TubeNotConverged,
-    checkpoint_hash,
-    diagnose,
-    ensure_tube,
-    resolve_expert,
-    settings_hash,
-    settings_record,
-)
+from tubedagger.experiments.expert_tube import (TubeNotConverged, checkpoint_hash, resolve_expert, settings_hash,
+                                               settings_record)
+from tubedagger.experiments.tube_diagnosis import DiagnoseSettings, diagnose
+from tubedagger.experiments.tube_store import ensure_expert_tube
 from tubedagger.experts import shipped_expert_path
 from tubedagger.tube import TubeFileError, load_tube
 from tubedagger.tube.gotube import GoTubeConfig
@@ -59,7 +53,7 @@ def test_settings_record_covers_what_determines_a_tube(nav):
 
 def test_ensure_tube_computes_saves_with_figures_then_loads(tmp_path, nav):
     path = tmp_path / "tubes" / "obs.npz"
-    tube, info = ensure_tube(path, nav, SMALL, with_action=False, horizon=20, resets=200)
+    tube, info = ensure_expert_tube(path, nav, SMALL, with_action=False, horizon=20, resets=200)
     assert path.is_file() and (tmp_path / "tubes" / "obs-nav2d.png").is_file()
     assert (tmp_path / "tubes" / "obs-3d.png").is_file() and (tmp_path / "tubes" / "obs-volume.png").is_file()
     scalars = info.scalars
@@ -78,7 +72,7 @@ def test_ensure_tube_computes_saves_with_figures_then_loads(tmp_path, nav):
     _, meta = load_tube(path)
     assert meta["expert_hash"] == nav.sha256 and meta["variant"] == "obs"
     mtime = path.stat().st_mtime_ns
-    again, info_again = ensure_tube(path, nav, SMALL, with_action=False, horizon=20, resets=200)
+    again, info_again = ensure_expert_tube(path, nav, SMALL, with_action=False, horizon=20, resets=200)
     assert path.stat().st_mtime_ns == mtime  # loaded, not recomputed
     np.testing.assert_array_equal(np.asarray(again.radius), np.asarray(tube.radius))
     assert info_again.scalars["tube/settings_hash"] == scalars["tube/settings_hash"]
@@ -86,37 +80,37 @@ def test_ensure_tube_computes_saves_with_figures_then_loads(tmp_path, nav):
 
 def test_a_stored_tube_of_another_variant_or_settings_is_refused(tmp_path, nav):
     path = tmp_path / "obs.npz"
-    ensure_tube(path, nav, SMALL, with_action=False, horizon=20, check_resets=False)
+    ensure_expert_tube(path, nav, SMALL, with_action=False, horizon=20, check_resets=False)
     with pytest.raises(TubeFileError, match=r"state dim 4, expected 6"):
-        ensure_tube(path, nav, SMALL, with_action=True, horizon=20, check_resets=False)
+        ensure_expert_tube(path, nav, SMALL, with_action=True, horizon=20, check_resets=False)
     with pytest.raises(TubeFileError, match=r"other settings \(gamma 0.2 -> 0.1\); delete .* to rebuild it"):
-        ensure_tube(path, nav, dataclasses.replace(SMALL, gamma=0.1), with_action=False, horizon=20)
+        ensure_expert_tube(path, nav, dataclasses.replace(SMALL, gamma=0.1), with_action=False, horizon=20)
     with pytest.raises(TubeFileError, match=r"other settings \(horizon 20 -> 21\)"):
-        ensure_tube(path, nav, SMALL, with_action=False, horizon=21)
+        ensure_expert_tube(path, nav, SMALL, with_action=False, horizon=21)
 
 
 def test_unconverged_tubes_are_refused_unless_allowed(tmp_path, nav):
     tight = GoTubeConfig(batch_size=16, max_samples=16, delta=1e-6)  # 1 - 0.8^16 = 0.97 < 1 - 1e-6
     path = tmp_path / "u.npz"
     with pytest.raises(TubeNotConverged, match="did not converge"):
-        ensure_tube(path, nav, tight, with_action=False, horizon=10)
+        ensure_expert_tube(path, nav, tight, with_action=False, horizon=10)
     assert not path.exists()
-    _, info = ensure_tube(path, nav, tight, with_action=False, horizon=10, allow_unconverged=True, check_resets=False)
+    _, info = ensure_expert_tube(path, nav, tight, with_action=False, horizon=10, allow_unconverged=True, check_resets=False)
     assert info.scalars["tube/converged"] is False and "did not converge" in info.scalars["tube/warnings"]
     with pytest.raises(TubeNotConverged):
-        ensure_tube(path, nav, tight, with_action=False, horizon=10)  # stored, still refused
+        ensure_expert_tube(path, nav, tight, with_action=False, horizon=10)  # stored, still refused
 
 
 def test_a_slice_0_that_misses_the_resets_is_a_warning(tmp_path, nav):
     """A tube from a tiny sphere (r0 0.001) around the nominal state misses nav2d's resets (+-0.05)."""
     config = GoTubeConfig(batch_size=64, initial_set="sphere", radius=1e-3)
-    _, info = ensure_tube(tmp_path / "s.npz", nav, config, with_action=False, horizon=10, resets=200)
+    _, info = ensure_expert_tube(tmp_path / "s.npz", nav, config, with_action=False, horizon=10, resets=200)
     assert info.scalars["tube/reset_inside"] < 0.8 and info.scalars["tube/reset_miss_exceeds_gamma"] == 1.0
     assert any("slice 0 misses" in w for w in info.warnings)
 
 
 def test_diagnose_counts_takeovers_of_the_noisy_expert(tmp_path, nav):
-    tube, info = ensure_tube(tmp_path / "d.npz", nav, SMALL, with_action=False, horizon=30, check_resets=False)
+    tube, info = ensure_expert_tube(tmp_path / "d.npz", nav, SMALL, with_action=False, horizon=30, check_resets=False)
     quiet = diagnose(tube, info.metadata, nav, DiagnoseSettings(resets=100, episodes=16, sigma=0.0)).summary()
     # sigma 0: the expert's own deterministic episodes from resets, which the joint tube holds (P >= 0.8 of
     # whole episodes; its radius is the claim's own, so a rare reset falls outside slice 0: 0.99 measured).
@@ -135,10 +129,10 @@ def test_diagnose_compares_an_obs_action_tube_with_the_policys_own_action(tmp_pa
 
     from tubedagger.tube.tube import ratio
 
-    tube, info = ensure_tube(tmp_path / "a.npz", nav, SMALL, with_action=True, horizon=10, check_resets=False)
+    tube, info = ensure_expert_tube(tmp_path / "a.npz", nav, SMALL, with_action=True, horizon=10, check_resets=False)
     settings = DiagnoseSettings(resets=4, episodes=8, sigma=0.5, seed=3)
     got = diagnose(tube, info.metadata, nav, settings).episode_ratios[:, 0]
-    env, policy = expert_tube._env(nav), nav.expert.policy(deterministic=True)
+    env, policy = expert_tube.closed_loop_env(nav), nav.expert.policy(deterministic=True)
     episode_key = jax.random.split(jax.random.PRNGKey(3))[1]
 
     @jax.jit  # one episode's start at a time (not vmapped, as the diagnosis is); eager, each op would compile

@@ -15,7 +15,7 @@ novice as deployed (no action noise unless `novice_noise`). Two shapes:
   same order argument as the expert's; it lies in the expert's iff that
   quantile is <= 1.
 - "own": the novice's own GoTube tube through the one expert-to-tube path
-  (`experiments.expert_tube.ensure_tube`, same seed, so the same reset
+  (`experiments.tube_store.ensure_tube`, same seed, so the same reset
   keys), its own PCA shape. Its joint radius is relative to its own
   per-step spread, so a near-perfect imitator fails as often as not (slice
   0, from the same starts, is contained only if the novice's relative
@@ -329,8 +329,9 @@ def _checked_inputs(expert_tube: str | Path, novice: str | Path, *, shape: str, 
     outer, expert_meta = load_tube(expert_path)  # TubeFileError (a ValueError) when missing or corrupt
     record = expert_meta.get("settings")
     if not isinstance(record, dict) or "gotube" not in record:
-        raise ValueError(f"{expert_path} records no settings (not an expert tube of `tubedagger tube compute --expert` "
-                         "or a sweep); allowed: a tube built from an expert checkpoint, whose settings the novice's repeats")
+        raise ValueError(f"{expert_path} records no GoTube settings (not an expert tube of `tubedagger tube compute "
+                         "--expert` or of a sweep's gotube source: e.g. a tube from recordings); allowed: a tube built "
+                         "from an expert checkpoint, whose settings the novice's repeats")
     tube_envs = {record.get("env"), expert_meta.get("env")} - {None}
     if env is not None and tube_envs != {env}:
         raise ValueError(f"{expert_path} is a tube for env {', '.join(map(repr, sorted(tube_envs))) or 'None'}, but "
@@ -373,7 +374,8 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
 def _certify(inputs: _Inputs, *, novice_tube: str | Path | None, tol: float, allow_unconverged: bool,
              novice_noise: float, shape: str) -> Certificate:
     """`certify_novice` on checked inputs."""
-    from tubedagger.experiments.expert_tube import ensure_tube
+    from tubedagger.experiments.tube_sources import GoTubeSource, TubeRequest
+    from tubedagger.experiments.tube_store import ensure_tube
     from tubedagger.tube.gotube import GoTubeConfig
     from tubedagger.tube.io import load_tube
 
@@ -389,9 +391,10 @@ def _certify(inputs: _Inputs, *, novice_tube: str | Path | None, tol: float, all
         save_tube(inner, path, meta, overwrite=True, extras={"novice_max_ratio": per_step})
         return dataclasses.replace(cert, novice_tube=path, expert_tube=expert_path, novice=novice,
                                    build_seconds=time.perf_counter() - start - cert.certify_seconds)
-    inner, _ = ensure_tube(path, resolved, GoTubeConfig(**record["gotube"]), space=record["variant"],
-                           horizon=record["horizon"], seed=record["seed"], allow_unconverged=allow_unconverged,
-                           check_resets=False, action_noise=float(novice_noise))
+    source = GoTubeSource(settings=GoTubeConfig(**record["gotube"]), action_noise=float(novice_noise))
+    request = TubeRequest(resolved=resolved, space=record["variant"], horizon=record["horizon"], sigma=0.0,
+                          seed=record["seed"])
+    inner, _ = ensure_tube(path, source, request, allow_unconverged=allow_unconverged, check_resets=False)
     build = time.perf_counter() - start
     _, novice_meta = load_tube(path)
     cert = certify_tubes(inner, novice_meta, outer, expert_meta, tol=tol)

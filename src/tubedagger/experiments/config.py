@@ -79,9 +79,25 @@ class TubeSettings(GoTubeConfig):
     0.1 by default) for reset starts, the tube that bounds the states the noisy expert visits (the measured
     best construction, BENCHMARKS "Which tube"); 0 for sphere or ball starts, whose samples carry no noise
     key. 0 (the paper's) bounds the deterministic expert only."""
+    source: str | dict | None = None
+    """The tube's construction (`experiments.tube_sources`): None or "gotube" (the default: the noisy expert's
+    GoTube tube, from this table's fields), "recorded" with its options ({name = "recorded", recordings =
+    "demos.npz", quantile = "max"}), a registered source's name, or 'module:factory'. Kept as its canonical
+    table; the source is built (its options checked) here, once."""
 
     def __post_init__(self):
         super().__post_init__()
+        if self.source is not None:
+            from tubedagger.experiments.tube_sources import DEFAULT_SOURCE, make_source, source_spec
+
+            try:
+                spec = source_spec(self.source)
+            except ValueError as error:
+                raise ValueError(f"[tube] {error}") from None
+            # The default named: the same tube, so the same cells and config as leaving it out.
+            object.__setattr__(self, "source", None if spec == {"name": DEFAULT_SOURCE} else spec)
+            if self.source is not None:
+                object.__setattr__(self, "_source", make_source(spec))  # not a field: equality ignores it
         noise = self.action_noise
         if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float))
                                   or not math.isfinite(noise) or noise < 0):
@@ -90,6 +106,22 @@ class TubeSettings(GoTubeConfig):
         if self.horizon is not None and (isinstance(self.horizon, bool) or not isinstance(self.horizon, int)
                                          or self.horizon < 1):
             raise ValueError(f"tube.horizon = {self.horizon!r}; allowed: an int >= 1, or none (the episode length)")
+
+    def to_dict(self) -> dict:
+        """The table's fields; `source` only where it is not the default, so the ids and config files of
+        sweeps written before sources existed stay as they were."""
+        out = dataclasses.asdict(self)
+        if out["source"] is None:
+            del out["source"]
+        return out
+
+    def tube_source(self, sigma: float):
+        """The `TubeSource` this table names, in a loop of noise `sigma` (`experiments.tube_sources`)."""
+        from tubedagger.experiments.tube_sources import GoTubeSource
+
+        if self.source is None:
+            return GoTubeSource(settings=self, action_noise=self.noise_for(sigma))
+        return self._source
 
     def noise_for(self, sigma: float) -> float:
         """The σ the tube's rollouts use in a loop of noise `sigma` (see `action_noise`)."""
@@ -263,6 +295,7 @@ class SweepConfig(ExperimentSpec):
         for name, default in (("novice", None), ("certify", False), ("unsafe", None)):  # absent when unused: older run folders resume
             if out[name] == default:
                 del out[name]
+        out["tube"] = self.tube.to_dict()
         return json.loads(json.dumps(out))
 
 

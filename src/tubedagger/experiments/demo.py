@@ -118,7 +118,7 @@ def _missed(quality: dict) -> str:
 
 
 def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig | None = None) -> list[str]:
-    """Sentences on how the demo's tube meets the states the loop visits (`expert_tube.diagnose`).
+    """Sentences on how the demo's tube meets the states the loop visits (`tube_diagnosis.diagnose`).
 
     The demo's tube bounds the trajectories, from the reset distribution, of
     the expert whose executed actions carry the loop's noise σ (the states
@@ -129,7 +129,8 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig |
     operating point as a gate (`experiments.gate_quality`: false alarms of
     the noisy expert, missed failures of novices rolled out alone).
     """
-    from tubedagger.experiments.expert_tube import DiagnoseSettings, diagnose, resolve_for_tube
+    from tubedagger.experiments.expert_tube import resolve_for_tube
+    from tubedagger.experiments.tube_diagnosis import DiagnoseSettings, diagnose
     from tubedagger.experiments.gate_quality import GateQualitySettings, gate_quality
     from tubedagger.loop import LoopParams, get_algorithm
     from tubedagger.loop.config import LoopConfig

@@ -113,8 +113,8 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
 
     from tubedagger.envs.registry import env_spec
     from tubedagger.envs.rollout import episode, unroll
-    from tubedagger.experiments.expert_tube import (DiagnoseSettings, _env, coordinates_fn, diagnose,
-                                                    space_dim, tube_space)
+    from tubedagger.experiments.expert_tube import closed_loop_env, space_dim
+    from tubedagger.experiments.tube_diagnosis import DiagnoseSettings, coordinates_fn, diagnose, tube_space
     from tubedagger.loop.buffer import buffer_add, buffer_init
     from tubedagger.loop.config import LoopConfig
     from tubedagger.loop.novice import Novice, input_scaling
@@ -125,7 +125,7 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     if tube.dim != space_dim(resolved, space):
         raise ValueError(f"the tube has dim {tube.dim}, but the expert's {space} coordinates have "
                          f"{space_dim(resolved, space)}")
-    env, expert = _env(resolved), resolved.expert
+    env, expert = closed_loop_env(resolved), resolved.expert
     horizon = tube.horizon
     noisy = noisy_ratios if noisy_ratios is not None else diagnose(tube, metadata, resolved, DiagnoseSettings(
         resets=1, episodes=settings.episodes, sigma=settings.sigma, beta_plus=settings.beta_plus,

@@ -226,7 +226,7 @@ def draw_gated(gated: GatedPlay, path: str | Path, *, overwrite: bool = False) -
         ax.plot([], [], color="tab:red", label="expert acts")
 
     beta_minus, beta_plus = gated.beta
-    from tubedagger.experiments.expert_tube import dim_names_nav2d
+    from tubedagger.experiments.tube_figures import dim_names_nav2d
 
     return plot_top_down(gated.tube, path, rings=(beta_plus, beta_minus),  # written to a temporary file, renamed
                          ring_labels=(rf"$\beta_+ = {beta_plus:g}$", rf"$\beta_- = {beta_minus:g}$"),

@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 
 from tubedagger.experiments.config import SweepConfig
+from tubedagger.experiments.expert_tube import resolve_expert
 from tubedagger.experiments.group_runner import GroupRunner
 from tubedagger.experiments.store import ResultsStore, StoreError
 from tubedagger.io_utils import atomic_output
@@ -115,7 +116,9 @@ def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
         shared = {"env": config.env, "expert": expert_hash, "loop": dataclasses.asdict(config.loop_config(algorithm)),
                   "loop_params": loop_params, "algorithm": algorithm, "options": config.options.get(algorithm, {})}
         if entry.needs_tube:
-            shared["tube"] = dataclasses.asdict(config.tube)
+            shared["tube"] = config.tube.to_dict()
+            if config.tube.source is not None:  # what the source adds: e.g. the recordings' sha256
+                shared["tube"]["source"] = config.tube.tube_source(loop_params["sigma"]).identity()
         if config.novice is not None:  # keeping the novice changes the compiled program; absent, ids stay as they were
             shared["novice"] = config.novice
         if config.unsafe is not None:  # so do unsafe boxes
@@ -131,36 +134,27 @@ def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
     return cells
 
 
-def resolve_expert(config: SweepConfig):
-    """(expert, checkpoint path, sha256) of the sweep's expert, loaded and hashed once.
-
-    ValueError when the env has no shipped expert or the expert is for another env.
-    """
-    from tubedagger.experiments.expert_tube import resolve_expert as resolve
-
-    resolved = resolve(config.env, config.expert)
-    return resolved.expert, resolved.path, resolved.sha256
-
-
 def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizon: int,
               progress: SweepProgress | None):
-    """(tube, TubeInfo) of RUN_DIR/tubes/<variant>.npz: verified if stored, else computed and saved with figures.
+    """(tube, TubeInfo) of RUN_DIR/tubes/<variant>.npz: verified if stored, else built and saved with figures.
 
-    The one expert-to-tube path (`experiments.expert_tube.ensure_tube`): a
-    stored tube must match the env, dimension, variant and settings; an
-    unconverged tube is refused; slice 0 is checked against the env's resets.
+    The config's tube source (`experiments.tube_sources`; GoTube by default) builds it, and
+    `experiments.tube_store.ensure_tube` keeps it: a stored tube must match the env, dimension, variant and
+    the source's record; an unconverged tube is refused; slice 0 is checked against the env's resets.
     """
-    from tubedagger.experiments.expert_tube import ensure_tube
+    from tubedagger.experiments.tube_sources import TubeRequest
+    from tubedagger.experiments.tube_store import ensure_tube
     from tubedagger.loop import LoopParams
 
     def report(samples, info):
         if progress is not None:
             progress("tube", {"variant": variant, "samples": samples, **info})
 
+    sigma = LoopParams(**config.loop_params).sigma
+    request = TubeRequest(resolved=resolved, space=variant, horizon=config.tube.horizon or horizon, sigma=sigma,
+                          progress_fn=report)
     path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
-    tube, info = ensure_tube(path, resolved, config.tube, with_action=False, space=variant,
-                             horizon=config.tube.horizon or horizon, progress_fn=report,
-                             action_noise=config.tube.noise_for(LoopParams(**config.loop_params).sigma))
+    tube, info = ensure_tube(path, config.tube.tube_source(sigma), request)
     if progress is not None:
         progress("tube done", {"variant": variant, "samples": int(info.scalars.get("tube/samples", 0))})
     for warning in info.warnings:
@@ -257,7 +251,7 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
     from tubedagger.loop import compile_batch, get_algorithm, make_program, stack
     from tubedagger.loop.drive import OWN
 
-    expert = expert if expert is not None else resolve_expert(config)[0]
+    expert = expert if expert is not None else resolve_expert(config.env, config.expert).expert
     algorithm = cells[0].algorithm
     entry = get_algorithm(algorithm)
     gate = entry.make_gate(config.options.get(algorithm), tube=tube)
@@ -296,7 +290,7 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
     """
     import jax
 
-    expert = expert if expert is not None else resolve_expert(config)[0]
+    expert = expert if expert is not None else resolve_expert(config.env, config.expert).expert
     if compiled is None:
         compiled = compile_group(config, cells, tube, expert=expert, keep_novices=novices is not None)
     def progress(iteration, out):  # one tick per cell: the bar counts cell-iterations
@@ -365,7 +359,6 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     sweep returns once it has returned and raises what it raised.
     """
     from tubedagger.envs.registry import env_spec
-    from tubedagger.experiments.expert_tube import resolve_expert as resolve
     from tubedagger.io_utils import fsync_tree
 
     if executor not in EXECUTORS:
@@ -380,7 +373,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     if existing:
         ResultsStore(run_dir)  # its header: format and version
         _check_config_file(run_dir, config, write=False)
-    resolved = resolve(config.env, config.expert)  # loaded and hashed once for the whole sweep
+    resolved = resolve_expert(config.env, config.expert)  # loaded and hashed once for the whole sweep
     expert = resolved.expert
     cells = plan(config, resolved.sha256)  # every cell's parameters validated
     horizon = config.loop.get("episode_length") or env_spec(config.env).episode_length

@@ -23,10 +23,12 @@ def plan_lines(config: SweepConfig, run_dir: str | Path | None = None) -> list[s
     from tubedagger.compile_cache import program_seconds
     from tubedagger.envs.registry import env_spec
     from tubedagger.experiments.store import ResultsStore
-    from tubedagger.experiments.sweep import group_key, plan, resolve_expert
+    from tubedagger.experiments.expert_tube import resolve_expert
+    from tubedagger.experiments.sweep import group_key, plan
     from tubedagger.progress import counted
 
-    _, path, sha = resolve_expert(config)
+    resolved = resolve_expert(config.env, config.expert)
+    path, sha = resolved.path, resolved.sha256
     cells = plan(config, sha)
     stored = set()
     if run_dir is not None and (Path(run_dir) / "store.json").is_file():
@@ -55,10 +57,15 @@ def plan_lines(config: SweepConfig, run_dir: str | Path | None = None) -> list[s
     variants = sorted({c.variant for c in pending if c.variant})
     tube_dir = Path(run_dir) / "tubes" if run_dir is not None else None
     for variant in variants:
-        if tube_dir is not None and (tube_dir / f"{variant}.npz").is_file():
-            lines.append(f"tube {variant}: built already ({tube_dir / f'{variant}.npz'})")
+        stored_tube = None if tube_dir is None else tube_dir / f"{variant.replace('+', '-')}.npz"  # as the sweep names it
+        if stored_tube is not None and stored_tube.is_file():
+            lines.append(f"tube {variant}: built already ({stored_tube})")
             continue
         settings = config.tube
+        if settings.source is not None:
+            lines.append(f"tube {variant}: to build with source {settings.source['name']!r} (what it costs the "
+                         "expert is counted in the tube's metadata, expert_calls)")
+            continue
         batches = 2 + int(settings.statement == "joint" and settings.joint_scale == "calibrated")
         steps = int(settings.horizon or horizon)
         calls = batches * settings.batch_size * steps
