@@ -204,7 +204,7 @@ def test_third_party_noise_is_silenced_at_the_cli_edge_only():
 def test_mujoco_mjx_imported_after_the_cli_is_quiet_and_not_imported_before():
     # The hook captures mujoco.mjx's stdout on its first import, wherever that happens (Brax, our envs); a
     # command that never needs it (an ODE tube) does not pay for the import.
-    done = _fresh_python("import sys\nfrom tubedagger.noise import quiet_third_party\nquiet_third_party()\n"
+    done = _fresh_python("import sys\nfrom tubedagger.warning_filters import quiet_third_party\nquiet_third_party()\n"
                          "print('MJX', 'mujoco.mjx' in sys.modules)\nimport mujoco.mjx\nprint('AFTER', mujoco.mjx.__name__)")
     assert done.returncode == 0, done.stderr
     assert "MJX False" in done.stdout and "AFTER mujoco.mjx" in done.stdout
@@ -213,7 +213,7 @@ def test_mujoco_mjx_imported_after_the_cli_is_quiet_and_not_imported_before():
 
 def test_mujoco_warning_handler_is_installed_on_its_first_import_not_before():
     done = _fresh_python(
-        "import sys\nfrom tubedagger.noise import quiet_third_party\nquiet_third_party()\n"
+        "import sys\nfrom tubedagger.warning_filters import quiet_third_party\nquiet_third_party()\n"
         "print('MUJOCO', 'mujoco' in sys.modules)\nimport mujoco\n"
         "mujoco.MjModel.from_xml_string('<mujoco><compiler settotalmass=\"2\"/><worldbody><body><joint/>'\n"
         "                               '<geom size=\"0.1\"/></body></worldbody></mujoco>')\n"
@@ -228,7 +228,7 @@ def test_known_warnings_are_dropped_and_ours_kept(capfd):
     import mujoco
 
     from tubedagger.cli import collected_warnings
-    from tubedagger.noise import quiet_third_party
+    from tubedagger.warning_filters import quiet_third_party
 
     quiet_third_party()
     with collected_warnings() as caught:

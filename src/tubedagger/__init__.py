@@ -10,6 +10,6 @@ def quiet() -> None:
     lines (printed when `mujoco.mjx` is first imported) and MuJoCo's warnings about Brax's own model files
     go; every other warning stays. Nothing heavy is imported here.
     """
-    from tubedagger.noise import quiet_third_party
+    from tubedagger.warning_filters import quiet_third_party
 
     quiet_third_party()

@@ -40,7 +40,7 @@ from tubedagger.cli_common import (
 )
 from tubedagger.cli_host import HOST_COMMANDS
 from tubedagger.io_utils import OperationFailed
-from tubedagger.noise import quiet_third_party
+from tubedagger.warning_filters import quiet_third_party
 
 
 def prepare(command: Callable) -> Callable:

@@ -18,7 +18,7 @@ from typing import Annotated, Callable, Iterator, Optional, Sequence
 
 import tyro
 
-from tubedagger.noise import ignore_noise
+from tubedagger.warning_filters import ignore_noise
 
 
 @contextlib.contextmanager

@@ -1,4 +1,4 @@
-"""Third-party noise: the known-harmless messages of our dependencies, silenced, and only those.
+"""Warning filters: the known-harmless messages of our dependencies silenced, and only those.
 
 `quiet_third_party()` is what the `tubedagger` command runs before a command; `tubedagger.quiet()` offers it to
 scripts. Nothing heavy is imported here (mujoco and mujoco.mjx are hooked on their first import).
