@@ -1,4 +1,4 @@
-"""Benchmark: the command line's persistent compilation cache (`tubedagger.compile_cache`).
+"""Benchmark: the command line's persistent compilation cache (`tubedagger.programs.cache`).
 
 Usage:  python bench/bench_cache.py [--cases vdp2-compute vdp2 ip-order]
         python bench/bench_cache.py --before REV [--rounds 3]
@@ -11,7 +11,7 @@ waits for it) and the ratio off / warm.
 
 Also printed: the bytes the warm run wrote to stderr (XLA's loader printed
 ~1.8 KB per cached program on AVX-512 hosts before the cache got its per-CPU
-folder and quiet log level; see `tubedagger.compile_cache`).
+folder and quiet log level; see `tubedagger.programs.cache`).
 
 Cases: `nav2d-sweep`, `tubedagger sweep` of one group of 4 nav2d cells (2
 iterations), progress bar included: its loop programs (`loop.drive`) carry
@@ -43,7 +43,7 @@ from pathlib import Path
 # compute_tube alone (what bench_tube times), in a fresh process; the script prints its seconds.
 VDP2_COMPUTE = (
     "import sys, time\n"
-    "from tubedagger.compile_cache import enable_compilation_cache\n"
+    "from tubedagger.programs.cache import enable_compilation_cache\n"
     "enable_compilation_cache()\n"
     "import jax\n"
     "from tubedagger.tube.gotube import GoTubeConfig, compute_tube\n"

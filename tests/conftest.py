@@ -7,10 +7,10 @@ import os
 import shutil
 import tempfile
 
-# The suite compiles at the command line's XLA level (`compile_cache.use_fast_compile`: LLVM level 1), here
+# The suite compiles at the command line's XLA level (`programs.cache.use_fast_compile`: LLVM level 1), here
 # and, through XLA_FLAGS, in the subprocesses it starts, so that its goldens are the numbers the command
 # prints. XLA reads the flag when jaxlib loads: before `import jax`.
-from tubedagger.compile_cache import use_fast_compile  # noqa: E402  (imports no jax)
+from tubedagger.programs.cache import use_fast_compile  # noqa: E402  (imports no jax)
 
 assert use_fast_compile(), f"the suite compiles at LLVM level 1; XLA_FLAGS asks otherwise: {os.environ['XLA_FLAGS']}"
 
@@ -31,7 +31,7 @@ else:
         os.environ[_SHARED] = tempfile.mkdtemp(prefix="tubedagger-test-cache-")
         atexit.register(shutil.rmtree, os.environ[_SHARED], ignore_errors=True)
     os.environ["TUBEDAGGER_COMPILATION_CACHE"] = os.environ[_SHARED]
-    from tubedagger.compile_cache import enable_compilation_cache
+    from tubedagger.programs.cache import enable_compilation_cache
 
     enable_compilation_cache()
 

@@ -8,7 +8,7 @@ import pytest
 import tubedagger
 
 PACKAGE = Path(tubedagger.__file__).parent
-UTILITIES = {"io_utils", "plotting", "progress", "compile_cache", "exported", "warning_filters", "provenance"}
+UTILITIES = {"io_utils", "plotting", "progress", "programs", "warning_filters", "provenance"}
 """Modules of no layer: any layer may import them."""
 
 # layer -> the layers (top-level subpackages of tubedagger) it may import, besides itself and the utilities.

@@ -48,9 +48,9 @@ def prepare(command: Callable) -> Callable:
 
     @functools.wraps(command)
     def prepared(*args, **kwargs):
-        from tubedagger.compile_cache import enable_compilation_cache
+        from tubedagger.programs.cache import enable_compilation_cache
 
-        enable_compilation_cache()  # see tubedagger.compile_cache: repeated runs skip XLA compiles
+        enable_compilation_cache()  # see tubedagger.programs.cache: repeated runs skip XLA compiles
         quiet_third_party()
         return command(*args, **kwargs)
 
@@ -489,9 +489,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     """Entry point: the one error path. Bad input exits 2, a failed operation (OSError) 1, Ctrl-C 130, each
     with a one-line message."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    from tubedagger.compile_cache import use_fast_compile
+    from tubedagger.programs.cache import use_fast_compile
 
-    use_fast_compile()  # XLA:CPU's LLVM level 1 (compile_cache.FAST_COMPILE_LEVEL): before anything imports jax
+    use_fast_compile()  # XLA:CPU's LLVM level 1 (programs.cache.FAST_COMPILE_LEVEL): before anything imports jax
     invoked = None  # the command function, whose flags name the bad values in an error
     if argv[:1] == ["--version"]:
         from tubedagger import __version__

@@ -83,7 +83,7 @@ def compute(
     """
     import jax
 
-    from tubedagger.compile_cache import program_store
+    from tubedagger.programs.cache import program_store
     from tubedagger.tube import save_tube
     from tubedagger.tube.gotube import compute_tube, tube_metadata
 

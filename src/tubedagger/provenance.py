@@ -61,7 +61,7 @@ def _version(package: str) -> str | None:
 def machine() -> dict:
     """This machine as a result depends on it: CPU model and ISA, cores, OS, Python, XLA_FLAGS, library versions.
 
-    XLA_FLAGS is read when called: call it after `compile_cache.use_fast_compile()` (the CLI does).
+    XLA_FLAGS is read when called: call it after `programs.cache.use_fast_compile()` (the CLI does).
     """
     cpu, isa = cpu_model()
     return {"cpu": cpu, "isa": isa, "cores": os.cpu_count(), "system": f"{platform.system()} {platform.machine()}",

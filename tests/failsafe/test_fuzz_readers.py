@@ -342,11 +342,11 @@ def test_the_sweep_file_reader_survives_bad_values_and_bytes(line, value, damage
 @CASES
 @given(damage=BYTE_DAMAGE)
 def test_a_damaged_kept_program_is_traced_again(damage, tmp_path):
-    """A kept program (`exported`) that cannot be read back is not used: its reader says so (None)."""
+    """A kept program (`programs.export`) that cannot be read back is not used: its reader says so (None)."""
     import jax
     import jax.numpy as jnp
 
-    from tubedagger.exported import _read, exported_program
+    from tubedagger.programs.export import _read, exported_program
 
     folder = tmp_path / "programs"
     if not folder.is_dir():

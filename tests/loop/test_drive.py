@@ -78,7 +78,7 @@ def test_stored_programs_of_two_groups_with_one_signature_stay_apart(nav2d, nav2
     A tube is closed over, not an input: a program stored under a key that does not name its group would run
     the other group's tube (every start, iterate and finish program is stored under its group's key), and the
     two groups would then count the same expert actions. (That a stored program computes what the same
-    program unstored computes is `test_exported`'s.)
+    program unstored computes is `test_programs_export`'s.)
     """
     config = dataclasses.replace(CONFIG, iterations=2, stop_after_solved=None)
     wide = dataclasses.replace(nav2d_tube, radius=nav2d_tube.radius * 50.0)

@@ -316,7 +316,7 @@ def test_an_ode_tube_kept_on_disk_is_rebuilt_untraced_and_the_same(key, tmp_path
 
     Each run of the test has programs of its own (a radius from its folder's name): a program that an
     earlier build or test session put in the persistent compilation cache (on in tests, see conftest) is
-    rightly not kept (`tubedagger.exported.kept_executable`)."""
+    rightly not kept (`tubedagger.programs.export.kept_executable`)."""
     radius = 0.04 + 1e-7 * (zlib.crc32(str(tmp_path).encode()) % 100_000)
     config = GoTubeConfig(batch_size=16, gamma=0.2, radius=radius, bound=bound, statement="per-step",
                           initial_set="sphere")

@@ -239,7 +239,7 @@ def build_tube(resolved: ResolvedExpert, settings: GoTubeConfig, *, with_action:
     """
     import jax
 
-    from tubedagger.compile_cache import program_store
+    from tubedagger.programs.cache import program_store
     from tubedagger.tube.gotube import compute_tube, tube_metadata
 
     config = gotube_config(settings)

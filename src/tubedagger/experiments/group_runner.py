@@ -19,7 +19,7 @@ program computes the same numbers whatever runs beside it.
 
 While a group waits or compiles, a ticker thread reports a "compile" event
 every COMPILE_TICK_S: which program of how many, its seconds so far, and an
-estimate (`compile_cache.expected_seconds`: read back from the cache, as
+estimate (`programs.cache.expected_seconds`: read back from the cache, as
 it was the last time on this machine; else the mean of this run's compiled
 groups).
 
@@ -65,7 +65,7 @@ class GroupRunner:
 
     def __init__(self, config, groups: dict, *, report: Callable[[str, dict], None] | None, expert,
                  keep_novices: bool, key_of: Callable[[list], str], building_tubes: bool = False):
-        from tubedagger.compile_cache import expected_seconds
+        from tubedagger.programs.cache import expected_seconds
 
         self._config, self._expert, self._keep = config, expert, keep_novices
         self._report_fn, self._key_of, self._estimate = report, key_of, expected_seconds
@@ -158,7 +158,7 @@ class GroupRunner:
         return len(cells) * self._config.loop_config(algorithm).iterations
 
     def _task(self, index: int):
-        from tubedagger.compile_cache import record_program_seconds
+        from tubedagger.programs.cache import record_program_seconds
         from tubedagger.experiments.sweep import compile_group, run_group
 
         (_, variant), cells = self._order[index]
@@ -198,8 +198,8 @@ class GroupRunner:
         import jax
         import numpy as np
 
-        from tubedagger.compile_cache import program_store
-        from tubedagger.exported import program_key
+        from tubedagger.programs.cache import program_store
+        from tubedagger.programs.export import program_key
         from tubedagger.loop import demonstrate_batch
 
         with self._demonstrations_lock:  # a second group waits for the first's

@@ -266,8 +266,8 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
                            keep_novice=keep, unsafe=config.unsafe)
     params = stack([cell.run_params for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
-    from tubedagger.compile_cache import program_store
-    from tubedagger.exported import program_key
+    from tubedagger.programs.cache import program_store
+    from tubedagger.programs.export import program_key
 
     # What the programs close over: the cells' ids (env, expert hash, loop, gate, options, tube settings,
     # variant, seeds), the kept novice, the unsafe boxes and the tube's own numbers.
@@ -539,10 +539,10 @@ def _place(folder: Path, run_dir: Path) -> None:
 
 
 def group_key(cells: list[Cell]) -> str:
-    """The key of a group's program in `compile_cache.program_seconds`: what makes the program is the cells'
-    plan (their ids cover env, expert, loop, gate) and this code (`exported.code_digest`: another version
+    """The key of a group's program in `programs.cache.program_seconds`: what makes the program is the cells'
+    plan (their ids cover env, expert, loop, gate) and this code (`programs.export.code_digest`: another version
     compiles its programs afresh, so its readings start again)."""
-    from tubedagger.exported import code_digest
+    from tubedagger.programs.export import code_digest
 
     return _hash({"cells": [c.cell_id for c in cells], "code": code_digest()})
 

@@ -5,7 +5,7 @@
 
 For each group (one compiled program: an algorithm and its tube variant) its cells (settings × seeds), how
 many a run folder already holds, the iterations at most and how long its program took to be ready the last
-time on this machine (`compile_cache.program_seconds`; "never compiled here" otherwise); then the tubes still
+time on this machine (`programs.cache.program_seconds`; "never compiled here" otherwise); then the tubes still
 to build with the expert calls they cost at least (probe, calibration for a joint statement, one counted
 batch: `batch_size` rollouts each, of the horizon's steps; more counted batches where the bound needs them)
 and the demonstrations' calls per run. Nothing is written, no program is traced.
@@ -20,7 +20,7 @@ from tubedagger.experiments.config import SweepConfig
 
 def plan_lines(config: SweepConfig, run_dir: str | Path | None = None) -> list[str]:
     """The plan's lines (see the module docstring); `run_dir`: a run folder whose stored cells are skipped."""
-    from tubedagger.compile_cache import program_seconds
+    from tubedagger.programs.cache import program_seconds
     from tubedagger.envs.registry import env_spec
     from tubedagger.experiments.store import ResultsStore
     from tubedagger.experiments.sweep import group_key, plan, resolve_expert

@@ -102,7 +102,7 @@ OWN = "own"
 
 def _compiler(store: Path | None, key: str | None, seconds: dict, on_compile: CompileFn | None):
     """compiled(name, fn, *args) -> (executable, out_info): through the kept programs when `store` and `key`."""
-    from tubedagger.exported import exported_program
+    from tubedagger.programs.export import exported_program
 
     def compiled(name: str, fn, *args):
         begin = time.perf_counter()

@@ -348,12 +348,12 @@ class _Compiled:
 
         XLA compiles without the GIL, so one piece compiles while the next is traced (the sampling program
         beside the rollout program's tracing). A system with a `program_id` keeps its compiled programs
-        in `store` (`tubedagger.exported.kept_executable`, keyed by the id, `what`, the XLA options and
+        in `store` (`tubedagger.programs.export.kept_executable`, keyed by the id, `what`, the XLA options and
         this code), so a rerun neither traces, lowers nor compiles, and calls the very same executables.
         """
         from concurrent.futures import ThreadPoolExecutor
 
-        from tubedagger.exported import kept_executable, program_key
+        from tubedagger.programs.export import kept_executable, program_key
 
         def build(name):
             fn, args = pieces[name]
@@ -505,8 +505,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     CoverageWarning (and returns the tube, report.converged False) when
     max_samples runs out first. Raises ValueError when the initial set or
     the bound does not fit the system (see `GoTubeConfig.initial_set_for`).
-    `store` (e.g. `compile_cache.program_store()`, a folder per machine) keeps the compiled programs of
-    a system with a `program_id` on disk (`tubedagger.exported.kept_executable`); None: nothing is kept.
+    `store` (e.g. `programs.cache.program_store()`, a folder per machine) keeps the compiled programs of
+    a system with a `program_id` on disk (`tubedagger.programs.export.kept_executable`); None: nothing is kept.
 
     The centre, metric and scale come from a probe batch (index 0, c0 in
     row 0; reset starts: the nominal trajectory); the radius and the bound

@@ -17,7 +17,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # loop_helpers
 
-from tubedagger.compile_cache import use_fast_compile  # noqa: E402
+from tubedagger.programs.cache import use_fast_compile  # noqa: E402
 
 # The suite's XLA level (tests/conftest.py), before jax loads: the file holds the numbers the tests compute.
 assert use_fast_compile(), "the goldens are recorded at the suite's LLVM level; XLA_FLAGS asks for another"

@@ -23,7 +23,7 @@ itself (`jax.experimental.serialize_executable`), for programs whose
 lowering costs more than their compile (an ODE tube's diffrax solve:
 ~0.6 s to lower the exported module again, ~0.05 s to load the
 executable). The executable is this CPU's and this jaxlib's, so its folder
-must be per machine (`compile_cache.program_store()` is). A cold and a warm
+must be per machine (`programs.cache.program_store()` is). A cold and a warm
 run call the very same executable, so they compute the same numbers.
 """
 

@@ -113,7 +113,7 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_seco
     """
     if "equinox" not in sys.modules:
         # XLA does not store programs with host callbacks, nor does jax.export serialize them
-        # (`tubedagger.exported`, cache on or off), and equinox's runtime checks (inside every diffrax
+        # (`tubedagger.programs.export`, cache on or off), and equinox's runtime checks (inside every diffrax
         # solve) are host callbacks unless they are told to return NaN instead; tube construction
         # reports NaN rollouts as an error naming the system. Equinox reads this once, when it is imported.
         os.environ.setdefault("EQX_ON_ERROR", "nan")
@@ -255,7 +255,7 @@ def record_program_seconds(key: str, seconds: float) -> None:
 
 
 def program_store() -> Path | None:
-    """The folder of kept programs (`tubedagger.exported`: traced loop programs, compiled ODE tube programs)
+    """The folder of kept programs (`tubedagger.programs.export`: traced loop programs, compiled ODE tube programs)
     beside the compiled ones (per CPU, as the cache is), or None when the persistent cache is off: a
     program is kept only where its compiled form could be kept too."""
     import jax

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tubedagger.compile_cache import ENV_VAR, LOG_LEVEL_VAR, cache_dir, cpu_fingerprint
+from tubedagger.programs.cache import ENV_VAR, LOG_LEVEL_VAR, cache_dir, cpu_fingerprint
 
 X86 = ("processor\t: 0\nmodel name\t: Intel(R) Xeon(R) Processor\nflags\t\t: fpu sse2 avx2 avx512f\n\n"
        "processor\t: 1\nmodel name\t: Intel(R) Xeon(R) Processor\nflags\t\t: fpu sse2 avx2 avx512f\n")
@@ -36,7 +36,7 @@ def test_the_cpu_fingerprint_names_the_instruction_set():
 
 WARM = (
     "{before}"
-    "from tubedagger.compile_cache import enable_compilation_cache\n"
+    "from tubedagger.programs.cache import enable_compilation_cache\n"
     "folder = enable_compilation_cache({folder!r}, min_compile_seconds=0.0)\n"
     "import jax, jax.numpy as jnp\n"
     "hits = []\n"
@@ -80,7 +80,7 @@ def test_compiled_programs_land_in_the_cpu_folder_are_reused_and_a_warm_cache_is
 
 
 def test_a_log_level_the_user_set_is_kept(tmp_path):
-    code = ("import os\nfrom tubedagger.compile_cache import enable_compilation_cache\n"
+    code = ("import os\nfrom tubedagger.programs.cache import enable_compilation_cache\n"
             f"enable_compilation_cache({str(tmp_path / 'c')!r})\nprint(os.environ['{LOG_LEVEL_VAR}'])\n")
     for given, expected in ((None, "3"), ("0", "0")):
         env = _clean_env(**({LOG_LEVEL_VAR: given} if given else {}))
@@ -91,7 +91,7 @@ def test_a_log_level_the_user_set_is_kept(tmp_path):
 def test_an_unwritable_cache_folder_turns_the_cache_off_with_one_line(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    code = ("from tubedagger.compile_cache import enable_compilation_cache\n"
+    code = ("from tubedagger.programs.cache import enable_compilation_cache\n"
             f"print('FOLDER', enable_compilation_cache({str(blocker / 'cache')!r}))\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_clean_env(),
                             timeout=120)
@@ -102,7 +102,7 @@ def test_an_unwritable_cache_folder_turns_the_cache_off_with_one_line(tmp_path):
 
 
 LOOP = (
-    "from tubedagger.compile_cache import enable_compilation_cache\n"
+    "from tubedagger.programs.cache import enable_compilation_cache\n"
     "enable_compilation_cache({folder!r}, min_compile_seconds=0.0)\n"
     "import jax\n"
     "from tubedagger.experiments.config import SweepConfig\n"
@@ -127,7 +127,7 @@ LOOP = (
 def test_a_second_process_traces_and_compiles_no_loop_program(tmp_path):
     """The loop's programs (start, iterate, finish of `loop.drive`) carry no host callback, progress
     included, so the persistent cache keeps them, and their traced form is kept beside it
-    (`tubedagger.exported`): a second process traces no iteration and finds every program in the cache."""
+    (`tubedagger.programs.export`): a second process traces no iteration and finds every program in the cache."""
     script = LOOP.format(folder=str(tmp_path / "cache"))
     runs = [subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_clean_env(),
                            timeout=600) for _ in range(2)]
@@ -145,23 +145,23 @@ def test_program_seconds_keep_the_first_and_the_again_reading_and_estimate_by_th
     "again" reading, or the first scaled by the other programs' again/first ratio; none without a record."""
     import json
 
-    from tubedagger import compile_cache
+    from tubedagger.programs import cache
 
-    record = tmp_path / compile_cache.PROGRAM_SECONDS_FILE
-    monkeypatch.setattr(compile_cache, "_seconds_file", lambda: record)
-    assert compile_cache.program_seconds("lazy") == {} and compile_cache.expected_seconds("lazy") is None
-    compile_cache.record_program_seconds("lazy", 40.0)
-    assert compile_cache.program_seconds("lazy") == {"first": 40.0}
-    assert compile_cache.expected_seconds("lazy") is None  # no program here was ever read back: no ratio
-    compile_cache.record_program_seconds("lazy", 4.0)
-    compile_cache.record_program_seconds("lazy", 5.0)
-    assert compile_cache.program_seconds("lazy") == {"first": 40.0, "again": 5.0}
-    assert compile_cache.expected_seconds("lazy") == 5.0
-    compile_cache.record_program_seconds("tube", 20.0)
-    assert compile_cache.expected_seconds("tube") == 20.0 * 5.0 / 40.0
+    record = tmp_path / cache.PROGRAM_SECONDS_FILE
+    monkeypatch.setattr(cache, "_seconds_file", lambda: record)
+    assert cache.program_seconds("lazy") == {} and cache.expected_seconds("lazy") is None
+    cache.record_program_seconds("lazy", 40.0)
+    assert cache.program_seconds("lazy") == {"first": 40.0}
+    assert cache.expected_seconds("lazy") is None  # no program here was ever read back: no ratio
+    cache.record_program_seconds("lazy", 4.0)
+    cache.record_program_seconds("lazy", 5.0)
+    assert cache.program_seconds("lazy") == {"first": 40.0, "again": 5.0}
+    assert cache.expected_seconds("lazy") == 5.0
+    cache.record_program_seconds("tube", 20.0)
+    assert cache.expected_seconds("tube") == 20.0 * 5.0 / 40.0
     # The one-number record of earlier versions reads as a first reading.
     record.write_text(json.dumps({"old": 30.0, "torn": "x"}))
-    assert compile_cache.program_seconds("old") == {"first": 30.0} and compile_cache.program_seconds("torn") == {}
+    assert cache.program_seconds("old") == {"first": 30.0} and cache.program_seconds("torn") == {}
 
 
 def test_the_command_compiles_at_llvm_level_1_unless_xla_flags_name_a_level(monkeypatch):
@@ -177,7 +177,7 @@ def test_the_command_compiles_at_llvm_level_1_unless_xla_flags_name_a_level(monk
     mine = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
                           env={**env, "XLA_FLAGS": "--xla_backend_optimization_level=2 --xla_cpu_enable_fast_math=false"})
     assert mine.stdout.split()[-3:-1] == ["--xla_backend_optimization_level=2", "--xla_cpu_enable_fast_math=false"]
-    from tubedagger.compile_cache import use_fast_compile
+    from tubedagger.programs.cache import use_fast_compile
 
     monkeypatch.delenv("XLA_FLAGS")
     assert not use_fast_compile() and "XLA_FLAGS" not in os.environ  # jax is loaded here: too late, and it says so

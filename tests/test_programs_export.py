@@ -1,4 +1,4 @@
-"""Programs kept on disk (`tubedagger.exported`): the same numbers, no second trace, a bad file replaced."""
+"""Programs kept on disk (`tubedagger.programs.export`): the same numbers, no second trace, a bad file replaced."""
 
 import subprocess
 import sys
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from tubedagger.exported import EXECUTABLE_SUFFIX, SUFFIX, exported_program, kept_executable, program_key
+from tubedagger.programs.export import EXECUTABLE_SUFFIX, SUFFIX, exported_program, kept_executable, program_key
 
 
 @struct.dataclass
@@ -84,11 +84,11 @@ def test_a_kept_executable_is_loaded_untraced_and_computes_the_same(tmp_path):
 
 PERSISTENT_HIT = (
     "import sys\n"
-    "from tubedagger.compile_cache import enable_compilation_cache\n"
+    "from tubedagger.programs.cache import enable_compilation_cache\n"
     "enable_compilation_cache(sys.argv[1], min_compile_seconds=0.0)\n"
     "import jax, jax.numpy as jnp\n"
     "from pathlib import Path\n"
-    "from tubedagger.exported import EXECUTABLE_SUFFIX, kept_executable\n"
+    "from tubedagger.programs.export import EXECUTABLE_SUFFIX, kept_executable\n"
     "fn = lambda x: jnp.sin(x).cumsum()\n"
     "x = jnp.arange(8.0)\n"
     "if sys.argv[3] == 'plain':  # into the persistent cache: a later process's kept compile hits it\n"
