@@ -101,7 +101,7 @@ def test_static_facts_match_every_built_env(name):
 
 
 def test_observation_size_from_a_trace_is_brax_s():
-    from tubedagger.envs.registry import observation_size
+    from tubedagger.envs.state import observation_size
 
     for env in (make_env("nav2d"), make_env("nav2d", obs_mask="odd"), make_env("nav2d", obs_mask="3,0,1")):
         assert observation_size(env) == env.observation_size

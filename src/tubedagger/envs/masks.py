@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
-from tubedagger.envs.state import physical_parts, state_sizes
+from tubedagger.envs.state import observation_size, physical_parts, state_sizes
 
 STATE_MASKS = ("q", "qd", "q+qd")
 INDEX_MASKS = ("first_half", "second_half", "odd", "even")
@@ -49,16 +49,10 @@ def mask_indices(mask: str, obs_size: int) -> np.ndarray:
     return idx
 
 
-def _observation_size(env: Env) -> int:
-    from tubedagger.envs.registry import observation_size  # the registry imports this module
-
-    return observation_size(env)
-
-
 def validate_mask(mask: str, env: Env) -> None:
     """Raise ValueError when `mask` is not valid for `env`."""
     if mask not in STATE_MASKS:
-        mask_indices(mask, _observation_size(env))
+        mask_indices(mask, observation_size(env))
 
 
 class ObservationMask(Wrapper):
@@ -68,7 +62,7 @@ class ObservationMask(Wrapper):
         super().__init__(env)
         validate_mask(mask, env)
         self.mask = mask
-        inner = _observation_size(env)
+        inner = observation_size(env)
         q, qd = state_sizes(env) if mask in STATE_MASKS else (0, 0)
         sizes = {"q": q, "qd": qd, "q+qd": q + qd}
         self._indices = None if mask in STATE_MASKS else jnp.asarray(mask_indices(mask, inner))

@@ -30,6 +30,7 @@ from brax.envs.base import Env
 from brax.envs.wrappers.training import EpisodeWrapper
 
 from tubedagger.envs.masks import ObservationMask, validate_mask
+from tubedagger.envs.state import observation_size, state_size
 
 DEFAULT_BACKEND = "generalized"
 """Brax backend of the paper's experts."""
@@ -186,8 +187,6 @@ def env_spec(name: str) -> EnvSpec:
 
 def derived_facts(env: Env) -> dict:
     """{obs_size, action_size, state_size, dt} measured on a built env (shapes traced, nothing stepped)."""
-    from tubedagger.envs.state import state_size
-
     return {"obs_size": observation_size(env), "action_size": int(env.action_size), "state_size": state_size(env),
             "dt": env_dt(env)}
 
@@ -291,17 +290,6 @@ def env_name_of(env: Env) -> str | None:
         if spec.env_class.rpartition(":")[2].rpartition(".")[2] == base.__name__ and _env_class(spec) is base:
             return name
     return None
-
-
-def observation_size(env: Env) -> int:
-    """Length of an env's observation, from a trace of `env.reset` (shapes only, nothing runs).
-
-    Brax's own `env.observation_size` runs reset eagerly, op by op: for
-    inverted_pendulum that is 7-11 s on a CPU, against ~0.4 s for this trace.
-    """
-    import jax
-
-    return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
 
 def env_dt(env: Env) -> float:

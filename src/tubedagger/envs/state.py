@@ -13,7 +13,8 @@ generalised positions and velocities of the pipeline state (n = q_size +
 qd_size), for nav2d (px, py, vx, vy). The innermost env supplies them
 through the env protocol (`tubedagger.envs.protocol`); this module walks the
 wrappers, so setting a state recomputes the observation through every
-observation mask and keeps the wrappers' bookkeeping.
+observation mask and keeps the wrappers' bookkeeping. `observation_size` is the
+other size every layer asks of an env (the registry's facts, the masks, the novice).
 """
 
 from __future__ import annotations
@@ -33,6 +34,15 @@ def state_sizes(env: Env) -> tuple[int, int]:
 def state_size(env: Env) -> int:
     """Length n of the physical state vector."""
     return sum(state_sizes(env))
+
+
+def observation_size(env: Env) -> int:
+    """Length of an env's observation, from a trace of `env.reset` (shapes only, nothing runs).
+
+    Brax's own `env.observation_size` runs reset eagerly, op by op: for
+    inverted_pendulum that is 7-11 s on a CPU, against ~0.4 s for this trace.
+    """
+    return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
 
 def physical_parts(env: Env, pipeline_state) -> tuple[jax.Array, jax.Array]:

@@ -33,7 +33,7 @@ import numpy as np
 from flax import serialization
 
 import tubedagger
-from tubedagger.envs.registry import observation_size
+from tubedagger.envs.state import observation_size
 from tubedagger.envs.rollout import Policy
 from tubedagger.io_utils import PACKAGE_VERSION_KEY, atomic_directory, check_file_header, check_output, file_header
 

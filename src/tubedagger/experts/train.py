@@ -13,8 +13,9 @@ from typing import Callable
 import jax
 import numpy as np
 
-from tubedagger.envs.registry import env_spec, make_env, observation_size
+from tubedagger.envs.registry import env_spec, make_env
 from tubedagger.envs.rollout import episode_returns
+from tubedagger.envs.state import observation_size
 from tubedagger.experts.checkpoint import Expert, NetworkConfig, save_expert
 from tubedagger.experts.presets import PPOPreset, preset_for
 from tubedagger.io_utils import check_output

@@ -41,9 +41,9 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from tubedagger.envs.protocol import failure
-from tubedagger.envs.registry import env_name_of, env_spec, observation_size
+from tubedagger.envs.registry import env_name_of, env_spec
 from tubedagger.envs.rollout import Policy, Trajectory, episode
-from tubedagger.envs.state import physical_state, state_size
+from tubedagger.envs.state import observation_size, physical_state, state_size
 from tubedagger.experts.checkpoint import Expert
 from tubedagger.loop.buffer import Buffer
 from tubedagger.loop.config import LoopConfig
