@@ -399,7 +399,7 @@ def _parse_boxes(unsafe: str, meta: dict):
     if unsafe == "walls":
         if meta.get("env") != "nav2d":
             raise ValueError(f"--unsafe walls means the nav2d walls, but this tube is for env {meta.get('env')!r}")
-        from tubedagger.envs.nav2d import Nav2DConfig
+        from tubedagger.envs.nav2d_config import Nav2DConfig
 
         return np.asarray(Nav2DConfig().walls, np.float64)
     if Path(unsafe).is_file():

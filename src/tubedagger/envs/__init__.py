@@ -1,7 +1,8 @@
 """Environments: the paper's Brax tasks and the nav2d toy, with state get/set and masks; `register_env` adds one."""
 
 from tubedagger.envs.masks import MASK_NAMES, ObservationMask
-from tubedagger.envs.nav2d import Nav2D, Nav2DConfig
+from tubedagger.envs.nav2d import Nav2D
+from tubedagger.envs.nav2d_config import Nav2DConfig
 from tubedagger.envs.registry import (
     DEFAULT_BACKEND,
     ENV_NAMES,

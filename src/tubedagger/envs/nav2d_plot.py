@@ -11,7 +11,7 @@ from tubedagger.io_utils import atomic_output
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from tubedagger.envs.nav2d import Nav2DConfig
+    from tubedagger.envs.nav2d_config import Nav2DConfig
 
 
 def draw_arena(ax: "Axes", config: "Nav2DConfig") -> None:

@@ -297,7 +297,7 @@ def write_figures(tube, path, metadata: dict, *, farthest: np.ndarray | None = N
                plot_volume(tube, images["volume"], dims=dims, metadata=metadata, farthest=farthest)]
     if "nav2d" in images:
         rings = gate_rings() if rings is None else rings
-        from tubedagger.envs.nav2d import Nav2DConfig
+        from tubedagger.envs.nav2d_config import Nav2DConfig
         from tubedagger.envs.nav2d_plot import draw_arena
 
         written.append(plot_top_down(

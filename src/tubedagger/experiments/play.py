@@ -207,7 +207,7 @@ def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_
 def draw_gated(gated: GatedPlay, path: str | Path, *, overwrite: bool = False) -> Path:
     """nav2d: the tube with its β boundaries, each episode's path (blue where the novice acted, red where the
     expert did) and its take-over points."""
-    from tubedagger.envs.nav2d import Nav2DConfig
+    from tubedagger.envs.nav2d_config import Nav2DConfig
     from tubedagger.envs.nav2d_plot import draw_arena
     from tubedagger.io_utils import refuse_existing
     from tubedagger.tube.plot import plot_top_down
