@@ -1,14 +1,16 @@
 """A sweep's groups compiled and run on threads, one core each, beside the tube builds they do not need.
 
-    runner = GroupRunner(config, groups, report=progress, expert=expert, keep_novices=True, building_tubes=True)
+    runner = GroupRunner(config, groups, compile_group=compile_group, run_group=run_group, report=progress,
+                         expert=expert, keep_novices=True, key_of=group_key, building_tubes=True)
     tubes = build the tubes ...                    # on this thread, holding one core; groups that need no
     runner.tubes_built()                           # tube compile and run meanwhile on the others
     runner.give_tube(variant, tube, scalars)       # the groups of that variant may start
     for rows, cells, novices in runner.results():   # each group as it finishes
         store them
 
-Each group is one task: compile its programs (`sweep.compile_group`), then
-run them (`sweep.run_group`), on its own thread while it holds one of
+Each group is one task: compile its programs (the caller's `compile_group`,
+`sweep.compile_group`), then run them (its `run_group`, `sweep.run_group`),
+on its own thread while it holds one of
 `group_workers` core slots. Tracing holds Python's lock, but XLA compiles
 and runs without it, mostly on one core each, so two groups on two cores
 overlap. A group of a tube variant waits for its tube without holding a
@@ -63,11 +65,13 @@ class Stopped(Exception):
 class GroupRunner:
     """The groups {(algorithm, variant): cells} of one sweep, started at construction (module docstring)."""
 
-    def __init__(self, config, groups: dict, *, report: Callable[[str, dict], None] | None, expert,
-                 keep_novices: bool, key_of: Callable[[list], str], building_tubes: bool = False):
+    def __init__(self, config, groups: dict, *, compile_group: Callable, run_group: Callable,
+                 report: Callable[[str, dict], None] | None, expert, keep_novices: bool,
+                 key_of: Callable[[list], str], building_tubes: bool = False):
         from tubedagger.programs.cache import expected_seconds
 
         self._config, self._expert, self._keep = config, expert, keep_novices
+        self._compile_group, self._run_group = compile_group, run_group
         self._report_fn, self._key_of, self._estimate = report, key_of, expected_seconds
         self._order = list(groups.items())
         self._tubes: dict = {}
@@ -159,7 +163,6 @@ class GroupRunner:
 
     def _task(self, index: int):
         from tubedagger.programs.cache import record_program_seconds
-        from tubedagger.experiments.sweep import compile_group, run_group
 
         (_, variant), cells = self._order[index]
         if variant:
@@ -171,8 +174,8 @@ class GroupRunner:
                 raise Stopped
             tube, scalars = self._tubes.get(variant, (None, None))
             self._began[index] = time.perf_counter()
-            compiled = compile_group(self._config, cells, tube, expert=self._expert, keep_novices=self._keep,
-                                     demonstrations=self._demonstrations_of)
+            compiled = self._compile_group(self._config, cells, tube, expert=self._expert, keep_novices=self._keep,
+                                           demonstrations=self._demonstrations_of)
             label, total = self._label(index), self._total(index)
             with self._lock:  # no "compile" event of this group after its "group" event
                 self._took[index] = time.perf_counter() - self._began[index]
@@ -188,8 +191,8 @@ class GroupRunner:
                 self.report("iteration", {"label": label, "done": done[0], "total": total})
 
             kept: dict = {}
-            rows = run_group(self._config, cells, tube, expert=self._expert, tube_scalars=scalars,
-                             iteration_fn=tick, compiled=compiled, novices=kept if self._keep else None)
+            rows = self._run_group(self._config, cells, tube, expert=self._expert, tube_scalars=scalars,
+                                   iteration_fn=tick, compiled=compiled, novices=kept if self._keep else None)
             return rows, kept
 
     def _demonstrations_of(self, program, cells: list):

@@ -1,14 +1,14 @@
 """Run sweep groups as Ray tasks on an existing cluster (`pip install -e ".[ray]"`).
 
 Each group (cells sharing a compiled program) becomes one task that runs
-`sweep.run_group` in a worker and returns the rows; the driver writes them
+the caller's `run_group` (`sweep.run_group`) in a worker and returns the rows; the driver writes them
 to the run folder's store, exactly as the local executor does, so a sweep
 can move between executors and still resume.
 """
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Callable, Iterable
 
 from tubedagger.io_utils import OperationFailed
 
@@ -16,8 +16,7 @@ RETRIES = 2
 """How often Ray runs a group's task again when its worker dies (a group is deterministic: the same rows)."""
 
 
-def _group_task(config, cells, tube_leaves, tube_scalars):
-    from tubedagger.experiments.sweep import run_group
+def _group_task(run_group, config, cells, tube_leaves, tube_scalars):
     from tubedagger.provenance import machine
     from tubedagger.tube import Tube
 
@@ -40,9 +39,11 @@ class GroupsFailed(OperationFailed):
     every other group's cells stored; a rerun of the sweep computes the failed ones."""
 
 
-def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, address: str | None) -> Iterable:
-    """Submit every group at once; yield (rows by cell id, cells, the worker's `provenance.machine()`) as each
-    finishes. A task whose worker dies is run again by Ray (its `max_retries`); a group that still fails
+def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, run_group: Callable,
+                      address: str | None) -> Iterable:
+    """Submit every group at once, each a task of `run_group(config, cells, tube, tube_scalars=...)` (sent by
+    reference: the workers import its module); yield (rows by cell id, cells, the worker's `provenance.machine()`)
+    as each finishes. A task whose worker dies is run again by Ray (its `max_retries`); a group that still fails
     does not stop the others: once they are done, GroupsFailed names it."""
     try:
         import ray
@@ -52,7 +53,7 @@ def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, 
         raise ValueError("--executor ray needs --address (e.g. 'auto' or 'ray://host:10001' of a running cluster)")
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     task = ray.remote(max_retries=RETRIES)(_group_task)
-    pending = {task.remote(config, cells, _leaves(tubes.get(variant)), tube_scalars.get(variant)):
+    pending = {task.remote(run_group, config, cells, _leaves(tubes.get(variant)), tube_scalars.get(variant)):
                (f"{algorithm}{'-' + variant if variant else ''}", cells)
                for (algorithm, variant), cells in groups.items()}
     failed = []

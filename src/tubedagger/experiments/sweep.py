@@ -415,8 +415,9 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             ResultsStore(folder, create=True)
             _check_config_file(folder, config)
         if executor == "local":  # groups that need no tube compile and run while the tubes are built
-            runner = GroupRunner(config, groups, report=progress, expert=expert, key_of=group_key,
-                                 keep_novices=config.novice is not None, building_tubes=True)
+            runner = GroupRunner(config, groups, compile_group=compile_group, run_group=run_group, report=progress,
+                                 expert=expert, key_of=group_key, keep_novices=config.novice is not None,
+                                 building_tubes=True)
             progress = runner.report  # one lock for the events of every thread
         built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
                  for v in sorted({c.variant for c in pending if c.variant})}
@@ -441,7 +442,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
 
             results = ((rows, group_cells, {}, worker) for rows, group_cells, worker in run_groups_on_ray(
                 config, groups, {v: tube for v, (tube, _) in built.items()},
-                {v: info.scalars for v, (_, info) in built.items()}, address=address))
+                {v: info.scalars for v, (_, info) in built.items()}, run_group=run_group, address=address))
         else:
             for variant, (tube, info) in built.items():
                 runner.give_tube(variant, tube, info.scalars)
