@@ -214,7 +214,7 @@ def play(
         if figure is not None:
             raise ValueError("--figure draws Brax envs (nav2d, the MuJoCo tasks); a Gymnasium env draws itself "
                              "(gymnasium.make(..., render_mode='rgb_array'))")
-        from tubedagger.host.expert import load_expert_callable
+        from tubedagger.host.callable_expert import load_expert_callable
         from tubedagger.host.spaces import make_gym_env
 
         gym_env = make_gym_env(env)

@@ -1,7 +1,7 @@
 """`tubedagger host-run | host-collect | host-tube`: TubeDAgger on Gymnasium envs with any expert.
 
 The env is a Gymnasium id (`gymnasium.make`; 'module:Id' imports the module
-that registers it), the expert a `module:callable` (see `tubedagger.host.expert`).
+that registers it), the expert a `module:callable` (see `tubedagger.host.callable_expert`).
 Nothing heavy is imported at module level (`--help` never imports jax).
 An expert that raises stops the command with exit status 1 and says what was
 kept; rerunning the same command resumes.
@@ -85,7 +85,7 @@ def host_run(
             fall); --no-terminated-is-failure for envs that end on success (e.g. MountainCarContinuous).
     """
     from tubedagger.experiments.report import write_report
-    from tubedagger.host.expert import ExpertError
+    from tubedagger.host.callable_expert import ExpertError
     from tubedagger.host.experiment import HostRunSpec, run_host_experiment
     from tubedagger.loop import get_algorithm
 
@@ -182,7 +182,7 @@ def host_collect(
         overwrite: Replace an existing file.
     """
     from tubedagger.host.collect import collect_recordings
-    from tubedagger.host.expert import ExpertError, load_expert_callable
+    from tubedagger.host.callable_expert import ExpertError, load_expert_callable
     from tubedagger.host.spaces import make_gym_env
     from tubedagger.io_utils import check_output
     from tubedagger.tube.recorded import save_recordings

@@ -1,6 +1,6 @@
 """An expert for the CLI tests, as `flaky_expert:expert`: the toy PD law, raising once at call FAIL_AT."""
 
-from tubedagger.host.expert import expert_factory
+from tubedagger.host.callable_expert import expert_factory
 from tubedagger.host.toy import point_mass_expert
 
 FAIL_AT = None

@@ -7,7 +7,7 @@ from conftest import TOY_ID, CountingExpert, small_config
 
 from tubedagger.host.collect import collect_recordings
 from tubedagger.host.driver import HostDriver
-from tubedagger.host.expert import ExpertError
+from tubedagger.host.callable_expert import ExpertError
 from tubedagger.host.toy import point_mass_expert
 from tubedagger.loop import RunParams, get_algorithm
 from tubedagger.tube.recorded import RecordedTubeConfig, recorded_tube

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from tubedagger.host.expert import ExpertError, ask, checked_action, expert_factory, load_expert_callable, \
-    resolve_callable
+from tubedagger.host.callable_expert import ExpertError, ask, checked_action, expert_factory, load_expert_callable
 from tubedagger.host.spaces import ActionBox, env_sizes, make_gym_env
+from tubedagger.host.user_code import resolve_callable
 
 
 def test_action_box_maps_the_bounds_to_the_unit_box_and_back():

@@ -88,7 +88,7 @@ class ScriptedHuman:
         self.acting, self.flags = False, []
 
     def __call__(self, obs):
-        from tubedagger.host.expert import Intervention
+        from tubedagger.host.callable_expert import Intervention
         from tubedagger.host.toy import point_mass_expert
 
         x = abs(float(obs[0]))

@@ -2,14 +2,16 @@
 
     from tubedagger.host import HostDriver, HostRunSpec, run_host_experiment, load_expert_callable
 
-Modules: `spaces` (Gymnasium spaces, the action box ↔ [-1, 1]), `expert`
-(expert callables: loading 'module:callable', checked answers, ExpertError),
+Modules: `spaces` (Gymnasium spaces, the action box ↔ [-1, 1]), `user_code`
+(the user's 'module:callable' names, imported with the working folder on the path),
+`callable_expert` (expert callables: loading 'module:callable', checked answers, ExpertError),
 `experts` (the shipped Brax expert transferred to Gymnasium, LQR),
 `rollout` (episodes, each step through `loop.step`), `state` (state
 functions: the env's physical state for tubes over it), `driver` (Algorithm 1:
 `HostDriver`), `checkpoint` (progress files, resume), `experiment` (cells
-into a results store), `collect` (recording expert rollouts), `toy` (a
-tiny env for smoke tests). See docs/host.md.
+into a results store), `collect` (recording expert rollouts), `play` (a host
+policy's returns on a Gymnasium env, for `tubedagger play`), `toy` (a tiny env
+for smoke tests). See docs/host.md.
 
 Names are imported on first use, so that `gymnasium.make("tubedagger.host.toy:PointMass-v0")` does not import jax.
 """
@@ -21,7 +23,8 @@ import importlib
 _EXPORTS = {
     "HostDriver": "driver", "Demos": "driver",
     "HostRunSpec": "experiment", "run_host_experiment": "experiment",
-    "ExpertError": "expert", "load_expert_callable": "expert", "expert_factory": "expert",
+    "ExpertError": "callable_expert", "load_expert_callable": "callable_expert",
+    "expert_factory": "callable_expert",
     "collect_recordings": "collect",
     "load_state_fn": "state", "StateReader": "state",
     "ActionBox": "spaces", "make_gym_env": "spaces",

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tubedagger.host.expert import ExpertFn
+from tubedagger.host.callable_expert import ExpertFn
 from tubedagger.host.rollout import BatchEnv, Rollout, expert_episodes, expert_episodes_with_states
 from tubedagger.host.spaces import env_id_of, env_sizes, max_episode_steps
 from tubedagger.host.state import StateFn, StateReader

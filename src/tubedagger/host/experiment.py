@@ -48,7 +48,7 @@ class HostRunSpec(ExperimentSpec):
     env_id: str
     """A Gymnasium id ('InvertedPendulum-v5'; 'module:Id' imports the module that registers it first)."""
     expert: str
-    """The expert as 'module:callable' (see `host.expert`)."""
+    """The expert as 'module:callable' (see `host.callable_expert`)."""
     loop: LoopConfig = LoopConfig()
     sigma: float = 0.1
     """σ, the noise on executed expert actions, in the loop's [-1, 1] action units."""
@@ -257,7 +257,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     finished cells are stored, the running cell's progress is kept and resumed by the next call.
     """
     from tubedagger.host.driver import HostDriver, check_inputs
-    from tubedagger.host.expert import load_expert_callable
+    from tubedagger.host.callable_expert import load_expert_callable
     from tubedagger.host.state import load_state_fn
     from tubedagger.loop import get_algorithm
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tubedagger.host.expert import expert_factory
+from tubedagger.host.callable_expert import expert_factory
 from tubedagger.host.spaces import env_sizes
 
 

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tubedagger.envs.rollout import noisy_expert_action
-from tubedagger.host.expert import ExpertFn, ask, ask_flagged
+from tubedagger.host.callable_expert import ExpertFn, ask, ask_flagged
 from tubedagger.host.spaces import ActionBox
 from tubedagger.host.state import StateReader
 from tubedagger.loop.core import IterationCore

@@ -39,7 +39,8 @@ class ActionBox:
         # The affine maps' coefficients, once: these run at every env step.
         object.__setattr__(self, "_half", (self.high - self.low) / 2.0)
         object.__setattr__(self, "_mid", (self.high + self.low) / 2.0)
-        # What an expert's answer may be, with float32 round-off allowed (`host.expert.BOUND_TOLERANCE`).
+        # What an expert's answer may be, with float32 round-off allowed
+        # (`host.callable_expert.BOUND_TOLERANCE`).
         slack = 1e-6 * (self.high - self.low)
         object.__setattr__(self, "accept_low", self.low - slack)
         object.__setattr__(self, "accept_high", self.high + slack)
@@ -65,7 +66,7 @@ def make_gym_env(env_id: str, **kwargs) -> Any:
         raise ValueError(f"env id {env_id!r}; allowed: a Gymnasium id such as 'InvertedPendulum-v5'")
     if ":" in env_id:  # 'module:Id': gymnasium imports the module; import it here so that it resolves like
         # an expert's module (working folder on the path) and a failure names it
-        from tubedagger.host.expert import import_user_module
+        from tubedagger.host.user_code import import_user_module
 
         module = env_id.split(":", 1)[0]
         try:

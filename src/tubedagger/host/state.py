@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tubedagger.host.expert import resolve_callable
+from tubedagger.host.user_code import resolve_callable
 
 StateFn = Callable[[Any], Any]
 """state_fn(env) -> (state_size,) finite numbers: the physical state the env's current observation belongs to."""

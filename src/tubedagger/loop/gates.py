@@ -84,7 +84,7 @@ class StepContext:
       state: (state_size,) the env's physical state (q, qd), for gates that ask for it (`Gate.needs_state`:
         a tube over the state); None otherwise.
       expert_take_over: () float32, the expert's own request (host experts answering
-        `host.expert.Intervention`): 1 take over / keep acting, 0 hand back, NaN where it gave none; None in
+        `host.callable_expert.Intervention`): 1 take over / keep acting, 0 hand back, NaN where it gave none; None in
         drivers whose expert never flags (the compiled loop). HG-DAgger's gate reads it.
       autonomous: () bool, the novice is in control as this step starts in a gated (collection) episode: the
         step's take-over test decides (set by `loop.step.decide`; None outside it). ThriftyDAgger's rate

@@ -4,7 +4,7 @@ The novice acts until the expert intervenes; the expert acts until it hands
 control back; only the expert's steps are labelled (the iteration core's
 labels of a gate without label-all). Who decides, step by step:
 
-* a host expert that answers `host.expert.Intervention(action, take_over)`
+* a host expert that answers `host.callable_expert.Intervention(action, take_over)`
   (a person at a keyboard, docs/host.md): its own flag
   (`StepContext.expert_take_over`) decides each step: the expert acts at the
   steps it flags, the novice at the others (an expert that flags some answers
