@@ -195,7 +195,7 @@ def play(
         sigma: With --tube: the noise on the expert's executed actions, as the loop's.
     """
     from tubedagger.experiments.play import draw, play_brax, use_offscreen_gl
-    from tubedagger.host.play import play_gym
+    from tubedagger.host.gym_play import play_gym
 
     if figure is not None:
         use_offscreen_gl()

@@ -147,7 +147,7 @@ def recordings_file(tmp_path_factory) -> bytes:
 
 @pytest.fixture(scope="module")
 def progress_file(tmp_path_factory) -> bytes:
-    from tubedagger.host.checkpoint import save_progress
+    from tubedagger.host.progress_file import save_progress
 
     path = tmp_path_factory.mktemp("progress") / "p.npz"
     save_progress(path, run_id="r", iteration=2, streak=1, carry={"w": np.zeros(3, np.float32)},
@@ -170,7 +170,7 @@ def read_recordings(path):
 
 
 def read_progress(path):
-    from tubedagger.host.checkpoint import load_progress
+    from tubedagger.host.progress_file import load_progress
 
     load_progress(path, run_id="r")
 
@@ -178,7 +178,7 @@ def read_progress(path):
 def errors():
     from tubedagger.experiments.store import StoreError
     from tubedagger.experts.checkpoint import CheckpointError
-    from tubedagger.host.checkpoint import ProgressError
+    from tubedagger.host.progress_file import ProgressError
     from tubedagger.tube.io import TubeFileError
     from tubedagger.tube.recorded import RecordingsError
 

@@ -77,7 +77,7 @@ def test_an_expert_that_raises_stops_the_run_and_the_rerun_resumes_to_the_same_r
     with pytest.raises(ExpertError, match=r"the expert raised at episode 0, step \d+: RuntimeError: the operator"):
         driver.run(0, TUBE_PARAMS, progress_path=progress, run_id="cell")
     assert progress.is_file()
-    from tubedagger.host.checkpoint import load_progress
+    from tubedagger.host.progress_file import load_progress
 
     assert load_progress(progress, run_id="cell")["meta"]["iteration"] == 1  # iteration 0 is kept
     with pytest.raises(ValueError, match="progress of run 'cell', not of 'other'"):

@@ -8,8 +8,8 @@ Modules: `spaces` (Gymnasium spaces, the action box ↔ [-1, 1]), `user_code`
 `experts` (the shipped Brax expert transferred to Gymnasium, LQR),
 `rollout` (episodes, each step through `loop.step`), `state` (state
 functions: the env's physical state for tubes over it), `driver` (Algorithm 1:
-`HostDriver`), `checkpoint` (progress files, resume), `experiment` (cells
-into a results store), `collect` (recording expert rollouts), `play` (a host
+`HostDriver`), `progress_file` (progress files, resume), `experiment` (cells
+into a results store), `collect` (recording expert rollouts), `gym_play` (a host
 policy's returns on a Gymnasium env, for `tubedagger play`), `toy` (a tiny env
 for smoke tests). See docs/host.md.
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from tubedagger.envs.rollout import episode_keys
 from tubedagger.host.callable_expert import ExpertFn, normalizer_of
-from tubedagger.host.checkpoint import from_bytes, load_progress, save_progress
+from tubedagger.host.progress_file import from_bytes, load_progress, save_progress
 from tubedagger.host.rollout import BatchEnv, Episodes, Rollout, expert_episodes, make_step_functions, run_chunk
 from tubedagger.host.spaces import ActionBox, env_sizes, max_episode_steps, reward_threshold
 from tubedagger.host.state import EXAMPLE as STATE_FN_EXAMPLE

@@ -13,7 +13,7 @@ parameters, the seed, the tube's and the demonstrations' file hashes, the
 number of vector envs, and the state function for a tube over the state).
 
 While a cell runs, its progress is saved to RUN_DIR/host/<cell_id>.progress.npz
-after every chunk of episodes (`host.checkpoint`); an expert that raises
+after every chunk of episodes (`host.progress_file`); an expert that raises
 stops the run with an `ExpertError`, the cells already finished stay in the
 store, the unfinished cell's collected episodes and iterations stay in its
 progress file, and running the same spec again resumes from them.
