@@ -24,11 +24,17 @@ steps a gate the same way. Bigger scores mean more doubt.
 | TubeGate | β−, β+ | ||A_s (x − c_s)|| / r_s  (β+) | same (β−) |
 | LazyGate | β+, τ_sup, τ_auto | classifier P(deviate)  (β+) | ||π̂ − π*||² / (τ_sup Σ(high − low)²)  (τ_auto) |
 | SafeGate | β+, τ_sup | classifier P(deviate)  (β+) | none: hands back after every step |
+| LazyDistanceGate | β−, β+, p_take_over | classifier P(||π̂ − π*||₂ > β+)  (p_take_over) | ||π̂ − π*||₂  (β−) |
 | EnsembleGate | τ, χ | max(||mean − π*|| / τ, Σ Var_k / χ)  (1) | none: checked afresh every step |
 | EnsembleHysteresisGate | β−, β+ | member spread and/or ||mean − π*||  (β+) | same (β−) |
 | DistanceGate | β−, β+ | ||π̂ − π*||₂  (β+) | same (β−) |
+| HGGate (`loop.hg`) | β−, β+ | a host expert's flag: +∞ up, −∞ down; no flag (the compiled loop, an action alone): ||π̂ − π*||₂  (β+) | flagged: −∞, the next step's flag decides; else ||π̂ − π*||₂  (β−) |
+| ThriftyGate (`loop.thrifty`) | α_h | c = max(ν / δ_h, 1 + β_h − Q(s, π̂))  (1; "track": c against its (1 − α_t) quantile over the reference states) | max(||π̂ − π*||² / δ_r, 1 + β_r − Q(s, π̂))  (1) |
 | DAggerGate | β_0, step, decay | 1 with probability β_i, else 0  (0.5) | none |
 | BCGate | none | never | never |
+
+HG-DAgger's and ThriftyDAgger's gates live in their own modules (`loop.hg`, `loop.thrifty`); ThriftyDAgger's
+δ_h, β_h, β_r, δ_r are refitted from data for the target rate α_h after each retraining.
 
 A gate whose score reads π*(s) on steps where the expert does not act is
 an oracle (`gate.oracle`): it needs the expert queried at every step.
