@@ -147,7 +147,7 @@ def recordings_file(tmp_path_factory) -> bytes:
 
 @pytest.fixture(scope="module")
 def progress_file(tmp_path_factory) -> bytes:
-    from tubedagger.host.checkpoint import save_progress
+    from tubedagger.host.progress_file import save_progress
 
     path = tmp_path_factory.mktemp("progress") / "p.npz"
     save_progress(path, run_id="r", iteration=2, streak=1, carry={"w": np.zeros(3, np.float32)},
@@ -170,7 +170,7 @@ def read_recordings(path):
 
 
 def read_progress(path):
-    from tubedagger.host.checkpoint import load_progress
+    from tubedagger.host.progress_file import load_progress
 
     load_progress(path, run_id="r")
 
@@ -178,7 +178,7 @@ def read_progress(path):
 def errors():
     from tubedagger.experiments.store import StoreError
     from tubedagger.experts.checkpoint import CheckpointError
-    from tubedagger.host.checkpoint import ProgressError
+    from tubedagger.host.progress_file import ProgressError
     from tubedagger.tube.io import TubeFileError
     from tubedagger.tube.recorded import RecordingsError
 
@@ -342,11 +342,11 @@ def test_the_sweep_file_reader_survives_bad_values_and_bytes(line, value, damage
 @CASES
 @given(damage=BYTE_DAMAGE)
 def test_a_damaged_kept_program_is_traced_again(damage, tmp_path):
-    """A kept program (`exported`) that cannot be read back is not used: its reader says so (None)."""
+    """A kept program (`programs.export`) that cannot be read back is not used: its reader says so (None)."""
     import jax
     import jax.numpy as jnp
 
-    from tubedagger.exported import _read, exported_program
+    from tubedagger.programs.export import _read, exported_program
 
     folder = tmp_path / "programs"
     if not folder.is_dir():

@@ -8,7 +8,7 @@ A kept novice is stored in the expert checkpoint format (`loop.novice.novice_exp
 novices play alike: the deterministic policy from the env's reset distribution, each episode from
 `envs.rollout.episode`'s keys (the same episodes `eval-expert` scores, seed for seed).
 
-On a Gymnasium env the policy is a host callable (`module:callable`, `host.expert`): `host.play.play_gym`
+On a Gymnasium env the policy is a host callable (`module:callable`, `host.callable_expert`): `host.gym_play.play_gym`
 rolls it out into the same `PlayResult`.
 
 With a tube (`play_gated`), the policy plays as the novice of TubeDAgger's gate, the tube's expert
@@ -200,7 +200,7 @@ def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_
 def draw_gated(gated: GatedPlay, path: str | Path, *, overwrite: bool = False) -> Path:
     """nav2d: the tube with its β boundaries, each episode's path (blue where the novice acted, red where the
     expert did) and its take-over points."""
-    from tubedagger.envs.nav2d import Nav2DConfig
+    from tubedagger.envs.nav2d_config import Nav2DConfig
     from tubedagger.envs.nav2d_plot import draw_arena
     from tubedagger.io_utils import refuse_existing
     from tubedagger.tube.plot import plot_top_down

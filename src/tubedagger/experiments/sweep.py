@@ -260,8 +260,8 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
                            keep_novice=keep, unsafe=config.unsafe)
     params = stack([cell.run_params for cell in cells])
     keys = jax.numpy.stack([jax.random.PRNGKey(cell.seed) for cell in cells])
-    from tubedagger.compile_cache import program_store
-    from tubedagger.exported import program_key
+    from tubedagger.programs.cache import program_store
+    from tubedagger.programs.export import program_key
 
     # What the programs close over: the cells' ids (env, expert hash, loop, gate, options, tube settings,
     # variant, seeds), the kept novice, the unsafe boxes and the tube's own numbers.
@@ -408,8 +408,9 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             ResultsStore(folder, create=True)
             _check_config_file(folder, config)
         if executor == "local":  # groups that need no tube compile and run while the tubes are built
-            runner = GroupRunner(config, groups, report=progress, expert=expert, key_of=group_key,
-                                 keep_novices=config.novice is not None, building_tubes=True)
+            runner = GroupRunner(config, groups, compile_group=compile_group, run_group=run_group, report=progress,
+                                 expert=expert, key_of=group_key, keep_novices=config.novice is not None,
+                                 building_tubes=True)
             progress = runner.report  # one lock for the events of every thread
         built = {v: _tube_for(config, resolved, v, folder, horizon, progress)
                  for v in sorted({c.variant for c in pending if c.variant})}
@@ -434,7 +435,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
 
             results = ((rows, group_cells, {}, worker) for rows, group_cells, worker in run_groups_on_ray(
                 config, groups, {v: tube for v, (tube, _) in built.items()},
-                {v: info.scalars for v, (_, info) in built.items()}, address=address))
+                {v: info.scalars for v, (_, info) in built.items()}, run_group=run_group, address=address))
         else:
             for variant, (tube, info) in built.items():
                 runner.give_tube(variant, tube, info.scalars)
@@ -532,10 +533,10 @@ def _place(folder: Path, run_dir: Path) -> None:
 
 
 def group_key(cells: list[Cell]) -> str:
-    """The key of a group's program in `compile_cache.program_seconds`: what makes the program is the cells'
-    plan (their ids cover env, expert, loop, gate) and this code (`exported.code_digest`: another version
+    """The key of a group's program in `programs.cache.program_seconds`: what makes the program is the cells'
+    plan (their ids cover env, expert, loop, gate) and this code (`programs.export.code_digest`: another version
     compiles its programs afresh, so its readings start again)."""
-    from tubedagger.exported import code_digest
+    from tubedagger.programs.export import code_digest
 
     return _hash({"cells": [c.cell_id for c in cells], "code": code_digest()})
 

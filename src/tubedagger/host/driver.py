@@ -38,8 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from tubedagger.envs.rollout import episode_keys
-from tubedagger.host.checkpoint import from_bytes, load_progress, save_progress
-from tubedagger.host.expert import ExpertFn, normalizer_of
+from tubedagger.host.callable_expert import ExpertFn, normalizer_of
+from tubedagger.host.progress_file import from_bytes, load_progress, save_progress
 from tubedagger.host.rollout import BatchEnv, Episodes, Rollout, expert_episodes, make_step_functions, run_chunk
 from tubedagger.host.spaces import ActionBox, env_sizes, max_episode_steps, reward_threshold
 from tubedagger.host.state import EXAMPLE as STATE_FN_EXAMPLE
@@ -146,7 +146,7 @@ class HostDriver:
         """
         Args:
           env: a `gymnasium.Env` or a `gymnasium.vector` env (any object with their reset/step API and spaces).
-          expert: obs (obs_size,) -> action (action_size,) in env units (see `host.expert`).
+          expert: obs (obs_size,) -> action (action_size,) in env units (see `host.callable_expert`).
           gate: the gate (see `loop.algorithms`); its tube, if any, in observation (+ unit action) coordinates
             or over the physical state (then give `state_fn`).
           config: the loop's static settings; episode_length None takes the env's TimeLimit, solved_reward
@@ -221,7 +221,7 @@ class HostDriver:
             progress_fn: ProgressFn | None = None, keep_novice: str | None = None) -> dict[str, np.ndarray]:
         """Run Algorithm 1; returns per-iteration metrics (iterations,) and run/* totals, as `make_run`'s run.
 
-        With `progress_path`, progress is saved there (see `host.checkpoint`) and a saved progress of the
+        With `progress_path`, progress is saved there (see `host.progress_file`) and a saved progress of the
         same `run_id` is resumed: finished iterations and episodes are not run again. An `ExpertError`
         (the expert raised) propagates after the last finished chunk of episodes was saved.
 

@@ -13,7 +13,7 @@ parameters, the seed, the tube's and the demonstrations' file hashes, the
 number of vector envs, and the state function for a tube over the state).
 
 While a cell runs, its progress is saved to RUN_DIR/host/<cell_id>.progress.npz
-after every chunk of episodes (`host.checkpoint`); an expert that raises
+after every chunk of episodes (`host.progress_file`); an expert that raises
 stops the run with an `ExpertError`, the cells already finished stay in the
 store, the unfinished cell's collected episodes and iterations stay in its
 progress file, and running the same spec again resumes from them.
@@ -48,7 +48,7 @@ class HostRunSpec(ExperimentSpec):
     env_id: str
     """A Gymnasium id ('InvertedPendulum-v5'; 'module:Id' imports the module that registers it first)."""
     expert: str
-    """The expert as 'module:callable' (see `host.expert`)."""
+    """The expert as 'module:callable' (see `host.callable_expert`)."""
     loop: LoopConfig = LoopConfig()
     sigma: float = 0.1
     """σ, the noise on executed expert actions, in the loop's [-1, 1] action units."""
@@ -257,7 +257,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     finished cells are stored, the running cell's progress is kept and resumed by the next call.
     """
     from tubedagger.host.driver import HostDriver, check_inputs
-    from tubedagger.host.expert import load_expert_callable
+    from tubedagger.host.callable_expert import load_expert_callable
     from tubedagger.host.state import load_state_fn
     from tubedagger.loop import get_algorithm
 

@@ -13,7 +13,7 @@ totals). Why:
 
 - progress: `progress_fn` runs on the host between two calls, so no program
   carries a host callback, and XLA's persistent compilation cache can keep
-  every one of them (`tubedagger.compile_cache`): a second process compiles
+  every one of them (`tubedagger.programs.cache`): a second process compiles
   nothing;
 - a smaller program: the iteration is compiled once, not inside a scan with
   the seeding rollouts around it;
@@ -102,7 +102,7 @@ OWN = "own"
 
 def _compiler(store: Path | None, key: str | None, seconds: dict, on_compile: CompileFn | None):
     """compiled(name, fn, *args) -> (executable, out_info): through the kept programs when `store` and `key`."""
-    from tubedagger.exported import exported_program
+    from tubedagger.programs.export import exported_program
 
     def compiled(name: str, fn, *args):
         begin = time.perf_counter()
@@ -139,10 +139,10 @@ def compile_batch(program: Program, keys: jax.Array, params: RunParams, *,
     with the same `demonstrations_id`), which the batch then uses as given.
 
     Each program goes through JAX's persistent compilation cache when it is
-    on (`tubedagger.compile_cache.enable_compilation_cache`). With a `store`
+    on (`tubedagger.programs.cache.enable_compilation_cache`). With a `store`
     folder and a `key` that names everything the program closes over (the
     sweep's cell ids do), each piece is also kept there traced
-    (`tubedagger.exported`): a later call with the same key traces nothing.
+    (`tubedagger.programs.export`): a later call with the same key traces nothing.
     """
     seconds: dict[str, float] = {}
     compiled = _compiler(store, key, seconds, on_compile)

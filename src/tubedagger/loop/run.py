@@ -39,9 +39,9 @@ import numpy as np
 from brax.envs.base import Env
 from flax import struct
 
-from tubedagger.envs.registry import env_name_of, env_spec, observation_size
+from tubedagger.envs.registry import env_name_of, env_spec
 from tubedagger.envs.rollout import Policy, Trajectory, episode, unroll
-from tubedagger.envs.state import physical_state, state_size
+from tubedagger.envs.state import observation_size, physical_state, state_size
 from tubedagger.experts.checkpoint import Expert
 from tubedagger.loop.buffer import Buffer
 from tubedagger.loop.config import LoopConfig

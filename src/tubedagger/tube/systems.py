@@ -95,7 +95,7 @@ class ClosedLoop:
     program_id: dict | None = None
     """JSON-serialisable facts that name everything the traced functions close over (the vector field, its
     parameters, the horizon, ...): with it, `compute_tube` may keep the system's traced programs on disk
-    (`tubedagger.exported`) under that name and this code's digest. None: never kept (env closed loops,
+    (`tubedagger.programs.export`) under that name and this code's digest. None: never kept (env closed loops,
     whose experts and envs are not named here)."""
 
     def __post_init__(self):
@@ -321,7 +321,7 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     times = np.arange(horizon) * dt
 
     def solve(field, y0):
-        # Imported while tracing: a run whose programs are read back from disk (`tubedagger.exported`)
+        # Imported while tracing: a run whose programs are read back from disk (`tubedagger.programs.export`)
         # never traces, and then never pays diffrax's import (~0.4 s).
         import diffrax
         import optimistix
