@@ -43,7 +43,7 @@ def _group(config, algorithm, tube_dir):
     cells = [c for c in plan(config, resolved.sha256) if c.algorithm == algorithm]
     tube = None
     if cells[0].variant:
-        horizon = config.loop.get("episode_length") or env_spec(config.env).episode_length
+        horizon = config.loop.episode_length or env_spec(config.env).episode_length
         tube, _ = _tube_for(config, resolved, cells[0].variant, tube_dir, horizon, None)
     return resolved.expert, cells, tube
 
@@ -102,7 +102,7 @@ def main() -> None:
     from pathlib import Path
 
     config = demo_config(quick=args.quick)
-    print(f"{config.env}, {len(config.seeds)} seeds, {config.loop['iterations']} iterations; jax {jax.__version__}, "
+    print(f"{config.env}, {len(config.seeds)} seeds, {config.loop.iterations} iterations; jax {jax.__version__}, "
           f"{os.cpu_count()} cores; compilation cache off")
     with tempfile.TemporaryDirectory() as tmp:
         rows = [measure(config, a, Path(tmp)) for a in args.algorithms]

@@ -96,7 +96,7 @@ def bench_config(env: str, expert: Path, budget: str, *, tube_noise: float | Non
     distance_grid = ((0.1, 1.0),) if large else PAPER_DISTANCE_GRID
     thresholds = {"distance": distance_grid, "lazy-distance": distance_grid,
                   "tube": ((0.5, 0.8),) if large else PAPER_TUBE_GRID}
-    inputs = preset.loop.get("obs_normalizer") if obs_normalizer is None else obs_normalizer
+    inputs = preset.loop.obs_normalizer if obs_normalizer is None else obs_normalizer
     loop = {**(LARGE_ENV_LOOP if large else {"iterations": 10}), **({} if inputs is None else {"obs_normalizer": inputs})}
     chosen = ("tube", "distance", "lazy-distance", "ensemble", "lazy")
     if algorithms is not None:

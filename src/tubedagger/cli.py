@@ -40,6 +40,7 @@ from tubedagger.cli_common import (
 )
 from tubedagger.cli_host import HOST_COMMANDS
 from tubedagger.io_utils import OperationFailed
+from tubedagger.loop.config import DEFAULT_SIGMA
 from tubedagger.warning_filters import quiet_third_party
 
 
@@ -169,7 +170,7 @@ def play(
     expert: ExpertRef = None,
     beta_minus: defaulting("FLOAT", "the tube gate's") = None,
     beta_plus: defaulting("FLOAT", "the tube gate's") = None,
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA,
 ) -> None:
     """Run a saved policy (an expert, or a novice a run kept) for N episodes: return mean ± std, failures, and
     optionally a picture of what it did.

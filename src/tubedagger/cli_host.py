@@ -16,7 +16,7 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from tubedagger.cli_common import defaulting
-from tubedagger.loop.config import LoopConfig  # no jax: `--help` stays quick
+from tubedagger.loop.config import DEFAULT_SIGMA, LoopConfig  # no jax: `--help` stays quick
 
 EnvId = Annotated[str, tyro.conf.arg(metavar="ENV_ID")]
 Expert = Annotated[str, tyro.conf.arg(metavar="MODULE:CALLABLE")]
@@ -40,7 +40,7 @@ def host_run(
     tube: Annotated[Optional[Path], tyro.conf.arg(metavar="TUBE")] = None,
     demos: Annotated[Optional[str], tyro.conf.arg(metavar="RECORDINGS.npz|minari:DATASET")] = None,
     loop: Annotated[LoopConfig, tyro.conf.arg(name="")] = LoopConfig(),
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA,
     beta_minus: defaulting("FLOAT", "each gate's own") = None,
     beta_plus: defaulting("FLOAT", "each gate's own") = None,
     vector_envs: int = 1,

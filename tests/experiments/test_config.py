@@ -4,6 +4,7 @@ import pytest
 
 from tubedagger.experiments import PRESETS, load_sweep_config, sweep_from_dict
 from tubedagger.experiments.config import PAPER_DISTANCE_GRID, PAPER_TUBE_GRID
+from tubedagger.loop.config import LoopConfig
 
 TOML = """
 name = "mine"
@@ -43,7 +44,7 @@ def test_toml_and_yaml_give_the_same_config(tmp_path):
     config = load_sweep_config(toml_path)
     assert config == load_sweep_config(yaml_path)
     assert config.thresholds == {"tube": ((0.5, 0.8),), "distance": ((0.1, 1.0), (1.0, 3.0))}
-    assert config.tube.gamma == 0.1 and config.loop == {"iterations": 3} and config.loop_params == {"sigma": 0.2}
+    assert config.tube.gamma == 0.1 and config.loop == LoopConfig(iterations=3) and config.loop_params == {"sigma": 0.2}
     assert config.loop_config("dagger").label_all and not config.loop_config("tube").label_all
     assert sweep_from_dict(config.to_dict()) == config
 

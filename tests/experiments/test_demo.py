@@ -1,5 +1,7 @@
 """`tubedagger demo --quick` end to end, and the sweep/report commands' errors."""
 
+import dataclasses
+
 import pytest
 
 from tubedagger.cli import main
@@ -92,9 +94,9 @@ def test_the_demo_takes_seeds_iterations_and_which_novice_to_keep():
     from tubedagger.experiments.demo import demo_config
 
     demo = demo_config()
-    assert demo.novice == "best" and demo.seeds == (0, 1, 2, 3, 4) and demo.loop["iterations"] == 8
+    assert demo.novice == "best" and demo.seeds == (0, 1, 2, 3, 4) and demo.loop.iterations == 8
     short = demo_config(seeds=(7,), iterations=3, novice=None)
-    assert short.seeds == (7,) and short.loop == {**demo.loop, "iterations": 3} and short.novice is None
+    assert short.seeds == (7,) and short.loop == dataclasses.replace(demo.loop, iterations=3) and short.novice is None
     with pytest.raises(ValueError, match="iterations"):
         demo_config(iterations=0)
 
@@ -103,13 +105,14 @@ def test_sweep_plan_says_what_would_run_and_writes_nothing(tmp_path, capsys):
     import pandas as pd
 
     from tubedagger.experiments import ResultsStore, load_sweep_config
-    from tubedagger.experiments.sweep import plan, resolve_expert
+    from tubedagger.experiments.expert_tube import resolve_expert
+    from tubedagger.experiments.sweep import plan
 
     out = tmp_path / "run"
     assert main(["sweep", "nav2d", str(out), "--plan"]) == 0
     printed = capsys.readouterr().out
     config = load_sweep_config("nav2d")
-    cells = plan(config, resolve_expert(config)[2])
+    cells = plan(config, resolve_expert(config.env, config.expert).sha256)
     assert f"{len(cells)} cells in " in printed and f"0 stored, {len(cells)} to run" in printed
     batches = 3 if config.tube.statement == "joint" else 2
     assert f"at least {batches * config.tube.batch_size:,} rollouts of 200 steps" in printed

@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from tubedagger.experiments import SweepConfig, StoreError, TubeSettings, load_results, plan, run_sweep
-from tubedagger.experiments.sweep import StoreWarning, resolve_expert
+from tubedagger.experiments.expert_tube import resolve_expert
+from tubedagger.experiments.sweep import StoreWarning
 from tubedagger.io_utils import MissingParentError
 
 # One group of 4 cells (2 threshold pairs x 2 seeds): one compiled program.
@@ -119,9 +120,9 @@ def test_an_expert_for_another_env_is_refused():
 
     config = dataclasses.replace(SMALL, expert=str(shipped_expert_path("inverted_pendulum")))
     with pytest.raises(ValueError, match="inverted_pendulum"):
-        resolve_expert(config)
+        resolve_expert(config.env, config.expert)
     with pytest.raises(ValueError, match="no shipped expert"):
-        resolve_expert(SweepConfig(name="x", env="ant"))
+        resolve_expert("ant", None)
 
 
 @pytest.mark.slow  # ~45 s: Ray's start-up

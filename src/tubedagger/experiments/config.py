@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from tubedagger.experiments.spec import ExperimentSpec, check_list
+from tubedagger.loop.config import LoopConfig
 from tubedagger.tube.config import GoTubeConfig
 
 TUBE_VARIANTS = ("obs", "obs+action", "state")
@@ -90,10 +91,7 @@ class TubeSettings(GoTubeConfig):
         if self.source is not None:
             from tubedagger.experiments.tube_sources import DEFAULT_SOURCE, make_source, source_spec
 
-            try:
-                spec = source_spec(self.source)
-            except ValueError as error:
-                raise ValueError(f"[tube] {error}") from None
+            spec = source_spec(self.source)  # ValueError "tube.source ...": in the file's words already
             # The default named: the same tube, so the same cells and config as leaving it out.
             object.__setattr__(self, "source", None if spec == {"name": DEFAULT_SOURCE} else spec)
             if self.source is not None:
@@ -151,8 +149,9 @@ class SweepConfig(ExperimentSpec):
     """Tube variants for algorithms built from a tube; see TUBE_VARIANTS."""
     tube: TubeSettings = TubeSettings()
     """Tube settings."""
-    loop: dict = dataclasses.field(default_factory=dict)
-    """LoopConfig fields (iterations, episode_length, eval_episodes, train_steps, ...)."""
+    loop: LoopConfig = LoopConfig()
+    """The loop's static settings (iterations, episode_length, eval_episodes, train_steps, ...): a
+    `LoopConfig`, or a table of its fields (a sweep file's `[loop]`), checked and kept as a LoopConfig."""
     loop_params: dict = dataclasses.field(default_factory=dict)
     """LoopParams fields shared by every cell (sigma)."""
     novice: str | None = None
@@ -169,7 +168,7 @@ class SweepConfig(ExperimentSpec):
 
     def __post_init__(self):
         from tubedagger.envs.registry import env_spec
-        from tubedagger.loop import LoopConfig, LoopParams, get_algorithm
+        from tubedagger.loop import LoopParams, get_algorithm
 
         if not isinstance(self.env, str) or not self.env:
             raise ValueError(f"env = {self.env!r}; allowed: a non-empty string")
@@ -190,12 +189,8 @@ class SweepConfig(ExperimentSpec):
         object.__setattr__(self, "options", _canonical_aligners(self.options))
         if not isinstance(self.tube, TubeSettings):
             raise ValueError(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
-        _check_keys("loop", self.loop, [f.name for f in dataclasses.fields(LoopConfig)])
+        object.__setattr__(self, "loop", _loop_config(self.loop))
         _check_keys("loop_params", self.loop_params, LoopParams.field_names())
-        try:
-            LoopConfig(**self.loop)  # validates the values
-        except ValueError as error:  # in the file's words: the table and key, not the dataclass field
-            raise ValueError(str(error).replace("LoopConfig.", "[loop] ", 1)) from None
         if not isinstance(self.certify, bool):
             raise ValueError(f"certify = {self.certify!r}; allowed: true or false")
         if self.certify and self.novice is None:
@@ -216,13 +211,9 @@ class SweepConfig(ExperimentSpec):
         except ValueError as error:
             raise ValueError(str(error).replace("LoopParams.", "[loop_params] ", 1)) from None
         for algorithm in algorithms:  # every cell's parameters and options, before anything runs
-            entry = get_algorithm(algorithm)
-            entry.check_options(self.options.get(algorithm))
-            if not entry.gate.interactive and LoopConfig(**self.loop).expert_episodes == 0:
+            if not get_algorithm(algorithm).gate.interactive and self.loop.expert_episodes == 0:
                 raise ValueError(f"algorithm {algorithm!r} learns from the expert demonstrations only, but "
                                  "loop.expert_episodes = 0; allowed: expert_episodes >= 1")
-            if not entry.needs_tube:
-                entry.make_gate(self.options.get(algorithm))
         self._build_run_params(loop_params, self._in_tables)  # in the file's words: the table holding a bad value
 
     def _in_tables(self, message: str, algorithm: str) -> str:
@@ -282,21 +273,41 @@ class SweepConfig(ExperimentSpec):
             return [fixed]
         return [{**fixed, "beta_minus": low, "beta_plus": high} for low, high in grid]
 
-    def loop_config(self, algorithm: str):
+    def loop_config(self, algorithm: str) -> LoopConfig:
         """The LoopConfig of one algorithm, with the registry's requirements (DAgger labels every visited state)."""
-        from tubedagger.loop import LoopConfig, get_algorithm
+        from tubedagger.loop import get_algorithm
 
-        return get_algorithm(algorithm).loop_config(LoopConfig(**self.loop))
+        return get_algorithm(algorithm).loop_config(self.loop)
 
     def to_dict(self) -> dict:
         """A JSON-serialisable dict that `sweep_from_dict` turns back into this config."""
         out = dataclasses.asdict(self)
+        out["loop"] = loop_table(self.loop)
         out["thresholds"] = {k: [list(p) for p in v] for k, v in self.thresholds.items()}
         for name, default in (("novice", None), ("certify", False), ("unsafe", None)):  # absent when unused: older run folders resume
             if out[name] == default:
                 del out[name]
         out["tube"] = self.tube.to_dict()
         return json.loads(json.dumps(out))
+
+
+def _loop_config(loop) -> LoopConfig:
+    """A sweep's `loop`: a LoopConfig as it is, or a table of its fields checked in the file's words."""
+    if isinstance(loop, LoopConfig):
+        return loop
+    _check_keys("loop", loop, [f.name for f in dataclasses.fields(LoopConfig)])
+    try:
+        return LoopConfig(**loop)
+    except ValueError as error:  # in the file's words: the table and key, not the dataclass field
+        raise ValueError(str(error).replace("LoopConfig.", "[loop] ", 1)) from None
+
+
+def loop_table(loop: LoopConfig) -> dict:
+    """The fields of `loop` that differ from LoopConfig's defaults (a sweep file's `[loop]` table, and what
+    config.json records: a file that names a default and one that leaves it out are one sweep)."""
+    default = LoopConfig()
+    return {f.name: getattr(loop, f.name) for f in dataclasses.fields(LoopConfig)
+            if getattr(loop, f.name) != getattr(default, f.name)}
 
 
 def _canonical_aligners(options: dict) -> dict:

@@ -10,7 +10,7 @@ The demo builds the expert's reach-tube with the construction BENCHMARKS
 measured best ("Which tube"): from the env's reset distribution, the joint
 whole-trajectory order bound, γ 0.2, its radius the order statistic the
 claim needs, of the expert whose executed actions carry the loop's noise
-σ = 0.1 (the states the supervisor mode visits); then it runs
+σ = the loop's default (the states the supervisor mode visits); then it runs
 TubeDAgger (β−, β+) = (0.5, 0.8), a row of the paper's threshold table,
 next to LazyDAgger (its doubt classifier at its reference thresholds), the
 two readings of the paper's "LazyDAgger" column (the action-distance oracle,
@@ -31,11 +31,12 @@ import dataclasses
 from pathlib import Path
 
 from tubedagger.experiments.config import SweepConfig, TubeSettings
+from tubedagger.loop.config import DEFAULT_SIGMA
 
 DEMO_ENV = "inverted_pendulum"
 DEMO_ALGORITHMS = ("tube", "lazy", "lazy-distance", "distance", "ensemble", "dagger", "bc")
 DEMO_PAIR = (0.5, 0.8)
-DEMO_SIGMA = 0.1
+DEMO_SIGMA = DEFAULT_SIGMA
 """σ of the noise on the expert's executed actions: the loop's, and the tube's rollouts' (so that the tube
 bounds the states the noisy expert visits in supervisor mode)."""
 
@@ -68,7 +69,7 @@ def demo_config(*, quick: bool = False, seeds: tuple[int, ...] | None = None, it
     if seeds is not None:
         changes["seeds"] = tuple(seeds)
     if iterations is not None:
-        changes["loop"] = {**config.loop, "iterations": iterations}
+        changes["loop"] = dataclasses.replace(config.loop, iterations=iterations)
     return dataclasses.replace(config, **changes) if changes else config
 
 
@@ -133,7 +134,6 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig |
     from tubedagger.experiments.tube_diagnosis import DiagnoseSettings, diagnose
     from tubedagger.experiments.gate_quality import GateQualitySettings, gate_quality
     from tubedagger.loop import LoopParams, get_algorithm
-    from tubedagger.loop.config import LoopConfig
     from tubedagger.tube.io import load_tube
 
     out = Path(out)
@@ -143,7 +143,7 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig |
         tube, metadata = load_tube(path)
         params = get_algorithm("tube").params(**config.settings("tube")[0])
         sigma = LoopParams(**config.loop_params).sigma
-        loop = LoopConfig(**config.loop)
+        loop = config.loop
         settings = DiagnoseSettings(episodes=episodes, sigma=float(sigma), beta_plus=float(params.beta_plus),
                                     beta_minus=float(params.beta_minus))
         resolved = resolve_for_tube(metadata)

@@ -34,6 +34,8 @@ import math
 
 import numpy as np
 
+from tubedagger.loop.config import DEFAULT_SIGMA
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class GateQualitySettings:
@@ -41,7 +43,7 @@ class GateQualitySettings:
 
     episodes: int = 64
     """Episodes of the noisy expert, and of each novice."""
-    sigma: float = 0.1
+    sigma: float = DEFAULT_SIGMA
     """σ of the noise on the noisy expert's executed actions (the loop's)."""
     beta_plus: float = 0.8
     """Take-over threshold on the tube ratio."""

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tubedagger.io_utils import atomic_output
+from tubedagger.loop.config import DEFAULT_SIGMA
 
 
 class RenderError(OSError):
@@ -135,7 +136,7 @@ class GatedPlay:
 
 
 def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_minus: float | None = None,
-               beta_plus: float | None = None, sigma: float = 0.1) -> GatedPlay:
+               beta_plus: float | None = None, sigma: float = DEFAULT_SIGMA) -> GatedPlay:
     """Play `policy` (a checkpoint: the novice) with TubeDAgger's gate over `tube` and `expert` taking over.
 
     Each step is the loop's collection step (`loop.step.gated_step`: the gate's hysteresis

@@ -39,6 +39,7 @@ class ExperimentSpec:
         object.__setattr__(self, "seeds", seeds)
         object.__setattr__(self, "params", check_per_algorithm("params", self.params, algorithms))
         object.__setattr__(self, "options", check_per_algorithm("options", self.options, algorithms))
+        check_gate_options(algorithms, self.options)
         check_novice(self.novice)
 
     def settings(self, algorithm: str) -> list[dict[str, float]]:
@@ -110,6 +111,20 @@ def check_per_algorithm(what: str, table, algorithms: tuple[str, ...]) -> dict:
             raise ValueError(f"{what}.{algorithm} must be a table of name = value, got {values!r}")
         out[algorithm] = dict(values)
     return out
+
+
+def check_gate_options(algorithms: tuple[str, ...], options: dict) -> None:
+    """Every algorithm's static options, checked once, when the spec is: a gate that needs no tube is built
+    (its option values checked by the gate itself); a tube gate's option names are checked, its values when
+    its gate is built with the tube."""
+    from tubedagger.loop import get_algorithm
+
+    for algorithm in algorithms:
+        entry = get_algorithm(algorithm)
+        if entry.needs_tube:
+            entry.check_options(options.get(algorithm))
+        else:
+            entry.make_gate(options.get(algorithm))
 
 
 def check_novice(novice) -> None:

@@ -324,6 +324,8 @@ def _check_config_file(run_dir: Path, config: SweepConfig, *, write: bool = True
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
             raise StoreError(f"cannot read {path}: {error}; restore it, or use a new folder") from None
         if previous != saved:
+            previous = _normalized(previous)
+        if previous != saved:
             changed = sorted(k for k in set(previous) | set(saved)
                              if not isinstance(previous, dict) or previous.get(k) != saved.get(k))
             raise ValueError(f"{run_dir} holds a sweep with another config (differs in {', '.join(changed)}); "
@@ -332,6 +334,17 @@ def _check_config_file(run_dir: Path, config: SweepConfig, *, write: bool = True
     if write:
         with atomic_output(path) as tmp:
             Path(tmp).write_text(json.dumps(saved, indent=2, sort_keys=True))
+
+
+def _normalized(recorded):
+    """A config.json as this version writes it (a file that named a default, e.g. `[loop] iterations = 10`,
+    and one that left it out are one sweep); the file as it is where it is no sweep config of this version."""
+    from tubedagger.experiments.config import sweep_from_dict
+
+    try:
+        return sweep_from_dict(recorded).to_dict()
+    except (TypeError, ValueError):
+        return recorded
 
 
 def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "local", address: str | None = None,
@@ -376,7 +389,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
     resolved = resolve_expert(config.env, config.expert)  # loaded and hashed once for the whole sweep
     expert = resolved.expert
     cells = plan(config, resolved.sha256)  # every cell's parameters validated
-    horizon = config.loop.get("episode_length") or env_spec(config.env).episode_length
+    horizon = config.loop.episode_length or env_spec(config.env).episode_length
 
     if existing:
         store = ResultsStore(run_dir)

@@ -53,7 +53,7 @@ def plan_lines(config: SweepConfig, run_dir: str | Path | None = None) -> list[s
         lines.append(f"  {label}: {counted(len(group), 'cell')} ({counted(settings, 'setting')} x "
                      f"{counted(len(config.seeds), 'seed')}), {done} stored; "
                      f"{config.loop_config(algorithm).iterations} iterations at most; program {ready}")
-    horizon = config.loop.get("episode_length") or env_spec(config.env).episode_length
+    horizon = config.loop.episode_length or env_spec(config.env).episode_length
     variants = sorted({c.variant for c in pending if c.variant})
     tube_dir = Path(run_dir) / "tubes" if run_dir is not None else None
     for variant in variants:

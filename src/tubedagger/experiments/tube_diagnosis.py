@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from tubedagger.experiments.expert_tube import ResolvedExpert, closed_loop_env, space_dim
+from tubedagger.loop.config import DEFAULT_SIGMA
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -32,7 +33,7 @@ class DiagnoseSettings:
     """Reset states drawn for the slice-0 check."""
     episodes: int = 64
     """Noisy expert episodes (0: skip them)."""
-    sigma: float = 0.1
+    sigma: float = DEFAULT_SIGMA
     """Std of the Gaussian noise on the executed expert action, as in the loop's supervisor mode."""
     beta_plus: float = 0.8
     """Take-over threshold on the tube ratio."""

@@ -144,7 +144,7 @@ class RecordedSource(TubeSource):
 
     name = "recorded"
 
-    def __init__(self, *, recordings: str, **options):
+    def __init__(self, *, recordings: str | None = None, **options):
         from tubedagger.tube.recorded import MINARI_PREFIX, RecordedTubeConfig
 
         if not isinstance(recordings, str) or not recordings:

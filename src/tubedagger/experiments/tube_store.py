@@ -114,11 +114,18 @@ def check_stored(path: Path, metadata: dict, record: dict) -> None:
                             f"{record['variant']!r}; {rebuild}")
     if metadata.get("settings_hash") != settings_hash(record):
         stored = metadata.get("settings", {})
-        flat_old = {**{k: v for k, v in stored.items() if k != "gotube"}, **stored.get("gotube", {})}
-        flat_new = {**{k: v for k, v in record.items() if k != "gotube"}, **record["gotube"]}
+        flat_old, flat_new = _flat(stored), _flat(record)
         changed = sorted(k for k in set(flat_old) | set(flat_new) if flat_old.get(k) != flat_new.get(k))
         shown = ", ".join(f"{k} {flat_old.get(k)!r} -> {flat_new.get(k)!r}" for k in changed) or "settings hash"
         raise TubeFileError(f"{path} was built with other settings ({shown}); {rebuild}")
+
+
+def _flat(record: dict) -> dict:
+    """A settings record with its nested tables (GoTube's, a recorded tube's config) flattened one level."""
+    flat = {}
+    for key, value in record.items():
+        flat.update(value if isinstance(value, dict) else {key: value})
+    return flat
 
 
 def ensure_tube(path, source, request, *, allow_unconverged: bool = False, check_resets: bool = True,

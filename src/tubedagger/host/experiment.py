@@ -34,7 +34,7 @@ import pandas as pd
 from tubedagger.experiments.spec import ExperimentSpec
 from tubedagger.experiments.store import ResultsStore
 from tubedagger.experiments.sweep import Cell, write_tensorboard_log
-from tubedagger.loop.config import LoopConfig
+from tubedagger.loop.config import DEFAULT_SIGMA, LoopConfig
 
 HOST_FOLDER = "host"
 """RUN_DIR/host/: the progress files of unfinished host cells."""
@@ -50,7 +50,7 @@ class HostRunSpec(ExperimentSpec):
     expert: str
     """The expert as 'module:callable' (see `host.callable_expert`)."""
     loop: LoopConfig = LoopConfig()
-    sigma: float = 0.1
+    sigma: float = DEFAULT_SIGMA
     """σ, the noise on executed expert actions, in the loop's [-1, 1] action units."""
     tube: str | None = None
     """Tube file (e.g. from `tubedagger host-tube`) for the algorithms that need one."""
@@ -72,7 +72,6 @@ class HostRunSpec(ExperimentSpec):
         super().__post_init__()  # name, seeds, algorithms, the params and options tables, novice
         for name in self.algorithms:
             entry = get_algorithm(name)
-            entry.check_options(self.options.get(name))
             if entry.needs_tube and self.tube is None:
                 raise ValueError(f"algorithm {name!r} needs a tube; pass --tube TUBE.npz (a file from `tubedagger host-tube`)")
         if not (isinstance(self.vector_envs, int) and self.vector_envs >= 1):

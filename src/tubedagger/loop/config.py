@@ -18,6 +18,10 @@ OptionalInt = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
 
 OBS_NORMALIZERS = ("none", "demos", "expert")
 
+DEFAULT_SIGMA = 0.1
+"""σ, the std of the noise on the expert's executed actions in the loop's [-1, 1] units (`LoopParams.sigma`):
+the one default every command, sweep, host run, diagnosis and gate-quality check starts from."""
+
 
 def _is_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)

@@ -29,6 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from tubedagger.loop.config import DEFAULT_SIGMA
+
 INF = math.inf
 
 
@@ -119,7 +121,7 @@ class LoopParams(Params):
     """Loop-level floats of Algorithm 1, shared by every gate."""
 
     RANGES: ClassVar = {"sigma": (0.0, INF)}
-    sigma: jax.Array | float = 0.1
+    sigma: jax.Array | float = DEFAULT_SIGMA
     """σ ≥ 0: std of the Gaussian noise on executed expert actions, ã ~ N(a*, σ²I)."""
 
 
