@@ -54,10 +54,10 @@ from pathlib import Path
 
 import numpy as np
 
+from tubedagger.experiments.cells import NOVICES
 from tubedagger.io_utils import atomic_directory
 from tubedagger.tube.config import start_words
 
-NOVICES = "novices"
 CERTIFICATES = "certificate"
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Certificate:

@@ -81,7 +81,6 @@ def check_counts(episodes: int, seed: int) -> None:
 def play_brax(expert, *, episodes: int = 10, seed: int = 0, keep_frames: bool = False) -> PlayResult:
     """Roll the checkpoint's deterministic policy out on the env it was trained for (Brax API)."""
     import jax
-    import jax.numpy as jnp
 
     from tubedagger.envs.registry import env_spec
     from tubedagger.envs.rollout import episode_keys, unroll

@@ -39,8 +39,20 @@ class ExperimentSpec:
         object.__setattr__(self, "seeds", seeds)
         object.__setattr__(self, "params", check_per_algorithm("params", self.params, algorithms))
         object.__setattr__(self, "options", check_per_algorithm("options", self.options, algorithms))
-        check_gate_options(algorithms, self.options)
+        # Every algorithm's static options, checked once: a gate that needs no tube is built now and kept
+        # (its option values checked by the gate itself), a tube gate's option names are checked, its values
+        # when `gate` builds it with the tube.
+        object.__setattr__(self, "_gates", built_gates(algorithms, self.options))  # not a field, as _run_params
         check_novice(self.novice)
+
+    def gate(self, algorithm: str, tube=None):
+        """The algorithm's gate with the spec's options: the one built when the spec was checked, or, for an
+        algorithm built from a tube, built now with `tube`."""
+        from tubedagger.loop import get_algorithm
+
+        if algorithm in self._gates:
+            return self._gates[algorithm]
+        return get_algorithm(algorithm).make_gate(self.options.get(algorithm), tube=tube)
 
     def settings(self, algorithm: str) -> list[dict[str, float]]:
         """The parameter settings of an algorithm's runs: its fixed params (a sweep adds its threshold grid)."""
@@ -113,18 +125,18 @@ def check_per_algorithm(what: str, table, algorithms: tuple[str, ...]) -> dict:
     return out
 
 
-def check_gate_options(algorithms: tuple[str, ...], options: dict) -> None:
-    """Every algorithm's static options, checked once, when the spec is: a gate that needs no tube is built
-    (its option values checked by the gate itself); a tube gate's option names are checked, its values when
-    its gate is built with the tube."""
+def built_gates(algorithms: tuple[str, ...], options: dict) -> dict:
+    """{algorithm: its gate} for the algorithms that need no tube; the option names of the others checked."""
     from tubedagger.loop import get_algorithm
 
+    gates = {}
     for algorithm in algorithms:
         entry = get_algorithm(algorithm)
         if entry.needs_tube:
             entry.check_options(options.get(algorithm))
         else:
-            entry.make_gate(options.get(algorithm))
+            gates[algorithm] = entry.make_gate(options.get(algorithm))
+    return gates
 
 
 def check_novice(novice) -> None:

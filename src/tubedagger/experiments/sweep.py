@@ -40,6 +40,8 @@ from typing import Callable, Iterable
 import numpy as np
 import pandas as pd
 
+from tubedagger.experiments.cells import (Cell, cell_id, cell_rows, has_tensorboard_log, plan_cells, store_cell,
+                                         write_tensorboard_log)
 from tubedagger.experiments.config import SweepConfig
 from tubedagger.experiments.expert_tube import resolve_expert
 from tubedagger.experiments.group_runner import GroupRunner
@@ -55,48 +57,6 @@ samples), "warning" (variant, message),
 "group" (label, cells), "iteration" (label, done, total), "cell" (label)."""
 
 
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class Cell:
-    """One run of a sweep."""
-
-    algorithm: str
-    variant: str | None
-    """Tube variant for algorithms built from a tube, else None."""
-    params: dict
-    """The gate's traced parameters, every field resolved ({name: float})."""
-    swept: bool
-    """The (β−, β+) pair comes from the sweep's threshold grid."""
-    seed: int
-    cell_id: str
-    run_params: object = dataclasses.field(default=None, compare=False, repr=False)
-    """The `loop.RunParams` the cell runs with: the spec's object (`ExperimentSpec.run_params`), built once."""
-
-    def to_dict(self) -> dict:
-        """The cell as JSON-ready values (its `run_params` are `params` and the spec's loop parameters)."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "run_params"}
-
-    @property
-    def group(self) -> tuple[str, str | None]:
-        """Cells of one group share a compiled program."""
-        return self.algorithm, self.variant
-
-    @property
-    def setting(self) -> str:
-        """'(β−, β+)' of a swept cell, else '' (the algorithm's fixed parameters)."""
-        return f"({self.params['beta_minus']:g}, {self.params['beta_plus']:g})" if self.swept else ""
-
-    @property
-    def label(self) -> str:
-        parts = [self.algorithm + (f"-{self.variant}" if self.variant else "")]
-        if self.swept:
-            parts.append(f"b{self.params['beta_minus']:g}-{self.params['beta_plus']:g}")
-        return "_".join(parts + [f"seed{self.seed}"])
-
-
-def _hash(data: dict) -> str:
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
-
-
 def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
     """Every cell of the sweep, in a stable order.
 
@@ -107,31 +67,23 @@ def plan(config: SweepConfig, expert_hash: str) -> list[Cell]:
     sweep's name nor its other cells, so cells shared by two configs have
     the same id.
     """
-    from tubedagger.loop import get_algorithm
-
-    cells = []
-    for algorithm in config.algorithms:
-        entry = get_algorithm(algorithm)
-        loop_params = config.run_params(algorithm)[0].loop.to_dict()
+    def shared_key(algorithm, entry, run_params, variant) -> dict:
         shared = {"env": config.env, "expert": expert_hash, "loop": dataclasses.asdict(config.loop_config(algorithm)),
-                  "loop_params": loop_params, "algorithm": algorithm, "options": config.options.get(algorithm, {})}
+                  "loop_params": run_params.loop.to_dict(), "algorithm": algorithm,
+                  "options": config.options.get(algorithm, {}), "variant": variant}
         if entry.needs_tube:
             shared["tube"] = config.tube.to_dict()
             if config.tube.source is not None:  # what the source adds: e.g. the recordings' sha256
-                shared["tube"]["source"] = config.tube.tube_source(loop_params["sigma"]).identity()
+                shared["tube"]["source"] = config.tube.tube_source(run_params.loop.to_dict()["sigma"]).identity()
         if config.novice is not None:  # keeping the novice changes the compiled program; absent, ids stay as they were
             shared["novice"] = config.novice
         if config.unsafe is not None:  # so do unsafe boxes
             shared["unsafe"] = config.unsafe
-        for variant in config.tube_variants if entry.needs_tube else (None,):
-            for run_params in config.run_params(algorithm):
-                params = run_params.gate.to_dict()
-                for seed in config.seeds:
-                    key = {**shared, "variant": variant, "params": params, "seed": seed}
-                    cells.append(Cell(algorithm=algorithm, variant=variant, params=params,
-                                      swept=algorithm in config.thresholds, seed=seed, cell_id=_hash(key),
-                                      run_params=run_params))
-    return cells
+        return shared
+
+    return plan_cells(config, shared_key=shared_key,
+                      variants=lambda entry: config.tube_variants if entry.needs_tube else (None,),
+                      swept=lambda algorithm: algorithm in config.thresholds)
 
 
 def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizon: int,
@@ -168,56 +120,6 @@ class TubeWarning(UserWarning):
     """A sweep's tube has a caveat (unconverged, slice 0 misses resets): also recorded in its results."""
 
 
-def _rows(config: SweepConfig, cell: Cell, metrics: dict, index: int, seconds: float,
-          tube_scalars: dict | None = None) -> pd.DataFrame:
-    """The cell's rows: one per iteration, with its full config, the run/* totals and its tube's tube/* facts."""
-    from tubedagger import __version__
-
-    per_iteration = {k: np.asarray(v[index]) for k, v in metrics.items() if not k.startswith("run/")}
-    totals = {k: np.asarray(v[index]).item() for k, v in metrics.items() if k.startswith("run/")}
-    iterations = len(next(iter(per_iteration.values())))
-    frame = pd.DataFrame({k: v.astype(np.float64) for k, v in per_iteration.items()})
-    frame.insert(0, "iteration", np.arange(iterations))
-    for key, value in totals.items():
-        frame[key] = float(value)
-    for key, value in (tube_scalars or {}).items():
-        frame[key] = value
-    meta = {"sweep": config.name, "env": config.env, "algorithm": cell.algorithm, "variant": cell.variant or "",
-            "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
-            "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
-            "label": cell.label, "group_seconds": seconds, "package_version": __version__,
-            "config_json": json.dumps({"sweep": config.to_dict(), "cell": cell.to_dict()}, sort_keys=True)}
-    for i, (key, value) in enumerate(meta.items()):
-        frame.insert(i, key, value)
-    return frame
-
-
-def write_tensorboard_log(run_dir: Path, rows: pd.DataFrame, label: str) -> Path:
-    """Write the cell's TensorBoard log to RUN_DIR/tensorboard/<label>/, whole: built in a temporary folder and
-    swapped in, so a killed sweep leaves either no log or a complete one, and a cell computed again replaces
-    its log instead of appending a second copy of its events."""
-    from tensorboardX import SummaryWriter
-
-    from tubedagger.io_utils import atomic_directory
-
-    # Per-iteration metrics only: run/* totals and the tube's tube/* facts are constant per cell.
-    metric_columns = [c for c in rows.columns if "/" in c and not c.startswith(("run/", "tube/"))
-                      and pd.api.types.is_numeric_dtype(rows[c])]
-    target = run_dir / "tensorboard" / label
-    with atomic_directory(target, overwrite=True, parents=True) as tmp:
-        with SummaryWriter(str(tmp)) as writer:
-            for _, row in rows.iterrows():
-                for column in metric_columns:
-                    if np.isfinite(row[column]):  # e.g. no gate scores for BC: NaN, which TensorBoard rejects
-                        writer.add_scalar(column, float(row[column]), int(row["iteration"]))
-    return target
-
-
-def _has_tensorboard(run_dir: Path, label: str) -> bool:
-    folder = run_dir / "tensorboard" / label
-    return folder.is_dir() and any(p.name.startswith("events.") for p in folder.iterdir())
-
-
 @dataclasses.dataclass(frozen=True)
 class GroupProgram:
     """One group's compiled programs (`loop.drive.compile_batch`) with the inputs they were compiled for."""
@@ -248,13 +150,12 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
     import jax
 
     from tubedagger.experts.train import expert_env
-    from tubedagger.loop import compile_batch, get_algorithm, make_program, stack
+    from tubedagger.loop import compile_batch, make_program, stack
     from tubedagger.loop.drive import OWN
 
     expert = expert if expert is not None else resolve_expert(config.env, config.expert).expert
     algorithm = cells[0].algorithm
-    entry = get_algorithm(algorithm)
-    gate = entry.make_gate(config.options.get(algorithm), tube=tube)
+    gate = config.gate(algorithm, tube)
     keep = config.novice if keep_novices and gate.members == 1 and gate.interactive else None
     program = make_program(expert_env(expert), expert, gate=gate, config=config.loop_config(algorithm),
                            keep_novice=keep, unsafe=config.unsafe)
@@ -310,7 +211,9 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
             novices[cell.cell_id] = novice_expert(one["params"], one["obs_mean"], one["obs_std"], metadata={
                 **meta, "source": f"sweep {config.name}, cell {cell.label} ({config.novice} novice)",
                 "cell_id": cell.cell_id})
-    return {cell.cell_id: _rows(config, cell, metrics, index, seconds, tube_scalars)
+    record = {"sweep": config.to_dict()}
+    return {cell.cell_id: cell_rows(cell, {k: v[index] for k, v in metrics.items()}, experiment=config.name,
+                                    env=config.env, seconds=seconds, record=record, constants=tube_scalars)
             for index, cell in enumerate(cells)}
 
 
@@ -440,7 +343,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
         raise
     store = ResultsStore(run_dir)
     for cell in cells:  # a kill between a cell's store write and its log write left the cell without its log
-        if store.has(cell.cell_id) and not _has_tensorboard(run_dir, cell.label):
+        if store.has(cell.cell_id) and not has_tensorboard_log(run_dir, cell.label):
             write_tensorboard_log(run_dir, store.read_cell(cell.cell_id), cell.label)
     try:
         if runner is None:
@@ -478,15 +381,8 @@ def _store_results(run_dir: Path, store: ResultsStore, results: Iterable, pendin
         for cell in group_cells:
             if cell.cell_id not in pending_ids:
                 continue  # stored before; recomputed only so that the group keeps its width
-            rows = rows_by_cell[cell.cell_id]
-            write_tensorboard_log(run_dir, rows, cell.label)  # first: a cell in the store always has its log
-            if cell.cell_id in novices:  # before the store: a stored cell always has its kept novice
-                from tubedagger.experiments.certify_run import NOVICES
-                from tubedagger.experts import save_expert
-
-                (run_dir / NOVICES).mkdir(exist_ok=True)
-                save_expert(novices.pop(cell.cell_id), run_dir / NOVICES / cell.label, overwrite=True)
-            store.write(cell.cell_id, rows, provenance=origin)
+            store_cell(run_dir, store, cell, rows_by_cell[cell.cell_id], novice=novices.pop(cell.cell_id, None),
+                       provenance=origin)
             if progress is not None:
                 progress("cell", {"label": cell.label})
             if after_cell is not None:
@@ -551,7 +447,7 @@ def group_key(cells: list[Cell]) -> str:
     compiles its programs afresh, so its readings start again)."""
     from tubedagger.programs.export import code_digest
 
-    return _hash({"cells": [c.cell_id for c in cells], "code": code_digest()})
+    return cell_id({"cells": [c.cell_id for c in cells], "code": code_digest()})
 
 
 def load_results(run_dir: str | Path) -> pd.DataFrame:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -33,7 +32,7 @@ import pandas as pd
 
 from tubedagger.experiments.spec import ExperimentSpec
 from tubedagger.experiments.store import ResultsStore
-from tubedagger.experiments.sweep import Cell, write_tensorboard_log
+from tubedagger.experiments.cells import Cell, cell_rows, plan_cells, store_cell
 from tubedagger.loop.config import DEFAULT_SIGMA, LoopConfig
 
 HOST_FOLDER = "host"
@@ -113,30 +112,21 @@ def make_env(spec: HostRunSpec):
 
 def plan(spec: HostRunSpec) -> list[Cell]:
     """Every cell of the spec (algorithm-major, then seed)."""
-    from tubedagger.loop import get_algorithm
-
     hashes = {"tube": file_sha256(spec.tube), "demos": file_sha256(spec.demos)}
-    cells = []
-    for algorithm in spec.algorithms:
-        entry = get_algorithm(algorithm)
-        (run_params,) = spec.run_params(algorithm)
-        params = run_params.gate.to_dict()
-        variant = _variant(spec, entry)
-        for seed in spec.seeds:
-            key = {"host": 1, "env_id": spec.env_id, "env_kwargs": spec.env_kwargs, "expert": spec.expert,
-                   "loop": dataclasses.asdict(entry.loop_config(spec.loop)),
-                   "loop_params": run_params.loop.to_dict(), "algorithm": algorithm,
-                   "options": spec.options.get(algorithm, {}), "params": params, "seed": seed,
-                   "tube": hashes["tube"] if entry.needs_tube else None, "demos": hashes["demos"],
-                   "vector_envs": spec.vector_envs, "terminated_is_failure": spec.terminated_is_failure}
-            if variant == "state":  # only where it is called: other cells keep the ids they had before
-                key["state_fn"] = spec.state_fn
-            if spec.novice is not None:  # likewise: a run that keeps no novice keeps its earlier ids
-                key["novice"] = spec.novice
-            cell_id = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
-            cells.append(Cell(algorithm=algorithm, variant=variant, params=params, swept=False,
-                              seed=seed, cell_id=cell_id, run_params=run_params))
-    return cells
+
+    def shared_key(algorithm, entry, run_params, variant) -> dict:
+        key = {"host": 1, "env_id": spec.env_id, "env_kwargs": spec.env_kwargs, "expert": spec.expert,
+               "loop": dataclasses.asdict(entry.loop_config(spec.loop)), "loop_params": run_params.loop.to_dict(),
+               "algorithm": algorithm, "options": spec.options.get(algorithm, {}),
+               "tube": hashes["tube"] if entry.needs_tube else None, "demos": hashes["demos"],
+               "vector_envs": spec.vector_envs, "terminated_is_failure": spec.terminated_is_failure}
+        if variant == "state":  # only where it is called: other cells keep the ids they had before
+            key["state_fn"] = spec.state_fn
+        if spec.novice is not None:  # likewise: a run that keeps no novice keeps its earlier ids
+            key["novice"] = spec.novice
+        return key
+
+    return plan_cells(spec, shared_key=shared_key, variants=lambda entry: (_variant(spec, entry),))
 
 
 def _variant(spec: HostRunSpec, entry) -> str | None:
@@ -154,29 +144,13 @@ def _variant(spec: HostRunSpec, entry) -> str | None:
 
 def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float, *,
          tube_calls: float | None = None) -> pd.DataFrame:
-    """The cell's rows: one per iteration, the columns of a sweep's cells (`experiments.sweep._rows`).
+    """The cell's rows: one per iteration, the columns of a sweep's cells (`experiments.cells.cell_rows`).
 
     `tube_calls`: the expert calls of the cell's tube (its metadata's `expert_calls`), as `tube/expert_calls`.
     """
-    from tubedagger import __version__
-
-    per_iteration = {k: np.asarray(v) for k, v in metrics.items() if not k.startswith("run/")}
-    frame = pd.DataFrame({k: v.astype(np.float64) for k, v in per_iteration.items()})
-    frame.insert(0, "iteration", np.arange(len(frame)))
-    for key, value in metrics.items():
-        if key.startswith("run/"):
-            frame[key] = float(np.asarray(value))
-    if tube_calls is not None:
-        frame["tube/expert_calls"] = float(tube_calls)
-    meta = {"sweep": spec.name, "env": spec.env_id, "algorithm": cell.algorithm, "variant": cell.variant or "",
-            "beta_minus": cell.params.get("beta_minus", np.nan), "beta_plus": cell.params.get("beta_plus", np.nan),
-            "thresholds_swept": cell.swept, "setting": cell.setting, "seed": cell.seed, "cell_id": cell.cell_id,
-            "label": cell.label, "group_seconds": seconds, "package_version": __version__,
-            "config_json": json.dumps({"host": spec_dict(spec), "cell": cell.to_dict()}, sort_keys=True,
-                                      default=str)}
-    for i, (key, value) in enumerate(meta.items()):
-        frame.insert(i, key, value)
-    return frame
+    constants = {} if tube_calls is None else {"tube/expert_calls": float(tube_calls)}
+    return cell_rows(cell, metrics, experiment=spec.name, env=spec.env_id, seconds=seconds,
+                     record={"host": spec_dict(spec)}, constants=constants)
 
 
 def spec_dict(spec: HostRunSpec) -> dict:
@@ -204,17 +178,13 @@ def load_demos(path: str, env):
     return Demos(obs=rec.obs, actions=rec.actions, alive=rec.alive)
 
 
-def _save_novice(spec: HostRunSpec, cell: Cell, kept: dict, run_dir: Path) -> Path:
-    """RUN_DIR/novices/<cell label>/: the kept novice in the expert checkpoint format, its env the Gymnasium id."""
-    from tubedagger.experiments.certify_run import NOVICES
-    from tubedagger.experts import save_expert
+def _novice_checkpoint(spec: HostRunSpec, cell: Cell, kept: dict):
+    """The kept novice in the expert checkpoint format, its env the Gymnasium id."""
     from tubedagger.loop.novice import novice_expert
 
-    novice = novice_expert(kept["params"], kept["obs_mean"], kept["obs_std"], metadata={
+    return novice_expert(kept["params"], kept["obs_mean"], kept["obs_std"], metadata={
         "env": spec.env_id, "driver": "host", "cell_id": cell.cell_id,
         "source": f"host run {spec.name}, cell {cell.label} ({spec.novice} novice)"})
-    (run_dir / NOVICES).mkdir(exist_ok=True)
-    return save_expert(novice, run_dir / NOVICES / cell.label, overwrite=True)
 
 
 SPEC_FILE = "host.json"
@@ -223,17 +193,17 @@ SPEC_FILE = "host.json"
 
 def _check_spec_file(run_dir: Path, spec: HostRunSpec, *, write: bool = False) -> None:
     """Refuse a folder that holds a sweep or another host run's spec; write the spec when missing (`write`)."""
-    import json as _json
+    import json
 
     from tubedagger.io_utils import atomic_output
 
     if (run_dir / "config.json").is_file():
         raise ValueError(f"{run_dir} is a sweep's run folder (it has config.json); give host-run a folder of its own")
     path = run_dir / SPEC_FILE
-    saved = _json.loads(_json.dumps(spec_dict(spec), default=str))
+    saved = json.loads(json.dumps(spec_dict(spec), default=str))
     if path.is_file():
         try:
-            found = _json.loads(path.read_text())
+            found = json.loads(path.read_text())
         except (OSError, ValueError) as error:
             raise ValueError(f"cannot read {path}: {error}; restore it, or use a new folder") from None
         if found != saved:
@@ -242,7 +212,7 @@ def _check_spec_file(run_dir: Path, spec: HostRunSpec, *, write: bool = False) -
                              "settings to resume, or use a new folder")
     elif write:
         with atomic_output(path, overwrite=False) as tmp:
-            Path(tmp).write_text(_json.dumps(saved, indent=2, sort_keys=True))
+            Path(tmp).write_text(json.dumps(saved, indent=2, sort_keys=True))
 
 
 def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool = False,
@@ -284,7 +254,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     gates = {}  # each algorithm's gate, built once: checked here, then run by each of its cells
     for algorithm in spec.algorithms:
         entry = get_algorithm(algorithm)
-        gates[algorithm] = entry.make_gate(spec.options.get(algorithm), tube=tube if entry.needs_tube else None)
+        gates[algorithm] = spec.gate(algorithm, tube)
         check_inputs(env, fn, gate=gates[algorithm], config=entry.loop_config(spec.loop), demos=demos,
                      state_fn=spec.state_fn)
     _check_spec_file(run_dir, spec)
@@ -310,12 +280,9 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
         metrics = driver.run(cell.seed, params, progress_path=progress_path, run_id=cell.cell_id, progress_fn=report,
                              keep_novice=keep)
         kept = metrics.pop("novice", None)
-        if kept is not None:  # before the store: a stored cell always has its kept novice
-            _save_novice(spec, cell, kept, run_dir)
         tube_calls = tube_meta.get("expert_calls") if entry.needs_tube else None
-        cell_rows = rows(spec, cell, metrics, time.perf_counter() - start, tube_calls=tube_calls)
-        write_tensorboard_log(run_dir, cell_rows, cell.label)  # first: a stored cell always has its log
-        store.write(cell.cell_id, cell_rows)
+        store_cell(run_dir, store, cell, rows(spec, cell, metrics, time.perf_counter() - start, tube_calls=tube_calls),
+                   novice=None if kept is None else _novice_checkpoint(spec, cell, kept))
         progress_path.unlink(missing_ok=True)  # the cell is in the store now
         if progress_fn is not None:
             progress_fn("stored", {"label": cell.label})
