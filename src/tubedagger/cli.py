@@ -241,8 +241,11 @@ def play(
         else:
             if env is not None:
                 expert = load_expert(path, env_name=env)  # refuses a checkpoint of another env, naming both
+            from tubedagger.envs.registry import env_picture
+
+            # An env with a picture is drawn from its observations; the others from their frames.
             result = play_brax(expert, episodes=episodes, seed=seed,
-                               keep_frames=figure is not None and expert.env_name != "nav2d")
+                               keep_frames=figure is not None and env_picture(expert.env_name) is None)
     print(result.summary())
     if figure is not None:
         print(f"saved {draw(result, figure, overwrite=overwrite, frames=frames)}")

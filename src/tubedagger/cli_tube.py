@@ -396,12 +396,14 @@ def certify(imitator: Annotated[Path, tyro.conf.arg(metavar="IMITATOR_TUBE")],
 def _parse_boxes(unsafe: str, meta: dict):
     import numpy as np
 
-    if unsafe == "walls":
-        if meta.get("env") != "nav2d":
-            raise ValueError(f"--unsafe walls means the nav2d walls, but this tube is for env {meta.get('env')!r}")
-        from tubedagger.envs.nav2d_config import Nav2DConfig
+    if not Path(unsafe).is_file() and unsafe.isidentifier():  # a named set of the env's picture: nav2d's walls
+        from tubedagger.envs.registry import env_picture
 
-        return np.asarray(Nav2DConfig().walls, np.float64)
+        picture = env_picture(meta.get("env"))
+        if picture is None:
+            raise ValueError(f"--unsafe {unsafe} names an unsafe set of the env's picture, but this tube's env "
+                             f"{meta.get('env')!r} has none; allowed: a JSON file of box rows")
+        return picture.unsafe(unsafe)
     if Path(unsafe).is_file():
         try:
             rows = json.loads(Path(unsafe).read_text(encoding="utf-8"))

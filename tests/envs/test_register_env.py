@@ -120,6 +120,35 @@ def test_an_env_without_a_physical_state_is_refused():
     assert "nostate" not in registry.ENV_SPECS
 
 
+def cart_picture():
+    """Cart1D's picture: the line from above, with a cliff left of -5 as its named unsafe set."""
+    from tubedagger.envs.picture import EnvPicture
+
+    return EnvPicture(obs_names=("x", "v"), background=lambda ax: ax.axvline(0.0, color="green"),
+                      unsafe_sets={"cliff": lambda: [[-10.0, -5.0]]})
+
+
+def test_an_env_with_its_own_picture_is_drawn_through_one_hook(tmp_path, capsys):
+    """The picture is one field of the registration: the tube's top-down figure and `--unsafe NAME` take it."""
+    from tubedagger.cli import main
+    from tubedagger.experiments.tube_figures import write_figures
+    from tubedagger.tube import ball_tube
+    from tubedagger.tube.io import load_tube, save_tube
+
+    register_env("cart1d_pic", Cart1D, solved_reward=-5.0, episode_length=40, picture="test_register_env:cart_picture")
+    try:
+        centers = np.stack([np.linspace(1.0, 0.0, 5), np.zeros(5)], axis=1)
+        path = save_tube(ball_tube(np.arange(5.0), centers, 0.2), tmp_path / "cart.npz", {"env": "cart1d_pic"})
+        tube, meta = load_tube(path)
+        written = write_figures(tube, path, meta)
+        assert sorted(p.name for p in written) == ["cart-3d.png", "cart-cart1d_pic.png", "cart-volume.png"]
+        assert main(["tube", "check", str(path), "--unsafe", "cliff"]) == 0  # the tube stays right of the cliff
+        assert main(["tube", "check", str(path), "--unsafe", "walls"]) == 2
+        assert "unsafe set 'walls'; allowed: cliff" in capsys.readouterr().err
+    finally:
+        registry.ENV_SPECS.pop("cart1d_pic", None)
+
+
 def test_an_entry_point_registers_envs_on_the_first_unknown_name(monkeypatch):
     class Point:
         name, value = "cart", "somepackage.envs:register"

@@ -130,4 +130,4 @@ def test_a_policy_gated_by_the_tube_is_rescued_by_the_expert_where_it_leaves(tmp
     code, out, _ = run(capsys, "play", tmp_path / "bad", "--tube", nav_tube, "--episodes", "4", "--figure", picture)
     assert code == 0 and "the expert took over " in out and picture.read_bytes()[:4] == b"\x89PNG"
     code, _, err = run(capsys, "play", tmp_path / "bad", "--tube", nav_tube, "--figure", tmp_path / "x.gif")
-    assert code == 2 and "allowed: a .png path on nav2d" in err
+    assert code == 2 and "allowed: a .png path on such an env" in err

@@ -220,7 +220,7 @@ def test_check_walls(tmp_path, capsys):
 
 def test_check_walls_needs_a_nav2d_tube(vdp_tube, capsys):
     assert main(["tube", "check", str(vdp_tube), "--unsafe", "walls"]) == 2
-    assert "nav2d walls" in capsys.readouterr().err
+    assert "names an unsafe set of the env's picture, but this tube's env None has none" in capsys.readouterr().err
 
 
 def test_compute_refuses_a_missing_parent_before_any_work(tmp_path, capsys):

@@ -35,7 +35,6 @@ from brax.envs.base import Env, State
 
 from tubedagger.envs.nav2d_config import Nav2DConfig
 
-OBS_NAMES = ("x [m]", "y [m]", "vx [m/s]", "vy [m/s]")
 """nav2d's observation (= its physical state): position, then velocity."""
 
 

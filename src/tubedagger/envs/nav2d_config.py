@@ -10,6 +10,9 @@ import dataclasses
 
 import numpy as np
 
+OBS_NAMES = ("x [m]", "y [m]", "vx [m/s]", "vy [m/s]")
+"""nav2d's observation entries."""
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Nav2DConfig:

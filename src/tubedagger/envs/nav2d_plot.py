@@ -1,4 +1,4 @@
-"""Top-down drawing of the nav2d arena (matplotlib, no screen needed)."""
+"""Top-down drawing of the nav2d arena (matplotlib, no screen needed): nav2d's `EnvPicture`."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from tubedagger.io_utils import atomic_output
+from tubedagger.envs.picture import EnvPicture
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -31,28 +31,17 @@ def draw_arena(ax: "Axes", config: "Nav2DConfig") -> None:
     ax.set_ylabel("y [m]")
 
 
-def draw_nav2d(
-    config: "Nav2DConfig",
-    trajectories: Sequence[np.ndarray] | np.ndarray,
-    path: str,
-    *,
-    title: str | None = None,
-) -> str:
+def draw_nav2d(config: "Nav2DConfig", trajectories: Sequence[np.ndarray] | np.ndarray, path: str, *,
+               title: str | None = None) -> str:
     """Save a PNG of the arena with trajectories, each (T, >=2) with x, y first."""
-    from tubedagger.plotting import pyplot
+    trajs = [np.asarray(t) for t in trajectories]
+    return picture(config).draw_paths(trajs, path, title=title or f"nav2d: {len(trajs)} trajectories")
 
-    plt = pyplot()
-    trajs = [np.asarray(t) for t in trajectories] if not isinstance(trajectories, np.ndarray) else list(trajectories)
-    fig, ax = plt.subplots(figsize=(8, 5))
-    draw_arena(ax, config)
-    for i, traj in enumerate(trajs):
-        if traj.ndim != 2 or traj.shape[1] < 2:
-            raise ValueError(f"trajectory {i} has shape {traj.shape}; expected (T, >=2) with x, y first")
-        ax.plot(traj[:, 0], traj[:, 1], color="tab:blue", alpha=0.6, lw=1, zorder=3)
-    ax.set_title(title or f"nav2d: {len(trajs)} trajectories")
-    ax.legend(loc="upper left")
-    fig.tight_layout()
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-    return path
+
+def picture(config: "Nav2DConfig | None" = None) -> EnvPicture:
+    """nav2d's picture (`envs.picture`): its arena, its observation names, its walls as the unsafe set."""
+    from tubedagger.envs.nav2d_config import OBS_NAMES, Nav2DConfig
+
+    config = config or Nav2DConfig()
+    return EnvPicture(obs_names=OBS_NAMES, background=lambda ax: draw_arena(ax, config),
+                      unsafe_sets={"walls": lambda: np.asarray(config.walls, np.float64)})

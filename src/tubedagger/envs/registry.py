@@ -65,6 +65,9 @@ class EnvSpec:
     """"module:Class" of the env the factory builds: how `env_name_of` names a built env (imported only then)."""
     backends: tuple[str, ...] = ()
     """Physics backends the factory takes (`backend=`), the default first; () for an env with its own dynamics."""
+    picture: str | None = None
+    """'module:attr' of the env's `envs.picture.EnvPicture` (a callable returning one), imported on use: how
+    its figures draw it from above (nav2d's arena); None: no such picture."""
     ppo_preset: dict | None = None
     """PPO hyperparameters published with the env (`experts.presets.PPOPreset` fields, with their `source`), the
     preset `train_expert` uses for it; None: the project's own or the generic preset."""
@@ -124,7 +127,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
     for s in [
         EnvSpec(name="nav2d", solved_reward=150.0, episode_length=200, solved_source="goal",
                 obs_size=4, action_size=2, state_size=4, dt=0.05, factory=_nav2d,
-                env_class="tubedagger.envs.nav2d:Nav2D"),
+                env_class="tubedagger.envs.nav2d:Nav2D", picture="tubedagger.envs.nav2d_plot:picture"),
         _brax_spec("inverted_pendulum", "brax.envs.inverted_pendulum:InvertedPendulum", solved_reward=1000.0,
                    solved_source=_PAPER, obs_size=4, action_size=1, state_size=4, dt=0.04),
         _brax_spec("inverted_double_pendulum", "brax.envs.inverted_double_pendulum:InvertedDoublePendulum",
@@ -193,7 +196,7 @@ def derived_facts(env: Env) -> dict:
 
 def register_env(name: str, factory: Callable[..., Env], *, solved_reward: float, episode_length: int,
                  solved_source: str = "user", backends: tuple[str, ...] = (), replace: bool = False,
-                 ppo_preset: dict | None = None) -> EnvSpec:
+                 ppo_preset: dict | None = None, picture: str | None = None) -> EnvSpec:
     """Register an env under `name` and return its spec; its sizes and dt are measured on `factory()`.
 
     `factory(**kwargs)` builds the bare env (with `backend=` too when
@@ -202,6 +205,7 @@ def register_env(name: str, factory: Callable[..., Env], *, solved_reward: float
     taken (a built-in always, a registered one unless `replace`), a non-finite
     solved reward, an episode length < 1, an unknown solved source, an env
     without a physical state, a `ppo_preset` that is no dict (its fields are checked where a preset is made).
+    `picture`: 'module:attr' of the env's `envs.picture.EnvPicture` factory, for its top-down figures.
     """
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"env name {name!r}; allowed: a Python identifier such as 'cart1d'")
@@ -220,7 +224,7 @@ def register_env(name: str, factory: Callable[..., Env], *, solved_reward: float
     draft = EnvSpec(name=name, solved_reward=float(solved_reward), solved_source=solved_source,
                     episode_length=episode_length, obs_size=0, action_size=0, state_size=0, dt=0.0,
                     factory=factory, env_class="", backends=tuple(backends),
-                    ppo_preset=None if ppo_preset is None else dict(ppo_preset))
+                    ppo_preset=None if ppo_preset is None else dict(ppo_preset), picture=picture)
     env = draft.build()
     try:
         facts = derived_facts(env)
@@ -295,6 +299,18 @@ def env_name_of(env: Env) -> str | None:
 def env_dt(env: Env) -> float:
     """Control time step of an env in seconds (Brax: sys.opt.timestep * n_frames)."""
     return float(env.unwrapped.dt)
+
+
+def env_picture(name: str | None):
+    """The env's `envs.picture.EnvPicture` (its `EnvSpec.picture`, imported now), or None: an unknown name, or
+    an env without one."""
+    spec = ENV_SPECS.get(name) if isinstance(name, str) else None
+    if spec is None or spec.picture is None:
+        return None
+    import importlib
+
+    module, _, attr = spec.picture.partition(":")
+    return getattr(importlib.import_module(module), attr)()
 
 
 def is_solved(name: str, reward: float) -> bool:

@@ -198,22 +198,23 @@ def play_gated(policy, tube, expert, *, episodes: int = 10, seed: int = 0, beta_
 
 
 def draw_gated(gated: GatedPlay, path: str | Path, *, overwrite: bool = False) -> Path:
-    """nav2d: the tube with its β boundaries, each episode's path (blue where the novice acted, red where the
-    expert did) and its take-over points."""
-    from tubedagger.envs.nav2d_config import Nav2DConfig
-    from tubedagger.envs.nav2d_plot import draw_arena
+    """An env with a picture (`envs.picture`: nav2d): the tube with its β boundaries, each episode's path (blue
+    where the novice acted, red where the expert did) and its take-over points."""
+    from tubedagger.envs.registry import env_picture
     from tubedagger.io_utils import refuse_existing
     from tubedagger.tube.plot import plot_top_down
 
     path = Path(path)
     refuse_existing(path, overwrite=overwrite)
-    if gated.result.env != "nav2d" or path.suffix.lower() != ".png":
-        raise ValueError(f"--figure {path} with --tube: the gated picture is drawn for nav2d as a .png; "
-                         f"allowed: a .png path on nav2d (this policy is for {gated.result.env})")
+    picture = env_picture(gated.result.env)
+    if picture is None or path.suffix.lower() != ".png":
+        raise ValueError(f"--figure {path} with --tube: the gated picture is drawn for envs with a picture of "
+                         f"their scene (nav2d) as a .png; allowed: a .png path on such an env (this policy is for "
+                         f"{gated.result.env})")
     result = gated.result
 
     def paths(ax):
-        draw_arena(ax, Nav2DConfig())
+        picture.background(ax)
         for i, length in enumerate(np.maximum(result.lengths, 1)):
             xy, acts = result.obs[i, :length, :2], gated.expert_acts[i, :length]
             for t in range(length - 1):
@@ -226,29 +227,29 @@ def draw_gated(gated: GatedPlay, path: str | Path, *, overwrite: bool = False) -
         ax.plot([], [], color="tab:red", label="expert acts")
 
     beta_minus, beta_plus = gated.beta
-    from tubedagger.experiments.tube_figures import dim_names_nav2d
-
     return plot_top_down(gated.tube, path, rings=(beta_plus, beta_minus),  # written to a temporary file, renamed
                          ring_labels=(rf"$\beta_+ = {beta_plus:g}$", rf"$\beta_- = {beta_minus:g}$"),
-                         background=paths, metadata={"dim_names": dim_names_nav2d(gated.tube.dim)},
-                         title=f"nav2d: the policy gated by the tube, {len(result.returns)} episodes")
+                         background=paths, metadata={"dim_names": picture.dim_names(gated.tube.dim)},
+                         title=f"{result.env}: the policy gated by the tube, {len(result.returns)} episodes")
 
 
 def draw(result: PlayResult, path: str | Path, *, overwrite: bool = False, width: int = 320,
          height: int = 240, fps: int = 30, frames: int | None = None) -> Path:
-    """nav2d: a PNG of every episode's path; MuJoCo-based Brax envs: a GIF of the first episode's frames (at
-    most `frames` of them)."""
+    """An env with a picture (`envs.picture`: nav2d): a PNG of every episode's path; MuJoCo-based Brax envs: a
+    GIF of the first episode's frames (at most `frames` of them)."""
+    from tubedagger.envs.registry import env_picture
     from tubedagger.io_utils import refuse_existing
 
     path = Path(path)
     refuse_existing(path, overwrite=overwrite)
     env = result.env_object
-    if result.env == "nav2d":
+    picture = env_picture(result.env)
+    if picture is not None:
         if path.suffix.lower() != ".png":
-            raise ValueError(f"--figure {path}: nav2d draws a picture; allowed: a .png path")
+            raise ValueError(f"--figure {path}: {result.env} draws a picture; allowed: a .png path")
         trajectories = [o[:max(int(n), 1)] for o, n in zip(result.obs, result.lengths)]
         with atomic_output(path, overwrite=overwrite) as tmp:
-            env.render(trajectories, str(tmp), title=f"nav2d: {len(trajectories)} episodes of the policy")
+            picture.draw_paths(trajectories, tmp, title=f"{result.env}: {len(trajectories)} episodes of the policy")
         return path
     if path.suffix.lower() != ".gif":
         raise ValueError(f"--figure {path}: {result.env} is drawn as an animated GIF; allowed: a .gif path")

@@ -97,7 +97,7 @@ def _bytes_sha256(path: str | None) -> str | None:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def make_env(spec: HostRunSpec):
+def make_host_env(spec: HostRunSpec):
     """The spec's env: `gymnasium.make`, or a SyncVectorEnv of `vector_envs` copies."""
     from tubedagger.host.spaces import make_gym_env
 
@@ -241,7 +241,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     cells = plan(spec)
     run_dir = Path(run_dir)
     ResultsStore.check_new(run_dir, parents=parents)
-    env = make_env(spec)
+    env = make_host_env(spec)
     fn = expert if expert is not None else load_expert_callable(spec.expert, env)
     if spec.state_fn is not None:
         load_state_fn(spec.state_fn)  # an import error stops here, even where no gate calls the function
