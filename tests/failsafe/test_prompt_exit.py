@@ -142,3 +142,47 @@ def test_a_sweep_whose_tube_build_fails_exits_at_once(tmp_path):
     assert code == 2 and len(errors) == 1 and "did not converge" in errors[0], out[-2000:]
     assert "reached confidence" in errors[0] and "bound 'order'" not in errors[0]
     assert not (tmp_path / "run").exists()
+
+
+FAILING_EXPERT = """
+from tubedagger.host.toy import point_mass_expert
+
+calls = 0
+
+
+def expert(obs):
+    global calls
+    calls += 1
+    if calls > 80:  # after the demonstrations, inside the loop's first collection
+        raise ConnectionError("the teleoperation link dropped")
+    return point_mass_expert(obs)
+"""
+
+
+def test_a_host_run_whose_expert_fails_exits_at_once_and_keeps_its_progress(tmp_path):
+    """The expert raises in the middle of a host run: one error line, exit 1 within seconds of it, the
+    collected episodes kept for the resume, and nothing else left behind."""
+    from tubedagger.host.toy import ENV_ID
+
+    (tmp_path / "failing_expert.py").write_text(FAILING_EXPERT)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tubedagger.cli", "host-run", f"tubedagger.host.toy:{ENV_ID}", str(out),
+         "--expert", "failing_expert:expert", "--algorithms", "distance", "--iterations", "2",
+         "--eval-episodes", "1", "--train-steps", "10", "--expert-episodes", "1", "--no-report"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True, cwd=tmp_path,
+        env={**os.environ, "TUBEDAGGER_COMPILATION_CACHE": "off"})
+    lines, failed_at = [], None
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith("tubedagger: error:"):
+            failed_at = time.monotonic()
+            break
+    assert failed_at is not None, "".join(lines)[-2000:]
+    rest = proc.stdout.read()
+    code = proc.wait(timeout=120)
+    assert time.monotonic() - failed_at < SLACK_SECONDS + 1.0, "the process outlived its error"
+    assert code == 1 and "the teleoperation link dropped" in lines[-1], "".join(lines)[-2000:]
+    assert "run the same command again to resume" in rest
+    assert list((out / "host").glob("*.progress.npz")), "the collected episodes were not kept"
+    assert not list((out / "results").glob("*.parquet"))
