@@ -315,6 +315,7 @@ tube = [[0.5, 0.8]]
 [tube]
 batch_size = 64
 gamma = 0.2
+source = "gotube"
 [loop]
 iterations = 2
 eval_episodes = 2
