@@ -33,5 +33,5 @@ def test_citation_cff_cites_the_paper_and_gotube():
 def test_the_tensorboard_viewer_the_readme_names_is_a_pinned_extra():
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     assert extras["tensorboard"] == ["tensorboard==2.21.0"]
-    readme = (ROOT / "README.md").read_text()
-    assert 'pip install -e ".[tensorboard]" && tensorboard --logdir runs/demo/tensorboard' in readme
+    guide = (ROOT / "docs" / "development.md").read_text()
+    assert 'pip install -e ".[tensorboard]" && tensorboard --logdir runs/demo/tensorboard' in guide

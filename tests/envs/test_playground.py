@@ -164,11 +164,11 @@ def test_cartpole_balance_of_playground_itself(monkeypatch, tmp_path):
     from tubedagger.experts.presets import preset_for
 
     root = Path(__file__).resolve().parents[2]
-    readme = (root / "README.md").read_text()
+    readme = (root / "docs" / "envs.md").read_text()
     block = next(b for b in re.findall(r"```python\n(.*?)```", readme, flags=re.S) if "register_playground_env(" in b)
     scope = {}
     try:
-        exec(compile(textwrap.dedent(block), "README.md (Playground)", "exec"), scope)  # the README's example as printed
+        exec(compile(textwrap.dedent(block), "docs/envs.md (Playground)", "exec"), scope)  # the README's example as printed
         spec = scope["spec"]
         assert (spec.name, spec.solved_reward, spec.episode_length, spec.obs_size, spec.state_size) == (
             "cartpole_900", 900.0, 1000, 5, 4)

@@ -14,7 +14,7 @@ def test_gym_and_minari_extras_are_pinned_and_part_of_test():
     assert "minari==0.5.4" in extras["minari"]
     assert {"gymnasium[mujoco]==1.3.0", "minari==0.5.4"} <= set(extras["test"])
     assert "h5py==3.16.0" in extras["minari"] and "h5py==3.16.0" in extras["test"]  # Minari's hdf5 storage
-    assert 'pip install -e ".[gym]"' in (ROOT / "README.md").read_text()
+    assert 'pip install -e ".[gym]"' in (ROOT / "docs" / "gymnasium.md").read_text()
 
 
 def test_installed_versions_keep_the_pins():

@@ -1,4 +1,4 @@
-"""Gymnasium's InvertedPendulum-v5 end to end (slow): the experts' returns there, and the README's worked example."""
+"""Gymnasium's InvertedPendulum-v5 end to end (slow): the experts' returns there, and the worked example of docs/gymnasium.md."""
 
 import os
 
@@ -72,7 +72,7 @@ def _euler_copy(xml: str) -> str:
 
 
 def test_the_readme_example_runs_tubedagger_and_baselines_on_inverted_pendulum(tmp_path, capsys):
-    """The README's worked example, smaller: 2 algorithms beside TubeDAgger, one seed, 5 iterations."""
+    """The worked example of docs/gymnasium.md, smaller: 2 algorithms beside TubeDAgger, one seed, 5 iterations."""
     import pandas as pd
 
     from tubedagger.cli import main

@@ -1,4 +1,4 @@
-"""The README's Gymnasium worked example ("Gymnasium envs and any expert"), run as printed in a fresh folder."""
+"""The Gymnasium worked example of docs/gymnasium.md, run as printed in a fresh folder."""
 
 import os
 import re
@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.mark.slow
 def test_the_readme_gymnasium_example_runs_as_printed(tmp_path):
-    text = (ROOT / "README.md").read_text().split("Worked example on Gymnasium's `InvertedPendulum-v5`")[1]
+    text = (ROOT / "docs" / "gymnasium.md").read_text().split("Worked example on Gymnasium's `InvertedPendulum-v5`")[1]
     block = re.search(r"```bash\n(.*?)```", text, flags=re.S).group(1)
     lines = [line for line in block.splitlines() if not line.startswith("pip install")]  # installed already
     script = "set -e\n" + "\n".join(lines)

@@ -8,7 +8,7 @@
 (`playground_CartpoleBalance` is registered already, through the package's entry point: `register_known`.)
 
 Playground (`pip install playground==0.2.0`; its `warp-lang` requirement is only needed for the Warp
-backend, see README) builds MJX envs whose state is a `mujoco_playground.State(data, obs, reward, done,
+backend, see docs/envs.md) builds MJX envs whose state is a `mujoco_playground.State(data, obs, reward, done,
 metrics, info)`. `PlaygroundEnv` presents one as a Brax `Env`: the state's `data` (an `mjx.Data`) becomes
 Brax's `pipeline_state`, so Brax's wrappers and PPO, the tube builder and the DAgger loop run it unchanged.
 It implements the env protocol (`envs.protocol`) over MuJoCo's generalised coordinates:
@@ -39,7 +39,7 @@ from brax.envs.base import Env, State
 from tubedagger.envs.protocol import normalise_quaternions, quaternion_starts
 
 INSTALL = "pip install 'playground==0.2.0'"
-"""What to install for these envs (the README says why without its Warp requirement)."""
+"""What to install for these envs (docs/envs.md says why without its Warp requirement)."""
 PREFIX = "playground_"
 """Registered names are PREFIX + Playground's own name (`playground_CartpoleBalance`)."""
 

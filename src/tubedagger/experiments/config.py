@@ -447,7 +447,7 @@ PRESETS: dict[str, SweepConfig] = {
     # Beyond inverted_pendulum the novice sees the observations scaled by the expert's statistics (a Brax PPO
     # checkpoint carries them): measured on inverted_double_pendulum, every gate fails on the raw observations
     # (best rewards 1366-2022, 0-1 of 5 solved, against 8524-9360 with the expert's statistics; BENCHMARKS
-    # "The novice's inputs"). Privileged, and said so in README; the loop's default stays without it.
+    # "The novice's inputs"). Privileged, and said so in docs/experiments.md; the loop's default stays without it.
     **{env: _paper_preset(env, iterations=20, obs_normalizer="expert") for env in (
         "inverted_double_pendulum", "ant", "halfcheetah", "humanoid", "humanoidstandup", "pusher", "reacher",
         "hopper")},

@@ -106,7 +106,7 @@ def resolve_expert(env_name: str, expert: str | Path | None = None) -> ResolvedE
         if env_name not in SHIPPED_EXPERTS:
             raise ValueError(f"env {env_name!r} has no shipped expert; give an expert checkpoint (--expert PATH); "
                              f"experts ship for {', '.join(SHIPPED_EXPERTS)}; the paper's authors published theirs "
-                             "(GitHub FranzKnut/jax_rl_util; import one with `tubedagger import-expert`: README "
+                             "(GitHub FranzKnut/jax_rl_util; import one with `tubedagger import-expert`: docs/experts.md "
                              "\"The paper's large envs\")")
         path = shipped_expert_path(env_name)
     else:

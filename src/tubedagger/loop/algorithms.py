@@ -120,9 +120,9 @@ def unregister(name: str) -> None:
 
 
 def registry_table() -> str:
-    """The README's gate table (Markdown), generated from the registry: name, label, options, params, rule, oracle.
+    """The gate table of docs/loop.md (Markdown), generated from the registry: name, label, options, params, rule, oracle.
 
-    tests/test_readme.py checks the README's copy against it; regenerate with
+    tests/test_readme.py checks the guide's copy against it; regenerate with
     `python -c "from tubedagger.loop.algorithms import registry_table; print(registry_table())"`.
     """
     def value(v) -> str:

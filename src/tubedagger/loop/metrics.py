@@ -90,9 +90,15 @@ def iteration_metrics(*, reward: jax.Array, alive: jax.Array, expert_acts: jax.A
     """Metrics of one iteration from its rollouts.
 
     Args:
-      reward, alive, expert_acts, switched, failed, score, labels: (B, T) per
-        step of the B parallel episodes (masked by `alive` already where it
-        matters: reward, expert_acts, switched, failed, labels).
+      reward: (B, T) per step of the B parallel episodes, as are the next
+        six (masked by `alive` already where it matters: reward,
+        expert_acts, switched, failed, labels).
+      alive: (B, T) 1.0 while an episode runs.
+      expert_acts: (B, T) bool, the expert acted.
+      switched: (B, T) bool, a hand-over.
+      failed: (B, T) 1.0 at a failing done.
+      score: (B, T) the gate's enter score.
+      labels: (B, T) bool, the steps whose labels entered D.
       collect: (B,) static bool, which episodes are gated collections (the
         others evaluate the novice alone).
       solved_reward: the env's solved threshold.

@@ -166,7 +166,8 @@ def novice_expert(params: Any, obs_mean: jax.Array, obs_std: jax.Array, *, metad
     Args:
       params: the novice's MLP params with a leading member axis of size 1 (`NetState.params`; an
         ensemble's mean of K > 1 members is not one MLP and is refused).
-      obs_mean, obs_std: (obs_size,) its input scaling (the checkpoint's normalizer).
+      obs_mean: (obs_size,) its input scaling's mean (the checkpoint's normalizer).
+      obs_std: (obs_size,) its input scaling's std.
       metadata: at least "env" (and the expert's "backend", "obs_mask": what rebuilds its env).
 
     The network is stored with distribution "clipped_normal": Brax's layout
