@@ -8,7 +8,7 @@
 #   2. the tests that matter on a GPU (the loop against its goldens and the host driver, the driven batch,
 #      a tube's held-out coverage): their pass/fail, which says whether CPU goldens hold on the GPU;
 #   3. the demo cold (a new, empty compilation cache) and warm (the same cache), each timed;
-#   4. one ant sweep at the paper's budget with the authors' expert (bench/bench_paper.py --envs ant
+#   4. one ant sweep at the `paper` preset's budget (the paper's grids, our 20 iterations) with the authors' expert (bench/bench_paper.py --envs ant
 #      --budget paper), if its checkpoint was carried to .anchor/ant.ckpt (the anchor experts are never
 #      committed; copy ../shared/anchor-experts/generalized/ant.ckpt there, in a folder .git/info/exclude
 #      ignores, and name .anchor in the device call's carry).
