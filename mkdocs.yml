@@ -11,6 +11,7 @@ nav:
   - The demo: demo.md
   - Guides:
       - The command line: cli.md
+      - Command-line reference: cli-reference.md
       - Environments: envs.md
       - Experts: experts.md
       - Reach-tubes: tubes.md

@@ -25,6 +25,13 @@ def test_the_docs_site_builds_strictly_with_the_api_reference(tmp_path):
     assert 'id="tubedagger.experiments.tube_sources.TubeSource"' in sources
 
 
+def test_the_cli_reference_is_the_commands_own_help():
+    sys.path.insert(0, str(ROOT / "docs"))
+    from render_cli import PAGE, page
+
+    assert PAGE.read_text() == page(), "docs/cli-reference.md is stale: python docs/render_cli.py"
+
+
 def test_every_guide_is_in_the_navigation_and_the_readme_links_it():
     def pages(entries):
         for entry in entries:
