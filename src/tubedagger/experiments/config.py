@@ -138,7 +138,8 @@ class SweepConfig(ExperimentSpec):
     env: str
     """Environment name (see `tubedagger envs`)."""
     expert: str | None = None
-    """Expert checkpoint path; None: the shipped expert (nav2d, inverted_pendulum)."""
+    """Expert checkpoint path, or 'module:attr' of a policy expert (`experts.policy_expert`: any jittable JAX
+    policy, or a factory of one taking the env); None: the shipped expert (nav2d, inverted_pendulum)."""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """Seeds of the runs (the paper: 5)."""
     algorithms: tuple[str, ...] = ("tube", "lazy", "ensemble", "dagger", "bc")
@@ -176,7 +177,8 @@ class SweepConfig(ExperimentSpec):
         algorithms = self.algorithms
         env_spec(self.env)  # unknown env: ValueError naming the valid ones
         if self.expert is not None and not isinstance(self.expert, str):
-            raise ValueError(f"expert = {self.expert!r}; allowed: a checkpoint path (a string) or none")
+            raise ValueError(f"expert = {self.expert!r}; allowed: a checkpoint path or 'module:attr' of a policy "
+                             "expert (a string), or none")
         variants = check_list("tube_variants", self.tube_variants)
         for variant in variants:
             if variant not in TUBE_VARIANTS:

@@ -93,22 +93,28 @@ def checkpoint_hash(path) -> str:
 
 
 def resolve_expert(env_name: str, expert: str | Path | None = None) -> ResolvedExpert:
-    """Load the expert for `env_name` (a checkpoint path, or None for the shipped one) and hash it.
+    """Load the expert for `env_name` and hash it: a checkpoint path, 'module:attr' of a policy expert
+    (`experts.policy_expert`: any jittable JAX policy, or a factory of one), or None for the shipped one.
 
     ValueError: an unknown env (naming the valid ones), no shipped expert for
     the env (naming those that have one), or an expert for another env.
     """
     from tubedagger.envs.registry import env_spec
     from tubedagger.experts import SHIPPED_EXPERTS, load_expert, shipped_expert_path
+    from tubedagger.experts.policy_expert import expert_digest, is_policy_name, load_policy_expert
 
     env_spec(env_name)  # an unknown env: ValueError naming the valid ones
     if expert is None:
         if env_name not in SHIPPED_EXPERTS:
             raise ValueError(f"env {env_name!r} has no shipped expert; give an expert checkpoint (--expert PATH); "
                              f"experts ship for {', '.join(SHIPPED_EXPERTS)}; the paper's authors published theirs "
-                             "(GitHub FranzKnut/jax_rl_util; import one with `tubedagger import-expert`: docs/experts.md "
-                             "\"The paper's large envs\")")
+                             "(GitHub FranzKnut/jax_rl_util; import one with `tubedagger import-expert`: "
+                             "docs/experts.md \"The paper's large envs\")")
         path = shipped_expert_path(env_name)
+    elif is_policy_name(expert) and not Path(expert).exists():
+        loaded = load_policy_expert(str(expert), env_name)
+        return ResolvedExpert(expert=loaded, path=Path(str(expert)), sha256=expert_digest(str(expert), loaded),
+                              env_name=env_name)
     else:
         path = Path(expert)
     with warnings.catch_warnings():

@@ -147,6 +147,9 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
                         obs, actions, demos.alive.reshape(-1) > 0)
     novice = Novice(obs_size=expert.obs_size, action_size=expert.action_size)
     choice = settings.obs_normalizer or LoopConfig().obs_normalizer
+    if choice == "expert" and expert.normalizer is None:
+        raise ValueError("obs_normalizer = 'expert' needs the expert's observation statistics, and this expert has "
+                         "none; allowed for it: 'none' or 'demos'")
     stats = (expert.normalizer.mean, expert.normalizer.std) if choice == "expert" else None
     mean, std = input_scaling(choice, obs, demos.alive.reshape(-1) > 0, stats)
     untrained = novice.init(init_key, obs_mean=mean, obs_std=std)

@@ -10,6 +10,7 @@ from tubedagger.experts.checkpoint import (
     load_expert,
     save_expert,
 )
+from tubedagger.experts.policy_expert import PolicyExpert
 from tubedagger.experts.presets import PRESETS, PPOPreset, preset_for
 from tubedagger.experts.train import evaluate_expert, expert_env, train_expert
 
@@ -31,7 +32,7 @@ def load_shipped_expert(env_name: str) -> Expert:
 
 
 __all__ = [
-    "CheckpointError", "Expert", "NetworkConfig", "PPOPreset", "PRESETS", "SHIPPED_EXPERTS",
+    "CheckpointError", "Expert", "NetworkConfig", "PPOPreset", "PRESETS", "PolicyExpert", "SHIPPED_EXPERTS",
     "evaluate_expert", "expert_env", "import_brax_pickle", "load_expert", "load_shipped_expert",
     "preset_for", "save_expert", "shipped_expert_path", "train_expert",
 ]

@@ -117,12 +117,15 @@ def check_unsafe(boxes, obs_size: int) -> np.ndarray:
     return array.astype(np.float32)
 
 
-def _check_expert(env: Env, expert: Expert) -> None:
+def _check_expert(env: Env, expert: Expert, config: LoopConfig) -> None:
     inferred = env_name_of(env)
     if expert.env_name and inferred and expert.env_name != inferred:
         raise ValueError(f"expert is for env {expert.env_name!r} but the env is {inferred!r}; "
                          f"allowed: an expert trained on {inferred!r}")
     expert.check_env(env)  # CheckpointError (a ValueError) naming both sizes
+    if config.obs_normalizer == "expert" and expert.normalizer is None:
+        raise ValueError("obs_normalizer = 'expert' scales the novice's inputs by the expert's observation "
+                         "statistics, and this expert has none; allowed for it: 'none' or 'demos'")
 
 
 def _episode_length(env: Env, config: LoopConfig) -> int:
@@ -146,7 +149,7 @@ def _state_size(env: Env) -> int | None:
 
 def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Trajectory | None,
            unsafe=None) -> _Setup:
-    _check_expert(env, expert)
+    _check_expert(env, expert, config)
     obs_size, action_size = observation_size(env), int(env.action_size)  # traced: Brax runs reset eagerly
     spec = LoopSpec(obs_size=obs_size, action_size=action_size, action_low=config.action_low,
                     action_high=config.action_high, state_size=_state_size(env))
@@ -338,8 +341,9 @@ def _start(s: _Setup, key: jax.Array, params: RunParams, demonstrations: Demonst
         raise TypeError(f"run takes RunParams(gate=..., loop=...), got {type(params).__name__}")
     demo_key, novice_key, gate_key, iteration_keys = run_keys(key, s.config.iterations)
     buffer, demo_calls = _seed_buffer(s, demo_key, demonstrations)
+    stats = s.expert.normalizer  # None for a policy expert without observation statistics
     novice_state, gate_state = s.core.init(novice_key, gate_key, buffer,
-                                           (s.expert.normalizer.mean, s.expert.normalizer.std))
+                                           None if stats is None else (stats.mean, stats.std))
     return (novice_state, gate_state, buffer, demo_calls), iteration_keys
 
 
