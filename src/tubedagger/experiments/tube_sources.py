@@ -15,7 +15,7 @@ A source is a small object (`TubeSource`):
 * `build(request) -> BuiltTube`: the tube, its metadata and the arrays kept
   beside it. The metadata must count what the tube cost the expert
   (`expert_calls`) and say whether its bound reached its target
-  (`converged`); `coordinates` names its space.
+  (`converged`); the tube's own `coordinates` must be the requested space's.
 
 A `TubeRequest` is what the sweep asks for: the resolved expert, the space
 ("obs", "obs+action", "state": the sweep's tube variant), the horizon, the
@@ -84,7 +84,7 @@ class BuiltTube:
     """The `tube.Tube`."""
     metadata: dict
     """JSON metadata (`tube.io`); must hold "converged" (bool) and "expert_calls" (what the tube cost the
-    expert), and "coordinates" (its space)."""
+    expert). The store records the tube's own `coordinates` there."""
     extras: dict = dataclasses.field(default_factory=dict)
     """Arrays saved in the tube file beside it (e.g. GoTube's per-step coverage)."""
     farthest: np.ndarray | None = None
