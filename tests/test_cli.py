@@ -99,7 +99,7 @@ def test_eval_expert_takes_a_shipped_name(capsys):
     code, out, _ = run(capsys, "eval-expert", "nav2d", "--episodes", "4")
     assert code == 0 and "nav2d: return" in out and "±" in out and "over 4 episodes" in out
     code, _, err = run(capsys, "eval-expert", "navv")
-    assert code == 2 and "'navv' is neither a checkpoint path nor a shipped expert; shipped: nav2d" in err
+    assert code == 2 and "'navv' is neither a checkpoint path, a shipped expert nor a policy expert's 'module:attr'; shipped: nav2d" in err
     assert len(err.strip().splitlines()) == 1
 
 
@@ -306,7 +306,7 @@ def test_tube_compute_and_sweep_take_a_shipped_expert_name(capsys, tmp_path):
                        "--out", str(tmp_path / "t.npz"))
     assert code == 2 and "shipped/nav2d was trained on 'nav2d', not 'inverted_pendulum'" in err
     code, _, err = run(capsys, "sweep", "nav2d", str(tmp_path / "run"), "--expert", "navv")
-    assert code == 2 and "'navv' is neither a checkpoint path nor a shipped expert" in err
+    assert code == 2 and "'navv' is neither a checkpoint path, a shipped expert nor a policy" in err
     assert not (tmp_path / "t.npz").exists() and not (tmp_path / "run").exists()
 
 

@@ -189,19 +189,25 @@ def defaulting(metavar: str, default: str, kind=float):
 
 
 def expert_path(value: str | Path) -> Path:
-    """The checkpoint behind `value`: an existing path as it is, else the shipped expert of that name.
+    """The checkpoint behind `value`: an existing path as it is, else the shipped expert of that name, else a
+    policy expert's 'module:attr' as it is (`experts.policy_expert`; the commands that build tubes and sweeps
+    resolve it).
 
-    A bare name (no folder, no suffix) that is neither raises a ValueError naming the shipped experts;
+    A bare name (no folder, no suffix) that is none of these raises a ValueError naming the shipped experts;
     any other path is left for the checkpoint loader to refuse.
     """
     path = Path(value)
     if path.exists():
         return path
     from tubedagger.experts import SHIPPED_EXPERTS, shipped_expert_path
+    from tubedagger.experts.policy_expert import is_policy_name
+
+    if is_policy_name(value):
+        return path
 
     if str(value) in SHIPPED_EXPERTS:
         return shipped_expert_path(str(value))
     if len(path.parts) == 1 and not path.suffix:
-        raise ValueError(f"expert {str(value)!r} is neither a checkpoint path nor a shipped expert; "
-                         f"shipped: {', '.join(SHIPPED_EXPERTS)}")
+        raise ValueError(f"expert {str(value)!r} is neither a checkpoint path, a shipped expert nor a policy "
+                         f"expert's 'module:attr'; shipped: {', '.join(SHIPPED_EXPERTS)}")
     return path

@@ -73,3 +73,15 @@ def test_the_experts_guide_example_runs_as_printed():
     expert = scope["EXPERT"]
     assert isinstance(expert, PolicyExpert) and expert.env_name == "nav2d"
     assert expert.policy()(jax.numpy.zeros(4), jax.random.PRNGKey(0)).shape == (2,)
+
+
+def test_tube_compute_takes_a_policy_expert_on_the_command_line(tmp_path):
+    from tubedagger.cli import main
+    from tubedagger.tube.io import load_tube
+
+    out = tmp_path / "pd.npz"
+    assert main(["tube", "compute", "--env", "nav2d", "--expert", "pd_policy:NAV2D_PD", "--out", str(out),
+                 "--batch-size", "64", "--horizon", "20"]) == 0
+    tube, meta = load_tube(out)
+    assert tube.horizon == 20 and meta["expert_path"] == "pd_policy:NAV2D_PD"
+    assert meta["expert_hash"] == resolve_expert("nav2d", "pd_policy:NAV2D_PD").sha256
