@@ -374,8 +374,7 @@ def certify_novice(expert_tube: str | Path, novice: str | Path, *, novice_tube: 
 def _certify(inputs: _Inputs, *, novice_tube: str | Path | None, tol: float, allow_unconverged: bool,
              novice_noise: float, shape: str) -> Certificate:
     """`certify_novice` on checked inputs."""
-    from tubedagger.experiments.tube_sources import GoTubeSource, TubeRequest
-    from tubedagger.experiments.tube_store import ensure_tube
+    from tubedagger.experiments.tube_store import ensure_expert_tube
     from tubedagger.tube.gotube import GoTubeConfig
     from tubedagger.tube.io import load_tube
 
@@ -391,10 +390,9 @@ def _certify(inputs: _Inputs, *, novice_tube: str | Path | None, tol: float, all
         save_tube(inner, path, meta, overwrite=True, extras={"novice_max_ratio": per_step})
         return dataclasses.replace(cert, novice_tube=path, expert_tube=expert_path, novice=novice,
                                    build_seconds=time.perf_counter() - start - cert.certify_seconds)
-    source = GoTubeSource(settings=GoTubeConfig(**record["gotube"]), action_noise=float(novice_noise))
-    request = TubeRequest(resolved=resolved, space=record["variant"], horizon=record["horizon"], sigma=0.0,
-                          seed=record["seed"])
-    inner, _ = ensure_tube(path, source, request, allow_unconverged=allow_unconverged, check_resets=False)
+    inner, _ = ensure_expert_tube(path, resolved, GoTubeConfig(**record["gotube"]), space=record["variant"],
+                                  horizon=record["horizon"], seed=record["seed"], action_noise=float(novice_noise),
+                                  allow_unconverged=allow_unconverged, check_resets=False)
     build = time.perf_counter() - start
     _, novice_meta = load_tube(path)
     cert = certify_tubes(inner, novice_meta, outer, expert_meta, tol=tol)
