@@ -10,7 +10,7 @@ from tubedagger.experiments.config import SweepConfig, TubeSettings
 from tubedagger.experiments.expert_tube import resolve_expert
 from tubedagger.experiments.sweep import load_results, run_sweep
 from tubedagger.experts import PolicyExpert
-from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
+from tubedagger.loop import LoopConfig, get_algorithm, make_run
 
 LOOP = {"iterations": 1, "eval_episodes": 1, "train_steps": 10, "expert_episodes": 1, "episode_length": 40}
 
