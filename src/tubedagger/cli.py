@@ -32,6 +32,7 @@ from tubedagger.cli_common import (
     console,
     expert_path,
     in_flags,
+    load_named_expert,
     one_line_arguments,
     one_line_field_docstrings,
     print_summary,
@@ -127,7 +128,7 @@ def train_expert(
 
 
 def eval_expert(
-    path: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT")],
+    path: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT|MODULE:ATTR")],
     /,
     env: Annotated[Optional[str], tyro.conf.arg(metavar="ENV")] = None,
     episodes: int = 10,
@@ -136,19 +137,18 @@ def eval_expert(
     """Print the mean ± std return of an expert's deterministic policy over N episodes.
 
     Args:
-        path: A shipped expert's name (nav2d, inverted_pendulum), a checkpoint directory, or a Brax pickle
-            (then --env is required).
-        env: Environment name; required for a pickle, checked against a checkpoint's own.
+        path: A shipped expert's name (nav2d, inverted_pendulum), a checkpoint directory, a Brax pickle
+            (then --env is required), or a policy expert's 'module:attr' (any jittable JAX policy,
+            docs/experts.md; then --env is required).
+        env: Environment name; required for a pickle and a policy expert, checked against a checkpoint's own.
         episodes: Number of episodes.
         seed: Seed of the reset distribution.
     """
-    from tubedagger.experts import evaluate_expert, expert_env, load_expert
+    from tubedagger.experts import evaluate_expert, expert_env
 
     if episodes < 1:
         raise ValueError(f"--episodes {episodes}; it must be >= 1")
-    with collected_warnings() as caught:
-        expert = load_expert(expert_path(path), env_name=env)
-    print_warnings(caught)
+    expert = load_named_expert(path, env)
     start = time.monotonic()
     returns = evaluate_expert(expert, episodes=episodes, seed=seed, env=expert_env(expert))
     print(
@@ -158,7 +158,7 @@ def eval_expert(
 
 
 def play(
-    policy: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT|MODULE:CALLABLE")],
+    policy: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT|MODULE:ATTR")],
     /,
     env: Annotated[Optional[str], tyro.conf.arg(metavar="ENV")] = None,
     episodes: int = 10,
@@ -177,10 +177,12 @@ def play(
 
     Args:
         policy: A shipped expert's name, a checkpoint directory (an expert, or a novice from RUN_DIR/novices/ of
-            a sweep, the demo or a host run), or a host expert 'module:callable' (then --env is a Gymnasium id).
+            a sweep, the demo or a host run), a policy expert's 'module:attr' (any jittable JAX policy; then
+            --env is a registered env), or a host expert 'module:callable' (then --env is a Gymnasium id).
         env: For a checkpoint: its env (checked against the checkpoint's own), or a Gymnasium id to run it
             there (observations as they are, actions scaled from [-1, 1] to the env's box; a host run's novice
-            names its Gymnasium id itself). For 'module:callable': the Gymnasium env id.
+            names its Gymnasium id itself). For 'module:attr': a registered env name (a policy expert) or a
+            Gymnasium env id (a host expert).
         episodes: Number of episodes (deterministic policy, the env's reset distribution).
         seed: Seed of the resets (the same episodes as `eval-expert --seed`).
         figure: nav2d: a .png of every episode's path; MuJoCo-based Brax envs: a .gif of the first episode
@@ -209,9 +211,18 @@ def play(
     if tube is not None:
         return _play_gated(policy, tube, expert=expert, episodes=episodes, seed=seed, beta_minus=beta_minus,
                            beta_plus=beta_plus, sigma=sigma, figure=figure, overwrite=overwrite)
-    if ":" in policy and not Path(policy).exists():
+    from tubedagger.envs.registry import registered_names
+
+    if ":" in policy and not Path(policy).exists() and env in registered_names():  # a policy expert
+        from tubedagger.envs.registry import env_picture
+
+        expert = load_named_expert(policy, env)
+        result = play_brax(expert, episodes=episodes, seed=seed,
+                           keep_frames=figure is not None and env_picture(env) is None)
+    elif ":" in policy and not Path(policy).exists():
         if env is None:
-            raise ValueError(f"policy {policy!r} is a host callable; give its Gymnasium env id with --env ENV_ID")
+            raise ValueError(f"policy {policy!r} is a 'module:attr'; give --env: a registered env for a policy "
+                             "expert (`tubedagger envs`), or a Gymnasium env id for a host callable")
         if figure is not None:
             raise ValueError("--figure draws Brax envs (nav2d, the MuJoCo tasks); a Gymnasium env draws itself "
                              "(gymnasium.make(..., render_mode='rgb_array'))")
@@ -221,7 +232,6 @@ def play(
         gym_env = make_gym_env(env)
         result = play_gym(gym_env, load_expert_callable(policy, gym_env), episodes=episodes, seed=seed)
     else:
-        from tubedagger.envs.registry import registered_names
         from tubedagger.experts import load_expert
 
         path = expert_path(policy)
@@ -256,14 +266,13 @@ def _play_gated(policy: str, tube_path: Path, *, expert, episodes, seed, beta_mi
     """`play --tube`: the policy as the gate's novice (`experiments.play.play_gated`)."""
     from tubedagger.experiments.expert_tube import resolve_for_tube
     from tubedagger.experiments.play import draw_gated, play_gated
-    from tubedagger.experts import load_expert
     from tubedagger.tube.io import load_tube
 
     tube, meta = load_tube(tube_path)
     if not meta.get("env"):
         raise ValueError(f"--tube {tube_path} is not an env tube (built by `tube compute --env` or a sweep)")
+    novice = load_named_expert(policy, meta["env"])
     with collected_warnings() as caught:
-        novice = load_expert(expert_path(policy))
         supervisor = resolve_for_tube(meta, expert_path(expert) if expert is not None else None).expert
     print_warnings(caught)
     gated = play_gated(novice, tube, supervisor, episodes=episodes, seed=seed, beta_minus=beta_minus,

@@ -178,7 +178,7 @@ def print_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, title: 
 
 EnvName = Annotated[str, tyro.conf.arg(metavar="ENV")]
 OutDir = Annotated[Path, tyro.conf.arg(metavar="OUT")]
-ExpertRef = Annotated[Optional[str], tyro.conf.arg(metavar="NAME|PATH")]
+ExpertRef = Annotated[Optional[str], tyro.conf.arg(metavar="NAME|PATH|MODULE:ATTR")]
 
 
 def defaulting(metavar: str, default: str, kind=float):
@@ -211,3 +211,23 @@ def expert_path(value: str | Path) -> Path:
         raise ValueError(f"expert {str(value)!r} is neither a checkpoint path, a shipped expert nor a policy "
                          f"expert's 'module:attr'; shipped: {', '.join(SHIPPED_EXPERTS)}")
     return path
+
+
+def load_named_expert(value: str | Path, env_name: str | None = None):
+    """The compiled loop's expert `value` names: a policy expert's 'module:attr' (`env_name` required, a
+    registered env), else the checkpoint of `expert_path(value)`, checked against `env_name` when given.
+
+    Returns an `experts.Expert` or an `experts.PolicyExpert` (the protocol both share); the warnings of
+    loading a checkpoint are printed.
+    """
+    from tubedagger.experts import load_expert
+    from tubedagger.experts.policy_expert import is_policy_name, load_policy_expert
+
+    if is_policy_name(value) and not Path(value).exists():
+        if env_name is None:
+            raise ValueError(f"expert {str(value)!r} is a policy expert's 'module:attr'; give its env with --env ENV")
+        return load_policy_expert(str(value), env_name)
+    with collected_warnings() as caught:
+        expert = load_expert(expert_path(value), env_name=env_name)
+    print_warnings(caught)
+    return expert

@@ -28,3 +28,19 @@ PENDULUM_SIZED = PolicyExpert(act=lambda obs, key: jnp.zeros(1), env_name="nav2d
 """Names nav2d, but has inverted_pendulum's action size: refused."""
 
 NOT_AN_EXPERT = 42
+
+NOT_FINITE = PolicyExpert(act=lambda obs, key: jnp.full(2, jnp.nan), env_name="nav2d", obs_size=4, action_size=2,
+                          identity="nan")
+"""Answers NaN: refused at load."""
+
+ENV_UNITS = PolicyExpert(act=lambda obs, key: jnp.array([3.0, 0.0]), env_name="nav2d", obs_size=4, action_size=2,
+                         identity="env units")
+"""Answers in ±3 instead of [-1, 1]: refused at load, not clipped silently."""
+
+WRONG_SHAPE = PolicyExpert(act=lambda obs, key: jnp.zeros(3), env_name="nav2d", obs_size=4, action_size=2,
+                           identity="three actions")
+"""Answers three numbers for two actions."""
+
+NOT_JITTABLE = PolicyExpert(act=lambda obs, key: jnp.zeros(2) + float(obs[0]), env_name="nav2d", obs_size=4,
+                            action_size=2, identity="host float")
+"""Reads a traced value into a Python float: it cannot run under jit."""

@@ -30,6 +30,10 @@ def test_a_policy_expert_is_resolved_and_identified_like_a_checkpoint():
     ("pd_policy:NOT_AN_EXPERT", "is of type 'int'; allowed: a PolicyExpert or a factory"),
     ("pd_policy:MISSING", "cannot be imported"),
     ("no_such_module_q:EXPERT", "cannot be imported"),
+    ("pd_policy:NOT_FINITE", r"returned a non-finite action \[nan, nan\] at the reset state of env 'nav2d'"),
+    ("pd_policy:ENV_UNITS", r"returned action\[0\] = 3 at the reset state .* outside the loop's \[-1, 1\]"),
+    ("pd_policy:WRONG_SHAPE", r"returned an action of shape \(3,\) .*; allowed: shape \(2,\)"),
+    ("pd_policy:NOT_JITTABLE", "cannot be run under jax.jit and jax.vmap"),
 ])
 def test_a_bad_policy_expert_is_refused_naming_it(name, message):
     with pytest.raises(ValueError, match=message):
@@ -85,3 +89,19 @@ def test_tube_compute_takes_a_policy_expert_on_the_command_line(tmp_path):
     tube, meta = load_tube(out)
     assert tube.horizon == 20 and meta["expert_path"] == "pd_policy:NAV2D_PD"
     assert meta["expert_hash"] == resolve_expert("nav2d", "pd_policy:NAV2D_PD").sha256
+    # The tube's expert is the policy, named by its 'module:attr': `play --tube` runs it as the gate's novice.
+    assert main(["play", "pd_policy:NAV2D_PD", "--env", "nav2d", "--tube", str(out), "--episodes", "2"]) == 0
+
+
+def test_eval_expert_and_play_take_a_policy_expert_on_a_registered_env(tmp_path, capsys):
+    from tubedagger.cli import main
+
+    assert main(["eval-expert", "pd_policy:NAV2D_PD", "--env", "nav2d", "--episodes", "3"]) == 0
+    assert "nav2d: return" in capsys.readouterr().out
+    figure = tmp_path / "paths.png"
+    assert main(["play", "pd_policy:NAV2D_PD", "--env", "nav2d", "--episodes", "2", "--figure", str(figure)]) == 0
+    assert figure.stat().st_size > 0 and "nav2d" in capsys.readouterr().out
+    assert main(["eval-expert", "pd_policy:NAV2D_PD"]) == 2
+    assert "is a policy expert's 'module:attr'; give its env with --env ENV" in capsys.readouterr().err
+    assert main(["play", "pd_policy:ENV_UNITS", "--env", "nav2d"]) == 2
+    assert "outside the loop's [-1, 1] action units" in capsys.readouterr().err

@@ -130,8 +130,51 @@ def load_policy_expert(name: str, env_name: str) -> PolicyExpert:
             raise ValueError(f"expert factory {name!r} returned a {type(found).__name__}; allowed: a PolicyExpert")
     if found.env_name != env_name:
         raise ValueError(f"expert {name!r} is for env {found.env_name!r}, not {env_name!r}")
-    found.check_env(make_env(env_name, backend=found.backend))
+    env = make_env(env_name, backend=found.backend)
+    found.check_env(env)
+    check_answers(name, found, env)
     return found
+
+
+PROBE_RESETS = 8
+"""Reset states `check_answers` asks a policy at, before any compiled program runs it."""
+
+BOUND_SLACK = 1e-5
+"""How far outside [-1, 1] an answer may be: float32 round-off of a policy that clips."""
+
+
+def check_answers(name: str, expert: PolicyExpert, env) -> None:
+    """The host driver's checks of an expert's answers, made once at load: at `PROBE_RESETS` reset states the
+    policy (unclipped) must trace under `jax.jit` and return a finite action of shape (action_size,) in [-1, 1].
+
+    A compiled loop cannot check each answer as the host driver does, and `policy()` clips, so an action in the
+    env's own units (±3, say) would otherwise be clipped silently at every step. ValueError naming the first
+    bad answer and what is allowed.
+    """
+    import jax
+    import numpy as np
+
+    keys = jax.random.split(jax.random.PRNGKey(0), PROBE_RESETS)
+    try:
+        obs = jax.jit(jax.vmap(lambda key: env.reset(key).obs))(keys)
+        answers = np.asarray(jax.jit(jax.vmap(expert.act))(obs, keys))
+    except Exception as error:  # a policy that does not trace: its own error, named
+        raise ValueError(f"expert {name!r} cannot be run under jax.jit and jax.vmap ({type(error).__name__}: "
+                         f"{error}); allowed: a jittable (obs, key) -> action in jax.numpy") from None
+    where = f"at the reset state of env {expert.env_name!r}"
+    if answers.shape != (PROBE_RESETS, expert.action_size):
+        raise ValueError(f"expert {name!r} returned an action of shape {answers.shape[1:]} {where}; allowed: "
+                         f"shape ({expert.action_size},)")
+    for row, action in enumerate(answers):
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"expert {name!r} returned a non-finite action {action.tolist()} {where} "
+                             f"(reset {row}); allowed: finite values in [-1, 1]")
+        outside = np.flatnonzero(np.abs(action) > 1.0 + BOUND_SLACK)
+        if outside.size:
+            i = int(outside[0])
+            raise ValueError(f"expert {name!r} returned action[{i}] = {action[i]:g} {where} (reset {row}), outside "
+                             "the loop's [-1, 1] action units; allowed: actions in [-1, 1] (scale from the env's "
+                             "bounds and clip in the policy)")
 
 
 def expert_digest(name: str, expert: PolicyExpert) -> str:
