@@ -38,7 +38,7 @@ def test_nav2d_plays_the_episodes_eval_expert_scores_and_draws_them(tmp_path, ca
 @pytest.mark.parametrize("argv, words", [
     (["play", "nav2d", "--episodes", "0"], "--episodes 0; allowed: an int >= 1"),
     (["play", "nav2d", "--frames", "0"], "--frames 0; allowed"),
-    (["play", "tubedagger.host.toy:point_mass_expert"], "give its Gymnasium env id with --env"),
+    (["play", "tubedagger.host.toy:point_mass_expert"], "give --env: a registered env for a policy expert"),
     (["play", "no_such_expert_name"], "no_such_expert_name"),
 ])
 def test_bad_input_exits_2_naming_it(capsys, argv, words):
