@@ -86,7 +86,7 @@ def compute(
 
     from tubedagger.programs.cache import program_store
     from tubedagger.tube import save_tube
-    from tubedagger.tube.gotube import compute_tube, tube_metadata
+    from tubedagger.tube.gotube import compute_tube, measure_words, tube_metadata
 
     _check_out(out, overwrite)
     if (env is None) == (system is None):
@@ -97,7 +97,8 @@ def compute(
                 raise ValueError("--space and --action-noise apply to --env only (an ODE tube is over its state)")
             closed_loop = _ode_system(system, duration, dt, with_action, expert, horizon)
             settings.initial_set_for(closed_loop)  # a bad initial set or bound: fail before the bar starts
-            with progress_ui.tube_progress(f"tube {closed_loop.name}", settings.capacity, settings.target) as bar:
+            with progress_ui.tube_progress(f"tube {closed_loop.name}", settings.capacity, settings.target,
+                                            measure_words(settings.bound, settings.gamma)) as bar:
                 tube, result = compute_tube(closed_loop, settings, key=jax.random.PRNGKey(seed), progress_fn=bar,
                                             store=program_store())
             metadata = tube_metadata(closed_loop, settings, result, seed=seed)
@@ -112,7 +113,8 @@ def compute(
                 from tubedagger.loop import LoopParams
 
                 action_noise = TubeSettings(initial_set=settings.initial_set).noise_for(LoopParams().sigma)
-            with progress_ui.tube_progress(f"tube {env}", settings.capacity, settings.target) as bar:
+            with progress_ui.tube_progress(f"tube {env}", settings.capacity, settings.target,
+                                            measure_words(settings.bound, settings.gamma)) as bar:
                 tube, result, metadata = build_tube(resolved, settings, with_action=with_action, horizon=horizon,
                                                     seed=seed, progress_fn=bar, action_noise=action_noise,
                                                     space=space)

@@ -106,8 +106,13 @@ def training_progress(description: str, total_steps: int) -> Iterator[Callable[[
 
 
 @contextlib.contextmanager
-def tube_progress(description: str, max_samples: int, target: float) -> Iterator[Callable[[int, dict], None]]:
-    """A live bar of tube samples with the coverage reached (worst step) against its target.
+def tube_progress(description: str, max_samples: int, target: float,
+                  measure: str) -> Iterator[Callable[[int, dict], None]]:
+    """A live bar of tube samples with the value reached (worst step) against what is needed.
+
+    `measure` names the value, as `tube.gotube.measure_words` does (a batch's report may name it too, as
+    `compute_tube`'s do): for the order-statistic bound it is the confidence of the claim, not a share of
+    trajectories covered.
 
     Yields a `progress_fn(samples, {"coverage", "worst_step", "batches"})` for
     `tube.gotube.compute_tube`. When the block ends (the tube is done, or
@@ -119,31 +124,32 @@ def tube_progress(description: str, max_samples: int, target: float) -> Iterator
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("samples  coverage {task.fields[coverage]} (target {task.fields[target]}) at step {task.fields[step]}"),
+        TextColumn("samples  {task.fields[measure]}: {task.fields[coverage]} (needed {task.fields[target]}) at step "
+                   "{task.fields[step]}"),
         TimeElapsedColumn(),
     )
     console = _console()
     plain = _Plain(console)
-    state = {"samples": 0, "coverage": "-", "step": "-"}
+    state = {"samples": 0, "coverage": "-", "step": "-", "measure": measure}
     with _progress(columns, console) as bar:
         task = bar.add_task(escape(f"{description} (compiling)"), total=max_samples, coverage="-",
-                            target=f"{target:.4f}", step="-")
-        plain.line(description, f"{description}: compiling (at most {max_samples} samples, target {target:.4f})",
-                   force=True)
+                            target=f"{target:.4f}", step="-", measure=escape(measure))
+        plain.line(description, f"{description}: compiling (at most {max_samples} samples, {measure}: needed "
+                                f"{target:.4f})", force=True)
 
         def report(samples: int, metrics: dict) -> None:
             state.update(samples=min(int(samples), max_samples), coverage=f"{metrics['coverage']:.4f}",
-                         step=str(metrics["worst_step"]))
+                         step=str(metrics["worst_step"]), measure=metrics.get("measure", state["measure"]))
             bar.update(task, completed=state["samples"], coverage=state["coverage"], step=state["step"],
-                       description=escape(description))
-            plain.line(description, f"{description}: {state['samples']} samples, coverage {state['coverage']} "
-                                    f"(target {target:.4f}) at step {state['step']}")
+                       measure=escape(state["measure"]), description=escape(description))
+            plain.line(description, f"{description}: {state['samples']} samples, {state['measure']}: "
+                                    f"{state['coverage']} (needed {target:.4f}) at step {state['step']}")
 
         yield report
         done = max(state["samples"], 1)
         bar.update(task, total=done, completed=done, description=escape(description))
-        plain.line(description, f"{description}: done, {state['samples']} samples, coverage {state['coverage']} "
-                                f"(target {target:.4f})", force=True)
+        plain.line(description, f"{description}: done, {state['samples']} samples, {state['measure']}: "
+                                f"{state['coverage']} (needed {target:.4f})", force=True)
 
 
 def compiling_words(info: dict) -> str:
@@ -186,7 +192,8 @@ def sweep_progress(description: str) -> Iterator[Callable[[str, dict], None]]:
             name = f"tube ({info['variant']})"
             if name not in tasks:
                 tasks[name] = bar.add_task(escape(name), total=None, info="")
-            text = f"{info['samples']} samples, coverage {info['coverage']:.3f} at step {info['worst_step']}"
+            text = (f"{info['samples']} samples, {info.get('measure', 'coverage')}: {info['coverage']:.3f} at step "
+                    f"{info['worst_step']}")
             bar.update(tasks[name], completed=info["samples"], info=escape(text))
             plain.line(name, f"{name}: {text}")
         elif event == "compile":

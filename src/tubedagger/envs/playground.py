@@ -188,10 +188,11 @@ def register_playground_env(playground_name: str, *, solved_reward: float, name:
                         replace=replace, solved_source=solved_source, ppo_preset=published_ppo(playground_name))
 
 
-KNOWN = {"CartpoleBalance": 800.0}
+KNOWN = {"CartpoleBalance": 800.0, "PointMass": 800.0}
 """The Playground envs every command knows by name when Playground is installed (`register_known`), with
-their solved return: provisional, 80% of the 1000 an episode earns with the pole upright and centred
-(DM Control's balance reward is at most 1 per step); our expert's return is in BENCHMARKS."""
+their solved return: provisional, 80% of the 1000 an episode earns at the goal for every step (DM Control's
+rewards are at most 1 per step; the pole upright and centred, the point on its target). Both are solved by
+an analytic expert (`experts.analytic`); its returns are in docs/envs.md."""
 
 
 def register_known() -> None:

@@ -203,6 +203,12 @@ def _telling_apart(a: float, b: float) -> tuple[str, str]:
     return left, right
 
 
+def measure_words(bound: str, gamma: float) -> str:
+    """What a tube's progress value measures: 'confidence of the claim P >= 0.8' for the order-statistic bound
+    (the value is a confidence, not a share of trajectories), 'Lipschitz coverage' for GoTube's bound."""
+    return f"confidence of the claim P >= {1.0 - gamma:.4g}" if bound == "order" else "Lipschitz coverage"
+
+
 def bound_words(bound: str, reached: float, target: float, gamma: float) -> str:
     """What the bound reached, against what it needed, in words that keep probability and confidence apart.
 
@@ -501,7 +507,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     """Build the tube of `system` under `config`; return (tube, report).
 
     `progress_fn(samples, {"coverage": min over steps, "worst_step": t,
-    "batches": k})` is called on the host after every batch. Emits a
+    "batches": k, "measure": what "coverage" is, `measure_words`})` is called on the host after every batch
+    ("coverage" is the confidence of the claim for the order-statistic bound). Emits a
     CoverageWarning (and returns the tube, report.converged False) when
     max_samples runs out first. Raises ValueError when the initial set or
     the bound does not fit the system (see `GoTubeConfig.initial_set_for`).
@@ -584,7 +591,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
             best = np.where(better, dist.max(axis=0), best)
         if progress_fn is not None:
             progress_fn(samples, {"coverage": float(cover.min()), "worst_step": int(cover.argmin()),
-                                  "batches": len(dists)})
+                                  "batches": len(dists), "measure": measure_words(config.bound, config.gamma)})
         if cover.min() >= config.target:
             break
 
@@ -600,9 +607,11 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     converged = bool(cover.min() >= config.target)
     if not converged:
         warnings.warn(
-            f"max_samples = {config.max_samples} reached with coverage {cover.min():.4f} at step "
-            f"{int(cover.argmin())} (target {config.target:.4f}); the tube holds each fresh trajectory with "
-            f"the probability reached, not 1 - gamma = {1 - config.gamma:.4f}", CoverageWarning, stacklevel=2)
+            f"max_samples = {config.max_samples} reached with {measure_words(config.bound, config.gamma)} "
+            f"{cover.min():.4f} at step {int(cover.argmin())} (needed {config.target:.4f}); "
+            + (f"the claim P >= {1 - config.gamma:.4g} holds at that confidence only" if config.bound == "order"
+               else f"the tube holds each fresh trajectory with the probability reached, not 1 - gamma = "
+                    f"{1 - config.gamma:.4f}"), CoverageWarning, stacklevel=2)
     tube = Tube(t=jnp.asarray(system.times()), center=jnp.asarray(center), metric=jnp.asarray(metric),
                 radius=jnp.asarray(radius), coordinates=system.coordinates)
     report = TubeReport(
