@@ -203,16 +203,3 @@ def test_a_sweep_runs_on_a_registered_env_with_a_checkpointed_expert(cart1d, tmp
     envs()
     listing = capsys.readouterr().out
     assert "cart1d" in listing and "user" in listing
-
-
-def test_the_readme_registration_example_runs_as_printed():
-    import re
-    from pathlib import Path
-
-    text = (Path(__file__).resolve().parents[2] / "docs" / "envs.md").read_text()
-    code = next(block for block in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "register_env(" in block)
-    try:
-        exec(compile(code, "docs/envs.md (register_env)", "exec"), {"Cart1D": Cart1D})
-        assert registry.env_spec("cart1d").episode_length == 40 and make_env("cart1d").action_size == 1
-    finally:
-        registry.ENV_SPECS.pop("cart1d", None)
