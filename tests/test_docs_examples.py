@@ -9,7 +9,8 @@ A block is run by this file unless the line before its fence says otherwise:
   imports.
 * `<!-- docs-test: skip: REASON -->`: it cannot run on a test machine; REASON is one of `SKIP_REASONS`.
 
-How a page runs: its blocks in order, in one fresh folder, sharing one Python namespace. A Python block whose
+How a page runs: its blocks in order, in one fresh folder (with `docs/` of this repository in it, as the pages
+name the files they ship), sharing one Python namespace. A Python block whose
 first line is `# NAME.py` is written to that folder as the file NAME.py (later blocks import it); other Python
 blocks are executed; a bash block runs with `bash -e` there, the venv's commands first on PATH; a TOML block
 is a sweep file (or a table of one, checked inside a minimal sweep on nav2d) and must validate. `text` and
@@ -148,6 +149,7 @@ def run_page(page: str, folder: Path, *, slow: bool, monkeypatch) -> int:
 
     monkeypatch.chdir(folder)
     monkeypatch.syspath_prepend(str(folder))
+    (folder / "docs").symlink_to(ROOT / "docs")  # pages name the shipped files as from the repository's root
     # A page may register envs and import its own files: both undone after it (the registry is per process).
     monkeypatch.setattr(registry, "ENV_SPECS", dict(registry.ENV_SPECS))
     modules = set(sys.modules)

@@ -218,3 +218,34 @@ def _play_draws_a_gif(tmp_path):
 
     with Image.open(gif) as image:
         assert image.n_frames == 4 and image.size == (320, 240)
+
+
+def test_the_analytic_playground_experts_are_policy_experts_of_the_known_envs():
+    """`experts.analytic` builds without Playground: the names, sizes and identities the sweep file uses."""
+    from tubedagger.envs.playground import KNOWN, PREFIX
+    from tubedagger.experts import PolicyExpert
+    from tubedagger.experts.analytic import CARTPOLE_BALANCE_PD, POINT_MASS_PD
+
+    for expert, (obs_size, action_size) in ((CARTPOLE_BALANCE_PD, (5, 1)), (POINT_MASS_PD, (4, 2))):
+        assert isinstance(expert, PolicyExpert) and expert.env_name[len(PREFIX):] in KNOWN
+        action = expert.policy()(jnp.zeros(obs_size), jax.random.PRNGKey(0))
+        assert action.shape == (action_size,) and bool(jnp.all(jnp.abs(action) <= 1.0))
+    upright_right = jnp.array([0.0, 1.0, 0.1, 0.0, 0.0])  # pole tilted by +0.1 rad: push towards it
+    assert float(CARTPOLE_BALANCE_PD.policy()(upright_right, None)[0]) > 0
+    assert CARTPOLE_BALANCE_PD.identity != POINT_MASS_PD.identity
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, env", [("CARTPOLE_BALANCE_PD", "playground_CartpoleBalance"),
+                                       ("POINT_MASS_PD", "playground_PointMass")])
+def test_the_analytic_experts_solve_their_playground_task(name, env):
+    pytest.importorskip("mujoco_playground", reason="MuJoCo Playground is not installed (pip install playground)")
+    from tubedagger.envs import env_spec
+    from tubedagger.envs.playground import register_known
+    from tubedagger.experiments.expert_tube import resolve_expert
+    from tubedagger.experts import evaluate_expert, expert_env
+
+    register_known()
+    expert = resolve_expert(env, f"tubedagger.experts.analytic:{name}").expert
+    returns = evaluate_expert(expert, episodes=8, seed=0, env=expert_env(expert))
+    assert returns.min() >= env_spec(env).solved_reward, returns  # every episode solves it

@@ -103,6 +103,15 @@ def test_report_writes_markdown_latex_and_figures(run_dir):
                        "novice-acting-aggregated.png"]
     write_report(run_dir)  # regenerating replaces the report
     assert path.read_text() == text
+    # One setting per algorithm: no boxplots (a box would be only the seeds' spread, which the tables give).
+    store = ResultsStore(run_dir)
+    kept = store.read().query("setting == '' or setting == '(0.5, 0.8)'")
+    single = run_dir.parent / "single"
+    one = ResultsStore(single, create=True)
+    for cell_id, cell in kept.groupby("cell_id"):
+        one.write(cell_id, cell.reset_index(drop=True))
+    write_report(single)
+    assert not [p.name for p in (single / "report" / "figures").iterdir() if "boxplots" in p.name]
 
 
 def test_report_on_empty_or_missing_folders_leaves_nothing(tmp_path):
@@ -206,3 +215,31 @@ def test_the_expert_call_table_adds_demonstrations_tube_and_loop(run_dir, tmp_pa
     header, body = summary_table(tmp_path / "counted")
     assert header[-1] == "expert calls" and [r[-1] for r in body] == ["1,538,015", "not solved"]
     assert "expert calls (demonstrations + tube + loop): until solved" in SUMMARY_LEGEND
+
+
+def _lab(rgb):
+    """sRGB (3,) in [0, 1] -> CIELAB (3,) (D65): distances there are what an eye tells apart (ΔE76)."""
+    import numpy as np
+
+    c = np.asarray(rgb, float)
+    c = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    xyz = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]]) @ c
+    f = (lambda t: np.where(t > 0.008856, np.cbrt(t), 7.787 * t + 16 / 116))(xyz / np.array([0.9505, 1.0, 1.089]))
+    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
+
+
+def test_every_algorithm_has_a_colour_an_eye_tells_from_every_other():
+    """Figures tell the gates apart: every two colours of the palette, and so of any two algorithms, differ by
+    ΔE76 >= 20 (tab10 + Dark2 did not: Dark2's green was tab10's, at 16)."""
+    import itertools
+
+    import numpy as np
+    from matplotlib import colormaps
+
+    from tubedagger.experiments.report import EXTRA_COLORS, entry_color
+    from tubedagger.loop import ALGORITHMS
+
+    palette = list(colormaps["tab10"].colors) + list(EXTRA_COLORS)
+    assert len(palette) >= len(ALGORITHMS)
+    assert min(np.linalg.norm(_lab(a) - _lab(b)) for a, b in itertools.combinations(palette, 2)) >= 20
+    assert {entry_color(a) for a in ALGORITHMS} <= set(map(tuple, palette))

@@ -68,6 +68,9 @@ class EnvSpec:
     picture: str | None = None
     """'module:attr' of the env's `envs.picture.EnvPicture` (a callable returning one), imported on use: how
     its figures draw it from above (nav2d's arena); None: no such picture."""
+    obs_names: tuple[str, ...] | None = None
+    """Physical names of the observation's entries (the axes of tube figures); None: not named (an env with a
+    picture names them there; the physical state is named from the MuJoCo model, `envs.names`)."""
     ppo_preset: dict | None = None
     """PPO hyperparameters published with the env (`experts.presets.PPOPreset` fields, with their `source`), the
     preset `train_expert` uses for it; None: the project's own or the generic preset."""
@@ -129,9 +132,13 @@ ENV_SPECS: dict[str, EnvSpec] = {
                 obs_size=4, action_size=2, state_size=4, dt=0.05, factory=_nav2d,
                 env_class="tubedagger.envs.nav2d:Nav2D", picture="tubedagger.envs.nav2d_plot:picture"),
         _brax_spec("inverted_pendulum", "brax.envs.inverted_pendulum:InvertedPendulum", solved_reward=1000.0,
-                   solved_source=_PAPER, obs_size=4, action_size=1, state_size=4, dt=0.04),
+                   solved_source=_PAPER, obs_size=4, action_size=1, state_size=4, dt=0.04,
+                   obs_names=("cart position", "pole angle", "cart velocity", "pole angular velocity")),
         _brax_spec("inverted_double_pendulum", "brax.envs.inverted_double_pendulum:InvertedDoublePendulum",
-                   solved_reward=5000.0, solved_source=_PAPER, obs_size=8, action_size=1, state_size=6, dt=0.02),
+                   solved_reward=5000.0, solved_source=_PAPER, obs_size=8, action_size=1, state_size=6, dt=0.02,
+                   obs_names=("cart position", "sin pole 1 angle", "sin pole 2 angle", "cos pole 1 angle",
+                              "cos pole 2 angle", "cart velocity", "pole 1 angular velocity",
+                              "pole 2 angular velocity")),
         _brax_spec("hopper", "brax.envs.hopper:Hopper", solved_reward=2500.0, solved_source=_PAPER,
                    obs_size=11, action_size=3, state_size=12, dt=0.008),
         _brax_spec("halfcheetah", "brax.envs.half_cheetah:Halfcheetah", solved_reward=8000.0, solved_source=_PAPER,

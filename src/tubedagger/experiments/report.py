@@ -260,15 +260,20 @@ def tables(rows: pd.DataFrame, *, switch_count: str = "flag-diff") -> list[tuple
     return out
 
 
+EXTRA_COLORS = ((0.0, 0.0, 0.0), (0.45, 0.0, 0.0), (0.0, 0.0, 0.45), (0.45, 0.45, 0.0), (0.0, 0.4, 0.4))
+"""After tab10's ten: black, dark red, navy, olive, dark teal, each far from every tab10 colour (Dark2's greens
+were not: BC's was LazyDAgger-distance's; `tests/experiments/test_report.py` keeps them apart)."""
+
+
 def entry_color(algorithm: str, variant: str = "") -> tuple:
-    """One colour per (algorithm, tube variant) in every figure of every run: tab10 then Dark2 by registry
-    order (18 distinct colours); a tube variant other than the first is the same colour, lighter."""
+    """One colour per (algorithm, tube variant) in every figure of every run: tab10 then `EXTRA_COLORS` by
+    registry order (15 distinct colours); a tube variant other than the first is the same colour, lighter."""
     from matplotlib import colormaps
 
     from tubedagger.experiments.config import TUBE_VARIANTS
     from tubedagger.loop import ALGORITHMS
 
-    palette = list(colormaps["tab10"].colors) + list(colormaps["Dark2"].colors)
+    palette = list(colormaps["tab10"].colors) + list(EXTRA_COLORS)
     names = list(ALGORITHMS)
     index = names.index(algorithm) if algorithm in names else len(names) + sum(map(ord, algorithm))
     base = palette[index % len(palette)]
@@ -396,9 +401,12 @@ def _figures(rows: pd.DataFrame, runs: pd.DataFrame, best: pd.DataFrame, folder:
     written = [path]
     for env in sorted(runs["env"].unique()):
         env_runs = runs[runs["env"] == env]
+        # The paper's robustness boxplots compare threshold pairs; with one setting per algorithm a box is only
+        # the seeds' spread, which the tables give already.
+        swept = env_runs.groupby("entry")["setting"].nunique().max() > 1
         for column, ylabel, stem, scale in (("best_eval_reward", "best evaluation reward", "evaluation-reward", 1.0),
                                             ("highest_novice_pct", "highest novice acting [%]",
-                                             "novice-fraction", 1.0)):
+                                             "novice-fraction", 1.0)) if swept else ():
             path = folder / f"{env}-{stem}-boxplots.png"
             _boxplots(env_runs, column, ylabel, f"{env}: {ylabel} per threshold pair", path, scale)
             written.append(path)

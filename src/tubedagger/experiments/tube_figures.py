@@ -26,8 +26,8 @@ def write_figures(tube, path, metadata: dict, *, farthest: np.ndarray | None = N
 
     Every tube: the paper's 3-D view and the volume plot of `tube.plot`. A tube of an env with a picture
     (`envs.picture`: nav2d) also gets the top-down view of its scene, `<stem>-<env>.png`, with TubeDAgger's
-    boundaries beta * r_t for each beta in `rings` (None: the tube gate's defaults, `gate_rings`), and its
-    dims named by the picture.
+    boundaries beta * r_t for each beta in `rings` (None: the tube gate's defaults, `gate_rings`). The axes
+    carry the coordinates' physical names where the env names them (`envs.names.coordinate_names`).
     """
     from tubedagger.envs.registry import env_picture
     from tubedagger.tube.plot import plot_top_down, plot_tube_3d, plot_volume
@@ -36,8 +36,13 @@ def write_figures(tube, path, metadata: dict, *, farthest: np.ndarray | None = N
     target = (Path(out_dir) / path.name) if out_dir is not None else path
     env = metadata.get("env")
     picture = env_picture(env)
-    if picture is not None and not metadata.get("dim_names"):
-        metadata = {**metadata, "dim_names": picture.dim_names(tube.dim)}
+    if not metadata.get("dim_names"):
+        from tubedagger.envs.names import coordinate_names
+        from tubedagger.tube.tube import SPACE_OF
+
+        names = coordinate_names(env, SPACE_OF.get(tube.coordinates, "obs"), tube.dim)
+        if names is not None:
+            metadata = {**metadata, "dim_names": names}
     written = [plot_tube_3d(tube, target.with_name(f"{target.stem}-3d.png"), dims=dims, metadata=metadata),
                plot_volume(tube, target.with_name(f"{target.stem}-volume.png"), dims=dims, metadata=metadata,
                            farthest=farthest)]
