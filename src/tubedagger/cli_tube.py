@@ -278,8 +278,10 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
         q = gate_quality(tube, meta, resolved, GateQualitySettings(
             episodes=max(settings.episodes, 1), sigma=settings.sigma, beta_plus=settings.beta_plus,
             seed=settings.seed)).summary()
-        print(f"gate at beta_plus {settings.beta_plus:g}: false alarms in {q['gate/false_alarm']:.1%} of the noisy "
-              f"expert's episodes; missed failures in {q['gate/missed_failure']:.1%} of the novices' bad episodes "
+        print(f"gate at beta_plus {settings.beta_plus:g}: false alarms in {q['gate/false_alarm']:.1%} "
+              f"({q['gate/false_alarm_count']:.0f} of {q['gate/noisy_episodes']:.0f}) of the noisy expert's episodes; "
+              f"missed failures in {q['gate/missed_failure']:.1%} ({q['gate/missed_failure_count']:.0f} of "
+              f"{q['gate/bad_novice_count']:.0f}) of the novices' bad episodes "
               f"(untrained {q['gate/missed_failure_untrained']:.1%}, BC {q['gate/missed_failure_bc']:.1%}; "
               f"{q['gate/bad_novice_episodes']:.0%} of their episodes went wrong); {int(q['gate/expert_calls'])} "
               "expert calls")

@@ -1,6 +1,7 @@
 """`tubedagger demo --quick` end to end, and the sweep/report commands' errors."""
 
 import dataclasses
+import re
 
 import pytest
 
@@ -23,7 +24,9 @@ def test_quick_demo_end_to_end(tmp_path, capsys):
     # The tube's diagnosis, printed and in the report; the configuration and the conventions in words.
     assert "Tube obs (joint, from the reset set): " in printed and "Tube obs (joint, from the reset set): " in report
     flat = " ".join(printed.split())
-    assert "As a gate at β+ 0.8: a false alarm in " in flat and "% of the noisy expert's episodes;" in flat
+    # Each rate with its count: how many episodes it is of.
+    assert re.search(r"As a gate at β\+ 0\.8: a false alarm in \d+% \(\d+ of \d+\) of the noisy expert's episodes;",
+                     flat)
     assert "These checks asked the expert " in flat
     assert "## Configuration" in report and "- env: nav2d" in report and "## The tube" in report
     assert "## Conventions" in report and "Context switches are novice → expert hand-overs." in report

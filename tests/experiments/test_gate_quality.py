@@ -27,6 +27,8 @@ def test_a_huge_tube_misses_every_failure_and_a_tiny_one_alarms_on_the_expert(bu
     tiny = gate_quality(tube.replace(radius=tube.radius * 1e-4), meta, resolved, SETTINGS).summary()
     assert huge["gate/bad_novice_episodes"] > 0  # an untrained novice does not get near the goal
     assert huge["gate/false_alarm"] == 0.0 and huge["gate/missed_failure"] == 1.0
+    assert huge["gate/missed_failure_count"] == huge["gate/bad_novice_count"] > 0  # every failure missed: counted
+    assert tiny["gate/false_alarm_count"] == tiny["gate/noisy_episodes"] == SETTINGS.episodes
     assert tiny["gate/false_alarm"] == 1.0 and tiny["gate/missed_failure"] == 0.0
     assert huge["gate/expert_calls"] == (16 + 2) * 40
 

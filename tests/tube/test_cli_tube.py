@@ -150,6 +150,7 @@ def test_diagnose_an_env_tube(nav_tube, capsys):
     assert "reset states inside slice 0: 100.0% at ratio <= 1" in out
     assert "noisy expert (sigma 0.1, 8 episodes)" in out
     assert "gate at beta_plus 0.8: false alarms in " in out and "missed failures in " in out
+    assert re.search(r"false alarms in [\d.]+% \(\d+ of 8\) of the noisy expert's episodes", out)
     meta = load_tube(nav_tube)[1]  # what the tube and this diagnosis cost the expert
     assert meta["expert_calls"] == meta["rollouts"] * load_tube(nav_tube)[0].horizon
     assert f"the tube cost {meta['expert_calls']:,} expert calls" in out

@@ -115,7 +115,8 @@ def run_demo(out: str | Path, *, quick: bool = False, overwrite: bool = False, p
 def _missed(quality: dict) -> str:
     if not quality["gate/bad_novice_episodes"] > 0:
         return "no novice episode failed, so missed failures are not measured"
-    return f"it misses {100 * quality['gate/missed_failure']:.0f}% of the failing novice episodes"
+    return (f"it misses {100 * quality['gate/missed_failure']:.0f}% ({quality['gate/missed_failure_count']:.0f} of "
+            f"{quality['gate/bad_novice_count']:.0f}) of the failing novice episodes")
 
 
 def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig | None = None) -> list[str]:
@@ -163,8 +164,8 @@ def tube_diagnosis(out: str | Path, *, episodes: int = 32, config: SweepConfig |
             + ("The tube was built with that noise on the expert's actions."
                if metadata.get("action_noise") else "The tube bounds the deterministic expert from the resets; it "
                "says nothing about the noise the loop adds to the expert's actions.")
-            + f" As a gate at β+ {settings.beta_plus:g}: a false alarm in {100 * q['gate/false_alarm']:.0f}% of the "
-            f"noisy expert's episodes; {_missed(q)} (novices alone: an untrained one and the BC novice of the "
+            + f" As a gate at β+ {settings.beta_plus:g}: a false alarm in {100 * q['gate/false_alarm']:.0f}% "
+            f"({q['gate/false_alarm_count']:.0f} of {q['gate/noisy_episodes']:.0f}) of the noisy expert's episodes; {_missed(q)} (novices alone: an untrained one and the BC novice of the "
             f"demonstrations). These checks asked the expert "
             f"{int(s['diagnose/expert_calls'] + q['gate/expert_calls']):,} times.")
     return lines

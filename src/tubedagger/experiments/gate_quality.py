@@ -91,7 +91,11 @@ class GateQuality:
         bad = self.novice_bad
         missed = bad & ~self.novice_alarm
         return {"gate/false_alarm": float(self.noisy_alarm.mean()),
+                "gate/false_alarm_count": float(self.noisy_alarm.sum()),
+                "gate/noisy_episodes": float(self.noisy_alarm.size),
                 "gate/missed_failure": float(missed.sum() / bad.sum()) if bad.any() else float("nan"),
+                "gate/missed_failure_count": float(missed.sum()),
+                "gate/bad_novice_count": float(bad.sum()),
                 "gate/bad_novice_episodes": float(bad.mean()),
                 "gate/missed_failure_untrained": _rate(missed[0], bad[0]),
                 "gate/missed_failure_bc": _rate(missed[1], bad[1]),
