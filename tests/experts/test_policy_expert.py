@@ -54,7 +54,7 @@ def test_a_policy_without_observation_statistics_refuses_the_expert_input_scalin
 
 def test_a_sweep_runs_with_a_policy_expert_its_tube_and_demonstrations_counted(tmp_path):
     config = SweepConfig(name="pd", env="nav2d", expert="pd_policy:NAV2D_PD", seeds=(0,), algorithms=("tube",),
-                         loop=LOOP, tube=TubeSettings(batch_size=64))
+                         loop=LOOP, tube=TubeSettings(batch_size=64), novice="best")
     rows = load_results(run_sweep(config, tmp_path / "run").root)
     row = rows.iloc[0]
     assert len(rows) == 1 and row["tube/expert_calls"] >= 3 * 64 * 40 and row["data/demo_queries"] > 0
@@ -64,6 +64,11 @@ def test_a_sweep_runs_with_a_policy_expert_its_tube_and_demonstrations_counted(t
     other = dataclasses.replace(config, expert="pd_policy:make_nav2d_pd")
     with pytest.raises(ValueError, match="another config"):
         run_sweep(other, tmp_path / "run")
+    # certify-run finds the tube's expert by its 'module:attr' and certifies the kept novice against its tube.
+    from tubedagger.experiments.certify_run import certify_run
+
+    certificate = certify_run(tmp_path / "run", allow_unconverged=True)
+    assert (tmp_path / "run" / "certificate").is_dir() and certificate is not None
 
 
 def test_the_experts_guide_example_runs_as_printed():
