@@ -30,16 +30,19 @@ def _both(env, expert, gate, params, config, keys, keep_novice=None):
 
 
 def _assert_same(whole, driven):
-    flat_whole, tree_whole = jax.tree_util.tree_flatten(whole)
+    """The metrics, the kept novice and the final dataset, leaf by leaf. A step's reward in the dataset is a
+    difference of nearby distances on nav2d (~1e-2 from terms ~1): it agrees to their rounding (atol 1e-5)."""
+    flat_whole, _ = jax.tree_util.tree_flatten_with_path(whole)
     flat_driven, tree_driven = jax.tree_util.tree_flatten(driven)
-    assert tree_whole == tree_driven
-    for a, b in zip(flat_whole, flat_driven):
+    assert jax.tree_util.tree_structure(whole) == tree_driven
+    for (path, a), b in zip(flat_whole, flat_driven):
         a, b = np.asarray(a), np.asarray(b)
         assert a.dtype == b.dtype and a.shape == b.shape
         if np.issubdtype(a.dtype, np.floating):
-            np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)
+            atol = 1e-5 if jax.tree_util.keystr(path) == "['dataset'].reward" else 1e-6
+            np.testing.assert_allclose(b, a, rtol=1e-5, atol=atol, err_msg=jax.tree_util.keystr(path))
         else:
-            np.testing.assert_array_equal(b, a)
+            np.testing.assert_array_equal(b, a, err_msg=jax.tree_util.keystr(path))
 
 
 def test_driven_batch_computes_the_one_program_run(nav2d, nav2d_expert, nav2d_tube):
@@ -104,7 +107,7 @@ def test_demonstrations_shared_by_two_gates_give_each_batch_its_own_numbers(nav2
     keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (3, 4)])
     tube_program = make_program(nav2d, nav2d_expert, gate=TubeGate(tube=nav2d_tube), config=CONFIG)
     shared = demonstrate_batch(tube_program, keys)
-    assert np.asarray(shared[0]).shape == (2, CONFIG.expert_episodes * CONFIG.episode_length, nav2d.observation_size)
+    assert np.asarray(shared[0]).shape == (2, CONFIG.expert_episodes, CONFIG.episode_length, nav2d.observation_size)
     entry = get_algorithm("distance")
     gate = entry.make_gate(None)
     program = make_program(nav2d, nav2d_expert, gate=gate, config=CONFIG)

@@ -85,7 +85,7 @@ def test_the_host_driver_and_the_compiled_loop_compute_the_same_metrics(name, na
 
 
 def _assert_same_metrics(host: dict, compiled: dict, name: str) -> None:
-    shared = sorted(set(compiled) & set(host) - {"novice"})
+    shared = sorted(set(compiled) & set(host) - {"novice", "dataset"})
     assert {"eval/reward", "collect/expert_actions", "collect/switches", "run/expert_actions_until_solved"} <= set(shared)
     for key in shared:
         got, want = np.asarray(host[key]), np.asarray(compiled[key])
@@ -114,6 +114,16 @@ def test_both_drivers_stop_alike_and_keep_the_same_best_novice(nav2d, nav2d_expe
     _assert_same_metrics(host, compiled, "tube, stopped")
     for got, want in zip(jax.tree_util.tree_leaves(host["novice"]), jax.tree_util.tree_leaves(compiled["novice"])):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-4)
+    # The same dataset: its rows, who acted at each, and their iteration, episode and step.
+    for (path, want), got in zip(jax.tree_util.tree_leaves_with_path(compiled["dataset"]),
+                                 jax.tree_util.tree_leaves(host["dataset"])):
+        got, want = np.asarray(got), np.asarray(want)
+        assert got.dtype == want.dtype and got.shape == want.shape, jax.tree_util.keystr(path)
+        if np.issubdtype(want.dtype, np.floating):
+            np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4, err_msg=jax.tree_util.keystr(path))
+        else:
+            np.testing.assert_array_equal(got, want, err_msg=jax.tree_util.keystr(path))
+    assert int(compiled["dataset"].size) > int(np.sum(compiled["run/demo_queries"]))  # labels beyond the demos
 
 
 def test_a_noisy_expert_tube_rolls_out_what_the_loops_supervisor_mode_executes(nav2d, nav2d_expert):

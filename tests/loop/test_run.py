@@ -111,8 +111,9 @@ def test_same_key_same_metrics(tube_batch, tube_metrics, state_tube_run):
     for driver, run_one in drivers.items():
         first = tube_metrics[0] if driver == "driven" else run_one(jax.random.PRNGKey(0))
         again = run_one(jax.random.PRNGKey(0))
-        for name, value in first.items():
-            np.testing.assert_array_equal(np.asarray(again[name]), np.asarray(value), err_msg=f"{driver} {name}")
+        for (path, value), repeated in zip(jax.tree_util.tree_leaves_with_path(first), jax.tree_util.tree_leaves(again)):
+            np.testing.assert_array_equal(np.asarray(repeated), np.asarray(value),
+                                          err_msg=f"{driver} {jax.tree_util.keystr(path)}")
         other = run_one(jax.random.PRNGKey(1))
         assert not np.array_equal(np.asarray(other["collect/score_mean"]),
                                   np.asarray(first["collect/score_mean"])), driver
@@ -132,9 +133,10 @@ def test_vmapped_grid_equals_separate_runs(tube_batch, nav2d, nav2d_expert, nav2
     for s in range(2):
         for c in range(2):
             single = one_run(batch, keys[s], hparams[c])
-            for name, value in single.items():
-                np.testing.assert_allclose(np.asarray(batched[name][s, c]), np.asarray(value), rtol=1e-5, atol=1e-5,
-                                           err_msg=f"{name} seed {s} config {c}")
+            one = jax.tree_util.tree_map(lambda x: np.asarray(x)[s, c], batched)  # the final dataset too
+            for (path, value), got in zip(jax.tree_util.tree_leaves_with_path(single), jax.tree_util.tree_leaves(one)):
+                np.testing.assert_allclose(got, np.asarray(value), rtol=1e-5, atol=1e-5,
+                                           err_msg=f"{jax.tree_util.keystr(path)} seed {s} config {c}")
 
 
 @pytest.mark.parametrize("gate, demos", [

@@ -65,11 +65,13 @@ class Demos:
       obs: (N, T, obs_size) observations.
       actions: (N, T, action_size) the expert's actions, in the env's units.
       alive: (N, T) 1 where the step belongs to the episode.
+      rewards: (N, T) the steps' rewards, or None (the dataset then records NaN).
     """
 
     obs: np.ndarray
     actions: np.ndarray
     alive: np.ndarray
+    rewards: np.ndarray | None = None
 
 
 def _first(env):
@@ -106,7 +108,8 @@ def check_inputs(env, expert: ExpertFn, *, gate: Gate, config: LoopConfig, demos
     if demos is not None:
         check_demo_shapes(demos.obs, demos.actions, demos.alive, spec)
         demos = Demos(obs=np.asarray(demos.obs, np.float32), actions=np.asarray(demos.actions),
-                      alive=np.asarray(demos.alive, np.float32))
+                      alive=np.asarray(demos.alive, np.float32),
+                      rewards=None if demos.rewards is None else np.asarray(demos.rewards, np.float32))
     check_dataset(gate, config, _demo_rows(demos, config, _horizon(env, config)))
     _solved(env, config)
     if config.obs_normalizer == "expert" and normalizer_of(expert, obs_size) is None:
@@ -181,17 +184,18 @@ class HostDriver:
     def _seed(self, key: jax.Array) -> tuple[Any, int]:
         """(the dataset before iteration 0, the expert calls it took)."""
         if self.demos is not None:
-            obs, labels, alive, calls = self.demos.obs, self.box.to_unit(self.demos.actions), self.demos.alive, 0
+            d = self.demos
+            obs, labels, alive, reward, calls = d.obs, self.box.to_unit(d.actions), d.alive, d.rewards, 0
         elif self.config.expert_episodes > 0:
             keys = jax.random.split(key, self.config.expert_episodes)
             # The reset key the compiled loop's demonstrations give the env (`envs.rollout.episode`).
             seeds = [int(s) for s in np.asarray(jax.vmap(lambda k: reset_seed(episode_keys(k)[0]))(keys))]
             demos = expert_episodes(self.rollout, seeds)
-            obs, labels, alive, calls = demos.obs, demos.expert_action, demos.alive, int(demos.queries.sum())
+            obs, labels, alive, reward = demos.obs, demos.expert_action, demos.alive, demos.reward.astype(np.float32)
+            calls = int(demos.queries.sum())
         else:
             return self.core.empty_buffer(), 0
-        obs, labels = obs.reshape(-1, self.spec.obs_size), labels.reshape(-1, self.spec.action_size)
-        return self._seed_rows(key, obs, labels, alive.reshape(-1)), calls
+        return self._seed_rows(key, obs, labels, alive, reward), calls
 
     def _episodes(self, novice_state, gate_state, params, iteration: int, key, done: Episodes | None,
                   save: Callable[[Episodes, int], None]) -> Episodes:
@@ -225,6 +229,7 @@ class HostDriver:
         same `run_id` is resumed: finished iterations and episodes are not run again. An `ExpertError`
         (the expert raised) propagates after the last finished chunk of episodes was saved.
 
+        "dataset" is the final aggregated dataset as `make_run`'s (a `loop.buffer.Buffer`, numpy).
         `keep_novice` "final" / "best" adds "novice" as `make_run`'s does: {"params" (a leading (1,) member
         axis), "obs_mean", "obs_std"} of the last active iteration's novice, or of the first iteration with
         the best evaluation reward (kept in the saved progress, so a resumed run keeps the same one).
@@ -260,7 +265,7 @@ class HostDriver:
                 progress_fn(i, {k: float(v) for k, v in metrics.items()})
         per_iteration = {k: np.stack([np.asarray(m[k]) for m in done]) for k in done[0]}
         totals = {k: np.asarray(v) for k, v in run_totals({k: jnp.asarray(v) for k, v in per_iteration.items()}).items()}
-        out = {**per_iteration, **totals}
+        out = {**per_iteration, **totals, "dataset": jax.device_get(carry["buffer"])}
         novice = kept_novice(carry["novice"], carry.get("best", {}), keep_novice)
         return out if novice is None else {**out, "novice": jax.device_get(novice)}
 
@@ -279,7 +284,7 @@ class HostDriver:
         out = self._episodes(trained["novice"], trained["gate"], params, i, keys.rollout, partial, save)
         record = StepRecord(**{name: getattr(out, name) for name in StepRecord.__dataclass_fields__})
         gate_state, buffer, metrics = self._add_episodes(params, trained["novice"], trained["gate"], carry["buffer"],
-                                                         record, keys, trained["loss"])
+                                                         record, keys, trained["loss"], np.int32(i))
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
         calls = int(out.queries[self.core.collect].sum())
         if calls != int(metrics["collect/expert_queries"]):
@@ -301,8 +306,8 @@ class HostDriver:
                                     obs_std=novice_state.obs_std)
         template = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
                     "demo_calls": jnp.zeros((), jnp.int32), **_best_init(novice_state, keep_novice)}
-        carry = from_bytes(template, saved["carry"])
         meta = saved["meta"]
+        carry = from_bytes(template, saved["carry"], version=meta["format_version"])
         partial = trained = None
         if meta["episodes_done"] > 0 and saved["trained"] is not None:
             trained = from_bytes({"novice": novice_state, "gate": gate_state,

@@ -3,7 +3,7 @@
 One .npz per run (written atomically after the demonstrations, after every
 chunk of episodes and after every iteration), holding:
 
-    meta_json          {"format": "tubedagger-host-progress", "format_version": 1, "run_id": ..., "iteration": i,
+    meta_json          {"format": "tubedagger-host-progress", "format_version": 2, "run_id": ..., "iteration": i,
                         "episodes_done": b, "streak": s}
     carry              uint8 msgpack of (novice state, gate state, dataset) at the start of iteration i
     trained            uint8 msgpack of (novice state, gate state, loss) after iteration i's training (if b > 0)
@@ -13,6 +13,10 @@ chunk of episodes and after every iteration), holding:
 What the expert answered is never asked again: finished iterations and
 episodes are kept; only the episode that was running when the expert
 failed is run again.
+
+Format 2 adds the dataset rows' origins (`loop.buffer.ROW_INFO`) to the
+carry; a format 1 file still resumes, its rows' origins unknown
+(`unknown_origins`).
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from flax import serialization
 from tubedagger.io_utils import atomic_output, check_file_header, file_header, one_line, read_npz
 
 FORMAT = "tubedagger-host-progress"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)
 
 
 class ProgressError(ValueError):
@@ -39,9 +44,21 @@ def to_bytes(tree: Any) -> np.ndarray:
     return np.frombuffer(serialization.to_bytes(tree), np.uint8)
 
 
-def from_bytes(template: Any, data: np.ndarray) -> Any:
-    """The pytree stored by `to_bytes`, with the structure of `template`."""
-    return serialization.from_bytes(template, np.asarray(data, np.uint8).tobytes())
+def from_bytes(template: Any, data: np.ndarray, *, version: int = FORMAT_VERSION) -> Any:
+    """The pytree stored by `to_bytes` in a file of format `version`, with the structure of `template`."""
+    state = serialization.msgpack_restore(np.asarray(data, np.uint8).tobytes())
+    if version == 1 and isinstance(state, dict) and isinstance(state.get("buffer"), dict):
+        state = {**state, "buffer": unknown_origins(state["buffer"])}
+    return serialization.from_state_dict(template, state)
+
+
+def unknown_origins(buffer: dict) -> dict:
+    """A dataset saved by format 1 (before each row recorded where it came from) with its rows' origins marked
+    unknown: iteration, episode and step -1, reward NaN, expert_acted False."""
+    capacity = len(buffer["holdout"])
+    unknown = {"expert_acted": np.zeros(capacity, bool), "reward": np.full(capacity, np.nan, np.float32),
+               **{name: np.full(capacity, -1, np.int32) for name in ("iteration", "episode", "step")}}
+    return {**unknown, **buffer}
 
 
 def save_progress(path: Path, *, run_id: str, iteration: int, streak: int, carry: Any,
@@ -79,7 +96,7 @@ def load_progress(path: Path, *, run_id: str) -> dict | None:
         meta = json.loads(str(raw))
     except json.JSONDecodeError as error:
         raise ProgressError(f"cannot read the host progress file {path}: {one_line(error)}; {afresh}") from None
-    check_file_header(meta, where=path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=ProgressError)
+    check_file_header(meta, where=path, format_name=FORMAT, versions=READ_VERSIONS, error=ProgressError)
     if meta.get("run_id") != run_id:
         raise ProgressError(f"{path} holds the progress of run {meta.get('run_id')!r}, not of {run_id!r}")
     for key in ("iteration", "episodes_done", "streak"):

@@ -23,7 +23,7 @@ import importlib
 
 _EXPORTS = {
     **dict.fromkeys(("ALGORITHMS", "Algorithm", "get_algorithm", "register", "unregister"), "algorithms"),
-    **dict.fromkeys(("Buffer", "buffer_add", "buffer_init", "sample_indices"), "buffer"),
+    **dict.fromkeys(("Buffer", "ROW_INFO", "buffer_add", "buffer_init", "buffer_rows", "sample_indices"), "buffer"),
     **dict.fromkeys(("LoopConfig",), "config"),
     **dict.fromkeys(("DoubtClassifier", "DoubtState"), "doubt"),
     **dict.fromkeys(("CompiledBatch", "ProgressFn", "compile_batch", "demonstrate_batch", "run_batch"), "drive"),

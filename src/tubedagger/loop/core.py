@@ -3,14 +3,14 @@
     core = IterationCore(gate=gate, novice=novice, config=config, spec=spec, collect=collect,
                          solved_reward=solved_reward)
     demo_key, novice_key, gate_key, iteration_keys = run_keys(key, config.iterations)
-    buffer = core.seed(demo_key, obs, labels, alive)                  # the demonstrations into D
+    buffer = core.seed(demo_key, obs, labels, alive, reward)          # the demonstrations into D
     novice_state, gate_state = core.init(novice_key, gate_key, buffer, expert_stats)
     for i, k in enumerate(iteration_keys):                            # until `stopped(config, streak)`
         keys = IterationKeys.of(k)
         novice_state, gate_state, loss = core.train_and_update(params, novice_state, gate_state, buffer, keys)
         episodes = ...   # the driver's B episodes, each step through core.policy_step, keyed by keys.rollout
         gate_state, buffer, metrics = core.add_episodes(params, novice_state, gate_state, buffer, episodes, keys,
-                                                        loss)
+                                                        loss, i)
 
 The compiled loop (`loop.run`) calls these inside its traced scan; the host
 driver (`host.driver`) calls them jitted, around episodes it steps in
@@ -179,6 +179,14 @@ def dataset_capacity(gate: Gate, config: LoopConfig, *, demo_rows: int, horizon:
     return config.buffer_capacity or max(demo_rows + label_rows, 1)
 
 
+def _where_in_episodes(shape: tuple[int, int]) -> dict:
+    """{"episode", "step"}: (E * T,) int32, the episode index and step of each row of E episodes of T steps,
+    flattened episode by episode (as `buffer_add` gets them)."""
+    episodes, steps = shape
+    return {"episode": jnp.repeat(jnp.arange(episodes, dtype=jnp.int32), steps),
+            "step": jnp.tile(jnp.arange(steps, dtype=jnp.int32), episodes)}
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class IterationCore:
     """The static pieces of Algorithm 1 that do not depend on how episodes are stepped."""
@@ -211,12 +219,18 @@ class IterationCore:
     def empty_buffer(self) -> Buffer:
         return buffer_init(capacity=self.capacity, obs_size=self.spec.obs_size, action_size=self.spec.action_size)
 
-    def seed(self, key: jax.Array, obs, labels, alive) -> Buffer:
-        """D before the first iteration: demonstrations obs (N, obs_size), their expert labels (N, action_size)
-        in [-1, 1] units, alive (N,); rows that are not alive or not finite are left out."""
-        mask = (jnp.asarray(alive) > 0) & finite_rows(obs, labels)
+    def seed(self, key: jax.Array, obs, labels, alive, reward=None) -> Buffer:
+        """D before the first iteration: E demonstrations of T steps, obs (E, T, obs_size), their expert labels
+        (E, T, action_size) in [-1, 1] units, alive (E, T), reward (E, T) or None (unknown: NaN); steps that
+        are not alive or not finite are left out. Their rows are iteration 0, the expert acting."""
+        m, a = self.spec.obs_size, self.spec.action_size
+        shape = jnp.shape(alive)
+        obs, labels = jnp.reshape(obs, (-1, m)), jnp.reshape(labels, (-1, a))
+        mask = (jnp.reshape(alive, (-1,)) > 0) & finite_rows(obs, labels)
         holdout = jax.random.bernoulli(jax.random.fold_in(key, 1), self.gate.holdout_fraction, mask.shape)
-        return buffer_add(self.empty_buffer(), jnp.asarray(obs), jnp.asarray(labels), mask, holdout)
+        reward = jnp.full(shape, jnp.nan) if reward is None else jnp.asarray(reward)
+        return buffer_add(self.empty_buffer(), obs, labels, mask, holdout, expert_acted=True, iteration=0,
+                          **_where_in_episodes(shape), reward=reward.reshape(-1))
 
     def init(self, novice_key: jax.Array, gate_key: jax.Array, buffer: Buffer,
              expert_stats: tuple[Any, Any] | None) -> tuple[NoviceState, Any]:
@@ -269,9 +283,9 @@ class IterationCore:
         return labels & finite_rows(episodes.obs, episodes.expert_action)
 
     def add_episodes(self, params: RunParams, novice_state: NoviceState, gate_state: Any, buffer: Buffer, episodes,
-                     keys: IterationKeys, loss: jax.Array) -> tuple[Any, Buffer, dict]:
-        """Step 4 of an iteration: the episodes' labels into D, the gate's look at the episodes
-        (`Gate.observe`), and the iteration's metrics.
+                     keys: IterationKeys, loss: jax.Array, iteration) -> tuple[Any, Buffer, dict]:
+        """Step 4 of iteration `iteration` (() int32, from 0): the episodes' labels into D, the gate's look at
+        the episodes (`Gate.observe`), and the iteration's metrics.
 
         `episodes` has the fields of `loop.step.StepRecord` with a leading (B, T) shape (obs, expert_action,
         reward, alive, expert_acts, switched, failed, score, nonfinite_obs/score/action). Returns (gate state,
@@ -282,9 +296,13 @@ class IterationCore:
         labels = self.labels(episodes)
         holdout = jax.random.bernoulli(keys.holdout, self.gate.holdout_fraction, labels.shape)
         # Rows that are not labels never reach D (`buffer_add` drops them), whatever they hold (NaN included).
+        # Each row keeps who acted (a label-all step where the novice acted is the novice's), its iteration
+        # (0 is the demonstrations'), episode and step: the dataset out (`experiments.datasets`).
         buffer = buffer_add(buffer, jnp.asarray(episodes.obs).reshape(-1, m),
                             jnp.asarray(episodes.expert_action).reshape(-1, a), labels.reshape(-1),
-                            holdout.reshape(-1))
+                            holdout.reshape(-1), expert_acted=jnp.asarray(episodes.expert_acts).reshape(-1),
+                            iteration=jnp.asarray(iteration, jnp.int32) + 1, **_where_in_episodes(labels.shape),
+                            reward=jnp.asarray(episodes.reward).reshape(-1))
         metrics = iteration_metrics(
             reward=episodes.reward, alive=episodes.alive, expert_acts=episodes.expert_acts,
             switched=episodes.switched, failed=episodes.failed, score=episodes.score, labels=labels,

@@ -174,8 +174,8 @@ def _setup(env: Env, expert: Expert, gate: Gate, config: LoopConfig, demos: Traj
 
 
 Demonstrations = tuple
-"""(obs (R, obs_size), expert labels (R, action_size), alive (R,), () int32 expert calls they took) of one run:
-the R = episodes x T rows that seed its dataset; or None when nothing seeds it."""
+"""(obs (E, T, obs_size), expert labels (E, T, action_size), alive (E, T), reward (E, T), () int32 expert calls
+they took) of one run: the E episodes of T steps that seed its dataset; or None when nothing seeds it."""
 
 
 def _demonstrate(s: _Setup, key: jax.Array) -> Demonstrations | None:
@@ -195,17 +195,17 @@ def _demonstrate(s: _Setup, key: jax.Array) -> Demonstrations | None:
         calls = jnp.sum(trajs.alive > 0).astype(jnp.int32)
     else:
         return None
-    obs = trajs.obs.reshape(-1, s.spec.obs_size)
-    labels = jax.vmap(lambda o: s.expert_policy(o, demo_key))(obs)
-    return obs, labels, trajs.alive.reshape(-1), calls
+    rows = trajs.obs.reshape(-1, s.spec.obs_size)
+    labels = jax.vmap(lambda o: s.expert_policy(o, demo_key))(rows).reshape(trajs.obs.shape[:2] + (-1,))
+    return trajs.obs, labels, trajs.alive, trajs.reward, calls
 
 
 def _seed_buffer(s: _Setup, key: jax.Array, demonstrations: Demonstrations | None) -> tuple[Buffer, jax.Array]:
     """(the dataset before the first iteration, () int32 the expert calls it took), from `_demonstrate`'s."""
     if demonstrations is None:
         return s.core.empty_buffer(), jnp.zeros((), jnp.int32)
-    obs, labels, alive, calls = demonstrations
-    return s.core.seed(key, obs, labels, alive), calls
+    obs, labels, alive, reward, calls = demonstrations
+    return s.core.seed(key, obs, labels, alive, reward), calls
 
 
 def _episode(s: _Setup, novice_state: NoviceState, gate_state: Any, params: RunParams, iteration: jax.Array,
@@ -263,7 +263,7 @@ def _iteration(s: _Setup, params: RunParams, carry, inputs):
     keys = IterationKeys.of(k)
     novice_state, gate_state, loss = s.core.train_and_update(params, novice_state, gate_state, buffer, keys)
     out = _rollout(s, keys.rollout, novice_state, gate_state, params, i)
-    gate_state, buffer, metrics = s.core.add_episodes(params, novice_state, gate_state, buffer, out, keys, loss)
+    gate_state, buffer, metrics = s.core.add_episodes(params, novice_state, gate_state, buffer, out, keys, loss, i)
     metrics["data/demo_queries"] = demo_calls
     if s.unsafe is not None:  # collection steps only: what the gated loop met
         gated = jnp.asarray(s.core.collect)[:, None]
@@ -311,7 +311,7 @@ class Program:
         for i in range(program.iterations):
             carry, metrics, active, stopped = program.iterate(carry, params, i, keys[i])
             out[i] = {**metrics, "iteration/active": active} if active else {**out[i - 1], inactive}
-        result = program.finish(carry, stacked out)               # {**out, run/* totals, "novice"}
+        result = program.finish(carry, stacked out)               # {**out, run/* totals, "dataset", "novice"}
 
     An inactive iteration (the stop rule ended the run) keeps the carry as
     it was and repeats the last output, as `make_run`'s masked scan
@@ -376,7 +376,7 @@ def make_program(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = L
 
     def finish(carry, per_iteration: dict) -> dict:
         state, _, kept = carry
-        return _outputs(s, per_iteration, state[0], kept, keep_novice)
+        return _outputs(s, per_iteration, state[0], state[2], kept, keep_novice)
 
     return Program(demonstrate=lambda key: _demonstrate(s, key), start=start, iterate=iterate, finish=finish,
                    iterations=config.iterations, demonstrations_id=_demonstrations_id(s))
@@ -387,9 +387,11 @@ def _setup_checked(env, expert, gate, config, demos, keep_novice, unsafe) -> _Se
     return _setup(env, expert, gate, config, demos, unsafe)
 
 
-def _outputs(s: _Setup, per_iteration: dict, novice_state: NoviceState, kept: dict, keep_novice: str | None) -> dict:
-    """The run's output: per-iteration metrics, run/* totals, and "novice" with `keep_novice`."""
-    out = {**per_iteration, **_totals(s, per_iteration)}
+def _outputs(s: _Setup, per_iteration: dict, novice_state: NoviceState, buffer: Buffer, kept: dict,
+             keep_novice: str | None) -> dict:
+    """The run's output: per-iteration metrics, run/* totals, "dataset" (the final D), and "novice" with
+    `keep_novice`."""
+    out = {**per_iteration, **_totals(s, per_iteration), "dataset": buffer}
     novice = kept_novice(novice_state, kept, keep_novice)
     return out if novice is None else {**out, "novice": novice}
 
@@ -424,7 +426,10 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
     Returns:
       run(key, params: RunParams) -> {name: array}: per-iteration metrics
       with a leading (iterations,) axis and run/* totals (see
-      `tubedagger.loop.metrics`), plus "novice" with `keep_novice`. Pure:
+      `tubedagger.loop.metrics`), "dataset": the final aggregated dataset D
+      (a `loop.buffer.Buffer`: its first `size` rows, each with who acted,
+      its iteration, episode, step and reward; `loop.buffer.buffer_rows`
+      reads them out), plus "novice" with `keep_novice`. Pure:
       jit it, vmap it over keys and/or params. It carries no host callback,
       so its compiled program can enter the persistent compilation cache;
       for progress between iterations, run its `make_program` with
@@ -445,7 +450,7 @@ def make_run(env: Env, expert: Expert, *, gate: Gate, config: LoopConfig = LoopC
         last = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         carry = (state, last, jnp.zeros((), jnp.int32), kept_start(state[0].params, keep_novice))
         final, per_iteration = jax.lax.scan(lambda c, x: _iteration_or_stopped(s, params, c, x), carry, (iters, keys))
-        return _outputs(s, per_iteration, final[0][0], final[3], keep_novice)
+        return _outputs(s, per_iteration, final[0][0], final[0][2], final[3], keep_novice)
 
     return run
 
