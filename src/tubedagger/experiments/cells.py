@@ -2,15 +2,16 @@
 
     cells = plan_cells(spec, shared_key=..., variants=...)       # algorithm, variant, setting, seed
     rows = cell_rows(cell, metrics, experiment=spec.name, env=..., seconds=..., record={...})
-    store_cell(run_dir, store, cell, rows, novice=checkpoint)      # log, then novice, then the store
+    store_cell(run_dir, store, cell, rows, novice=checkpoint, dataset=record)  # log, novice, dataset, store
 
 Both experiment layers (`experiments.sweep`: compiled groups of cells;
 `host.experiment`: one host-driven run per cell) plan their cells with
 `plan_cells`, build their rows with `cell_rows` (one row per iteration, the
 same columns: what `tubedagger report` reads), and store each finished cell
 with `store_cell`, in the order that keeps a run folder whole: the
-TensorBoard log first, the kept novice next, the results store last (a
-stored cell always has both). What differs is only what determines a cell
+TensorBoard log first, the kept novice and the aggregated dataset
+(`experiments.datasets`) next, the results store last (a stored cell always
+has all three). What differs is only what determines a cell
 (the key each layer hashes into its id) and how its metrics are computed.
 """
 
@@ -153,14 +154,37 @@ NOVICES = "novices"
 """RUN_DIR/novices/<cell label>/: the kept novices, in the expert checkpoint format."""
 
 
-def store_cell(run_dir: Path, store, cell: Cell, rows: pd.DataFrame, *, novice=None,
+def store_cell(run_dir: Path, store, cell: Cell, rows: pd.DataFrame, *, novice=None, dataset: dict | None = None,
                provenance: dict | None = None) -> None:
     """A finished cell into its run folder: its TensorBoard log, its kept novice (an `experts.Expert`, or
-    None), then its rows into the results store, in that order, so that a stored cell always has both."""
+    None), its aggregated dataset (`experiments.datasets.dataset_record`, or None), then its rows into the
+    results store, in that order, so that a stored cell always has them."""
     write_tensorboard_log(run_dir, rows, cell.label)
     if novice is not None:
         from tubedagger.experts import save_expert
 
         (run_dir / NOVICES).mkdir(exist_ok=True)
         save_expert(novice, run_dir / NOVICES / cell.label, overwrite=True)
+    if dataset is not None:
+        from tubedagger.experiments.datasets import write_dataset
+
+        write_dataset(run_dir, cell.cell_id, dataset)
     store.write(cell.cell_id, rows, provenance=provenance)
+
+
+def find_cells(table: pd.DataFrame, name: str) -> pd.DataFrame:
+    """The stored cells that `name` names: a cell's label (one seed: 'tube-obs_b0.5-0.8_seed0', as
+    `certify-run --cell` takes it), or that label without its '_seed<N>' (every seed of that setting).
+
+    `table`: one row per stored cell with its "label" and "seed" (`ResultsStore.cell_table`). ValueError
+    listing the known names when none matches.
+    """
+    labels = table["label"].astype(str)
+    settings = pd.Series([label.removesuffix(f"_seed{seed}") for label, seed in zip(labels, table["seed"])],
+                         index=table.index)
+    found = table[(labels == name) | (settings == name)]
+    if found.empty:
+        known = sorted(set(settings))
+        raise ValueError(f"no cell {name!r} in the run folder; allowed: {', '.join(known) or 'none'} (all its "
+                         "seeds), or one of them with _seed<N> (one seed)")
+    return found.sort_values("seed", kind="stable")

@@ -423,13 +423,17 @@ def best_cell(run_dir: str | Path) -> tuple[str, str]:
 
 def _cell_env(run_dir: Path, cell: str) -> str:
     """The env the run folder's results store names for cell label `cell`; ValueError without a store or a row."""
+    from tubedagger.experiments.cells import find_cells
     from tubedagger.experiments.store import ResultsStore, StoreError
 
     try:
-        frame = ResultsStore(run_dir).read()
+        table = ResultsStore(run_dir).cell_table()
     except StoreError as error:
         raise ValueError(f"{error}; allowed: a run folder of `tubedagger sweep`, `demo` or `host-run`") from error
-    envs = sorted(set(frame.loc[frame["label"] == cell, "env"].astype(str))) if "label" in frame else []
+    try:
+        envs = sorted(set(find_cells(table, cell)["env"].astype(str))) if "label" in table else []
+    except ValueError:  # no such label
+        envs = []
     if len(envs) != 1:
         raise ValueError(f"cell {cell!r} has {'no results' if not envs else 'rows of several envs'} in the store of "
                          f"{run_dir}; allowed: a cell of that run")

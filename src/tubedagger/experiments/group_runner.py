@@ -5,7 +5,7 @@
     tubes = build the tubes ...                    # on this thread, holding one core; groups that need no
     runner.tubes_built()                           # tube compile and run meanwhile on the others
     runner.give_tube(variant, tube, scalars)       # the groups of that variant may start
-    for rows, cells, novices in runner.results():   # each group as it finishes
+    for rows, cells, novices, datasets in runner.results():   # each group as it finishes
         store them
 
 Each group is one task: compile its programs (the caller's `compile_group`,
@@ -129,15 +129,15 @@ class GroupRunner:
 
         self._besides.append(self._beside_pool.submit(task))
 
-    def results(self) -> Iterator[tuple[dict, list, dict]]:
-        """(rows by cell id, cells, kept novices by cell id) of each group, as it finishes; then waits for the
-        `beside` work."""
+    def results(self) -> Iterator[tuple[dict, list, dict, dict]]:
+        """(rows by cell id, cells, kept novices by cell id, datasets by cell id) of each group, as it finishes;
+        then waits for the `beside` work."""
         pending = set(self._futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
-                rows, kept = future.result()
-                yield rows, self._order[self._futures.pop(future)][1], kept
+                rows, kept, datasets = future.result()
+                yield rows, self._order[self._futures.pop(future)][1], kept, datasets
         for future in self._besides:
             future.result()
 
@@ -191,9 +191,11 @@ class GroupRunner:
                 self.report("iteration", {"label": label, "done": done[0], "total": total})
 
             kept: dict = {}
+            datasets: dict = {}
             rows = self._run_group(self._config, cells, tube, expert=self._expert, tube_scalars=scalars,
-                                   iteration_fn=tick, compiled=compiled, novices=kept if self._keep else None)
-            return rows, kept
+                                   iteration_fn=tick, compiled=compiled, novices=kept if self._keep else None,
+                                   datasets=datasets)
+            return rows, kept, datasets
 
     def _demonstrations_of(self, program, cells: list):
         """The demonstrations of `cells` (leaves with a leading (C,) axis, one row per cell's seed), computed

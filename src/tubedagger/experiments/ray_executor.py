@@ -22,7 +22,9 @@ def _group_task(run_group, config, cells, tube_leaves, tube_scalars):
 
     tube = None if tube_leaves is None else Tube(**tube_leaves[0], horizon_rule=tube_leaves[1],
                                                  coordinates=tube_leaves[2])
-    return run_group(config, cells, tube, tube_scalars=tube_scalars), machine()  # the worker's machine
+    datasets: dict = {}
+    rows = run_group(config, cells, tube, tube_scalars=tube_scalars, datasets=datasets)
+    return rows, datasets, machine()  # the worker's machine
 
 
 def _leaves(tube):
@@ -44,7 +46,8 @@ def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, 
     """Submit every group at once, each a task of `run_group(config, cells, tube, tube_scalars=...)` (sent by
     reference: the workers import its module); yield (rows by cell id, cells, the worker's `provenance.machine()`)
     as each finishes. A task whose worker dies is run again by Ray (its `max_retries`); a group that still fails
-    does not stop the others: once they are done, GroupsFailed names it."""
+    does not stop the others: once they are done, GroupsFailed names it. Each also yields the cells' datasets
+    (by cell id) before the machine."""
     try:
         import ray
     except ImportError as error:
@@ -61,12 +64,12 @@ def run_groups_on_ray(config, groups: dict, tubes: dict, tube_scalars: dict, *, 
         (future,), _ = ray.wait(list(pending), num_returns=1)
         label, cells = pending.pop(future)
         try:
-            rows, worker = ray.get(future)
+            rows, datasets, worker = ray.get(future)
         except ray.exceptions.RayError as error:
             first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
             failed.append(f"{label} ({len(cells)} cells: {type(error).__name__}: {first})")
             continue
-        yield rows, cells, worker
+        yield rows, cells, datasets, worker
     if failed:
         raise GroupsFailed(f"{len(failed)} group(s) failed on Ray, the other cells are stored: {'; '.join(failed)}; "
                            "rerun the same sweep to compute them")

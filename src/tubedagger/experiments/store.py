@@ -159,6 +159,14 @@ class ResultsStore:
             raise StoreError(f"{self._path(cell_id)} is unreadable ({type(error).__name__}: {one_line(error)})") \
                 from error
 
+    def cell_table(self) -> pd.DataFrame:
+        """One row per stored cell: its first row's columns that name it (cell_id, label, seed, env, sweep,
+        algorithm, variant, setting, beta_minus, beta_plus, config_json), sorted by cell id."""
+        frame = self.read()
+        names = [c for c in ("cell_id", "label", "seed", "env", "sweep", "algorithm", "variant", "setting",
+                             "beta_minus", "beta_plus", "config_json") if c in frame.columns]
+        return frame.drop_duplicates("cell_id")[names].reset_index(drop=True)
+
     def read_cell(self, cell_id: str) -> pd.DataFrame:
         """The rows of one stored cell (StoreError when it is missing or unreadable)."""
         frame, problem = self._load(cell_id)

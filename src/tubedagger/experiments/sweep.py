@@ -24,6 +24,7 @@ Run folder:
     store.json, results/  the Parquet results store
     tubes/<variant>.npz the expert's tube per variant, with its figures
     tensorboard/        one event log per run
+    datasets/<cell>.npz each run's aggregated dataset (`experiments.datasets`), written before its cell
 """
 
 from __future__ import annotations
@@ -178,7 +179,7 @@ def compile_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None,
 
 def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube_scalars: dict | None = None,
               iteration_fn: Callable[[], None] | None = None, novices: dict | None = None,
-              compiled: GroupProgram | None = None):
+              datasets: dict | None = None, compiled: GroupProgram | None = None):
     """Run one group's cells as one vmapped batch; return {cell_id: rows}.
 
     Pure of the run folder (the Ray executor runs this in workers). `expert`
@@ -186,6 +187,8 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
     `tube_scalars` (the tube's tube/* facts) go into every row. With
     `config.novice` and a dict `novices`, each cell's novice goes into it as
     {cell_id: Expert} (`loop.novice.novice_expert`), for gates of one member.
+    With a dict `datasets`, each cell's final aggregated dataset goes into it
+    as {cell_id: `experiments.datasets.dataset_record`}.
     `iteration_fn` is called on the host once per cell and iteration.
     `compiled` is the group's `compile_group`, when compiled ahead.
     """
@@ -202,6 +205,14 @@ def run_group(config: SweepConfig, cells: list[Cell], tube, *, expert=None, tube
     metrics = compiled.batch.run(compiled.keys, compiled.params, progress if iteration_fn is not None else None)
     seconds = time.perf_counter() - start
     kept = metrics.pop("novice", None)
+    batched = metrics.pop("dataset")  # the group's buffers, a leading (C,) axis: each cell's is sliced out
+    if datasets is not None:
+        from tubedagger.experiments.datasets import dataset_record
+
+        loop = config.loop_config(cells[0].algorithm)
+        for index, cell in enumerate(cells):
+            datasets[cell.cell_id] = dataset_record(jax.tree_util.tree_map(lambda x: x[index], batched),
+                                                    action_low=loop.action_low, action_high=loop.action_high)
     if kept is not None and novices is not None:
         from tubedagger.loop.novice import novice_expert
 
@@ -349,7 +360,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
         if runner is None:
             from tubedagger.experiments.ray_executor import run_groups_on_ray
 
-            results = ((rows, group_cells, {}, worker) for rows, group_cells, worker in run_groups_on_ray(
+            results = ((rows, group_cells, {}, datasets, worker) for rows, group_cells, datasets, worker in run_groups_on_ray(
                 config, groups, {v: tube for v, (tube, _) in built.items()},
                 {v: info.scalars for v, (_, info) in built.items()}, run_group=run_group, address=address))
         else:
@@ -357,7 +368,8 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
                 runner.give_tube(variant, tube, info.scalars)
             if beside is not None:
                 runner.beside("tube diagnosis", lambda: beside(run_dir))
-            results = ((rows, group_cells, novices, None) for rows, group_cells, novices in runner.results())
+            results = ((rows, group_cells, novices, datasets, None)
+                       for rows, group_cells, novices, datasets in runner.results())
         _store_results(run_dir, store, results, {c.cell_id for c in pending}, progress, after_cell)
     finally:
         if runner is not None:
@@ -371,18 +383,18 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
 
 def _store_results(run_dir: Path, store: ResultsStore, results: Iterable, pending_ids: set,
                    progress: SweepProgress | None, after_cell: Callable[[Cell], None] | None) -> None:
-    """Write each finished group's pending cells: TensorBoard log, kept novice, then the store (in that order,
-    so that a stored cell always has both). `results` yields (rows by cell id, cells, kept novices, the machine
-    that computed them or None for this one)."""
+    """Write each finished group's pending cells: TensorBoard log, kept novice, dataset, then the store (in that
+    order, so that a stored cell always has them). `results` yields (rows by cell id, cells, kept novices,
+    datasets by cell id, the machine that computed them or None for this one)."""
     from tubedagger.provenance import provenance
 
-    for rows_by_cell, group_cells, novices, worker in results:
+    for rows_by_cell, group_cells, novices, datasets, worker in results:
         origin = None if worker is None else {**provenance(), "machine": worker}
         for cell in group_cells:
             if cell.cell_id not in pending_ids:
                 continue  # stored before; recomputed only so that the group keeps its width
             store_cell(run_dir, store, cell, rows_by_cell[cell.cell_id], novice=novices.pop(cell.cell_id, None),
-                       provenance=origin)
+                       dataset=datasets.pop(cell.cell_id, None), provenance=origin)
             if progress is not None:
                 progress("cell", {"label": cell.label})
             if after_cell is not None:
@@ -403,8 +415,11 @@ def certify_best(run_dir: Path):
 
 def _remove_partial_writes(run_dir: Path) -> None:
     """Delete what a killed sweep left half-written: hidden temporary files and folders of its own atomic writes
-    (results/.<cell>.parquet.*.tmp, tensorboard/.<label>.*.tmp/; TensorBoard would show the latter as runs)."""
-    for folder in (run_dir / "results", run_dir / "tensorboard"):
+    (results/.<cell>.parquet.*.tmp, datasets/.<cell>.npz.*.tmp, tensorboard/.<label>.*.tmp/; TensorBoard would
+    show the latter as runs)."""
+    from tubedagger.experiments.datasets import DATASETS
+
+    for folder in (run_dir / "results", run_dir / DATASETS, run_dir / "tensorboard"):
         if not folder.is_dir():
             continue
         for path in folder.iterdir():

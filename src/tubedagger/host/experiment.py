@@ -17,6 +17,10 @@ after every chunk of episodes (`host.progress_file`); an expert that raises
 stops the run with an `ExpertError`, the cells already finished stay in the
 store, the unfinished cell's collected episodes and iterations stay in its
 progress file, and running the same spec again resumes from them.
+
+Each finished cell's aggregated dataset goes to RUN_DIR/datasets/<cell_id>.npz
+(`experiments.datasets`), its labels in the loop's [-1, 1] units with the
+env's action box beside them.
 """
 
 from __future__ import annotations
@@ -175,7 +179,7 @@ def load_demos(path: str, env):
         raise ValueError(f"demos {path}: obs {rec.obs.shape} and actions {actions} do not fit the env's "
                          f"observation size {obs_size} and action size {box.size}; expected (N, T, {obs_size}) and "
                          f"(N, T, {box.size})")
-    return Demos(obs=rec.obs, actions=rec.actions, alive=rec.alive)
+    return Demos(obs=rec.obs, actions=rec.actions, alive=rec.alive, rewards=rec.rewards)
 
 
 def _novice_checkpoint(spec: HostRunSpec, cell: Cell, kept: dict):
@@ -225,6 +229,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     `spec.expert` (an already built callable, e.g. in tests). Raises `ExpertError` when the expert fails:
     finished cells are stored, the running cell's progress is kept and resumed by the next call.
     """
+    from tubedagger.experiments.datasets import dataset_record
     from tubedagger.host.driver import HostDriver, check_inputs
     from tubedagger.host.callable_expert import load_expert_callable
     from tubedagger.host.state import load_state_fn
@@ -280,9 +285,10 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
         metrics = driver.run(cell.seed, params, progress_path=progress_path, run_id=cell.cell_id, progress_fn=report,
                              keep_novice=keep)
         kept = metrics.pop("novice", None)
+        dataset = dataset_record(metrics.pop("dataset"), action_low=driver.box.low, action_high=driver.box.high)
         tube_calls = tube_meta.get("expert_calls") if entry.needs_tube else None
         store_cell(run_dir, store, cell, rows(spec, cell, metrics, time.perf_counter() - start, tube_calls=tube_calls),
-                   novice=None if kept is None else _novice_checkpoint(spec, cell, kept))
+                   novice=None if kept is None else _novice_checkpoint(spec, cell, kept), dataset=dataset)
         progress_path.unlink(missing_ok=True)  # the cell is in the store now
         if progress_fn is not None:
             progress_fn("stored", {"label": cell.label})
