@@ -470,6 +470,46 @@ def certify_run(
     return 0 if cert.certified else 1
 
 
+def export(
+    run_dir: Annotated[Path, tyro.conf.arg(metavar="RUN_DIR")],
+    /,
+    cell: Annotated[str, tyro.conf.arg(metavar="CELL")],
+    out: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH.parquet")] = None,
+    minari: Annotated[Optional[str], tyro.conf.arg(metavar="NAME")] = None,
+    minari_root: Annotated[Optional[Path], tyro.conf.arg(metavar="DIR")] = None,
+    overwrite: bool = False,
+) -> None:
+    """Export a cell's aggregated dataset (every state the expert labelled, who acted, iteration, episode and
+    step) as a Parquet table, or as a Minari dataset with --minari.
+
+    The table has one row per label and the columns seed, iteration (0: the demonstrations), episode, step,
+    expert_acted, holdout, reward, obs_0.., action_0.. (the expert's labels, in the env's units); its
+    metadata names the env, the cell, its algorithm and the run's provenance (docs/dataset.md).
+
+    Args:
+        run_dir: A run folder of `tubedagger sweep`, `demo` or `host-run`.
+        cell: The cell as `report` names it: a label without its seed (e.g. tube-obs_b0.5-0.8: every seed) or
+            with it (tube-obs_b0.5-0.8_seed0: one seed).
+        out: The Parquet file to write; default RUN_DIR's name-CELL.parquet in the working folder (with
+            --minari, a Parquet file is written only where --out names one).
+        minari: Write the Minari dataset NAME ((namespace/)name-v<version>, e.g. nav2d-tube-v0).
+        minari_root: The Minari dataset root to write into; default Minari's ($MINARI_DATASETS_PATH, else
+            ~/.minari/datasets).
+        overwrite: Replace an existing Parquet file or Minari dataset.
+    """
+    from tubedagger.experiments.dataset_export import export_minari, export_parquet
+
+    written = []
+    if minari is not None:
+        written.append(export_minari(run_dir, cell, minari, root=minari_root, overwrite=overwrite))
+    if out is not None or minari is None:
+        written.append(export_parquet(run_dir, cell, out, overwrite=overwrite))
+    for path, data in written:
+        frame = data.frame
+        print(f"wrote {len(frame)} labels of cell {cell} ({frame['seed'].nunique()} seed(s), "
+              f"{int(frame['expert_acted'].sum())} where the expert acted) to {path}")
+
+
 def tube() -> None:
     """Reach-tubes: `tubedagger tube compute|show|diagnose|plot|certify|check` (see `tubedagger tube --help`)."""
 
@@ -485,6 +525,7 @@ COMMANDS = {
     "import-expert": import_expert,
     "tube": tube,
     "certify-run": certify_run,
+    "export": export,
     **HOST_COMMANDS,
 }
 
