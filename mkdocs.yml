@@ -17,6 +17,7 @@ nav:
       - Reach-tubes: tubes.md
       - The interactive loop: loop.md
       - Experiments and sweeps: experiments.md
+      - The dataset out: dataset.md
       - Gymnasium envs: gymnasium.md
       - The host driver: host.md
       - Time alignment: alignment.md

@@ -65,8 +65,8 @@ def test_every_cell_keeps_its_dataset_and_it_adds_up_to_the_runs_counts(sweep_di
                 np.testing.assert_array_equal(steps, np.arange(len(steps)))
         else:
             assert data["expert_acted"].all()
-        # float32 observations and actions, int32 ids, compressed: well under the 41 bytes a row takes raw.
-        assert dataset_path(sweep_dir, cell_id).stat().st_size < 41 * n + 4096
+        # float32 observations and actions, int32 ids, compressed: well under the 42 bytes a row takes raw.
+        assert dataset_path(sweep_dir, cell_id).stat().st_size < 42 * n + 4096
 
 
 def test_export_parquet_and_minari_read_back_and_a_novice_learns_from_them(sweep_dir, tmp_path, capsys, monkeypatch):

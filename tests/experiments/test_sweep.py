@@ -4,6 +4,7 @@ import dataclasses
 import shutil
 import threading
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -35,6 +36,22 @@ def test_plan_ids_are_stable_and_ignore_the_sweep_name():
     assert [c.cell_id for c in plan(SMALL, "other-expert")] != [c.cell_id for c in cells]
 
 
+def datasets(run_dir):
+    """{file name: its arrays} of RUN_DIR/datasets (each cell's aggregated dataset)."""
+    from tubedagger.experiments.datasets import read_dataset
+
+    return {p.name: read_dataset(run_dir, p.stem) for p in sorted((run_dir / "datasets").glob("*.npz"))}
+
+
+def assert_same_datasets(a, b):
+    assert sorted(a) == sorted(b)
+    for name in a:
+        assert a[name]["meta"]["rows"] == b[name]["meta"]["rows"] > 0
+        for field in a[name]:
+            if field != "meta":
+                np.testing.assert_array_equal(a[name][field], b[name][field], err_msg=f"{name} {field}")
+
+
 def tensorboard_logs(run_dir):
     folder = run_dir / "tensorboard"
     return sorted(p.name for p in folder.iterdir() if any(f.name.startswith("events.") for f in p.iterdir()))
@@ -58,9 +75,14 @@ def test_resume_after_interruption_gives_the_uninterrupted_store_bit_for_bit(tmp
     stored = load_results(tmp_path / "resumed")
     assert len(stored["cell_id"].unique()) == 1
     assert tensorboard_logs(tmp_path / "resumed") == list(stored["label"].unique())  # the log before the cell
+    stored_dataset = datasets(tmp_path / "resumed")
+    assert len(stored_dataset) == 1  # the dataset before the cell
     resumed_store = run_sweep(SMALL, tmp_path / "resumed")
     pd.testing.assert_frame_equal(comparable(load_results(resumed_store.root)), full, check_exact=True)
     assert tensorboard_logs(tmp_path / "resumed") == labels
+    full_datasets = datasets(tmp_path / "full")
+    assert len(full_datasets) == 4
+    assert_same_datasets(datasets(tmp_path / "resumed"), full_datasets)  # the stored one kept, the rest added
 
     # A cell file cut short and a lost log: the rerun recomputes that cell (its whole group), the same.
     victim = sorted((tmp_path / "resumed" / "results").glob("*.parquet"))[0]
@@ -74,6 +96,7 @@ def test_resume_after_interruption_gives_the_uninterrupted_store_bit_for_bit(tmp
     assert (victim.parent / (victim.name + ".corrupt")).is_file()
     pd.testing.assert_frame_equal(comparable(load_results(tmp_path / "resumed")), full, check_exact=True)
     assert tensorboard_logs(tmp_path / "resumed") == labels
+    assert_same_datasets(datasets(tmp_path / "resumed"), full_datasets)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folders left
 
 

@@ -267,3 +267,20 @@ def test_a_state_tube_needs_a_state_function_of_its_size_and_other_gates_never_c
                           gate=get_algorithm("tube").make_gate(tube=toy_tube), config=small_config(),
                           state_fn=never_called)
     assert obs_gate.rollout.state is None and obs_gate.spec.state_size is None
+
+
+def test_a_progress_file_of_format_1_resumes_with_its_rows_origins_unknown():
+    """Format 1 saved the dataset without its rows' origins (who acted, iteration, episode, step, reward): its
+    carry still restores, those fields marked unknown; a format 2 file must have them."""
+    from tubedagger.host.progress_file import from_bytes, to_bytes
+    from tubedagger.loop import buffer_add, buffer_init
+
+    buffer = buffer_add(buffer_init(capacity=3, obs_size=2, action_size=1), np.ones((2, 2)), np.ones((2, 1)),
+                        np.ones(2, bool))
+    old = {"buffer": {name: getattr(buffer, name) for name in ("obs", "action", "holdout", "size", "dropped")}}
+    restored = from_bytes({"buffer": buffer}, to_bytes(old), version=1)["buffer"]
+    np.testing.assert_array_equal(restored.obs, buffer.obs)
+    assert int(restored.size) == 2 and (np.asarray(restored.iteration) == -1).all()
+    assert np.isnan(np.asarray(restored.reward)).all() and not np.asarray(restored.expert_acted).any()
+    with pytest.raises(ValueError):
+        from_bytes({"buffer": buffer}, to_bytes(old))

@@ -111,7 +111,8 @@ def test_same_key_same_metrics(tube_batch, tube_metrics, state_tube_run):
     for driver, run_one in drivers.items():
         first = tube_metrics[0] if driver == "driven" else run_one(jax.random.PRNGKey(0))
         again = run_one(jax.random.PRNGKey(0))
-        for (path, value), repeated in zip(jax.tree_util.tree_leaves_with_path(first), jax.tree_util.tree_leaves(again)):
+        leaves = zip(jax.tree_util.tree_leaves_with_path(first), jax.tree_util.tree_leaves(again))  # the dataset too
+        for (path, value), repeated in leaves:
             np.testing.assert_array_equal(np.asarray(repeated), np.asarray(value),
                                           err_msg=f"{driver} {jax.tree_util.keystr(path)}")
         other = run_one(jax.random.PRNGKey(1))

@@ -180,11 +180,12 @@ def find_cells(table: pd.DataFrame, name: str) -> pd.DataFrame:
     listing the known names when none matches.
     """
     labels = table["label"].astype(str)
-    settings = pd.Series([label.removesuffix(f"_seed{seed}") for label, seed in zip(labels, table["seed"])],
-                         index=table.index)
+    seeds = table["seed"] if "seed" in table else [None] * len(table)  # rows written by hand may lack it
+    settings = pd.Series([label if seed is None else label.removesuffix(f"_seed{seed}")
+                          for label, seed in zip(labels, seeds)], index=table.index)
     found = table[(labels == name) | (settings == name)]
     if found.empty:
         known = sorted(set(settings))
         raise ValueError(f"no cell {name!r} in the run folder; allowed: {', '.join(known) or 'none'} (all its "
                          "seeds), or one of them with _seed<N> (one seed)")
-    return found.sort_values("seed", kind="stable")
+    return found.sort_values("seed", kind="stable") if "seed" in found else found

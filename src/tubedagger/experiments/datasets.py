@@ -26,7 +26,7 @@ n = the rows in use (the buffer's `size`; rows past it are never written):
     step          (n,) int32 the step within its episode
     reward        (n,) float32 the env's reward of the step (NaN: unknown)
 
-On nav2d (4 observations, 2 actions) a row takes 41 bytes before
+On nav2d (4 observations, 2 actions) a row takes 42 bytes before
 compression: a demo cell's ~10^4 rows are a few hundred kB.
 """
 

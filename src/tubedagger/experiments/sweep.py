@@ -360,9 +360,10 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
         if runner is None:
             from tubedagger.experiments.ray_executor import run_groups_on_ray
 
-            results = ((rows, group_cells, {}, datasets, worker) for rows, group_cells, datasets, worker in run_groups_on_ray(
-                config, groups, {v: tube for v, (tube, _) in built.items()},
-                {v: info.scalars for v, (_, info) in built.items()}, run_group=run_group, address=address))
+            finished = run_groups_on_ray(config, groups, {v: tube for v, (tube, _) in built.items()},
+                                         {v: info.scalars for v, (_, info) in built.items()}, run_group=run_group,
+                                         address=address)
+            results = ((rows, group_cells, {}, datasets, worker) for rows, group_cells, datasets, worker in finished)
         else:
             for variant, (tube, info) in built.items():
                 runner.give_tube(variant, tube, info.scalars)
