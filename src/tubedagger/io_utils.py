@@ -91,6 +91,7 @@ def read_npz(path: str | os.PathLike, *, error: type[Exception], what: str) -> d
     an object array, or an array whose header declares more memory than this machine can give.
     """
     import zipfile
+    import zlib
 
     import numpy as np
 
@@ -106,7 +107,8 @@ def read_npz(path: str | os.PathLike, *, error: type[Exception], what: str) -> d
     except MemoryError as failure:  # a header that declares a huge shape: refused, never half-allocated
         raise error(f"cannot read {path} as a {what}: an array declares more memory than there is "
                     f"({one_line(failure)})") from None
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as failure:  # BadZipFile: cut short
+    # BadZipFile: cut short; zlib.error: a compressed member's bytes damaged (np.savez_compressed files)
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as failure:
         raise error(f"cannot read {path} as a {what}: {one_line(failure)}") from None
 
 

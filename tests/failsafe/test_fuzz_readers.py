@@ -156,6 +156,24 @@ def progress_file(tmp_path_factory) -> bytes:
     return path.read_bytes()
 
 
+@pytest.fixture(scope="module")
+def dataset_file(tmp_path_factory) -> bytes:
+    from tubedagger.experiments.datasets import write_dataset
+
+    run = tmp_path_factory.mktemp("dataset")
+    record = {"obs": np.zeros((3, 2), np.float32), "action": np.zeros((3, 1), np.float32),
+              "reward": np.zeros(3, np.float32), "holdout": np.zeros(3, bool), "expert_acted": np.ones(3, bool),
+              **{name: np.arange(3, dtype=np.int32) for name in ("iteration", "episode", "step")},
+              "dropped": 0, "action_low": [-1.0], "action_high": [1.0]}
+    return write_dataset(run, "cell", record).read_bytes()
+
+
+def read_dataset(path):
+    from tubedagger.experiments.datasets import load_dataset_file
+
+    load_dataset_file(path)
+
+
 def read_tube(path):
     from tubedagger.tube.io import load_tube, load_tube_extras
 
@@ -176,6 +194,7 @@ def read_progress(path):
 
 
 def errors():
+    from tubedagger.experiments.datasets import DatasetError
     from tubedagger.experiments.store import StoreError
     from tubedagger.experts.checkpoint import CheckpointError
     from tubedagger.host.progress_file import ProgressError
@@ -183,11 +202,11 @@ def errors():
     from tubedagger.tube.recorded import RecordingsError
 
     return {"tube": TubeFileError, "recordings": RecordingsError, "progress": ProgressError,
-            "expert": CheckpointError, "store": StoreError}
+            "expert": CheckpointError, "store": StoreError, "dataset": DatasetError}
 
 
 NPZ_READERS = {"tube": (read_tube, "metadata_json"), "recordings": (read_recordings, "metadata_json"),
-               "progress": (read_progress, "meta_json")}
+               "progress": (read_progress, "meta_json"), "dataset": (read_dataset, "meta_json")}
 
 
 @pytest.mark.parametrize("kind", sorted(NPZ_READERS))

@@ -3,6 +3,7 @@
     record = dataset_record(buffer, action_low=-1.0, action_high=1.0)   # a run's final D (`loop.buffer.Buffer`)
     write_dataset(run_dir, cell_id, record)                             # RUN_DIR/datasets/<cell_id>.npz
     read_dataset(run_dir, cell_id)                                      # the record, or None when none was kept
+    load_dataset_file(path)                                             # any such file, checked (DatasetError)
 
 `experiments.cells.store_cell` writes a cell's dataset before its rows, so
 every cell stored since datasets were kept has one (a cell stored before has
@@ -82,23 +83,46 @@ def write_dataset(run_dir: str | Path, cell_id: str, record: dict) -> Path:
 
 
 def read_dataset(run_dir: str | Path, cell_id: str) -> dict | None:
-    """The cell's stored dataset ({"meta": meta_json, and each of `ROW_FIELDS`}), or None when the cell has none
-    (stored before datasets were kept). DatasetError for a damaged file."""
+    """The cell's stored dataset (`load_dataset_file`), or None when the cell has none (stored before datasets
+    were kept)."""
     path = dataset_path(run_dir, cell_id)
-    if not path.is_file():
-        return None
+    return load_dataset_file(path) if path.is_file() else None
+
+
+KINDS = {"obs": "f", "action": "f", "reward": "f", "holdout": "b", "expert_acted": "b", "iteration": "i",
+         "episode": "i", "step": "i"}
+"""The numpy dtype kind of each array of a dataset file."""
+
+
+def load_dataset_file(path: str | Path) -> dict:
+    """A dataset file's {"meta": meta_json, and each of `ROW_FIELDS`}; DatasetError (one line, naming the file)
+    for one that is damaged, of another format, or whose arrays do not fit together."""
+    path = Path(path)
+    again = "move it away and run the cell again"
     data = read_npz(path, error=DatasetError, what="tubedagger dataset")
     raw = data.get("meta_json")
     try:
-        meta = json.loads(str(raw)) if raw is not None and raw.shape == () else None
+        meta = json.loads(str(raw)) if raw is not None and raw.shape == () and raw.dtype.kind == "U" else None
     except json.JSONDecodeError:
         meta = None
     check_file_header(meta, where=path, format_name=FORMAT, versions=(FORMAT_VERSION,), error=DatasetError)
     missing = [name for name in ROW_FIELDS if name not in data]
     if missing:
-        raise DatasetError(f"{path} has no {', '.join(missing)}; move it away and run the cell again")
-    rows = {len(data[name]) for name in ROW_FIELDS}
-    if rows != {meta.get("rows")}:
-        raise DatasetError(f"{path}: its arrays hold {sorted(rows)} rows, its header says {meta.get('rows')}; "
-                           "move it away and run the cell again")
+        raise DatasetError(f"{path} has no {', '.join(missing)}; {again}")
+    for name, kind in KINDS.items():
+        if data[name].dtype.kind != kind or data[name].ndim != (2 if name in ("obs", "action") else 1):
+            raise DatasetError(f"{path}: {name} has dtype {data[name].dtype} and shape {data[name].shape}; {again}")
+    rows, said = {len(data[name]) for name in ROW_FIELDS}, meta.get("rows")
+    size = data["action"].shape[1]
+    bounds = [meta.get(key) for key in ("action_low", "action_high")]
+    if (not isinstance(said, int) or rows != {said}
+            or not all(isinstance(b, list) and len(b) == size for b in bounds)):
+        raise DatasetError(f"{path}: its arrays hold {sorted(rows)} rows of {size} actions, its header says "
+                           f"{meta.get('rows')!r} rows and the action box {bounds!r}; {again}")
+    try:
+        low, high = (np.asarray(b, np.float64) for b in bounds)
+    except (TypeError, ValueError):
+        low = high = np.zeros(0)
+    if low.shape != (size,) or not np.all(np.isfinite(low) & np.isfinite(high) & (low < high)):
+        raise DatasetError(f"{path}: the action box {bounds!r} is not finite numbers with low < high; {again}")
     return {"meta": meta, **{name: data[name] for name in ROW_FIELDS}}
