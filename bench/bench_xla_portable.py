@@ -1,0 +1,107 @@
+"""Benchmark: which XLA CPU settings change the loop's numbers, and what pinning them costs, side by side.
+
+Usage:  python bench/bench_xla_portable.py [--rounds 2] [--record FILE]
+
+Why: two machines of one kind (2 cores, x86_64; one AVX2, one AVX-512) print different demo tables from one
+commit, and capping the instruction set (`--xla_cpu_max_isa=AVX2`) on the AVX-512 machine did not change its
+table (issue "Say only what is true"). A setting that changes this machine's numbers is a candidate cause:
+its code path depends on something other than the XLA flags, e.g. a library picking kernels by the CPU it
+runs on.
+
+What runs: one compiled LazyDAgger run on inverted_pendulum (2 iterations of 200 steps, 100 training steps
+each: dense layers, reductions, the env's physics), in a fresh process per setting and round (rounds
+alternate the order), with the compilation cache off. Printed per setting: the sha256 of every metric's
+bytes (equal hashes: the same numbers to the bit), the seconds to compile and to run it once compiled, and
+each time's ratio to the default's in the same round. `--record FILE` writes it all as JSON with
+`tubedagger.provenance` (this command, the revision, the machine).
+
+Compare the hashes of two machines (each running this script) to see whether a setting makes them agree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+SETTINGS = {
+    "default": "",
+    "YNNPACK fusions off": "--xla_cpu_experimental_ynn_fusion_type=",
+    "max ISA AVX2": "--xla_cpu_max_isa=AVX2",
+    "max ISA AVX2, YNNPACK fusions off": "--xla_cpu_max_isa=AVX2 --xla_cpu_experimental_ynn_fusion_type=",
+    "Eigen single-threaded": "--xla_cpu_multi_thread_eigen=false",
+}
+"""Name -> XLA_FLAGS of each setting measured."""
+
+PROGRAM = r"""
+import hashlib, json, time
+import jax, numpy as np
+from tubedagger.envs import make_env
+from tubedagger.experiments.expert_tube import resolve_expert
+from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
+
+env, resolved = make_env("inverted_pendulum"), resolve_expert("inverted_pendulum")
+entry = get_algorithm("lazy")
+config = LoopConfig(iterations=2, eval_episodes=2, train_steps=100, episode_length=200)
+run = jax.jit(make_run(env, resolved.expert, gate=entry.make_gate(), config=config))
+args = (jax.random.PRNGKey(0), RunParams(gate=entry.params()))
+begin = time.perf_counter()
+compiled = run.lower(*args).compile()
+compiled_at = time.perf_counter()
+metrics = jax.block_until_ready(compiled(*args))
+done = time.perf_counter()
+digest = hashlib.sha256()
+for path, leaf in sorted(jax.tree_util.tree_leaves_with_path(metrics), key=lambda p: jax.tree_util.keystr(p[0])):
+    digest.update(jax.tree_util.keystr(path).encode())
+    digest.update(np.asarray(leaf).tobytes())
+print(json.dumps({"hash": digest.hexdigest()[:16], "compile_s": compiled_at - begin, "run_s": done - compiled_at}))
+"""
+
+
+def measure(flags: str) -> dict:
+    env = {**os.environ, "XLA_FLAGS": flags, "TUBEDAGGER_COMPILATION_CACHE": "off"}
+    done = subprocess.run([sys.executable, "-c", PROGRAM], env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"XLA_FLAGS={flags!r} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--record", type=Path, default=None)
+    args = parser.parse_args()
+    names = list(SETTINGS)
+    results: dict[str, list[dict]] = {name: [] for name in names}
+    for round_ in range(args.rounds):
+        for name in (names if round_ % 2 == 0 else names[::-1]):
+            results[name].append(measure(SETTINGS[name]))
+    base = results["default"]
+    print(f"{'setting':36} {'hash':18} {'compile [s]':>12} {'run [s]':>9} {'compile ratio':>14} {'run ratio':>10}")
+    rows = []
+    for name in names:
+        runs = results[name]
+        hashes = sorted({r["hash"] for r in runs})
+        compile_ratio = statistics.median(r["compile_s"] / b["compile_s"] for r, b in zip(runs, base))
+        run_ratio = statistics.median(r["run_s"] / b["run_s"] for r, b in zip(runs, base))
+        row = {"setting": name, "xla_flags": SETTINGS[name], "hashes": hashes,
+               "compile_s": [round(r["compile_s"], 2) for r in runs], "run_s": [round(r["run_s"], 3) for r in runs],
+               "compile_ratio": round(compile_ratio, 3), "run_ratio": round(run_ratio, 3)}
+        rows.append(row)
+        print(f"{name:36} {','.join(hashes):18} {statistics.median(row['compile_s']):12.2f} "
+              f"{statistics.median(row['run_s']):9.3f} {compile_ratio:14.3f} {run_ratio:10.3f}")
+    if args.record is not None:
+        from tubedagger.io_utils import atomic_output
+        from tubedagger.provenance import provenance
+
+        with atomic_output(args.record) as tmp:
+            Path(tmp).write_text(json.dumps({"provenance": provenance(), "load_average": os.getloadavg(),
+                                             "rows": rows}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
