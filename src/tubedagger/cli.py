@@ -158,9 +158,10 @@ def eval_expert(
 
 
 def play(
-    policy: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT|MODULE:CALLABLE")],
+    policy: Annotated[str, tyro.conf.arg(metavar="NAME|CHECKPOINT|MODULE:CALLABLE|sb3:PATH.zip")],
     /,
     env: Annotated[Optional[str], tyro.conf.arg(metavar="ENV")] = None,
+    vecnormalize: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH.pkl")] = None,
     episodes: int = 10,
     seed: int = 0,
     figure: Annotated[Optional[Path], tyro.conf.arg(metavar="PATH")] = None,
@@ -177,10 +178,14 @@ def play(
 
     Args:
         policy: A shipped expert's name, a checkpoint directory (an expert, or a novice from RUN_DIR/novices/ of
-            a sweep, the demo or a host run), or a host expert 'module:callable' (then --env is a Gymnasium id).
+            a sweep, the demo or a host run), or a host expert 'module:callable' or Stable-Baselines3 model
+            sb3:PATH.zip (then --env is a Gymnasium id; an SB3 zip holds pickles, which run code when loaded: load
+            only files you trust).
         env: For a checkpoint: its env (checked against the checkpoint's own), or a Gymnasium id to run it
             there (observations as they are, actions scaled from [-1, 1] to the env's box; a host run's novice
-            names its Gymnasium id itself). For 'module:callable': the Gymnasium env id.
+            names its Gymnasium id itself). For 'module:callable' and sb3:PATH.zip: the Gymnasium env id.
+        vecnormalize: With sb3:PATH.zip: the VecNormalize statistics the model was trained with (a pickle, trusted
+            files only).
         episodes: Number of episodes (deterministic policy, the env's reset distribution).
         seed: Seed of the resets (the same episodes as `eval-expert --seed`).
         figure: nav2d: a .png of every episode's path; MuJoCo-based Brax envs: a .gif of the first episode
@@ -202,6 +207,9 @@ def play(
         use_offscreen_gl()
     if frames < 1:
         raise ValueError(f"--frames {frames}; allowed: an int >= 1")
+    from tubedagger.host.sb3_expert import sb3_paths
+
+    sb3_paths(policy, vecnormalize)  # before anything runs: the files, and --vecnormalize only with sb3:
     if figure is not None:
         from tubedagger.io_utils import refuse_existing
 
@@ -219,7 +227,8 @@ def play(
         from tubedagger.host.spaces import make_gym_env
 
         gym_env = make_gym_env(env)
-        result = play_gym(gym_env, load_expert_callable(policy, gym_env), episodes=episodes, seed=seed)
+        result = play_gym(gym_env, load_expert_callable(policy, gym_env, vecnormalize=vecnormalize), episodes=episodes,
+                          seed=seed)
     else:
         from tubedagger.envs.registry import registered_names
         from tubedagger.experts import load_expert

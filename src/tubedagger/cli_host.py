@@ -1,7 +1,8 @@
 """`tubedagger host-run | host-collect | host-tube`: TubeDAgger on Gymnasium envs with any expert.
 
 The env is a Gymnasium id (`gymnasium.make`; 'module:Id' imports the module
-that registers it), the expert a `module:callable` (see `tubedagger.host.callable_expert`).
+that registers it), the expert a `module:callable` (see `tubedagger.host.callable_expert`)
+or a Stable-Baselines3 model `sb3:PATH.zip` (`tubedagger.host.sb3_expert`).
 Nothing heavy is imported at module level (`--help` never imports jax).
 An expert that raises stops the command with exit status 1 and says what was
 kept; rerunning the same command resumes.
@@ -19,7 +20,8 @@ from tubedagger.cli_common import defaulting
 from tubedagger.loop.config import DEFAULT_SIGMA, LoopConfig  # no jax: `--help` stays quick
 
 EnvId = Annotated[str, tyro.conf.arg(metavar="ENV_ID")]
-Expert = Annotated[str, tyro.conf.arg(metavar="MODULE:CALLABLE")]
+Expert = Annotated[str, tyro.conf.arg(metavar="MODULE:CALLABLE|sb3:PATH.zip")]
+VecNormalizeArg = Annotated[Optional[Path], tyro.conf.arg(metavar="PATH.pkl")]
 StateFnArg = Annotated[Optional[str], tyro.conf.arg(metavar="MODULE:CALLABLE")]
 Int = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
 
@@ -35,6 +37,7 @@ def host_run(
     out: Annotated[Path, tyro.conf.arg(metavar="OUT")],
     /,
     expert: Expert,
+    vecnormalize: VecNormalizeArg = None,
     algorithms: tuple[str, ...] = ("tube",),
     seeds: tuple[int, ...] = (0,),
     tube: Annotated[Optional[Path], tyro.conf.arg(metavar="TUBE")] = None,
@@ -59,7 +62,11 @@ def host_run(
         env_id: Gymnasium env id (e.g. InvertedPendulum-v5).
         out: Run folder (a new or empty folder, or one written by this command: finished cells are skipped).
         expert: The expert, 'module:callable' (obs -> action in env units), e.g.
-            tubedagger.host.experts:lqr_inverted_pendulum.
+            tubedagger.host.experts:lqr_inverted_pendulum, or a Stable-Baselines3 model sb3:PATH.zip (PPO, A2C,
+            SAC, TD3, DDPG; its deterministic predict; pip install -e ".[sb3]"). An SB3 zip holds pickles:
+            loading it runs code from the file, load only files you trust.
+        vecnormalize: With sb3:PATH.zip: the VecNormalize statistics the model was trained with (VecNormalize.save),
+            which normalise the expert's observations. A pickle: loading it runs code, load only files you trust.
         algorithms: Registered algorithms to run (tube, lazy, safe, ensemble, distance, dagger, bc, ...).
         seeds: Seeds, one run per algorithm and seed.
         tube: Tube file for tube algorithms (e.g. from `tubedagger host-tube`).
@@ -100,7 +107,8 @@ def host_run(
     spec = HostRunSpec(env_id=env_id, expert=expert, algorithms=tuple(algorithms), seeds=tuple(seeds),
                        tube=str(tube) if tube else None, demos=str(demos) if demos else None, loop=loop, sigma=sigma,
                        params=params, vector_envs=vector_envs, name=name,
-                       state_fn=state_fn, novice=novice, terminated_is_failure=terminated_is_failure)
+                       state_fn=state_fn, novice=novice, terminated_is_failure=terminated_is_failure,
+                       vecnormalize=str(vecnormalize) if vecnormalize else None)
 
     def progress(event: str, info: dict) -> None:
         if event == "cell":
@@ -157,6 +165,7 @@ def host_collect(
     out: Annotated[Path, tyro.conf.arg(metavar="RECORDINGS.npz")],
     /,
     expert: Expert,
+    vecnormalize: VecNormalizeArg = None,
     episodes: int = 600,
     seed: int = 0,
     horizon: defaulting("INT", "the env's TimeLimit", int) = None,
@@ -170,7 +179,10 @@ def host_collect(
     Args:
         env_id: Gymnasium env id.
         out: Recordings file to write (.npz; refused if it exists, unless --overwrite).
-        expert: The expert, 'module:callable'.
+        expert: The expert, 'module:callable', or a Stable-Baselines3 model sb3:PATH.zip (loading its pickles
+            runs code from the file: load only files you trust).
+        vecnormalize: With sb3:PATH.zip: the VecNormalize statistics the model was trained with (a pickle, trusted
+            files only).
         episodes: Episodes to record (a joint tube at gamma 0.2, delta 1e-3 needs 31 counted ones beyond the
             probe's 32).
         seed: Seed of the reset seeds.
@@ -191,7 +203,7 @@ def host_collect(
 
     check_output(out, kind="file", overwrite=overwrite, what="OUT")
     env = make_gym_env(env_id)
-    fn = load_expert_callable(expert, env)
+    fn = load_expert_callable(expert, env, vecnormalize=vecnormalize)
     if state_fn is not None:
         load_state_fn(state_fn)  # a module that does not import stops here, before any episode
     try:

@@ -6,6 +6,7 @@ Modules: `spaces` (Gymnasium spaces, the action box ↔ [-1, 1]), `user_code`
 (the user's 'module:callable' names, imported with the working folder on the path),
 `callable_expert` (expert callables: loading 'module:callable', checked answers, ExpertError),
 `experts` (the shipped Brax expert transferred to Gymnasium, LQR),
+`sb3_expert` (a Stable-Baselines3 model, 'sb3:PATH.zip', with its VecNormalize statistics),
 `rollout` (episodes, each step through `loop.step`), `state` (state
 functions: the env's physical state for tubes over it), `driver` (Algorithm 1:
 `HostDriver`), `progress_file` (progress files, resume), `experiment` (cells
@@ -24,7 +25,7 @@ _EXPORTS = {
     "HostDriver": "driver", "Demos": "driver",
     "HostRunSpec": "experiment", "run_host_experiment": "experiment",
     "ExpertError": "callable_expert", "load_expert_callable": "callable_expert",
-    "expert_factory": "callable_expert",
+    "expert_factory": "callable_expert", "SB3Expert": "sb3_expert",
     "collect_recordings": "collect",
     "load_state_fn": "state", "StateReader": "state",
     "ActionBox": "spaces", "make_gym_env": "spaces",

@@ -13,6 +13,9 @@ A `module:callable` names either
   returning the expert (for experts that need the env's spaces, e.g. to
   scale a [-1, 1] policy to the env's bounds).
 
+'sb3:PATH.zip' names a Stable-Baselines3 model instead (`host.sb3_expert`,
+with its VecNormalize statistics as `vecnormalize`).
+
 An expert may carry `obs_mean` and `obs_std` attributes ((obs_size,) each,
 the observation statistics it was trained with): the driver then scales the
 novice's inputs with them (`HostConfig.obs_normalizer = "expert"`).
@@ -29,6 +32,7 @@ wrapped in an `ExpertError` naming the step, so a run stops with the cause.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
@@ -67,8 +71,13 @@ def expert_factory(fn: Callable[[Any], ExpertFn]) -> Callable[[Any], ExpertFn]:
     return fn
 
 
-def load_expert_callable(expert: str | ExpertFn, env) -> ExpertFn:
-    """The expert named by `expert` ('module:callable' or a callable), factories applied to `env`."""
+def load_expert_callable(expert: str | ExpertFn, env, *, vecnormalize: str | Path | None = None) -> ExpertFn:
+    """The expert named by `expert` ('module:callable', 'sb3:PATH.zip' or a callable), factories applied to
+    `env`. `vecnormalize`: an 'sb3:' model's VecNormalize pickle (ValueError with any other expert)."""
+    from tubedagger.host.sb3_expert import SB3Expert, sb3_paths
+
+    if sb3_paths(expert, vecnormalize) is not None:  # checks the files; refuses --vecnormalize without sb3:
+        return SB3Expert(expert, env, vecnormalize=vecnormalize)
     target = resolve_callable(expert) if isinstance(expert, str) else expert
     if not callable(target):
         raise ValueError(f"expert {target!r} is not callable; allowed: a callable obs -> action or 'module:callable'")

@@ -8,9 +8,10 @@ Each (algorithm, seed) is one cell of the run folder's results store
 (`experiments.store`, the layout sweeps write, so `tubedagger report` reads
 it): one row per iteration with the same columns as a sweep's cells. A cell
 id is a hash of everything that determines the run (env id and kwargs, the
-expert's name, the loop config, σ, the algorithm, its options and resolved
-parameters, the seed, the tube's and the demonstrations' file hashes, the
-number of vector envs, and the state function for a tube over the state).
+expert: its 'module:callable' name, or an 'sb3:' model's file hashes, the
+loop config, σ, the algorithm, its options and resolved parameters, the
+seed, the tube's and the demonstrations' file hashes, the number of vector
+envs, and the state function for a tube over the state).
 
 While a cell runs, its progress is saved to RUN_DIR/host/<cell_id>.progress.npz
 after every chunk of episodes (`host.progress_file`); an expert that raises
@@ -47,7 +48,7 @@ class HostRunSpec(ExperimentSpec):
     env_id: str
     """A Gymnasium id ('InvertedPendulum-v5'; 'module:Id' imports the module that registers it first)."""
     expert: str
-    """The expert as 'module:callable' (see `host.callable_expert`)."""
+    """The expert as 'module:callable' (see `host.callable_expert`) or 'sb3:PATH.zip' (`host.sb3_expert`)."""
     loop: LoopConfig = LoopConfig()
     sigma: float = DEFAULT_SIGMA
     """σ, the noise on executed expert actions, in the loop's [-1, 1] action units."""
@@ -64,6 +65,8 @@ class HostRunSpec(ExperimentSpec):
     terminated_is_failure: bool = True
     state_fn: str | None = None
     """The env's physical state as 'module:callable' (`host.state`), for a tube over the state; None: none."""
+    vecnormalize: str | None = None
+    """An 'sb3:' expert's VecNormalize pickle (its observation statistics); None: none."""
 
     def __post_init__(self):
         from tubedagger.loop import LoopParams, get_algorithm
@@ -97,6 +100,18 @@ def _bytes_sha256(path: str | None) -> str | None:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def expert_identity(spec: HostRunSpec) -> str | dict:
+    """The expert's part of a cell id: its 'module:callable' name, or for an 'sb3:' model the sha256 of its
+    zip and of its VecNormalize pickle (None without one), so that a changed model is a new cell. Refuses a
+    missing model file, and --vecnormalize with another expert (`host.sb3_expert.sb3_paths`)."""
+    from tubedagger.host.sb3_expert import sb3_paths
+
+    paths = sb3_paths(spec.expert, spec.vecnormalize)
+    if paths is None:
+        return spec.expert
+    return {"sb3": _bytes_sha256(paths[0]), "vecnormalize": _bytes_sha256(paths[1])}
+
+
 def make_host_env(spec: HostRunSpec):
     """The spec's env: `gymnasium.make`, or a SyncVectorEnv of `vector_envs` copies."""
     from tubedagger.host.spaces import make_gym_env
@@ -113,9 +128,10 @@ def make_host_env(spec: HostRunSpec):
 def plan(spec: HostRunSpec) -> list[Cell]:
     """Every cell of the spec (algorithm-major, then seed)."""
     hashes = {"tube": file_sha256(spec.tube), "demos": file_sha256(spec.demos)}
+    expert = expert_identity(spec)
 
     def shared_key(algorithm, entry, run_params, variant) -> dict:
-        key = {"host": 1, "env_id": spec.env_id, "env_kwargs": spec.env_kwargs, "expert": spec.expert,
+        key = {"host": 1, "env_id": spec.env_id, "env_kwargs": spec.env_kwargs, "expert": expert,
                "loop": dataclasses.asdict(entry.loop_config(spec.loop)), "loop_params": run_params.loop.to_dict(),
                "algorithm": algorithm, "options": spec.options.get(algorithm, {}),
                "tube": hashes["tube"] if entry.needs_tube else None, "demos": hashes["demos"],
@@ -156,7 +172,8 @@ def rows(spec: HostRunSpec, cell: Cell, metrics: dict, seconds: float, *,
 def spec_dict(spec: HostRunSpec) -> dict:
     out = dataclasses.asdict(spec)
     out["loop"] = dataclasses.asdict(spec.loop)
-    for key in ("state_fn", "novice"):  # absent when unused: a run folder written before they existed resumes
+    # Absent when unused: a run folder written before they existed resumes.
+    for key in ("state_fn", "novice", "vecnormalize"):
         if out[key] is None:
             del out[key]
     return out
@@ -242,7 +259,7 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     run_dir = Path(run_dir)
     ResultsStore.check_new(run_dir, parents=parents)
     env = make_host_env(spec)
-    fn = expert if expert is not None else load_expert_callable(spec.expert, env)
+    fn = expert if expert is not None else load_expert_callable(spec.expert, env, vecnormalize=spec.vecnormalize)
     if spec.state_fn is not None:
         load_state_fn(spec.state_fn)  # an import error stops here, even where no gate calls the function
     tube, tube_meta = None, {}
