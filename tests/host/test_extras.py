@@ -22,3 +22,13 @@ def test_installed_versions_keep_the_pins():
     for name in ("jax", "jaxlib", "mujoco", "numpy"):
         assert version(name) == pins[name], name
     assert version("gymnasium") == "1.3.0"
+
+
+def test_the_sb3_extra_pins_torch_to_its_cpu_build_and_is_part_of_test():
+    """Plain `torch` would resolve to the newest release, a multi-GB CUDA build: the pin keeps 2.13.0, whose CPU
+    build our machines hold (pyproject's comment)."""
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert extras["sb3"] == ["stable-baselines3==2.9.2", "torch==2.13.0"]
+    assert set(extras["sb3"]) <= set(extras["test"])
+    assert version("stable-baselines3") == "2.9.2" and version("torch").startswith("2.13.0")
+    assert 'pip install -e ".[sb3]"' in (ROOT / "docs" / "experts.md").read_text()
