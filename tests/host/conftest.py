@@ -35,3 +35,10 @@ def small_config(**overrides):
                   solved_reward=29.0)
     values.update(overrides)
     return LoopConfig(**values)
+
+
+def assert_refused_in_one_line(code, out, err, words):
+    """A refusal of the command line: exit 2, one 'tubedagger: error:' line that holds `words`, no traceback."""
+    errors = [line for line in err.splitlines() if line.startswith("tubedagger: error:")]
+    assert code == 2 and len(errors) == 1 and words in errors[0], err
+    assert "Traceback" not in out + err

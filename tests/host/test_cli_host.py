@@ -3,7 +3,7 @@
 import flaky_expert
 import numpy as np
 import pytest
-from conftest import TOY_ID
+from conftest import TOY_ID, assert_refused_in_one_line
 
 from tubedagger.cli import main
 
@@ -176,10 +176,7 @@ def test_refusals_of_the_host_commands_are_one_line_exit_2_and_write_nothing(tmp
     def filled(text):
         return text.replace("OUT", str(tmp_path / "out")).replace("{five}", str(five_dim_files))
 
-    code, out, err = run(capsys, *[filled(a) for a in argv])
-    errors = [line for line in err.splitlines() if line.startswith("tubedagger: error:")]
-    assert code == 2 and len(errors) == 1 and filled(words) in errors[0], err
-    assert "Traceback" not in out + err
+    assert_refused_in_one_line(*run(capsys, *[filled(a) for a in argv]), filled(words))
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.npz").exists()
 
 
