@@ -38,7 +38,12 @@ class Boxes(gymnasium.Env):
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     """{name: path}: trained PPO (plain, and in VecNormalize with its pickle), untrained SAC/TD3/A2C/DDPG, and
-    untrained models of the wrong spaces or a disallowed algorithm."""
+    untrained models of the wrong spaces or a disallowed algorithm. torch runs on one thread meanwhile: two
+    threads on two busy cores trained SAC ten times slower here (docs/experts.md)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     folder = tmp_path_factory.mktemp("sb3")
     paths = {}
     ppo = sb3.PPO("MlpPolicy", gymnasium.make(TOY_ID), **PPO_OPTIONS)
@@ -64,7 +69,8 @@ def models(tmp_path_factory):
         archive.writestr("readme.txt", "a zip, but no model")
     (folder / "text.pkl").write_text("not a pickle")
     paths["text_pkl"] = folder / "text.pkl"
-    return paths
+    yield paths
+    torch.set_num_threads(threads)
 
 
 def _observations(n=64):
