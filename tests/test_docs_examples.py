@@ -103,7 +103,7 @@ def _installed(requirement: str) -> bool:
     """Whether this venv has `requirement` ("name[extras]==version") at that version."""
     name, _, version = requirement.partition("==")
     try:
-        return importlib.metadata.version(name.split("[")[0]) == version or not version
+        return importlib.metadata.version(name.split("[")[0]).split("+")[0] == version or not version
     except importlib.metadata.PackageNotFoundError:
         return False
 
@@ -124,7 +124,7 @@ def _run_bash(block: Block, folder: Path) -> None:
     for line in lines:
         head, sep, rest = line.partition(" && ")
         if head.startswith("pip install"):
-            _check_pip_line(head.strip(), block)
+            _check_pip_line(head.split("#", 1)[0].strip(), block)
             line = rest if sep else ""
         kept.append(line)
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",

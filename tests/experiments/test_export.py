@@ -176,8 +176,9 @@ def test_a_host_run_exports_its_labels_in_the_envs_units(tmp_path, capsys, monke
                        "--eval-episodes", "2", "--expert-episodes", "1", "--train-steps", "20", "--no-report")
     assert code == 0, err
     rows = ResultsStore(out).read()
+    monkeypatch.chdir(tmp_path)  # a relative --minari-root, as docs/dataset.md gives it
     code, _, err = run(capsys, "export", out, "--cell", "dagger", "--out", tmp_path / "host.parquet",
-                       "--minari", "toy-dagger-v0", "--minari-root", tmp_path / "m")
+                       "--minari", "toy-dagger-v0", "--minari-root", "m")
     assert code == 0, err
     frame = pd.read_parquet(tmp_path / "host.parquet")
     assert len(frame) == int(rows["data/size"].iloc[-1]) and frame["iteration"].max() == 2

@@ -277,6 +277,8 @@ def export_minari(run_dir: str | Path, cell: str, name: str, *, root: str | Path
         raise ValueError(f"--minari {name!r}: {error}") from None
     root = default_minari_root() if root is None else check_output(root, kind="folder", overwrite=True,
                                                                     what="--minari-root")
+    # Absolute: Minari joins MINARI_DATASETS_PATH with paths it derives from it, so a relative root doubles.
+    root = Path(root).absolute()
     target = check_output(root / name, kind="folder", overwrite=overwrite, parents=True,
                           what="Minari dataset")
     data = cell_dataset(run_dir, cell)
