@@ -16,6 +16,7 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from tubedagger.cli_common import defaulting
+from tubedagger.host.teleop.config import BROWSER, TeleopConfig  # no jax either
 from tubedagger.loop.config import DEFAULT_SIGMA, LoopConfig  # no jax: `--help` stays quick
 
 EnvId = Annotated[str, tyro.conf.arg(metavar="ENV_ID")]
@@ -50,6 +51,7 @@ def host_run(
     report: bool = True,
     novice: Optional[Literal["best", "final"]] = None,
     terminated_is_failure: bool = True,
+    teleop: Annotated[TeleopConfig, tyro.conf.arg(name="")] = TeleopConfig(),
 ) -> int:
     """Run TubeDAgger and baselines on a Gymnasium env with a host-side expert into a run folder (resumable).
 
@@ -59,7 +61,8 @@ def host_run(
         env_id: Gymnasium env id (e.g. InvertedPendulum-v5).
         out: Run folder (a new or empty folder, or one written by this command: finished cells are skipped).
         expert: The expert, 'module:callable' (obs -> action in env units), e.g.
-            tubedagger.host.experts:lqr_inverted_pendulum.
+            tubedagger.host.experts:lqr_inverted_pendulum; or 'browser': you, at a local web page whose URL is
+            printed (keys or a gamepad; docs/teleop.md; the --teleop-* options).
         algorithms: Registered algorithms to run (tube, lazy, safe, ensemble, distance, dagger, bc, ...).
         seeds: Seeds, one run per algorithm and seed.
         tube: Tube file for tube algorithms (e.g. from `tubedagger host-tube`).
@@ -83,6 +86,8 @@ def host_run(
             checkpoint format; `tubedagger play OUT/novices/<cell>` runs it on the env).
         terminated_is_failure: An episode that ends by `terminated` is a failure (MuJoCo tasks end on a
             fall); --no-terminated-is-failure for envs that end on success (e.g. MountainCarContinuous).
+        teleop: With --expert browser: the page's address and port, the control rate, when an absent page
+            pauses the run, and a simulated person instead of you (`tubedagger.host.teleop.config.TeleopConfig`).
     """
     from tubedagger.experiments.report import write_report
     from tubedagger.host.callable_expert import ExpertError
@@ -112,7 +117,13 @@ def host_run(
                   f"{int(m['collect/switches'])} switches", flush=True)
 
     try:
-        store = run_host_experiment(spec, out, parents=parents, progress_fn=progress)
+        if expert == BROWSER:
+            from tubedagger.host.teleop.run import run_teleop
+
+            store = run_teleop(spec, out, teleop, parents=parents, progress_fn=progress,
+                               announce=lambda line: print(line, flush=True))
+        else:
+            store = run_host_experiment(spec, out, parents=parents, progress_fn=progress)
     except ExpertError as error:
         return _expert_failed(error, f"finished runs are in {out / 'results'}, the running one's collected "
                                      f"episodes in {out / 'host'}")
@@ -121,7 +132,8 @@ def host_run(
     written = write_report(out) if report else None
     print_summary(out, f"{out}: per algorithm")
     print_table(*_asked_and_acted(out), title="expert calls: demonstrations, the tube, and the loop until solved "
-                                                "(asked vs acted, env steps, mean over solved runs)")
+                                                "(asked vs acted, env steps, mean over solved runs; expert s: the "
+                                                "expert's wall-clock seconds, the whole run)")
     runs = len(store.cells())
     print(f"{runs} run{'s' if runs != 1 else ''} in {out / 'results'}" + (f"; report {written}" if written else ""))
     return 0
@@ -138,18 +150,21 @@ def _asked_and_acted(run_dir: Path) -> tuple[list[str], list[list[str]]]:
     from tubedagger.experiments.store import ResultsStore
 
     runs = with_totals(best_thresholds(final_rows(ResultsStore(run_dir).read())))
+    seconds = "run/expert_seconds" in runs
     body = []
     for entry in _entry_order(runs):
         group = runs[runs["entry"] == entry]
         solved = group[group["run/solved"] > 0]
         paid = [f"{group['calls/demos'].mean():.0f}", f"{group['calls/tube'].max():.0f}"]
+        spent = [f"{group['run/expert_seconds'].mean():.1f}"] if seconds else []
         if solved.empty:
-            body.append([entry, *paid, "not solved", "not solved", "not solved", f"0/{len(group)}"])
+            body.append([entry, *paid, "not solved", "not solved", "not solved", *spent, f"0/{len(group)}"])
             continue
         body.append([entry, *paid, f"{solved['run/expert_queries_until_solved'].mean():.1f}",
                      f"{solved['run/expert_actions_until_solved'].mean():.1f}",
-                     f"{solved['calls/total_until_solved'].mean():.1f}", f"{len(solved)}/{len(group)}"])
-    return ["algorithm", "demos", "tube", "asked", "acted", "total asked", "solved"], body
+                     f"{solved['calls/total_until_solved'].mean():.1f}", *spent, f"{len(solved)}/{len(group)}"])
+    return ["algorithm", "demos", "tube", "asked", "acted", "total asked", *(["expert s"] if seconds else []),
+            "solved"], body
 
 
 def host_collect(

@@ -19,6 +19,11 @@ Algorithms without a tube carry 0.
 
 Runs of stores written before these counts existed lack the columns; the
 table is then left out.
+
+Host runs also record the expert's wall-clock seconds (`run/expert_seconds`:
+the demonstrations and every collection; `run/expert_seconds_until_solved`;
+for a person at the teleop page, their seconds of attention, take-over to
+hand-back): the table adds them as two columns where every run has them.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import pandas as pd
 
 DEMOS, TUBE, LOOP_UNTIL_SOLVED, LOOP = ("run/demo_queries", "tube/expert_calls", "run/expert_queries_until_solved",
                                         "run/expert_queries")
+SECONDS, SECONDS_UNTIL_SOLVED = "run/expert_seconds", "run/expert_seconds_until_solved"
 
 
 def has_counts(runs: pd.DataFrame) -> bool:
@@ -59,6 +65,9 @@ def cost_table(best: pd.DataFrame, entry_order: list[str]) -> tuple[str, list[st
     runs = with_totals(best)
     header = ["env", "algorithm", "demos", "tube (once)", "loop until solved", "loop, whole run",
               "total until solved", "total, whole run"]
+    seconds = SECONDS in runs and SECONDS_UNTIL_SOLVED in runs and runs[SECONDS].notna().all()
+    if seconds:
+        header += ["expert seconds until solved", "expert seconds, whole run"]
     body = []
     for env in sorted(runs["env"].unique()):
         for entry in entry_order:
@@ -72,11 +81,15 @@ def cost_table(best: pd.DataFrame, entry_order: list[str]) -> tuple[str, list[st
                          _count(group[LOOP].mean()),
                          _count(solved["calls/total_until_solved"].mean()) if len(solved) else "not solved",
                          _count(group["calls/total"].mean())])
+            if seconds:
+                body[-1] += [f"{solved[SECONDS_UNTIL_SOLVED].mean():.1f}" if len(solved) else "not solved",
+                             f"{group[SECONDS].mean():.1f}"]
     caption = ("Expert calls (one per live env step the expert was asked), at the best setting: the demonstrations, "
                "the tube's rollouts (built once; each algorithm that uses it carries its whole cost, as a user who "
                "runs it alone pays it), the loop's queries until solved (mean over solved runs) and over the whole "
                "run (mean over runs), and their totals. The paper's measures leave out the demonstrations and the "
-               "tube.")
+               "tube." + (" Expert seconds: the expert's wall-clock seconds (a person's seconds of attention at the "
+                          "teleop page), demonstrations included." if seconds else ""))
     return caption, header, body
 
 

@@ -25,6 +25,13 @@ the tube) and the rollout passes its answers to the gate.
 (every live step for oracle gates and label-all, else the steps it acted);
 `data/demo_queries` counts the demonstrations' calls and the driver checks
 that its own count of calls agrees with the metric.
+
+`collect/expert_seconds` (per iteration), `data/demo_seconds`, and the
+totals `run/expert_seconds` (demonstrations + every active collection) and
+`run/expert_seconds_until_solved` (demonstrations + the collections before
+the solving iteration, −1 when not solved) are the expert's wall-clock
+seconds (`host.rollout`: inside its calls, or a person's attention measured
+by the teleop page's observer).
 """
 
 from __future__ import annotations
@@ -40,7 +47,8 @@ import numpy as np
 from tubedagger.envs.rollout import episode_keys
 from tubedagger.host.callable_expert import ExpertFn, normalizer_of
 from tubedagger.host.progress_file import from_bytes, load_progress, save_progress
-from tubedagger.host.rollout import BatchEnv, Episodes, Rollout, expert_episodes, make_step_functions, run_chunk
+from tubedagger.host.rollout import (BatchEnv, Episodes, Rollout, StepObserver, expert_episodes, make_step_functions,
+                                     run_chunk)
 from tubedagger.host.spaces import ActionBox, env_sizes, max_episode_steps, reward_threshold
 from tubedagger.host.state import EXAMPLE as STATE_FN_EXAMPLE
 from tubedagger.host.state import StateFn, StateReader
@@ -137,12 +145,25 @@ def _best_init(novice_state, keep_novice: str | None) -> dict:
     return {"best": kept} if kept else {}
 
 
+def seconds_totals(per_iteration: dict[str, np.ndarray], totals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """run/expert_seconds and run/expert_seconds_until_solved (see the module docstring) from the per-iteration
+    metrics (I,) and the run/* totals."""
+    active = np.asarray(per_iteration["iteration/active"], bool)
+    collect = np.asarray(per_iteration["collect/expert_seconds"], np.float64)
+    demos = float(np.asarray(per_iteration["data/demo_seconds"])[0])
+    first = int(totals["run/solved_iteration"])
+    solved = bool(totals["run/solved"])
+    until = demos + float(collect[:first].sum()) if solved else -1.0
+    return {"run/expert_seconds": np.asarray(demos + float(collect[active].sum())),
+            "run/expert_seconds_until_solved": np.asarray(until)}
+
+
 class HostDriver:
     """Algorithm 1 with a host-stepped env and a host-side expert (see the module docstring)."""
 
     def __init__(self, env, expert: ExpertFn, *, gate: Gate, config: LoopConfig = LoopConfig(),
                  demos: Demos | None = None, terminated_is_failure: bool = True,
-                 state_fn: StateFn | str | None = None):
+                 state_fn: StateFn | str | None = None, observer: StepObserver | None = None):
         """
         Args:
           env: a `gymnasium.Env` or a `gymnasium.vector` env (any object with their reset/step API and spaces).
@@ -157,11 +178,16 @@ class HostDriver:
             fall); False for envs that terminate on success.
           state_fn: env -> (state_size,) the physical state (`host.state`; a callable or 'module:callable'),
             for a gate that reads it (a tube over the state); called only for such a gate.
+          observer: watches and paces every episode and phase (`host.rollout.StepObserver`: a person at the
+            teleop page); one env only (no vector env). None: nothing is watched, nothing waits.
         """
         self.spec, self.box, self.demos = check_inputs(env, expert, gate=gate, config=config, demos=demos,
                                                        state_fn=state_fn)
         self.env = BatchEnv(env)
-        self.expert, self.gate, self.config = expert, gate, config
+        if observer is not None and self.env.num_envs != 1:
+            raise ValueError(f"an observer (a person at the teleop page) watches one env; this one runs "
+                             f"{self.env.num_envs} (a vector env); allowed: a plain env (--vector-envs 1)")
+        self.expert, self.gate, self.config, self.observer = expert, gate, config, observer
         self.horizon = _horizon(env, config)
         self.core = IterationCore.build(gate, config, self.spec, solved_reward=_solved(env, config),
                                         demo_rows=_demo_rows(self.demos, config, self.horizon),
@@ -170,7 +196,7 @@ class HostDriver:
         reader = StateReader(state_fn, size=self.spec.state_size) if gate.needs_state else None
         self.rollout = Rollout(env=self.env, expert=expert, box=self.box, spec=self.spec, horizon=self.horizon,
                                functions=self.functions, query_every_step=self.core.queries_every_step,
-                               terminated_is_failure=terminated_is_failure, state=reader)
+                               terminated_is_failure=terminated_is_failure, state=reader, observer=observer)
         # The core's pieces, jitted once each; only the env and the expert run in Python.
         self._seed_rows = jax.jit(self.core.seed)
         self._train_and_update = jax.jit(self.core.train_and_update)
@@ -178,20 +204,27 @@ class HostDriver:
 
     # -- the pieces of one run -------------------------------------------------------------------------------
 
-    def _seed(self, key: jax.Array) -> tuple[Any, int]:
-        """(the dataset before iteration 0, the expert calls it took)."""
+    def _event(self, name: str, **info) -> None:
+        if self.observer is not None:
+            self.observer.event(name, info)
+
+    def _seed(self, key: jax.Array) -> tuple[Any, int, float]:
+        """(the dataset before iteration 0, the expert calls it took, the expert's seconds)."""
         if self.demos is not None:
             obs, labels, alive, calls = self.demos.obs, self.box.to_unit(self.demos.actions), self.demos.alive, 0
+            seconds = 0.0
         elif self.config.expert_episodes > 0:
             keys = jax.random.split(key, self.config.expert_episodes)
             # The reset key the compiled loop's demonstrations give the env (`envs.rollout.episode`).
             seeds = [int(s) for s in np.asarray(jax.vmap(lambda k: reset_seed(episode_keys(k)[0]))(keys))]
+            self._event("demonstrations", episodes=len(seeds))
             demos = expert_episodes(self.rollout, seeds)
             obs, labels, alive, calls = demos.obs, demos.expert_action, demos.alive, int(demos.queries.sum())
+            seconds = float(demos.expert_seconds.sum())
         else:
-            return self.core.empty_buffer(), 0
+            return self.core.empty_buffer(), 0, 0.0
         obs, labels = obs.reshape(-1, self.spec.obs_size), labels.reshape(-1, self.spec.action_size)
-        return self._seed_rows(key, obs, labels, alive.reshape(-1)), calls
+        return self._seed_rows(key, obs, labels, alive.reshape(-1)), calls, seconds
 
     def _episodes(self, novice_state, gate_state, params, iteration: int, key, done: Episodes | None,
                   save: Callable[[Episodes, int], None]) -> Episodes:
@@ -204,6 +237,8 @@ class HostDriver:
             start = done.obs.shape[0]
             out.put(np.arange(start), done)
         big_n = self.env.num_envs
+        self._event("episodes", iteration=iteration, episodes=total, collect=int(np.sum(self.core.collect)),
+                    done=start)
         while start < total:
             # A chunk never mixes collection and evaluation episodes past a partly finished chunk's end.
             stop = min(start + big_n, total)
@@ -236,12 +271,17 @@ class HostDriver:
         demo_key, novice_key, gate_key, keys = run_keys(jax.random.PRNGKey(seed), self.config.iterations)
         path = Path(progress_path) if progress_path is not None else None
         saved = load_progress(path, run_id=run_id) if path is not None else None
+        enter, leave = self.gate.thresholds(params.gate)
+        self._event("run", algorithm=self.gate.name, thresholds={"take_over": float(enter), "hand_back": float(leave)},
+                    iterations=self.config.iterations, horizon=self.horizon, obs_size=self.spec.obs_size,
+                    action_low=self.box.low.tolist(), action_high=self.box.high.tolist(), resumed=saved is not None)
         if saved is None:
-            buffer, demo_calls = self._seed(demo_key)
+            buffer, demo_calls, demo_seconds = self._seed(demo_key)
             stats = normalizer_of(self.expert, self.spec.obs_size) if self.config.obs_normalizer == "expert" else None
             novice_state, gate_state = self.core.init(novice_key, gate_key, buffer, stats)  # stats checked before
             carry = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
-                     "demo_calls": jnp.asarray(demo_calls, jnp.int32), **_best_init(novice_state, keep_novice)}
+                     "demo_calls": jnp.asarray(demo_calls, jnp.int32), "demo_seconds": np.float64(demo_seconds),
+                     **_best_init(novice_state, keep_novice)}
             done, streak, start, partial, trained = [], 0, 0, None, None
             if path is not None:
                 save_progress(path, run_id=run_id, iteration=0, streak=0, carry=carry, metrics=[])
@@ -256,16 +296,18 @@ class HostDriver:
             done.append(metrics)
             if path is not None:
                 save_progress(path, run_id=run_id, iteration=i + 1, streak=streak, carry=carry, metrics=done)
+            self._event("iteration", iteration=i, metrics={k: float(v) for k, v in metrics.items()})
             if progress_fn is not None:
                 progress_fn(i, {k: float(v) for k, v in metrics.items()})
         per_iteration = {k: np.stack([np.asarray(m[k]) for m in done]) for k in done[0]}
         totals = {k: np.asarray(v) for k, v in run_totals({k: jnp.asarray(v) for k, v in per_iteration.items()}).items()}
-        out = {**per_iteration, **totals}
+        out = {**per_iteration, **totals, **seconds_totals(per_iteration, totals)}
         novice = kept_novice(carry["novice"], carry.get("best", {}), keep_novice)
         return out if novice is None else {**out, "novice": jax.device_get(novice)}
 
     def _iteration(self, i, key, params, carry, done, streak, path, run_id, partial, trained):
         keys = IterationKeys.of(key)
+        self._event("training", iteration=i)
         if trained is None:
             novice_state, gate_state, loss = self._train_and_update(params, carry["novice"], carry["gate"],
                                                                     carry["buffer"], keys)
@@ -286,11 +328,14 @@ class HostDriver:
             raise RuntimeError(f"iteration {i}: the expert was called {calls} times in the collection episodes, "
                                f"but collect/expert_queries counts {int(metrics['collect/expert_queries'])}")
         metrics["data/demo_queries"] = np.asarray(carry["demo_calls"])
+        metrics["data/demo_seconds"] = np.asarray(carry["demo_seconds"], np.float64)
+        metrics["collect/expert_seconds"] = np.asarray(out.expert_seconds[self.core.collect].sum(), np.float64)
         metrics["iteration/active"] = np.asarray(True)
         streak, best = after_iteration(streak, carry.get("best", {}), active=True, metrics=metrics,
                                        novice_params=trained["novice"].params)
         carry = {"novice": trained["novice"], "gate": gate_state, "buffer": buffer,
-                 "demo_calls": carry["demo_calls"], **({"best": best} if best else {})}
+                 "demo_calls": carry["demo_calls"], "demo_seconds": carry["demo_seconds"],
+                 **({"best": best} if best else {})}
         return metrics, carry, int(streak)
 
     def _restore(self, saved: dict, novice_key, gate_key, keep_novice: str | None):
@@ -300,8 +345,10 @@ class HostDriver:
         gate_state = self.gate.init(gate_key, spec=self.spec, buffer=buffer, obs_mean=novice_state.obs_mean,
                                     obs_std=novice_state.obs_std)
         template = {"novice": novice_state, "gate": gate_state, "buffer": buffer,
-                    "demo_calls": jnp.zeros((), jnp.int32), **_best_init(novice_state, keep_novice)}
-        carry = from_bytes(template, saved["carry"])
+                    "demo_calls": jnp.zeros((), jnp.int32), "demo_seconds": np.float64(0.0),
+                    **_best_init(novice_state, keep_novice)}
+        # Progress saved before the expert's seconds were measured: 0 seconds.
+        carry = from_bytes(template, saved["carry"], defaults={"demo_seconds": np.float64(0.0)})
         meta = saved["meta"]
         partial = trained = None
         if meta["episodes_done"] > 0 and saved["trained"] is not None:
@@ -309,7 +356,9 @@ class HostDriver:
                                   "loss": jnp.zeros((self.core.novice.members,), jnp.float32)}, saved["trained"])
             fields = saved["episodes"]
             # Progress saved before episodes kept their executed actions: zeros (only `Gate.observe` reads them).
-            partial = Episodes(**{name: fields[name] if name in fields else np.zeros_like(fields["expert_action"])
-                                  for name in Episodes.__dataclass_fields__})
+            # Progress saved before episodes kept their expert seconds: 0 seconds.
+            missing = {"expert_seconds": np.zeros(fields["queries"].shape, np.float64)}
+            partial = Episodes(**{name: fields[name] if name in fields else missing.get(
+                name, np.zeros_like(fields["expert_action"])) for name in Episodes.__dataclass_fields__})
         return carry, saved["metrics"], int(meta["streak"]), int(meta["iteration"]), partial, trained
 

@@ -33,6 +33,7 @@ import pandas as pd
 from tubedagger.experiments.spec import ExperimentSpec
 from tubedagger.experiments.store import ResultsStore
 from tubedagger.experiments.cells import Cell, cell_rows, plan_cells, store_cell
+from tubedagger.host.teleop.config import BROWSER
 from tubedagger.loop.config import DEFAULT_SIGMA, LoopConfig
 
 HOST_FOLDER = "host"
@@ -217,12 +218,14 @@ def _check_spec_file(run_dir: Path, spec: HostRunSpec, *, write: bool = False) -
 
 def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool = False,
                         progress_fn: Callable[[str, dict], None] | None = None,
-                        expert: Any = None) -> ResultsStore:
+                        expert: Any = None, observer: Any = None) -> ResultsStore:
     """Run every cell of `spec` that RUN_DIR's store lacks; return the store.
 
     `progress_fn(event, info)`: ("cell", {label, cell_id}) before a cell, ("iteration", {label, iteration,
     metrics}) after each of its iterations, ("stored", {label}) after it. `expert` overrides loading
-    `spec.expert` (an already built callable, e.g. in tests). Raises `ExpertError` when the expert fails:
+    `spec.expert` (an already built callable or an `expert_factory`, e.g. in tests, or the teleop page's
+    person). `observer` (a `host.rollout.StepObserver`, the teleop page's `Pacer`) watches and paces every
+    cell's episodes and gets the same events. Raises `ExpertError` when the expert fails:
     finished cells are stored, the running cell's progress is kept and resumed by the next call.
     """
     from tubedagger.host.driver import HostDriver, check_inputs
@@ -242,7 +245,10 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     run_dir = Path(run_dir)
     ResultsStore.check_new(run_dir, parents=parents)
     env = make_host_env(spec)
-    fn = expert if expert is not None else load_expert_callable(spec.expert, env)
+    if expert is None and spec.expert == BROWSER:
+        raise ValueError("expert 'browser' is a person at the teleop page: run `tubedagger host-run ... --expert "
+                         "browser` (or tubedagger.host.teleop.run.run_teleop), which serves the page")
+    fn = load_expert_callable(expert if expert is not None else spec.expert, env)
     if spec.state_fn is not None:
         load_state_fn(spec.state_fn)  # an import error stops here, even where no gate calls the function
     tube, tube_meta = None, {}
@@ -266,8 +272,11 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
     for cell in pending:
         entry, gate = get_algorithm(cell.algorithm), gates[cell.algorithm]
         driver = HostDriver(env, fn, gate=gate, config=entry.loop_config(spec.loop), demos=demos,
-                            terminated_is_failure=spec.terminated_is_failure, state_fn=spec.state_fn)
+                            terminated_is_failure=spec.terminated_is_failure, state_fn=spec.state_fn,
+                            observer=observer)
         params = cell.run_params
+        if observer is not None:
+            observer.event("cell", {"label": cell.label, "cell_id": cell.cell_id, "params": cell.params})
         if progress_fn is not None:
             progress_fn("cell", {"label": cell.label, "cell_id": cell.cell_id})
         report = None
@@ -284,6 +293,8 @@ def run_host_experiment(spec: HostRunSpec, run_dir: str | Path, *, parents: bool
         store_cell(run_dir, store, cell, rows(spec, cell, metrics, time.perf_counter() - start, tube_calls=tube_calls),
                    novice=None if kept is None else _novice_checkpoint(spec, cell, kept))
         progress_path.unlink(missing_ok=True)  # the cell is in the store now
+        if observer is not None:
+            observer.event("stored", {"label": cell.label})
         if progress_fn is not None:
             progress_fn("stored", {"label": cell.label})
     return store

@@ -39,9 +39,14 @@ def to_bytes(tree: Any) -> np.ndarray:
     return np.frombuffer(serialization.to_bytes(tree), np.uint8)
 
 
-def from_bytes(template: Any, data: np.ndarray) -> Any:
-    """The pytree stored by `to_bytes`, with the structure of `template`."""
-    return serialization.from_bytes(template, np.asarray(data, np.uint8).tobytes())
+def from_bytes(template: Any, data: np.ndarray, *, defaults: dict | None = None) -> Any:
+    """The pytree stored by `to_bytes`, with the structure of `template`; `defaults` fills top-level keys of a
+    dict that a file written before they existed lacks."""
+    state = serialization.msgpack_restore(np.asarray(data, np.uint8).tobytes())
+    for key, value in (defaults or {}).items():
+        if isinstance(state, dict):
+            state.setdefault(key, serialization.to_state_dict(value))
+    return serialization.from_state_dict(template, state)
 
 
 def save_progress(path: Path, *, run_id: str, iteration: int, streak: int, carry: Any,

@@ -30,12 +30,21 @@ episode key gives (reset key, gate keys, unit noise); the env's reset seed is
 `loop.step.reset_seed` of the reset key. So a vector env and a plain env give
 the same episodes, and a Brax env behind this API the compiled loop's
 (tests/host/test_drivers_agree.py).
+
+Every episode records the expert's seconds (`Episodes.expert_seconds`): the
+wall time inside its calls, or, with a `StepObserver` (a person at the
+teleop page, `host.teleop`), the seconds the observer measured: the wall time
+of the steps the person acted, take-over to hand-back. The observer also
+paces the shown episodes in wall time and may leave a fumbled correction's
+labels out (their expert actions become NaN, which no label keeps). Without
+an observer nothing else changes: one `perf_counter` per expert call.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+import time
+from typing import Any, Callable, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -76,6 +85,8 @@ class Episodes:
     nonfinite_action: np.ndarray
     queries: np.ndarray
     """(B,) int: expert calls per episode."""
+    expert_seconds: np.ndarray
+    """(B,) float64: the expert's wall-clock seconds per episode (see the module docstring)."""
 
     @classmethod
     def empty(cls, episodes: int, horizon: int, obs_size: int, action_size: int) -> "Episodes":
@@ -85,7 +96,8 @@ class Episodes:
                    expert_action=np.full(shape + (action_size,), np.nan, np.float32),
                    reward=zeros(), alive=zeros(), expert_acts=zeros(bool), switched=zeros(bool), failed=zeros(),
                    score=zeros(), nonfinite_obs=zeros(bool), nonfinite_score=zeros(bool),
-                   nonfinite_action=zeros(bool), queries=np.zeros(episodes, np.int64))
+                   nonfinite_action=zeros(bool), queries=np.zeros(episodes, np.int64),
+                   expert_seconds=np.zeros(episodes, np.float64))
 
     def rows(self, index: np.ndarray) -> "Episodes":
         """The episodes at `index` (a new Episodes)."""
@@ -147,6 +159,52 @@ class HostSteps:
 HostAct = Callable[[int, np.ndarray, np.ndarray], np.ndarray]
 """act(t, obs (N, obs_size), alive (N,) bool) -> actions (N, action_size) in the env's units: one step's choice
 for every row (a finished row's action is not recorded, but must be valid)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StepView:
+    """One step of a shown episode (row 0 of the batch), as a `StepObserver` sees it before `env.step`."""
+
+    kind: str
+    """"demo" (a demonstration: the expert acts throughout), "collect" or "eval" (the novice alone)."""
+    episode: int
+    """The episode's index among the iteration's (or the demonstrations')."""
+    t: int
+    obs: np.ndarray
+    """(obs_size,) s_t."""
+    action: np.ndarray
+    """(action_size,) the executed action, in the env's units."""
+    expert_acts: bool
+    switched: bool
+    score: float
+    """The gate's enter score (TubeDAgger: the tube ratio); NaN in demonstrations."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeCost:
+    """What a `StepObserver` measured of one finished episode."""
+
+    seconds: float
+    """The expert's (the person's) seconds of attention in it."""
+    discarded: np.ndarray | None = None
+    """(T,) bool steps whose labels are left out (a correction marked fumbled), or None."""
+
+
+class StepObserver(Protocol):
+    """Watches (and paces) the episodes of a host run: the teleop page's side of the loop (`host.teleop`).
+
+    Only for a batch of one env. `step` may sleep (a fixed control rate in wall time) or wait (a paused run);
+    it may raise `ExpertError` (the person stopped the run): the run stops as for an expert that raised.
+    """
+
+    def event(self, name: str, info: dict) -> None:
+        """A phase of the run: "run", "cell", "demonstrations", "training", "episodes", "iteration", "stored"."""
+
+    def step(self, view: StepView) -> None:
+        """One step, after the decision, before the env steps."""
+
+    def end_episode(self) -> EpisodeCost:
+        """The episode just shown has ended."""
 
 
 def host_unroll(env: BatchEnv, seeds: list[int], act: HostAct, *, horizon: int, obs_size: int, watch: int,
@@ -245,6 +303,8 @@ class Rollout:
     terminated_is_failure: bool = True
     state: StateReader | None = None
     """The physical state's reader for a gate that reads it (`gate.needs_state`; its size known), else None."""
+    observer: StepObserver | None = None
+    """Watches and paces the episodes (a person at the teleop page; one env only), else None."""
 
 
 def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, iteration: int,
@@ -272,6 +332,7 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
     expert_t = np.full((r.horizon, big_n, a), np.nan, np.float32)
     rows_t = np.zeros((r.horizon, big_n, width), np.float32)
     queries = np.zeros(big_n, np.int64)
+    seconds = np.zeros(big_n, np.float64)
     supervised = np.zeros(big_n, bool)  # the mode at the start of the step, mirrored from the last step's rows
 
     # Only numpy arrays go into the compiled step: each jnp.asarray outside jit is a dispatch of its own
@@ -287,7 +348,7 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
         # supervised ones (the expert acts there whatever the score says).
         first = np.flatnonzero(gated_all & alive & (True if r.query_every_step else supervised))
         if first.size:
-            _ask_rows(r, obs, first, expert, take_over, first_episode, t)
+            _ask_rows(r, obs, first, expert, take_over, first_episode, t, seconds)
             asked[first] = True
         rest = (np.full(big_n, t, np.int32), it, gate_keys[t], noise[t], gated_all, physical)
         next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, take_over, *rest)
@@ -295,7 +356,7 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
         need = (rows[:, 0] > 0.5) & alive & gated_all & ~asked
         if need.any():  # a take-over: the expert acts from this step on, and its answer enters the step
             rows_needed = np.flatnonzero(need)
-            _ask_rows(r, obs, rows_needed, expert, take_over, first_episode, t)
+            _ask_rows(r, obs, rows_needed, expert, take_over, first_episode, t, seconds)
             asked[rows_needed] = True
             next_state, rows = r.functions.step(*fixed, episode_state, obs32, expert, take_over, *rest)
             rows = np.asarray(rows)
@@ -307,22 +368,39 @@ def run_chunk(r: Rollout, novice_state: Any, gate_state: Any, params: Any, itera
         expert_t[t][asked] = expert[asked]
         rows_t[t] = rows
         queries[:] += asked
-        return r.box.from_unit(rows[:, len(ROW_FIELDS):])
+        executed = r.box.from_unit(rows[:, len(ROW_FIELDS):])
+        if r.observer is not None:
+            r.observer.step(StepView(kind="collect" if gated_all[0] else "eval", episode=first_episode, t=t,
+                                     obs=np.asarray(obs[0]), action=executed[0], expert_acts=bool(rows[0, 0] > 0.5),
+                                     switched=bool(rows[0, 1] > 0.5), score=float(rows[0, 2])))
+        return executed
 
     steps = host_unroll(r.env, [int(s) for s in seeds], act, horizon=r.horizon, obs_size=r.spec.obs_size, watch=n,
                         terminated_is_failure=r.terminated_is_failure)
     out = Episodes.empty(big_n, r.horizon, r.spec.obs_size, r.spec.action_size)
     out.queries[:] = queries
+    out.expert_seconds[:] = seconds
     _fill(out, steps, expert_t, rows_t)
+    if r.observer is not None:
+        _observed(out, r.observer.end_episode())
     return out.rows(np.arange(n))
 
 
+def _observed(out: Episodes, cost: EpisodeCost) -> None:
+    """An observed episode (row 0 of `out`): the observer's seconds, its discarded labels made NaN."""
+    out.expert_seconds[0] = cost.seconds
+    if cost.discarded is not None:
+        out.expert_action[0, np.asarray(cost.discarded, bool)[:out.expert_action.shape[1]]] = np.nan
+
+
 def _ask_rows(r: Rollout, obs: np.ndarray, rows: np.ndarray, expert: np.ndarray, take_over: np.ndarray,
-              first_episode: int, t: int) -> None:
+              first_episode: int, t: int, seconds: np.ndarray) -> None:
     """Ask the expert at `rows` (indices): its actions into expert (N, a) in [-1, 1] units, its take-over
-    flags (1/0, NaN where it gave none) into take_over (N,)."""
+    flags (1/0, NaN where it gave none) into take_over (N,), the seconds of each call added to seconds (N,)."""
     for i in rows:
+        start = time.perf_counter()
         action, flag = ask_flagged(r.expert, obs[i], r.box, where=_where(first_episode + i, t))
+        seconds[i] += time.perf_counter() - start
         expert[i] = r.box.to_unit(action)
         take_over[i] = np.nan if flag is None else float(flag)
 
@@ -405,7 +483,9 @@ def _expert_episodes(r: Rollout, seeds: list[int], *, noise: float, rng: np.rand
             actions = np.zeros((big_n, r.box.size))
             for i in range(big_n):
                 if alive[i] and i < n:
+                    begin = time.perf_counter()
                     answer = ask(r.expert, obs[i], r.box, where=f"in demonstration {start + i}, step {t}")
+                    part.expert_seconds[i] += time.perf_counter() - begin
                     part.expert_action[i, t] = r.box.to_unit(answer)
                     actions[i] = answer
                     if noise > 0:
@@ -416,6 +496,9 @@ def _expert_episodes(r: Rollout, seeds: list[int], *, noise: float, rng: np.rand
                     part.queries[i] += 1
                 else:  # a finished or padding row: any valid action (its step is not recorded)
                     actions[i] = (r.box.low + r.box.high) / 2
+            if r.observer is not None:
+                r.observer.step(StepView(kind="demo", episode=start, t=t, obs=np.asarray(obs[0]), action=actions[0],
+                                         expert_acts=True, switched=t == 0, score=float("nan")))
             return actions
 
         steps = host_unroll(r.env, chunk + [chunk[-1]] * (big_n - n), act, horizon=r.horizon,
@@ -426,6 +509,8 @@ def _expert_episodes(r: Rollout, seeds: list[int], *, noise: float, rng: np.rand
         part.reward[:, :used] = steps.batch_first("reward")
         part.expert_acts[:, :used] = steps.batch_first("alive")
         part.failed[:, :used] = steps.batch_first("failed")
+        if r.observer is not None:
+            _observed(part, r.observer.end_episode())
         episodes.put(np.arange(start, start + n), part.rows(np.arange(n)))
         if part_states is not None:
             states = np.zeros((len(seeds),) + part_states.shape[1:]) if states is None else states
