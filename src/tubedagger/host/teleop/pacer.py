@@ -23,8 +23,8 @@ expert acted, from each step's tick to the next (take-over to hand-back),
 paused time left out; a demonstration's every step. `end_episode` returns
 an episode's seconds, and the steps of the corrections the person marked
 fumbled (the page's key marks the last correction of the episode running:
-the last run of consecutive expert steps; its labels are left out of the
-dataset, collection episodes only).
+the last run of consecutive expert steps, to its hand-back if it is still
+running; its labels are left out of the dataset, collection episodes only).
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ class Pacer:
         self._discarded: list[int] = []
         self._kind = ""
         self._last_shown = -np.inf
+        self._marking = False
 
     # -- phases ---------------------------------------------------------------------------------------------
 
@@ -92,6 +93,9 @@ class Pacer:
             now = self._clock()
         self._next = max(self._next + self.period if self._next is not None else now, now)
         self._close(now)
+        if self._marking and view.expert_acts:  # a correction marked fumbled while it runs: to its hand-back
+            self._discarded.append(len(self._acts))
+        self._marking = self._marking and view.expert_acts
         self._acts.append(view.expert_acts)
         if view.expert_acts:
             self._open = now
@@ -117,6 +121,7 @@ class Pacer:
 
     def _start_episode(self, kind: str) -> None:
         self._kind, self._acts, self._discarded, self._episode_seconds = kind, [], [], 0.0
+        self._marking = False
         self._open = None
         if kind:
             self.session.take_fumbled()  # a key pressed between episodes marks nothing
@@ -140,6 +145,7 @@ class Pacer:
             while start > 0 and self._acts[start - 1]:
                 start -= 1
             self._discarded = sorted(set(self._discarded) | set(range(start, end)))
+            self._marking = end == len(self._acts) and end > 0  # still running: the rest of it too
 
     def _reason(self) -> str | None:
         if self.session.stop:

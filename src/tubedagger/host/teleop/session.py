@@ -61,7 +61,8 @@ def parse_message(raw: bytes, action_size: int | None) -> dict:
     except json.JSONDecodeError as error:
         raise BadMessage(f"the body is not JSON ({error.msg} at character {error.pos}); allowed: a JSON object") from None
     if not isinstance(message, dict):
-        raise BadMessage(f"a JSON {type(message).__name__}; allowed: a JSON object with fields {', '.join(FIELDS)}")
+        kind = {list: "array", str: "string", bool: "boolean", type(None): "null"}.get(type(message), "number")
+        raise BadMessage(f"a JSON {kind}; allowed: a JSON object with fields {', '.join(FIELDS)}")
     unknown = sorted(set(message) - set(FIELDS))
     if unknown:
         raise BadMessage(f"unknown field {unknown[0]!r}; allowed: {', '.join(FIELDS)}")
