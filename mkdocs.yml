@@ -19,6 +19,7 @@ nav:
       - Experiments and sweeps: experiments.md
       - Gymnasium envs: gymnasium.md
       - The host driver: host.md
+      - A person as the expert: teleop.md
       - Time alignment: alignment.md
       - Tests, benchmarks, dependencies: development.md
   - API reference:
