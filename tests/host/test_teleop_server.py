@@ -181,3 +181,19 @@ def test_fumbled_marks_the_last_correction_and_stop_ends_the_run_as_an_expert_er
     session.receive(b'{"stop": true}')
     with pytest.raises(ExpertError, match="stopped the run"):
         pacer.step(view(0, False))
+
+
+def test_the_pages_script_parses():
+    """The page's JavaScript is valid (node --check; skipped where node is absent). No browser runs it here."""
+    import re
+    import shutil
+    import subprocess
+
+    from tubedagger.host.teleop.server import page_html
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed: the page's script is not checked (apt-get install nodejs)")
+    script = re.search(r"<script>(.*?)</script>", page_html().decode(), flags=re.S).group(1)
+    done = subprocess.run([node, "--check", "-"], input=script, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
