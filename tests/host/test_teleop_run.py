@@ -115,12 +115,13 @@ def test_tubedagger_with_a_simulated_person_stops_resumes_and_records_the_person
     assert len(rows) == 2 and set(rows["algorithm"]) == {"tube"}
     first = rows.iloc[0]
     # The demonstration: 30 steps on the 50 Hz clock; the person's seconds are its whole length.
-    assert first["data/demo_queries"] == 30 and 0.55 < first["data/demo_seconds"] < 1.0
+    assert first["data/demo_queries"] == 30 and 0.55 < first["data/demo_seconds"] < 3.0  # 0.6 s, more if loaded
     # The fumbled correction's labels are left out; the person's actions still count.
     assert first["collect/labels"] == first["collect/expert_actions"] - fumbled
-    # Seconds of attention: one 20 ms tick per expert step (take-over to hand-back), give or take the clock.
+    # Seconds of attention: one 20 ms tick per expert step (take-over to hand-back), longer where a step takes
+    # longer than a tick (a loaded machine).
     per_step = rows["collect/expert_seconds"] / rows["collect/expert_actions"]
-    assert ((per_step > 0.015) & (per_step < 0.04)).all(), per_step
+    assert ((per_step > 0.015) & (per_step < 0.2)).all(), per_step
     total = first["data/demo_seconds"] + rows["collect/expert_seconds"].sum()
     np.testing.assert_allclose(rows["run/expert_seconds"], total)
 

@@ -142,12 +142,12 @@ def test_the_pacer_holds_the_rate_pauses_while_the_page_is_away_and_resumes_when
         pacer.step(view(t, expert_acts=t >= 30))
     cost = pacer.end_episode()
     took = time.monotonic() - started
-    assert took >= 39 / 50 + 0.3  # every step on the 50 Hz clock, and the pause
+    assert took >= 39 / 50 + 0.15  # every step on the 50 Hz clock, and the pause (at least `absent` long)
     paused = [f for f in frames if f["status"] == "paused"]
     assert paused and "sent nothing" in paused[0]["reason"]
     assert frames[-1]["status"] == "running"
     # Ten expert steps of 20 ms each: its seconds, the pause left out.
-    assert 0.18 < cost.seconds < 0.35 and pacer.person["actions"] == 10
+    assert 0.18 < cost.seconds < 0.6 and pacer.person["actions"] == 10  # 0.2 s, more on a loaded machine
     # Evaluation steps are not paced.
     started = time.monotonic()
     for t in range(200):

@@ -271,10 +271,12 @@ class HostDriver:
         demo_key, novice_key, gate_key, keys = run_keys(jax.random.PRNGKey(seed), self.config.iterations)
         path = Path(progress_path) if progress_path is not None else None
         saved = load_progress(path, run_id=run_id) if path is not None else None
-        enter, leave = self.gate.thresholds(params.gate)
-        self._event("run", algorithm=self.gate.name, thresholds={"take_over": float(enter), "hand_back": float(leave)},
-                    iterations=self.config.iterations, horizon=self.horizon, obs_size=self.spec.obs_size,
-                    action_low=self.box.low.tolist(), action_high=self.box.high.tolist(), resumed=saved is not None)
+        if self.observer is not None:  # what the page shows of the run (nothing is computed without one)
+            enter, leave = self.gate.thresholds(params.gate)
+            self._event("run", algorithm=self.gate.name, iterations=self.config.iterations, horizon=self.horizon,
+                        thresholds={"take_over": float(enter), "hand_back": float(leave)},
+                        obs_size=self.spec.obs_size, action_low=self.box.low.tolist(),
+                        action_high=self.box.high.tolist(), resumed=saved is not None)
         if saved is None:
             buffer, demo_calls, demo_seconds = self._seed(demo_key)
             stats = normalizer_of(self.expert, self.spec.obs_size) if self.config.obs_normalizer == "expert" else None

@@ -30,6 +30,10 @@ from tubedagger.host.teleop.server import TeleopServer
 from tubedagger.host.teleop.session import TeleopSession
 
 
+LINGER_SECONDS = 2.0
+"""How long the server stays up after the run, until an open page has been sent the last frame."""
+
+
 @dataclasses.dataclass
 class TeleopRun:
     """The pieces of one teleop run (`start_teleop`), for callers that watch it (tests, notebooks)."""
@@ -104,4 +108,6 @@ def run_teleop(spec, run_dir: str | Path, config: TeleopConfig, *, parents: bool
         raise
     finally:
         if run.server is not None:
+            if run.session.delivered > 0:  # a page has polled: let it show how the run ended
+                run.session.wait_delivered(LINGER_SECONDS)
             run.server.stop()

@@ -125,6 +125,8 @@ class TeleopSession:
         self._last_seen: float | None = None
         self.received = 0
         self.refused = 0
+        self.delivered = 0
+        """The seq of the latest frame sent to the page."""
         self._frame: dict = {"seq": 0, "status": "starting"}
         self.hooks: list[Callable[[dict], None]] = []
         """Called with every published frame, in the loop's thread (a simulated person posts its input here)."""
@@ -162,7 +164,15 @@ class TeleopSession:
         """The latest frame once its number exceeds `seq`, or after `timeout` seconds whatever it is."""
         with self._cond:
             self._cond.wait_for(lambda: self._frame["seq"] > seq, timeout=timeout)
+            self.delivered = max(self.delivered, self._frame["seq"])
+            self._cond.notify_all()
             return self._frame
+
+    def wait_delivered(self, timeout: float) -> bool:
+        """Wait until the page has been sent the latest frame (its last word: done, stopped); False after
+        `timeout` seconds."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.delivered >= self._frame["seq"], timeout=timeout)
 
     # -- the loop's side ------------------------------------------------------------------------------------
 
