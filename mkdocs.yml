@@ -20,6 +20,7 @@ nav:
       - The dataset out: dataset.md
       - Gymnasium envs: gymnasium.md
       - The host driver: host.md
+      - A person as the expert: teleop.md
       - Time alignment: alignment.md
       - Tests, benchmarks, dependencies: development.md
   - API reference:

@@ -44,11 +44,15 @@ def to_bytes(tree: Any) -> np.ndarray:
     return np.frombuffer(serialization.to_bytes(tree), np.uint8)
 
 
-def from_bytes(template: Any, data: np.ndarray, *, version: int = FORMAT_VERSION) -> Any:
-    """The pytree stored by `to_bytes` in a file of format `version`, with the structure of `template`."""
+def from_bytes(template: Any, data: np.ndarray, *, version: int = FORMAT_VERSION, defaults: dict | None = None) -> Any:
+    """The pytree stored by `to_bytes` in a file of format `version`, with the structure of `template`;
+    `defaults` fills top-level keys of a dict that a file written before they existed lacks."""
     state = serialization.msgpack_restore(np.asarray(data, np.uint8).tobytes())
     if version == 1 and isinstance(state, dict) and isinstance(state.get("buffer"), dict):
         state = {**state, "buffer": unknown_origins(state["buffer"])}
+    for key, value in (defaults or {}).items():
+        if isinstance(state, dict):
+            state.setdefault(key, serialization.to_state_dict(value))
     return serialization.from_state_dict(template, state)
 
 
