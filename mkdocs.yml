@@ -13,7 +13,7 @@ nav:
       - The command line: cli.md
       - Command-line reference: cli-reference.md
       - Environments: envs.md
-      - Experts: experts.md
+      - "Experts: bring your own": experts.md
       - Reach-tubes: tubes.md
       - The interactive loop: loop.md
       - Experiments and sweeps: experiments.md
