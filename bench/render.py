@@ -1,7 +1,7 @@
 """Render the README's demo block from a stored bench record: nothing a reader sees there is typed by hand.
 
 Usage:  python bench/render.py [RECORD]     (default: the record `DEMO_RECORD` names)
-        python bench/render.py --pages     (every sweep block of the README and docs/, from its record)
+        python bench/render.py --pages     (every record block of the README, BENCHMARKS and docs/)
 
 The record is what `python bench/bench_demo.py ... --output --record FILE` wrote: each run's output as
 the command printed it. The block is the after version's cold run: its summary table (as Markdown), its
@@ -49,38 +49,69 @@ def replace_block(text: str, block: str) -> str:
     return text[:start] + block + text[end:]
 
 
-SWEEP_BEGIN = "<!-- sweep block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
-SWEEP_END = "<!-- end of the sweep block -->"
-SWEEP_BLOCK = re.compile(r"<!-- sweep block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
-                         + re.escape(SWEEP_END), re.S)
+BLOCK_BEGIN = "<!-- {kind} block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
+BLOCK_END = "<!-- end of the {kind} block -->"
+BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
+                   r"<!-- end of the (?P=kind) block -->", re.S)
+PAGES = ("README.md", "BENCHMARKS.md", "docs/*.md")
+"""Where record blocks may stand."""
 
 
-def sweep_block(record: Path) -> str:
-    """A docs page's block for a `bench/record_sweep.py` record: the summary table as the sweep printed it,
-    and one line naming the command, revision, machine, wall seconds and the machine's load beside it."""
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _origin(data: dict) -> str:
     from tubedagger.provenance import machine_words
 
+    origin = data["provenance"]
+    return f"`{origin['command']}` at revision {origin['revision']}, on {machine_words(origin['machine'])}"
+
+
+def sweep_block(record: str) -> list[str]:
+    """A `bench/record_sweep.py` record: the summary table as the sweep printed it, and one line naming the
+    command, revision, machine, wall seconds and the machine's load beside it."""
     data = json.loads((ROOT / record).read_text())
-    summary, origin = data["summary"], data["provenance"]
-    table = ["| " + " | ".join(summary["header"]) + " |", "|" + "---|" * len(summary["header"])]
-    table += ["| " + " | ".join(row) + " |" for row in summary["rows"]]
     load = data["load_average"]
-    said = (f"`{origin['command']}` at revision {origin['revision']}, on {machine_words(origin['machine'])}: "
-            f"{data['seconds']:.0f} s for the whole sweep with {data['cache']} compilation cache (load average "
-            f"{load['before'][0]:.1f} before, {load['after'][0]:.1f} after).")
-    return "\n".join([SWEEP_BEGIN.format(record=record), "", *table, "", said, SWEEP_END])
+    return [*_table(data["summary"]["header"], data["summary"]["rows"]), "",
+            f"{_origin(data)}: {data['seconds']:.0f} s for the whole sweep with {data['cache']} compilation cache "
+            f"(load average {load['before'][0]:.1f} before, {load['after'][0]:.1f} after)."]
 
 
-def render_sweep_blocks(text: str) -> str:
-    """`text` (a docs page) with every sweep block rendered anew from the record it names."""
-    return SWEEP_BLOCK.sub(lambda m: sweep_block(Path(m.group("record"))), text)
+def xla_block(record: str) -> list[str]:
+    """A `bench/bench_xla_portable.py` record: per XLA setting, the numbers' hash and the cost ratios."""
+    data = json.loads((ROOT / record).read_text())
+    rows = [[r["setting"], f"`{r['xla_flags']}`" if r["xla_flags"] else "(none)", ", ".join(r["hashes"]),
+             f"{r['compile_ratio']:.2f}", f"{r['run_ratio']:.2f}"] for r in data["rows"]]
+    return [*_table(["setting", "XLA_FLAGS", "hash of every metric", "compile time / default's",
+                     "run time / default's"], rows), "",
+            f"{_origin(data)}; medians over {len(data['rows'][0]['run_s'])} rounds in alternating order "
+            f"(load average {data['load_average'][0]:.1f} at the end)."]
+
+
+RENDERERS = {"sweep": sweep_block, "xla": xla_block}
+
+
+def record_block(kind: str, record: str) -> str:
+    """The block of `kind` for `record` (a path from the repository's root), its markers included."""
+    return "\n".join([BLOCK_BEGIN.format(kind=kind, record=record), "", *RENDERERS[kind](record),
+                       BLOCK_END.format(kind=kind)])
+
+
+def render_record_blocks(text: str) -> str:
+    """`text` (a page) with every record block rendered anew from the record it names."""
+    return BLOCK.sub(lambda m: record_block(m.group("kind"), m.group("record")), text)
+
+
+def pages() -> list[Path]:
+    return sorted(path for pattern in PAGES for path in ROOT.glob(pattern))
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--pages":  # rewrite every page's sweep blocks in place
-        for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+    if len(sys.argv) > 1 and sys.argv[1] == "--pages":  # rewrite every page's record blocks in place
+        for page in pages():
             text = page.read_text()
-            if (new := render_sweep_blocks(text)) != text:
+            if (new := render_record_blocks(text)) != text:
                 page.write_text(new)
                 print(f"rendered {page.relative_to(ROOT)}")
     else:

@@ -56,24 +56,24 @@ def test_the_demo_block_is_rendered_from_its_stored_record():
     assert provenance["revision"] and provenance["machine"]["cpu"] and "isa" in provenance["machine"]
 
 
-def test_every_sweep_block_is_rendered_from_its_stored_record():
-    """A docs page's results table of a sweep (`<!-- sweep block ... -->`) is what bench/render.py renders
-    from the record it names, and that record names the command, revision and machine that made it."""
+def test_every_record_block_is_rendered_from_its_stored_record():
+    """A results table in a page (`<!-- sweep block ... -->`, `<!-- xla block ... -->`) is what bench/render.py
+    renders from the record it names, and that record names the command, revision and machine that made it."""
     import json
     import sys
 
     sys.path.insert(0, str(ROOT / "bench"))
-    from render import SWEEP_BLOCK, render_sweep_blocks
+    from render import BLOCK, pages, render_record_blocks
 
-    found = 0
-    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+    found = set()
+    for page in pages():
         text = page.read_text()
-        for match in SWEEP_BLOCK.finditer(text):
-            found += 1
+        for match in BLOCK.finditer(text):
+            found.add(match.group("kind"))
             origin = json.loads((ROOT / match.group("record")).read_text())["provenance"]
-            assert origin["command"].startswith("python bench/record_sweep.py") and origin["machine"]["cpu"]
-        assert render_sweep_blocks(text) == text, f"{page.name}'s sweep blocks are stale: bench/render.py --pages"
-    assert found >= 1
+            assert origin["command"].startswith("python bench/") and origin["revision"] and origin["machine"]["cpu"]
+        assert render_record_blocks(text) == text, f"{page.name}'s record blocks are stale: bench/render.py --pages"
+    assert found == {"sweep", "xla"}
 
 
 def test_sweep_toml_example_is_a_valid_config():
