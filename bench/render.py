@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEMO_RECORD = ROOT / "bench" / "results" / "demo-2026-12-23.json"
+DEMO_RECORD = ROOT / "bench" / "results" / "demo-2026-12-24.json"
 BEGIN = "<!-- demo block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
 END = "<!-- end of the demo block -->"
 
