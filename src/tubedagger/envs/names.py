@@ -7,6 +7,7 @@ entries, the same with a prime for its velocity entries (a free or ball joint's 
 
 from __future__ import annotations
 
+
 def coordinate_names(env_name: str | None, space: str, dim: int) -> list[str] | None:
     """Names of a tube's `dim` coordinates over `space` ("obs", "obs+action" or "state") of env `env_name`;
     None when the env does not name them (an unknown env, or one without names for that space)."""
