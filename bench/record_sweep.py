@@ -7,8 +7,9 @@ afterwards), with an empty compilation cache unless `--cache` (then the user's o
 DIR first on PYTHONPATH (e.g. a folder holding an optional package installed with `pip --target`). Written
 to FILE (JSON, through a temporary file): `tubedagger.provenance` (this command, the revision, the
 machine: CPU model, ISA flags, XLA flags, library versions), the sweep file's text, the wall seconds of
-the process, the load average of this machine before and after (what else ran beside it), and the run's
-summary table (`experiments.report.summary_table`: header and rows as the command printed them).
+the process, the load average of this machine before and after (what else ran beside it), the run's
+summary table (`experiments.report.summary_table`: header and rows as the command printed them), and, for a
+sweep with `[tube] construction = "auto"`, the rule's choice and every candidate's diagnostics.
 `bench/render.py` renders a record's table into a docs page; `tests/test_readme.py` checks the page.
 """
 
@@ -46,11 +47,25 @@ def record_sweep(config: Path, *, cache: bool, python_path: str | None) -> dict:
         if done.returncode != 0:
             raise SystemExit(f"the sweep exited {done.returncode}:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
         header, rows = summary_table(run_dir)
-        return {"provenance": provenance(), "config": str(config), "config_text": config.read_text(),
+        auto = auto_record(run_dir)
+        return {**({"auto": auto} if auto else {}), "provenance": provenance(), "config": str(config), "config_text": config.read_text(),
                 "seconds": round(seconds, 1), "cache": "the user's" if cache else "empty",
                 "load_average": {"before": [round(x, 2) for x in load_before],
                                  "after": [round(x, 2) for x in os.getloadavg()]},
                 "summary": {"header": list(header), "rows": [list(map(str, row)) for row in rows]}}
+
+
+def auto_record(run_dir: Path) -> dict | None:
+    """The choice of a sweep with `[tube] construction = "auto"` (RUN_DIR/tubes/auto.npz): the chosen candidate,
+    why, every candidate's diagnostics and what they cost the expert; None for any other sweep."""
+    from tubedagger.tube.io import load_tube
+
+    path = run_dir / "tubes" / "auto.npz"
+    if not path.is_file():
+        return None
+    meta = load_tube(path)[1]
+    return {key: meta[key] for key in ("candidate", "auto_reason", "auto_table", "auto_thresholds", "auto_scale",
+                                       "expert_calls_parts", "claim")}
 
 
 def main() -> None:

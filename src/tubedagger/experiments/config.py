@@ -57,6 +57,8 @@ from tubedagger.tube.config import GoTubeConfig
 TUBE_VARIANTS = ("obs", "obs+action", "state")
 """Tube over observations, over observations + the novice's proposed action (the paper's two variants), or
 over the env's physical state (q, qd), root position included (the paper's figure files say `tube_q+qd`)."""
+AUTO = "auto"
+"""`[tube] construction = "auto"` and its tube variant: the tube one rule chooses (`experiments.auto_tube`)."""
 PAPER_TUBE_VARIANTS = ("obs", "obs+action")
 """The two variants of the paper's tables (its presets run both)."""
 
@@ -86,8 +88,19 @@ class TubeSettings(GoTubeConfig):
     "demos.npz", quantile = "max"}), a registered source's name, or 'module:factory'. Kept as its canonical
     table; the source is built (its options checked) here, once."""
 
+    construction: str | None = None
+    """None: the tube this table describes. "auto": one rule picks the tube's space, its radius and the gate's
+    (β−, β+) from the expert and a BC novice alone, before the loop runs (`experiments.auto_tube`); the sweep's
+    tube variant is then "auto", and the tube gate's thresholds default to the rule's."""
+
     def __post_init__(self):
         super().__post_init__()
+        if self.construction not in (None, "auto"):
+            raise ValueError(f"tube.construction = {self.construction!r}; allowed: \"auto\" (one rule picks the tube "
+                             "and the thresholds), or none (the tube this table describes)")
+        if self.construction == "auto" and self.source not in (None, "gotube", {"name": "gotube"}):
+            raise ValueError(f"tube.construction = \"auto\" builds its own candidates; tube.source = "
+                             f"{self.source!r} cannot be given with it")
         if self.source is not None:
             from tubedagger.experiments.tube_sources import DEFAULT_SOURCE, make_source, source_spec
 
@@ -109,8 +122,9 @@ class TubeSettings(GoTubeConfig):
         """The table's fields; `source` only where it is not the default, so the ids and config files of
         sweeps written before sources existed stay as they were."""
         out = dataclasses.asdict(self)
-        if out["source"] is None:
-            del out["source"]
+        for field in ("source", "construction"):
+            if out[field] is None:
+                del out[field]
         return out
 
     def tube_source(self, sigma: float):
@@ -179,18 +193,26 @@ class SweepConfig(ExperimentSpec):
         if self.expert is not None and not isinstance(self.expert, str):
             raise ValueError(f"expert = {self.expert!r}; allowed: a checkpoint path or 'module:attr' of a policy "
                              "expert (a string), or none")
+        if not isinstance(self.tube, TubeSettings):
+            raise ValueError(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
         variants = check_list("tube_variants", self.tube_variants)
+        if self.tube.construction == AUTO:
+            if variants not in (("obs",), (AUTO,)):
+                raise ValueError(f"tube_variants = {list(variants)} with tube.construction = \"auto\", which chooses "
+                                 "the tube's space itself; leave tube_variants out")
+            variants = (AUTO,)
         for variant in variants:
-            if variant not in TUBE_VARIANTS:
-                raise ValueError(f"unknown tube variant {variant!r}; allowed: {', '.join(TUBE_VARIANTS)}")
+            if variant not in TUBE_VARIANTS and not (variant == AUTO and self.tube.construction == AUTO):
+                raise ValueError(f"unknown tube variant {variant!r}; allowed: {', '.join(TUBE_VARIANTS)} (and "
+                                 "\"auto\" with tube.construction = \"auto\")")
         if not variants:
             raise ValueError(f"tube_variants is empty; allowed: {', '.join(TUBE_VARIANTS)}")
         object.__setattr__(self, "tube_variants", variants)
         object.__setattr__(self, "thresholds", self._grids(algorithms))
+        if self.tube.construction == AUTO:
+            self._auto_thresholds(algorithms)
         self._one_route_for_beta()
         object.__setattr__(self, "options", _canonical_aligners(self.options))
-        if not isinstance(self.tube, TubeSettings):
-            raise ValueError(f"tube = {self.tube!r}; allowed: a table of TubeSettings fields")
         object.__setattr__(self, "loop", _loop_config(self.loop))
         _check_keys("loop_params", self.loop_params, LoopParams.field_names())
         if not isinstance(self.certify, bool):
@@ -217,6 +239,24 @@ class SweepConfig(ExperimentSpec):
                 raise ValueError(f"algorithm {algorithm!r} learns from the expert demonstrations only, but "
                                  "loop.expert_episodes = 0; allowed: expert_episodes >= 1")
         self._build_run_params(loop_params, self._in_tables)  # in the file's words: the table holding a bad value
+
+    def _auto_thresholds(self, algorithms: tuple[str, ...]) -> None:
+        """Under construction "auto", the (β−, β+) of each algorithm built from a tube that sets neither by a grid
+        nor in its params: the rule's (`experiments.auto_tube.AUTO_PAIR`); certify is refused (the novice's
+        tube is built with the expert tube's GoTube settings, and the chosen tube is recalibrated)."""
+        from tubedagger.experiments.auto_tube import AUTO_PAIR
+        from tubedagger.loop import get_algorithm
+
+        if self.certify:
+            raise ValueError("certify = true with tube.construction = \"auto\": the certificate rebuilds the expert "
+                             "tube's GoTube construction, which a recalibrated tube is not; allowed: certify = false")
+        params = {name: dict(table) for name, table in self.params.items()}
+        for algorithm in algorithms:
+            given = params.get(algorithm, {})
+            if (get_algorithm(algorithm).needs_tube and get_algorithm(algorithm).thresholds
+                    and algorithm not in self.thresholds and not {"beta_minus", "beta_plus"} & set(given)):
+                params[algorithm] = {**given, "beta_minus": AUTO_PAIR[0], "beta_plus": AUTO_PAIR[1]}
+        object.__setattr__(self, "params", params)
 
     def _in_tables(self, message: str, algorithm: str) -> str:
         """`TubeParams.beta_plus = inf; ...` -> `[params.tube] beta_plus = inf; ...` (or `[thresholds] tube: ...`

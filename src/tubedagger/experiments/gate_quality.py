@@ -118,12 +118,9 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     import jax.numpy as jnp
 
     from tubedagger.envs.registry import env_spec
-    from tubedagger.envs.rollout import episode, unroll
+    from tubedagger.envs.rollout import unroll
     from tubedagger.experiments.expert_tube import closed_loop_env, space_dim
     from tubedagger.experiments.tube_diagnosis import DiagnoseSettings, coordinates_fn, diagnose, tube_space
-    from tubedagger.loop.buffer import buffer_add, buffer_init
-    from tubedagger.loop.config import LoopConfig
-    from tubedagger.loop.novice import Novice, input_scaling
     from tubedagger.tube.tube import ratio
 
     settings = settings or GateQualitySettings()
@@ -131,7 +128,7 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
     if tube.dim != space_dim(resolved, space):
         raise ValueError(f"the tube has dim {tube.dim}, but the expert's {space} coordinates have "
                          f"{space_dim(resolved, space)}")
-    env, expert = closed_loop_env(resolved), resolved.expert
+    env = closed_loop_env(resolved)
     horizon = tube.horizon
     noisy = noisy_ratios if noisy_ratios is not None else diagnose(tube, metadata, resolved, DiagnoseSettings(
         resets=1, episodes=settings.episodes, sigma=settings.sigma, beta_plus=settings.beta_plus,
@@ -142,23 +139,7 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
                          f"horizon {horizon} (a diagnose run's episode_ratios)")
     noisy_alarm = np.any(np.where(np.isfinite(noisy), noisy > settings.beta_plus, False), axis=1)
 
-    key = jax.random.fold_in(jax.random.PRNGKey(settings.seed), 0x67617465)  # "gate": apart from diagnose's keys
-    demo_key, init_key, train_key, episode_key = jax.random.split(key, 4)
-    policy = expert.policy(deterministic=True)
-    demos = jax.jit(jax.vmap(lambda k: episode(env, policy, k, horizon)))(jax.random.split(demo_key, settings.demos))
-    obs, actions = demos.obs.reshape(-1, expert.obs_size), demos.action.reshape(-1, expert.action_size)
-    buffer = buffer_add(buffer_init(capacity=obs.shape[0], obs_size=expert.obs_size, action_size=expert.action_size),
-                        obs, actions, demos.alive.reshape(-1) > 0)
-    novice = Novice(obs_size=expert.obs_size, action_size=expert.action_size)
-    choice = settings.obs_normalizer or LoopConfig().obs_normalizer
-    if choice == "expert" and expert.normalizer is None:
-        raise ValueError("obs_normalizer = 'expert' needs the expert's observation statistics, and this expert has "
-                         "none; allowed for it: 'none' or 'demos'")
-    stats = (expert.normalizer.mean, expert.normalizer.std) if choice == "expert" else None
-    mean, std = input_scaling(choice, obs, demos.alive.reshape(-1) > 0, stats)
-    untrained = novice.init(init_key, obs_mean=mean, obs_std=std)
-    trained = jax.jit(lambda s, k: novice.train(s, k, buffer, steps=settings.train_steps, batch_size=256)[0])(
-        untrained, train_key)
+    novice, (untrained, trained), episode_key = loop_novices(resolved, settings, horizon)
     coordinates = coordinates_fn(space, env)
     spec = env_spec(resolved.env_name)
     solved = spec.solved_reward * horizon / spec.episode_length  # a shorter tube: the same reward rate
@@ -185,3 +166,39 @@ def gate_quality(tube, metadata: dict, resolved, settings: GateQualitySettings |
                        novice_alarm=np.stack([np.asarray(r[1]) for r in results]),
                        expert_calls=((0 if noisy_ratios is not None else settings.episodes) + settings.demos)
                        * horizon)
+
+
+def loop_novices(resolved, settings: GateQualitySettings, horizon: int):
+    """(novice, (untrained state, BC state), episode key): the two novices a tube gate is probed with.
+
+    The untrained one is a fresh initialisation; the BC one is trained for `settings.train_steps` MSE steps on
+    `settings.demos` deterministic expert demonstrations of `horizon` steps, as the loop's first iteration
+    trains it. The episode key is apart from the keys both were made with.
+    """
+    import jax
+
+    from tubedagger.envs.rollout import episode
+    from tubedagger.experiments.expert_tube import closed_loop_env
+    from tubedagger.loop.buffer import buffer_add, buffer_init
+    from tubedagger.loop.config import LoopConfig
+    from tubedagger.loop.novice import Novice, input_scaling
+
+    env, expert = closed_loop_env(resolved), resolved.expert
+    key = jax.random.fold_in(jax.random.PRNGKey(settings.seed), 0x67617465)  # "gate": apart from diagnose's keys
+    demo_key, init_key, train_key, episode_key = jax.random.split(key, 4)
+    policy = expert.policy(deterministic=True)
+    demos = jax.jit(jax.vmap(lambda k: episode(env, policy, k, horizon)))(jax.random.split(demo_key, settings.demos))
+    obs, actions = demos.obs.reshape(-1, expert.obs_size), demos.action.reshape(-1, expert.action_size)
+    buffer = buffer_add(buffer_init(capacity=obs.shape[0], obs_size=expert.obs_size, action_size=expert.action_size),
+                        obs, actions, demos.alive.reshape(-1) > 0)
+    novice = Novice(obs_size=expert.obs_size, action_size=expert.action_size)
+    choice = settings.obs_normalizer or LoopConfig().obs_normalizer
+    if choice == "expert" and expert.normalizer is None:
+        raise ValueError("obs_normalizer = 'expert' needs the expert's observation statistics, and this expert has "
+                         "none; allowed for it: 'none' or 'demos'")
+    stats = (expert.normalizer.mean, expert.normalizer.std) if choice == "expert" else None
+    mean, std = input_scaling(choice, obs, demos.alive.reshape(-1) > 0, stats)
+    untrained = novice.init(init_key, obs_mean=mean, obs_std=std)
+    trained = jax.jit(lambda s, k: novice.train(s, k, buffer, steps=settings.train_steps, batch_size=256)[0])(
+        untrained, train_key)
+    return novice, (untrained, trained), episode_key

@@ -43,7 +43,7 @@ import pandas as pd
 
 from tubedagger.experiments.cells import (Cell, cell_id, cell_rows, has_tensorboard_log, plan_cells, store_cell,
                                          write_tensorboard_log)
-from tubedagger.experiments.config import SweepConfig
+from tubedagger.experiments.config import AUTO, SweepConfig
 from tubedagger.experiments.expert_tube import resolve_expert
 from tubedagger.experiments.group_runner import GroupRunner
 from tubedagger.experiments.store import ResultsStore, StoreError
@@ -107,7 +107,13 @@ def _tube_for(config: SweepConfig, resolved, variant: str, run_dir: Path, horizo
     request = TubeRequest(resolved=resolved, space=variant, horizon=config.tube.horizon or horizon, sigma=sigma,
                           progress_fn=report)
     path = run_dir / "tubes" / f"{variant.replace('+', '-')}.npz"
-    tube, info = ensure_tube(path, config.tube.tube_source(sigma), request)
+    if variant == AUTO:  # one rule picks the tube and the gate's thresholds (`experiments.auto_tube`)
+        from tubedagger.experiments.auto_tube import auto_source
+
+        source = auto_source(config.tube, sigma, config.loop)
+    else:
+        source = config.tube.tube_source(sigma)
+    tube, info = ensure_tube(path, source, request)
     if progress is not None:
         progress("tube done", {"variant": variant, "samples": int(info.scalars.get("tube/samples", 0))})
     for warning in info.warnings:

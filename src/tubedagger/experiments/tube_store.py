@@ -148,7 +148,8 @@ def ensure_tube(path, source, request, *, allow_unconverged: bool = False, check
     path = Path(path)
     record = source.record(request)
     record.setdefault("variant", request.space)
-    dim = space_dim(request.resolved, request.space)
+    chosen = request.space == "auto"  # the source chooses the space (`experiments.auto_tube`): any env space
+    dim = None if chosen else space_dim(request.resolved, request.space)
     if path.exists():
         tube, metadata = load_tube(path, expect_env=request.env_name, expect_dim=dim)
         check_stored(path, metadata, record)  # env and dimension: load_tube checked them
@@ -179,10 +180,17 @@ def _check_built(source, tube, metadata: dict, request, dim: int) -> None:
     from tubedagger.tube.tube import ENV_COORDINATES
 
     name = getattr(source, "name", type(source).__name__)
+    if dim is None:  # a source that chooses its space: one of the env's, of that space's dimension
+        from tubedagger.tube.tube import SPACE_OF
+
+        if tube.coordinates not in SPACE_OF:
+            raise ValueError(f"tube source {name!r} built a tube over {tube.coordinates!r}; allowed: "
+                             f"{', '.join(SPACE_OF)}")
+        dim = space_dim(request.resolved, SPACE_OF[tube.coordinates])
     if tube.dim != dim:
         raise ValueError(f"tube source {name!r} built a tube of dim {tube.dim}; the {request.space} coordinates of "
                          f"{request.env_name!r} have {dim}")
-    if tube.coordinates != ENV_COORDINATES[request.space]:
+    if request.space in ENV_COORDINATES and tube.coordinates != ENV_COORDINATES[request.space]:
         raise ValueError(f"tube source {name!r} built a tube over {tube.coordinates!r}; the sweep's variant "
                          f"{request.space!r} compares {ENV_COORDINATES[request.space]!r}")
     missing = [key for key in ("converged", "expert_calls") if key not in metadata]

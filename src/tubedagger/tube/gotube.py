@@ -441,8 +441,8 @@ def _make_evaluate(system: ClosedLoop, config: GoTubeConfig, kind: str) -> Calla
     return evaluate
 
 
-def _shape(system: ClosedLoop, config: GoTubeConfig, probe_ys: np.ndarray,
-           jacobian_at_c0: Callable[[], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def probe_shape(system: ClosedLoop | None, config: GoTubeConfig, probe_ys: np.ndarray,
+                jacobian_at_c0: Callable[[], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Probe outputs (B, T, m), row 0 from c0 -> (center (T, m), metric (T, m, m)), float32, on the host."""
     probe_ys = np.asarray(probe_ys, np.float64)
     center = probe_ys[0] if config.center == "nominal" else probe_ys[1:].mean(axis=0)
@@ -464,7 +464,7 @@ def probe_scale(center: np.ndarray, metric: np.ndarray, probe_ys: np.ndarray) ->
     A step where the probe does not spread (every output at the centre) keeps a
     tiny scale rather than 0, so the joint scores d_t / s_t stay finite.
     """
-    scale = _host_distances(center, metric, probe_ys).max(axis=0)
+    scale = host_distances(center, metric, probe_ys).max(axis=0)
     return np.maximum(scale, max(1e-6 * float(scale.max()), 1e-12))
 
 
@@ -485,7 +485,22 @@ def tube_radius(largest: np.ndarray, mu: float) -> np.ndarray:
     return np.maximum(mu * np.maximum(largest, 0.0), 1e-12).astype(np.float32)
 
 
-def _host_distances(center: np.ndarray, metric: np.ndarray, ys: np.ndarray) -> np.ndarray:
+def order_radius(counted: np.ndarray, scale: np.ndarray, *, rule: str, gamma: float, delta: float, mu: float,
+                 joint: bool) -> tuple[np.ndarray, np.ndarray, int, float, float | None]:
+    """The radii the claim needs from counted distances (N, T) and the per-step scale (T,).
+
+    Returns (radius (T,), per_step_radius (T,), k, miss, S_(k) or None): the joint statement's radius
+    mu * S_(k) * scale_t, S_(k) the k-th smallest normalised score max_t d_t / scale_t (`joint`), else the
+    per-step radius mu * the k-th smallest d_t per slice; k and its miss probability from `order.rank_for`.
+    """
+    rank, miss = order.rank_for(rule, counted.shape[0], gamma, delta)
+    per_step = order.kth_smallest(counted, rank)  # (T,) the per-step statement's quantile
+    joint_quantile = float(order.kth_smallest((counted / scale).max(axis=1), rank)) if joint else None
+    largest = joint_quantile * scale if joint else per_step
+    return tube_radius(largest, mu), tube_radius(per_step, mu), rank, miss, joint_quantile
+
+
+def host_distances(center: np.ndarray, metric: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """|A_t (y_t - c_t)| for ys (B, T, m) -> (B, T), float64 on the host."""
     offsets = np.swapaxes(np.asarray(ys, np.float64) - center, 0, 1)  # (T, B, m)
     return np.linalg.norm(offsets @ np.swapaxes(metric.astype(np.float64), 1, 2), axis=-1).T
@@ -553,7 +568,7 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
     placeholder = (np.zeros((horizon, m), np.float32), np.broadcast_to(np.eye(m, dtype=np.float32), (horizon, m, m)))
     probe_ys = np.asarray(evaluate(*placeholder, sample(0, True), True)[2])
     _check_finite(system, config, probe_ys.max(axis=(0, 2)), "the probe batch")
-    center, metric = _shape(system, config, probe_ys, jacobian_at_c0)
+    center, metric = probe_shape(system, config, probe_ys, jacobian_at_c0)
 
     joint = config.statement == "joint" and config.bound == "order"
     if joint and config.joint_scale == "calibrated":
@@ -597,12 +612,8 @@ def compute_tube(system: ClosedLoop, config: GoTubeConfig | None = None, *, key:
 
     counted = np.concatenate(dists)  # (N, T)
     samples = counted.shape[0]
-    rank, miss = order.rank_for(rule, samples, config.gamma, config.delta)
-    per_step = order.kth_smallest(counted, rank)  # (T,) the per-step statement's quantile
-    joint_quantile = float(order.kth_smallest((counted / scale).max(axis=1), rank)) if joint else None
-    largest = joint_quantile * scale if joint else per_step
-    radius = tube_radius(largest, config.mu_used)
-    per_step_radius = tube_radius(per_step, config.mu_used)
+    radius, per_step_radius, rank, miss, joint_quantile = order_radius(
+        counted, scale, rule=rule, gamma=config.gamma, delta=config.delta, mu=config.mu_used, joint=joint)
     inflation = np.asarray(radius, np.float64) / np.asarray(per_step_radius, np.float64)
     converged = bool(cover.min() >= config.target)
     if not converged:

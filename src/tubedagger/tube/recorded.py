@@ -61,7 +61,7 @@ import numpy as np
 from tubedagger.io_utils import atomic_output, file_header, read_npz
 from tubedagger.tube import order
 from tubedagger.tube.config import QUANTILES, start_words
-from tubedagger.tube.gotube import CoverageWarning, _host_distances, calibrated_scale, pca_metric, tube_radius
+from tubedagger.tube.gotube import CoverageWarning, calibrated_scale, host_distances, order_radius, pca_metric
 from tubedagger.tube.tube import ENV_COORDINATES, Tube
 
 FORMAT = "tubedagger-recordings"
@@ -368,14 +368,12 @@ def recorded_tube(rec: Recordings, config: RecordedTubeConfig = RecordedTubeConf
         metric = np.broadcast_to(np.eye(dim), (horizon, dim, dim))
     center, metric = center.astype(np.float32), metric.astype(np.float32)
     metric = 0.5 * (metric + np.swapaxes(metric, 1, 2))  # exactly symmetric after rounding, as compute_tube's
-    scale = calibrated_scale(_host_distances(center, metric, probe), config.gamma)
-    dist = _host_distances(center, metric, counted)  # (N', T)
+    scale = calibrated_scale(host_distances(center, metric, probe), config.gamma)
+    dist = host_distances(center, metric, counted)  # (N', T)
     samples = counted.shape[0]
-    rank, miss = order.rank_for(config.quantile, samples, config.gamma, config.delta)
-    per_step = order.kth_smallest(dist, rank)
-    joint = float(order.kth_smallest((dist / scale).max(axis=1), rank)) if config.statement == "joint" else None
-    largest = joint * scale if joint is not None else per_step
-    radius = tube_radius(largest, config.mu_used)
+    radius, _, rank, miss, joint = order_radius(dist, scale, rule=config.quantile, gamma=config.gamma,
+                                                delta=config.delta, mu=config.mu_used,
+                                                joint=config.statement == "joint")
     confidence = 1.0 - miss
     converged = miss <= config.delta
     if not converged:

@@ -192,14 +192,19 @@ def start_keys(start_key: jax.Array) -> tuple[jax.Array, jax.Array]:
     return reset_key, noise_key
 
 
+EVERY_SPACE = "obs+action+state"
+"""`env_closed_loop`'s space whose y_t is concat(obs_t, a_t, x_t): every env tube's coordinates from one rollout
+(`experiments.auto_tube` builds every candidate tube from one set of rollouts)."""
+
+
 def env_rollout(env, policy, start, noise: jax.Array, *, noisy: bool, space: str = "obs",
                 action_low: float = -1.0, action_high: float = 1.0) -> jax.Array:
     """y_t (T, m) of the policy's closed loop from the env state `start` for T = len(noise) steps.
 
     `noisy`: the executed action is the noisy expert's `envs.rollout.noisy_expert_action(a_t, noise_t)`
     (noise (T, action_size) = σ z_t), else a_t itself. y_t is the observation, the observation and a_t,
-    or the physical state (`space`, see `env_closed_loop`); after a done the state is held (Brax physics
-    stepped past an end can diverge).
+    or the physical state (`space`, see `env_closed_loop`), or all three at once (`EVERY_SPACE`: obs, a_t,
+    state, concatenated); after a done the state is held (Brax physics stepped past an end can diverge).
     """
     from tubedagger.envs.rollout import noisy_expert_action, unroll
     from tubedagger.envs.state import physical_state
@@ -210,6 +215,8 @@ def env_rollout(env, policy, start, noise: jax.Array, *, noisy: bool, space: str
         action = policy(state.obs, key)
         if space == "state":
             y = physical_state(env, state)
+        elif space == EVERY_SPACE:
+            y = jnp.concatenate([state.obs, action, physical_state(env, state)])
         else:
             y = jnp.concatenate([state.obs, action]) if space == "obs+action" else state.obs
         executed = noisy_expert_action(action, w, low=action_low, high=action_high) if noisy else action
@@ -255,8 +262,8 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
     from tubedagger.tube.tube import ENV_COORDINATES
 
     space = space or ("obs+action" if with_action else "obs")
-    if space not in ENV_COORDINATES:
-        raise ValueError(f"space = {space!r}; allowed: {', '.join(ENV_COORDINATES)}")
+    if space not in ENV_COORDINATES and space != EVERY_SPACE:
+        raise ValueError(f"space = {space!r}; allowed: {', '.join(ENV_COORDINATES)}, {EVERY_SPACE}")
     if not (isinstance(action_noise, (int, float)) and not isinstance(action_noise, bool)
             and np.isfinite(action_noise) and action_noise >= 0):
         raise ValueError(f"action_noise = {action_noise!r}; allowed: a finite number >= 0")
@@ -283,7 +290,7 @@ def env_closed_loop(env, policy, *, horizon: int, with_action: bool = False, nam
         start = jax.tree_util.tree_map(lambda a, b: jnp.where(nominal, a, b), fixed, drawn)
         return rollout(start, noise_key, ~jnp.asarray(nominal))
 
-    coordinates = ENV_COORDINATES[space]
+    coordinates = ENV_COORDINATES.get(space, space)
     if program_id is not None:
         program_id = {**program_id, "horizon": horizon, "space": space, "action_noise": float(action_noise),
                       "action_bounds": [float(action_low), float(action_high)]}
