@@ -15,6 +15,7 @@ nav:
       - Environments: envs.md
       - "Experts: bring your own": experts.md
       - Reach-tubes: tubes.md
+      - "No tuning per env: construction auto": auto-tube.md
       - The interactive loop: loop.md
       - Experiments and sweeps: experiments.md
       - The dataset out: dataset.md

@@ -51,7 +51,7 @@ def replace_block(text: str, block: str) -> str:
 
 BLOCK_BEGIN = "<!-- {kind} block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
 BLOCK_END = "<!-- end of the {kind} block -->"
-BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
+BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|auto) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
                    r"<!-- end of the (?P=kind) block -->", re.S)
 PAGES = ("README.md", "BENCHMARKS.md", "docs/*.md")
 """Where record blocks may stand."""
@@ -89,7 +89,19 @@ def xla_block(record: str) -> list[str]:
             f"(load average {data['load_average'][0]:.1f} at the end)."]
 
 
-RENDERERS = {"sweep": sweep_block, "xla": xla_block}
+def auto_block(record: str) -> list[str]:
+    """A `bench/record_sweep.py` record of a sweep with `[tube] construction = "auto"`: the sweep's table, which
+    candidate the rule chose and why, and every candidate's diagnostics (`experiments.auto_tube.table`)."""
+    from tubedagger.experiments.auto_tube import choice_words
+
+    data = json.loads((ROOT / record).read_text())
+    parts = data["auto"]["expert_calls_parts"]
+    cost = ", ".join(f"{name} {count:,}" for name, count in parts.items() if name != "total")
+    return [*sweep_block(record), "", choice_words(data["auto"]).rstrip("\n"), "",
+            f"The choice cost the expert {parts['total']:,} calls ({cost}), counted in the table's expert calls."]
+
+
+RENDERERS = {"sweep": sweep_block, "xla": xla_block, "auto": auto_block}
 
 
 def record_block(kind: str, record: str) -> str:

@@ -55,6 +55,7 @@ def compute(
     seed: int = 0,
     overwrite: bool = False,
     allow_unconverged: bool = False,
+    construction: Annotated[Optional[str], tyro.conf.arg(metavar="auto")] = None,
 ) -> int:
     """Compute a stochastic reach-tube and save it as .npz; exit 1 (nothing saved) if it does not converge.
 
@@ -81,6 +82,9 @@ def compute(
         seed: Sampling seed.
         overwrite: Replace an existing tube file.
         allow_unconverged: Save a tube whose bound did not reach its target (its file says so).
+        construction: auto: one rule picks the space, the radius and the gate's thresholds from the expert
+            and a BC novice (`experiments.auto_tube`; env only, every candidate from one set of rollouts). It
+            prints every candidate's diagnostics; use the tube with (beta_minus, beta_plus) = (0.5, 1).
     """
     import jax
 
@@ -91,6 +95,9 @@ def compute(
     _check_out(out, overwrite)
     if (env is None) == (system is None):
         raise ValueError(f"give exactly one of --env (got {env!r}) and --system (got {system!r})")
+    if construction is not None:
+        return _compute_auto(out, settings, env, expert, construction, horizon=horizon, space=space,
+                             with_action=with_action, action_noise=action_noise, seed=seed, overwrite=overwrite)
     with collected_warnings() as caught:
         if system is not None:
             if space is not None or action_noise is not None:
@@ -132,6 +139,34 @@ def compute(
     print(f"saved {out}: {tube.horizon} steps, dim {tube.dim}, {result.samples} samples, "
           f"{bound_words(result.bound, result.min_coverage, result.target, result.gamma)}, {result.seconds:.1f} s")
     print(f"claim: {result.claim()}")
+    return 0
+
+
+def _compute_auto(out: Path, settings, env, expert, construction: str, *, horizon, space, with_action, action_noise,
+                  seed: int, overwrite: bool) -> int:
+    """`tube compute --construction auto`: the rule's tube, saved, and every candidate's diagnostics printed."""
+    from tubedagger.experiments.auto_tube import AUTO, choice_words, choose_tube
+    from tubedagger.experiments.expert_tube import episode_horizon, resolve_expert
+    from tubedagger.loop import LoopParams
+    from tubedagger.tube import save_tube
+
+    if construction != AUTO:
+        raise ValueError(f"--construction {construction!r}; allowed: auto (or leave it out)")
+    if env is None:
+        raise ValueError("--construction auto needs --env (it scores novices of the env's expert)")
+    if space is not None or with_action:
+        raise ValueError("--construction auto chooses the tube's space itself; leave --space and --with-action out")
+    resolved = resolve_expert(env, None if expert is None else expert_path(expert))
+    sigma = LoopParams().sigma if action_noise is None else action_noise
+    with collected_warnings() as caught:
+        choice = choose_tube(resolved, horizon=episode_horizon(resolved, horizon), sigma=sigma, base=settings,
+                             seed=seed, progress_fn=lambda what: print(f"auto: {what}", flush=True))
+    print_warnings(caught)
+    save_tube(choice.tube, out, choice.metadata, overwrite=overwrite, extras=choice.extras)
+    print(choice_words(choice.metadata))
+    print(f"saved {out}: {choice.tube.horizon} steps, dim {choice.tube.dim}, "
+          f"{choice.expert_calls['total']:,} expert calls")
+    print(f"claim: {choice.metadata['claim']}")
     return 0
 
 
@@ -253,6 +288,10 @@ def diagnose(path: TubePath, /, settings: Annotated[DiagnoseSettings, tyro.conf.
     resolved = resolve_for_tube(meta, expert)
     result = run_diagnosis(tube, meta, resolved, settings).summary()
     print(f"{path}: {_statement(meta)}")
+    if meta.get("auto_table"):
+        from tubedagger.experiments.auto_tube import choice_words
+
+        print(choice_words(meta))
     if meta.get("expert_calls") is not None:
         print(f"the tube cost {int(meta['expert_calls']):,} expert calls (one per step of its rollouts), paid once")
     gamma = meta.get("gamma")

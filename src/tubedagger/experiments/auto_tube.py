@@ -209,6 +209,15 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def choice_words(meta: dict) -> str:
+    """What construction "auto" chose and why, then every candidate's diagnostics: from a tube file's metadata."""
+    low, high = meta["auto_thresholds"]
+    scale = meta["auto_scale"]
+    return "\n".join([f"construction auto chose {meta['candidate']}: {meta['auto_reason']}. Its gate: (β−, β+) = "
+                       f"({low:g}, {high:g}) on the recalibrated tube, ({low * scale:.3g}, {high * scale:.3g}) in "
+                       "the candidate's own radius.", "", table(meta["auto_table"]), ""])
+
+
 def apply_rule(scored: list[Scored]) -> tuple[int, str]:
     """(index of the chosen candidate, why): steps 3 to 5 of the rule over candidates in preference order."""
     missed = np.array([s.missed for s in scored], np.float64)

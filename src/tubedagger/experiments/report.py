@@ -575,6 +575,12 @@ def tube_lines(run_dir: Path, runs: pd.DataFrame) -> list[str]:
     diagnosis = run_dir / TUBE_DIAGNOSIS_FILE
     if diagnosis.is_file():
         lines += [f"- {line}" for line in diagnosis.read_text().splitlines() if line.strip()]
+    auto = run_dir / "tubes" / "auto.npz"
+    if auto.is_file():  # construction "auto": which candidate the rule chose, and why
+        from tubedagger.experiments.auto_tube import choice_words
+        from tubedagger.tube.io import load_tube
+
+        lines += ["", choice_words(load_tube(auto)[1])]
     return ["## The tube", ""] + lines + [""] if lines else []
 
 
