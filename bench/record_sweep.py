@@ -8,7 +8,8 @@ DIR first on PYTHONPATH (e.g. a folder holding an optional package installed wit
 to FILE (JSON, through a temporary file): `tubedagger.provenance` (this command, the revision, the
 machine: CPU model, ISA flags, XLA flags, library versions), the sweep file's text, the wall seconds of
 the process, the load average of this machine before and after (what else ran beside it), the run's
-summary table (`experiments.report.summary_table`: header and rows as the command printed them), and, for a
+summary table (`experiments.report.summary_table`: header and rows as the command printed them), each run's
+final numbers (`RUN_COLUMNS`), and, for a
 sweep with `[tube] construction = "auto"`, the rule's choice and every candidate's diagnostics.
 `bench/render.py` renders a record's table into a docs page; `tests/test_readme.py` checks the page.
 """
@@ -48,11 +49,32 @@ def record_sweep(config: Path, *, cache: bool, python_path: str | None) -> dict:
             raise SystemExit(f"the sweep exited {done.returncode}:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
         header, rows = summary_table(run_dir)
         auto = auto_record(run_dir)
-        return {**({"auto": auto} if auto else {}), "provenance": provenance(), "config": str(config), "config_text": config.read_text(),
+        return {**({"auto": auto} if auto else {}), "runs": run_rows(run_dir), "provenance": provenance(), "config": str(config), "config_text": config.read_text(),
                 "seconds": round(seconds, 1), "cache": "the user's" if cache else "empty",
                 "load_average": {"before": [round(x, 2) for x in load_before],
                                  "after": [round(x, 2) for x in os.getloadavg()]},
                 "summary": {"header": list(header), "rows": [list(map(str, row)) for row in rows]}}
+
+
+RUN_COLUMNS = ("algorithm", "variant", "entry", "seed", "beta_minus", "beta_plus", "best_eval_reward", "run/solved",
+               "run/switches_until_solved", "run/expert_actions_until_solved")
+"""What the record keeps of each run (its final row, at every threshold setting): what the results pages
+render from (BENCHMARKS "Who wins where")."""
+
+
+def run_rows(run_dir: Path) -> list[dict]:
+    """Each run's final numbers (`RUN_COLUMNS`), NaN as None."""
+    import math
+
+    from tubedagger.experiments.report import final_rows
+    from tubedagger.experiments.store import ResultsStore
+
+    runs = final_rows(ResultsStore(run_dir).read()).reset_index()
+    out = []
+    for row in runs[[c for c in RUN_COLUMNS if c in runs]].to_dict("records"):
+        out.append({k: (None if isinstance(v, float) and math.isnan(v) else v.item() if hasattr(v, "item") else v)
+                    for k, v in row.items()})
+    return out
 
 
 def auto_record(run_dir: Path) -> dict | None:
