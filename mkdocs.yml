@@ -9,6 +9,7 @@ theme:
 nav:
   - Home: index.md
   - The demo: demo.md
+  - "Results: who wins where": results.md
   - Guides:
       - The command line: cli.md
       - Command-line reference: cli-reference.md

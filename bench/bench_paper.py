@@ -47,7 +47,7 @@ per-step` and `--algorithms` (a subset) are named in the folder too).
 Columns follow the paper's quantities by the readings that fit its numbers
 best (see the list above). `--obs-normalizer` sets the novice's input
 scaling (default: the loop's, the demonstrations' statistics); the rows
-BENCHMARKS recorded on 2026-12-14 used the expert's, the default then.
+BENCHMARKS-HISTORY.md recorded on 2026-12-14 used the expert's, the default then.
 The sweeps are resumable: rerunning with the same --out reuses finished
 cells (wall times then count only the new ones).
 """

@@ -16,7 +16,7 @@ Prints, in one run:
 * with `--ppo-steps N > 0`: Playground's own training path, no tubedagger code (its
   `wrapper.wrap_for_brax_training` and Brax's `ppo.train` on its env), with Playground's published
   CartpoleBalance config but a CPU-sized batch (256 envs, batch 256, 8 minibatches, 4 updates per batch):
-  the evaluation return at each of 6 evaluations and the seconds taken. BENCHMARKS "MuJoCo Playground on a
+  the evaluation return at each of 6 evaluations and the seconds taken. BENCHMARKS-HISTORY.md "MuJoCo Playground on a
   CPU" records a run.
 """
 

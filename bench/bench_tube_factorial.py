@@ -22,7 +22,7 @@ is run by default. The paper's literal tube is `det-per-step-obs-sphere-max`.
 
 `--budget large` (halfcheetah, ant) runs bench_paper's cpu budget there
 instead (6 iterations, 3 evaluation episodes, the pair (0.5, 0.8)), so its
-rows sit beside the baselines BENCHMARKS records at that budget.
+rows sit beside the baselines BENCHMARKS-HISTORY.md records at that budget.
 
 Each variant is one sweep of TubeDAgger over the paper's (β−, β+) grid at
 the demo's loop budget (8 iterations, 8 evaluation episodes, 300 training
@@ -65,7 +65,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LOOP = {"iterations": 8, "eval_episodes": 8, "train_steps": 300, "expert_episodes": 2}
 LARGE_LOOP = {"iterations": 6, "eval_episodes": 3, "expert_episodes": 2, "train_steps": 300}
 """`--budget large`: bench_paper's cpu budget for halfcheetah and ant (one pair per gate), so that its recorded
-baselines (BENCHMARKS "The paper's tables") are at the same budget."""
+baselines (BENCHMARKS-HISTORY.md "The paper's tables") are at the same budget."""
 LARGE_PAIRS = {"tube": ((0.5, 0.8),), "distance": ((0.1, 1.0),)}
 LEVELS = {"expert": ("det", "noisy"), "statement": ("per-step", "joint"), "space": ("obs", "state"),
           "initial": ("sphere", "reset"), "quantile": ("max", "claim")}
@@ -254,7 +254,7 @@ def main() -> None:
                         help="the tubes' μ (radius = μ × the order statistic; default: the tube's 1.1, the paper's "
                              "text; 1.0 is its appendix table and the claim's own radius); marked -mu<μ>")
     parser.add_argument("--obs-normalizer", choices=("expert", "demos", "none"), default="expert",
-                        help="the novice's input scaling (default expert: the rows BENCHMARKS records were measured "
+                        help="the novice's input scaling (default expert: the rows BENCHMARKS-HISTORY.md records were measured "
                              "with the expert's statistics, the loop's default until 2026-12-18)")
     args = parser.parse_args()
     variants = args.variants or all_variants(args.env)

@@ -2,6 +2,7 @@
 
 Usage:  python bench/render.py [RECORD]     (default: the record `DEMO_RECORD` names)
         python bench/render.py --pages     (every record block of the README, BENCHMARKS and docs/)
+        python bench/render.py --figures   (docs/who-wins-where.png, from `GLANCE_RECORDS`)
 
 The record is what `python bench/bench_demo.py ... --output --record FILE` wrote: each run's output as
 the command printed it. The block is the after version's cold run: its summary table (as Markdown), its
@@ -51,7 +52,7 @@ def replace_block(text: str, block: str) -> str:
 
 BLOCK_BEGIN = "<!-- {kind} block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
 BLOCK_END = "<!-- end of the {kind} block -->"
-BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|auto) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
+BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|auto|glance) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
                    r"<!-- end of the (?P=kind) block -->", re.S)
 PAGES = ("README.md", "BENCHMARKS.md", "docs/*.md")
 """Where record blocks may stand."""
@@ -101,7 +102,132 @@ def auto_block(record: str) -> list[str]:
             f"The choice cost the expert {parts['total']:,} calls ({cost}), counted in the table's expert calls."]
 
 
-RENDERERS = {"sweep": sweep_block, "xla": xla_block, "auto": auto_block}
+UNTIL_SOLVED = re.compile(r"^(?P<mean>[\d.,]+) \((?P<median>[\d.,]+); (?P<solved>\d+)/(?P<runs>\d+)\)$")
+REWARD = re.compile(r"^(?P<median>-?[\d.]+) ± (?P<std>[\d.]+)$")
+PAPER_ORDER = ("nav2d", "inverted_pendulum", "inverted_double_pendulum", "ant", "halfcheetah")
+"""The envs in the paper's order; others after them, by name."""
+REWARD_TIE = 0.01
+"""Gates whose median best reward is within this fraction of the best one's reach "that reward"."""
+
+
+def _summary_entries(data: dict) -> list[dict]:
+    """A record's summary rows as numbers: gate, median reward, solved runs, runs, and the means until solved
+    of switches and expert actions (None where no run solved)."""
+    header = data["summary"]["header"]
+    entries = []
+    for row in data["summary"]["rows"]:
+        cells = dict(zip(header, row))
+        reward = REWARD.match(cells["best reward"])
+        switches, actions = (UNTIL_SOLVED.match(cells[c]) for c in ("switches", "expert actions"))
+        solved = int(actions["solved"]) if actions else 0
+        runs = int(actions["runs"]) if actions else int(re.search(r"(\d+)\)$", cells["expert actions"])[1])
+        entries.append({"gate": cells["algorithm"], "reward": float(reward["median"]), "solved": solved,
+                        "runs": runs, "switches": float(switches["mean"].replace(",", "")) if switches else None,
+                        "actions": float(actions["mean"].replace(",", "")) if actions else None})
+    return entries
+
+
+def _env_key(env: str) -> tuple:
+    return (PAPER_ORDER.index(env), "") if env in PAPER_ORDER else (len(PAPER_ORDER), env)
+
+
+def glance_rows(records: list[Path]) -> list[list[str]]:
+    """One row per env over the records of its sweeps (every gate of an env, from however many records)."""
+    by_env: dict[str, list[dict]] = {}
+    chosen: dict[str, str] = {}
+    for path in records:
+        data = json.loads(path.read_text())
+        env = data["config_text"].split('env = "', 1)[1].split('"', 1)[0]
+        by_env.setdefault(env, []).extend(_summary_entries(data))
+        if "auto" in data:
+            chosen[env] = data["auto"]["candidate"]
+    rows = []
+    for env, entries in sorted(by_env.items(), key=lambda item: _env_key(item[0])):
+        def order(e):
+            return (-e["reward"], -e["solved"], e["actions"] if e["actions"] is not None else float("inf"))
+
+        ranked = sorted(entries, key=order)
+        best = ranked[0]
+        near = [e for e in entries if e["reward"] >= best["reward"] - REWARD_TIE * abs(best["reward"])
+                and e["solved"] > 0]
+
+        def fewest(key):
+            pick = min((e for e in near if e[key] is not None), key=lambda e: e[key], default=None)
+            return "–" if pick is None else f"{pick['gate']} ({pick[key]:.1f})"
+
+        tube = next((i + 1 for i, e in enumerate(ranked) if e["gate"].startswith("TubeDAgger")), None)
+        rows.append([env, f"{best['gate']} ({best['reward']:.1f}, {best['solved']}/{best['runs']} solved)",
+                     fewest("switches"), fewest("actions"), "–" if tube is None else f"{tube} of {len(ranked)}",
+                     chosen.get(env, "–")])
+    return rows
+
+
+def glance_block(pattern: str) -> list[str]:
+    """"Who wins where": per env, over the records matching `pattern` (a glob from the repository's root)."""
+    records = sorted(ROOT.glob(pattern))
+    if not records:
+        raise FileNotFoundError(f"no record matches {pattern}")
+    header = ["env", "best reward (median; solved)", f"fewest switches within {REWARD_TIE:.0%} of that reward",
+              f"fewest expert actions within {REWARD_TIE:.0%} of it", "TubeDAgger's rank", "its tube (auto)"]
+    origins = sorted({json.loads(p.read_text())["provenance"]["revision"] for p in records})
+    return [*_table(header, glance_rows(records)), "",
+            f"From {len(records)} records of `bench/record_sweep.py` ({', '.join(p.name for p in records)}), at "
+            f"revision{'s' if len(origins) > 1 else ''} {', '.join(origins)}. Ranks: the highest median best "
+            "reward, then the most solved runs, then the fewest expert actions until solved (means over solved "
+            "runs)."]
+
+
+GLANCE_RECORDS = "bench/results/auto-*-2026-12-24.json"
+"""The records of BENCHMARKS' and docs/results.md's "Who wins where" table and figure."""
+GLANCE_FIGURE = ROOT / "docs" / "who-wins-where.png"
+MARKERS = "osD^vP*X"
+
+
+def records_digest(records: list[Path]) -> str:
+    """sha256 over the records' bytes, in name order: stored in the figure, so a test can tell it is current."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in sorted(records, key=lambda p: p.name):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def glance_figure(pattern: str = GLANCE_RECORDS, out: Path = GLANCE_FIGURE) -> Path:
+    """One panel per env: each gate's mean expert actions until solved against its mean switches until solved
+    (solved runs only), a marker per gate, its median best reward as the colour (per panel). The records'
+    digest goes into the PNG's Description."""
+    from tubedagger.plotting import pyplot
+
+    plt = pyplot()
+    records = sorted(ROOT.glob(pattern))
+    by_env: dict[str, list[dict]] = {}
+    for path in records:
+        data = json.loads(path.read_text())
+        env = data["config_text"].split('env = "', 1)[1].split('"', 1)[0]
+        by_env.setdefault(env, []).extend(_summary_entries(data))
+    gates = sorted({e["gate"] for entries in by_env.values() for e in entries})
+    fig, axes = plt.subplots(1, len(by_env), figsize=(4.2 * len(by_env), 3.8), squeeze=False)
+    for ax, (env, entries) in zip(axes[0], sorted(by_env.items(), key=lambda item: _env_key(item[0]))):
+        shown = [e for e in entries if e["actions"] is not None]
+        rewards = [e["reward"] for e in shown]
+        low, high = min(rewards), max(rewards)
+        for e in shown:
+            colour = plt.get_cmap("viridis")((e["reward"] - low) / (high - low) if high > low else 1.0)
+            ax.scatter(e["actions"], e["switches"], s=70, color=colour, edgecolor="black",
+                       marker=MARKERS[gates.index(e["gate"]) % len(MARKERS)],
+                       label=f"{e['gate']}: {e['reward']:.0f}, {e['solved']}/{e['runs']}")
+        ax.set_title(env, fontsize=10)
+        ax.set_xlabel("expert actions until solved (mean)")
+        ax.set_ylabel("switches until solved (mean)")
+        ax.legend(fontsize=7, title="gate: median reward, solved", title_fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90, metadata={"Description": records_digest(records)})
+    plt.close(fig)
+    return out
+
+
+RENDERERS = {"sweep": sweep_block, "xla": xla_block, "auto": auto_block, "glance": glance_block}
 
 
 def record_block(kind: str, record: str) -> str:
@@ -120,7 +246,9 @@ def pages() -> list[Path]:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--pages":  # rewrite every page's record blocks in place
+    if len(sys.argv) > 1 and sys.argv[1] == "--figures":
+        print(f"wrote {glance_figure().relative_to(ROOT)}")
+    elif len(sys.argv) > 1 and sys.argv[1] == "--pages":  # rewrite every page's record blocks in place
         for page in pages():
             text = page.read_text()
             if (new := render_record_blocks(text)) != text:

@@ -70,10 +70,27 @@ def test_every_record_block_is_rendered_from_its_stored_record():
         text = page.read_text()
         for match in BLOCK.finditer(text):
             found.add(match.group("kind"))
-            origin = json.loads((ROOT / match.group("record")).read_text())["provenance"]
-            assert origin["command"].startswith("python bench/") and origin["revision"] and origin["machine"]["cpu"]
+            records = sorted(ROOT.glob(match.group("record")))  # a glance block names a pattern of records
+            assert records, f"{page.name}: no record {match.group('record')}"
+            for record in records:
+                origin = json.loads(record.read_text())["provenance"]
+                assert origin["command"].startswith("python bench/") and origin["revision"] and origin["machine"]["cpu"]
         assert render_record_blocks(text) == text, f"{page.name}'s record blocks are stale: bench/render.py --pages"
-    assert found == {"sweep", "xla"}
+    assert found == {"sweep", "xla", "auto", "glance"}
+
+
+def test_the_who_wins_where_figure_is_drawn_from_the_records_of_today():
+    """docs/who-wins-where.png carries the digest of the records it was drawn from: a new or changed record
+    without `python bench/render.py --figures` fails here."""
+    import sys
+
+    from PIL import Image
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    from render import GLANCE_FIGURE, GLANCE_RECORDS, records_digest
+
+    stored = Image.open(GLANCE_FIGURE).text.get("Description")
+    assert stored == records_digest(sorted(ROOT.glob(GLANCE_RECORDS))), "stale figure: python bench/render.py --figures"
 
 
 def test_sweep_toml_example_is_a_valid_config():

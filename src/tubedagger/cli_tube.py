@@ -62,7 +62,7 @@ def compute(
     Either --env (a Brax/nav2d env driven by --expert) or --system (a built-in ODE system).
     The default is a whole-trajectory (joint) tube under the distribution-free order bound, its radius the
     order statistic the claim needs, from the env's reset distribution of the expert whose executed actions
-    carry the loop's noise (envs: the construction BENCHMARKS measured best) or the sphere (ODE systems).
+    carry the loop's noise (envs: the construction BENCHMARKS-HISTORY.md measured best) or the sphere (ODE systems).
 
     Args:
         out: Tube file to write (refused if it exists, unless --overwrite).

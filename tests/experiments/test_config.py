@@ -129,13 +129,13 @@ def test_presets_cover_the_papers_envs_with_its_grids():
         assert (preset.tube.gamma, preset.tube.mu_used, preset.tube.radius, preset.tube.batch_size) == (0.2, 1.0, 0.1, 512)
         assert (preset.tube.bound, preset.tube.statement, preset.tube.initial_set) == ("order", "joint", None)
         # The raw observations where they were measured to serve (the demo's env, nav2d); the expert's statistics
-        # beyond, where the raw ones fail (BENCHMARKS "The novice's inputs").
+        # beyond, where the raw ones fail (BENCHMARKS-HISTORY.md "The novice's inputs").
         expected = "none" if env in ("inverted_pendulum", "nav2d") else "expert"
         assert preset.loop_config("tube").obs_normalizer == expected
 
 
 def test_the_shipped_sweep_files_are_valid_configs():
-    """docs/robustness/*.toml (BENCHMARKS "Threshold robustness") validate as printed."""
+    """docs/robustness/*.toml (BENCHMARKS-HISTORY.md "Threshold robustness") validate as printed."""
     from pathlib import Path
 
     from tubedagger.experiments import load_sweep_config

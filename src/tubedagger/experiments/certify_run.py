@@ -19,7 +19,7 @@ novice as deployed (no action noise unless `novice_noise`). Two shapes:
   keys), its own PCA shape. Its joint radius is relative to its own
   per-step spread, so a near-perfect imitator fails as often as not (slice
   0, from the same starts, is contained only if the novice's relative
-  spread is nowhere larger than the expert's): see BENCHMARKS.md.
+  spread is nowhere larger than the expert's): see BENCHMARKS-HISTORY.md.
 
 Containment is then decided exactly per slice (`tube.containment.certify`).
 

@@ -80,7 +80,7 @@ class TubeSettings(GoTubeConfig):
     """σ of Gaussian noise on the expert's executed actions in the tube's rollouts (reset starts only). The
     loop's supervisor mode executes a* + σz. None (the default): the sweep's own σ (`loop_params.sigma`,
     0.1 by default) for reset starts, the tube that bounds the states the noisy expert visits (the measured
-    best construction, BENCHMARKS "Which tube"); 0 for sphere or ball starts, whose samples carry no noise
+    best construction, BENCHMARKS-HISTORY.md "Which tube"); 0 for sphere or ball starts, whose samples carry no noise
     key. 0 (the paper's) bounds the deterministic expert only."""
     source: str | dict | None = None
     """The tube's construction (`experiments.tube_sources`): None or "gotube" (the default: the noisy expert's
@@ -465,7 +465,7 @@ NAV2D_FIGURE_PAIR = (0.2, 0.7)
 STATE_TUBE_ENVS = ("ant", "halfcheetah")
 """Envs whose observations leave out the root position, where the presets also run a tube over the physical
 state: on halfcheetah it is the only tube construction measured at the baselines' reward (7582 against 5674
-over observations; BENCHMARKS "Which tube"), on ant it matches the observation tube (7706 against 7832)."""
+over observations; BENCHMARKS-HISTORY.md "Which tube"), on ant it matches the observation tube (7706 against 7832)."""
 
 
 def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepConfig:
@@ -488,7 +488,7 @@ PRESETS: dict[str, SweepConfig] = {
     "inverted_pendulum": _paper_preset("inverted_pendulum", iterations=10),
     # Beyond inverted_pendulum the novice sees the observations scaled by the expert's statistics (a Brax PPO
     # checkpoint carries them): measured on inverted_double_pendulum, every gate fails on the raw observations
-    # (best rewards 1366-2022, 0-1 of 5 solved, against 8524-9360 with the expert's statistics; BENCHMARKS
+    # (best rewards 1366-2022, 0-1 of 5 solved, against 8524-9360 with the expert's statistics; BENCHMARKS-HISTORY.md
     # "The novice's inputs"). Privileged, and said so in docs/experiments.md; the loop's default stays without it.
     **{env: _paper_preset(env, iterations=20, obs_normalizer="expert") for env in (
         "inverted_double_pendulum", "ant", "halfcheetah", "humanoid", "humanoidstandup", "pusher", "reacher",

@@ -6,7 +6,7 @@ on two cores: every algorithm reaches the solved return (1000), so what
 differs is the expert's effort until then. On nav2d every gate solves from
 the demonstrations within 0-1 iterations, which shows nothing.
 
-The demo builds the expert's reach-tube with the construction BENCHMARKS
+The demo builds the expert's reach-tube with the construction BENCHMARKS-HISTORY.md
 measured best ("Which tube"): from the env's reset distribution, the joint
 whole-trajectory order bound, γ 0.2, its radius the order statistic the
 claim needs, of the expert whose executed actions carry the loop's noise

@@ -1,6 +1,6 @@
 """Analytic experts shipped as policy experts (`experts.policy_expert`): laws that solve a task without training.
 
-MuJoCo Playground's published PPO configs are sized for a GPU (BENCHMARKS "MuJoCo Playground on a CPU"), but
+MuJoCo Playground's published PPO configs are sized for a GPU (BENCHMARKS-HISTORY.md "MuJoCo Playground on a CPU"), but
 two of its DM Control tasks are solved by a PD law, so a sweep runs on them from expert to report on a CPU:
 
 | name | env | law |

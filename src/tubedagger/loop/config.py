@@ -57,7 +57,7 @@ class LoopConfig:
     "expert" (the expert's running observation statistics from its PPO training: privileged
     information the paper does not mention and a human or recorded expert does not have).
     The default is the better of the two that need no privileged input, measured on the demo
-    (BENCHMARKS "The novice's inputs"): a stable expert's demonstrations are nearly constant, so
+    (BENCHMARKS-HISTORY.md "The novice's inputs"): a stable expert's demonstrations are nearly constant, so
     their std scales any deviation up a thousandfold, and BC from 2 of them reaches 11 instead of
     1000. The compiled loop and the host driver both read this one default."""
     train_steps: int = 200

@@ -51,7 +51,7 @@ along its own run, so the (1 − α_h) quantile of one run's states fires near
 that run's 90% point, the next run is shorter, and a take-over that lasts
 leaves one decision sequence per episode (measured for α_h 0.1: 1.6% on
 inverted_pendulum, 2.5% on inverted_double_pendulum, 14.7% on ant;
-BENCHMARKS "ThriftyDAgger's target rate"). Two rules:
+BENCHMARKS-HISTORY.md "ThriftyDAgger's target rate"). Two rules:
 
 * `"track"` (the default; our addition, not in Hoque et al.): adaptive
   conformal inference (Gibbs & Candès, NeurIPS 2021) on the combined score

@@ -3,7 +3,7 @@ compiled ones (`kept_executable`).
 
 XLA's persistent compilation cache skips compiling a program, but not
 tracing and lowering it, which is most of a loop program's time on a CPU
-(a Brax env's step and reset are traced in Python; BENCHMARKS "Compile
+(a Brax env's step and reset are traced in Python; BENCHMARKS-HISTORY.md "Compile
 once"). `exported_program(fn, args, folder, key)` therefore stores the
 lowered program once, as jax's serialized `Exported` (StableHLO) plus the
 pickled structure of its output, under `folder/<key>-<digest>.jaxprog`, and

@@ -14,7 +14,7 @@ the tube engine (`tube.gotube`) needs to know about its initial states:
     the sphere alone. Env closed loops are not flows: episodes terminate
     and their state is then held, nav2d freezes at the goal, and Brax has
     contact, so the images of the sphere need not bound the images of the
-    ball (measured on inverted_pendulum, BENCHMARKS.md).
+    ball (measured on inverted_pendulum, BENCHMARKS-HISTORY.md).
 
 The trajectory function must be jittable and vmappable; the Lipschitz bound
 also needs dy_t/dx0 (`trajectory_and_jacobian`: forward-mode through the
@@ -308,7 +308,7 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     Tsit5 with a PID step-size controller at (rtol, atol). `sequential`
     (`ClosedLoop.sequential`; None: on a CPU, not on an accelerator) solves
     a batch's starts one after another: on a CPU this traces in half the
-    time of the vmapped solve and runs no slower (Van der Pol, BENCHMARKS.md).
+    time of the vmapped solve and runs no slower (Van der Pol, BENCHMARKS-HISTORY.md).
     The solve is forward only (`diffrax.ForwardMode`: plain while loops,
     less to trace than the checkpointed loop that reverse mode needs; the
     same steps bit for bit). The Jacobian
@@ -317,7 +317,7 @@ def ode_closed_loop(vector_field: Callable[[jax.Array], jax.Array], center0, *, 
     same derivative as forward mode through the solver (to the solver's
     tolerance), at a fraction of its tracing and compile time (forward mode
     through diffrax's adaptive loop traced and compiled for ~8 s on Van der
-    Pol, the variational solve for ~2 s; BENCHMARKS.md).
+    Pol, the variational solve for ~2 s; BENCHMARKS-HISTORY.md).
 
     `field_id` (JSON-serialisable) names the vector field and everything it closes over; with it the
     system gets a `ClosedLoop.program_id` and its tube programs may be kept on disk. Leave it None for a
@@ -379,7 +379,7 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0}
 """XLA options for programs that compile for longer than they run. An adaptive diffrax solve of a small ODE
 runs in ~0.03 s per batch but takes longer than that to compile on a CPU; without LLVM's backend optimisation
 the whole `compute_tube` takes 0.93 of the time (0.78 when its starts were vmapped; `python
-bench/bench_tube.py --cases vdp2-options`, BENCHMARKS.md).
+bench/bench_tube.py --cases vdp2-options`, BENCHMARKS-HISTORY.md).
 The results are equal to float32 rounding, not bit for bit (other instruction orders)."""
 
 
