@@ -120,7 +120,8 @@ def variant_config(env: str, expert: str | None, label: str, seeds: tuple[int, .
 
 
 def tube_overrides(gamma: float | None, mu: float | None) -> dict:
-    """The TubeSettings fields `--gamma` / `--mu` replace (none: the tube's defaults, γ 0.2 and μ 1.1)."""
+    """The TubeSettings fields `--gamma` / `--mu` replace (none: the tube's defaults, γ 0.2, and μ 1.0 under
+    the claim radius or 1.1 under max)."""
     return {name: value for name, value in (("gamma", gamma), ("mu", mu)) if value is not None}
 
 

@@ -49,7 +49,8 @@ def record_sweep(config: Path, *, cache: bool, python_path: str | None) -> dict:
             raise SystemExit(f"the sweep exited {done.returncode}:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
         header, rows = summary_table(run_dir)
         auto = auto_record(run_dir)
-        return {**({"auto": auto} if auto else {}), "runs": run_rows(run_dir), "provenance": provenance(), "config": str(config), "config_text": config.read_text(),
+        return {**({"auto": auto} if auto else {}), "runs": run_rows(run_dir), "provenance": provenance(),
+                "config": str(config), "config_text": config.read_text(),
                 "seconds": round(seconds, 1), "cache": "the user's" if cache else "empty",
                 "load_average": {"before": [round(x, 2) for x in load_before],
                                  "after": [round(x, 2) for x in os.getloadavg()]},

@@ -52,8 +52,8 @@ def replace_block(text: str, block: str) -> str:
 
 BLOCK_BEGIN = "<!-- {kind} block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
 BLOCK_END = "<!-- end of the {kind} block -->"
-BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|auto|glance) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
-                   r"<!-- end of the (?P=kind) block -->", re.S)
+BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|auto|glance) block: rendered by bench/render.py from (?P<record>\S+); "
+                   r".*? -->.*?<!-- end of the (?P=kind) block -->", re.S)
 PAGES = ("README.md", "BENCHMARKS.md", "docs/*.md")
 """Where record blocks may stand."""
 
