@@ -152,3 +152,33 @@ def test_bad_auto_settings_are_refused_in_one_line(table_, extra, words):
     with pytest.raises(ValueError, match=None) as error:
         sweep_from_dict({"name": "x", "env": "nav2d", "algorithms": ["tube"], "tube": table_, **extra})
     assert words in str(error.value) and "\n" not in str(error.value)
+
+
+def test_tube_compute_construction_auto_and_tube_diagnose_say_what_the_rule_chose(tmp_path, capsys):
+    from tubedagger.cli import main
+    from tubedagger.tube.io import load_tube
+
+    out = tmp_path / "auto.npz"
+    command = ["tube", "compute", "--env", "nav2d", "--horizon", str(HORIZON), "--batch-size", "64",
+               "--construction", "auto", "--out", str(out)]
+    assert main(command) == 0
+    printed = capsys.readouterr().out
+    meta = load_tube(out)[1]
+    assert f"construction auto chose {meta['candidate']}" in printed and "**chosen**" in printed
+    assert f"{meta['expert_calls']:,} expert calls" in printed
+    assert main(["tube", "diagnose", str(out), "--episodes", "8", "--resets", "16"]) == 0
+    assert f"construction auto chose {meta['candidate']}" in capsys.readouterr().out
+    assert main(command) == 2  # an existing file: refused without --overwrite (bad input: exit 2)
+    assert "--overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--construction", "bogus"], "--construction 'bogus'; allowed: auto"),
+    (["--construction", "auto", "--space", "state"], "chooses the tube's space itself"),
+])
+def test_tube_compute_refuses_bad_auto_options_in_one_line(tmp_path, capsys, extra, words):
+    from tubedagger.cli import main
+
+    assert main(["tube", "compute", "--env", "nav2d", "--out", str(tmp_path / "t.npz"), *extra]) == 2
+    error = capsys.readouterr().err.strip()
+    assert words in error and "\n" not in error
