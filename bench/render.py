@@ -113,14 +113,17 @@ REWARD_TIE = 0.01
 def _summary_entries(data: dict) -> list[dict]:
     """A record's summary rows as numbers: gate, median reward, solved runs, runs, and the means until solved
     of switches and expert actions (None where no run solved)."""
+    import tomllib
+
     header = data["summary"]["header"]
+    seeds = len(tomllib.loads(data["config_text"]).get("seeds", (0, 1, 2, 3, 4)))  # SweepConfig's default: 5
     entries = []
     for row in data["summary"]["rows"]:
         cells = dict(zip(header, row))
         reward = REWARD.match(cells["best reward"])
         switches, actions = (UNTIL_SOLVED.match(cells[c]) for c in ("switches", "expert actions"))
         solved = int(actions["solved"]) if actions else 0
-        runs = int(actions["runs"]) if actions else int(re.search(r"(\d+)\)$", cells["expert actions"])[1])
+        runs = int(actions["runs"]) if actions else seeds  # "not solved": every run of its one setting
         entries.append({"gate": cells["algorithm"], "reward": float(reward["median"]), "solved": solved,
                         "runs": runs, "switches": float(switches["mean"].replace(",", "")) if switches else None,
                         "actions": float(actions["mean"].replace(",", "")) if actions else None})
@@ -217,6 +220,9 @@ def glance_figure(pattern: str = GLANCE_RECORDS, out: Path = GLANCE_FIGURE) -> P
             ax.scatter(e["actions"], e["switches"], s=70, color=colour, edgecolor="black",
                        marker=MARKERS[gates.index(e["gate"]) % len(MARKERS)],
                        label=f"{e['gate']}: {e['reward']:.0f}, {e['solved']}/{e['runs']}")
+        unsolved = [e["gate"] for e in entries if e["actions"] is None]
+        if unsolved:
+            ax.text(0.02, 0.02, "no run solved: " + ", ".join(unsolved), transform=ax.transAxes, fontsize=7)
         ax.set_title(env, fontsize=10)
         ax.set_xlabel("expert actions until solved (mean)")
         ax.set_ylabel("switches until solved (mean)")
