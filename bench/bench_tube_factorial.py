@@ -252,11 +252,12 @@ def main() -> None:
                         help="the tubes' γ (the claim P >= 1 - γ; default: the tube's 0.2); rows and run folders "
                              "of another γ are marked -gamma<γ>")
     parser.add_argument("--mu", type=float, default=None,
-                        help="the tubes' μ (radius = μ × the order statistic; default: the tube's 1.1, the paper's "
-                             "text; 1.0 is its appendix table and the claim's own radius); marked -mu<μ>")
+                        help="the tubes' μ (radius = μ × the order statistic; default: the tube's, 1.0 under the claim "
+                             "radius, the claim's own radius and the paper's appendix table, and 1.1 under max, the "
+                             "paper's text); marked -mu<μ>")
     parser.add_argument("--obs-normalizer", choices=("expert", "demos", "none"), default="expert",
-                        help="the novice's input scaling (default expert: the rows BENCHMARKS-HISTORY.md records were measured "
-                             "with the expert's statistics, the loop's default until 2026-12-18)")
+                        help="the novice's input scaling (default expert: the rows BENCHMARKS-HISTORY.md records were "
+                             "measured with the expert's statistics, the loop's default until 2026-12-18)")
     args = parser.parse_args()
     variants = args.variants or all_variants(args.env)
     for label in variants:

@@ -382,4 +382,5 @@ def test_input_scaling_of_every_choice_hand_worked():
     mean, std = input_scaling("expert", obs, valid, (np.array([0.5, -0.5]), np.array([2.0, 0.0])))
     np.testing.assert_allclose(mean, [0.5, -0.5])
     np.testing.assert_allclose(std, [2.0, STD_FLOOR])
-    assert LoopConfig().obs_normalizer == "none"  # the default: no privileged input, measured best (BENCHMARKS-HISTORY.md)
+    # the default: no privileged input, measured best (BENCHMARKS-HISTORY.md)
+    assert LoopConfig().obs_normalizer == "none"
