@@ -121,6 +121,9 @@ def test_a_sweep_with_construction_auto_runs_the_rules_tube_and_thresholds(tmp_p
                          tube=TubeSettings(construction="auto", batch_size=64, horizon=HORIZON),
                          loop={"iterations": 2, "episode_length": HORIZON, "train_steps": 50})
     assert config.tube_variants == ("auto",) and config.params["tube"] == {"beta_minus": 0.5, "beta_plus": 1.0}
+    from tubedagger.experiments.sweep_plan import plan_lines
+
+    planned = next(line for line in plan_lines(config) if line.startswith("tube auto"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         run_sweep(config, tmp_path / "run")
@@ -130,6 +133,7 @@ def test_a_sweep_with_construction_auto_runs_the_rules_tube_and_thresholds(tmp_p
     tube, meta = load_tube(tmp_path / "run" / "tubes" / "auto.npz")
     assert meta["construction"] == "auto" and meta["candidate"] in {r["candidate"] for r in meta["auto_table"]}
     assert float(rows["tube/expert_calls"].iloc[0]) == meta["expert_calls"]
+    assert f"= {meta['expert_calls']:,} expert calls" in planned  # `sweep --plan` counted what it cost
     stamp = (tmp_path / "run" / "tubes" / "auto.npz").stat().st_mtime_ns
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

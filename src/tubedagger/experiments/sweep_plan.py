@@ -62,12 +62,21 @@ def plan_lines(config: SweepConfig, run_dir: str | Path | None = None) -> list[s
             lines.append(f"tube {variant}: built already ({stored_tube})")
             continue
         settings = config.tube
+        steps = int(settings.horizon or horizon)
+        if variant == "auto":  # `experiments.auto_tube`: one set of rollouts for every candidate, then the scoring
+            from tubedagger.experiments.auto_tube import auto_source
+
+            auto = auto_source(settings, 0.0, config.loop).auto
+            calls = (3 * settings.batch_size + auto.noisy_episodes + auto.demos) * steps
+            lines.append(f"tube auto: to choose, {3 * settings.batch_size:,} rollouts (probe, calibration and counted "
+                         f"batches of {settings.batch_size}), {auto.noisy_episodes} noisy-expert episodes and "
+                         f"{auto.demos} demonstrations of {steps} steps = {calls:,} expert calls")
+            continue
         if settings.source is not None:
             lines.append(f"tube {variant}: to build with source {settings.source['name']!r} (what it costs the "
                          "expert is counted in the tube's metadata, expert_calls)")
             continue
         batches = 2 + int(settings.statement == "joint" and settings.joint_scale == "calibrated")
-        steps = int(settings.horizon or horizon)
         calls = batches * settings.batch_size * steps
         lines.append(f"tube {variant}: to build, at least {batches * settings.batch_size:,} rollouts of {steps} "
                      f"steps = {calls:,} expert calls ({settings.statement} statement, initial set "
