@@ -197,3 +197,30 @@ def test_the_pages_script_parses():
     script = re.search(r"<script>(.*?)</script>", page_html().decode(), flags=re.S).group(1)
     done = subprocess.run([node, "--check", "-"], input=script, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+def test_the_scene_is_served_with_the_token_only(served):
+    session, server, base = served
+    assert request(f"{base}scene")[0] == 403
+    assert request(f"{base}scene?token={server.token}") == (200, '{"scene": null}')  # an env without a picture
+    from tubedagger.envs.nav2d_plot import picture
+
+    session.scene = picture().scene_data()
+    status, body = request(f"{base}scene?token={server.token}")
+    scene = json.loads(body)["scene"]
+    assert status == 200 and scene["bounds"] == [-5.0, -3.0, 5.0, 3.0] and scene["points"][0]["label"] == "start"
+
+
+@pytest.mark.parametrize("scene,words", [
+    ({"boxes": []}, "a dict with 'bounds'"),
+    ({"bounds": [0, 0, 1]}, "scene bounds = [0, 0, 1]; allowed: 4 finite numbers"),
+    ({"bounds": [0, 0, 1, 1], "boxes": [[0, 0, 1, float("nan")]]}, "scene boxes[0]"),
+    ({"bounds": [0, 0, 1, 1], "circles": [{"x": 0, "y": 0}]}, "scene circles[0]"),
+    ({"bounds": [0, 0, 1, 1], "lines": []}, "a dict with 'bounds'"),
+])
+def test_a_pictures_bad_scene_is_refused_naming_the_entry(scene, words):
+    from tubedagger.envs.picture import EnvPicture
+
+    with pytest.raises(ValueError) as caught:
+        EnvPicture(obs_names=("x", "y"), background=lambda ax: None, scene=lambda: scene).scene_data()
+    assert words in str(caught.value)

@@ -5,8 +5,9 @@ The compiled side is the golden run (`loop_helpers.golden_metrics`), which `test
 `golden/nav2d_metrics.npz`: the host driver is checked against that file, so the loop is compiled once per gate
 in the suite, not twice. The Brax env is wrapped twice, so that both drivers draw the same reset states:
 
-* host side (`BraxAsHostEnv`): a Gymnasium-style env whose `reset(seed=s)` is `env.reset(PRNGKey(s))` and whose
-  `step` reports a failed done as `terminated`, any other done (nav2d's goal) as `truncated`;
+* host side (`host.compiled_env.CompiledHostEnv`, what `host-run nav2d` steps): a Gymnasium-style env whose
+  `reset(seed=s)` is `env.reset(PRNGKey(s))` and whose `step` reports a failed done as `terminated`, any other
+  done (nav2d's goal) as `truncated`;
 * compiled side (`loop_helpers.SeededReset`): `reset(key)` is `env.reset(PRNGKey(randint(key)))`, the seed the
   host driver draws from the same key (`loop.step.reset_seed`).
 
@@ -22,35 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from gymnasium import spaces
 from loop_helpers import GOLDEN_SETUPS, SeededReset, golden_config, golden_tube
 from test_golden import golden_run
 
-from tubedagger.envs.protocol import failure
+from tubedagger.host.compiled_env import CompiledHostEnv
 from tubedagger.host.driver import HostDriver
 from tubedagger.loop import LoopConfig, RunParams, get_algorithm, make_run
-
-
-class BraxAsHostEnv:
-    """A Brax env behind Gymnasium's reset/step API (one env, stepped on the host, jitted calls)."""
-
-    def __init__(self, env):
-        self.env = env
-        size = int(env.observation_size)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (int(env.action_size),), np.float32)
-        self._reset = jax.jit(lambda seed: env.reset(jax.random.PRNGKey(seed)))
-        self._step = jax.jit(lambda state, action: (lambda s: (s, failure(env, s)))(env.step(state, action)))
-        self.state = None
-
-    def reset(self, *, seed=None, options=None):
-        self.state = self._reset(jnp.asarray(seed, jnp.uint32))
-        return np.asarray(self.state.obs), {}
-
-    def step(self, action):
-        self.state, failed = self._step(self.state, jnp.asarray(action, jnp.float32))
-        done, failed = bool(self.state.done > 0), bool(failed > 0)
-        return np.asarray(self.state.obs), float(self.state.reward), done and failed, done and not failed, {}
 
 
 class ExpertOnHost:
@@ -78,7 +56,7 @@ def test_the_host_driver_and_the_compiled_loop_compute_the_same_metrics(name, na
     gate = algorithm.make_gate(options, tube=tube if algorithm.needs_tube else None)
     params = RunParams(gate=algorithm.default_params())
     compiled = golden_run(name)
-    host = HostDriver(BraxAsHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate,
+    host = HostDriver(CompiledHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate,
                       config=golden_config(algorithm)).run(3, params)
     _assert_same_metrics(host, compiled, name)
     assert host["collect/expert_actions"].sum() > 0 or not gate.interactive
@@ -107,7 +85,7 @@ def test_both_drivers_stop_alike_and_keep_the_same_best_novice(nav2d, nav2d_expe
     params = RunParams(gate=algorithm.default_params())
     run = make_run(SeededReset(nav2d), nav2d_expert, gate=gate, config=config, keep_novice="best")
     compiled = jax.device_get(jax.jit(run)(jax.random.PRNGKey(3), params))
-    host = HostDriver(BraxAsHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate, config=config).run(
+    host = HostDriver(CompiledHostEnv(nav2d), ExpertOnHost(nav2d_expert), gate=gate, config=config).run(
         3, params, keep_novice="best")
     active = np.asarray(compiled["iteration/active"])
     assert active[0] and not active.all(), active  # the stop rule ended the run before its budget

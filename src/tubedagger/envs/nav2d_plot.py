@@ -38,10 +38,18 @@ def draw_nav2d(config: "Nav2DConfig", trajectories: Sequence[np.ndarray] | np.nd
     return picture(config).draw_paths(trajs, path, title=title or f"nav2d: {len(trajs)} trajectories")
 
 
+def arena_scene(config: "Nav2DConfig") -> dict:
+    """The arena as plain data (`EnvPicture.scene`): what `draw_arena` draws, for the teleop page."""
+    return {"bounds": list(config.arena), "boxes": [list(wall) for wall in config.walls],
+            "circles": [{"x": config.goal[0], "y": config.goal[1], "r": config.goal_radius, "label": "goal"}],
+            "points": [{"x": config.start[0], "y": config.start[1], "label": "start"}]}
+
+
 def picture(config: "Nav2DConfig | None" = None) -> EnvPicture:
     """nav2d's picture (`envs.picture`): its arena, its observation names, its walls as the unsafe set."""
     from tubedagger.envs.nav2d_config import OBS_NAMES, Nav2DConfig
 
     config = config or Nav2DConfig()
     return EnvPicture(obs_names=OBS_NAMES, background=lambda ax: draw_arena(ax, config),
-                      unsafe_sets={"walls": lambda: np.asarray(config.walls, np.float64)})
+                      unsafe_sets={"walls": lambda: np.asarray(config.walls, np.float64)},
+                      scene=lambda: arena_scene(config))

@@ -16,7 +16,10 @@ Its return on InvertedPendulum-v5 is measured by
 `tests/host/test_inverted_pendulum_slow.py` and stated in docs/host.md.
 
 `brax_checkpoint_expert(path)` does the same for any Brax checkpoint whose
-env has the same observation layout and a [-1, 1] policy.
+env has the same observation layout and a [-1, 1] policy, and
+`shipped_expert` is the expert the package ships for a compiled env stepped
+from the host (`host.compiled_env`: `host-run nav2d OUT --expert
+tubedagger.host.experts:shipped_expert`).
 
 `mujoco_state` is a state function (`host.state`, `--state-fn`): a MuJoCo
 env's physical state concat(qpos, qvel), root position included, for tubes
@@ -73,6 +76,20 @@ def brax_inverted_pendulum(env) -> BraxPolicyExpert:
     from tubedagger.experts import shipped_expert_path
 
     return BraxPolicyExpert(shipped_expert_path("inverted_pendulum"), env)
+
+
+@expert_factory
+def shipped_expert(env) -> BraxPolicyExpert:
+    """The package's shipped expert of a registered compiled env stepped from the host (`host.compiled_env`:
+    nav2d, inverted_pendulum); ValueError naming the envs it ships for, for any other env."""
+    from tubedagger.experts import SHIPPED_EXPERTS, shipped_expert_path
+
+    name = getattr(getattr(env, "unwrapped", env), "registry_name", None)
+    if name not in SHIPPED_EXPERTS:
+        raise ValueError(f"shipped_expert: env {name or type(getattr(env, 'unwrapped', env)).__name__!r} has no "
+                         f"shipped expert; allowed: a compiled env stepped from the host, one of "
+                         f"{', '.join(SHIPPED_EXPERTS)} (e.g. `host-run nav2d ...`)")
+    return BraxPolicyExpert(shipped_expert_path(name), env)
 
 
 class LQRExpert:

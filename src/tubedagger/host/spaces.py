@@ -55,7 +55,10 @@ class ActionBox:
 
 
 def make_gym_env(env_id: str, **kwargs) -> Any:
-    """`gymnasium.make(env_id, **kwargs)`; an id Gymnasium does not know is a ValueError naming it."""
+    """The host commands' env of `env_id`: `gymnasium.make(env_id, **kwargs)`, or for a registered compiled env
+    ('nav2d', 'inverted_pendulum', any name of `tubedagger.envs.registry`, also as 'module:name' of a module
+    that registers it) the compiled env behind Gymnasium's API (`host.compiled_env`, `make_env(name, **kwargs)`).
+    An id that is neither is a ValueError naming it and both kinds."""
     try:
         import gymnasium
     except ModuleNotFoundError:
@@ -63,7 +66,8 @@ def make_gym_env(env_id: str, **kwargs) -> Any:
                          "pip install -e \".[gym]\"") from None
 
     if not isinstance(env_id, str) or not env_id:
-        raise ValueError(f"env id {env_id!r}; allowed: a Gymnasium id such as 'InvertedPendulum-v5'")
+        raise ValueError(f"env id {env_id!r}; allowed: a Gymnasium id such as 'InvertedPendulum-v5', or a "
+                         "registered compiled env such as 'nav2d'")
     if ":" in env_id:  # 'module:Id': gymnasium imports the module; import it here so that it resolves like
         # an expert's module (working folder on the path) and a failure names it
         from tubedagger.host.user_code import import_user_module
@@ -74,11 +78,19 @@ def make_gym_env(env_id: str, **kwargs) -> Any:
         except Exception as error:  # ImportError, or whatever the module raises while importing
             raise ValueError(f"env id {env_id!r}: module {module!r} does not import "
                              f"({type(error).__name__}: {error})") from None
+    from tubedagger.host.compiled_env import compiled_host_env, registered_env_name
+
+    name = registered_env_name(env_id)
+    if name is not None:
+        return compiled_host_env(name, **kwargs)
     try:
         return gymnasium.make(env_id, **kwargs)
     except gymnasium.error.Error as error:  # NameNotFound, VersionNotFound, NamespaceNotFound, ...
-        raise ValueError(f"Gymnasium does not know the env id {env_id!r} ({error}); allowed: an id registered "
-                         "with gymnasium (see gymnasium.pprint_registry())") from None
+        from tubedagger.envs.registry import registered_names
+
+        raise ValueError(f"env id {env_id!r} is neither a Gymnasium id ({error}) nor a registered compiled env; "
+                         "allowed: an id registered with gymnasium (see gymnasium.pprint_registry()), or one of "
+                         f"the compiled envs {', '.join(registered_names())} (`tubedagger envs`)") from None
 
 
 def _single_spaces(env) -> tuple[Any, Any]:

@@ -44,6 +44,19 @@ class TeleopRun:
     person: SimulatedPerson | None = None
 
 
+def scene_of(env) -> dict | None:
+    """The scene the page draws for the host env `env`: a registered compiled env's picture (`EnvSpec.picture`,
+    its `scene_data`, as registered: nav2d's arena), None for any other env (the page then draws the first two
+    observations as a plane)."""
+    name = getattr(getattr(env, "unwrapped", env), "registry_name", None)
+    if name is None:
+        return None
+    from tubedagger.envs.registry import env_picture
+
+    picture = env_picture(name)
+    return None if picture is None else picture.scene_data()
+
+
 def start_teleop(config: TeleopConfig, *, serve: bool = True) -> TeleopRun:
     """A session, its pacer, its server (started, unless `serve` is False) and its simulated person (built once
     the env is known, by the expert factory `expert_of`)."""
@@ -56,10 +69,12 @@ def start_teleop(config: TeleopConfig, *, serve: bool = True) -> TeleopRun:
 
 
 def expert_of(run: TeleopRun, config: TeleopConfig):
-    """The expert factory of the run's person: the page's input, and the simulated person attached to it."""
+    """The expert factory of the run's person: the page's input, and the simulated person attached to it; the
+    env's scene goes to the page (`scene_of`) before the run's first frame."""
     from tubedagger.host.callable_expert import load_expert_callable
 
     def attach(env, box) -> None:
+        run.session.scene = scene_of(env)
         if config.teleop_simulate is None or run.person is not None:
             return
         policy = load_expert_callable(config.teleop_simulate, env)

@@ -128,6 +128,8 @@ class TeleopSession:
         self.delivered = 0
         """The seq of the latest frame sent to the page."""
         self._frame: dict = {"seq": 0, "status": "starting"}
+        self.scene: dict | None = None
+        """The env's scene from above (`envs.picture.EnvPicture.scene_data`), drawn by the page; None: none."""
         self.hooks: list[Callable[[dict], None]] = []
         """Called with every published frame, in the loop's thread (a simulated person posts its input here)."""
 
