@@ -37,6 +37,28 @@ def small_config(**overrides):
     return LoopConfig(**values)
 
 
+NAV2D_HORIZON = 100
+"""Steps of the recorded nav2d episodes: the shipped expert reaches the goal in about 90."""
+
+
+def nav2d_tube(path, *, episodes=80, action_noise=0.1):
+    """A recorded tube of the shipped nav2d expert with noise `action_noise` on the host env (what host-collect +
+    host-tube make)."""
+    from tubedagger.host.callable_expert import load_expert_callable
+    from tubedagger.host.collect import collect_recordings
+    from tubedagger.host.experts import shipped_expert
+    from tubedagger.host.spaces import make_gym_env
+    from tubedagger.tube.io import save_tube
+    from tubedagger.tube.recorded import RecordedTubeConfig, recorded_tube
+
+    env = make_gym_env("nav2d")
+    expert = load_expert_callable(shipped_expert, env)
+    rec = collect_recordings(env, expert, episodes=episodes, seed=1, horizon=NAV2D_HORIZON, action_noise=action_noise)
+    tube, meta = recorded_tube(rec, RecordedTubeConfig())
+    save_tube(tube, path, meta)
+    return path
+
+
 def assert_refused_in_one_line(code, out, err, words):
     """A refusal of the command line: exit 2, one 'tubedagger: error:' line that holds `words`, no traceback."""
     errors = [line for line in err.splitlines() if line.startswith("tubedagger: error:")]

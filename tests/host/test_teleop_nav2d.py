@@ -11,34 +11,16 @@ import urllib.request
 
 import numpy as np
 import pytest
-from conftest import small_config
+from conftest import NAV2D_HORIZON as HORIZON
+from conftest import nav2d_tube, small_config
 
-from tubedagger.host.collect import collect_recordings
 from tubedagger.host.experiment import HostRunSpec
-from tubedagger.host.experts import shipped_expert
-from tubedagger.host.callable_expert import load_expert_callable
-from tubedagger.host.spaces import make_gym_env
 from tubedagger.host.teleop.config import TeleopConfig
 from tubedagger.host.teleop.run import run_teleop
-from tubedagger.tube.io import save_tube
-from tubedagger.tube.recorded import RecordedTubeConfig, recorded_tube
 
 RATE = 100.0
 PERSON = dict(teleop_rate=RATE, teleop_simulate="tubedagger.host.experts:shipped_expert", teleop_delay=0.05,
               teleop_latency=0.05, teleop_noise=0.05)
-HORIZON = 100
-"""Steps per episode: the shipped expert reaches the goal in about 90."""
-
-
-def nav2d_tube(path, *, episodes=80):
-    """A recorded tube of the shipped nav2d expert with noise 0.1 on the host env (what host-collect + host-tube
-    make)."""
-    env = make_gym_env("nav2d")
-    expert = load_expert_callable(shipped_expert, env)
-    rec = collect_recordings(env, expert, episodes=episodes, seed=1, horizon=HORIZON, action_noise=0.1)
-    tube, meta = recorded_tube(rec, RecordedTubeConfig())
-    save_tube(tube, path, meta)
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -57,6 +57,7 @@ FUZZ = [
     (b'{"axes": [null, 0]}', "axes[0] = null"),
     (b'{"axes": [[0], 0]}', "axes[0] = [0]"),
     (b'{"take_over": 1}', "take_over = 1"),
+    (b'{"leaving": false}', "leaving = false"),
     (b'{"take_over": "yes"}', "take_over = \"yes\""),
     (b'{"pause": null}', "pause = null"),
     (b'{"fumbled": false}', "fumbled = false"),
@@ -154,6 +155,26 @@ def test_the_pacer_holds_the_rate_pauses_while_the_page_is_away_and_resumes_when
         pacer.step(view(t, expert_acts=False, kind="eval"))
     pacer.end_episode()
     assert time.monotonic() - started < 0.5
+
+
+def test_a_page_that_says_it_is_leaving_pauses_the_run_at_once_until_a_page_is_back():
+    session = TeleopSession()
+    session.set_action_size(1)
+    pacer = Pacer(session, rate=1000.0, absent=60.0)  # long: only the page's word pauses it here
+    frames = []
+    session.hooks.append(frames.append)
+    session.receive(b'{"axes": [0.5]}')
+    pacer.step(view(0, True))
+    session.receive(b'{"leaving": true}')  # the closing tab's beacon
+    session.receive(b'{"axes": [0.5]}')  # its last tick, arriving after its word: still closed
+    session.seen()  # its last poll
+    threading.Timer(0.3, session.opened).start()  # the page reopened (GET /)
+    started = time.monotonic()
+    pacer.step(view(1, True))
+    assert time.monotonic() - started >= 0.25 and not session.left
+    paused = [f for f in frames if f["status"] == "paused"]
+    assert len(paused) == 1 and "the page was closed" in paused[0]["reason"]
+    assert frames[-1]["status"] == "running" and frames[-1]["t"] == 1
 
 
 def test_fumbled_marks_the_last_correction_and_stop_ends_the_run_as_an_expert_error():

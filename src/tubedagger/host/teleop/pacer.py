@@ -7,9 +7,9 @@ At every step of a demonstration or a collection episode (the episodes a
 person may have to act in) the pacer
 
 * waits while the run is paused: by the person (the page's pause key), or
-  because the page sent nothing for `absent` seconds (a closed tab, a
-  dropped connection: the run resumes when the page is back; nothing is
-  lost, the env simply waits);
+  because the page said it is closing (a closed tab: at once), or because
+  it sent nothing for `absent` seconds (a dropped connection); the run
+  resumes when a page is back; nothing is lost, the env simply waits;
 * holds the control rate: the step starts at the next tick of a clock of
   period 1 / rate (after a pause the clock restarts);
 * publishes the frame the page draws (the state, the executed action, who
@@ -152,6 +152,8 @@ class Pacer:
             raise ExpertError("the person stopped the run from the teleop page")
         if self.session.paused:
             return "paused: press P (or the button) to resume"
+        if self.session.left:
+            return "the page was closed: paused until it is open again"
         if self.session.absent_for() > self.absent:
             if not self.session.ever_seen():
                 return "waiting for the page: open the URL printed by the command"

@@ -97,7 +97,10 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("X-Content-Type-Options", "nosniff")
         self.end_headers()
         if body and self.command != "HEAD":
-            self.wfile.write(body)
+            try:
+                self.wfile.write(body)
+            except (BrokenPipeError, ConnectionResetError):  # a tab closed while its poll waited: nothing to tell
+                self.close_connection = True
 
     def _refuse(self, status: int, reason: str) -> None:
         self._reply(status, (reason + "\n").encode())
@@ -119,6 +122,7 @@ class _Handler(BaseHTTPRequestHandler):
             return
         path, query = admitted
         if path in ("/", "/index.html"):
+            self.server_session.opened()
             self._reply(200, self.page, "text/html; charset=utf-8")
         elif path == "/frame":
             raw = query.get("after", ["0"])[0]

@@ -31,6 +31,7 @@ FIELDS = {
     "pause": "true or false",
     "fumbled": "true (leave the last correction out of the dataset)",
     "stop": "true (stop the run; rerun the command to resume)",
+    "leaving": "true (the page is closing: the run pauses at once, until a page is back)",
     "client": "a string of at most 64 characters",
 }
 """The fields a message may hold, and what each allows."""
@@ -70,7 +71,7 @@ def parse_message(raw: bytes, action_size: int | None) -> dict:
     for name in ("take_over", "pause"):
         if name in message:
             out[name] = _flag(name, message[name])
-    for name in ("fumbled", "stop"):
+    for name in ("fumbled", "stop", "leaving"):
         if name in message:
             out[name] = _flag(name, message[name], only_true=True)
     if "client" in message and not (isinstance(message["client"], str) and len(message["client"]) <= 64):
@@ -123,6 +124,9 @@ class TeleopSession:
         """The person asked to stop the run."""
         self._fumbled = 0
         self._last_seen: float | None = None
+        self.left = False
+        """The page said it is closing (`leaving`); only a page opened again (`opened`: GET /) clears it, as a
+        closing page's last requests may still arrive after its word."""
         self.received = 0
         self.refused = 0
         self.delivered = 0
@@ -145,6 +149,7 @@ class TeleopSession:
                 raise
             self.received += 1
             self._last_seen = self._clock()
+            self.left = self.left or bool(message.get("leaving"))
             if "axes" in message:
                 self._axes = message["axes"]
             if "take_over" in message:
@@ -160,6 +165,12 @@ class TeleopSession:
         """The page is there (it asked for a frame)."""
         with self._cond:
             self._last_seen = self._clock()
+            self._cond.notify_all()
+
+    def opened(self) -> None:
+        """A page was loaded (GET /): it is there, whatever a closed one said before."""
+        with self._cond:
+            self._last_seen, self.left = self._clock(), False
             self._cond.notify_all()
 
     def frame_after(self, seq: int, timeout: float) -> dict:
