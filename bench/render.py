@@ -51,7 +51,7 @@ def replace_block(text: str, block: str) -> str:
 
 BLOCK_BEGIN = "<!-- {kind} block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
 BLOCK_END = "<!-- end of the {kind} block -->"
-BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
+BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|teleop) block: rendered by bench/render.py from (?P<record>\S+); .*? -->.*?"
                    r"<!-- end of the (?P=kind) block -->", re.S)
 PAGES = ("README.md", "BENCHMARKS.md", "docs/*.md")
 """Where record blocks may stand."""
@@ -89,7 +89,59 @@ def xla_block(record: str) -> list[str]:
             f"(load average {data['load_average'][0]:.1f} at the end)."]
 
 
-RENDERERS = {"sweep": sweep_block, "xla": xla_block}
+def teleop_block(record: str) -> list[str]:
+    """A `bench/bench_teleop.py` record: per env, each gate's cost in the simulated person's seconds until solved
+    (mean over the solved runs, as measured and at the person's rate), expert actions (and those of the
+    demonstrations) and switches until solved, and the runs solved; then the person, the loop, the tube's expert steps, the person alone, and the origin."""
+    data = json.loads((ROOT / record).read_text())
+    lines = []
+    for env in data["envs"]:
+        rate, person_rate = env["rate"], env["person_rate"]
+        order, groups = [], {}
+        for row in env["rows"]:
+            if row["entry"] not in groups:
+                order.append(row["entry"])
+            groups.setdefault(row["entry"], []).append(row)
+        rows = []
+        for entry in sorted(order, key=lambda e: _ALGORITHM_ORDER.index(groups[e][0]["algorithm"])):
+            runs = groups[entry]
+            solved = [r for r in runs if r["solved"]]
+            mean = (lambda key: sum(r[key] for r in solved) / len(solved)) if solved else None
+            cells = (["not solved"] * 5 if mean is None else
+                     [f"{mean('seconds_until_solved'):.1f}", f"{mean('seconds_until_solved') * rate / person_rate:.1f}",
+                      f"{mean('actions_until_solved'):.0f}", f"{mean('demo_steps'):.0f}",
+                      f"{mean('switches_until_solved'):.1f}"])
+            rows.append([entry, *cells, f"{len(solved)}/{len(runs)}"])
+        person, loop = env["person"], env["loop"]
+        tube_steps = max(r["tube_steps"] for r in env["rows"])
+        by_demos = [r for r in env["rows"] if r["solved"] and r["actions_until_solved"] == r["demo_steps"]]
+        lines += [f"**{env['env']}**, the loop at {rate:g} Hz:", "",
+                  *_table(["algorithm", f"the person's seconds until solved, at {rate:g} Hz",
+                           f"the same at {person_rate:g} Hz", "expert actions until solved",
+                           "of them, demonstrations", "switches until solved", "solved"], rows), "",
+                  f"The person: reaction delay {person['delay']:g} s ({person['delay_ticks']} ticks at "
+                  f"{person_rate:g} Hz), take-over latency {person['latency']:g} s ({person['latency_ticks']} "
+                  f"ticks), action noise {person['noise']:g}; the loop: {loop['iterations']} iterations at most, "
+                  f"{loop['expert_episodes']} demonstrations, {loop['collect_episodes']} collection episode an "
+                  f"iteration, episodes of {loop['episode_length']} steps, solved at an evaluation reward of "
+                  f"{loop['solved_reward']:g} in {loop['stop_after_solved']} evaluations in a row. Seconds and "
+                  f"actions include the demonstrations; TubeDAgger's tube adds {tube_steps} steps of the shipped "
+                  f"expert ({env['tube_episodes']} recorded episodes), a program's, not counted above. "
+                  f"{len(by_demos)} of the {len(env['rows'])} runs were solved by the demonstrations alone (no "
+                  "expert action in the loop before solved).", ""]
+    alone = "; ".join(f"{check['env']} " + ", ".join(f"{ticks}: {value:g}" for ticks, value in check["returns"].items())
+                      + f" (solved at {check['solved_reward']:g})" for check in data["person_alone"])
+    load = data["load_average"]
+    lines += [f"The person alone (the shipped expert seeing the state late, with the person's noise; mean return of "
+              f"{data['person_alone'][0]['episodes']} episodes by ticks of delay): {alone}.", "",
+              f"{_origin(data)}: {data['seconds']:.0f} s for the whole bench (load average {load['before'][0]:.1f} "
+              f"before, {load['after'][0]:.1f} after)."]
+    return lines
+
+
+_ALGORITHM_ORDER = ("tube", "lazy", "ensemble", "hg")
+"""The order of `teleop_block`'s rows: TubeDAgger first, HG-DAgger (the person decides) last."""
+RENDERERS = {"sweep": sweep_block, "xla": xla_block, "teleop": teleop_block}
 
 
 def record_block(kind: str, record: str) -> str:

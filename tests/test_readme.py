@@ -57,8 +57,9 @@ def test_the_demo_block_is_rendered_from_its_stored_record():
 
 
 def test_every_record_block_is_rendered_from_its_stored_record():
-    """A results table in a page (`<!-- sweep block ... -->`, `<!-- xla block ... -->`) is what bench/render.py
-    renders from the record it names, and that record names the command, revision and machine that made it."""
+    """A results table in a page (`<!-- sweep block ... -->`, `<!-- xla block ... -->`, `<!-- teleop block ... -->`)
+    is what bench/render.py renders from the record it names, and that record names the command, revision and
+    machine that made it."""
     import json
     import sys
 
@@ -73,7 +74,7 @@ def test_every_record_block_is_rendered_from_its_stored_record():
             origin = json.loads((ROOT / match.group("record")).read_text())["provenance"]
             assert origin["command"].startswith("python bench/") and origin["revision"] and origin["machine"]["cpu"]
         assert render_record_blocks(text) == text, f"{page.name}'s record blocks are stale: bench/render.py --pages"
-    assert found == {"sweep", "xla"}
+    assert found == {"sweep", "xla", "teleop"}
 
 
 def test_sweep_toml_example_is_a_valid_config():
