@@ -1,7 +1,8 @@
 """`tubedagger host-run | host-collect | host-tube`: TubeDAgger on Gymnasium envs with any expert.
 
 The env is a Gymnasium id (`gymnasium.make`; 'module:Id' imports the module
-that registers it), the expert a `module:callable` (see `tubedagger.host.callable_expert`)
+that registers it) or a registered compiled env stepped from the host
+(`host.compiled_env`), the expert a `module:callable` (see `tubedagger.host.callable_expert`)
 or a Stable-Baselines3 model `sb3:PATH.zip` (`tubedagger.host.sb3_expert`).
 Nothing heavy is imported at module level (`--help` never imports jax).
 An expert that raises stops the command with exit status 1 and says what was
@@ -61,7 +62,9 @@ def host_run(
     The results store has the layout of a sweep's, so `tubedagger report OUT` works on it.
 
     Args:
-        env_id: Gymnasium env id (e.g. InvertedPendulum-v5).
+        env_id: Gymnasium env id (e.g. InvertedPendulum-v5), or a registered compiled env stepped from the host
+            (nav2d, inverted_pendulum, any name of `tubedagger envs`; e.g. with --expert
+            tubedagger.host.experts:shipped_expert).
         out: Run folder (a new or empty folder, or one written by this command: finished cells are skipped).
         expert: The expert, 'module:callable' (obs -> action in env units), e.g.
             tubedagger.host.experts:lqr_inverted_pendulum, or a Stable-Baselines3 model sb3:PATH.zip (PPO, A2C,
@@ -96,6 +99,10 @@ def host_run(
         teleop: With --expert browser: the page's address and port, the control rate, when an absent page
             pauses the run, and a simulated person instead of you (`tubedagger.host.teleop.config.TeleopConfig`).
     """
+    if expert == BROWSER:  # MuJoCo picks its OpenGL platform when first imported: offscreen, for the page's frames
+        from tubedagger.host.teleop.frames import use_offscreen_gl
+
+        use_offscreen_gl()
     from tubedagger.experiments.report import write_report
     from tubedagger.host.callable_expert import ExpertError
     from tubedagger.host.experiment import HostRunSpec, run_host_experiment
@@ -192,7 +199,7 @@ def host_collect(
     with --state-fn the physical states).
 
     Args:
-        env_id: Gymnasium env id.
+        env_id: Gymnasium env id, or a registered compiled env stepped from the host (nav2d, ...).
         out: Recordings file to write (.npz; refused if it exists, unless --overwrite).
         expert: The expert, 'module:callable', or a Stable-Baselines3 model sb3:PATH.zip (loading its pickles
             runs code from the file: load only files you trust).

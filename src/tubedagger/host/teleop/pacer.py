@@ -13,7 +13,9 @@ person may have to act in) the pacer
 * holds the control rate: the step starts at the next tick of a clock of
   period 1 / rate (after a pause the clock restarts);
 * publishes the frame the page draws (the state, the executed action, who
-  acts, the gate's score against its thresholds, the person's counts).
+  acts, the gate's score against its thresholds, the person's counts), and
+  with `render` set (a Gymnasium MuJoCo env: `host.teleop.frames`) the env
+  drawn at that step, in the loop's thread.
 
 Evaluation episodes (the novice alone) are not paced: they run at full
 speed, and the page shows them fast-forwarded (a frame every tick at most).
@@ -58,6 +60,10 @@ class Pacer:
         self._kind = ""
         self._last_shown = -np.inf
         self._marking = False
+        self.render: Callable[[], bytes] | None = None
+        """() -> the env's current state as a JPEG, rendered at each published step (None: no images)."""
+        self.note: str | None = None
+        """One line for the page about its view (why there are no MuJoCo frames), or None."""
 
     # -- phases ---------------------------------------------------------------------------------------------
 
@@ -84,7 +90,7 @@ class Pacer:
             now = self._clock()
             if now - self._last_shown >= self.period:
                 self._last_shown = now
-                self.session.publish(self.frame(view))
+                self.session.publish(self.frame(view, image=self._image()))
             return
         self._hold()
         now = self._clock()
@@ -101,7 +107,7 @@ class Pacer:
             self._open = now
             self.person["actions"] += 1
         self._fumbles()
-        self.session.publish(self.frame(view))
+        self.session.publish(self.frame(view, image=self._image()))
 
     def end_episode(self) -> EpisodeCost:
         if self._open is not None:  # the last step: one period
@@ -177,9 +183,17 @@ class Pacer:
         self.info.update(status="running", reason=None)
         self._next = None  # the clock restarts
 
-    def frame(self, view: StepView | None = None) -> dict:
+    def _image(self) -> int | None:
+        """Render the env now (`render`), as the session's latest image; its number, or None without images."""
+        if self.render is None:
+            return None
+        return self.session.set_image(self.render())
+
+    def frame(self, view: StepView | None = None, *, image: int | None = None) -> dict:
         frame = {**self.info, "person": dict(self.person), "take_over_toggle": self.session.take_over,
-                 "paused": self.session.paused, "input": self.session.axes_now()}
+                 "paused": self.session.paused, "input": self.session.axes_now(), "view_note": self.note}
+        if image is not None:
+            frame["image"] = image
         if view is not None:
             frame.update(phase=view.kind, episode=view.episode, t=view.t, obs=view.obs, action=view.action,
                          expert_acts=view.expert_acts, switched=view.switched, score=view.score,

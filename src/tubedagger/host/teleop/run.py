@@ -68,13 +68,26 @@ def start_teleop(config: TeleopConfig, *, serve: bool = True) -> TeleopRun:
     return TeleopRun(session=session, pacer=pacer, server=server)
 
 
-def expert_of(run: TeleopRun, config: TeleopConfig):
+def expert_of(run: TeleopRun, config: TeleopConfig, *, announce: Callable[[str], None] = print):
     """The expert factory of the run's person: the page's input, and the simulated person attached to it; the
-    env's scene goes to the page (`scene_of`) before the run's first frame."""
+    env's scene goes to the page (`scene_of`) before the run's first frame, and a Gymnasium MuJoCo env's frames
+    (`host.teleop.frames`) to the pacer, or `announce` gets the one line saying why there are none."""
     from tubedagger.host.callable_expert import load_expert_callable
+    from tubedagger.host.teleop.frames import FramesUnavailable, mujoco_frames
 
     def attach(env, box) -> None:
         run.session.scene = scene_of(env)
+        if run.server is None:  # no page to show frames to
+            return _attach_person(env)
+        try:
+            frames = mujoco_frames(env)
+        except FramesUnavailable as error:
+            frames, run.pacer.note = None, str(error)
+            announce(f"tubedagger: warning: {error}")
+        run.pacer.render = None if frames is None else frames.jpeg
+        _attach_person(env)
+
+    def _attach_person(env) -> None:
         if config.teleop_simulate is None or run.person is not None:
             return
         policy = load_expert_callable(config.teleop_simulate, env)
@@ -94,7 +107,9 @@ def run_teleop(spec, run_dir: str | Path, config: TeleopConfig, *, parents: bool
     (a simulated person only). Raises ValueError for a spec a person cannot drive (a vector env).
     """
     from tubedagger.host.experiment import run_host_experiment
+    from tubedagger.host.teleop.frames import use_offscreen_gl
 
+    use_offscreen_gl()  # effective where mujoco is not imported yet (the command line: `host_run` calls it first)
     if spec.expert != BROWSER:
         raise ValueError(f"run_teleop runs expert {BROWSER!r}, not {spec.expert!r}")
     if spec.vector_envs != 1:
@@ -113,7 +128,7 @@ def run_teleop(spec, run_dir: str | Path, config: TeleopConfig, *, parents: bool
         if opened is not None:
             opened(run)
         store = run_host_experiment(spec, run_dir, parents=parents, progress_fn=progress_fn,
-                                    expert=expert_of(run, config), observer=run.pacer)
+                                    expert=expert_of(run, config, announce=announce), observer=run.pacer)
         run.pacer.info.update(status="done")
         run.session.publish(run.pacer.frame())
         return store

@@ -11,6 +11,7 @@ Routes (every one needs `?token=TOKEN`; without it, or with another: 403):
 |---|---|
 | GET / | the page (`page.html`, package data) |
 | GET /scene | the env's scene from above as JSON, `{"scene": ...}` (`envs.picture.EnvPicture.scene_data`; null for an env without one): the page draws the state over it |
+| GET /image | the latest frame of a Gymnasium MuJoCo env drawn by MuJoCo (JPEG, `host.teleop.frames`); 404 before one is drawn |
 | GET /frame?after=SEQ | the latest frame (JSON) once its `seq` exceeds SEQ, or after a second whatever it is (a long poll) |
 | POST /input | one message of the page (JSON, `session.FIELDS`): 204; a malformed one: 400 and its one-line reason |
 
@@ -133,10 +134,16 @@ class _Handler(BaseHTTPRequestHandler):
                 return
             frame = self.server_session.frame_after(after, POLL_SECONDS)
             self._reply(200, json.dumps(frame).encode(), "application/json")
+        elif path == "/image":
+            image = self.server_session.image
+            if image is None:
+                self._refuse(404, "no image yet; allowed once a frame names one (a Gymnasium MuJoCo env's run)")
+                return
+            self._reply(200, image, "image/jpeg")
         elif path == "/scene":
             self._reply(200, json.dumps({"scene": self.server_session.scene}).encode(), "application/json")
         else:
-            self._refuse(404, f"no such page {path[:60]!r}; allowed: /, /frame, /scene, POST /input")
+            self._refuse(404, f"no such page {path[:60]!r}; allowed: /, /frame, /scene, /image, POST /input")
 
     def do_POST(self):  # noqa: N802
         admitted = self._admitted()

@@ -132,6 +132,10 @@ class TeleopSession:
         self.delivered = 0
         """The seq of the latest frame sent to the page."""
         self._frame: dict = {"seq": 0, "status": "starting"}
+        self.image: bytes | None = None
+        """The latest frame of the env drawn by MuJoCo (JPEG, `host.teleop.frames`); None: none drawn."""
+        self.image_seq = 0
+        """How many images were set: the frame's `image` field, which the page asks GET /image for."""
         self.scene: dict | None = None
         """The env's scene from above (`envs.picture.EnvPicture.scene_data`), drawn by the page; None: none."""
         self.hooks: list[Callable[[dict], None]] = []
@@ -217,6 +221,12 @@ class TeleopSession:
         """Sleep until a message arrives or `timeout` seconds pass."""
         with self._cond:
             self._cond.wait(timeout=timeout)
+
+    def set_image(self, jpeg: bytes) -> int:
+        """Make `jpeg` the latest image; returns its number."""
+        with self._cond:
+            self.image, self.image_seq = jpeg, self.image_seq + 1
+            return self.image_seq
 
     def publish(self, frame: dict) -> dict:
         """Make `frame` the latest (numbered, JSON-ready), wake the page's poll, then call the hooks."""
