@@ -32,6 +32,7 @@ def test_a_registered_name_is_the_compiled_env_stepped_from_the_host():
     env.reset(seed=0)
     ends = [env.step(np.zeros(2, np.float32))[2:4] for _ in range(200)]
     assert ends[-1] == (False, True) and not any(any(end) for end in ends[:-1])
+    assert env._step._cache_size() == 1  # the reset's state and the step's alike: one compile of the step
 
 
 def test_gymnasium_ids_stay_gymnasium_and_unknown_ids_name_both_kinds():

@@ -1,6 +1,7 @@
-"""The teleop page's view of a Gymnasium MuJoCo env: `host-run InvertedPendulum-v5 --expert browser` draws the env
-with MuJoCo's offscreen renderer at each paced step and serves the latest frame (GET /image, a JPEG); where no
-offscreen OpenGL can be made, one line says what to install and the run goes on."""
+"""The teleop page's view of a MuJoCo env: `host-run InvertedPendulum-v5 --expert browser` (Gymnasium) and
+`host-run inverted_pendulum --expert browser` (the Brax task stepped from the host) draw the env with MuJoCo's
+offscreen renderer at each paced step and serve the latest frame (GET /image, a JPEG); where no offscreen OpenGL
+can be made, one line says what to install and the run goes on."""
 
 import io
 import json
@@ -43,13 +44,17 @@ def get(url):
         return reply.headers.get("Content-Type"), reply.read()
 
 
-def test_the_page_is_given_mujoco_frames_of_a_gymnasium_mujoco_env(tmp_path):
+@pytest.mark.parametrize("env_id,person,size", [
+    ("InvertedPendulum-v5", "tubedagger.host.experts:lqr_inverted_pendulum", (480, 480)),
+    ("inverted_pendulum", "tubedagger.host.experts:shipped_expert", (240, 320)),
+])
+def test_the_page_is_given_mujoco_frames_of_a_mujoco_env(tmp_path, env_id, person, size):
     """In a fresh process: MuJoCo picks its OpenGL platform when first imported, which this one has done."""
-    command = [sys.executable, "-m", "tubedagger.cli", "host-run", "InvertedPendulum-v5", str(tmp_path / "run"),
+    command = [sys.executable, "-m", "tubedagger.cli", "host-run", env_id, str(tmp_path / "run"),
                "--expert", "browser", "--algorithms", "hg", "--iterations", "1", "--expert-episodes", "1",
                "--eval-episodes", "1", "--train-steps", "20", "--episode-length", "40", "--solved-reward", "39",
                "--hidden-sizes", "16", "--batch-size", "32", "--no-report", "--teleop-rate", "20",
-               "--teleop-simulate", "tubedagger.host.experts:lqr_inverted_pendulum", "--teleop-delay", "0",
+               "--teleop-simulate", person, "--teleop-delay", "0",
                "--teleop-latency", "0"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines, images = [], []
@@ -81,5 +86,5 @@ def test_the_page_is_given_mujoco_frames_of_a_gymnasium_mujoco_env(tmp_path):
 
     assert len(images) == 2, "".join(lines)
     pixels = [np.asarray(Image.open(io.BytesIO(jpeg))) for _, jpeg in images]
-    assert all(p.shape == (480, 480, 3) for p in pixels)
+    assert all(p.shape == (*size, 3) for p in pixels)
     assert all(p.std() > 5 for p in pixels)  # the cart and the pole drawn, not a blank frame

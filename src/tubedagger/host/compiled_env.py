@@ -84,9 +84,12 @@ class CompiledHostEnv(gymnasium.Env):
             self.spec = gymnasium.envs.registration.EnvSpec(
                 id=name, entry_point="tubedagger.host.compiled_env:compiled_host_env", kwargs={"name": name},
                 max_episode_steps=episode_length, reward_threshold=solved_reward)
+        def strong(state):  # the reset's and the step's states alike (no weak types): the step compiles once
+            return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=x.dtype), state)
+
         self._jnp = jnp
-        self._reset = jax.jit(lambda seed: env.reset(jax.random.PRNGKey(seed)))
-        self._step = jax.jit(lambda state, action: (lambda s: (s, failure(env, s)))(env.step(state, action)))
+        self._reset = jax.jit(lambda seed: strong(env.reset(jax.random.PRNGKey(seed))))
+        self._step = jax.jit(lambda state, action: (lambda s: (s, failure(env, s)))(strong(env.step(state, action))))
         self.state = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -6,7 +6,7 @@ message checked), `pacer` (`Pacer`: the loop's `host.rollout.StepObserver`, hold
 wall time, pausing while the person is away, measuring their seconds), `expert` (`browser_expert`: the
 expert callable that reads the latest input), `server` (`TeleopServer`: the page, its frames and its
 input over HTTP, token-checked), `person` (`SimulatedPerson`: a person with reaction delay, noise and
-take-over latency, driving the same session headless), `frames` (`mujoco_frames`: a Gymnasium MuJoCo env
+take-over latency, driving the same session headless), `frames` (`mujoco_frames`: a MuJoCo env
 drawn by MuJoCo's offscreen renderer for the page), `run` (`run_teleop`: the command's machinery),
 `page.html` (the page). See docs/teleop.md.
 """
