@@ -64,7 +64,7 @@ def test_collect_tube_run_report_and_resume_after_the_expert_failed(tmp_path, ca
 
 @pytest.mark.parametrize("argv, words", [
     (["host-run", "NoSuchEnv-v3", "OUT", "--expert", "tubedagger.host.toy:point_mass_expert", "--algorithms", "bc"],
-     "does not know the env id 'NoSuchEnv-v3'"),
+     "env id 'NoSuchEnv-v3' is neither a Gymnasium id"),
     (["host-run", TOY_ID, "OUT", "--expert", "no_such_module_xyz:f", "--algorithms", "bc"],
      "module 'no_such_module_xyz' does not import"),
     (["host-run", TOY_ID, "OUT", "--expert", "tubedagger.host.toy:point_mass_expert"], "needs a tube"),
