@@ -105,7 +105,7 @@ def person_alone(env_name: str, *, delays=range(6), episodes: int = 4) -> dict:
 
 
 def bench_env(env_name: str, *, algorithms: tuple[str, ...], seeds: tuple[int, ...], rate: float,
-              person_rate: float, tube_episodes: int, folder: Path) -> dict:
+              person_rate: float, tube_episodes: int, folder: Path, loop_changes: dict | None = None) -> dict:
     """One teleop host run of every algorithm and seed on `env_name`; its rows (see the module docstring)."""
     from tubedagger.envs.registry import env_spec
     from tubedagger.experiments.report import final_rows
@@ -120,7 +120,8 @@ def bench_env(env_name: str, *, algorithms: tuple[str, ...], seeds: tuple[int, .
     began = time.perf_counter()
     tube_steps = recorded_tube(env_name, tube, episodes=tube_episodes, horizon=horizon)
     tube_seconds = time.perf_counter() - began
-    loop = LoopConfig(**LOOP, episode_length=horizon, solved_reward=SOLVED_REWARD[env_name])
+    loop = LoopConfig(**{**LOOP, **(loop_changes or {})}, episode_length=horizon,
+                      solved_reward=SOLVED_REWARD[env_name])
     spec = HostRunSpec(env_id=env_name, expert="browser", algorithms=algorithms, seeds=seeds, tube=str(tube),
                        loop=loop, name=f"teleop-{env_name}")
     teleop = TeleopConfig(teleop_rate=rate, teleop_simulate="tubedagger.host.experts:shipped_expert",
@@ -164,6 +165,9 @@ def main() -> None:
                         help="the page's rate the person's delay and latency and the seconds are stated at")
     parser.add_argument("--check", nargs="*", default=["nav2d", "inverted_pendulum"], choices=sorted(EPISODE_LENGTH))
     parser.add_argument("--tube-episodes", type=int, default=80)
+    parser.add_argument("--expert-episodes", type=int, default=LOOP["expert_episodes"],
+                        help="the person's demonstrations that seed the dataset")
+    parser.add_argument("--train-steps", type=int, default=LOOP["train_steps"], help="the novice's steps an iteration")
     parser.add_argument("--record", type=Path, default=None)
     args = parser.parse_args()
     from tubedagger.programs.cache import use_fast_compile
@@ -179,7 +183,8 @@ def main() -> None:
         print(f"the person alone on {check['env']} (mean return by ticks of delay): {check['returns']}")
     with tempfile.TemporaryDirectory(prefix="bench-teleop-") as tmp:
         envs = [bench_env(name, algorithms=tuple(args.algorithms), seeds=tuple(args.seeds), rate=args.rate,
-                          person_rate=args.person_rate, tube_episodes=args.tube_episodes, folder=Path(tmp))
+                          person_rate=args.person_rate, tube_episodes=args.tube_episodes, folder=Path(tmp),
+                          loop_changes={"expert_episodes": args.expert_episodes, "train_steps": args.train_steps})
                 for name in args.envs]
     record = {"provenance": provenance(), "seconds": round(time.perf_counter() - began, 1),
               "load_average": {"before": [round(x, 2) for x in load_before],

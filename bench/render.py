@@ -131,10 +131,11 @@ def teleop_block(record: str) -> list[str]:
                   "expert action in the loop before solved).", ""]
     alone = "; ".join(f"{check['env']} " + ", ".join(f"{ticks}: {value:g}" for ticks, value in check["returns"].items())
                       + f" (solved at {check['solved_reward']:g})" for check in data["person_alone"])
+    if alone:
+        lines += [f"The person alone (the shipped expert seeing the state late, with the person's noise; mean return "
+                  f"of {data['person_alone'][0]['episodes']} episodes by ticks of delay): {alone}.", ""]
     load = data["load_average"]
-    lines += [f"The person alone (the shipped expert seeing the state late, with the person's noise; mean return of "
-              f"{data['person_alone'][0]['episodes']} episodes by ticks of delay): {alone}.", "",
-              f"{_origin(data)}: {data['seconds']:.0f} s for the whole bench (load average {load['before'][0]:.1f} "
+    lines += [f"{_origin(data)}: {data['seconds']:.0f} s for the whole bench (load average {load['before'][0]:.1f} "
               f"before, {load['after'][0]:.1f} after)."]
     return lines
 
