@@ -18,6 +18,8 @@ env stepped by two jitted calls, `reset` and `step`:
 * `step` reports a done that is a failure (`envs.protocol.failure`: not a
   success, not the time limit) as `terminated`, any other done (nav2d's
   goal, the episode length) as `truncated`;
+* both calls are compiled when the env is made, so that no paced step (a
+  person at the teleop page) waits for a compile;
 * the action space is Brax's box [-1, 1]^a, the observation space an
   unbounded float32 box; `spec` holds the registry's episode length
   (`max_episode_steps`) and solved reward (`reward_threshold`), which the
@@ -90,6 +92,8 @@ class CompiledHostEnv(gymnasium.Env):
         self._jnp = jnp
         self._reset = jax.jit(lambda seed: strong(env.reset(jax.random.PRNGKey(seed))))
         self._step = jax.jit(lambda state, action: (lambda s: (s, failure(env, s)))(strong(env.step(state, action))))
+        # Compiled now: a paced episode's first step (a person at the teleop page) never waits for it.
+        jax.block_until_ready(self._step(self._reset(jnp.uint32(0)), jnp.zeros(self.action_space.shape, jnp.float32)))
         self.state = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -90,7 +90,12 @@ def expert_of(run: TeleopRun, config: TeleopConfig, *, announce: Callable[[str],
     def _attach_person(env) -> None:
         if config.teleop_simulate is None or run.person is not None:
             return
+        import numpy as np
+
+        from tubedagger.host.spaces import env_sizes
+
         policy = load_expert_callable(config.teleop_simulate, env)
+        policy(np.zeros(env_sizes(env)[0], np.float32))  # a jitted policy compiles now, not in a paced step
         run.person = SimulatedPerson(policy, rate=config.teleop_rate, delay=config.teleop_delay,
                                      noise=config.teleop_noise, latency=config.teleop_latency).attach(run.session)
 
