@@ -245,3 +245,13 @@ def test_a_pictures_bad_scene_is_refused_naming_the_entry(scene, words):
     with pytest.raises(ValueError) as caught:
         EnvPicture(obs_names=("x", "y"), background=lambda ax: None, scene=lambda: scene).scene_data()
     assert words in str(caught.value)
+
+
+def test_an_image_is_served_once_one_is_drawn_and_with_the_token_only(served):
+    session, server, base = served
+    assert request(f"{base}image")[0] == 403
+    status, body = request(f"{base}image?token={server.token}")
+    assert status == 404 and "no image yet" in body
+    assert session.set_image(b"\xff\xd8jpeg bytes") == 1
+    with urllib.request.urlopen(f"{base}image?token={server.token}", timeout=5) as reply:
+        assert reply.headers["Content-Type"] == "image/jpeg" and reply.read() == b"\xff\xd8jpeg bytes"

@@ -14,7 +14,7 @@ person may have to act in) the pacer
   period 1 / rate (after a pause the clock restarts);
 * publishes the frame the page draws (the state, the executed action, who
   acts, the gate's score against its thresholds, the person's counts), and
-  with `render` set (a Gymnasium MuJoCo env: `host.teleop.frames`) the env
+  with `render` set (a MuJoCo env: `host.teleop.frames`) the env
   drawn at that step, in the loop's thread.
 
 Evaluation episodes (the novice alone) are not paced: they run at full

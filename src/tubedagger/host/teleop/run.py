@@ -70,7 +70,7 @@ def start_teleop(config: TeleopConfig, *, serve: bool = True) -> TeleopRun:
 
 def expert_of(run: TeleopRun, config: TeleopConfig, *, announce: Callable[[str], None] = print):
     """The expert factory of the run's person: the page's input, and the simulated person attached to it; the
-    env's scene goes to the page (`scene_of`) before the run's first frame, and a Gymnasium MuJoCo env's frames
+    env's scene goes to the page (`scene_of`) before the run's first frame, and a MuJoCo env's frames
     (`host.teleop.frames`) to the pacer, or `announce` gets the one line saying why there are none."""
     from tubedagger.host.callable_expert import load_expert_callable
     from tubedagger.host.teleop.frames import FramesUnavailable, mujoco_frames

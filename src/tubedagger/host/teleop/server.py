@@ -11,7 +11,7 @@ Routes (every one needs `?token=TOKEN`; without it, or with another: 403):
 |---|---|
 | GET / | the page (`page.html`, package data) |
 | GET /scene | the env's scene from above as JSON, `{"scene": ...}` (`envs.picture.EnvPicture.scene_data`; null for an env without one): the page draws the state over it |
-| GET /image | the latest frame of a Gymnasium MuJoCo env drawn by MuJoCo (JPEG, `host.teleop.frames`); 404 before one is drawn |
+| GET /image | the latest frame of a MuJoCo env (Gymnasium's, or a Brax task stepped from the host) drawn by MuJoCo (JPEG, `host.teleop.frames`); 404 before one is drawn |
 | GET /frame?after=SEQ | the latest frame (JSON) once its `seq` exceeds SEQ, or after a second whatever it is (a long poll) |
 | POST /input | one message of the page (JSON, `session.FIELDS`): 204; a malformed one: 400 and its one-line reason |
 
@@ -137,7 +137,7 @@ class _Handler(BaseHTTPRequestHandler):
         elif path == "/image":
             image = self.server_session.image
             if image is None:
-                self._refuse(404, "no image yet; allowed once a frame names one (a Gymnasium MuJoCo env's run)")
+                self._refuse(404, "no image yet; allowed once a frame names one (a MuJoCo env's run)")
                 return
             self._reply(200, image, "image/jpeg")
         elif path == "/scene":
