@@ -57,6 +57,7 @@ FUZZ = [
     (b'{"axes": [null, 0]}', "axes[0] = null"),
     (b'{"axes": [[0], 0]}', "axes[0] = [0]"),
     (b'{"take_over": 1}', "take_over = 1"),
+    (b'{"leaving": false}', "leaving = false"),
     (b'{"take_over": "yes"}', "take_over = \"yes\""),
     (b'{"pause": null}', "pause = null"),
     (b'{"fumbled": false}', "fumbled = false"),
@@ -156,6 +157,26 @@ def test_the_pacer_holds_the_rate_pauses_while_the_page_is_away_and_resumes_when
     assert time.monotonic() - started < 0.5
 
 
+def test_a_page_that_says_it_is_leaving_pauses_the_run_at_once_until_a_page_is_back():
+    session = TeleopSession()
+    session.set_action_size(1)
+    pacer = Pacer(session, rate=1000.0, absent=60.0)  # long: only the page's word pauses it here
+    frames = []
+    session.hooks.append(frames.append)
+    session.receive(b'{"axes": [0.5]}')
+    pacer.step(view(0, True))
+    session.receive(b'{"leaving": true}')  # the closing tab's beacon
+    session.receive(b'{"axes": [0.5]}')  # its last tick, arriving after its word: still closed
+    session.seen()  # its last poll
+    threading.Timer(0.3, session.opened).start()  # the page reopened (GET /)
+    started = time.monotonic()
+    pacer.step(view(1, True))
+    assert time.monotonic() - started >= 0.25 and not session.left
+    paused = [f for f in frames if f["status"] == "paused"]
+    assert len(paused) == 1 and "the page was closed" in paused[0]["reason"]
+    assert frames[-1]["status"] == "running" and frames[-1]["t"] == 1
+
+
 def test_fumbled_marks_the_last_correction_and_stop_ends_the_run_as_an_expert_error():
     session = TeleopSession()
     session.set_action_size(1)
@@ -197,3 +218,40 @@ def test_the_pages_script_parses():
     script = re.search(r"<script>(.*?)</script>", page_html().decode(), flags=re.S).group(1)
     done = subprocess.run([node, "--check", "-"], input=script, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+def test_the_scene_is_served_with_the_token_only(served):
+    session, server, base = served
+    assert request(f"{base}scene")[0] == 403
+    assert request(f"{base}scene?token={server.token}") == (200, '{"scene": null}')  # an env without a picture
+    from tubedagger.envs.nav2d_plot import picture
+
+    session.scene = picture().scene_data()
+    status, body = request(f"{base}scene?token={server.token}")
+    scene = json.loads(body)["scene"]
+    assert status == 200 and scene["bounds"] == [-5.0, -3.0, 5.0, 3.0] and scene["points"][0]["label"] == "start"
+
+
+@pytest.mark.parametrize("scene,words", [
+    ({"boxes": []}, "a dict with 'bounds'"),
+    ({"bounds": [0, 0, 1]}, "scene bounds = [0, 0, 1]; allowed: 4 finite numbers"),
+    ({"bounds": [0, 0, 1, 1], "boxes": [[0, 0, 1, float("nan")]]}, "scene boxes[0]"),
+    ({"bounds": [0, 0, 1, 1], "circles": [{"x": 0, "y": 0}]}, "scene circles[0]"),
+    ({"bounds": [0, 0, 1, 1], "lines": []}, "a dict with 'bounds'"),
+])
+def test_a_pictures_bad_scene_is_refused_naming_the_entry(scene, words):
+    from tubedagger.envs.picture import EnvPicture
+
+    with pytest.raises(ValueError) as caught:
+        EnvPicture(obs_names=("x", "y"), background=lambda ax: None, scene=lambda: scene).scene_data()
+    assert words in str(caught.value)
+
+
+def test_an_image_is_served_once_one_is_drawn_and_with_the_token_only(served):
+    session, server, base = served
+    assert request(f"{base}image")[0] == 403
+    status, body = request(f"{base}image?token={server.token}")
+    assert status == 404 and "no image yet" in body
+    assert session.set_image(b"\xff\xd8jpeg bytes") == 1
+    with urllib.request.urlopen(f"{base}image?token={server.token}", timeout=5) as reply:
+        assert reply.headers["Content-Type"] == "image/jpeg" and reply.read() == b"\xff\xd8jpeg bytes"

@@ -7,13 +7,15 @@ At every step of a demonstration or a collection episode (the episodes a
 person may have to act in) the pacer
 
 * waits while the run is paused: by the person (the page's pause key), or
-  because the page sent nothing for `absent` seconds (a closed tab, a
-  dropped connection: the run resumes when the page is back; nothing is
-  lost, the env simply waits);
+  because the page said it is closing (a closed tab: at once), or because
+  it sent nothing for `absent` seconds (a dropped connection); the run
+  resumes when a page is back; nothing is lost, the env simply waits;
 * holds the control rate: the step starts at the next tick of a clock of
   period 1 / rate (after a pause the clock restarts);
 * publishes the frame the page draws (the state, the executed action, who
-  acts, the gate's score against its thresholds, the person's counts).
+  acts, the gate's score against its thresholds, the person's counts), and
+  with `render` set (a MuJoCo env: `host.teleop.frames`) the env
+  drawn at that step, in the loop's thread.
 
 Evaluation episodes (the novice alone) are not paced: they run at full
 speed, and the page shows them fast-forwarded (a frame every tick at most).
@@ -58,6 +60,10 @@ class Pacer:
         self._kind = ""
         self._last_shown = -np.inf
         self._marking = False
+        self.render: Callable[[], bytes] | None = None
+        """() -> the env's current state as a JPEG, rendered at each published step (None: no images)."""
+        self.note: str | None = None
+        """One line for the page about its view (why there are no MuJoCo frames), or None."""
 
     # -- phases ---------------------------------------------------------------------------------------------
 
@@ -84,7 +90,7 @@ class Pacer:
             now = self._clock()
             if now - self._last_shown >= self.period:
                 self._last_shown = now
-                self.session.publish(self.frame(view))
+                self.session.publish(self.frame(view, image=self._image()))
             return
         self._hold()
         now = self._clock()
@@ -101,7 +107,7 @@ class Pacer:
             self._open = now
             self.person["actions"] += 1
         self._fumbles()
-        self.session.publish(self.frame(view))
+        self.session.publish(self.frame(view, image=self._image()))
 
     def end_episode(self) -> EpisodeCost:
         if self._open is not None:  # the last step: one period
@@ -152,6 +158,8 @@ class Pacer:
             raise ExpertError("the person stopped the run from the teleop page")
         if self.session.paused:
             return "paused: press P (or the button) to resume"
+        if self.session.left:
+            return "the page was closed: paused until it is open again"
         if self.session.absent_for() > self.absent:
             if not self.session.ever_seen():
                 return "waiting for the page: open the URL printed by the command"
@@ -175,9 +183,17 @@ class Pacer:
         self.info.update(status="running", reason=None)
         self._next = None  # the clock restarts
 
-    def frame(self, view: StepView | None = None) -> dict:
+    def _image(self) -> int | None:
+        """Render the env now (`render`), as the session's latest image; its number, or None without images."""
+        if self.render is None:
+            return None
+        return self.session.set_image(self.render())
+
+    def frame(self, view: StepView | None = None, *, image: int | None = None) -> dict:
         frame = {**self.info, "person": dict(self.person), "take_over_toggle": self.session.take_over,
-                 "paused": self.session.paused, "input": self.session.axes_now()}
+                 "paused": self.session.paused, "input": self.session.axes_now(), "view_note": self.note}
+        if image is not None:
+            frame["image"] = image
         if view is not None:
             frame.update(phase=view.kind, episode=view.episode, t=view.t, obs=view.obs, action=view.action,
                          expert_acts=view.expert_acts, switched=view.switched, score=view.score,

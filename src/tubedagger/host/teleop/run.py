@@ -44,6 +44,19 @@ class TeleopRun:
     person: SimulatedPerson | None = None
 
 
+def scene_of(env) -> dict | None:
+    """The scene the page draws for the host env `env`: a registered compiled env's picture (`EnvSpec.picture`,
+    its `scene_data`, as registered: nav2d's arena), None for any other env (the page then draws the first two
+    observations as a plane)."""
+    name = getattr(getattr(env, "unwrapped", env), "registry_name", None)
+    if name is None:
+        return None
+    from tubedagger.envs.registry import env_picture
+
+    picture = env_picture(name)
+    return None if picture is None else picture.scene_data()
+
+
 def start_teleop(config: TeleopConfig, *, serve: bool = True) -> TeleopRun:
     """A session, its pacer, its server (started, unless `serve` is False) and its simulated person (built once
     the env is known, by the expert factory `expert_of`)."""
@@ -55,14 +68,34 @@ def start_teleop(config: TeleopConfig, *, serve: bool = True) -> TeleopRun:
     return TeleopRun(session=session, pacer=pacer, server=server)
 
 
-def expert_of(run: TeleopRun, config: TeleopConfig):
-    """The expert factory of the run's person: the page's input, and the simulated person attached to it."""
+def expert_of(run: TeleopRun, config: TeleopConfig, *, announce: Callable[[str], None] = print):
+    """The expert factory of the run's person: the page's input, and the simulated person attached to it; the
+    env's scene goes to the page (`scene_of`) before the run's first frame, and a MuJoCo env's frames
+    (`host.teleop.frames`) to the pacer, or `announce` gets the one line saying why there are none."""
     from tubedagger.host.callable_expert import load_expert_callable
+    from tubedagger.host.teleop.frames import FramesUnavailable, mujoco_frames
 
     def attach(env, box) -> None:
+        run.session.scene = scene_of(env)
+        if run.server is None:  # no page to show frames to
+            return _attach_person(env)
+        try:
+            frames = mujoco_frames(env)
+        except FramesUnavailable as error:
+            frames, run.pacer.note = None, str(error)
+            announce(f"tubedagger: warning: {error}")
+        run.pacer.render = None if frames is None else frames.jpeg
+        _attach_person(env)
+
+    def _attach_person(env) -> None:
         if config.teleop_simulate is None or run.person is not None:
             return
+        import numpy as np
+
+        from tubedagger.host.spaces import env_sizes
+
         policy = load_expert_callable(config.teleop_simulate, env)
+        policy(np.zeros(env_sizes(env)[0], np.float32))  # a jitted policy compiles now, not in a paced step
         run.person = SimulatedPerson(policy, rate=config.teleop_rate, delay=config.teleop_delay,
                                      noise=config.teleop_noise, latency=config.teleop_latency).attach(run.session)
 
@@ -79,7 +112,9 @@ def run_teleop(spec, run_dir: str | Path, config: TeleopConfig, *, parents: bool
     (a simulated person only). Raises ValueError for a spec a person cannot drive (a vector env).
     """
     from tubedagger.host.experiment import run_host_experiment
+    from tubedagger.host.teleop.frames import use_offscreen_gl
 
+    use_offscreen_gl()  # effective where mujoco is not imported yet (the command line: `host_run` calls it first)
     if spec.expert != BROWSER:
         raise ValueError(f"run_teleop runs expert {BROWSER!r}, not {spec.expert!r}")
     if spec.vector_envs != 1:
@@ -98,7 +133,7 @@ def run_teleop(spec, run_dir: str | Path, config: TeleopConfig, *, parents: bool
         if opened is not None:
             opened(run)
         store = run_host_experiment(spec, run_dir, parents=parents, progress_fn=progress_fn,
-                                    expert=expert_of(run, config), observer=run.pacer)
+                                    expert=expert_of(run, config, announce=announce), observer=run.pacer)
         run.pacer.info.update(status="done")
         run.session.publish(run.pacer.frame())
         return store

@@ -10,6 +10,8 @@ Routes (every one needs `?token=TOKEN`; without it, or with another: 403):
 | route | what |
 |---|---|
 | GET / | the page (`page.html`, package data) |
+| GET /scene | the env's scene from above as JSON, `{"scene": ...}` (`envs.picture.EnvPicture.scene_data`; null for an env without one): the page draws the state over it |
+| GET /image | the latest frame of a MuJoCo env (Gymnasium's, or a Brax task stepped from the host) drawn by MuJoCo (JPEG, `host.teleop.frames`); 404 before one is drawn |
 | GET /frame?after=SEQ | the latest frame (JSON) once its `seq` exceeds SEQ, or after a second whatever it is (a long poll) |
 | POST /input | one message of the page (JSON, `session.FIELDS`): 204; a malformed one: 400 and its one-line reason |
 
@@ -96,7 +98,10 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("X-Content-Type-Options", "nosniff")
         self.end_headers()
         if body and self.command != "HEAD":
-            self.wfile.write(body)
+            try:
+                self.wfile.write(body)
+            except (BrokenPipeError, ConnectionResetError):  # a tab closed while its poll waited: nothing to tell
+                self.close_connection = True
 
     def _refuse(self, status: int, reason: str) -> None:
         self._reply(status, (reason + "\n").encode())
@@ -118,6 +123,7 @@ class _Handler(BaseHTTPRequestHandler):
             return
         path, query = admitted
         if path in ("/", "/index.html"):
+            self.server_session.opened()
             self._reply(200, self.page, "text/html; charset=utf-8")
         elif path == "/frame":
             raw = query.get("after", ["0"])[0]
@@ -128,8 +134,16 @@ class _Handler(BaseHTTPRequestHandler):
                 return
             frame = self.server_session.frame_after(after, POLL_SECONDS)
             self._reply(200, json.dumps(frame).encode(), "application/json")
+        elif path == "/image":
+            image = self.server_session.image
+            if image is None:
+                self._refuse(404, "no image yet; allowed once a frame names one (a MuJoCo env's run)")
+                return
+            self._reply(200, image, "image/jpeg")
+        elif path == "/scene":
+            self._reply(200, json.dumps({"scene": self.server_session.scene}).encode(), "application/json")
         else:
-            self._refuse(404, f"no such page {path[:60]!r}; allowed: /, /frame, POST /input")
+            self._refuse(404, f"no such page {path[:60]!r}; allowed: /, /frame, /scene, /image, POST /input")
 
     def do_POST(self):  # noqa: N802
         admitted = self._admitted()
