@@ -464,8 +464,8 @@ NAV2D_FIGURE_PAIR = (0.2, 0.7)
 
 STATE_TUBE_ENVS = ("ant", "halfcheetah")
 """Envs whose observations leave out the root position, where the presets also run a tube over the physical
-state: on halfcheetah it is the only tube construction measured at the baselines' reward (7582 against 5674
-over observations; BENCHMARKS-HISTORY.md "Which tube"), on ant it matches the observation tube (7706 against 7832)."""
+state: on halfcheetah it was the only tube construction measured near the baselines' reward (at μ 1.1), on ant it
+matched the observation tube (BENCHMARKS-HISTORY.md "Which tube", 2026-12-17 and 2026-12-21)."""
 
 
 def _paper_preset(env: str, *, expert: str | None = None, **loop: Any) -> SweepConfig:
