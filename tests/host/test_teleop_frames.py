@@ -12,6 +12,7 @@ import urllib.request
 
 import numpy as np
 import pytest
+from conftest import TOY_ID  # at import, as every host test does: inside a test `conftest` may be tests/loop's
 
 from tubedagger.host.teleop.frames import INSTALL, FramesUnavailable, mujoco_frames
 
@@ -34,7 +35,6 @@ def test_no_offscreen_gl_is_one_line_saying_what_to_install():
 
 def test_an_env_without_mujoco_has_no_frames():
     import gymnasium
-    from conftest import TOY_ID
 
     assert mujoco_frames(gymnasium.make(TOY_ID)) is None
 
