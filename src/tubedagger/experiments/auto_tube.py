@@ -125,15 +125,10 @@ class AutoSettings:
             ("noisy_episodes", isinstance(self.noisy_episodes, int) and self.noisy_episodes >= 16, "an integer >= 16"),
             ("novice_episodes", isinstance(self.novice_episodes, int) and self.novice_episodes >= 1,
              "an integer >= 1"),
-            ("demos", isinstance(self.demos, int) and self.demos >= 1, "an integer >= 1"),
-            ("train_steps", isinstance(self.train_steps, int) and self.train_steps >= 1, "an integer >= 1"),
-            ("bad_fraction", math.isfinite(self.bad_fraction) and 0 < self.bad_fraction <= 1, "in (0, 1]"),
-            ("obs_normalizer", self.obs_normalizer in (None, "none", "demos", "expert"),
-             "None (the loop's default), 'none', 'demos' or 'expert'"),
         ]
-        for name, ok, allowed in checks:
-            if not ok:
-                raise ValueError(f"{name} = {getattr(self, name)!r}; it must be {allowed}")
+        from tubedagger.experiments.gate_quality import check_settings, novice_checks
+
+        check_settings(self, checks + novice_checks(self))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -283,11 +278,18 @@ def choose_tube(resolved, *, horizon: int, sigma: float = DEFAULT_SIGMA, base=No
     times = (np.arange(horizon) * system.dt).astype(np.float32)
 
     say("scoring the candidates")
-    scored, tubes = [], []
+    scored, tubes, shared = [], [], {}
     for candidate in candidates(spaces):
-        tube = _candidate_tube(candidate, base, probe, calibration, counted, columns[candidate.space], times)
-        peaks = _peaks(tube, noisy[..., columns[candidate.space]], noisy_alive)  # (E,)
-        novice_ratio = _ratios(tube, novice_ys[..., columns[candidate.space]], novice_alive)  # (2, E', T)
+        cols = columns[candidate.space]
+        if candidate.space not in shared:  # what the candidates of one space share, computed once
+            shape = _space_shape(base, probe, calibration, counted, cols)
+            first = _candidate_tube(candidate, base, probe, calibration, counted, cols, times, shape)
+            shared[candidate.space] = (shape, _episode_distances(first, noisy[..., cols]),
+                                       _episode_distances(first, novice_ys[..., cols]))
+        shape, noisy_distances, novice_distances = shared[candidate.space]
+        tube = _candidate_tube(candidate, base, probe, calibration, counted, cols, times, shape)
+        peaks = np.nanmax(_ratios(tube, noisy[..., cols], noisy_alive, noisy_distances), axis=-1)  # (E,)
+        novice_ratio = _ratios(tube, novice_ys[..., cols], novice_alive, novice_distances)  # (2, E', T)
         q = float(kth_smallest(peaks, k))
         tubes.append((tube, q))
         scored.append(Scored(candidate=candidate, raw_false_alarm=float(np.mean(peaks > RAW_BETA_PLUS)),
@@ -347,31 +349,46 @@ def _state_is_obs(probe: np.ndarray, columns: dict) -> bool:
     return obs.shape == state.shape and bool(np.allclose(obs, state, atol=1e-6))
 
 
-def _candidate_tube(candidate: Candidate, base, probe, calibration, counted, columns, times):
+def _space_shape(base, probe, calibration, counted, columns) -> tuple[np.ndarray, ...]:
+    """(centre (T, m), metric (T, m, m), calibration distances (B, T), counted distances (B, T)) of one space:
+    what every candidate over it shares (the centre and metric come from the probe alone, whatever γ or μ)."""
+    from tubedagger.tube.gotube import host_distances, probe_shape
+
+    center, metric = probe_shape(None, base, probe[..., columns], None)
+    return (center, metric, host_distances(center, metric, calibration[..., columns]),
+            host_distances(center, metric, counted[..., columns]))
+
+
+def _candidate_tube(candidate: Candidate, base, probe, calibration, counted, columns, times, shape=None):
     """The candidate's GoTube tube from the family's batches: centre and metric from the probe, the joint scale
-    from the calibration batch, the radius the order statistic of the counted batch (`tube.gotube`)."""
+    from the calibration batch, the radius the order statistic of the counted batch (`tube.gotube`). `shape`:
+    its space's `_space_shape`, when the caller has it already."""
     import jax.numpy as jnp
 
-    from tubedagger.tube.gotube import calibrated_scale, host_distances, order_radius, probe_shape
+    from tubedagger.tube.gotube import calibrated_scale, order_radius
     from tubedagger.tube.tube import ENV_COORDINATES, Tube
 
     config = candidate.settings(base)
-    center, metric = probe_shape(None, config, probe[..., columns], None)
-    scale = calibrated_scale(host_distances(center, metric, calibration[..., columns]), config.gamma)
-    radius = order_radius(host_distances(center, metric, counted[..., columns]), scale, rule=config.quantile_rule,
+    center, metric, calibrated, distances = shape or _space_shape(config, probe, calibration, counted, columns)
+    radius = order_radius(distances, calibrated_scale(calibrated, config.gamma), rule=config.quantile_rule,
                           gamma=config.gamma, delta=config.delta, mu=config.mu_used, joint=True)[0]
     return Tube(t=jnp.asarray(times), center=jnp.asarray(center), metric=jnp.asarray(metric),
                 radius=jnp.asarray(radius), coordinates=ENV_COORDINATES[candidate.space])
 
 
-def _ratios(tube, ys: np.ndarray, alive: np.ndarray) -> np.ndarray:
-    """The tube ratio (..., T) of outputs ys (..., T, m), NaN where not alive: `tube.tube.ratio` on the host."""
+def _episode_distances(tube, ys: np.ndarray) -> np.ndarray:
+    """|A_t (y_t - c_t)| (..., T) of outputs ys (..., T, m), on the host."""
     from tubedagger.tube.gotube import host_distances
 
     flat = ys.reshape((-1,) + ys.shape[-2:])
-    values = host_distances(np.asarray(tube.center), np.asarray(tube.metric), flat) / np.asarray(
-        tube.radius, np.float64)
-    return np.where(alive > 0, values.reshape(ys.shape[:-1]), np.nan)
+    return host_distances(np.asarray(tube.center), np.asarray(tube.metric), flat).reshape(ys.shape[:-1])
+
+
+def _ratios(tube, ys: np.ndarray, alive: np.ndarray, distances: np.ndarray | None = None) -> np.ndarray:
+    """The tube ratio (..., T) of outputs ys (..., T, m), NaN where not alive: `tube.tube.ratio` on the host.
+    `distances`: `_episode_distances(tube, ys)` where the caller has them (tubes of one space share them)."""
+    values = (_episode_distances(tube, ys) if distances is None else distances) / np.asarray(tube.radius, np.float64)
+    return np.where(alive > 0, values, np.nan)
 
 
 def _peaks(tube, ys, alive) -> np.ndarray:

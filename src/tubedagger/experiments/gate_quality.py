@@ -63,15 +63,27 @@ class GateQualitySettings:
             ("episodes", isinstance(self.episodes, int) and self.episodes >= 1, "an integer >= 1"),
             ("sigma", math.isfinite(self.sigma) and self.sigma >= 0, "a finite number >= 0"),
             ("beta_plus", math.isfinite(self.beta_plus) and self.beta_plus > 0, "a finite number > 0"),
-            ("demos", isinstance(self.demos, int) and self.demos >= 1, "an integer >= 1"),
-            ("train_steps", isinstance(self.train_steps, int) and self.train_steps >= 1, "an integer >= 1"),
-            ("bad_fraction", math.isfinite(self.bad_fraction) and 0 < self.bad_fraction <= 1, "in (0, 1]"),
-            ("obs_normalizer", self.obs_normalizer in (None, "none", "demos", "expert"),
-             "None (the loop's default), 'none', 'demos' or 'expert'"),
         ]
-        for name, ok, allowed in checks:
-            if not ok:
-                raise ValueError(f"{name} = {getattr(self, name)!r}; it must be {allowed}")
+        check_settings(self, checks + novice_checks(self))
+
+
+def novice_checks(settings) -> list[tuple[str, bool, str]]:
+    """The checks of the fields that make the probing novices (`demos`, `train_steps`, `bad_fraction`,
+    `obs_normalizer`), shared by `GateQualitySettings` and `auto_tube.AutoSettings`."""
+    return [
+        ("demos", isinstance(settings.demos, int) and settings.demos >= 1, "an integer >= 1"),
+        ("train_steps", isinstance(settings.train_steps, int) and settings.train_steps >= 1, "an integer >= 1"),
+        ("bad_fraction", math.isfinite(settings.bad_fraction) and 0 < settings.bad_fraction <= 1, "in (0, 1]"),
+        ("obs_normalizer", settings.obs_normalizer in (None, "none", "demos", "expert"),
+         "None (the loop's default), 'none', 'demos' or 'expert'"),
+    ]
+
+
+def check_settings(settings, checks: list[tuple[str, bool, str]]) -> None:
+    """ValueError naming the first field of `settings` whose check (name, ok, allowed) failed."""
+    for name, ok, allowed in checks:
+        if not ok:
+            raise ValueError(f"{name} = {getattr(settings, name)!r}; it must be {allowed}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
