@@ -610,12 +610,16 @@ def _watch_interrupts() -> threading.Thread:
     Python runs a signal handler only in the main thread and only between bytecodes, so a Ctrl-C during a
     compile in the main thread (a tube build) waits for the compile, and one that the main thread handled
     still waits at exit for the compiles of the sweep's group threads. The C-level handler writes each
-    signal's number to the wakeup fd at once, whatever the threads are doing; this thread reads it. What
-    an early end can leave (staging folders, a half-written cache entry) is what a kill leaves, and the
-    next run clears or ignores it (tests/failsafe/test_kill_stages.py).
+    signal's number to the wakeup fd at once, whatever the threads are doing; this thread reads it. Before
+    the early end it removes this process's staging files and folders (`io_utils.remove_own_staging`: a new
+    run folder, a half-written tube), whose `finally` blocks the held main thread never reaches; what else it
+    can leave (a half-written cache entry) is what a kill leaves, and the next run clears or ignores it
+    (tests/failsafe/test_kill_stages.py).
     """
     import signal
     import socket
+
+    from tubedagger.io_utils import remove_own_staging
 
     reader, writer = socket.socketpair()
     writer.setblocking(False)
@@ -626,6 +630,7 @@ def _watch_interrupts() -> threading.Thread:
             pass
         time.sleep(INTERRUPT_GRACE_SECONDS)
         _report_interrupt()
+        remove_own_staging()  # the main thread's cleanup did not run: a compile still holds it
         _quick_exit(130)
 
     thread = threading.Thread(target=watch, name="interrupt-watch", daemon=True)

@@ -36,6 +36,41 @@ def staging_prefix(path: Path) -> str:
     return f".{path.name}.{os.getpid()}."
 
 
+_own_staging: set[str] = set()
+"""This process's staging siblings not yet renamed into place or removed (`new_staging`, `staging_done`)."""
+
+
+def new_staging(path: Path, suffix: str, *, folder: bool) -> Path:
+    """Make an empty hidden staging sibling of `path` (`.<name>.<pid>.<random><suffix>`, a folder or a file) with
+    the usual permissions, and remember it until `staging_done`, so that an early exit removes it
+    (`remove_own_staging`)."""
+    prefix = staging_prefix(path)
+    if folder:
+        made = tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=path.parent)
+        os.chmod(made, 0o777 & ~umask())  # mkdtemp makes 0700
+    else:
+        fd, made = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=path.parent)
+        os.close(fd)
+        os.chmod(made, 0o666 & ~umask())  # mkstemp makes 0600
+    _own_staging.add(made)
+    return Path(made)
+
+
+def staging_done(staging: str | os.PathLike) -> None:
+    """Forget a staging sibling of `new_staging`: it was renamed into place, or removed."""
+    _own_staging.discard(os.fspath(staging))
+
+
+def remove_own_staging() -> None:
+    """Remove this process's staging siblings that are still there, for an exit that skips their `finally`
+    blocks: Ctrl-C's grace period ran out while a compile held the main thread (`cli._watch_interrupts`).
+    One already renamed into place is no longer under its staging name and is not touched."""
+    for staged in _own_staging.copy():  # set.copy is one step under the GIL: the main thread may add meanwhile
+        with contextlib.suppress(OSError):
+            shutil.rmtree(staged) if os.path.isdir(staged) and not os.path.islink(staged) else os.remove(staged)
+        staging_done(staged)
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -224,9 +259,7 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = True, parents: b
     refuse_existing(path, overwrite=overwrite)
     _prepare_parent(path, parents)
     clear_debris(path)
-    fd, tmp = tempfile.mkstemp(prefix=staging_prefix(path), suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; give the usual permissions
+    tmp = os.fspath(new_staging(path, ".tmp", folder=False))
     try:
         with _naming(path):
             yield tmp
@@ -239,6 +272,7 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = True, parents: b
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+        staging_done(tmp)
 
 
 def _link_no_clobber(tmp: str, path: Path) -> None:
@@ -292,8 +326,7 @@ def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False, parent
     refuse_existing(path, overwrite=overwrite)
     _prepare_parent(path, parents)
     clear_debris(path)
-    tmp = Path(tempfile.mkdtemp(prefix=staging_prefix(path), suffix=".tmp", dir=path.parent))
-    os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; give the usual permissions
+    tmp = new_staging(path, ".tmp", folder=True)
     try:
         with _naming(path):
             yield tmp
@@ -320,6 +353,7 @@ def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False, parent
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+        staging_done(tmp)
 
 
 PACKAGE_VERSION_KEY = "package_version"

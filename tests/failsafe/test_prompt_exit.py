@@ -70,6 +70,38 @@ def test_ctrl_c_during_a_compile_in_the_main_thread_ends_the_command(tmp_path):
 
 
 
+def test_an_early_end_after_ctrl_c_removes_the_staging_folders_the_held_main_thread_cannot(tmp_path):
+    """The grace period runs out while the main thread is held (SIGINT blocked there, as a compile in XLA's C++
+    holds it from Python's handler): the watchdog removes this process's staging siblings before it ends the
+    process, and leaves what is not its own. CI found a sweep's new run folder left behind this way."""
+    foreign = tmp_path / ".run.1.abc.new"
+    foreign.mkdir()
+    proc = _python(f"""
+        import signal, time
+        from pathlib import Path
+        from tubedagger.cli import _watch_interrupts
+        from tubedagger.io_utils import new_staging
+
+        _watch_interrupts()  # its thread starts with SIGINT unblocked: the kernel hands the signal to it
+        signal.pthread_sigmask(signal.SIG_BLOCK, {{signal.SIGINT}})
+        folder = new_staging(Path({str(tmp_path / "run")!r}), ".new", folder=True)
+        (folder / "tubes").mkdir()
+        (folder / "tubes" / "obs.npz").write_bytes(b"half")
+        file = new_staging(Path({str(tmp_path / "tube.npz")!r}), ".tmp", folder=False)
+        print("ready", flush=True)
+        time.sleep(60)  # the held main thread: no Python signal handler, no finally block runs here
+    """)
+    assert proc.stdout.readline() == "ready\n"
+    assert len([p for p in tmp_path.iterdir() if p.name.startswith(".")]) == 3
+    sent = time.monotonic()
+    os.kill(proc.pid, signal.SIGINT)
+    rest = proc.stdout.read()
+    assert proc.wait(timeout=30) == 130, rest
+    assert time.monotonic() - sent < INTERRUPT_GRACE_SECONDS + SLACK_SECONDS
+    assert "tubedagger: interrupted" in rest
+    assert [p.name for p in tmp_path.iterdir()] == [foreign.name]  # another process's debris: clear_debris's
+
+
 def test_a_resumed_sweep_that_refuses_its_stored_tube_exits_at_once(tmp_path):
     """The issue's case: a run folder whose tubes/obs.npz is another env's. The resume prints one error line
     and exits 2 while BC's group (which needs no tube) may still be compiling; it used to hang at exit."""

@@ -52,7 +52,6 @@ import dataclasses
 import json
 import os
 import shutil
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -62,7 +61,8 @@ import pandas as pd
 from tubedagger.experiments.cells import find_cells
 from tubedagger.experiments.datasets import dataset_path, read_dataset
 from tubedagger.experiments.store import ResultsStore
-from tubedagger.io_utils import atomic_directory, atomic_output, check_output, file_header, staging_prefix
+from tubedagger.io_utils import (atomic_directory, atomic_output, check_output, file_header, new_staging,
+                                 staging_done)
 
 DATASET_KEY = b"tubedagger.dataset"
 """The Parquet schema metadata key of an exported table's metadata (JSON)."""
@@ -287,7 +287,7 @@ def export_minari(run_dir: str | Path, cell: str, name: str, *, root: str | Path
               "action_space": gymnasium.spaces.Box(low, high, (data.meta["action_size"],), np.float32)}
     env = _gym_env(data)
     target.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=staging_prefix(target), suffix=".tmp", dir=target.parent))
+    staging = new_staging(target, ".tmp", folder=True)
     try:
         with _minari_root(staging), warnings.catch_warnings():
             # Minari warns for each of author, author_email, code_permalink and eval_env left out.
@@ -306,6 +306,7 @@ def export_minari(run_dir: str | Path, cell: str, name: str, *, root: str | Path
             os.replace(staging / name, tmp)  # onto the empty staging folder: the dataset becomes it
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+        staging_done(staging)
         if env is not None:
             env.close()
     return target, data

@@ -47,7 +47,7 @@ from tubedagger.experiments.config import AUTO, SweepConfig
 from tubedagger.experiments.expert_tube import resolve_expert
 from tubedagger.experiments.group_runner import GroupRunner
 from tubedagger.experiments.store import ResultsStore, StoreError
-from tubedagger.io_utils import atomic_output
+from tubedagger.io_utils import atomic_output, staging_done
 
 EXECUTORS = ("local", "ray")
 """Where a sweep's groups run: this process, or tasks on a Ray cluster."""
@@ -357,6 +357,7 @@ def run_sweep(config: SweepConfig, run_dir: str | Path, *, executor: str = "loca
             runner.close()
         if not existing:
             shutil.rmtree(folder, ignore_errors=True)
+            staging_done(folder)
         raise
     store = ResultsStore(run_dir)
     for cell in cells:  # a kill between a cell's store write and its log write left the cell without its log
@@ -440,26 +441,24 @@ class StoreWarning(UserWarning):
 
 def _new_folder(run_dir: Path) -> Path:
     """A hidden sibling of `run_dir` in which a new run folder is born (see `_place`)."""
-    import tempfile
-
-    from tubedagger.io_utils import clear_debris, staging_prefix
+    from tubedagger.io_utils import clear_debris, new_staging
 
     clear_debris(run_dir)  # the new folders of killed starts of this run folder
-    return Path(tempfile.mkdtemp(prefix=staging_prefix(run_dir), suffix=".new", dir=run_dir.parent))
+    return new_staging(run_dir, ".new", folder=True)
 
 
 def _place(folder: Path, run_dir: Path) -> None:
     """Rename the finished new `folder` to `run_dir` (missing, or an empty folder: rename replaces it)."""
     import os
 
-    from tubedagger.io_utils import fsync_path, umask
+    from tubedagger.io_utils import fsync_path
 
-    os.chmod(folder, 0o777 & ~umask())  # mkdtemp makes 0700
     try:
         os.replace(folder, run_dir)
     except OSError as error:  # run_dir appeared meanwhile and is not empty
         raise StoreError(f"{run_dir} appeared while the sweep was starting ({error.strerror}); "
                          "choose a new folder") from None
+    staging_done(folder)
     fsync_path(run_dir.parent)
 
 
