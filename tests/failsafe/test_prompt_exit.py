@@ -28,7 +28,8 @@ def _as_a_terminal_runs_it() -> None:
 
 def _python(code: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            preexec_fn=_as_a_terminal_runs_it)
 
 
 def test_a_failed_command_ends_while_another_thread_still_works():
@@ -97,8 +98,9 @@ def test_an_early_end_after_ctrl_c_removes_the_staging_folders_the_held_main_thr
     os.kill(proc.pid, signal.SIGINT)
     rest = proc.stdout.read()
     assert proc.wait(timeout=30) == 130, rest
-    assert time.monotonic() - sent < INTERRUPT_GRACE_SECONDS + SLACK_SECONDS
-    assert "tubedagger: interrupted" in rest
+    elapsed = time.monotonic() - sent
+    assert elapsed < INTERRUPT_GRACE_SECONDS + SLACK_SECONDS, f"ended {elapsed:.1f} s after Ctrl-C"
+    assert "tubedagger: interrupted" in rest, rest
     assert [p.name for p in tmp_path.iterdir()] == [foreign.name]  # another process's debris: clear_debris's
 
 
