@@ -1,6 +1,6 @@
 """Benchmark: which XLA CPU settings change the loop's numbers, and what pinning them costs, side by side.
 
-Usage:  python bench/bench_xla_portable.py [--rounds 2] [--record FILE]
+Usage:  python bench/bench_xla_portable.py [--rounds 2] [--record FILE] [--compare OTHER_MACHINES_RECORD]
 
 Why: two machines of one kind (2 cores, x86_64; one AVX2, one AVX-512) print different demo tables from one
 commit, and capping the instruction set (`--xla_cpu_max_isa=AVX2`) on the AVX-512 machine did not change its
@@ -15,7 +15,14 @@ bytes (equal hashes: the same numbers to the bit), the seconds to compile and to
 each time's ratio to the default's in the same round. `--record FILE` writes it all as JSON with
 `tubedagger.provenance` (this command, the revision, the machine).
 
-Compare the hashes of two machines (each running this script) to see whether a setting makes them agree.
+Compare the hashes of two machines (each running this script) to see whether a setting makes them agree:
+`--compare FILE` (another machine's `--record`) prints and records, per setting, that machine's hashes and
+whether they equal this one's.
+
+Besides XLA's flags, a setting may set environment variables of the kernel libraries XLA calls:
+`ONEDNN_MAX_CPU_ISA` caps the instruction set oneDNN's just-in-time kernels pick from the CPU (multi-threaded
+Eigen contractions call oneDNN's sgemm). `--xla_cpu_enable_platform_dependent_math=false` is XLA's own switch
+for "consistent results across CPUs" (its help text).
 """
 
 from __future__ import annotations
@@ -28,14 +35,25 @@ import subprocess
 import sys
 from pathlib import Path
 
-SETTINGS = {
-    "default": "",
-    "YNNPACK fusions off": "--xla_cpu_experimental_ynn_fusion_type=",
-    "max ISA AVX2": "--xla_cpu_max_isa=AVX2",
-    "max ISA AVX2, YNNPACK fusions off": "--xla_cpu_max_isa=AVX2 --xla_cpu_experimental_ynn_fusion_type=",
-    "Eigen single-threaded": "--xla_cpu_multi_thread_eigen=false",
+YNN_OFF = "--xla_cpu_experimental_ynn_fusion_type="
+CAP = "--xla_cpu_max_isa=AVX2"
+EIGEN_1 = "--xla_cpu_multi_thread_eigen=false"
+ONEDNN_AVX2 = {"ONEDNN_MAX_CPU_ISA": "AVX2"}
+PLATFORM_MATH_OFF = "--xla_cpu_enable_platform_dependent_math=false"
+SETTINGS: dict[str, tuple[str, dict[str, str]]] = {
+    "default": ("", {}),
+    "YNNPACK fusions off": (YNN_OFF, {}),
+    "max ISA AVX2": (CAP, {}),
+    "max ISA AVX2, YNNPACK fusions off": (f"{CAP} {YNN_OFF}", {}),
+    "Eigen single-threaded": (EIGEN_1, {}),
+    "oneDNN at most AVX2": ("", ONEDNN_AVX2),
+    "oneDNN at most AVX2, YNNPACK fusions off": (YNN_OFF, ONEDNN_AVX2),
+    "YNNPACK fusions off, Eigen single-threaded": (f"{YNN_OFF} {EIGEN_1}", {}),
+    "platform-dependent math off": (PLATFORM_MATH_OFF, {}),
+    "all of them": (f"{CAP} {PLATFORM_MATH_OFF} {YNN_OFF} {EIGEN_1}", ONEDNN_AVX2),
 }
-"""Name -> XLA_FLAGS of each setting measured."""
+# "all of them" is what `tubedagger demo` computes with (tubedagger.programs.numerics; tests/test_programs_numerics.py keeps the two alike).
+"""Name -> (XLA_FLAGS, other environment variables) of each setting measured."""
 
 PROGRAM = r"""
 import hashlib, json, time
@@ -62,45 +80,69 @@ print(json.dumps({"hash": digest.hexdigest()[:16], "compile_s": compiled_at - be
 """
 
 
-def measure(flags: str) -> dict:
-    env = {**os.environ, "XLA_FLAGS": flags, "TUBEDAGGER_COMPILATION_CACHE": "off"}
+def measure(flags: str, variables: dict[str, str]) -> dict:
+    env = {**os.environ, **variables, "XLA_FLAGS": flags, "TUBEDAGGER_COMPILATION_CACHE": "off"}
     done = subprocess.run([sys.executable, "-c", PROGRAM], env=env, capture_output=True, text=True)
     if done.returncode != 0:
-        raise SystemExit(f"XLA_FLAGS={flags!r} failed:\n{done.stderr[-2000:]}")
+        raise SystemExit(f"XLA_FLAGS={flags!r} {variables} failed:\n{done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def compared(rows: list[dict], other: dict) -> dict:
+    """Per setting of `rows`: the other record's hashes and whether they are this machine's ("same", "differs",
+    or "not measured there")."""
+    theirs = {r["setting"]: r["hashes"] for r in other["rows"]}
+    verdicts = {}
+    for row in rows:
+        hashes = theirs.get(row["setting"])
+        verdicts[row["setting"]] = {"hashes": hashes, "verdict": "not measured there" if hashes is None
+                                    else "same" if hashes == row["hashes"] else "differs"}
+    return {"provenance": other["provenance"], "settings": verdicts}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--record", type=Path, default=None)
+    parser.add_argument("--compare", type=Path, default=None, help="another machine's record of this bench")
     args = parser.parse_args()
+    other = json.loads(args.compare.read_text()) if args.compare is not None else None
     names = list(SETTINGS)
     results: dict[str, list[dict]] = {name: [] for name in names}
     for round_ in range(args.rounds):
         for name in (names if round_ % 2 == 0 else names[::-1]):
-            results[name].append(measure(SETTINGS[name]))
+            results[name].append(measure(*SETTINGS[name]))
     base = results["default"]
-    print(f"{'setting':36} {'hash':18} {'compile [s]':>12} {'run [s]':>9} {'compile ratio':>14} {'run ratio':>10}")
+    print(f"{'setting':58} {'hash':18} {'compile [s]':>12} {'run [s]':>9} {'compile ratio':>14} {'run ratio':>10}")
     rows = []
     for name in names:
         runs = results[name]
         hashes = sorted({r["hash"] for r in runs})
         compile_ratio = statistics.median(r["compile_s"] / b["compile_s"] for r, b in zip(runs, base))
         run_ratio = statistics.median(r["run_s"] / b["run_s"] for r, b in zip(runs, base))
-        row = {"setting": name, "xla_flags": SETTINGS[name], "hashes": hashes,
+        flags, variables = SETTINGS[name]
+        row = {"setting": name, "xla_flags": flags, "env": variables, "hashes": hashes,
                "compile_s": [round(r["compile_s"], 2) for r in runs], "run_s": [round(r["run_s"], 3) for r in runs],
                "compile_ratio": round(compile_ratio, 3), "run_ratio": round(run_ratio, 3)}
         rows.append(row)
-        print(f"{name:36} {','.join(hashes):18} {statistics.median(row['compile_s']):12.2f} "
+        print(f"{name:58} {','.join(hashes):18} {statistics.median(row['compile_s']):12.2f} "
               f"{statistics.median(row['run_s']):9.3f} {compile_ratio:14.3f} {run_ratio:10.3f}")
+    comparison = compared(rows, other) if other is not None else None
+    if comparison is not None:
+        from tubedagger.provenance import machine_words
+
+        print(f"\nagainst {args.compare} ({machine_words(comparison['provenance']['machine'])}):")
+        for name, seen in comparison["settings"].items():
+            print(f"  {name:58} {','.join(seen['hashes'] or ['-']):18} {seen['verdict']}")
     if args.record is not None:
         from tubedagger.io_utils import atomic_output
         from tubedagger.provenance import provenance
 
         with atomic_output(args.record) as tmp:
-            Path(tmp).write_text(json.dumps({"provenance": provenance(), "load_average": os.getloadavg(),
-                                             "rows": rows}, indent=1) + "\n")
+            record = {"provenance": provenance(), "load_average": os.getloadavg(), "rows": rows}
+            if comparison is not None:
+                record["compare"] = {"record": str(args.compare), **comparison}
+            Path(tmp).write_text(json.dumps(record, indent=1) + "\n")
 
 
 if __name__ == "__main__":

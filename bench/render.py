@@ -80,14 +80,34 @@ def sweep_block(record: str) -> list[str]:
 
 
 def xla_block(record: str) -> list[str]:
-    """A `bench/bench_xla_portable.py` record: per XLA setting, the numbers' hash and the cost ratios."""
+    """A `bench/bench_xla_portable.py` record: per setting (XLA_FLAGS and library variables), the numbers' hash
+    and the cost ratios; with `--compare`, the other machine's hash and whether it is this one's."""
+    from tubedagger.provenance import machine_words
+
     data = json.loads((ROOT / record).read_text())
-    rows = [[r["setting"], f"`{r['xla_flags']}`" if r["xla_flags"] else "(none)", ", ".join(r["hashes"]),
-             f"{r['compile_ratio']:.2f}", f"{r['run_ratio']:.2f}"] for r in data["rows"]]
-    return [*_table(["setting", "XLA_FLAGS", "hash of every metric", "compile time / default's",
-                     "run time / default's"], rows), "",
-            f"{_origin(data)}; medians over {len(data['rows'][0]['run_s'])} rounds in alternating order "
-            f"(load average {data['load_average'][0]:.1f} at the end)."]
+    other = data.get("compare")
+    header = ["setting", "XLA_FLAGS and variables", "hash of every metric", "compile time / default's",
+              "run time / default's"]
+    if other is not None:
+        header += ["hash on the other machine", "the same?"]
+    rows = []
+    for r in data["rows"]:
+        settings = [f"`{r['xla_flags']}`"] if r["xla_flags"] else []
+        settings += [f"`{k}={v}`" for k, v in r.get("env", {}).items()]
+        row = [r["setting"], " ".join(settings) or "(none)", ", ".join(r["hashes"]),
+               f"{r['compile_ratio']:.2f}", f"{r['run_ratio']:.2f}"]
+        if other is not None:
+            seen = other["settings"][r["setting"]]
+            row += [", ".join(seen["hashes"] or ["-"]), seen["verdict"]]
+        rows.append(row)
+    lines = [*_table(header, rows), "",
+             f"{_origin(data)}; medians over {len(data['rows'][0]['run_s'])} rounds in alternating order "
+             f"(load average {data['load_average'][0]:.1f} at the end)."]
+    if other is not None:
+        origin = other["provenance"]
+        lines += ["", f"The other machine: `{other['record']}`, `{origin['command']}` at revision "
+                      f"{origin['revision']}, on {machine_words(origin['machine'])}."]
+    return lines
 
 
 def teleop_block(record: str) -> list[str]:

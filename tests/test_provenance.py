@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 
 from tubedagger.experiments import ResultsStore
 from tubedagger.experiments.report import provenance_lines
-from tubedagger.provenance import command, cpu_model, machine, machine_words, provenance, revision
+from tubedagger.provenance import cache_sizes, command, cpu_model, machine, machine_words, provenance, revision
 
 X86 = """processor\t: 0
 model name\t: AMD EPYC 9R14
@@ -43,8 +43,30 @@ def test_the_revision_is_a_commit_or_the_release():
 def test_a_machine_is_named_in_one_line():
     m = machine()
     assert m["cores"] and m["jax"] and m["python"]
-    words = machine_words({**m, "cpu": "AMD EPYC", "isa": "avx avx2", "xla_flags": "--xla_foo=1"})
+    words = machine_words({**m, "cpu": "AMD EPYC", "isa": "avx avx2", "caches": "", "kernel_env": {},
+                           "xla_flags": "--xla_foo=1"})
     assert words.startswith("AMD EPYC (avx avx2),") and "XLA_FLAGS --xla_foo=1" in words and f"jax {m['jax']}" in words
+    capped = machine_words({**m, "cpu": "AMD EPYC", "isa": "avx2", "caches": "L1d 48K, L2 1024K",
+                            "kernel_env": {"ONEDNN_MAX_CPU_ISA": "AVX2"}})
+    assert capped.startswith("AMD EPYC (avx2; L1d 48K, L2 1024K),") and capped.endswith(", ONEDNN_MAX_CPU_ISA=AVX2")
+
+
+def test_the_caches_are_read_as_linux_names_them(tmp_path):
+    for i, (level, kind, size) in enumerate([("1", "Data", "48K"), ("1", "Instruction", "32K"), ("2", "Unified", "1024K")]):
+        (tmp_path / f"index{i}").mkdir()
+        for name, value in (("level", level), ("type", kind), ("size", size)):
+            (tmp_path / f"index{i}" / name).write_text(value + "\n")
+    assert cache_sizes(tmp_path) == "L1d 48K, L2 1024K"
+    assert cache_sizes(tmp_path / "absent") == ""
+
+
+def test_a_kernel_librarys_cap_is_recorded_when_set(monkeypatch):
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    machine.cache_clear()
+    try:
+        assert machine()["kernel_env"]["ONEDNN_MAX_CPU_ISA"] == "AVX2"
+    finally:
+        machine.cache_clear()
 
 
 def test_every_cell_file_carries_its_provenance_and_the_report_names_it(tmp_path):

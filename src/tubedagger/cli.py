@@ -553,8 +553,14 @@ def main(argv: Optional[list[str]] = None) -> int:
     with a one-line message."""
     argv = sys.argv[1:] if argv is None else list(argv)
     from tubedagger.programs.cache import use_fast_compile
+    from tubedagger.programs.numerics import use_portable_numerics
 
     use_fast_compile()  # XLA:CPU's LLVM level 1 (programs.cache.FAST_COMPILE_LEVEL): before anything imports jax
+    try:  # the demo's table is the README's on AVX2 and AVX-512 machines alike (programs.numerics)
+        use_portable_numerics("portable" if argv[:1] == ["demo"] else "native")
+    except ValueError as e:
+        print(f"tubedagger: error: {e}", file=sys.stderr)
+        return 2
     invoked = None  # the command function, whose flags name the bad values in an error
     if argv[:1] == ["--version"]:
         from tubedagger import __version__

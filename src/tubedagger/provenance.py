@@ -3,8 +3,13 @@
 Every cell file of a results store carries this (`experiments.store`), and
 the report prints it, so that a number a reader sees names what made it.
 The machine matters: the same code and seeds give different floats on
-CPUs with other instruction sets (XLA compiles for the host), and a
-1000-step pendulum amplifies such bits into other switch counts.
+CPUs with other instruction sets, and a 1000-step pendulum amplifies such
+bits into other switch counts. XLA compiles for the host, and the kernel
+libraries it calls pick their kernels from the CPU at run time (oneDNN's
+sgemm inside multi-threaded Eigen contractions, YNNPACK), and Eigen's
+blocking reads the cache sizes: BENCHMARKS, "The same numbers on two
+machines of one kind?". So the record names the CPU's ISA flags, its cache
+sizes and the environment variables that cap those libraries.
 
     provenance()  ->  {"command": "tubedagger demo", "revision": "0a6f6cb",
                        "machine": {"cpu": "AMD EPYC", "isa": "avx avx2 fma sse4_2", "cores": 2, ...},
@@ -31,6 +36,10 @@ ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", 
 
 PACKAGES = ("jax", "jaxlib", "brax", "mujoco")
 
+KERNEL_VARIABLES = ("ONEDNN_MAX_CPU_ISA", "ONEDNN_CPU_ISA_HINTS", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE",
+                    "NPY_DISABLE_CPU_FEATURES")
+"""Environment variables that change which kernels a library picks for this CPU (recorded when set)."""
+
 
 def cpu_model(cpuinfo: str | None = None) -> tuple[str, str]:
     """(model name, its ISA flags among `ISA_FLAGS`, space-separated) from /proc/cpuinfo, or platform's words."""
@@ -50,6 +59,21 @@ def cpu_model(cpuinfo: str | None = None) -> tuple[str, str]:
     return model or platform.processor() or platform.machine(), " ".join(f for f in ISA_FLAGS if f in flags)
 
 
+def cache_sizes(root: Path = Path("/sys/devices/system/cpu/cpu0/cache")) -> str:
+    """The first core's data and unified caches as Linux names them, e.g. 'L1d 48K, L2 1024K, L3 32768K'
+    ('' where /sys does not say)."""
+    levels = []
+    for index in sorted(root.glob("index*")):
+        try:
+            kind = (index / "type").read_text().strip()
+            if kind in ("Data", "Unified"):
+                name = f"L{(index / 'level').read_text().strip()}{'d' if kind == 'Data' else ''}"
+                levels.append(f"{name} {(index / 'size').read_text().strip()}")
+        except OSError:
+            continue
+    return ", ".join(levels)
+
+
 def _version(package: str) -> str | None:
     try:
         return importlib.metadata.version(package)
@@ -59,13 +83,15 @@ def _version(package: str) -> str | None:
 
 @functools.cache
 def machine() -> dict:
-    """This machine as a result depends on it: CPU model and ISA, cores, OS, Python, XLA_FLAGS, library versions.
+    """This machine as a result depends on it: CPU model, ISA and caches, cores, OS, Python, XLA_FLAGS, the
+    kernel libraries' variables that are set (`KERNEL_VARIABLES`), library versions.
 
     XLA_FLAGS is read when called: call it after `programs.cache.use_fast_compile()` (the CLI does).
     """
     cpu, isa = cpu_model()
     return {"cpu": cpu, "isa": isa, "cores": os.cpu_count(), "system": f"{platform.system()} {platform.machine()}",
             "python": platform.python_version(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "caches": cache_sizes(), "kernel_env": {v: os.environ[v] for v in KERNEL_VARIABLES if v in os.environ},
             **{package: _version(package) for package in PACKAGES}}
 
 
@@ -115,8 +141,11 @@ def provenance() -> dict:
 
 
 def machine_words(m: dict) -> str:
-    """One line naming a machine: 'AMD EPYC (avx avx2 fma sse4_2), 2 cores, Linux x86_64, jax 0.9.0, XLA_FLAGS ...'."""
+    """One line naming a machine: 'AMD EPYC (avx avx2 fma sse4_2; L1d 32K, L2 512K), 2 cores, Linux x86_64, jax
+    0.9.0, XLA_FLAGS ...' (records made before the caches and the kernel variables were recorded lack them)."""
     libraries = ", ".join(f"{p} {m[p]}" for p in PACKAGES if m.get(p))
     flags = f", XLA_FLAGS {m['xla_flags']}" if m.get("xla_flags") else ", no XLA_FLAGS"
-    return f"{m.get('cpu')} ({m.get('isa') or 'no ISA flags read'}), {m.get('cores')} cores, {m.get('system')}, " \
-           f"Python {m.get('python')}, {libraries}{flags}"
+    variables = "".join(f", {k}={v}" for k, v in (m.get("kernel_env") or {}).items())
+    caches = f"; {m['caches']}" if m.get("caches") else ""
+    return f"{m.get('cpu')} ({m.get('isa') or 'no ISA flags read'}{caches}), {m.get('cores')} cores, " \
+           f"{m.get('system')}, Python {m.get('python')}, {libraries}{flags}{variables}"
