@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEMO_RECORD = ROOT / "bench" / "results" / "demo-2026-12-24.json"
+DEMO_RECORD = ROOT / "bench" / "results" / "demo-portable-2026-12-24.json"
 BEGIN = "<!-- demo block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
 END = "<!-- end of the demo block -->"
 
@@ -28,10 +28,7 @@ def demo_block(record: Path = DEMO_RECORD) -> str:
     runs = json.loads(record.read_text())["runs"]
     (after,) = [r for r in runs if r["version"] == "after" and r["phase"] == "cold"]
     out = after["output"]
-    table = ["| algorithm | best reward | switches | iterations | expert actions | novice % | expert calls |",
-             "|---|---|---|---|---|---|---|"]
-    table += ["| " + " | ".join(c.strip() for c in line.strip().strip("│").split("│")) + " |"
-              for line in out if line.startswith("│")]
+    table = _demo_table(out)
     said = out[out.index("What this run shows:") + 1:]
     provenance = next(line for line in said if line.startswith("Computed at revision"))
     words = said[:said.index(provenance)]
@@ -43,6 +40,34 @@ def demo_block(record: Path = DEMO_RECORD) -> str:
         "```text", *words, "```", END])
 
 
+def _demo_table(output: list[str]) -> list[str]:
+    """The summary table of the demo's `output` lines (rich's box drawing) as Markdown."""
+    table = ["| algorithm | best reward | switches | iterations | expert actions | novice % | expert calls |",
+             "|---|---|---|---|---|---|---|"]
+    return table + ["| " + " | ".join(c.strip() for c in line.strip().strip("│").split("│")) + " |"
+                    for line in output if line.startswith("│")]
+
+
+def demos_block(record: str) -> list[str]:
+    """A `bench/bench_demo.py` record of two versions: each run's seconds and whether its results store is the
+    first run's, the before/after ratios, and each version's cold table as the demo printed it."""
+    data = json.loads((ROOT / record).read_text())
+    runs = data["runs"]
+    seconds = {(r["version"], r["phase"]): r["seconds"] for r in runs}
+    lines = _table(["version", "revision", "phase", "seconds", "results store"],
+                   [[r["version"], r["revision"], r["phase"], f"{r['seconds']:.1f}",
+                     ": ".join(r["results"].removeprefix("results store ").split(": ")[:2])] for r in runs])
+    lines += ["", "Before / after, in seconds: " + ", ".join(
+        f"{phase} {seconds[('before', phase)] / seconds[('after', phase)]:.2f}" for phase in ("cold", "warm")
+        if ("before", phase) in seconds and ("after", phase) in seconds) + ".", "", f"{_origin(data)}.", ""]
+    for r in runs:
+        if r["phase"] == "cold":
+            said = next(line for line in r["output"] if line.startswith("Computed at revision"))
+            lines += [f"The {r['version']} version's table ({said[len('Computed at '):].rstrip('.')}):", "",
+                      *_demo_table(r["output"]), ""]
+    return lines[:-1]
+
+
 def replace_block(text: str, block: str) -> str:
     """`text` (README.md) with its demo block replaced by `block`."""
     start = text.index("<!-- demo block:")
@@ -52,7 +77,7 @@ def replace_block(text: str, block: str) -> str:
 
 BLOCK_BEGIN = "<!-- {kind} block: rendered by bench/render.py from {record}; tests/test_readme.py checks it -->"
 BLOCK_END = "<!-- end of the {kind} block -->"
-BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|auto|glance|teleop) block: rendered by bench/render.py from (?P<record>\S+); "
+BLOCK = re.compile(r"<!-- (?P<kind>sweep|xla|auto|glance|teleop|demos) block: rendered by bench/render.py from (?P<record>\S+); "
                    r".*? -->.*?<!-- end of the (?P=kind) block -->", re.S)
 PAGES = ("README.md", "BENCHMARKS.md", "docs/*.md")
 """Where record blocks may stand."""
@@ -81,7 +106,8 @@ def sweep_block(record: str) -> list[str]:
 
 def xla_block(record: str) -> list[str]:
     """A `bench/bench_xla_portable.py` record: per setting (XLA_FLAGS and library variables), the numbers' hash
-    and the cost ratios; with `--compare`, the other machine's hash and whether it is this one's."""
+    and the cost ratios; with `--compare`, the other machine's hash for the same setting and which of the other
+    record's settings gave these very numbers there."""
     from tubedagger.provenance import machine_words
 
     data = json.loads((ROOT / record).read_text())
@@ -89,7 +115,8 @@ def xla_block(record: str) -> list[str]:
     header = ["setting", "XLA_FLAGS and variables", "hash of every metric", "compile time / default's",
               "run time / default's"]
     if other is not None:
-        header += ["hash on the other machine", "the same?"]
+        header += ["the same setting on the other machine", "its settings with these numbers"]
+        theirs = json.loads((ROOT / other["record"]).read_text())["rows"]
     rows = []
     for r in data["rows"]:
         settings = [f"`{r['xla_flags']}`"] if r["xla_flags"] else []
@@ -98,7 +125,9 @@ def xla_block(record: str) -> list[str]:
                f"{r['compile_ratio']:.2f}", f"{r['run_ratio']:.2f}"]
         if other is not None:
             seen = other["settings"][r["setting"]]
-            row += [", ".join(seen["hashes"] or ["-"]), seen["verdict"]]
+            alike = [t["setting"] for t in theirs if t["hashes"] == r["hashes"]]
+            row += [f"{', '.join(seen['hashes'])}: {seen['verdict']}" if seen["hashes"] else seen["verdict"],
+                    "; ".join(alike) or "none"]
         rows.append(row)
     lines = [*_table(header, rows), "",
              f"{_origin(data)}; medians over {len(data['rows'][0]['run_s'])} rounds in alternating order "
@@ -307,7 +336,7 @@ def glance_figure(pattern: str = GLANCE_RECORDS, out: Path = GLANCE_FIGURE) -> P
     return out
 
 
-RENDERERS = {"sweep": sweep_block, "xla": xla_block, "auto": auto_block, "glance": glance_block,
+RENDERERS = {"sweep": sweep_block, "xla": xla_block, "demos": demos_block, "auto": auto_block, "glance": glance_block,
              "teleop": teleop_block}
 
 

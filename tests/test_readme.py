@@ -77,7 +77,7 @@ def test_every_record_block_is_rendered_from_its_stored_record():
                 origin = json.loads(record.read_text())["provenance"]
                 assert origin["command"].startswith("python bench/") and origin["revision"] and origin["machine"]["cpu"]
         assert render_record_blocks(text) == text, f"{page.name}'s record blocks are stale: bench/render.py --pages"
-    assert found == {"sweep", "xla", "auto", "glance", "teleop"}
+    assert found == {"sweep", "xla", "auto", "glance", "teleop", "demos"}
 
 
 def test_the_who_wins_where_figure_is_drawn_from_the_records_of_today():

@@ -331,7 +331,9 @@ def demo(out: Path = DEMO_OUT, quick: bool = False, overwrite: bool = False,
     EnsembleDAgger, DAgger and BC over 5 seeds; ends with a summary and, in words, where TubeDAgger helped and
     where not.
 
-    Writes a run folder with the results store, the tube, the report (Markdown, LaTeX) and figures.
+    Writes a run folder with the results store, the tube, the report (Markdown, LaTeX) and figures. Computes
+    with portable numerics, so that AVX2 and AVX-512 x86 CPUs print the same table (TUBEDAGGER_NUMERICS=native:
+    the CPU's own kernels; docs/demo.md).
 
     Args:
         out: Run folder to write (refused if it exists, unless --overwrite); its parent must exist, except for
