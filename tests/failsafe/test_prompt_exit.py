@@ -4,6 +4,7 @@ Python handles a signal only in the main thread, between bytecodes, so Ctrl-C du
 C++ holds the thread) used to wait for the compile, and a failed sweep's exit waited for its group threads.
 """
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -74,7 +75,11 @@ def test_ctrl_c_during_a_compile_in_the_main_thread_ends_the_command(tmp_path):
 def test_an_early_end_after_ctrl_c_removes_the_staging_folders_the_held_main_thread_cannot(tmp_path):
     """The grace period runs out while the main thread is held (SIGINT blocked there, as a compile in XLA's C++
     holds it from Python's handler): the watchdog removes this process's staging siblings before it ends the
-    process, and leaves what is not its own. CI found a sweep's new run folder left behind this way."""
+    process, and leaves what is not its own. CI found a sweep's new run folder left behind this way.
+
+    The signal goes to the watchdog's thread itself (tgkill): sent to the process, the kernel may hand it to
+    any thread that does not block it, and CI once saw it reach the main thread at the end of its sleep instead.
+    """
     foreign = tmp_path / ".run.1.abc.new"
     foreign.mkdir()
     proc = _python(f"""
@@ -83,21 +88,22 @@ def test_an_early_end_after_ctrl_c_removes_the_staging_folders_the_held_main_thr
         from tubedagger.cli import _watch_interrupts
         from tubedagger.io_utils import new_staging
 
-        _watch_interrupts()  # its thread starts with SIGINT unblocked: the kernel hands the signal to it
+        watch = _watch_interrupts()
         signal.pthread_sigmask(signal.SIG_BLOCK, {{signal.SIGINT}})
         folder = new_staging(Path({str(tmp_path / "run")!r}), ".new", folder=True)
         (folder / "tubes").mkdir()
         (folder / "tubes" / "obs.npz").write_bytes(b"half")
         file = new_staging(Path({str(tmp_path / "tube.npz")!r}), ".tmp", folder=False)
-        print("ready", flush=True)
+        print("ready", watch.native_id, flush=True)
         time.sleep(60)  # the held main thread: no Python signal handler, no finally block runs here
     """)
-    assert proc.stdout.readline() == "ready\n"
+    ready, thread = proc.stdout.readline().split()
+    assert ready == "ready"
     assert len([p for p in tmp_path.iterdir() if p.name.startswith(".")]) == 3
     sent = time.monotonic()
-    os.kill(proc.pid, signal.SIGINT)
+    assert ctypes.CDLL(None, use_errno=True).tgkill(proc.pid, int(thread), signal.SIGINT) == 0
     rest = proc.stdout.read()
-    assert proc.wait(timeout=30) == 130, rest
+    assert proc.wait(timeout=90) == 130, rest
     elapsed = time.monotonic() - sent
     assert elapsed < INTERRUPT_GRACE_SECONDS + SLACK_SECONDS, f"ended {elapsed:.1f} s after Ctrl-C"
     assert "tubedagger: interrupted" in rest, rest
