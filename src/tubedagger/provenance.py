@@ -5,10 +5,10 @@ the report prints it, so that a number a reader sees names what made it.
 The machine matters: the same code and seeds give different floats on
 CPUs with other instruction sets, and a 1000-step pendulum amplifies such
 bits into other switch counts. XLA compiles for the host, and the kernel
-libraries it calls pick their kernels from the CPU at run time (oneDNN's
-sgemm inside multi-threaded Eigen contractions, YNNPACK), and Eigen's
-blocking reads the cache sizes: BENCHMARKS, "The same numbers on two
-machines of one kind?". So the record names the CPU's ISA flags, its cache
+libraries it calls pick their kernels from the CPU at run time (oneDNN,
+YNNPACK), and multi-threaded Eigen computes other numbers than
+single-threaded (our reading: its split follows the cache sizes):
+BENCHMARKS, "The same numbers on two machines of one kind?". So the record names the CPU's ISA flags, its cache
 sizes and the environment variables that cap those libraries.
 
     provenance()  ->  {"command": "tubedagger demo", "revision": "0a6f6cb",

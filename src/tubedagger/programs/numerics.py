@@ -5,11 +5,13 @@ capping XLA's instruction set (`--xla_cpu_max_isa=AVX2`) changed nothing there. 
 found why: XLA's own code is not where the machines part. The kernel libraries it calls pick their kernels
 from the CPU at run time, out of that flag's reach:
 
-- oneDNN's just-in-time kernels (XLA's Eigen contractions call its sgemm) use AVX-512 where the CPU has it;
+- oneDNN's just-in-time kernels use AVX-512 where the CPU has it (called from inside XLA's runtime
+  kernels; that it is the Eigen contraction kernel's sgemm is our reading, not traced);
   `ONEDNN_MAX_CPU_ISA=AVX2` caps them;
-- YNNPACK, which XLA calls for some fused dots and reductions, does the same; its fusions are turned off;
-- Eigen's multi-threaded contraction splits a product by the machine's cache sizes; single-threaded, it
-  does not split the small products of our programs.
+- YNNPACK, which XLA calls for some fused dots and reductions, picks its kernels the same way; its fusions
+  are turned off;
+- multi-threaded Eigen computes other numbers than single-threaded (how it splits a product across
+  threads; that the split follows the cache sizes is our reading).
 
 With the three, plus the ISA cap for XLA's own code and XLA's switch for "consistent results across CPUs"
 (`--xla_cpu_enable_platform_dependent_math=false`), the bench's program on the AVX-512 machine gave, to
@@ -17,8 +19,9 @@ the bit, the numbers that the AVX2 machine gave single-threaded (BENCHMARKS, "Th
 machines of one kind?"). That setting, as measured, is `PORTABLE_XLA_FLAGS` and `PORTABLE_VARIABLES`.
 
 `use_portable_numerics()` sets them in this process's environment before jax loads (XLA reads XLA_FLAGS
-once, oneDNN its variable at its first kernel). `tubedagger demo` uses them, so that its table is the
-README's on either kind of machine; any command does with TUBEDAGGER_NUMERICS=portable, and the demo does
+once, oneDNN its variable at its first kernel). `tubedagger demo` uses them, so that its table is meant
+to be the README's on either kind of machine (checked on the AVX-512 machine; the AVX2 machine's check of
+the demo itself is still to be run); any command does with TUBEDAGGER_NUMERICS=portable, and the demo does
 not with TUBEDAGGER_NUMERICS=native. A setting the user's XLA_FLAGS or environment already names is left
 as the user set it.
 """
