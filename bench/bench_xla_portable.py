@@ -20,8 +20,8 @@ Compare the hashes of two machines (each running this script) to see whether a s
 whether they equal this one's.
 
 Besides XLA's flags, a setting may set environment variables of the kernel libraries XLA calls:
-`ONEDNN_MAX_CPU_ISA` caps the instruction set oneDNN's just-in-time kernels pick from the CPU (multi-threaded
-Eigen contractions call oneDNN's sgemm). `--xla_cpu_enable_platform_dependent_math=false` is XLA's own switch
+`ONEDNN_MAX_CPU_ISA` caps the instruction set oneDNN's just-in-time kernels pick from the CPU (XLA's runtime
+kernels call oneDNN; that it is the Eigen contraction kernel's sgemm is our reading, not traced). `--xla_cpu_enable_platform_dependent_math=false` is XLA's own switch
 for "consistent results across CPUs" (its help text).
 """
 
@@ -52,8 +52,9 @@ SETTINGS: dict[str, tuple[str, dict[str, str]]] = {
     "platform-dependent math off": (PLATFORM_MATH_OFF, {}),
     "all of them": (f"{CAP} {PLATFORM_MATH_OFF} {YNN_OFF} {EIGEN_1}", ONEDNN_AVX2),
 }
-# "all of them" is what `tubedagger demo` computes with (tubedagger.programs.numerics; tests/test_programs_numerics.py keeps the two alike).
-"""Name -> (XLA_FLAGS, other environment variables) of each setting measured."""
+"""Name -> (XLA_FLAGS, other environment variables) of each setting measured. "all of them" is what
+`tubedagger demo` computes with (tubedagger.programs.numerics; tests/test_programs_numerics.py keeps the two
+alike)."""
 
 PROGRAM = r"""
 import hashlib, json, time
